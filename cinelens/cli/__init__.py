@@ -1,0 +1,18 @@
+"""The ``cinelens`` command line: a thin layer over the domain packages.
+
+Each command lives in its own module and imports the heavy packages (torch, pxr, OpenImageIO)
+inside its function, so ``cinelens --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from cinelens.cli import dof as _dof  # noqa: F401  (registers the command)
+from cinelens.cli.app import app
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``cinelens`` console script and of ``python -m cinelens``."""
+    app(args=argv)
+
+
+__all__ = ["app", "main"]

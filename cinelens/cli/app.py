@@ -1,0 +1,78 @@
+"""The typer application and its error handling.
+
+Every command module under ``cinelens/cli`` adds itself to :data:`app`. The group class below
+turns every error a user can cause into one line on stderr and an exit code: 2 for bad input
+(options, files, shots), 1 for other failures. No traceback reaches the user.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import click
+import typer
+from typer.core import TyperGroup
+
+from cinelens.errors import CinelensError
+
+
+def error_line(message: str) -> str:
+    """The one line printed for an error: ``cinelens: error: <message>``, newlines folded."""
+    return "cinelens: error: " + " ".join(str(message).split())
+
+
+class CinelensGroup(TyperGroup):
+    """A click group whose ``main`` maps every error to one line and an exit code."""
+
+    def main(self, args: Any = None, prog_name: Any = None, complete_var: Any = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args=args, prog_name=prog_name or "cinelens", complete_var=complete_var,
+                              standalone_mode=False, **extra)
+        except click.exceptions.NoArgsIsHelpError as e:  # pragma: no cover - click >= 8.2
+            click.echo(e.ctx.get_help() if e.ctx else str(e))
+            sys.exit(2)
+        except click.ClickException as e:
+            click.echo(error_line(e.format_message()), err=True)
+            sys.exit(e.exit_code)
+        except click.exceptions.Abort:
+            click.echo(error_line("aborted"), err=True)
+            sys.exit(130)
+        except CinelensError as e:
+            click.echo(error_line(str(e)), err=True)
+            sys.exit(e.exit_code)
+        except KeyboardInterrupt:
+            click.echo(error_line("interrupted"), err=True)
+            sys.exit(130)
+        except OSError as e:
+            # Disk full, permission denied, ... outside the library's own checks.
+            where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+            click.echo(error_line(f"{e.strerror or e}{where}"), err=True)
+            sys.exit(1)
+        if isinstance(rv, int) and rv != 0:
+            sys.exit(rv)
+        sys.exit(0)
+
+
+app = typer.Typer(
+    cls=CinelensGroup,
+    name="cinelens",
+    help="A lens-and-aperture camera toolkit for animated shots (Potmesil & Chakravarty 1981).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True),
+) -> None:
+    """cinelens renders what a real lens and aperture do to a synthetic scene."""
+    if version:
+        from cinelens import __version__
+
+        typer.echo(f"cinelens {__version__}")
+        raise typer.Exit(0)

@@ -1,0 +1,44 @@
+"""The errors cinelens raises.
+
+Every error a user can cause is a :class:`CinelensError` whose message says what is wrong
+and where (file, prim, attribute, frame, option) and what was expected. Only ``cli/`` turns
+them into exit codes (:attr:`CinelensError.exit_code`).
+"""
+
+from __future__ import annotations
+
+
+class CinelensError(Exception):
+    """Base class of every error cinelens reports to a user."""
+
+    exit_code: int = 1
+
+
+class InputError(CinelensError, ValueError):
+    """The user's input (an option, a file, a shot) is invalid. Exit code 2."""
+
+    exit_code = 2
+
+
+class OptionError(InputError):
+    """A command-line option or function argument has an invalid value."""
+
+    def __init__(self, option: str, value: object, expected: str):
+        self.option, self.value, self.expected = option, value, expected
+        super().__init__(f"{option}: invalid value {value!r}: expected {expected}")
+
+
+class LensError(InputError):
+    """A physically impossible lens setting (focus inside the focal length, f-stop <= 0, ...)."""
+
+
+class ShotError(InputError):
+    """A shot (USD file) is malformed or asks for something the renderer cannot do."""
+
+
+class ImageIOError(CinelensError):
+    """An image could not be read or written (missing file, corrupt file, full disk)."""
+
+
+class SampleError(InputError):
+    """A sample buffer or depth image holds invalid data (NaN, inf, negative depth, ...)."""

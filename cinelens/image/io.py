@@ -1,0 +1,256 @@
+"""EXR and PNG through OpenImageIO: multi-channel scene-linear EXRs with metadata, PNG previews.
+
+OpenImageIO never raises: every call here checks its result and raises
+:class:`~cinelens.errors.ImageIOError` with OIIO's message and the path.
+Arrays are numpy ``(H, W, C)`` float32; torch users convert with ``.cpu().numpy()``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cinelens.errors import ImageIOError
+from cinelens.image.atomic import atomic_path
+
+#: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
+META_PREFIX = "cinelens:"
+
+
+def _oiio():
+    import OpenImageIO as oiio
+
+    return oiio
+
+
+@dataclass
+class ExrImage:
+    """An image read from a file: ``pixels`` (H, W, C) float32, channel names, metadata."""
+
+    pixels: np.ndarray
+    channels: tuple[str, ...]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def height(self) -> int:
+        return int(self.pixels.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.pixels.shape[1])
+
+    def channel(self, name: str) -> np.ndarray:
+        """One channel by name, (H, W); raise ImageIOError listing the channels present."""
+        if name not in self.channels:
+            raise ImageIOError(f"channel {name!r} not found; the image has: {', '.join(self.channels)}")
+        return self.pixels[..., self.channels.index(name)]
+
+    def layer(self, *names: str) -> np.ndarray:
+        """Several channels by name stacked, (H, W, len(names))."""
+        return np.stack([self.channel(n) for n in names], axis=-1)
+
+
+def write_exr(path: str | os.PathLike, layers: dict[str, np.ndarray], metadata: dict[str, Any] | None = None,
+              *, compression: str = "zip", half: tuple[str, ...] = ()) -> Path:
+    """Write a multi-channel EXR atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Target ``.exr`` file.
+    layers : dict[str, ndarray]
+        Channel name -> (H, W) array, or a layer prefix -> (H, W, C) array together with
+        names given as ``"name:R,G,B"`` keys, e.g. ``{"R,G,B,A": rgba, "Z": depth}``: a key with
+        commas names the channels of a (H, W, C) array.
+    metadata : dict
+        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON).
+    compression : str
+        A lossless EXR compression (zip, zips, piz, none).
+    half : tuple[str, ...]
+        Channels stored as half floats on disk (the rest are float32).
+    """
+    oiio = _oiio()
+    names: list[str] = []
+    planes: list[np.ndarray] = []
+    shape = None
+    for key, arr in layers.items():
+        a = np.asarray(arr, dtype=np.float32)
+        chans = key.split(",")
+        if a.ndim == 2:
+            a = a[..., None]
+        if a.shape[-1] != len(chans):
+            raise ImageIOError(f"{path}: layer {key!r} has {a.shape[-1]} channels, expected {len(chans)}")
+        if shape is None:
+            shape = a.shape[:2]
+        elif a.shape[:2] != shape:
+            raise ImageIOError(f"{path}: layer {key!r} is {a.shape[:2]}, other layers are {shape}")
+        names += chans
+        planes.append(a)
+    if shape is None:
+        raise ImageIOError(f"{path}: nothing to write")
+    data = np.ascontiguousarray(np.concatenate(planes, axis=-1))
+    h, w = shape
+    spec = oiio.ImageSpec(w, h, len(names), oiio.FLOAT)
+    spec.channelnames = tuple(names)
+    spec.channelformats = tuple(oiio.HALF if n in half else oiio.FLOAT for n in names)
+    if "A" in names:
+        spec.alpha_channel = names.index("A")
+    if "Z" in names:
+        spec.z_channel = names.index("Z")
+    spec.attribute("compression", compression)
+    _set_metadata(spec, metadata or {})
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise ImageIOError(f"{path}: {oiio.geterror()}")
+        try:
+            if not out.open(str(tmp), spec):
+                raise ImageIOError(f"{path}: cannot write: {out.geterror()}")
+            if not out.write_image(data):
+                raise ImageIOError(f"{path}: write failed: {out.geterror()}")
+        finally:
+            out.close()
+    return Path(path)
+
+
+def read_exr(path: str | os.PathLike) -> ExrImage:
+    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+    oiio = _oiio()
+    p = str(path)
+    if not Path(p).is_file():
+        raise ImageIOError(f"{p}: no such file")
+    inp = oiio.ImageInput.open(p)
+    if inp is None:
+        raise ImageIOError(f"{p}: cannot read: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        if spec.deep:
+            raise ImageIOError(f"{p}: is a deep image; read it with cinelens.samples")
+        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        if data is None:
+            raise ImageIOError(f"{p}: cannot read pixels: {inp.geterror()}")
+        meta = _get_metadata(spec)
+        names = tuple(spec.channelnames)
+    finally:
+        inp.close()
+    data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return ExrImage(data, names, meta)
+
+
+def encode_srgb(linear: np.ndarray) -> np.ndarray:
+    """Linear Rec.709 -> sRGB-encoded display values in [0, 1] (IEC 61966-2-1 transfer)."""
+    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def decode_srgb(encoded: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values -> linear (IEC 61966-2-1 transfer)."""
+    x = np.asarray(encoded, dtype=np.float64)
+    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
+
+
+def to_display(linear_rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Scene-linear RGB (H, W, 3) -> 8-bit sRGB preview (H, W, 3) uint8, exposure in stops."""
+    enc = encode_srgb(np.asarray(linear_rgb)[..., :3] * 2.0**exposure)
+    return np.clip(np.round(enc * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray, *, linear: bool = True, exposure: float = 0.0) -> Path:
+    """Write a PNG preview atomically.
+
+    ``image`` is (H, W, 3) or (H, W) scene-linear float (``linear=True``: the sRGB display
+    transform is applied) or already-encoded uint8 / float in [0, 1] (``linear=False``).
+    """
+    oiio = _oiio()
+    a = np.asarray(image)
+    if a.ndim == 2:
+        a = a[..., None]
+    if linear:
+        a = to_display(np.repeat(a, 3, axis=-1) if a.shape[-1] == 1 else a, exposure)
+    elif a.dtype != np.uint8:
+        a = np.clip(np.round(np.asarray(a, np.float64) * 255.0), 0, 255).astype(np.uint8)
+    a = np.ascontiguousarray(a)
+    h, w, c = a.shape
+    spec = oiio.ImageSpec(w, h, c, oiio.UINT8)
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise ImageIOError(f"{path}: {oiio.geterror()}")
+        try:
+            if not out.open(str(tmp), spec) or not out.write_image(a):
+                raise ImageIOError(f"{path}: cannot write: {out.geterror()}")
+        finally:
+            out.close()
+    return Path(path)
+
+
+def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarray:
+    """Read an image texture as linear float32 (H, W, C).
+
+    ``color_space``: ``"sRGB"`` decodes the sRGB transfer function, ``"raw"`` keeps the
+    values, ``"auto"`` decodes 8/16-bit integer files (PNG, JPEG, TIFF) and keeps float files.
+    """
+    oiio = _oiio()
+    p = str(path)
+    if not Path(p).is_file():
+        raise ImageIOError(f"texture {p}: no such file")
+    inp = oiio.ImageInput.open(p)
+    if inp is None:
+        raise ImageIOError(f"texture {p}: cannot read: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        if data is None:
+            raise ImageIOError(f"texture {p}: cannot read pixels: {inp.geterror()}")
+        is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+    finally:
+        inp.close()
+    a = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    cs = color_space.lower()
+    if cs == "srgb" or (cs == "auto" and not is_float):
+        rgb = min(a.shape[-1], 3)
+        a[..., :rgb] = decode_srgb(a[..., :rgb])
+    return a
+
+
+def _set_metadata(spec, metadata: dict[str, Any]) -> None:
+    for key, value in metadata.items():
+        name = key if ":" in key else META_PREFIX + key
+        if isinstance(value, bool):
+            spec.attribute(name, int(value))
+        elif isinstance(value, int):
+            spec.attribute(name, int(value))
+        elif isinstance(value, float):
+            spec.attribute(name, float(value))
+        elif isinstance(value, str):
+            spec.attribute(name, value)
+        else:
+            spec.attribute(name, json.dumps(value, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _get_metadata(spec) -> dict[str, Any]:
+    meta: dict[str, Any] = {}
+    for attr in spec.extra_attribs:
+        if not attr.name.startswith(META_PREFIX):
+            continue
+        value = attr.value
+        if isinstance(value, str) and value[:1] in "{[":
+            try:
+                value = json.loads(value)
+            except json.JSONDecodeError:
+                pass
+        meta[attr.name[len(META_PREFIX):]] = value
+    return meta

@@ -1,0 +1,5 @@
+"""Point samples: :class:`SampleBuffer` and its channel table."""
+
+from cinelens.samples.buffer import CHANNELS, SampleBuffer
+
+__all__ = ["CHANNELS", "SampleBuffer"]

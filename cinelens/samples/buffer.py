@@ -1,0 +1,143 @@
+"""The point samples the hidden-surface processor hands to the focus processor (P&C 1981, §3.1).
+
+One table (:data:`CHANNELS`) names every per-sample field, its dtype, shape and unit; files
+(deep EXR) and tools use those names.
+
+Motion convention: a sample is at ``film_xy`` at the frame's time code and moves on a straight
+film-space path; at shutter time ``s`` (frames, relative to the frame, ``open <= s <= close``)
+it is at ``film_xy + motion * s / (close - open)``. So ``motion`` is the displacement from
+shutter open to shutter close, whatever the shutter's phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import torch
+
+from cinelens.errors import SampleError
+
+#: Per-sample fields: name -> (dtype, trailing shape, unit, meaning).
+CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
+    "film_xy": (torch.float32, (2,), "px", "raster position at the frame time, origin top-left, +y down"),
+    "rgb": (torch.float32, (3,), "linear", "scene-linear RGB (Rec.709 primaries)"),
+    "depth": (torch.float32, (), "mm", "axial distance in front of the lens at the frame time"),
+    "surface_id": (torch.int32, (), "", "stable surface id (-1: the ray hit nothing)"),
+    "motion": (torch.float32, (2,), "px", "film displacement from shutter open to shutter close"),
+    "depth_open": (torch.float32, (), "mm", "depth at shutter open"),
+    "depth_close": (torch.float32, (), "mm", "depth at shutter close"),
+    "weight": (torch.float32, (), "px^2", "film area the sample stands for (adaptive sampling)"),
+}
+
+#: Fields that may be left out when a buffer is built; their defaults are derived.
+OPTIONAL = ("motion", "depth_open", "depth_close", "weight")
+
+
+@dataclass
+class SampleBuffer:
+    """Point samples of one frame, N first in every tensor.
+
+    Attributes
+    ----------
+    film_xy : torch.Tensor, (N, 2) float32, px
+    rgb : torch.Tensor, (N, 3) float32, scene-linear
+    depth : torch.Tensor, (N,) float32, mm
+    surface_id : torch.Tensor, (N,) int32
+    motion : torch.Tensor, (N, 2) float32, px (zeros when static)
+    depth_open, depth_close : torch.Tensor, (N,) float32, mm (``depth`` when static)
+    weight : torch.Tensor, (N,) float32, px^2 (ones by default)
+    width_px, height_px : int
+        The frame's raster; samples may lie outside it (overscan).
+    overscan_px : float
+        Margin traced around the frame, px.
+    shutter : tuple[float, float]
+        Shutter open / close, frames relative to the frame.
+    id_to_path : dict[int, str]
+        Surface id -> USD prim path.
+    metadata : dict
+        Camera, lens and frame values (JSON-serialisable).
+    """
+
+    film_xy: torch.Tensor
+    rgb: torch.Tensor
+    depth: torch.Tensor
+    surface_id: torch.Tensor
+    width_px: int
+    height_px: int
+    motion: torch.Tensor | None = None
+    depth_open: torch.Tensor | None = None
+    depth_close: torch.Tensor | None = None
+    weight: torch.Tensor | None = None
+    overscan_px: float = 0.0
+    shutter: tuple[float, float] = (0.0, 0.0)
+    id_to_path: dict[int, str] = field(default_factory=dict)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = int(self.depth.shape[0])
+        dev = self.depth.device
+        if self.motion is None:
+            self.motion = torch.zeros(n, 2, dtype=torch.float32, device=dev)
+        if self.depth_open is None:
+            self.depth_open = self.depth.clone()
+        if self.depth_close is None:
+            self.depth_close = self.depth.clone()
+        if self.weight is None:
+            self.weight = torch.ones(n, dtype=torch.float32, device=dev)
+        for name, (dtype, trailing, _, _) in CHANNELS.items():
+            t = getattr(self, name)
+            if not isinstance(t, torch.Tensor):
+                t = torch.as_tensor(t)
+            if t.dtype != dtype:
+                t = t.to(dtype)
+            if tuple(t.shape) != (n, *trailing):
+                raise SampleError(f"samples: field {name!r} has shape {tuple(t.shape)}, expected {(n, *trailing)}")
+            setattr(self, name, t)
+
+    def __len__(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.depth.device
+
+    @property
+    def has_motion(self) -> bool:
+        return bool(torch.any(self.motion != 0)) or bool(torch.any(self.depth_open != self.depth_close))
+
+    def to(self, device: str | torch.device) -> SampleBuffer:
+        """A copy with every tensor on ``device``."""
+        return replace(self, **{name: getattr(self, name).to(device) for name in CHANNELS})
+
+    def select(self, mask: torch.Tensor) -> SampleBuffer:
+        """The samples where ``mask`` (N,) is true (or at the given indices)."""
+        return replace(self, **{name: getattr(self, name)[mask] for name in CHANNELS})
+
+    def validate(self, source: str = "samples") -> None:
+        """Raise :class:`SampleError` if any sample holds NaN/inf values or a non-positive depth.
+
+        The message says how many samples are bad and where the first one is.
+        """
+        for name in ("film_xy", "rgb", "depth", "motion", "depth_open", "depth_close", "weight"):
+            t = getattr(self, name)
+            bad = ~torch.isfinite(t)
+            if t.dim() > 1:
+                bad = bad.any(dim=-1)
+            if bool(bad.any()):
+                self._raise(source, name, "NaN or infinite values", bad)
+        for name in ("depth", "depth_open", "depth_close"):
+            bad = getattr(self, name) <= 0
+            if bool(bad.any()):
+                self._raise(source, name, "non-positive depths", bad)
+        if bool((self.weight < 0).any()):
+            self._raise(source, "weight", "negative weights", self.weight < 0)
+
+    def _raise(self, source: str, name: str, what: str, bad: torch.Tensor) -> None:
+        idx = torch.nonzero(bad).flatten()
+        i = int(idx[0])
+        x, y = (float(v) for v in self.film_xy[i])
+        raise SampleError(
+            f"{source}: {int(idx.numel())} of {len(self)} samples have {what} in {name!r} "
+            f"(first: sample {i} at x={x:.1f}, y={y:.1f} px)"
+        )
