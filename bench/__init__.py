@@ -1,0 +1,1 @@
+"""cinelens benchmarks (``make bench``). Each ``bench/bench_<topic>.py`` defines ``run(report)``."""
