@@ -51,21 +51,39 @@ class Report:
     quick: bool = False
     figures: list[Figure] = field(default_factory=list)
 
-    def add(self, name: str, value: float | str, unit: str = "", *, target: float | None = None,
-            better: str = "lower", note: str = "") -> Figure:
+    def add(
+        self,
+        name: str,
+        value: float | str,
+        unit: str = "",
+        *,
+        target: float | None = None,
+        better: str = "lower",
+        note: str = "",
+    ) -> Figure:
         f = Figure(name, value, unit, target, better, note)
         self.figures.append(f)
-        print(f"  {name:<58} {_fmt(value):>12} {unit:<10} target {f.target_text():<16} {f.status}"
-              + (f"  ({note})" if note else ""), flush=True)
+        print(
+            f"  {name:<58} {_fmt(value):>12} {unit:<10} target {f.target_text():<16} {f.status}"
+            + (f"  ({note})" if note else ""),
+            flush=True,
+        )
         return f
 
     def markdown(self, seconds: float) -> str:
-        lines = [f"## {self.topic}", "",
-                 f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {_machine()}, device {self.device}, "
-                 f"{seconds:.0f} s.", "",
-                 "| figure | value | target | status | note |", "| --- | --- | --- | --- | --- |"]
+        lines = [
+            f"## {self.topic}",
+            "",
+            f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {_machine()}, device {self.device}, "
+            f"{seconds:.0f} s.",
+            "",
+            "| figure | value | target | status | note |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for f in self.figures:
-            lines.append(f"| {f.name} | {_fmt(f.value)} {f.unit} | {f.target_text()} | {f.status} | {f.note} |")
+            lines.append(
+                f"| {f.name} | {_fmt(f.value)} {f.unit} | {f.target_text()} | {f.status} | {f.note} |"
+            )
         return "\n".join(lines) + "\n"
 
 
@@ -87,7 +105,7 @@ def _machine() -> str:
 
 
 def topics() -> list[str]:
-    return sorted(p.stem[len("bench_"):] for p in (ROOT / "bench").glob("bench_*.py"))
+    return sorted(p.stem[len("bench_") :] for p in (ROOT / "bench").glob("bench_*.py"))
 
 
 def _merge(sections: dict[str, str]) -> None:
@@ -96,8 +114,10 @@ def _merge(sections: dict[str, str]) -> None:
     for m in re.finditer(r"^## (\S+)\n(.*?)(?=^## |\Z)", old, flags=re.S | re.M):
         existing[m.group(1)] = f"## {m.group(1)}\n{m.group(2)}"
     existing.update(sections)
-    head = ("# Benchmarks\n\nLatest results of `make bench` (`python -m bench`); each section is rewritten when "
-            "its topic runs. Targets come from the issues. Timings are wall-clock on the machine named.\n\n")
+    head = (
+        "# Benchmarks\n\nLatest results of `make bench` (`python -m bench`); each section is rewritten when "
+        "its topic runs. Targets come from the issues. Timings are wall-clock on the machine named.\n\n"
+    )
     DOC.write_text(head + "\n".join(existing[k].rstrip() + "\n" for k in sorted(existing)))
 
 

@@ -10,9 +10,15 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-import click
 import typer
 from typer.core import TyperGroup
+
+try:  # typer >= 0.24 vendors click as typer._click; older typer uses click itself
+    from typer._click import echo
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover
+    from click import echo
+    from click import exceptions as click_exceptions
 
 from cinelens.errors import CinelensError
 
@@ -22,33 +28,47 @@ def error_line(message: str) -> str:
     return "cinelens: error: " + " ".join(str(message).split())
 
 
+_NoArgsIsHelp = getattr(click_exceptions, "NoArgsIsHelpError", ())
+
+
 class CinelensGroup(TyperGroup):
     """A click group whose ``main`` maps every error to one line and an exit code."""
 
-    def main(self, args: Any = None, prog_name: Any = None, complete_var: Any = None,
-             standalone_mode: bool = True, **extra: Any) -> Any:
+    def main(
+        self,
+        args: Any = None,
+        prog_name: Any = None,
+        complete_var: Any = None,
+        standalone_mode: bool = True,
+        **extra: Any,
+    ) -> Any:
         try:
-            rv = super().main(args=args, prog_name=prog_name or "cinelens", complete_var=complete_var,
-                              standalone_mode=False, **extra)
-        except click.exceptions.NoArgsIsHelpError as e:  # pragma: no cover - click >= 8.2
-            click.echo(e.ctx.get_help() if e.ctx else str(e))
+            rv = super().main(
+                args=args,
+                prog_name=prog_name or "cinelens",
+                complete_var=complete_var,
+                standalone_mode=False,
+                **extra,
+            )
+        except _NoArgsIsHelp as e:
+            echo(e.ctx.get_help() if getattr(e, "ctx", None) else str(e))
             sys.exit(2)
-        except click.ClickException as e:
-            click.echo(error_line(e.format_message()), err=True)
+        except click_exceptions.ClickException as e:
+            echo(error_line(e.format_message()), err=True)
             sys.exit(e.exit_code)
-        except click.exceptions.Abort:
-            click.echo(error_line("aborted"), err=True)
+        except typer.Abort:
+            echo(error_line("aborted"), err=True)
             sys.exit(130)
         except CinelensError as e:
-            click.echo(error_line(str(e)), err=True)
+            echo(error_line(str(e)), err=True)
             sys.exit(e.exit_code)
         except KeyboardInterrupt:
-            click.echo(error_line("interrupted"), err=True)
+            echo(error_line("interrupted"), err=True)
             sys.exit(130)
         except OSError as e:
             # Disk full, permission denied, ... outside the library's own checks.
             where = f" ({e.filename})" if getattr(e, "filename", None) else ""
-            click.echo(error_line(f"{e.strerror or e}{where}"), err=True)
+            echo(error_line(f"{e.strerror or e}{where}"), err=True)
             sys.exit(1)
         if isinstance(rv, int) and rv != 0:
             sys.exit(rv)
@@ -66,8 +86,9 @@ app = typer.Typer(
 )
 
 
-@app.callback()
+@app.callback(invoke_without_command=True)
 def _root(
+    ctx: typer.Context,
     version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True),
 ) -> None:
     """cinelens renders what a real lens and aperture do to a synthetic scene."""
@@ -76,3 +97,6 @@ def _root(
 
         typer.echo(f"cinelens {__version__}")
         raise typer.Exit(0)
+    if ctx.invoked_subcommand is None:
+        typer.echo(ctx.get_help())
+        raise typer.Exit(2)

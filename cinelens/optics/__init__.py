@@ -3,10 +3,28 @@
 Works on floats, numpy arrays and torch tensors.
 """
 
-from cinelens.optics.thin_lens import (CRITERIA, DEFAULT_CRITERION, FILM_CONVENTIONS, acceptable_coc,
-                                       coc_diameter, coc_diameter_at_infinity, depth_of_field,
-                                       hyperfocal_distance, image_distance, object_distance)
+from cinelens.optics.thin_lens import (
+    CRITERIA,
+    DEFAULT_CRITERION,
+    FILM_CONVENTIONS,
+    acceptable_coc,
+    coc_diameter,
+    coc_diameter_at_infinity,
+    depth_of_field,
+    hyperfocal_distance,
+    image_distance,
+    object_distance,
+)
 
-__all__ = ["CRITERIA", "DEFAULT_CRITERION", "FILM_CONVENTIONS", "acceptable_coc", "coc_diameter",
-           "coc_diameter_at_infinity", "depth_of_field", "hyperfocal_distance", "image_distance",
-           "object_distance"]
+__all__ = [
+    "CRITERIA",
+    "DEFAULT_CRITERION",
+    "FILM_CONVENTIONS",
+    "acceptable_coc",
+    "coc_diameter",
+    "coc_diameter_at_infinity",
+    "depth_of_field",
+    "hyperfocal_distance",
+    "image_distance",
+    "object_distance",
+]

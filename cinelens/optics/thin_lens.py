@@ -47,7 +47,9 @@ def _require_positive(name: str, value) -> None:
 def _require_beyond_focal(name: str, distance, focal_length) -> None:
     bad = ~(distance > focal_length) if not isinstance(distance, float | int) else not distance > focal_length
     if any_true(bad):
-        raise LensError(f"{name}: invalid value {distance} mm: expected more than the focal length {focal_length} mm")
+        raise LensError(
+            f"{name}: invalid value {distance} mm: expected more than the focal length {focal_length} mm"
+        )
 
 
 def image_distance(object_distance, focal_length):
@@ -181,8 +183,11 @@ def coc_diameter(depth, focus, focal_length, f_number, *, film: str = "paper"):
     _require_beyond_focal("depth", depth, focal_length)
     _require_beyond_focal("focus distance", focus, focal_length)
     aperture = safe_divide(focal_length, f_number)  # lens diameter d = F/n
-    aperture = where(f_number > 0, aperture, 0.0) if not isinstance(f_number, float | int) else (
-        aperture if f_number > 0 else 0.0)
+    aperture = (
+        where(f_number > 0, aperture, 0.0)
+        if not isinstance(f_number, float | int)
+        else (aperture if f_number > 0 else 0.0)
+    )
     if film == "paper":
         return aperture * focal_length * abs(depth - focus) / (depth * (focus - focal_length))  # eq. (8)
     if film == "fixed-fov":

@@ -1,0 +1,31 @@
+"""Shared test fixtures."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("COLOUR_SCIENCE__FILTER_USAGE_WARNINGS", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def cinelens_exe() -> list[str]:
+    """The real console-script entry point (falls back to ``python -m cinelens``)."""
+    exe = Path(sys.executable).with_name("cinelens")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("cinelens")
+    return [found] if found else [sys.executable, "-m", "cinelens"]
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    """Keep every on-disk cache (PSF tables, kernels) inside the test session's temp dir."""
+    monkeypatch.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
