@@ -74,8 +74,8 @@ class Report:
         lines = [
             f"## {self.topic}",
             "",
-            f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {_machine()}, device {self.device}, "
-            f"{seconds:.0f} s.",
+            f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {_machine()}, "
+            f"device {self.device}, {seconds:.0f} s.",
             "",
             "| figure | value | target | status | note |",
             "| --- | --- | --- | --- | --- |",

@@ -67,7 +67,7 @@ def test_coc_criterion_against_independent_formula():
         near, far, H = depth_of_field(U, F, n, criterion="coc", coc=c)
         assert H == pytest.approx(F * F / (n * c) + F)
 
-        def solve(lo, hi):
+        def solve(lo, hi, U=U):
             for _ in range(200):
                 mid = 0.5 * (lo + hi)
                 if (coc_diameter(mid, U, F, n) - c) * (coc_diameter(lo, U, F, n) - c) <= 0:
