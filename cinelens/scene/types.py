@@ -173,6 +173,8 @@ class Light:
         Distant lights: angular diameter.
     normalize : bool
         USD ``normalize``: power independent of the light's size.
+    surface_id : int
+        Stable id of the light's prim path (same table as the primitives'); -1 if unset.
     """
 
     path: str
@@ -184,6 +186,7 @@ class Light:
     height_mm: float = 0.0
     angle_deg: float = 0.0
     normalize: bool = False
+    surface_id: int = -1
 
     @property
     def position_mm(self) -> np.ndarray:
