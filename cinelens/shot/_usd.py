@@ -1,0 +1,133 @@
+"""Opening a USD stage with one-line, located errors (the pxr side of ``cinelens.shot``).
+
+USD reports problems three ways: ``Tf.ErrorException`` (a ``RuntimeError``) with several
+"Error in '...' at line N in file X.cpp : '<message>'" parts, of which the useful ones start with
+``<file>:<line>:<col>:``; Tf *warnings* printed straight to the process's stderr (missing sublayers,
+references); and silence (missing textures). This module turns the first two into
+:class:`~cinelens.errors.ShotError` lines and keeps USD's own stderr noise off the terminal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from cinelens.errors import ShotError
+
+_PART = re.compile(r"Error in '[^']*' at line \d+ in file [^:]+ : '(.*?)'\s*(?=Error in '|$)", re.S)
+_LOCATED = re.compile(r"^(?P<file>/?[^:\n]+):(?P<line>\d+):(?P<col>\d+): (?P<msg>.*)$", re.S)
+
+
+@contextlib.contextmanager
+def quiet_stderr() -> Iterator[list[str]]:
+    """Capture what C++ writes to file descriptor 2 (Tf warnings) for the duration.
+
+    Yields a list that receives the captured text (one string) on exit. Falls back to doing
+    nothing where fd 2 cannot be duplicated.
+    """
+    captured: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield captured
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        try:
+            os.dup2(tmp.fileno(), 2)
+            yield captured
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            captured.append(tmp.read().decode("utf-8", "replace"))
+
+
+def usd_error_text(exc: BaseException) -> tuple[str, str | None]:
+    """The most useful one-line message in a USD exception, and its ``line:col`` if any.
+
+    Returns
+    -------
+    message : str
+        Without USD's C++ function and file names.
+    location : str or None
+        ``"<line>:<col>"`` when USD gave one.
+    """
+    text = str(exc)
+    parts = [p.strip() for p in _PART.findall(text)] or [text.strip()]
+    for p in parts:
+        m = _LOCATED.match(p)
+        if m:
+            return " ".join(m.group("msg").split()), f"{m.group('line')}:{m.group('col')}"
+    # Prefer the first (innermost) message; the last one is usually "Failed to open layer".
+    return " ".join(parts[0].split()), None
+
+
+def open_stage(path: str | os.PathLike):
+    """Open a USD stage for reading; raise :class:`ShotError` for every way that can fail.
+
+    The file must exist and be a readable USD layer; sublayers and references must resolve
+    (USD itself only prints a warning and carries on without them).
+    """
+    from pxr import Sdf, Tf, Usd
+
+    p = Path(path)
+    if not p.exists():
+        raise ShotError(f"{p}: no such file")
+    if p.is_dir():
+        raise ShotError(f"{p}: is a directory, not a USD file")
+    try:
+        with open(p, "rb") as fh:
+            fh.read(1)
+    except OSError as e:
+        raise ShotError(f"{p}: cannot read: {e.strerror or e}") from None
+    real = str(p.resolve())
+    with quiet_stderr():
+        try:
+            # A layer already open in this process (an earlier read, a test that just wrote
+            # it) would be reused as it was in memory: reload it from disk.
+            layer = Sdf.Layer.Find(real)
+            if layer is not None:
+                layer.Reload(force=True)
+            stage = Usd.Stage.Open(real, Usd.Stage.LoadAll)
+        except (Tf.ErrorException, RuntimeError) as e:
+            msg, loc = usd_error_text(e)
+            where = f"{p}:{loc}" if loc else str(p)
+            raise ShotError(f"{where}: not a valid USD shot: {msg}") from None
+        if stage is None:
+            raise ShotError(f"{p}: not a valid USD shot")
+        errors = list(stage.GetCompositionErrors())
+    if errors:
+        first = " ".join(str(errors[0]).split())
+        more = f" (and {len(errors) - 1} more composition errors)" if len(errors) > 1 else ""
+        raise ShotError(f"{p}: missing or broken layer: {first}{more}")
+    return stage
+
+
+def authored_layer(attr_or_prop, time=None) -> str | None:
+    """The file of the strongest layer holding an opinion for a property (or None)."""
+    try:
+        stack = attr_or_prop.GetPropertyStack(time) if time is not None else attr_or_prop.GetPropertyStack()
+    except Exception:  # noqa: BLE001 - only a nicety for error messages
+        return None
+    for spec in stack:
+        layer = spec.layer
+        if layer is not None and layer.realPath:
+            return layer.realPath
+    return None
+
+
+def prim_layer(prim) -> str | None:
+    """The file of the strongest layer defining (or overriding) a prim (or None)."""
+    try:
+        for spec in prim.GetPrimStack():
+            if spec.layer is not None and spec.layer.realPath:
+                return spec.layer.realPath
+    except Exception:  # noqa: BLE001
+        return None
+    return None

@@ -1,0 +1,309 @@
+"""The ``cinelens:`` camera attributes: one table of names, types, units, defaults and ranges.
+
+cinelens reads standard ``UsdGeom.Camera`` attributes first; this table lists only what USD has
+no standard attribute for. Every entry becomes a key of :attr:`cinelens.scene.Frame.settings`
+(the ``key`` column), evaluated at the frame's time. ``docs/shots.md`` documents the same table
+(a test keeps the two in step). No ``pxr`` here: the CLI and docs use this table too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+#: The relationship that makes the focus follow a prim (focus tracking).
+FOCUS_TARGET = "cinelens:focusTarget"
+#: Optional point, in the focus target's object space (authored units), to focus on instead of
+#: the centre of its bounding box.
+FOCUS_TARGET_POINT = "cinelens:focusTarget:point"
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One ``cinelens:`` camera attribute.
+
+    Attributes
+    ----------
+    usd_name : str
+        Attribute name on the camera prim, e.g. ``cinelens:fade:amount``.
+    key : str
+        Key in ``Frame.settings``.
+    sdf_type : str
+        USD value type as written in ``.usda`` (``float``, ``int``, ``token``, ``color3f``, ``bool``).
+    default : object
+        Value when the attribute is not authored.
+    unit : str
+        Unit of the value ("" when unitless).
+    doc : str
+        What it does.
+    example : str
+        A line of ``.usda``.
+    lo, hi : float or None
+        Inclusive numeric range (None: unbounded).
+    choices : tuple of str
+        Allowed tokens (tokens and ints with a fixed set).
+    """
+
+    usd_name: str
+    key: str
+    sdf_type: str
+    default: Any
+    unit: str
+    doc: str
+    example: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+
+    def check(self, value: Any) -> str | None:
+        """Return why ``value`` is invalid for this setting, or None if it is valid."""
+        if self.sdf_type == "token":
+            if value not in self.choices:
+                return f"invalid value {value!r}: expected one of {', '.join(self.choices)}"
+            return None
+        if self.sdf_type == "bool":
+            return None
+        vals = list(value) if self.sdf_type == "color3f" else [value]
+        for v in vals:
+            if not math.isfinite(float(v)):
+                return f"invalid value {value!r}: expected a finite number"
+            if self.lo is not None and v < self.lo or self.hi is not None and v > self.hi:
+                return f"invalid value {value!r}: expected {_range_text(self)}"
+        if self.choices and value not in self.choices:
+            return f"invalid value {value!r}: expected one of {', '.join(map(str, self.choices))}"
+        return None
+
+
+def _range_text(s: Setting) -> str:
+    if s.lo is not None and s.hi is not None:
+        return f"{s.lo:g}..{s.hi:g}"
+    if s.lo is not None:
+        return f">= {s.lo:g}"
+    return f"<= {s.hi:g}"
+
+
+#: Every ``cinelens:`` camera attribute, in documentation order.
+SETTINGS: tuple[Setting, ...] = (
+    Setting(
+        "cinelens:fade:amount",
+        "fade_amount",
+        "float",
+        0.0,
+        "",
+        "How far the frame is faded towards `cinelens:fade:color`: 0 shows the image, 1 shows only "
+        "the colour. Applied in scene-linear light: out = (1 - a) * image + a * colour. Animate it "
+        "1 -> 0 for a fade in, 0 -> 1 for a fade out.",
+        "float cinelens:fade:amount.timeSamples = { 1: 1, 12: 0 }",
+        0.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:fade:color",
+        "fade_color",
+        "color3f",
+        (0.0, 0.0, 0.0),
+        "scene-linear RGB",
+        "The colour faded to or from: (0, 0, 0) fades to black, (1, 1, 1) to white.",
+        "color3f cinelens:fade:color = (1, 1, 1)",
+        0.0,
+        None,
+    ),
+    Setting(
+        "cinelens:aperture:blades",
+        "aperture_blades",
+        "int",
+        0,
+        "",
+        "Number of straight iris blades; 0 is a circular iris (the paper's). Also fills "
+        "`Lens.aperture.blades`.",
+        "int cinelens:aperture:blades = 6",
+        0,
+        64,
+    ),
+    Setting(
+        "cinelens:aperture:rotation",
+        "aperture_rotation_deg",
+        "float",
+        0.0,
+        "degrees",
+        "Rotation of the iris polygon, counter-clockwise from +x on the film. Also fills "
+        "`Lens.aperture.rotation_deg`.",
+        "float cinelens:aperture:rotation = 15",
+        -360.0,
+        360.0,
+    ),
+    Setting(
+        "cinelens:aperture:curvature",
+        "aperture_curvature",
+        "float",
+        0.0,
+        "",
+        "Blade curvature: 0 straight blades, 1 a circle. Also fills `Lens.aperture.curvature`.",
+        "float cinelens:aperture:curvature = 0.3",
+        0.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:psf:model",
+        "psf_model",
+        "token",
+        "lommel",
+        "",
+        "Point-spread function inside each circle of confusion: `lommel` (the paper's diffraction "
+        "model, eqs. 13-19), `disk` (uniform geometric CoC), `gaussian`, `polygon` (the iris "
+        "polygon of `cinelens:aperture:*`).",
+        'token cinelens:psf:model = "disk"',
+        choices=("lommel", "disk", "gaussian", "polygon"),
+    ),
+    Setting(
+        "cinelens:psf:wavelength",
+        "wavelength_nm",
+        "float",
+        550.0,
+        "nm",
+        "Wavelength used for the monochromatic diffraction PSF (eq. 15).",
+        "float cinelens:psf:wavelength = 550",
+        300.0,
+        1000.0,
+    ),
+    Setting(
+        "cinelens:film",
+        "film",
+        "token",
+        "fixed-fov",
+        "",
+        "Film convention: `fixed-fov` (film at the focal length, as USD cameras and ray tracers; "
+        "the frame does not breathe) or `paper` (eq. 8 literally: film at the focused image distance).",
+        'token cinelens:film = "paper"',
+        choices=("fixed-fov", "paper"),
+    ),
+    Setting(
+        "cinelens:compositing",
+        "compositing",
+        "token",
+        "default",
+        "",
+        "How the focus processor combines samples: `paper` (eq. 20's normalised sum), `layered` "
+        "(depth layers front to back), or `default` (the renderer's default).",
+        'token cinelens:compositing = "layered"',
+        choices=("default", "paper", "layered"),
+    ),
+    Setting(
+        "cinelens:filter:star:points",
+        "star_points",
+        "int",
+        0,
+        "",
+        "Cross-screen star filter: number of points (0 = no star filter; 4, 6 or 8).",
+        "int cinelens:filter:star:points = 6",
+        choices=(0, 4, 6, 8),
+    ),
+    Setting(
+        "cinelens:filter:star:strength",
+        "star_strength",
+        "float",
+        0.0,
+        "",
+        "Fraction of the light the star filter diffracts into its spikes.",
+        "float cinelens:filter:star:strength = 0.2",
+        0.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:filter:star:rotation",
+        "star_rotation_deg",
+        "float",
+        0.0,
+        "degrees",
+        "Rotation of the star filter's grating, counter-clockwise from +x.",
+        "float cinelens:filter:star:rotation = 15",
+        -360.0,
+        360.0,
+    ),
+    Setting(
+        "cinelens:filter:diffraction:strength",
+        "diffraction_strength",
+        "float",
+        0.0,
+        "",
+        "Fraction of the light spread by the aperture's diffraction filter (0 = off).",
+        "float cinelens:filter:diffraction:strength = 0.05",
+        0.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:distortion:k1",
+        "distortion_k1",
+        "float",
+        0.0,
+        "",
+        "Brown-Conrady radial coefficient k1 (normalised film radius; 0 = none).",
+        "float cinelens:distortion:k1 = -0.05",
+        -10.0,
+        10.0,
+    ),
+    Setting(
+        "cinelens:distortion:k2",
+        "distortion_k2",
+        "float",
+        0.0,
+        "",
+        "Brown-Conrady radial coefficient k2.",
+        "float cinelens:distortion:k2 = 0.01",
+        -10.0,
+        10.0,
+    ),
+    Setting(
+        "cinelens:distortion:k3",
+        "distortion_k3",
+        "float",
+        0.0,
+        "",
+        "Brown-Conrady radial coefficient k3.",
+        "float cinelens:distortion:k3 = 0",
+        -10.0,
+        10.0,
+    ),
+    Setting(
+        "cinelens:distortion:p1",
+        "distortion_p1",
+        "float",
+        0.0,
+        "",
+        "Brown-Conrady tangential coefficient p1.",
+        "float cinelens:distortion:p1 = 0.001",
+        -1.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:distortion:p2",
+        "distortion_p2",
+        "float",
+        0.0,
+        "",
+        "Brown-Conrady tangential coefficient p2.",
+        "float cinelens:distortion:p2 = 0",
+        -1.0,
+        1.0,
+    ),
+    Setting(
+        "cinelens:vignetting",
+        "vignetting",
+        "bool",
+        False,
+        "",
+        "Natural (cos^4) vignetting on or off.",
+        "bool cinelens:vignetting = 1",
+    ),
+)
+
+SETTINGS_BY_NAME: dict[str, Setting] = {s.usd_name: s for s in SETTINGS}
+
+#: ``cinelens:`` properties on the camera that are not settings but are understood.
+OTHER_NAMES = (FOCUS_TARGET, FOCUS_TARGET_POINT)
+
+
+def default_settings() -> dict[str, Any]:
+    """The settings dict of a camera with no ``cinelens:`` attributes."""
+    return {s.key: s.default for s in SETTINGS}
