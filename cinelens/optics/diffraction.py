@@ -1,0 +1,524 @@
+"""Diffraction inside the circle of confusion: the Airy pattern and Lommel's defocused pattern.
+
+Potmesil, M., & Chakravarty, I. (1981), §2.4, equations (12)-(19); the series and their regions of
+convergence follow Born, M., & Wolf, E., *Principles of Optics* (7th ed.), §8.8.
+
+Everything here is normalised to the intensity at the focus of an in-focus point,
+``I(0, 0) = 1`` (the paper's ``I/I0``). With that normalisation the total energy in a plane is
+``∫0^∞ I(u, v) 2πv dv = 4π`` for every defocus ``u``.
+
+Notes on the paper's text
+-------------------------
+* Eq. (13) writes the Lommel functions as ``V1, V2`` but eq. (14) is Born & Wolf's *U*-series
+  ``U_n = Σ (-1)^s (u/v)^(n+2s) J_(n+2s)(v)``. It converges only usefully outside the geometric
+  shadow (v > u); inside it (v < u) its terms grow before they fall. Inside we use B&W's
+  V-series form (eq. 8.8 (27)): ``I = (2/u)^2 [1 + V0^2 + V1^2 - 2 V0 cos ψ - 2 V1 sin ψ]``,
+  ``ψ = (u + v^2/u) / 2``, ``V_n = Σ (-1)^s (v/u)^(n+2s) J_(n+2s)(v)``.
+* The observation for u = 0 is printed ``2 [J1(v)/v]^2``; the Airy pattern is ``[2 J1(v)/v]^2``
+  (eq. (12)), which is what :func:`airy_intensity` returns.
+* ``I0 = k d^2 / (8 F^2)`` under eq. (13) differs from eq. (12)'s ``(k d^2 / 8F)^2``; only the
+  normalised shape matters here (tables are normalised to unit energy).
+* Eqs. (15)-(18) write ``u = k (d/2F)^2 z`` with the image-side defocus z. That is the
+  first-order form. :func:`defocus` uses the Fresnel form for a wave converging to ``V_P`` and
+  observed on a film at ``V_U``: ``u = k a^2 |1/V_U - 1/V_P| = k a^2 |1/P - 1/U|`` (a = d/2) and
+  ``v = k a r / V_U``; it puts the geometric shadow's edge (v = u) exactly on the circle of
+  confusion of eq. (8) for both film conventions. It reduces to the paper's form when
+  ``V_U ≈ V_P ≈ F``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import special
+
+from cinelens.errors import LensError, OptionError
+
+#: First zero of J1: the Airy pattern's first dark ring, in v units.
+AIRY_FIRST_ZERO = 3.8317059702075125
+#: Total energy ∫ I 2πv dv of every pattern with I(0, 0) = 1.
+TOTAL_ENERGY = 4.0 * math.pi
+#: Default wavelength, nm (the paper's monochromatic case; green).
+DEFAULT_WAVELENGTH_NM = 550.0
+#: Per-channel wavelengths of the simple chromatic option, nm (R, G, B).
+RGB_WAVELENGTHS_NM = (610.0, 550.0, 465.0)
+
+# Numerical parameters of the series evaluation (see docs/psf.md, "Numerics").
+_SMALL_U = 0.5  # below this, inside the shadow, Gauss-Legendre quadrature of the integral
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+_CHUNK = 16384  # points per vectorised batch (keeps the working arrays in cache)
+
+
+# --------------------------------------------------------------------------------------------
+# array plumbing: accept floats, numpy arrays and torch tensors; compute in float64 numpy
+
+
+def _to_numpy(*xs):
+    torch_ref = None
+    out = []
+    for x in xs:
+        if type(x).__module__.startswith("torch"):
+            torch_ref = x
+            out.append(x.detach().to("cpu").double().numpy())
+        else:
+            out.append(np.asarray(x, dtype=np.float64))
+    return torch_ref, out
+
+
+def _from_numpy(result: np.ndarray, torch_ref, scalar: bool):
+    if torch_ref is not None:
+        import torch
+
+        dtype = torch_ref.dtype if torch_ref.is_floating_point() else torch.float64
+        return torch.as_tensor(result, device=torch_ref.device).to(dtype)
+    if scalar:
+        return float(result)
+    return result
+
+
+# --------------------------------------------------------------------------------------------
+# intensities
+
+
+def airy_intensity(v):
+    """The in-focus (Airy) pattern ``[2 J1(v) / v]^2``, normalised to 1 at v = 0.
+
+    P&C 1981, eq. (12) (and the u = 0 case of eq. (13)).
+
+    Parameters
+    ----------
+    v : float, array or tensor
+        Dimensionless radius ``v = k (d / 2F) r`` (eq. (16)).
+
+    Returns
+    -------
+    Same kind as ``v``: I / I0, in [0, 1].
+    """
+    ref, (va,) = _to_numpy(v)
+    va = np.abs(va)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(va < 1e-6, 1.0 - va * va / 4.0, (2.0 * special.j1(va) / np.where(va == 0, 1, va)) ** 2)
+    return _from_numpy(out, ref, np.ndim(v) == 0 and ref is None)
+
+
+def axial_intensity(u):
+    """Intensity on the axis of a defocused point, ``[sin(u/4) / (u/4)]^2`` — P&C 1981, eq. (19)."""
+    ref, (ua,) = _to_numpy(u)
+    out = np.sinc(ua / (4.0 * np.pi)) ** 2  # np.sinc(x) = sin(pi x) / (pi x)
+    return _from_numpy(out, ref, np.ndim(u) == 0 and ref is None)
+
+
+def lommel_intensity(u, v, *, tol: float = 1e-10):
+    """Defocused diffraction intensity of a point through a circular aperture, ``I(u, v) / I0``.
+
+    P&C 1981, eq. (13), normalised so that ``lommel_intensity(0, 0) == 1``. Outside the
+    geometric shadow (v > u) it sums the U-series of eq. (14); inside (v < u) Born & Wolf's
+    V-series form; u = 0 is the Airy pattern (eq. (12)) and v = 0 the axial formula (eq. (19)),
+    both exactly. The number of terms is chosen per point from u, v and ``tol``.
+
+    Parameters
+    ----------
+    u : float, array or tensor
+        Dimensionless defocus (eq. (15)); the pattern is symmetric in u, so ``|u|`` is used.
+    v : float, array or tensor
+        Dimensionless radius (eq. (16)); broadcast against ``u``.
+    tol : float
+        Target absolute error in ``I`` (the measured error against mpmath is below 1e-9 for
+        u <= 1000, v <= 1.5 u + 50; see tests/test_diffraction.py).
+
+    Returns
+    -------
+    Same kind as the inputs (torch on the device of the inputs), broadcast shape: I / I0 >= 0.
+    """
+    ref, (ua, va) = _to_numpy(u, v)
+    scalar = ref is None and np.ndim(u) == 0 and np.ndim(v) == 0
+    ua, va = np.broadcast_arrays(np.abs(ua), np.abs(va))
+    shape = ua.shape
+    ua = ua.ravel()
+    va = va.ravel()
+    if not (np.all(np.isfinite(ua)) and np.all(np.isfinite(va))):
+        raise OptionError("lommel_intensity", "non-finite u or v", "finite numbers")
+    tiny_v = va < 1e-9
+    if not tiny_v.any() and np.all(ua >= _SMALL_U):  # the common case: series only
+        out = _lommel_series(ua, va, tol)
+        np.maximum(out, 0.0, out=out)
+        return _from_numpy(out.reshape(shape), ref, scalar)
+    out = np.empty(ua.shape, dtype=np.float64)
+    zero_u = (ua == 0) & ~tiny_v
+    small = (ua < _SMALL_U) & (va <= ua) & ~tiny_v & ~zero_u
+    rest = ~(tiny_v | zero_u | small)
+
+    out[tiny_v] = np.sinc(ua[tiny_v] / (4.0 * np.pi)) ** 2  # P&C 1981, eq. (19)
+    vz = va[zero_u]
+    out[zero_u] = (2.0 * special.j1(vz) / vz) ** 2  # eq. (12)
+    if small.any():
+        out[small] = _lommel_quadrature(ua[small], va[small])
+    if rest.any():
+        out[rest] = _lommel_series(ua[rest], va[rest], tol)
+    np.maximum(out, 0.0, out=out)
+    return _from_numpy(out.reshape(shape), ref, scalar)
+
+
+def _lommel_quadrature(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``|2 ∫0^1 J0(v ρ) exp(-i u ρ^2 / 2) ρ dρ|^2`` by 24-point Gauss-Legendre (small u, v only)."""
+    rho = 0.5 * (_GL_X + 1.0)
+    w = 0.5 * _GL_W
+    arg = u[:, None] * rho[None, :] ** 2 / 2.0
+    j0 = special.j0(v[:, None] * rho[None, :])
+    re = 2.0 * np.sum(w * j0 * np.cos(arg) * rho, axis=1)
+    im = 2.0 * np.sum(w * j0 * np.sin(arg) * rho, axis=1)
+    return re * re + im * im
+
+
+def _series_orders(u: np.ndarray, v: np.ndarray, tol: float):
+    """Per point: ratio t < 1, forward-recurrence term count, Miller start order, use-forward flag."""
+    inside = v < u
+    t = np.where(inside, v / u, u / v)
+    # Error in I from an error d in the sums is about (2/u)^2 * 4 d: ask for d = tol u^2 / 16.
+    d = np.maximum(tol * u * u / 16.0, 1e-17)
+    with np.errstate(divide="ignore"):
+        lt = np.log(np.minimum(t, 1.0 - 1e-16))
+    m_fwd = np.ceil(np.log(d) / lt) + 2.0  # t^m < d
+    cube = np.cbrt(v)
+    m_miller = np.ceil(v + 12.0 * cube + 18.0)  # J_m(v) < 1e-17 beyond v + 11.6 v^(1/3) (Debye)
+    forward = (m_fwd + 2.0 < v - 4.0 * cube) & (v > 8.0)
+    return inside, t, m_fwd, m_miller, forward
+
+
+def _lommel_series(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+    inside, t, m_fwd, m_miller, forward = _series_orders(u, v, tol)
+    out = np.empty_like(u)
+    for sel, m_count, sums in ((forward, m_fwd, _sums_forward), (~forward, m_miller, _sums_miller)):
+        ids = np.flatnonzero(sel)
+        if not ids.size:
+            continue
+        counts = np.minimum(m_count[ids], 32000).astype(np.int16)  # int16: numpy radix-sorts it
+        order = np.argsort(counts, kind="stable")
+        ids, counts = ids[order], counts[order]
+        for start in range(0, ids.size, _CHUNK):
+            idx = ids[start : start + _CHUNK]
+            uu, vv = u[idx], v[idx]
+            s1, e2, j0 = sums(t[idx], vv, counts[start : start + _CHUNK])
+            out[idx] = _combine(uu, vv, inside[idx], s1, e2, j0)
+    return out
+
+
+def _combine(u, v, inside, s1, e2, j0):
+    """I from the series sums: U-form outside the shadow, V-form inside."""
+    c = (2.0 / u) ** 2
+    # Outside the shadow: U1 = S1, U2 = -E2. P&C 1981, eqs. (13)-(14) (B&W 8.8 (25)).
+    outside = c * (s1 * s1 + e2 * e2)
+    if not inside.any():
+        return outside
+    # Inside: V0 = J0 + E2, V1 = S1. B&W 8.8 (27).
+    psi = 0.5 * (u + v * v / u)
+    v0 = j0 + e2
+    ins = c * (1.0 + v0 * v0 + s1 * s1 - 2.0 * v0 * np.cos(psi) - 2.0 * s1 * np.sin(psi))
+    return np.where(inside, ins, outside)
+
+
+def _sums_forward(t, v, m_stop):
+    """Series sums by upward recurrence from J0, J1 (stable while the order stays below v).
+
+    Points are sorted by ``m_stop``; each leaves the working slice once its terms are done.
+    """
+    n = t.size
+    fa = special.j0(v)  # J_(m-1), m odd
+    j0 = fa.copy()
+    fb = special.j1(v)  # J_m
+    s1 = t * fb
+    e2 = np.zeros(n)
+    w = np.ones(n)  # (-1)^k t^(2k)
+    wt = t.copy()  # (-1)^k t^(2k+1)
+    mt2 = -t * t
+    inv = 2.0 / v
+    tmp = np.empty(n)
+    stops = np.searchsorted(m_stop, np.arange(0, int(m_stop[-1]) + 3), side="right")
+    lo = 0
+    m = 1
+    while lo < n:
+        a, b, c = fa[lo:], fb[lo:], tmp[lo:]
+        iv, ww, wwt, q = inv[lo:], w[lo:], wt[lo:], mt2[lo:]
+        np.multiply(b, iv, out=c)
+        c *= m
+        np.subtract(c, a, out=a)  # a <- J_(m+1) = (2m/v) J_m - J_(m-1)
+        ww *= q
+        np.multiply(ww, a, out=c)
+        e2[lo:] += c
+        np.multiply(a, iv, out=c)
+        c *= m + 1
+        np.subtract(c, b, out=b)  # b <- J_(m+2)
+        wwt *= q
+        np.multiply(wwt, b, out=c)
+        s1[lo:] += c
+        m += 2
+        lo = int(stops[m]) if m < stops.size else n
+    return s1, e2, j0
+
+
+def _sums_miller(t, v, m_start):
+    """Series sums by Miller's downward recurrence, normalised with J0 + 2 Σ J_2k = 1.
+
+    Each point starts at its own order ``m_start`` (the points are sorted by it); the sums are
+    accumulated Horner-style on the way down so no power of t can underflow.
+    """
+    n = t.size
+    t2 = t * t
+    inv = 2.0 / np.maximum(v, 1e-300)
+    f_hi = np.zeros(n)  # J_(m+1)
+    f = np.zeros(n)  # J_m
+    h_odd = np.zeros(n)
+    h_even = np.zeros(n)
+    norm = np.zeros(n)
+    m_top = int(m_start.max())
+    # start index per order: points with m_start >= m are the suffix from lo(m)
+    lo = n
+    for m in range(m_top, 0, -1):
+        while lo > 0 and m_start[lo - 1] >= m:
+            lo -= 1
+            f[lo] = 1e-200
+        sl = slice(lo, n)
+        fm = f[sl]
+        if m & 1:
+            h_odd[sl] = fm - t2[sl] * h_odd[sl]
+        else:
+            h_even[sl] = fm - t2[sl] * h_even[sl]
+            norm[sl] += 2.0 * fm
+        f_lo = inv[sl] * m * fm - f_hi[sl]  # J_(m-1) = (2m/v) J_m - J_(m+1)
+        f_hi[sl] = fm
+        f[sl] = f_lo
+        if (m & 15) == 0:
+            big = np.abs(f_lo) > 1e200
+            if big.any():
+                k = np.flatnonzero(big) + lo
+                for arr in (f, f_hi, h_odd, h_even, norm):
+                    arr[k] *= 1e-200
+    norm += f
+    scale = 1.0 / norm
+    j0 = f * scale
+    s1 = t * h_odd * scale
+    e2 = -t2 * h_even * scale
+    return s1, e2, j0
+
+
+# --------------------------------------------------------------------------------------------
+# energy
+
+
+def encircled_energy_airy(v):
+    """Fraction of the Airy pattern's energy inside radius v: ``1 - J0(v)^2 - J1(v)^2`` (Rayleigh)."""
+    ref, (va,) = _to_numpy(v)
+    out = 1.0 - special.j0(va) ** 2 - special.j1(va) ** 2
+    return _from_numpy(out, ref, np.ndim(v) == 0 and ref is None)
+
+
+def encircled_energy(u: float, v_edges, *, dv_max: float = 1.0, nodes: int = 5) -> np.ndarray:
+    """Fraction of the energy of the pattern at defocus ``u`` inside each radius of ``v_edges``.
+
+    ``E(v) = ∫0^v I(u, s) 2πs ds / 4π`` by composite Gauss-Legendre quadrature on sub-intervals
+    no wider than ``dv_max`` (the fringes have a period of about π in v).
+
+    Parameters
+    ----------
+    u : float
+        Dimensionless defocus.
+    v_edges : (M,) array
+        Ascending radii, v units, starting anywhere >= 0.
+
+    Returns
+    -------
+    (M,) float64 array: E at each edge (E(0) = 0, E(∞) = 1).
+    """
+    v_edges = np.asarray(v_edges, dtype=np.float64)
+    edges = np.concatenate([[0.0], v_edges]) if v_edges[0] > 0 else v_edges
+    pieces = _annulus_energy(np.full(edges.size - 1, float(u)), edges[:-1], edges[1:], dv_max, nodes)
+    e = np.concatenate([[0.0], np.cumsum(pieces)])
+    return e[-v_edges.size :]
+
+
+def _annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5) -> np.ndarray:
+    """∫_{v0}^{v1} I(u, s) 2πs ds / 4π for each interval (u, v0, v1 arrays of equal length)."""
+    u = np.asarray(u, dtype=np.float64)
+    v0 = np.asarray(v0, dtype=np.float64)
+    v1 = np.asarray(v1, dtype=np.float64)
+    n_sub = np.maximum(1, np.ceil((v1 - v0) / dv_max)).astype(np.int64)
+    owner = np.repeat(np.arange(u.size), n_sub)
+    first = np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
+    k = np.arange(owner.size) - first
+    h = (v1 - v0)[owner] / n_sub[owner]
+    a = v0[owner] + k * h
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s = a[:, None] + 0.5 * h[:, None] * (x[None, :] + 1.0)
+    ii = lommel_intensity(np.broadcast_to(u[owner][:, None], s.shape), s)
+    sub = 0.5 * h * np.sum(w[None, :] * ii * s, axis=1) * 2.0 * np.pi / TOTAL_ENERGY
+    return np.bincount(owner, weights=sub, minlength=u.size)
+
+
+# --------------------------------------------------------------------------------------------
+# physical mapping, P&C 1981 eqs. (15)-(18)
+
+
+def wavenumber(wavelength_nm=DEFAULT_WAVELENGTH_NM):
+    """k = 2π / λ in 1/mm for a wavelength in nanometres."""
+    return 2.0 * math.pi / (np.asarray(wavelength_nm, dtype=np.float64) * 1e-6)
+
+
+def defocus(depth, focus, focal_length, f_number, *, wavelength_nm=DEFAULT_WAVELENGTH_NM, film="fixed-fov"):
+    """The dimensionless defocus and radius scale of a point at ``depth``.
+
+    Parameters
+    ----------
+    depth, focus, focal_length : float or array, mm
+        Object distance P, focused distance U, focal length F (all > F).
+    f_number : float
+        n; the lens diameter is d = F/n (a = d/2).
+    wavelength_nm : float or array
+        λ, nm.
+    film : {"fixed-fov", "paper"}
+        Where the film sits: at the focal length (fixed field of view; default) or at the focused
+        image distance V_U (eq. (8) literally).
+
+    Returns
+    -------
+    dict of float64 arrays (broadcast):
+        ``z_mm``: image-side defocus V_P - V_U, mm (signed; eq. (17)'s z);
+        ``u``: |u| = k a^2 |1/P - 1/U| (eqs. (15), (17); Fresnel form, see module notes);
+        ``v_per_mm``: v per millimetre of radius on the chosen film (eqs. (16), (18));
+        ``coc_radius_mm``: geometric CoC radius u / v_per_mm on that film (equals eq. (8) / 2);
+        ``airy_radius_mm``: radius of the first dark ring at focus, 3.8317 / v_per_mm.
+    """
+    if film not in ("fixed-fov", "paper"):
+        raise LensError(f"film: invalid value {film!r}: expected one of fixed-fov, paper")
+    P = np.asarray(depth, dtype=np.float64)
+    U = np.asarray(focus, dtype=np.float64)
+    F = np.asarray(focal_length, dtype=np.float64)
+    n = np.asarray(f_number, dtype=np.float64)
+    if np.any(~(F > 0)) or np.any(~(n > 0)):
+        raise LensError(f"lens: invalid focal length {focal_length} mm or f-stop {f_number}: expected > 0")
+    if np.any(~(P > F)) or np.any(~(U > F)):
+        raise LensError(
+            f"depth {depth} mm or focus {focus} mm: expected more than the focal length {focal_length} mm"
+        )
+    k = wavenumber(wavelength_nm)
+    a = F / n / 2.0
+    V_U = F * U / (U - F)  # eq. (1)
+    V_P = F * P / (P - F)
+    u = k * a * a * np.abs(1.0 / P - 1.0 / U)  # eqs. (15)/(17), Fresnel form
+    film_dist = F if film == "fixed-fov" else V_U
+    v_per_mm = k * a / film_dist  # eqs. (16)/(18)
+    if film == "fixed-fov":
+        v_per_mm = v_per_mm * np.ones_like(U)
+    return {
+        "z_mm": V_P - V_U,
+        "u": u,
+        "v_per_mm": v_per_mm,
+        "coc_radius_mm": u / v_per_mm,
+        "airy_radius_mm": AIRY_FIRST_ZERO / v_per_mm,
+    }
+
+
+def radial_profile(
+    depth,
+    focus,
+    focal_length,
+    f_number,
+    r_mm,
+    *,
+    wavelength_nm=DEFAULT_WAVELENGTH_NM,
+    film="fixed-fov",
+    normalise="energy",
+):
+    """The PSF of a point at ``depth`` as a function of the radius on the film.
+
+    Parameters
+    ----------
+    depth, focus, focal_length, f_number : float
+        As :func:`defocus`.
+    r_mm : array
+        Radii on the film, mm.
+    normalise : {"energy", "peak"}
+        ``"energy"``: per mm² so that ``∫ PSF 2πr dr = 1``; ``"peak"``: I/I0 (1 at an in-focus centre).
+
+    Returns
+    -------
+    array like ``r_mm``.
+    """
+    p = defocus(depth, focus, focal_length, f_number, wavelength_nm=wavelength_nm, film=film)
+    r = np.asarray(r_mm, dtype=np.float64)
+    i = lommel_intensity(float(p["u"]), r * float(p["v_per_mm"]))
+    if normalise == "peak":
+        return i
+    if normalise == "energy":
+        return i * float(p["v_per_mm"]) ** 2 / TOTAL_ENERGY
+    raise OptionError("normalise", normalise, "one of energy, peak")
+
+
+# --------------------------------------------------------------------------------------------
+# chromatic weights
+
+
+def spectral_weights(step_nm: float = 20.0, lo_nm: float = 400.0, hi_nm: float = 700.0):
+    """Wavelengths and per-channel weights for an RGB PSF integrated over the visible band.
+
+    The weight of wavelength λ in channel c is the linear-sRGB (Rec. 709) colour-matching
+    function ``M_XYZ→RGB · [x̄, ȳ, z̄](λ)`` of the CIE 1931 2° observer (colour-science), with the
+    negative lobes clipped to zero; each channel's weights sum to 1.
+
+    Returns
+    -------
+    wavelengths_nm : (L,) float64
+    weights : (3, L) float64, rows R, G, B, each summing to 1.
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import colour
+
+        cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
+        matrix = colour.models.RGB_COLOURSPACE_sRGB.matrix_XYZ_to_RGB
+    wl = np.arange(lo_nm, hi_nm + 0.5 * step_nm, step_nm)
+    xyz = np.stack([cmfs[w] for w in wl])  # (L, 3)
+    rgb = np.clip(xyz @ np.asarray(matrix).T, 0.0, None).T  # (3, L)
+    rgb /= rgb.sum(axis=1, keepdims=True)
+    return wl, rgb
+
+
+def chromatic_channels(chromatic, wavelength_nm=DEFAULT_WAVELENGTH_NM):
+    """Resolve the ``chromatic`` option into wavelengths and per-channel weights.
+
+    Parameters
+    ----------
+    chromatic : bool, str or sequence of 3 floats
+        ``False``: one channel at ``wavelength_nm``. ``True`` or ``"rgb"``: three channels at
+        610 / 550 / 465 nm. ``"spectral"``: three channels, each a CIE-weighted integral over
+        400-700 nm (:func:`spectral_weights`). Three numbers: per-channel wavelengths, nm.
+
+    Returns
+    -------
+    wavelengths_nm : (L,) float64
+    weights : (C, L) float64, C = 1 or 3, rows summing to 1.
+    """
+    if chromatic is False or chromatic is None or chromatic == "off" or chromatic == "mono":
+        w = float(wavelength_nm)
+        if not (math.isfinite(w) and 200.0 <= w <= 2000.0):
+            raise OptionError("wavelength", wavelength_nm, "a wavelength in nm between 200 and 2000")
+        return np.array([w]), np.ones((1, 1))
+    if chromatic is True or chromatic == "rgb":
+        return np.array(RGB_WAVELENGTHS_NM), np.eye(3)
+    if chromatic == "spectral":
+        return spectral_weights()
+    expected = "off, rgb, spectral or three wavelengths in nm"
+    if isinstance(chromatic, str):
+        try:
+            chromatic = [float(x) for x in chromatic.split(",")]
+        except ValueError:
+            raise OptionError("chromatic", chromatic, expected) from None
+    try:
+        wl = np.asarray(chromatic, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise OptionError("chromatic", chromatic, expected) from None
+    if wl.size != 3 or not np.all((wl >= 200) & (wl <= 2000)):
+        raise OptionError("chromatic", chromatic, "off, rgb, spectral or three wavelengths in nm (200-2000)")
+    return wl, np.eye(3)
