@@ -595,7 +595,7 @@ def _tidy(x: float, attr=None) -> float:
     """Undo float32 storage noise (5.599999904632568 -> 5.6) for 32-bit USD attributes."""
     try:
         if attr is not None and str(attr.GetTypeName()) in ("float", "half"):
-            return float(repr(np.float32(x)))
+            return float(str(np.float32(x)))
     except (TypeError, ValueError, OverflowError):
         pass
     return x
