@@ -211,9 +211,9 @@ class Shot:
                 out[s.key] = s.default
                 continue
             if s.sdf_type == "color3f":
-                v = tuple(float(c) for c in v)
+                v = tuple(_tidy(float(c), attr) if str(tn) == "color3f" else float(c) for c in v)
             elif s.sdf_type == "float":
-                v = float(v)
+                v = _tidy(float(v), attr)
             elif s.sdf_type == "int":
                 v = int(v)
             elif s.sdf_type == "bool":
