@@ -1,0 +1,192 @@
+"""Motion blur by stretching each sample's CoC along its film-space path (P&C 1981 §1, §5; P&C 1983).
+
+A CoC stretched along a motion path is the CoC convolved with the path. Convolution is linear, so the
+stretch is done by putting the sample's weight along its projected path: ``M`` points at the midpoints of
+``M`` equal sub-intervals of the shutter, each with weight ``w / M``, at the position and depth the sample
+has at that time (so the CoC, which depends on the depth, changes along the path). The accumulation then
+treats these points as ordinary samples and each lands in the depth table of its own depth.
+
+Path convention (:mod:`cinelens.samples.buffer`): at shutter time ``s`` (frames, relative to the frame)
+a sample is at ``film_xy + motion * s / (close_b - open_b)``, where ``(open_b, close_b)`` is the buffer's
+shutter, and its depth runs linearly from ``depth_open`` at ``open_b`` to ``depth_close`` at ``close_b``.
+The exposure is the camera's shutter ``(open, close)``. A buffer without a shutter interval (0, 0) holding
+motion is read as a path centred on the frame time: ``film_xy + motion * (u - 1/2)``, ``u`` in [0, 1].
+
+The number of points is ``M = ceil(max(path length, CoC radius change) / step_px)``, at least 1. A sample
+that does not move (zero motion and constant depth) gives exactly one point equal to itself, so zero
+motion reproduces the static result exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from cinelens.errors import OptionError
+
+
+def _path_params(shutter_buffer, shutter_camera):
+    """(s_open, s_close, b_open, b_dur, centred) for the path formula."""
+    b_open, b_close = (float(v) for v in shutter_buffer)
+    c_open, c_close = (float(v) for v in shutter_camera)
+    b_dur = b_close - b_open
+    if b_dur > 0:
+        return c_open, c_close, b_open, b_dur, False
+    dur = c_close - c_open
+    return 0.0, 1.0 if dur > 0 else 0.0, 0.0, 1.0, True
+
+
+def step_counts(
+    motion_px,
+    depth_open,
+    depth_close,
+    *,
+    exposure_fraction: float,
+    step_px: float,
+    radius_px_fn=None,
+    max_steps: int = 4096,
+) -> torch.Tensor:
+    """Points per sample: ``ceil(max(path length, |CoC radius change|) / step_px)``, in ``1 .. max_steps``."""
+    length = torch.linalg.norm(motion_px.double(), dim=-1) * exposure_fraction
+    if radius_px_fn is not None:
+        dr = (
+            radius_px_fn(depth_close.double()) - radius_px_fn(depth_open.double())
+        ).abs() * exposure_fraction
+        length = torch.maximum(length, dr)
+    m = torch.ceil(length / step_px - 1e-9).long()
+    return m.clamp(1, max_steps)
+
+
+def expand_paths(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    motion_px,
+    depth_open,
+    depth_close,
+    *,
+    shutter_buffer=(0.0, 0.0),
+    shutter_camera=(0.0, 0.0),
+    step_px: float = 0.5,
+    radius_px_fn=None,
+    max_steps: int = 4096,
+):
+    """Replace each moving sample by the points of its path over the camera's shutter.
+
+    Parameters
+    ----------
+    x_px, y_px : (N,) raster position at the frame time, px.
+    rgb : (N, 3); depth_mm, weight : (N,)
+    motion_px : (N, 2) film displacement from the buffer's shutter open to close, px.
+    depth_open, depth_close : (N,) depth at the buffer's shutter open / close, mm.
+    shutter_buffer, shutter_camera : (open, close), frames relative to the frame.
+    step_px : float
+        Largest spacing of the points along the path (and of the CoC radius change), px.
+    radius_px_fn : callable, optional
+        CoC radius in px as a function of depth (mm), to refine paths whose depth changes.
+
+    Returns
+    -------
+    x, y, rgb, depth, weight : the points, (M_total, ...) tensors; weight is ``w / M`` per point.
+    src : torch.LongTensor, (M_total,)
+        Index of the sample each point comes from.
+    """
+    if not step_px > 0:
+        raise OptionError("motion step", step_px, "a step > 0 px")
+    s_open, s_close, b_open, b_dur, centred = _path_params(shutter_buffer, shutter_camera)
+    dev = depth_mm.device
+    n = int(depth_mm.shape[0])
+    moving = (motion_px != 0).any(dim=-1) | (depth_open != depth_close)
+    if s_close <= s_open or n == 0 or not bool(moving.any()):
+        return x_px, y_px, rgb, depth_mm, weight, torch.arange(n, device=dev)
+    frac = (s_close - s_open) / b_dur
+    m = step_counts(
+        motion_px,
+        depth_open,
+        depth_close,
+        exposure_fraction=frac,
+        step_px=step_px,
+        radius_px_fn=radius_px_fn,
+        max_steps=max_steps,
+    )
+    m = torch.where(moving, m, torch.ones_like(m))
+    src = torch.repeat_interleave(torch.arange(n, device=dev), m)
+    first = torch.cumsum(m, 0) - m
+    k = torch.arange(int(src.shape[0]), device=dev) - first[src]
+    mm = m[src].double()
+    s = s_open + (k.double() + 0.5) / mm * (s_close - s_open)  # midpoints of M equal sub-intervals
+    u = (s - b_open) / b_dur  # 0 at the buffer's shutter open, 1 at its close
+    if centred:
+        u_pos = u - 0.5
+    else:
+        u_pos = s / b_dur
+    mv = motion_px[src].double()
+    still = ~moving[src]
+    x = torch.where(still, x_px[src].double(), x_px[src].double() + mv[:, 0] * u_pos)
+    y = torch.where(still, y_px[src].double(), y_px[src].double() + mv[:, 1] * u_pos)
+    z0, z1 = depth_open[src].double(), depth_close[src].double()
+    z = torch.where(still, depth_mm[src].double(), z0 + (z1 - z0) * u)
+    w = torch.where(still, weight[src].double(), weight[src].double() / mm)
+    return x, y, rgb[src], z, w, src
+
+
+def _reference_paths(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    motion_px,
+    depth_open,
+    depth_close,
+    *,
+    shutter_buffer=(0.0, 0.0),
+    shutter_camera=(0.0, 0.0),
+    step_px: float = 0.5,
+    radius_px_fn=None,
+    max_steps: int = 4096,
+):
+    """:func:`expand_paths`, one sample at a time in plain Python floats (tests only)."""
+    s_open, s_close, b_open, b_dur, centred = _path_params(shutter_buffer, shutter_camera)
+    pts = []
+    for n in range(int(depth_mm.shape[0])):
+        mx, my = float(motion_px[n, 0]), float(motion_px[n, 1])
+        z0, z1 = float(depth_open[n]), float(depth_close[n])
+        moving = mx != 0 or my != 0 or z0 != z1
+        if s_close <= s_open or not moving:
+            pts.append((float(x_px[n]), float(y_px[n]), n, float(depth_mm[n]), float(weight[n])))
+            continue
+        frac = (s_close - s_open) / b_dur
+        length = math.hypot(mx, my) * frac
+        if radius_px_fn is not None:
+            dr = (
+                abs(
+                    float(radius_px_fn(torch.tensor([z1], dtype=torch.float64))[0])
+                    - float(radius_px_fn(torch.tensor([z0], dtype=torch.float64))[0])
+                )
+                * frac
+            )
+            length = max(length, dr)
+        m = min(max(math.ceil(length / step_px - 1e-9), 1), max_steps)
+        for k in range(m):
+            s = s_open + (k + 0.5) / m * (s_close - s_open)
+            u = (s - b_open) / b_dur
+            up = u - 0.5 if centred else s / b_dur
+            pts.append(
+                (
+                    float(x_px[n]) + mx * up,
+                    float(y_px[n]) + my * up,
+                    n,
+                    z0 + (z1 - z0) * u,
+                    float(weight[n]) / m,
+                )
+            )
+    x = torch.tensor([p[0] for p in pts], dtype=torch.float64)
+    y = torch.tensor([p[1] for p in pts], dtype=torch.float64)
+    src = torch.tensor([p[2] for p in pts], dtype=torch.long)
+    z = torch.tensor([p[3] for p in pts], dtype=torch.float64)
+    w = torch.tensor([p[4] for p in pts], dtype=torch.float64)
+    return x, y, rgb[src], z, w, src

@@ -1,0 +1,346 @@
+"""The focus processor (P&C 1981, §3.2): samples + camera -> a focused image with depth of field.
+
+:class:`FocusProcessor` composes the parts and holds no maths of its own:
+
+1. samples are mapped onto the output raster (and, with ``film="paper"``, magnified by ``V_U / F`` about
+   the optical axis: the film sits at the focused image distance, so the frame breathes with focus);
+2. moving samples are stretched along their paths over the camera's shutter (:mod:`.motion`);
+3. the PSF tables (:mod:`.psf`, eqs. (13), (21)) are built for the lens, film convention and depth range;
+4. the tables are accumulated with eq. (20) (:mod:`.splat`), at ``subpixel`` x the output resolution when
+   asked (the paper's 2 x 2 evaluation of eq. (20) per pixel, averaged);
+5. the accumulation is resolved: ``mode="paper"`` divides eq. (20)'s numerators by its denominator over
+   all samples; ``mode="layered"`` resolves depth slabs separately and composites them front to back with
+   their coverage.
+
+Outputs: scene-linear RGB and an alpha (coverage) channel; pixels no sample reaches are exact zeros.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cinelens.camera import Camera, Filmback, Lens
+from cinelens.errors import LensError, OptionError, SampleError
+from cinelens.focus import motion as _motion
+from cinelens.focus import splat as _splat
+
+#: Compositing modes: eq. (20) over all samples, or depth slabs composited front to back.
+MODES = ("paper", "layered")
+#: Film conventions (where the film sits): at the focal length, or at the focused image distance (eq. (8)).
+FILMS = ("fixed-fov", "paper")
+#: The default compositing mode of shots and ``cinelens focus`` (see docs/validation.md for the scores).
+DEFAULT_MODE = "layered"
+
+#: Largest number of path points accumulated in one pass (bounds memory; the sum is linear).
+CHUNK_POINTS = 4_000_000
+
+
+@dataclass(frozen=True)
+class FocusOptions:
+    """How the focus processor renders.
+
+    Attributes
+    ----------
+    mode : {"layered", "paper"}
+        ``"paper"``: eq. (20)'s normalised sum over all samples. ``"layered"``: samples grouped into depth
+        slabs (runs of depth tables separated by depths no sample has); each slab resolved with eq. (20),
+        the slabs composited front to back with their coverage.
+    film : {"fixed-fov", "paper"}
+        ``"fixed-fov"``: film at the focal length, CoC ``(F/n) F |1/U - 1/z|`` (USD, pbrt, Mitsuba,
+        Cycles). ``"paper"``: film at the focused image distance, eq. (8), ``U/(U-F)`` times larger.
+    depth_attenuation : bool
+        Multiply each weight by the 1/z^2 of eq. (20) (``--no-depth-attenuation`` turns it off).
+    normalise : bool
+        Divide by eq. (20)'s denominator. Off: the plain sum of ``weight x PSF x intensity`` (scaled by
+        ``(U/z)^2`` when attenuating), i.e. an energy-conserving splat, premultiplied by coverage.
+    subpixel : int
+        Evaluate eq. (20) on ``subpixel x subpixel`` squares per pixel and average them (the paper: 2).
+    psf : str
+        PSF model of the tables ("lommel", "disk", "gaussian", ...).
+    offsets : int
+        Sub-pixel offsets per axis of the tables (2: the paper's corner, centre and edge midpoints).
+    motion_blur : bool
+        Stretch moving samples along their paths over the shutter.
+    motion_step_px : float
+        Largest spacing of the points along a path, px of the output raster.
+    breathing : bool
+        With ``film="paper"``, magnify the image by ``V_U / F`` about the optical axis (what a film at the
+        image distance records). Off: keep the samples where the tracer put them (the paper's figures).
+    method : {"auto", "direct", "fft"}
+        Convolution method of the accumulation.
+    tile_px : int
+        Tile size of the convolutions (memory bound).
+    psf_options : dict
+        Passed on to ``build_psf_bank`` (``wavelength_nm``, ``chromatic``, ``spacing``, ``max_step_px``,
+        ``uniform_step_mm``).
+    cache_dir : str or None
+        Where ``build_psf_bank`` caches tables.
+    """
+
+    mode: str = DEFAULT_MODE
+    film: str = "fixed-fov"
+    depth_attenuation: bool = True
+    normalise: bool = True
+    subpixel: int = 1
+    psf: str = "lommel"
+    offsets: int = 2
+    motion_blur: bool = True
+    motion_step_px: float = 0.5
+    breathing: bool = True
+    method: str = "auto"
+    tile_px: int = 512
+    psf_options: dict = field(default_factory=dict)
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise OptionError("--mode", self.mode, "one of " + ", ".join(MODES))
+        if self.film not in FILMS:
+            raise OptionError("--film", self.film, "one of " + ", ".join(FILMS))
+        if int(self.subpixel) != self.subpixel or not 1 <= int(self.subpixel) <= 8:
+            raise OptionError("--subpixel", self.subpixel, "an integer 1..8")
+        if int(self.offsets) != self.offsets or not 1 <= int(self.offsets) <= 16:
+            raise OptionError("--offsets", self.offsets, "an integer 1..16")
+        if not (math.isfinite(self.motion_step_px) and self.motion_step_px > 0):
+            raise OptionError("--motion-step", self.motion_step_px, "a step > 0 px")
+        if self.method not in _splat.METHODS:
+            raise OptionError("--method", self.method, "one of " + ", ".join(_splat.METHODS))
+        if int(self.tile_px) < 16:
+            raise OptionError("--tile", self.tile_px, "a tile of at least 16 px")
+
+
+@dataclass
+class FocusResult:
+    """What the focus processor returns.
+
+    Attributes
+    ----------
+    rgb : torch.Tensor, (1, 3, H, W) float32, scene-linear (not premultiplied when normalised)
+    alpha : torch.Tensor, (1, 1, H, W) float32, coverage in [0, 1]
+    metadata : dict
+        Lens, film, mode and PSF values (JSON-serialisable), for the EXR header.
+    bank : PsfBank
+        The tables used.
+    """
+
+    rgb: torch.Tensor
+    alpha: torch.Tensor
+    metadata: dict[str, Any]
+    bank: Any = None
+
+    @property
+    def image(self) -> torch.Tensor:
+        """RGBA, (1, 4, H, W) float32."""
+        return torch.cat([self.rgb, self.alpha], dim=1)
+
+
+def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device):
+    from cinelens.focus.psf import build_psf_bank
+
+    return build_psf_bank(
+        lens,
+        filmback,
+        dmin,
+        dmax,
+        model=opts.psf,
+        film=opts.film,
+        offsets=int(opts.offsets),
+        device=device,
+        cache_dir=opts.cache_dir,
+        **dict(opts.psf_options),
+    )
+
+
+class FocusProcessor:
+    """The focus processor: ``FocusProcessor(options)(samples, camera) -> FocusResult``.
+
+    Parameters
+    ----------
+    options : FocusOptions, optional
+    bank : PsfBank, optional
+        Use these tables instead of building them (they must match the lens, film and raster).
+    bank_builder : callable, optional
+        ``(lens, filmback, depth_min_mm, depth_max_mm, options, device) -> PsfBank``; defaults to
+        :func:`cinelens.focus.psf.build_psf_bank`.
+    **overrides
+        Fields of :class:`FocusOptions`, e.g. ``FocusProcessor(mode="paper", subpixel=2)``.
+    """
+
+    def __init__(self, options: FocusOptions | None = None, *, bank=None, bank_builder=None, **overrides):
+        self.options = replace(options or FocusOptions(), **overrides)
+        self.bank = bank
+        self.bank_builder = bank_builder or _build_bank
+
+    def __call__(self, samples, camera: Camera, *, lens: Lens | None = None) -> FocusResult:
+        """Render ``samples`` (a SampleBuffer) through ``camera``'s lens (or ``lens``) onto its filmback."""
+        opts = self.options
+        samples.validate("samples")
+        lens = lens or camera.lens
+        fb = camera.filmback
+        H, W = int(fb.height_px), int(fb.width_px)
+        s = int(opts.subpixel)
+        dev = samples.device
+        sx, sy = W / samples.width_px, H / samples.height_px
+        x = samples.film_xy[:, 0].double() * sx
+        y = samples.film_xy[:, 1].double() * sy
+        mv = samples.motion.double() * torch.tensor([sx, sy], dtype=torch.float64, device=dev)
+        if opts.film == "paper" and opts.breathing and not lens.is_pinhole:
+            # Film at V_U instead of F: the image is V_U / F larger about the optical axis.
+            m = lens.focused_image_distance_mm / lens.focal_length_mm
+            cx, cy = fb.film_to_raster(0.0, 0.0)
+            x, y, mv = cx + m * (x - cx), cy + m * (y - cy), mv * m
+        x, y, mv = x * s, y * s, mv * s
+        fb_s = Filmback(fb.width_mm, fb.height_mm, W * s, H * s, fb.offset_x_mm, fb.offset_y_mm)
+        F_mm = lens.focal_length_mm
+        depths = [samples.depth, samples.depth_open, samples.depth_close]
+        for name, d in zip(("depth", "depth_open", "depth_close"), depths, strict=True):
+            bad = d <= F_mm
+            if bool(bad.any()):
+                k = int(torch.nonzero(bad)[0])
+                raise LensError(
+                    f"samples: {int(bad.sum())} of {len(samples)} samples have {name!r} inside the "
+                    f"focal length {F_mm} mm (first: sample {k} at x={float(samples.film_xy[k, 0]):.1f}, "
+                    f"y={float(samples.film_xy[k, 1]):.1f} px, {float(d[k]):.4g} mm)"
+                )
+        if len(samples) == 0:
+            raise SampleError("samples: the buffer is empty")
+        dmin = float(min(float(d.min()) for d in depths))
+        dmax = float(max(float(d.max()) for d in depths))
+        bank = self.bank
+        if bank is None:
+            bank = self.bank_builder(lens, fb_s, dmin, max(dmax, dmin * (1 + 1e-9)), opts, dev)
+        shutter_cam = (camera.shutter.open, camera.shutter.close) if opts.motion_blur else (0.0, 0.0)
+        radius_fn = _radius_fn(bank)
+        px, py, rgb, z, w, _ = _motion.expand_paths(
+            x,
+            y,
+            samples.rgb,
+            samples.depth,
+            samples.weight,
+            mv,
+            samples.depth_open,
+            samples.depth_close,
+            shutter_buffer=samples.shutter,
+            shutter_camera=shutter_cam,
+            step_px=opts.motion_step_px * s,
+            radius_px_fn=radius_fn,
+        )
+        # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
+        w = w * (s * s)
+        z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
+        rgb_out, alpha = resolve(px, py, rgb, z, w, bank, H * s, W * s, opts, z_ref)
+        if s > 1:  # the paper's sub-pixel evaluation of eq. (20): average of the s x s squares
+            rgb_out = F.avg_pool2d(rgb_out[None], s)[0]
+            alpha = F.avg_pool2d(alpha[None, None], s)[0, 0]
+        meta = {
+            "focal_length_mm": float(lens.focal_length_mm),
+            "f_number": float(lens.f_number),
+            "focus_distance_mm": float(lens.focus_distance_mm),
+            "film": opts.film,
+            "mode": opts.mode,
+            "psf": getattr(bank, "model", opts.psf),
+            "depth_attenuation": bool(opts.depth_attenuation),
+            "normalise": bool(opts.normalise),
+            "subpixel": s,
+            "offsets": len(bank.offsets),
+            "psf_tables": len(bank.tables),
+            "shutter": list(shutter_cam),
+            "motion_blur": bool(opts.motion_blur),
+            "breathing": bool(opts.breathing and opts.film == "paper"),
+            "gate_mm": [float(fb.width_mm), float(fb.height_mm)],
+            "samples": len(samples),
+            "alpha_premultiplied": not opts.normalise,
+        }
+        return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank)
+
+    def options_dict(self) -> dict:
+        return asdict(self.options)
+
+
+def _radius_fn(bank):
+    d = bank.depths_mm.double().cpu().numpy()
+    r = bank.coc_radius_px.double().cpu().numpy()
+
+    def fn(depth):
+        return torch.as_tensor(
+            np.interp(depth.double().cpu().numpy(), d, r), dtype=torch.float64, device=depth.device
+        )
+
+    return fn
+
+
+def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: float) -> torch.Tensor:
+    """Eq. (20)'s accumulation (5, C, H, W) of all points, in chunks of :data:`CHUNK_POINTS`."""
+    acc = None
+    n = int(z.shape[0])
+    for a in range(0, max(n, 1), CHUNK_POINTS):
+        b = min(a + CHUNK_POINTS, n)
+        part = _splat.splat(
+            x[a:b],
+            y[a:b],
+            rgb[a:b],
+            z[a:b],
+            w[a:b],
+            bank,
+            height,
+            width,
+            attenuation=opts.depth_attenuation,
+            z_ref_mm=z_ref,
+            method=opts.method,
+            tile_px=int(opts.tile_px),
+        )
+        acc = part if acc is None else acc + part
+    return acc
+
+
+def split(acc: torch.Tensor):
+    """(numerators (3, H, W), denominators (3, H, W), coverage (H, W)) of an accumulation."""
+    C = acc.shape[1]
+    if C == 1:
+        return acc[0:3, 0], acc[3, 0].expand(3, *acc.shape[-2:]), acc[4, 0]
+    c = torch.arange(3, device=acc.device)
+    return acc[c, c], acc[3, 0:3], acc[4].mean(dim=0)
+
+
+def _ratio(num, den):
+    safe = torch.where(den > 0, den, torch.ones_like(den))
+    return torch.where(den > 0, num / safe, torch.zeros_like(num))
+
+
+def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: float):
+    """Accumulate and resolve into (rgb (3, H, W), alpha (H, W)) with the chosen compositing mode."""
+    if opts.mode == "paper":
+        num, den, cov = split(accumulate(x, y, rgb, z, w, bank, height, width, opts, z_ref))
+        rgb_out = _ratio(num, den) if opts.normalise else num  # P&C 1981, eq. (20)
+        return rgb_out, cov.clamp(0.0, 1.0)
+    # Layered: slabs are runs of consecutive tables k0 that hold samples; a gap of one empty table between
+    # runs means no table is shared (a sample touches k0 and k0 + 1 only).
+    k0, _, _, _ = _splat.interpolation(bank, z)
+    present = torch.unique(k0).tolist()
+    slabs, cur = [], [present[0]]
+    for k in present[1:]:
+        if k == cur[-1] + 1:
+            cur.append(k)
+        else:
+            slabs.append((cur[0], cur[-1]))
+            cur = [k]
+    slabs.append((cur[0], cur[-1]))
+    out = torch.zeros(3, height, width, dtype=torch.float32, device=z.device)
+    trans = torch.ones(height, width, dtype=torch.float32, device=z.device)
+    for lo, hi in slabs:  # tables are in ascending depth: front to back
+        m = (k0 >= lo) & (k0 <= hi)
+        num, den, cov = split(accumulate(x[m], y[m], rgb[m], z[m], w[m], bank, height, width, opts, z_ref))
+        a = cov.clamp(0.0, 1.0)
+        colour = _ratio(num, den)  # eq. (20) within the slab
+        out += trans * a * colour  # front-to-back "over"
+        trans = trans * (1.0 - a)
+    alpha = 1.0 - trans
+    if opts.normalise:
+        out = _ratio(out, alpha.expand(3, -1, -1))
+    return out, alpha

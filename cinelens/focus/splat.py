@@ -1,0 +1,371 @@
+"""The accumulation of P&C 1981 eq. (20): every sample's pixel-integrated PSF, summed per pixel.
+
+Two implementations of the same computation:
+
+* :func:`_reference` — the paper's algorithm literally (§3.2, last paragraph): for each sample, pick the
+  two nearest depth tables, interpolate them linearly into a temporary table, displace its centre to the
+  sample's pixel and add the four values (three numerators and the denominator of eq. (20)) of every pixel
+  it overlaps. float64 numpy, one Python iteration per sample: slow and plainly correct, used by tests and
+  as the benchmark's baseline only.
+* :func:`splat` — the fast path. Eq. (20) is linear in the tables, so splatting the interpolated table
+  ``(1 - t) T_k + t T_k+1`` is the same as putting weight ``(1 - t)`` into an impulse image of table ``k``
+  and ``t`` into one of table ``k + 1`` (one impulse image per sub-pixel offset), convolving each impulse
+  image with its table and summing. Each table's convolution is done directly (``conv2d``, small kernels)
+  or by FFT (large kernels), whichever the cost model says is cheaper, over tiles of the region the
+  table's samples reach, so memory stays bounded.
+
+Both return the same accumulation ``acc`` of shape ``(5, C, H, W)``: base channels
+``[w a r, w a g, w a b, w a, w]`` (``w`` the sample weight, ``a`` the 1/z^2 attenuation or 1, ``r, g, b``
+the intensity) each convolved with PSF channel ``c`` of ``C`` (1 for a mono bank, 3 for a chromatic one).
+Eq. (20) is then ``acc[c, c] / acc[3, c]`` (``acc[c, 0] / acc[3, 0]`` for a mono bank) and ``acc[4]`` is
+the coverage: the film area the samples cover at each pixel, 1 where the samples tile the film.
+
+Sub-pixel offsets: a sample at raster ``(x, y)`` is put on the nearest point of the lattice of spacing
+``1/G`` px (``G = len(bank.offsets)``, the paper's four tables for ``G = 2``): ``gx = floor(G x + 1/2)``,
+pixel column ``j = gx // G`` and offset index ``ix = gx - G j``; likewise in y.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cinelens.errors import OptionError
+
+#: Interpolation weights closer than this to 0 or 1 are snapped to 0 or 1 (in both implementations), so a
+#: sample lying on a table's depth does not reach the next table with a 1e-9 sliver of weight.
+T_SNAP = 1e-6
+
+#: Number of base channels of the accumulation: three numerators, the denominator, the coverage.
+N_BASE = 5
+
+METHODS = ("auto", "direct", "fft")
+
+
+def lattice(x_px: torch.Tensor, y_px: torch.Tensor, grid: int):
+    """Snap raster positions to the sub-pixel lattice of spacing ``1/grid`` px.
+
+    Returns
+    -------
+    i, j : torch.LongTensor, (N,)
+        Pixel row and column.
+    iy, ix : torch.LongTensor, (N,)
+        Offset indices in ``0 .. grid-1`` (the sample sits at ``(j + ix/grid, i + iy/grid)``).
+    """
+    gx = torch.floor(x_px.double() * grid + 0.5).long()
+    gy = torch.floor(y_px.double() * grid + 0.5).long()
+    j = torch.div(gx, grid, rounding_mode="floor")
+    i = torch.div(gy, grid, rounding_mode="floor")
+    return i, j, gy - grid * i, gx - grid * j
+
+
+def interpolation(bank, depth_mm: torch.Tensor):
+    """The two nearest tables and their weights ``(k0, k1, 1 - t, t)``; ``t`` snapped (:data:`T_SNAP`)."""
+    k0, t = bank.lookup(depth_mm.double())
+    k0 = k0.long()
+    t = t.double()
+    t = torch.where(t < T_SNAP, torch.zeros_like(t), t)
+    t = torch.where(t > 1.0 - T_SNAP, torch.ones_like(t), t)
+    k1 = torch.clamp(k0 + 1, max=len(bank.tables) - 1)
+    return k0, k1, 1.0 - t, t
+
+
+def base_values(
+    rgb: torch.Tensor, depth_mm: torch.Tensor, weight: torch.Tensor, *, attenuation: bool, z_ref_mm: float
+) -> torch.Tensor:
+    """Per-sample base channels ``[w a r, w a g, w a b, w a, w]``, (N, 5) float64.
+
+    ``a = (z_ref / z)^2`` is the paper's 1/z^2 factor (eq. (20)) scaled by the constant ``z_ref^2`` so it
+    stays near 1 in float32 (the scale cancels in the normalised eq. (20)); ``a = 1`` without attenuation.
+    """
+    w = weight.double()
+    a = (
+        (z_ref_mm / depth_mm.double()) ** 2 if attenuation else torch.ones_like(w)
+    )  # P&C 1981, eq. (20): 1/z^2
+    wa = w * a
+    return torch.cat([wa[:, None] * rgb.double(), wa[:, None], w[:, None]], dim=1)
+
+
+def _check(bank, height: int, width: int) -> tuple[int, int]:
+    if int(height) < 1 or int(width) < 1:
+        raise OptionError("raster", f"{width}x{height}", "a raster of at least 1x1 px")
+    grid = len(bank.offsets)
+    C = int(bank.tables[0].shape[0])
+    return grid, C
+
+
+def _reference(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    bank,
+    height: int,
+    width: int,
+    *,
+    attenuation: bool = True,
+    z_ref_mm: float = 1.0,
+) -> np.ndarray:
+    """Eq. (20)'s accumulation, one sample at a time (float64; for tests and baselines only).
+
+    Parameters
+    ----------
+    x_px, y_px : (N,) raster position, px.
+    rgb : (N, 3) scene-linear intensity.
+    depth_mm : (N,) depth, mm.
+    weight : (N,) film area each sample stands for, px^2.
+    bank : PsfBank
+    height, width : output raster, px.
+    attenuation : bool
+        Multiply each weight by the 1/z^2 of eq. (20).
+    z_ref_mm : float
+        Constant scale of the attenuation (see :func:`base_values`).
+
+    Returns
+    -------
+    numpy.ndarray, (5, C, height, width) float64
+    """
+    grid, C = _check(bank, height, width)
+    x = torch.as_tensor(x_px).double().cpu()
+    y = torch.as_tensor(y_px).double().cpu()
+    z = torch.as_tensor(depth_mm).double().cpu()
+    vals = base_values(
+        torch.as_tensor(rgb).cpu(),
+        z,
+        torch.as_tensor(weight).cpu(),
+        attenuation=attenuation,
+        z_ref_mm=z_ref_mm,
+    ).numpy()
+    i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
+    k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
+    tables = [t.detach().double().cpu().numpy() for t in bank.tables]
+    acc = np.zeros((N_BASE, C, height, width))
+    for n in range(len(z)):
+        i, j, iy, ix = int(i_all[n]), int(j_all[n]), int(iy_all[n]), int(ix_all[n])
+        ta, tb = tables[k0s[n]][:, iy, ix], tables[k1s[n]][:, iy, ix]
+        s = max(ta.shape[-1], tb.shape[-1])
+        temp = np.zeros((C, s, s))  # the paper's "temporary table of coefficients"
+        for tab, wt in ((ta, w0s[n]), (tb, w1s[n])):
+            o = (s - tab.shape[-1]) // 2
+            temp[:, o : o + tab.shape[-1], o : o + tab.shape[-1]] += wt * tab  # linear interpolation in depth
+        r = s // 2
+        y0, y1 = max(i - r, 0), min(i + r + 1, height)
+        x0, x1 = max(j - r, 0), min(j + r + 1, width)
+        if y0 >= y1 or x0 >= x1:
+            continue
+        patch = temp[:, y0 - (i - r) : y1 - (i - r), x0 - (j - r) : x1 - (j - r)]
+        acc[:, :, y0:y1, x0:x1] += vals[n][:, None, None, None] * patch[None]
+    return acc
+
+
+def _next_fast(n: int) -> int:
+    """Smallest 2^a 3^b 5^c >= n (fast FFT sizes)."""
+    best = 1 << max(0, (n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            v = p35
+            while v < n:
+                v *= 2
+            best = min(best, v)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def _fft_cost(h: int, w: int, n_in: int, n_out: int) -> float:
+    a = _next_fast(h) * _next_fast(w)
+    return 6.0 * (n_in + n_out) * a * math.log2(max(a, 2))
+
+
+def _direct_cost(h: int, w: int, s: int, n_in: int, n_out: int) -> float:
+    return float(h * w * s * s) * n_in * n_out / N_BASE
+
+
+def splat(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    bank,
+    height: int,
+    width: int,
+    *,
+    attenuation: bool = True,
+    z_ref_mm: float = 1.0,
+    method: str = "auto",
+    tile_px: int = 512,
+    fft_dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
+    """Eq. (20)'s accumulation, batched: one impulse image per depth table, convolved with the table.
+
+    Same parameters and result as :func:`_reference` (on the device of ``x_px``), plus:
+
+    Parameters
+    ----------
+    method : {"auto", "direct", "fft"}
+        How each table is convolved: ``conv2d``, FFT, or whichever the cost model finds cheaper per tile.
+    tile_px : int
+        Output tiles are at most ``tile_px`` x ``tile_px`` px; bounds the memory of one convolution.
+    fft_dtype : torch.dtype
+        Real dtype of the FFTs (float64 keeps per-pixel relative errors below 1e-4 even where a pixel gets
+        a small fraction of a bright neighbour's PSF).
+
+    Returns
+    -------
+    torch.Tensor, (5, C, height, width) float32
+    """
+    if method not in METHODS:
+        raise OptionError("method", method, "one of " + ", ".join(METHODS))
+    grid, C = _check(bank, height, width)
+    P = grid * grid
+    dev = torch.as_tensor(x_px).device
+    x = torch.as_tensor(x_px, device=dev)
+    y = torch.as_tensor(y_px, device=dev)
+    z = torch.as_tensor(depth_mm, device=dev)
+    vals = base_values(
+        torch.as_tensor(rgb, device=dev),
+        z,
+        torch.as_tensor(weight, device=dev),
+        attenuation=attenuation,
+        z_ref_mm=z_ref_mm,
+    )
+    i, j, iy, ix = lattice(x, y, grid)
+    k0, k1, w0, w1 = interpolation(bank, z)
+    acc = torch.zeros(N_BASE, C, height, width, dtype=torch.float32, device=dev)
+    if len(z) == 0:
+        return acc
+    # Two contributions per sample: (1 - t) to table k0 and t to table k1 (P&C 1981, §3.2: linear
+    # interpolation between the two nearest tables, moved out of the sum by linearity).
+    kk = torch.cat([k0, k1])
+    ww = torch.cat([w0, w1])
+    idx = torch.arange(len(z), device=dev).repeat(2)
+    keep = ww > 0
+    sizes = torch.tensor([int(t.shape[-1]) for t in bank.tables], device=dev)
+    r_all = sizes[kk] // 2
+    ii, jj = i[idx], j[idx]
+    keep &= (
+        (ii >= -r_all) & (ii < height + r_all) & (jj >= -r_all) & (jj < width + r_all)
+    )  # reaches the frame
+    kk, ww, idx = kk[keep], ww[keep], idx[keep]
+    order = torch.argsort(kk, stable=True)
+    kk, ww, idx = kk[order], ww[order], idx[order]
+    tables_k, counts = torch.unique_consecutive(kk, return_counts=True)
+    start = 0
+    for k, cnt in zip(tables_k.tolist(), counts.tolist(), strict=True):
+        sel = idx[start : start + cnt]
+        wsel = ww[start : start + cnt]
+        start += cnt
+        table = bank.tables[k].to(device=dev)
+        _splat_table(
+            acc,
+            table,
+            i[sel],
+            j[sel],
+            (iy[sel] * grid + ix[sel]),
+            vals[sel] * wsel[:, None],
+            P,
+            method=method,
+            tile_px=tile_px,
+            fft_dtype=fft_dtype,
+        )
+    return acc
+
+
+def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype):
+    """Add the contributions of one depth table's samples into ``acc`` (in place)."""
+    C, G, _, S, _ = table.shape
+    H, W = acc.shape[-2:]
+    r = S // 2
+    kern = table.reshape(C, P, S, S)
+    if S == 1:  # an in-focus table: each sample lands in its own pixel
+        inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+        i, j, phase, vals = i[inside], j[inside], phase[inside], vals[inside]
+        contrib = vals[:, :, None] * kern[:, phase, 0, 0].T.double()[:, None, :]  # (n, 5, C)
+        flat = acc.view(N_BASE, C, H * W)
+        lin = i * W + j
+        tmp = torch.zeros(N_BASE, C, H * W, dtype=torch.float64, device=acc.device)
+        tmp.index_add_(2, lin, contrib.permute(1, 2, 0).contiguous())
+        flat += tmp.to(acc.dtype)
+        return
+    oy0, oy1 = max(int(i.min()) - r, 0), min(int(i.max()) + r + 1, H)
+    ox0, ox1 = max(int(j.min()) - r, 0), min(int(j.max()) + r + 1, W)
+    if oy0 >= oy1 or ox0 >= ox1:
+        return
+    kmin = float(kern[kern > 0].min()) if bool((kern > 0).any()) else 0.0
+    kflip = kern.flip(-1, -2).float()
+    for ty0 in range(oy0, oy1, tile_px):
+        ty1 = min(ty0 + tile_px, oy1)
+        for tx0 in range(ox0, ox1, tile_px):
+            tx1 = min(tx0 + tile_px, ox1)
+            # Input region: the tile grown by the kernel radius; samples there reach the tile.
+            iy0, ix0 = ty0 - r, tx0 - r
+            hi, wi = ty1 - ty0 + 2 * r, tx1 - tx0 + 2 * r
+            m = (i >= iy0) & (i < iy0 + hi) & (j >= ix0) & (j < ix0 + wi)
+            if not bool(m.any()):
+                continue
+            li, lj, lp, lv = i[m] - iy0, j[m] - ix0, phase[m], vals[m]
+            imp = torch.zeros(N_BASE, P, hi * wi, dtype=torch.float64, device=acc.device)
+            imp.index_put_(
+                (torch.arange(N_BASE, device=acc.device)[:, None], lp[None, :], (li * wi + lj)[None, :]),
+                lv.T.contiguous(),
+                accumulate=True,
+            )
+            imp = imp.view(N_BASE, P, hi, wi)
+            use = method
+            if use == "auto":
+                use = (
+                    "fft"
+                    if _fft_cost(hi, wi, N_BASE * P, N_BASE * C)
+                    < _direct_cost(ty1 - ty0, tx1 - tx0, S, N_BASE * P, C)
+                    else "direct"
+                )
+            if use == "fft":
+                out = _fft_tile(imp, kern, r, ty1 - ty0, tx1 - tx0, kmin, fft_dtype)
+                if out is None:  # FFT noise could hide a tiny contribution: do it exactly
+                    use = "direct"
+            if use == "direct":
+                out = F.conv2d(
+                    imp.float(), kflip
+                )  # (5, C, th, tw); conv2d correlates, so the kernel is flipped
+            acc[:, :, ty0:ty1, tx0:tx1] += out.to(acc.dtype)
+
+
+def _fft_tile(imp, kern, r, th, tw, kmin, fft_dtype):
+    """Circular FFT convolution of an impulse tile with a table; None when float noise could swamp a value.
+
+    The valid outputs of a tile grown by the kernel radius never wrap around, so an FFT of the tile's own
+    size is enough. Pixels the samples do not reach are set to exact zeros from the coverage channel:
+    a reached pixel's coverage is at least ``min(contribution) * min(table entry)``.
+    """
+    _, P, hi, wi = imp.shape
+    C, _, S, _ = kern.shape
+    nh, nw = _next_fast(hi), _next_fast(wi)
+    cov_imp = imp[N_BASE - 1]
+    vmin = float(cov_imp[cov_imp > 0].min()) if bool((cov_imp > 0).any()) else 0.0
+    tau = 0.5 * vmin * kmin
+    noise = (
+        64.0
+        * torch.finfo(fft_dtype).eps
+        * float(cov_imp.abs().sum())
+        * float(kern.max())
+        * math.log2(nh * nw)
+    )
+    if not tau > noise:
+        return None
+    spec_k = torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw))  # (C, P, nh, nw//2+1)
+    total = None
+    for p in range(P):
+        spec_i = torch.fft.rfft2(imp[:, p].to(fft_dtype), s=(nh, nw))  # (5, ...)
+        term = spec_i[:, None] * spec_k[None, :, p]
+        total = term if total is None else total + term
+    full = torch.fft.irfft2(total, s=(nh, nw))  # (5, C, nh, nw)
+    out = full[:, :, 2 * r : 2 * r + th, 2 * r : 2 * r + tw]
+    reached = out[N_BASE - 1] >= tau  # (C, th, tw)
+    return torch.where(reached[None], out, torch.zeros((), dtype=out.dtype, device=out.device))

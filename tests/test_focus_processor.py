@@ -1,0 +1,323 @@
+"""FocusProcessor: eq. (20)'s invariants, film conventions, switches, alpha, layered mode, motion blur."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cinelens.camera import Camera, Filmback, Lens, Shutter
+from cinelens.errors import InputError, LensError, OptionError
+from cinelens.focus.motion import _reference_paths, expand_paths
+from cinelens.focus.processor import FocusOptions, FocusProcessor
+from cinelens.focus.splat import _reference, splat
+from cinelens.samples.buffer import SampleBuffer
+from tests.test_focus_support import disk_bank, fake_builder, grid_samples
+
+W, H = 40, 32
+
+
+def _camera(f_number=5.6, focus=300.0, shutter=(0.0, 0.0), w=W, h=H, gate=(10.0, 8.0)):
+    return Camera(Lens(55.0, f_number, focus), Filmback(gate[0], gate[1], w, h), Shutter(*shutter))
+
+
+def _proc(**kw):
+    return FocusProcessor(bank_builder=fake_builder, **kw)
+
+
+def _img(res):
+    return res.rgb[0].permute(1, 2, 0).numpy()
+
+
+@pytest.mark.parametrize("mode", ["paper", "layered"])
+@pytest.mark.parametrize("film", ["fixed-fov", "paper"])
+def test_flat_field_stays_flat(mode, film):
+    """A flat field with a margin as wide as the CoC keeps its colour (brightness preserved, eq. (20)).
+
+    At one depth the coverage is 1 everywhere; across a depth step the colour stays flat but the coverage
+    dips (two half-planes blurred by different CoCs do not add up to 1: the first-hit limit).
+    """
+    colour = torch.tensor([0.2, 0.5, 0.9])
+    buf = grid_samples(
+        W,
+        H,
+        per_px=2,
+        margin_px=12,
+        rgb_fn=lambda X, Y: colour.repeat(len(X), 1),
+        depth_fn=lambda X, Y: 700.0 + 300.0 * (X > W / 2).double(),
+    )
+    res = _proc(mode=mode, film=film, breathing=False)(buf, _camera())
+    np.testing.assert_allclose(_img(res), np.broadcast_to(colour.numpy(), (H, W, 3)), rtol=2e-5)
+    assert float(res.alpha.min()) > 0.5
+    buf.depth[:] = 1000.0
+    res = _proc(mode=mode, film=film, breathing=False)(buf, _camera())
+    np.testing.assert_allclose(_img(res), np.broadcast_to(colour.numpy(), (H, W, 3)), rtol=2e-5)
+    np.testing.assert_allclose(res.alpha.numpy(), 1.0, rtol=1e-5)
+
+
+def test_energy_preserved_without_normalisation():
+    """Unnormalised, unattenuated: the image sums to sum(w q) when every CoC lies inside the frame."""
+    g = torch.Generator().manual_seed(0)
+    n = 50
+    xy = torch.rand(n, 2, generator=g) * torch.tensor([16.0, 10.0]) + torch.tensor([12.0, 11.0])
+    rgb = torch.rand(n, 3, generator=g)
+    buf = SampleBuffer(xy, rgb, torch.full((n,), 800.0), torch.zeros(n, dtype=torch.int32), W, H)
+    res = _proc(mode="paper", normalise=False, depth_attenuation=False)(buf, _camera())
+    np.testing.assert_allclose(res.rgb[0].sum(dim=(1, 2)).numpy(), rgb.sum(0).numpy(), rtol=1e-5)
+    assert float(res.bank.coc_radius_px.max()) > 2  # really blurred
+
+
+def test_in_focus_passes_through_unchanged():
+    g = torch.Generator().manual_seed(1)
+    img = torch.rand(H, W, 3, generator=g)
+    ys, xs = torch.meshgrid(torch.arange(H) + 0.5, torch.arange(W) + 0.5, indexing="ij")
+    buf = SampleBuffer(
+        torch.stack([xs.flatten(), ys.flatten()], 1),
+        img.reshape(-1, 3),
+        torch.full((H * W,), 300.0),
+        torch.zeros(H * W, dtype=torch.int32),
+        W,
+        H,
+    )
+    for mode in ("paper", "layered"):
+        res = _proc(mode=mode)(buf, _camera(focus=300.0))
+        assert torch.equal(res.rgb[0].permute(1, 2, 0), img), mode
+        assert torch.equal(res.alpha, torch.ones_like(res.alpha))
+
+
+def test_pinhole_passes_through():
+    g = torch.Generator().manual_seed(4)
+    buf = grid_samples(
+        W,
+        H,
+        per_px=1,
+        rgb_fn=lambda X, Y: torch.rand(len(X), 3, generator=g),
+        depth_fn=lambda X, Y: 200.0 + X.double() * 30,
+    )
+    res = _proc()(buf, _camera(f_number=0.0))
+    np.testing.assert_allclose(_img(res).reshape(-1, 3), buf.rgb.numpy(), rtol=1e-6)
+
+
+def test_symmetric_inputs_give_symmetric_outputs():
+    def rgb_fn(X, Y):
+        d = (X - W / 2).abs()
+        return torch.stack([d / W, (Y / H), torch.cos(d)], 1)
+
+    buf = grid_samples(W, H, per_px=1, rgb_fn=rgb_fn, depth_fn=lambda X, Y: 400.0 + 20 * (X - W / 2).abs())
+    for mode in ("paper", "layered"):
+        out = _img(_proc(mode=mode)(buf, _camera()))
+        np.testing.assert_allclose(out, out[:, ::-1], rtol=1e-5, atol=1e-7)
+
+
+def test_exact_zeros_where_no_sample_reaches():
+    buf = SampleBuffer(
+        torch.tensor([[5.5, 5.5]]),
+        torch.ones(1, 3),
+        torch.tensor([600.0]),
+        torch.zeros(1, dtype=torch.int32),
+        W,
+        H,
+    )
+    for mode in ("paper", "layered"):
+        res = _proc(mode=mode)(buf, _camera())
+        assert not torch.isnan(res.image).any()
+        assert float(res.rgb[0, :, 30, 35].abs().sum()) == 0.0 and float(res.alpha[0, 0, 30, 35]) == 0.0
+        assert float(res.alpha[0, 0, 5, 5]) > 0
+
+
+def test_film_conventions_differ_by_u_over_u_minus_f():
+    buf = SampleBuffer(
+        torch.tensor([[20.5, 16.5]]),
+        torch.ones(1, 3),
+        torch.tensor([900.0]),
+        torch.zeros(1, dtype=torch.int32),
+        W,
+        H,
+    )
+    rf = _proc(film="fixed-fov")(buf, _camera()).bank.coc_radius_px.max()
+    rp = _proc(film="paper")(buf, _camera()).bank.coc_radius_px.max()
+    assert float(rp / rf) == pytest.approx(300.0 / (300.0 - 55.0), rel=1e-9)
+
+
+def test_paper_film_breathes_about_the_axis():
+    buf = SampleBuffer(
+        torch.tensor([[30.5, 16.5]]),
+        torch.ones(1, 3),
+        torch.tensor([300.0]),
+        torch.zeros(1, dtype=torch.int32),
+        W,
+        H,
+    )
+    res = _proc(film="paper")(buf, _camera(focus=300.0))
+    m = 300.0 / 245.0  # V_U / F
+    x_new = 20 + m * (30.5 - 20)  # 32.86 px: on the 1/2 px lattice, the corner of pixel 33
+    assert float(res.alpha[0, 0, 16, round(x_new)]) == pytest.approx(1.0)
+    res2 = _proc(film="paper", breathing=False)(buf, _camera(focus=300.0))
+    assert float(res2.alpha[0, 0, 16, 30]) == pytest.approx(1.0)
+
+
+def _occlusion_scene():
+    """A sharp dark square at the focus distance in front of a bright, far, blurred background."""
+
+    def rgb_fn(X, Y):
+        fg = (X - W / 2).abs() < 8
+        return torch.where(fg[:, None], torch.tensor([0.0, 0.0, 0.1]), torch.tensor([1.0, 1.0, 1.0]))
+
+    def depth_fn(X, Y):
+        return torch.where((X - W / 2).abs() < 8, 300.0, 3000.0)
+
+    return grid_samples(W, H, per_px=2, margin_px=12, rgb_fn=rgb_fn, depth_fn=depth_fn)
+
+
+def test_layered_keeps_background_off_a_sharp_foreground():
+    buf = _occlusion_scene()
+    paper = _img(_proc(mode="paper", depth_attenuation=False)(buf, _camera()))
+    layered = _img(_proc(mode="layered")(buf, _camera()))
+    edge = (slice(None), W // 2 - 7)  # inside the foreground, next to its edge
+    assert paper[edge][:, 0].min() > 0.05  # the blurred background bleeds over it in the paper's sum
+    np.testing.assert_allclose(
+        layered[edge], np.broadcast_to([0.0, 0.0, 0.1], layered[edge].shape), atol=1e-6
+    )
+
+
+def test_depth_attenuation_switch_changes_the_bleed():
+    buf = _occlusion_scene()
+    on = _img(_proc(mode="paper", depth_attenuation=True)(buf, _camera()))
+    off = _img(_proc(mode="paper", depth_attenuation=False)(buf, _camera()))
+    edge = (slice(None), W // 2 - 7)
+    assert on[edge][:, 0].max() < off[edge][:, 0].min()  # 1/z^2 favours the near samples
+
+
+def test_subpixel_evaluation_averages_squares():
+    buf = _occlusion_scene()
+    res = _proc(mode="paper", subpixel=2)(buf, _camera())
+    assert res.rgb.shape == (1, 3, H, W) and res.metadata["subpixel"] == 2
+    assert float(res.bank.coc_radius_px.max()) > 0
+    assert res.bank.tables[0].shape[1] == 2
+
+
+def test_options_are_validated():
+    with pytest.raises(OptionError):
+        FocusOptions(mode="nope")
+    with pytest.raises(OptionError):
+        FocusOptions(film="dolly")
+    with pytest.raises(OptionError):
+        FocusOptions(subpixel=0)
+
+
+def test_depth_inside_focal_length_is_an_error():
+    buf = SampleBuffer(
+        torch.tensor([[1.0, 1.0], [3.0, 4.0]]),
+        torch.ones(2, 3),
+        torch.tensor([500.0, 40.0]),
+        torch.zeros(2, dtype=torch.int32),
+        W,
+        H,
+    )
+    with pytest.raises(LensError, match=r"1 of 2 samples .*inside the focal length 55.0 mm .*x=3.0"):
+        _proc()(buf, _camera())
+    buf.depth[1] = float("nan")
+    with pytest.raises(InputError, match="NaN"):
+        _proc()(buf, _camera())
+
+
+def test_lens_given_directly_overrides_the_camera():
+    buf = SampleBuffer(
+        torch.tensor([[20.5, 16.5]]),
+        torch.ones(1, 3),
+        torch.tensor([900.0]),
+        torch.zeros(1, dtype=torch.int32),
+        W,
+        H,
+    )
+    res = _proc()(buf, _camera(), lens=Lens(55.0, 22.0, 900.0))
+    assert res.metadata["f_number"] == 22.0 and float(res.bank.coc_radius_px.max()) < 1e-9
+
+
+# ---------------------------------------------------------------------------------------------- motion
+
+
+def _moving(motion, depth_close=None, n=1):
+    d = torch.full((n,), 300.0)
+    return SampleBuffer(
+        torch.tensor([[10.5, 16.5]] * n),
+        torch.ones(n, 3),
+        d,
+        torch.zeros(n, dtype=torch.int32),
+        W,
+        H,
+        motion=torch.tensor([motion] * n),
+        depth_open=d.clone(),
+        depth_close=d.clone() if depth_close is None else torch.full((n,), depth_close),
+        shutter=(-0.25, 0.25),
+    )
+
+
+def test_zero_motion_equals_static_exactly():
+    buf = grid_samples(
+        W,
+        H,
+        per_px=1,
+        rgb_fn=lambda X, Y: torch.stack([X / W, Y / H, X * 0 + 1], 1),
+        depth_fn=lambda X, Y: 300.0 + 10 * X.double(),
+    )
+    still = _proc()(buf, _camera(shutter=(0.0, 0.0)))
+    buf.shutter = (-0.25, 0.25)
+    moving = _proc()(buf, _camera(shutter=(-0.25, 0.25)))  # motion is zero
+    assert torch.equal(still.image, moving.image)
+
+
+def test_moving_point_gives_a_stretched_coc_of_the_right_length():
+    """An in-focus point moving 12 px over the shutter paints a 12 px line carrying its whole weight."""
+    buf = _moving([12.0, 0.0])
+    res = _proc(mode="paper", normalise=False, depth_attenuation=False)(buf, _camera(shutter=(-0.25, 0.25)))
+    row = res.alpha[0, 0, 16]
+    lit = torch.nonzero(row > 0).flatten()
+    # From x = 10.5 - 6 to 10.5 + 6: 24 points at 4.75, 5.25, ... 16.25 px, on the 1/2 px lattice 5.0 .. 16.5
+    assert int(lit.min()) == 5 and int(lit.max()) == 16
+    assert float(res.alpha[0, 0].sum()) == pytest.approx(1.0, rel=1e-6)
+    np.testing.assert_allclose(row[5:17].numpy(), 1.0 / 12.0, rtol=1e-5)  # uniform speed along the path
+    half = _proc(mode="paper", normalise=False)(buf, _camera(shutter=(0.0, 0.25)))  # half the exposure
+    lit2 = torch.nonzero(half.alpha[0, 0, 16] > 0).flatten()
+    assert int(lit2.min()) == 11 and int(lit2.max()) == 16
+
+
+def test_depth_change_along_the_path_changes_the_coc():
+    buf = _moving([0.0, 0.0], depth_close=900.0)  # moves straight away from the camera
+    res = _proc(mode="paper", normalise=False, depth_attenuation=False)(buf, _camera(shutter=(-0.25, 0.25)))
+    a = res.alpha[0, 0]
+    assert float(a.sum()) == pytest.approx(1.0, rel=1e-5)
+    assert float(a[16, 10]) > 0.05  # the in-focus start concentrates weight in the pixel
+    r900 = float(
+        fake_builder(_camera().lens, _camera().filmback, 300, 900, FocusOptions(), "cpu").coc_radius_px[-1]
+    )
+    assert int((a > 0).sum()) > math.pi * (r900 - 1) ** 2  # the far end spreads over its CoC
+
+
+@pytest.mark.parametrize(
+    "shutters", [((-0.25, 0.25), (-0.25, 0.25)), ((0.0, 0.5), (0.1, 0.4)), ((0.0, 0.0), (0.0, 1.0))]
+)
+def test_motion_fast_matches_reference(shutters):
+    g = torch.Generator().manual_seed(7)
+    n = 40
+    x = torch.rand(n, generator=g, dtype=torch.float64) * 30
+    y = torch.rand(n, generator=g, dtype=torch.float64) * 24
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
+    wt = torch.ones(n, dtype=torch.float64)
+    mv = (torch.rand(n, 2, generator=g, dtype=torch.float64) - 0.5) * 20
+    mv[:5] = 0
+    z0, z1 = z.clone(), z + (torch.rand(n, generator=g, dtype=torch.float64) - 0.5) * 100
+    z1[:3] = z0[:3]
+    bank = disk_bank([100.0, 200.0, 300.0, 400.0], [0.0, 2.5, 5.5, 9.0])
+    kw = dict(shutter_buffer=shutters[0], shutter_camera=shutters[1], step_px=0.5)
+    fast = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+    ref = _reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+    for a, b in zip(fast, ref, strict=True):
+        torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-12)
+    acc_f = splat(*fast[:2], fast[2], fast[3], fast[4], bank, 24, 30).double().numpy()
+    acc_r = _reference(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
+    err = np.abs(acc_f - acc_r)
+    assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()

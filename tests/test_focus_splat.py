@@ -1,0 +1,187 @@
+"""Eq. (20)'s accumulation: the fast batched splat against the per-sample reference, and its invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cinelens.focus.splat import _reference, splat
+from tests.test_focus_support import disk_bank
+
+
+def _compare(fast: np.ndarray, ref: np.ndarray, rtol: float = 1e-4) -> None:
+    """Per pixel: relative error <= rtol; exact zeros where the reference is zero (up to 1e-9 of the max)."""
+    scale = np.abs(ref).max()
+    err = np.abs(fast - ref)
+    bad = err > rtol * np.abs(ref) + 1e-9 * scale
+    assert not bad.any(), f"{bad.sum()} values differ; worst {err.max()} (scale {scale})"
+
+
+def _ratio(acc: np.ndarray) -> np.ndarray:
+    den = acc[3, 0]
+    return np.where(den > 0, acc[0:3, 0] / np.where(den > 0, den, 1), 0)
+
+
+def _random_set(seed, n, h, w, zlo=90.0, zhi=420.0, margin=8.0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 2 * margin) - margin
+    y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 2 * margin) - margin
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * (zhi - zlo) + zlo
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.05
+    return x, y, rgb, z, wt
+
+
+BANK = disk_bank([100.0, 200.0, 250.0, 300.0, 400.0], [0.0, 2.3, 0.4, 6.7, 14.5])
+
+
+@pytest.mark.parametrize("method", ["direct", "fft", "auto"])
+def test_fast_matches_reference_random(method):
+    x, y, rgb, z, wt = _random_set(1, 300, 36, 44)
+    ref = _reference(x, y, rgb, z, wt, BANK, 36, 44)
+    fast = splat(x, y, rgb, z, wt, BANK, 36, 44, method=method, tile_px=24).double().numpy()
+    _compare(fast, ref)
+    _compare(_ratio(fast), _ratio(ref))
+
+
+def test_fast_matches_reference_adversarial():
+    """Depth discontinuities, samples on and beyond the frame edges, huge and tiny CoCs, on-table depths."""
+    h, w = 30, 34
+    xs, ys, zs = [], [], []
+    for k in range(60):  # a sharp edge between an in-focus and a very blurred layer
+        xs += [10.0 + k * 0.25, 10.0 + k * 0.25]
+        ys += [15.0, 15.5]
+        zs += [100.0, 400.0]
+    xs += [0.0, -0.49, w - 0.01, w + 14.0, -14.9, 17.0, 17.5, 3.2]  # corners, edges, beyond the frame
+    ys += [0.0, 12.0, h - 0.01, 5.0, h + 14.0, -14.0, 0.0, 29.99]
+    zs += [400.0, 300.0, 200.0, 400.0, 400.0, 400.0, 250.0, 199.9999999]
+    n = len(xs)
+    g = torch.Generator().manual_seed(3)
+    x, y, z = (torch.tensor(v, dtype=torch.float64) for v in (xs, ys, zs))
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 1e-3, 50.0])
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.01
+    ref = _reference(x, y, rgb, z, wt, BANK, h, w)
+    for method in ("direct", "fft", "auto"):
+        fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
+        _compare(fast, ref)
+        _compare(_ratio(fast), _ratio(ref))
+
+
+def test_fast_matches_reference_chromatic_and_grid1():
+    bank3 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=2, channels=3)
+    x, y, rgb, z, wt = _random_set(5, 150, 20, 26, 100.0, 300.0)
+    _compare(
+        splat(x, y, rgb, z, wt, bank3, 20, 26).double().numpy(), _reference(x, y, rgb, z, wt, bank3, 20, 26)
+    )
+    bank1 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=1)
+    _compare(
+        splat(x, y, rgb, z, wt, bank1, 20, 26, method="fft").double().numpy(),
+        _reference(x, y, rgb, z, wt, bank1, 20, 26),
+    )
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 60), method=st.sampled_from(["direct", "fft", "auto"]))
+def test_fast_matches_reference_property(seed, n, method):
+    x, y, rgb, z, wt = _random_set(seed, n, 16, 18)
+    _compare(
+        splat(x, y, rgb, z, wt, BANK, 16, 18, method=method).double().numpy(),
+        _reference(x, y, rgb, z, wt, BANK, 16, 18),
+    )
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+@pytest.mark.parametrize("phase", [(0, 0), (1, 1), (0, 1), (1, 0)])
+def test_point_sample_gives_its_table(method, phase):
+    """One sample at a table's depth and at a lattice point: the denominator is exactly that table."""
+    h = w = 41
+    iy, ix = phase
+    x = torch.tensor([20.0 + ix / 2])
+    y = torch.tensor([20.0 + iy / 2])
+    acc = splat(
+        x,
+        y,
+        torch.tensor([[0.5, 1.0, 2.0]]),
+        torch.tensor([300.0]),
+        torch.tensor([1.0]),
+        BANK,
+        h,
+        w,
+        attenuation=False,
+        method=method,
+    )
+    table = BANK.tables[3][0, iy, ix]
+    S = table.shape[-1]
+    r = S // 2
+    got = acc[3, 0, 20 - r : 20 + r + 1, 20 - r : 20 + r + 1]
+    torch.testing.assert_close(got, table, rtol=1e-6, atol=1e-7)
+    assert float(acc[3, 0].sum()) == pytest.approx(1.0, rel=1e-6)
+    mask = torch.ones(h, w, dtype=torch.bool)
+    mask[20 - r : 20 + r + 1, 20 - r : 20 + r + 1] = False
+    assert bool((acc[:, :, mask] == 0).all()), "exact zeros outside the table's support"
+    torch.testing.assert_close(acc[1, 0], acc[3, 0])  # green = 1.0 x the table
+
+
+def test_linear_interpolation_between_tables():
+    """A sample a third of the way from table 1 to table 2 splats (2/3) T1 + (1/3) T2 (the paper's lookup)."""
+    acc = splat(
+        torch.tensor([20.5]),
+        torch.tensor([20.5]),
+        torch.ones(1, 3),
+        torch.tensor([200.0 + 50.0 / 3]),
+        torch.ones(1),
+        BANK,
+        41,
+        41,
+        attenuation=False,
+    )
+    t1, t2 = BANK.tables[1][0, 1, 1], BANK.tables[2][0, 1, 1]
+    s = t1.shape[-1]
+    expect = (2 / 3) * t1.double()
+    o = (s - t2.shape[-1]) // 2
+    expect[o : o + t2.shape[-1], o : o + t2.shape[-1]] += (1 / 3) * t2.double()
+    r = s // 2
+    torch.testing.assert_close(
+        acc[3, 0, 20 - r : 21 + r, 20 - r : 21 + r].double(), expect, rtol=1e-5, atol=1e-7
+    )
+
+
+def test_attenuation_is_one_over_z_squared():
+    one = dict(attenuation=True, z_ref_mm=100.0)
+    a = splat(
+        torch.tensor([20.5]),
+        torch.tensor([20.5]),
+        torch.ones(1, 3),
+        torch.tensor([400.0]),
+        torch.ones(1),
+        BANK,
+        41,
+        41,
+        **one,
+    )
+    assert float(a[3, 0].sum()) == pytest.approx((100.0 / 400.0) ** 2, rel=1e-6)  # eq. (20): f / z^2
+    assert float(a[4, 0].sum()) == pytest.approx(1.0, rel=1e-6)  # the coverage is not attenuated
+
+
+def test_determinism():
+    x, y, rgb, z, wt = _random_set(9, 400, 30, 30)
+    a = splat(x, y, rgb, z, wt, BANK, 30, 30)
+    b = splat(x, y, rgb, z, wt, BANK, 30, 30)
+    assert torch.equal(a, b)
+
+
+def test_fft_and_direct_agree_on_a_big_kernel():
+    bank = disk_bank([500.0], [40.0])
+    g = torch.Generator().manual_seed(2)
+    n = 500
+    x = torch.rand(n, generator=g) * 120
+    y = torch.rand(n, generator=g) * 100
+    rgb = torch.rand(n, 3, generator=g)
+    z = torch.full((n,), 500.0)
+    wt = torch.ones(n)
+    a = splat(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
+    b = splat(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
+    _compare(b, a, rtol=2e-5)
