@@ -1,0 +1,29 @@
+"""Image-space effects on scene-linear ``(B, C, H, W)`` tensors (P&C 1981 §1, §5: "fade in, fade out, ...
+lens distortions and filtering").
+
+Kernel builders (:mod:`cinelens.filters.kernels`) are kept apart from the code that applies them
+(:mod:`cinelens.filters.convolve`, :mod:`cinelens.filters.star`).
+"""
+
+from cinelens.filters.convolve import direct_convolve_reference, fft_convolve
+from cinelens.filters.kernels import (
+    KERNEL_CACHE,
+    KernelCache,
+    diffraction_kernel,
+    spectral_weights,
+    star_kernel,
+)
+from cinelens.filters.star import apply_kernel, diffraction_filter, star_filter
+
+__all__ = [
+    "KERNEL_CACHE",
+    "KernelCache",
+    "apply_kernel",
+    "diffraction_filter",
+    "diffraction_kernel",
+    "direct_convolve_reference",
+    "fft_convolve",
+    "spectral_weights",
+    "star_filter",
+    "star_kernel",
+]

@@ -1,0 +1,138 @@
+"""Applying kernels: FFT convolution of (B, C, H, W) images, and its direct float64 twin.
+
+Borders: ``border="zero"`` is the linear convolution of the frame alone: light from outside the frame does
+not enter it, light spread beyond the frame leaves it; for a kernel that sums to 1 and an image whose light
+stays inside the frame the total is conserved exactly (to rounding). ``"reflect"`` (the filters' default)
+stands in for the world outside the frame by mirroring the image across its edges, so a uniform field stays
+uniform up to the border instead of darkening there; an image with a black margin as wide as the kernel is
+treated exactly as with ``"zero"``. ``"replicate"`` repeats the edge pixels.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from cinelens.errors import InputError
+
+_FFT_CACHE: dict[tuple, torch.Tensor] = {}
+_FFT_CACHE_MAX = 8
+
+
+def check_image(image: torch.Tensor, name: str = "image") -> None:
+    """Raise :class:`InputError` unless ``image`` is a floating (B, C, H, W) tensor."""
+    if not isinstance(image, torch.Tensor) or image.ndim != 4 or not image.is_floating_point():
+        shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
+        raise InputError(f"{name}: expected a floating-point (B, C, H, W) tensor, got {shape}")
+
+
+def next_fast_len(n: int) -> int:
+    """Smallest integer >= n whose prime factors are 2, 3 and 5 (fast FFT sizes)."""
+    m = max(1, int(n))
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
+def _check_kernel(image: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    if kernel.ndim == 2:
+        kernel = kernel[None]
+    if kernel.ndim != 3 or kernel.shape[-1] % 2 != 1 or kernel.shape[-2] % 2 != 1:
+        raise InputError(f"kernel: expected (C, k, k) with odd k, got {tuple(kernel.shape)}")
+    if kernel.shape[0] not in (1, image.shape[1]):
+        raise InputError(
+            f"kernel has {kernel.shape[0]} channels, the image {image.shape[1]}: expected 1 or equal"
+        )
+    return kernel
+
+
+def _kernel_spectrum(kernel: torch.Tensor, fh: int, fw: int, device, dtype) -> torch.Tensor:
+    key = (kernel.data_ptr(), kernel._version, tuple(kernel.shape), fh, fw, str(device), dtype)
+    spec = _FFT_CACHE.get(key)
+    if spec is None:
+        spec = torch.fft.rfft2(kernel.to(device=device, dtype=dtype), s=(fh, fw))
+        if len(_FFT_CACHE) >= _FFT_CACHE_MAX:
+            _FFT_CACHE.pop(next(iter(_FFT_CACHE)))
+        _FFT_CACHE[key] = spec
+    return spec
+
+
+BORDERS: tuple[str, ...] = ("zero", "reflect", "replicate")
+
+
+def fft_convolve(image: torch.Tensor, kernel: torch.Tensor, border: str = "zero") -> torch.Tensor:
+    """Convolve every image of a batch with a per-channel kernel by FFT; output has the input's size.
+
+    Parameters
+    ----------
+    image : torch.Tensor, (B, C, H, W) float
+    kernel : torch.Tensor, (C, k, k), (1, k, k) or (k, k)
+        Odd sides; the kernel centre ``(k//2, k//2)`` is the output pixel itself.
+    border : {"zero", "reflect", "replicate"}
+        What lies outside the frame (module notes). ``reflect`` falls back to ``replicate`` when the kernel
+        is wider than the image.
+
+    Returns
+    -------
+    torch.Tensor, (B, C, H, W), the dtype and device of ``image``.
+
+    Notes
+    -----
+    Padded to a fast size of at least ``H + k - 1`` by ``W + k - 1`` (linear, not circular), computed
+    in float32 (float64 inputs stay float64). The kernel's spectrum is cached per FFT size and device, so a
+    sequence of frames pays for it once. Cost ``O(HW log HW)`` whatever the kernel size: prefer it to direct
+    convolution for kernels over ~15 px.
+    """
+    check_image(image)
+    kernel = _check_kernel(image, kernel)
+    if border not in BORDERS:
+        raise InputError(f"border: invalid value {border!r}: expected one of {', '.join(BORDERS)}")
+    _, _, h, w = image.shape
+    kh, kw = kernel.shape[-2:]
+    ph, pw = kh // 2, kw // 2
+    fh, fw = next_fast_len(h + kh - 1), next_fast_len(w + kw - 1)
+    dtype = torch.float64 if image.dtype == torch.float64 else torch.float32
+    x = image.to(dtype)
+    if border == "zero":
+        oy, ox = ph, pw
+    else:
+        mode = "reflect" if (border == "reflect" and ph < h and pw < w) else "replicate"
+        x = F.pad(x, (pw, pw, ph, ph), mode=mode)
+        # The padded signal has length h + 2 ph <= fh: the outputs for the frame (full[2ph : 2ph + h]) use
+        # no wrapped-around samples, so the FFT size is the same as for the zero border.
+        oy, ox = 2 * ph, 2 * pw
+    spec = _kernel_spectrum(kernel, fh, fw, image.device, dtype)
+    img = torch.fft.rfft2(x, s=(fh, fw))
+    full = torch.fft.irfft2(img * spec, s=(fh, fw))
+    return full[..., oy : oy + h, ox : ox + w].to(image.dtype)
+
+
+def direct_convolve_reference(
+    image: torch.Tensor, kernel: torch.Tensor, border: str = "zero"
+) -> torch.Tensor:
+    """Slow float64 twin of :func:`fft_convolve` (spatial convolution), for tests only."""
+    check_image(image)
+    kernel = _check_kernel(image, kernel)
+    if border != "zero":
+        ph, pw = kernel.shape[-2] // 2, kernel.shape[-1] // 2
+        mode = (
+            "reflect"
+            if (border == "reflect" and ph < image.shape[2] and pw < image.shape[3])
+            else "replicate"
+        )
+        padded = F.pad(image.to(torch.float64), (pw, pw, ph, ph), mode=mode)
+        return direct_convolve_reference(padded, kernel)[
+            ..., ph : ph + image.shape[2], pw : pw + image.shape[3]
+        ]
+    c = image.shape[1]
+    k = kernel.to(torch.float64)
+    if k.shape[0] == 1:
+        k = k.expand(c, -1, -1)
+    weight = torch.flip(k, dims=(-2, -1))[:, None]  # conv2d correlates; flip for convolution
+    out = F.conv2d(image.to(torch.float64), weight, padding=(k.shape[-2] // 2, k.shape[-1] // 2), groups=c)
+    return out

@@ -1,0 +1,422 @@
+"""Kernel builders: band-integrated RGB diffraction and star-filter kernels (no image in sight).
+
+Both kernels are Fraunhofer patterns built per wavelength and summed over the visible band with the CIE 1931
+2° colour-matching functions turned into linear-sRGB weights (colour-science). They are normalised per
+wavelength and per channel, so a filter built from them moves light without creating or losing any.
+
+* :func:`diffraction_kernel` — the iris alone, ``|FFT(pupil)|²``
+  (:func:`cinelens.optics.aperture.fraunhofer_psf`) at the pattern scale ``s(λ) = 2 λ n / p``: the Airy
+  pattern for a circle, blade spikes for a polygon.
+* :func:`star_kernel` — a cross-screen star filter: ``J`` crossed line gratings (4-, 6-, 8-point stars for
+  ``J = 2, 3, 4``) in front of the iris. A thin grating of period ``Λ`` sends order ``m`` to
+  ``x_m = m λ F / Λ`` on the film (red farther out than blue: the colour fringes of real star filters);
+  each order is a copy of the iris's own diffraction pattern. Orders are summed incoherently (the orders are
+  ``D/Λ`` Airy widths apart, dozens for any real filter, so their cross terms vanish). The order weights are
+  those of a thin-line phase grating, ``|c_m|² ∝ sinc²(m w/Λ)`` (lines of width ``w``): the spike fades to
+  its first zero at order ``Λ/w``, which is the spike length. The undiffracted order (0, ..., 0) is removed:
+  the kernel is the *diffracted* light only, and the filter mixes it in with its strength.
+
+Kernels are cached in memory (and on disk when a cache directory is given or ``CINELENS_CACHE_DIR`` is set),
+keyed by every parameter that shapes them.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import os
+import warnings
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cinelens.camera.lens import ApertureShape
+from cinelens.errors import OptionError
+from cinelens.optics.aperture import fraunhofer_psf
+
+#: Reference wavelength, nm: pattern scales and star spacings are given at this wavelength.
+REFERENCE_WAVELENGTH_NM: float = 550.0
+
+#: Default spectral sampling of the visible band, nm (start, stop, step).
+VISIBLE_BAND_NM: tuple[float, float, float] = (380.0, 780.0, 20.0)
+
+#: Star filter point counts and the number of crossed gratings that make them.
+STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
+
+
+# --------------------------------------------------------------------------- spectral weights
+
+
+@functools.lru_cache(maxsize=8)
+def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Matplotlib.*")
+        import colour
+
+        with colour.utilities.suppress_warnings(colour_runtime_warnings=True, colour_usage_warnings=True):
+            cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
+            xyz = np.asarray(cmfs[np.asarray(wavelengths, dtype=np.float64)], dtype=np.float64).reshape(-1, 3)
+            rgb = np.asarray(colour.XYZ_to_RGB(xyz, "sRGB"), dtype=np.float64)
+    # Out-of-gamut spectral colours have negative lobes; a kernel with negative light would ring in HDR,
+    # so the weights are clipped to the gamut (positive-only variant, notes/ecosystem.md §3).
+    rgb = np.clip(rgb, 0.0, None)
+    total = rgb.sum(axis=0)
+    if np.any(total <= 0):
+        raise OptionError(
+            "wavelengths", list(wavelengths), "a band that reaches every RGB channel (380-780 nm)"
+        )
+    return rgb / total
+
+
+def spectral_weights(wavelengths_nm) -> np.ndarray:
+    """Linear-sRGB weights of each wavelength for an equal-energy spectrum.
+
+    Parameters
+    ----------
+    wavelengths_nm : sequence of float
+        Wavelengths, nm, inside 360-830 (the CIE 1931 table).
+
+    Returns
+    -------
+    numpy.ndarray, (L, 3) float64
+        ``w[l, c] >= 0``; each column sums to 1, so a white point stays white and every channel's kernel
+        keeps unit energy. Computed from ``colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]`` and
+        ``colour.XYZ_to_RGB(..., "sRGB")``, negative lobes clipped.
+    """
+    wl = tuple(float(w) for w in np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64)))
+    if not wl or min(wl) < 360.0 or max(wl) > 830.0:
+        raise OptionError("wavelengths", list(wl), "wavelengths between 360 and 830 nm")
+    return _spectral_weights_cached(wl).copy()
+
+
+def band_wavelengths(band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> np.ndarray:
+    """Wavelengths ``start, start + step, ..., stop`` (inclusive), nm."""
+    start, stop, step = (float(x) for x in band_nm)
+    if not (step > 0 and stop >= start):
+        raise OptionError("band", band_nm, "(start, stop, step) with stop >= start and step > 0")
+    return start + step * np.arange(int(math.floor((stop - start) / step + 1e-9)) + 1)
+
+
+# --------------------------------------------------------------------------- cache
+
+
+class KernelCache:
+    """Memory LRU of built kernels, optionally backed by ``.npy`` files in a directory.
+
+    Parameters
+    ----------
+    maxsize : int
+        Kernels kept in memory.
+    directory : path-like, optional
+        Where to keep kernels on disk; default ``$CINELENS_CACHE_DIR`` when set, else memory only.
+    """
+
+    def __init__(self, maxsize: int = 16, directory: str | os.PathLike | None = None):
+        self.maxsize = maxsize
+        self._directory = directory
+        self._mem: OrderedDict[str, np.ndarray] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    @property
+    def directory(self) -> Path | None:
+        d = self._directory if self._directory is not None else os.environ.get("CINELENS_CACHE_DIR")
+        return Path(d) if d else None
+
+    @staticmethod
+    def key(kind: str, params: dict) -> str:
+        text = json.dumps({"kind": kind, **params}, sort_keys=True, default=str)
+        return kind + "-" + hashlib.sha1(text.encode()).hexdigest()[:20]
+
+    def get(self, key: str) -> np.ndarray | None:
+        if key in self._mem:
+            self._mem.move_to_end(key)
+            self.hits += 1
+            return self._mem[key]
+        d = self.directory
+        if d is not None and (d / f"{key}.npy").is_file():
+            try:
+                arr = np.load(d / f"{key}.npy")
+            except (OSError, ValueError):
+                arr = None
+            if arr is not None:
+                self.hits += 1
+                self._remember(key, arr)
+                return arr
+        self.misses += 1
+        return None
+
+    def put(self, key: str, arr: np.ndarray) -> None:
+        self._remember(key, arr)
+        d = self.directory
+        if d is not None:
+            d.mkdir(parents=True, exist_ok=True)
+            tmp = d / f".{key}.{os.getpid()}.tmp.npy"
+            np.save(tmp, arr)
+            os.replace(tmp, d / f"{key}.npy")
+
+    def _remember(self, key: str, arr: np.ndarray) -> None:
+        self._mem[key] = arr
+        self._mem.move_to_end(key)
+        while len(self._mem) > self.maxsize:
+            self._mem.popitem(last=False)
+
+    def clear(self) -> None:
+        self._mem.clear()
+
+
+#: The process-wide kernel cache.
+KERNEL_CACHE = KernelCache()
+
+
+def _aperture_params(aperture: ApertureShape | int | None) -> dict:
+    if aperture is None:
+        aperture = ApertureShape()
+    elif not isinstance(aperture, ApertureShape):
+        aperture = ApertureShape(blades=int(aperture))
+    return {
+        "blades": aperture.blades,
+        "rotation_deg": float(aperture.rotation_deg),
+        "curvature": float(aperture.curvature),
+    }
+
+
+def _odd(option: str, size: int) -> int:
+    size = int(size)
+    if size < 1 or size % 2 != 1:
+        raise OptionError(option, size, "an odd number of pixels >= 1")
+    return size
+
+
+def _positive(option: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise OptionError(option, value, "a finite number > 0")
+    return value
+
+
+# --------------------------------------------------------------------------- diffraction kernel
+
+
+def diffraction_kernel(
+    aperture: ApertureShape | int | None = None,
+    *,
+    size: int = 127,
+    scale_px: float = 4.0,
+    band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
+    device: torch.device | str | None = None,
+    cache: KernelCache | None = KERNEL_CACHE,
+) -> torch.Tensor:
+    """Band-integrated RGB Fraunhofer PSF of the iris.
+
+    Parameters
+    ----------
+    aperture : ApertureShape or int
+        Iris shape (a circle by default).
+    size : int
+        Odd kernel side, pixels.
+    scale_px : float
+        Pattern scale at 550 nm, pixels per unit normalised pupil frequency: ``2 λ n / p``
+        (:func:`cinelens.optics.aperture.pattern_scale_px`); the Airy first dark ring is at
+        ``0.61 scale_px`` pixels. Each wavelength uses ``scale_px · λ / 550``.
+    band_nm : (start, stop, step)
+        Spectral sampling, nm.
+    device
+        Device of the returned kernel.
+    cache : KernelCache or None
+
+    Returns
+    -------
+    torch.Tensor, (3, size, size) float32
+        Linear-sRGB kernel; every channel sums to 1.
+    """
+    size = _odd("size", size)
+    scale_px = _positive("scale_px", scale_px)
+    params = {
+        "aperture": _aperture_params(aperture),
+        "size": size,
+        "scale_px": scale_px,
+        "band": list(band_nm),
+    }
+    key = KernelCache.key("diffraction", params)
+    arr = cache.get(key) if cache is not None else None
+    if arr is None:
+        wl = band_wavelengths(band_nm)
+        w = spectral_weights(wl)
+        acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
+        for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
+            psf = fraunhofer_psf(
+                aperture, size, scale_px * lam / REFERENCE_WAVELENGTH_NM, device=device, dtype=torch.float64
+            )
+            acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
+        arr = (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
+        if cache is not None:
+            cache.put(key, arr)
+    return torch.as_tensor(arr, device=device)
+
+
+# --------------------------------------------------------------------------- star kernel
+
+
+def star_order_weights(orders: np.ndarray, line_fraction: float, diffracted: float) -> np.ndarray:
+    """Energy of each diffraction order of one thin-line grating, float64, summing to 1 over all orders.
+
+    ``w_0 = 1 - q`` (the undiffracted light) and ``w_m = q sinc²(m d) / (1/d - 1)`` for ``m != 0``, where
+    ``d = line_fraction`` (line width over period) and ``q = diffracted`` the fraction this grating diffracts.
+    ``Σ_m sinc²(m d) = 1/d`` over all integers, so the weights of all orders sum to exactly 1.
+    """
+    m = np.asarray(orders, dtype=np.float64)
+    d = float(line_fraction)
+    w = diffracted * np.sinc(m * d) ** 2 / (1.0 / d - 1.0)
+    return np.where(m == 0, 1.0 - diffracted, w)
+
+
+def _splat_comb(size_fft: int, angle_rad: float, spacing_px: float, weights_fn, device) -> torch.Tensor:
+    """Bilinear splat of one grating's orders along a line through the centre of a (size_fft,)² grid."""
+    c = size_fft // 2
+    mmax = int(math.floor((c - 1) / spacing_px)) if spacing_px > 0 else 0
+    m = np.arange(-mmax, mmax + 1)
+    w = weights_fn(m)
+    x = c + m * spacing_px * math.cos(angle_rad)
+    y = c - m * spacing_px * math.sin(angle_rad)  # display angle CCW, raster y down
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    grid = torch.zeros(size_fft * size_fft, dtype=torch.float64, device=device)
+    for dx, dy, ww in (
+        (0, 0, (1 - fx) * (1 - fy)),
+        (1, 0, fx * (1 - fy)),
+        (0, 1, (1 - fx) * fy),
+        (1, 1, fx * fy),
+    ):
+        idx = torch.as_tensor(((y0 + dy) * size_fft + (x0 + dx)).astype(np.int64), device=device)
+        grid.index_add_(0, idx, torch.as_tensor(w * ww, dtype=torch.float64, device=device))
+    return grid.reshape(size_fft, size_fft)
+
+
+def default_star_size(length_px: float, band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> int:
+    """Odd kernel side that holds the reddest spike to 1.25 times its length."""
+    reach = 1.25 * length_px * band_nm[1] / REFERENCE_WAVELENGTH_NM
+    return 2 * int(math.ceil(reach)) + 1
+
+
+def star_kernel(
+    points: int = 6,
+    *,
+    rotation_deg: float = 0.0,
+    length_px: float = 60.0,
+    spacing_px: float = 3.0,
+    strength: float = 0.1,
+    aperture: ApertureShape | int | None = None,
+    scale_px: float = 0.5,
+    size: int | None = None,
+    band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
+    device: torch.device | str | None = None,
+    cache: KernelCache | None = KERNEL_CACHE,
+) -> torch.Tensor:
+    """Band-integrated RGB kernel of the light a cross-screen star filter diffracts.
+
+    Parameters
+    ----------
+    points : int
+        4, 6 or 8: the star has ``points`` spikes, made by ``points / 2`` crossed gratings.
+    rotation_deg : float
+        Direction of the first spike, degrees counter-clockwise from image right.
+    length_px : float
+        Spike length at 550 nm, pixels: where the grating envelope ``sinc²(m d)`` has its first zero,
+        ``length = spacing / d`` (``d`` the line fraction). Red spikes reach ``780/550`` of it.
+    spacing_px : float
+        Distance of the first diffraction order at 550 nm, pixels: ``λ F / (Λ p)`` for a grating of period
+        ``Λ`` mm on a lens of focal length ``F`` with pixel pitch ``p``. Orders are dots this far apart; the
+        spectrum smears them into continuous rainbow streaks from order ~2 on.
+    strength : float
+        Fraction of the light the whole filter diffracts, in (0, 1]. It shapes the kernel only through the
+        weak cross-terms of crossed gratings (off-spike dots, second order in ``strength``).
+    aperture : ApertureShape or int
+        The iris: each order is a copy of its diffraction pattern (:func:`diffraction_kernel`).
+    scale_px : float
+        Iris pattern scale at 550 nm, ``2 λ n / p`` pixels (0.5 is f/8 on a 17.6 µm pixel).
+    size : int, optional
+        Odd kernel side, default :func:`default_star_size`.
+    band_nm, device, cache
+        As for :func:`diffraction_kernel`.
+
+    Returns
+    -------
+    torch.Tensor, (3, size, size) float32
+        Every channel sums to 1; the undiffracted order is not in it.
+    """
+    if int(points) not in STAR_POINTS:
+        raise OptionError("points", points, "4, 6 or 8")
+    length_px = _positive("length_px", length_px)
+    spacing_px = _positive("spacing_px", spacing_px)
+    if not spacing_px < length_px:
+        raise OptionError("spacing_px", spacing_px, f"less than the spike length {length_px} px")
+    strength = float(strength)
+    if not (0.0 < strength <= 1.0):
+        raise OptionError("strength", strength, "a fraction in (0, 1]")
+    scale_px = _positive("scale_px", scale_px)
+    size = default_star_size(length_px, band_nm) if size is None else _odd("size", size)
+    params = {
+        "points": int(points),
+        "rotation_deg": float(rotation_deg),
+        "length_px": length_px,
+        "spacing_px": spacing_px,
+        "strength": strength,
+        "aperture": _aperture_params(aperture),
+        "scale_px": scale_px,
+        "size": size,
+        "band": list(band_nm),
+    }
+    key = KernelCache.key("star", params)
+    arr = cache.get(key) if cache is not None else None
+    if arr is None:
+        arr = _build_star(params, aperture, device).cpu().numpy()
+        if cache is not None:
+            cache.put(key, arr)
+    return torch.as_tensor(arr, device=device)
+
+
+def _build_star(p: dict, aperture, device) -> torch.Tensor:
+    size = p["size"]
+    gratings = STAR_POINTS[p["points"]]
+    # Per-grating diffracted fraction q: the undiffracted light is (1 - q)^J = 1 - strength.
+    q = 1.0 - (1.0 - p["strength"]) ** (1.0 / gratings)
+    d = p["spacing_px"] / p["length_px"]
+    nfft = 2 * size + 1  # linear (not circular) convolution of the combs, then the centre crop
+    c = nfft // 2
+    psf_size = min(size, 2 * int(math.ceil(8.0 * p["scale_px"] * 780.0 / REFERENCE_WAVELENGTH_NM)) + 1)
+    psf_size = max(psf_size, 3)
+    wl = band_wavelengths(p["band"])
+    w = spectral_weights(wl)
+    acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
+    for i, lam in enumerate(wl):  # a few FFTs per wavelength
+        r = lam / REFERENCE_WAVELENGTH_NM
+        spec = None
+        for j in range(gratings):
+            angle = math.radians(p["rotation_deg"] + 180.0 * j / gratings)
+            comb = _splat_comb(
+                nfft, angle, p["spacing_px"] * r, lambda m: star_order_weights(m, d, q), device
+            )
+            f = torch.fft.rfft2(torch.fft.ifftshift(comb))
+            spec = f if spec is None else spec * f
+        lattice = torch.fft.fftshift(torch.fft.irfft2(spec, s=(nfft, nfft)))
+        lattice[c, c] -= (1.0 - q) ** gratings  # remove the undiffracted order (0, ..., 0)
+        psf = fraunhofer_psf(aperture, psf_size, p["scale_px"] * r, device=device, dtype=torch.float64)
+        pad = torch.zeros(nfft, nfft, dtype=torch.float64, device=device)
+        h = psf_size // 2
+        pad[c - h : c + h + 1, c - h : c + h + 1] = psf
+        k = torch.fft.fftshift(
+            torch.fft.irfft2(
+                torch.fft.rfft2(torch.fft.ifftshift(lattice)) * torch.fft.rfft2(torch.fft.ifftshift(pad)),
+                s=(nfft, nfft),
+            )
+        )
+        hs = size // 2
+        k = k[c - hs : c + hs + 1, c - hs : c + hs + 1].clamp_min(0.0)
+        k = k / k.sum()  # unit energy per wavelength (the truncated far tail is folded into the scale)
+        acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * k
+    return (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32)

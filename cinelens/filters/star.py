@@ -1,0 +1,165 @@
+"""Star and diffraction filters: image -> image on scene-linear (B, C, H, W) tensors.
+
+``out = I - s·H + s·(H ⊛ K)`` where ``K`` is a unit-energy kernel from :mod:`cinelens.filters.kernels`,
+``s`` the strength (the fraction of light the filter diffracts) and ``H`` the light that reaches the filter:
+the whole image by default (no threshold is needed: a highlight a thousand times brighter than its
+surroundings grows spikes a thousand times brighter, while dim areas only lose the fraction ``s`` and get
+it back from their neighbours). An artistic ``threshold`` keeps light below a luminance out of ``H``.
+Total light is conserved: ``ΣH ⊛ K = ΣH``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from cinelens.camera.lens import ApertureShape
+from cinelens.errors import OptionError
+from cinelens.filters.convolve import check_image, fft_convolve
+from cinelens.filters.kernels import KERNEL_CACHE, KernelCache, diffraction_kernel, star_kernel
+
+#: Rec.709 luminance weights (linear RGB), for the threshold.
+LUMA_709 = (0.2126, 0.7152, 0.0722)
+
+
+def _strength(value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise OptionError("strength", value, "a fraction between 0 and 1")
+    return value
+
+
+def _threshold(value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0):
+        raise OptionError("threshold", value, "a number >= 0")
+    return value
+
+
+def diffracted_part(image: torch.Tensor, threshold: float = 0.0) -> torch.Tensor:
+    """The light the filter acts on: all of it, or above a luminance ``threshold`` (soft, hue-preserving).
+
+    ``H = I · max(0, 1 - t / Y)`` with ``Y`` the Rec.709 luminance of the first three channels (per channel
+    for other channel counts): a pixel of luminance ``Y > t`` gives ``Y - t`` of its light, with its colour.
+    """
+    threshold = _threshold(threshold)
+    if threshold == 0.0:
+        return image
+    if image.shape[1] >= 3:
+        w = torch.tensor(LUMA_709, dtype=image.dtype, device=image.device)[None, :, None, None]
+        y = (image[:, :3] * w).sum(dim=1, keepdim=True)
+    else:
+        y = image
+    frac = torch.clamp(1.0 - threshold / torch.clamp(y, min=1e-30), min=0.0)
+    return image * frac
+
+
+def apply_kernel(
+    image: torch.Tensor,
+    kernel: torch.Tensor,
+    strength: float = 1.0,
+    threshold: float = 0.0,
+    border: str = "reflect",
+) -> torch.Tensor:
+    """Mix the fraction ``strength`` of the light through a unit-energy ``kernel``.
+
+    Parameters
+    ----------
+    image : torch.Tensor, (B, C, H, W)
+        Scene-linear.
+    kernel : torch.Tensor, (C, k, k) or (1, k, k)
+        Sums to 1 per channel.
+    strength : float
+        In [0, 1]; 0 returns the image unchanged.
+    threshold : float
+        Luminance below which light is left alone (0: all light).
+    border : {"reflect", "zero", "replicate"}
+        The world outside the frame (:func:`cinelens.filters.convolve.fft_convolve`): ``zero`` conserves the
+        frame's total exactly; ``reflect`` keeps uniform areas uniform up to the edges.
+
+    Returns
+    -------
+    torch.Tensor, (B, C, H, W)
+    """
+    check_image(image)
+    s = _strength(strength)
+    if s == 0.0:
+        return image.clone()
+    h = diffracted_part(image, threshold)
+    k = kernel.to(image.device)
+    return image - s * h + s * fft_convolve(h, k, border)
+
+
+def star_filter(
+    image: torch.Tensor,
+    points: int = 6,
+    *,
+    strength: float = 0.1,
+    rotation_deg: float = 0.0,
+    length_px: float = 60.0,
+    spacing_px: float = 3.0,
+    threshold: float = 0.0,
+    aperture: ApertureShape | int | None = None,
+    scale_px: float = 0.5,
+    size: int | None = None,
+    border: str = "reflect",
+    cache: KernelCache | None = KERNEL_CACHE,
+) -> torch.Tensor:
+    """Cross-screen star filter (4-, 6- or 8-point) on a scene-linear image.
+
+    See :func:`cinelens.filters.kernels.star_kernel` for the physics and the parameters; ``strength`` is
+    the fraction of light diffracted into the spikes, ``threshold`` an optional luminance floor.
+
+    Shape: input (B, C, H, W) with C = 3 (RGB; use ``image[:, :3]`` for RGBA), output the same.
+    """
+    check_image(image)
+    if image.shape[1] != 3:
+        raise OptionError("image channels", image.shape[1], "3 (R, G, B)")
+    s = _strength(strength)
+    _threshold(threshold)
+    if s == 0.0:
+        return image.clone()
+    k = star_kernel(
+        points,
+        rotation_deg=rotation_deg,
+        length_px=length_px,
+        spacing_px=spacing_px,
+        strength=s,
+        aperture=aperture,
+        scale_px=scale_px,
+        size=size,
+        device=image.device,
+        cache=cache,
+    )
+    return apply_kernel(image, k, s, threshold, border)
+
+
+def diffraction_filter(
+    image: torch.Tensor,
+    aperture: ApertureShape | int | None = None,
+    *,
+    scale_px: float = 4.0,
+    size: int = 127,
+    strength: float = 1.0,
+    threshold: float = 0.0,
+    border: str = "reflect",
+    cache: KernelCache | None = KERNEL_CACHE,
+) -> torch.Tensor:
+    """Convolve with the band-integrated Fraunhofer PSF of the iris (Airy for a circle, spikes for blades).
+
+    ``scale_px`` is ``2 λ n / p`` at 550 nm (:func:`cinelens.optics.aperture.pattern_scale_px`); the Airy
+    first dark ring lies at ``0.61 scale_px`` pixels. ``strength`` 1 is the physical lens (all light passes
+    the iris); less mixes in the undiffracted image.
+
+    Shape: input (B, 3, H, W), output the same.
+    """
+    check_image(image)
+    if image.shape[1] != 3:
+        raise OptionError("image channels", image.shape[1], "3 (R, G, B)")
+    s = _strength(strength)
+    _threshold(threshold)
+    if s == 0.0:
+        return image.clone()
+    k = diffraction_kernel(aperture, size=size, scale_px=scale_px, device=image.device, cache=cache)
+    return apply_kernel(image, k, s, threshold, border)

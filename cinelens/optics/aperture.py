@@ -1,0 +1,415 @@
+"""The n-blade iris: pupil masks, the geometric circle of confusion and the Fraunhofer PSF.
+
+The paper's aperture is a circle (P&C 1981, §3: the CoC of eq. (8) and the diffraction pattern of
+eqs. (12)-(19)). A real iris is a polygon of ``n`` blades, possibly curved; this module models it so that
+one aperture gives both the defocused bokeh (the geometric CoC *is* the polygon) and the in-focus
+diffraction pattern (the Fraunhofer pattern of the polygon, with its blade spikes).
+
+Conventions
+-----------
+* The aperture is described by :class:`cinelens.camera.lens.ApertureShape` (``blades``, ``rotation_deg``,
+  ``curvature``). ``blades == 0`` or ``curvature == 1`` is the paper's circle.
+* **Equal area.** Every shape is scaled to the area of the circle of the same f-number, ``π R²`` with
+  ``R = F / (2 n)``: the f-number keeps meaning the light the lens passes, so switching the iris shape
+  never changes exposure. In *normalised pupil units* (used below) ``R = 1``.
+* **Boundary.** The boundary is a radial function ``r(θ)``; straight blades give the polygon
+  ``r_p(θ) = cos(π/n) / cos(((θ - θ0) mod 2π/n) - π/n)`` (circumradius 1, a vertex at the rotation angle
+  θ0); curved blades blend it with the circle, ``r = (1 - c) r_p + c`` before the equal-area scaling
+  (a documented modelling choice: it turns each straight blade into a bulging arc, and ``c = 1`` is exactly
+  the circle).
+* **Orientation.** Angles are counter-clockwise from image right (+x) *as the image is displayed* (raster
+  +y is down, so "up" is -y). ``rotation_deg`` is the iris seen from behind the camera, looking into the
+  scene. The displayed bokeh of a point **beyond** the focus plane has that orientation; a point **nearer**
+  than focus is imaged through the crossed ray bundle and its bokeh is point-reflected (rotated 180°), which
+  matters for odd blade counts only.
+
+References
+----------
+Potmesil, M., Chakravarty, I. (1981). A lens and aperture camera model for synthetic image generation.
+Goodman, J. W. (2005). Introduction to Fourier Optics, 3rd ed., §4.2-4.4 (Fraunhofer diffraction).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from cinelens.camera.lens import ApertureShape
+from cinelens.errors import OptionError
+
+#: Straight segments per blade used to approximate curved blades as polygons (reference twins only).
+CURVED_SEGMENTS_PER_BLADE: int = 32
+
+#: Smallest extent, in normalised pupil units, of the FFT grid (the pupil's diameter is 2): the sampled
+#: intensity is then exact at every sample (no self-overlap of the periodic pupil).
+MIN_PUPIL_GRID: float = 2.5
+
+#: Largest FFT grid side the Fraunhofer builder accepts.
+MAX_FFT_SIZE: int = 4096
+
+
+def _shape(aperture: ApertureShape | int | None) -> ApertureShape:
+    if aperture is None:
+        return ApertureShape()
+    if isinstance(aperture, ApertureShape):
+        return aperture
+    return ApertureShape(blades=int(aperture))
+
+
+def polygon_radius(theta, blades: int, rotation_deg: float = 0.0):
+    """Radial function of the regular ``blades``-gon of circumradius 1 with a vertex at ``rotation_deg``.
+
+    Parameters
+    ----------
+    theta : torch.Tensor or numpy.ndarray
+        Polar angles, radians (counter-clockwise from +x, display orientation).
+    blades : int
+        Number of sides (>= 3).
+    rotation_deg : float
+        Angle of the first vertex, degrees.
+
+    Returns
+    -------
+    Same type as ``theta``: the distance from the centre to the boundary along each angle.
+    """
+    n = int(blades)
+    sector = 2.0 * math.pi / n
+    t0 = math.radians(rotation_deg)
+    if isinstance(theta, torch.Tensor):
+        phi = torch.remainder(theta - t0, sector) - sector / 2
+        return math.cos(math.pi / n) / torch.cos(phi)
+    phi = np.remainder(np.asarray(theta) - t0, sector) - sector / 2
+    return math.cos(math.pi / n) / np.cos(phi)
+
+
+def _raw_radius(theta, shape: ApertureShape):
+    if shape.blades == 0:
+        return torch.ones_like(theta) if isinstance(theta, torch.Tensor) else np.ones_like(theta)
+    rp = polygon_radius(theta, shape.blades, shape.rotation_deg)
+    c = float(shape.curvature)
+    return (1.0 - c) * rp + c
+
+
+def equal_area_scale(aperture: ApertureShape | int | None) -> float:
+    """Factor that scales the raw shape (circumradius 1) to the area ``π`` of the unit circle.
+
+    For straight blades the raw area is the polygon's, ``n/2 · sin(2π/n)``; for curved blades
+    ``½ ∮ r(θ)² dθ`` is integrated numerically (the midpoint rule on 4096 samples per blade is exact to
+    far below float precision for these smooth periodic pieces).
+    """
+    shape = _shape(aperture)
+    if shape.is_circular:
+        return 1.0
+    n = shape.blades
+    if shape.curvature == 0.0:
+        area = 0.5 * n * math.sin(2.0 * math.pi / n)
+    else:
+        m = 4096 * n
+        th = (np.arange(m) + 0.5) * (2.0 * math.pi / m)
+        area = 0.5 * float(np.sum(_raw_radius(th, shape) ** 2)) * (2.0 * math.pi / m)
+    return math.sqrt(math.pi / area)
+
+
+def boundary_radius(theta, aperture: ApertureShape | int | None):
+    """Distance from the pupil centre to the iris edge along ``theta``, normalised pupil units.
+
+    The shape has the area of the unit circle (see the module notes). Works on numpy arrays and torch
+    tensors (any device).
+    """
+    shape = _shape(aperture)
+    return _raw_radius(theta, shape) * equal_area_scale(shape)
+
+
+def aperture_vertices(aperture: ApertureShape | int | None, *, circle_segments: int = 512) -> np.ndarray:
+    """The iris outline as a counter-clockwise polygon, float64 ``(V, 2)``, pupil units (x right, y up).
+
+    Straight blades give the exact ``n`` vertices; curved blades and the circle are polygonised
+    (:data:`CURVED_SEGMENTS_PER_BLADE` segments per blade, ``circle_segments`` for the circle). The
+    polygonised outline is scaled to the equal area exactly (so its area is ``π``).
+    """
+    shape = _shape(aperture)
+    if shape.is_circular:
+        th = np.arange(circle_segments) * (2.0 * math.pi / circle_segments)
+        r = np.ones_like(th)
+    elif shape.curvature == 0.0:
+        th = math.radians(shape.rotation_deg) + np.arange(shape.blades) * (2.0 * math.pi / shape.blades)
+        r = np.ones_like(th)
+    else:
+        m = shape.blades * CURVED_SEGMENTS_PER_BLADE
+        th = math.radians(shape.rotation_deg) + np.arange(m) * (2.0 * math.pi / m)
+        r = _raw_radius(th, shape)
+    v = np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
+    x, y = v[:, 0], v[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return v * math.sqrt(math.pi / area)
+
+
+def pupil_mask(
+    aperture: ApertureShape | int | None,
+    size: int,
+    spacing: float,
+    *,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Anti-aliased pupil transmission on a square grid.
+
+    Parameters
+    ----------
+    aperture : ApertureShape or int
+        The iris (an int is a blade count with straight blades, no rotation).
+    size : int
+        Grid side, samples. The pupil centre sits at index ``size // 2`` on both axes.
+    spacing : float
+        Sample spacing, normalised pupil units (the equal-area radius is 1).
+    device, dtype
+        Where and how to build it.
+
+    Returns
+    -------
+    torch.Tensor, (size, size)
+        Coverage in [0, 1]: 1 inside, 0 outside, a one-sample linear ramp across the edge (the radial
+        distance to the boundary divided by the spacing) so the edge carries no staircase. Row index is
+        image ``-y`` (raster order), column index ``+x``.
+    """
+    shape = _shape(aperture)
+    c = torch.arange(size, device=device, dtype=torch.float64) - size // 2
+    y = (-c * spacing)[:, None].expand(size, size)
+    x = (c * spacing)[None, :].expand(size, size)
+    r = torch.hypot(x, y)
+    rb = boundary_radius(torch.atan2(y, x), shape)
+    cov = torch.clamp(0.5 + (rb - r) / spacing, 0.0, 1.0)
+    return cov.to(dtype)
+
+
+# --------------------------------------------------------------------------- geometric CoC (bokeh)
+
+
+def coc_kernel(
+    aperture: ApertureShape | int | None,
+    radius_px: float,
+    *,
+    size: int | None = None,
+    offset: tuple[float, float] = (0.0, 0.0),
+    near: bool = False,
+    supersample: int = 4,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """The geometric circle of confusion of the iris, integrated over pixel squares (P&C eq. (21)).
+
+    The polygon of equal area to the disk of radius ``radius_px`` (eq. (8)'s CoC radius in pixels),
+    oriented as the module notes say, centred at ``offset`` (fractions of a pixel, +x right, +y down: the
+    sample's position inside its pixel relative to the pixel centre).
+
+    Parameters
+    ----------
+    radius_px : float
+        Equal-area radius of the CoC, pixels (>= 0). Below 1/8 pixel the kernel is a single pixel.
+    size : int, optional
+        Odd kernel side, pixels; default the smallest odd side that holds the polygon.
+    offset : (float, float)
+        Sub-pixel position (dx, dy) of the point, pixels, raster axes.
+    near : bool
+        The point is nearer than the focus plane: the bokeh is point-reflected.
+    supersample : int
+        Sub-samples per pixel side; each sub-sample also carries a linear edge ramp.
+
+    Returns
+    -------
+    torch.Tensor, (size, size)
+        Non-negative, sums to 1. Index ``(size // 2, size // 2)`` is the point's own pixel.
+    """
+    if not (math.isfinite(radius_px) and radius_px >= 0):
+        raise OptionError("radius_px", radius_px, "a finite number >= 0")
+    shape = _shape(aperture)
+    rmax = radius_px * (equal_area_scale(shape) if not shape.is_circular else 1.0)
+    if size is None:
+        half = int(math.ceil(rmax + max(abs(offset[0]), abs(offset[1])) + 0.75))
+        size = 2 * half + 1
+    if size % 2 != 1:
+        raise OptionError("size", size, "an odd number of pixels")
+    if radius_px < 0.125:
+        k = torch.zeros(size, size, device=device, dtype=dtype)
+        k[size // 2, size // 2] = 1.0
+        return k
+    s = int(supersample)
+    n = size * s
+    sub = (torch.arange(n, device=device, dtype=torch.float64) + 0.5) / s - size / 2  # pixel units, centre 0
+    x = (sub - offset[0])[None, :].expand(n, n)
+    y = -(sub - offset[1])[:, None].expand(n, n)  # display y up
+    if near:
+        x, y = -x, -y
+    r = torch.hypot(x, y) / radius_px
+    rb = boundary_radius(torch.atan2(y, x), shape)
+    cov = torch.clamp(0.5 + (rb - r) * radius_px * s, 0.0, 1.0)
+    k = cov.reshape(size, s, size, s).sum(dim=(1, 3))
+    return (k / k.sum()).to(dtype)
+
+
+def coc_kernel_reference(
+    aperture: ApertureShape | int | None,
+    radius_px: float,
+    size: int,
+    *,
+    offset: tuple[float, float] = (0.0, 0.0),
+    near: bool = False,
+    samples: int = 64,
+) -> np.ndarray:
+    """Slow float64 twin of :func:`coc_kernel` for tests: point-in-polygon on ``samples²`` points a pixel.
+
+    Uses :func:`aperture_vertices` and an even-odd crossing test, independent of the radial function.
+    """
+    verts = aperture_vertices(aperture) * radius_px
+    if near:
+        verts = -verts
+    sub = (np.arange(size * samples) + 0.5) / samples - size / 2
+    x = (sub - offset[0])[None, :]
+    y = -(sub - offset[1])[:, None]
+    x, y = np.broadcast_to(x, (sub.size, sub.size)), np.broadcast_to(y, (sub.size, sub.size))
+    inside = np.zeros(x.shape, dtype=bool)
+    vx, vy = verts[:, 0], verts[:, 1]
+    for i in range(len(verts)):  # edges: a handful (reference only)
+        x0, y0, x1, y1 = vx[i], vy[i], vx[(i + 1) % len(verts)], vy[(i + 1) % len(verts)]
+        cond = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= cond & (x < xc)
+    k = inside.reshape(size, samples, size, samples).sum(axis=(1, 3)).astype(np.float64)
+    return k / k.sum()
+
+
+# --------------------------------------------------------------------------- Fraunhofer PSF
+
+
+def pattern_scale_px(wavelength_nm: float, f_number: float, pixel_pitch_mm: float) -> float:
+    """Pixels per unit of normalised spatial frequency: ``s = 2 λ n / p``.
+
+    Fraunhofer: the film position of pupil frequency ``ν`` (cycles per pupil radius) is
+    ``x = ν λ F / R = 2 ν λ n`` (mm), so in pixels ``x_px = s ν``. The Airy first dark ring is at
+    ``ν = 0.6098`` (x = 1.22 λ n: P&C eq. (12)'s first zero).
+    """
+    return 2.0 * wavelength_nm * 1e-6 * f_number / pixel_pitch_mm
+
+
+def _oversample(scale_px: float) -> int:
+    o = max(1, math.ceil(MIN_PUPIL_GRID / scale_px))
+    return o if o % 2 == 1 else o + 1
+
+
+def fraunhofer_psf(
+    aperture: ApertureShape | int | None,
+    size: int,
+    scale_px: float,
+    *,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """In-focus diffraction pattern of the iris, ``|FFT(pupil)|²``, integrated over pixel squares.
+
+    Parameters
+    ----------
+    aperture : ApertureShape or int
+    size : int
+        Odd kernel side, pixels.
+    scale_px : float
+        Pixels per unit of normalised pupil frequency, :func:`pattern_scale_px` (``2 λ n / p``); it grows
+        with the wavelength, so red patterns are larger than blue ones.
+    device, dtype
+
+    Returns
+    -------
+    torch.Tensor, (size, size)
+        Sums to 1 (energy of the pattern inside the kernel; the tail outside is folded back in by the
+        FFT's periodicity, so nothing is lost). Centre ``(size // 2, size // 2)``.
+
+    Notes
+    -----
+    Sub-pixel sampling: each pixel is split into ``o × o`` samples (``o`` odd, the smallest with
+    ``o · scale_px >= 2.5``), the FFT grid has ``N = size · o`` samples and spans ``L = o · scale_px``
+    pupil units, so one frequency step is one sub-sample. The pupil (diameter 2) fits the grid without
+    overlapping its periodic copies, so every sample of the intensity is exact for the sampled pupil; the
+    ``o × o`` sums are the pixel integrals of eq. (21) by the midpoint rule.
+    """
+    if size % 2 != 1 or size < 1:
+        raise OptionError("size", size, "an odd number of pixels >= 1")
+    if not (math.isfinite(scale_px) and scale_px > 0):
+        raise OptionError("scale_px", scale_px, "a finite number > 0")
+    o = _oversample(scale_px)
+    n = size * o
+    if n > MAX_FFT_SIZE:
+        raise OptionError(
+            "size",
+            size,
+            f"at most {MAX_FFT_SIZE // o} pixels at this pattern scale "
+            f"({scale_px:.3g} px per pupil frequency needs {o}x sub-sampling)",
+        )
+    spacing = o * scale_px / n
+    pupil = pupil_mask(aperture, n, spacing, device=device, dtype=torch.float32)
+    field = torch.fft.fft2(pupil.to(torch.complex64))
+    inten = torch.fft.fftshift(field.real**2 + field.imag**2).to(torch.float64)
+    k = inten.reshape(size, o, size, o).sum(dim=(1, 3))
+    return (k / k.sum()).to(dtype)
+
+
+def polygon_fourier_transform(vertices: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    """Exact Fourier transform ``∫_P exp(-2πi q·x) dx`` of a polygon's indicator (float64 / complex128).
+
+    By the divergence theorem (``exp(-2πi q·x) = div(i q / (2π|q|²) exp(-2πi q·x))``) the area integral is a
+    sum over edges: ``F(q) = i / (2π |q|²) Σ_e (q·n_e) L_e exp(-2πi q·m_e) sinc(q·t_e)``, with ``n_e`` the
+    outward normal, ``L_e`` the length, ``m_e`` the midpoint, ``t_e`` the edge vector and
+    ``sinc(x) = sin(πx)/(πx)``. ``F(0)`` is the area. Used by the reference twin only.
+    """
+    v0 = vertices
+    v1 = np.roll(vertices, -1, axis=0)
+    t = v1 - v0
+    m = 0.5 * (v0 + v1)
+    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)  # outward for counter-clockwise, length L_e already
+    q2 = qx**2 + qy**2
+    acc = np.zeros(np.broadcast(qx, qy).shape, dtype=np.complex128)
+    for e in range(len(vertices)):
+        qn = qx * nrm[e, 0] + qy * nrm[e, 1]
+        qt = qx * t[e, 0] + qy * t[e, 1]
+        qm = qx * m[e, 0] + qy * m[e, 1]
+        acc += qn * np.exp(-2j * np.pi * qm) * np.sinc(qt)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 1j / (2.0 * np.pi * q2) * acc
+    x, y = vertices[:, 0], vertices[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return np.where(q2 == 0, area + 0j, out)
+
+
+def fraunhofer_psf_reference(
+    aperture: ApertureShape | int | None, size: int, scale_px: float, *, oversample: int | None = None
+) -> np.ndarray:
+    """Slow float64 twin of :func:`fraunhofer_psf`: the exact polygon transform, no pupil rasterisation.
+
+    The intensity ``|F(ν)|²`` is evaluated analytically at the same sub-pixel points and summed over
+    pixel squares. It is the continuous pattern, so it differs from the FFT path only by the pupil's
+    sampling and by the FFT folding the tail beyond the kernel back in (normalised over the kernel here).
+    """
+    o = _oversample(scale_px) if oversample is None else int(oversample)
+    n = size * o
+    c = (np.arange(n) - n // 2) / (o * scale_px)  # normalised pupil frequency per sub-sample
+    qx = c[None, :]
+    qy = -c[:, None]
+    inten = np.abs(polygon_fourier_transform(aperture_vertices(aperture), qx, qy)) ** 2
+    k = inten.reshape(size, o, size, o).sum(axis=(1, 3))
+    return k / k.sum()
+
+
+def spike_angles_deg(aperture: ApertureShape | int | None) -> np.ndarray:
+    """Directions of the diffraction spikes of straight blades, degrees in [0, 360), sorted.
+
+    Each straight edge throws a spike along its normal, both ways: ``n`` distinct directions for even
+    ``n`` (opposite edges are parallel, their spikes coincide), ``2n`` for odd ``n``. Empty for a circle.
+    """
+    shape = _shape(aperture)
+    if shape.is_circular:
+        return np.zeros(0)
+    n = shape.blades
+    normals = shape.rotation_deg + 180.0 / n + np.arange(n) * 360.0 / n
+    both = np.concatenate([normals, normals + 180.0]) % 360.0
+    return np.unique(np.round(both, 9))
