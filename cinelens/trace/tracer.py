@@ -369,9 +369,14 @@ class Tracer:
         ok = (disc >= 0) & (-b + sq > 0) & (-b - sq < t_max)
         return torch.nonzero(ok).flatten()
 
-    def occluded(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
-        """True where any surface lies on ``o + t d`` for ``0 < t < dist`` (shadow rays)."""
-        occ = torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
+    def transmittance(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+        """Fraction of light passing ``o + t d`` for ``0 < t < dist`` (shadow rays), (N,).
+
+        Opaque surfaces block the ray. An analytic shape whose material has a constant
+        ``opacity < 1`` lets ``1 - opacity`` through (once per shape, without refraction: the
+        classic filtered shadow of Whitted-style tracers); meshes and textured opacity block.
+        """
+        trans = torch.ones(o.shape[0], dtype=o.dtype, device=o.device)
         for i in self.analytic:
             P = self.prims[i]
             cand = self._bound_candidates(i, o, d, dist)
@@ -380,10 +385,17 @@ class Tracer:
             Minv = self._Minv[i]
             oc, dc = o[cand], d[cand]
             h = intersect_shape(P.kind, P.params, oc @ Minv[:3, :3].T + Minv[:3, 3], dc @ Minv[:3, :3].T)
-            occ[cand] |= h.t < dist[cand]
+            op = P.material.opacity
+            through = 0.0 if isinstance(op, Texture) else min(max(1.0 - float(op), 0.0), 1.0)
+            trans[cand] = torch.where(h.t < dist[cand], trans[cand] * through, trans[cand])
         if self._tri_offset is not None:
-            occ |= torch.as_tensor(self.meshes.occluded(o, d, dist), device=o.device)
-        return occ
+            occ = torch.as_tensor(self.meshes.occluded(o, d, dist), device=o.device)
+            trans = torch.where(occ, torch.zeros_like(trans), trans)
+        return trans
+
+    def occluded(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+        """True where no light passes ``o + t d`` for ``0 < t < dist``."""
+        return self.transmittance(o, d, dist) <= 0
 
     # ------------------------------------------------------------------ materials
     def _input(self, value, sel_uv: torch.Tensor, fp: torch.Tensor, n_out: int) -> torch.Tensor:
@@ -465,12 +477,11 @@ class Tracer:
                 lit = (ndl > 0) & ((ng * ldir).sum(-1) > 0)
                 if not bool(lit.any()):
                     continue
-                vis = lit.clone()
+                vis = lit.to(p.dtype)
                 if self.settings.shadows:
                     sel = torch.nonzero(lit).flatten()
-                    occ = self.occluded(origin[sel], ldir[sel], dist[sel] - eps)
-                    vis[sel] = ~occ
-                e = w[k] * vis.to(p.dtype)
+                    vis[sel] = self.transmittance(origin[sel], ldir[sel], dist[sel] - eps)
+                e = w[k] * vis
                 if self.settings.light_falloff == "inverse_square" and not distant:
                     e = e * (1000.0 / dist.clamp_min(1e-6)) ** 2
                 h = _normalize(ldir + v)

@@ -1,0 +1,361 @@
+"""The tracer: intersections, camera geometry, textures, shadows, reflections, sampler, motion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cinelens.camera import Camera, Filmback, Lens, Shutter
+from cinelens.errors import OptionError
+from cinelens.scene.types import Frame, Light, Material, MeshData, PatchData, Primitive, Scene, Texture
+from cinelens.trace import Tracer, paper_frame
+from cinelens.trace.paper import paper_texture, rotate, translate
+from cinelens.trace.sampler import adaptive_sample
+from cinelens.trace.shapes import intersect_shape, reference_intersect
+
+torch.set_num_threads(2)
+
+
+def _frame(prims, lights=(), size=32, focal=50.0, gate=36.0, shutter=(0.0, 0.0), cam=np.eye(4), **cams):
+    camera = Camera(Lens(focal, 0.0, 1000.0), Filmback(gate, gate, size, size), Shutter(*shutter), cam)
+    scene = Scene(list(prims), list(lights), {p.surface_id: p.path for p in prims})
+    return Frame(1.0, camera, scene, **cams)
+
+
+def _prim(i, kind, params, M, **mat):
+    return Primitive(i, f"/World/P{i}", kind, params, M, Material(**mat))
+
+
+SHAPES = [
+    ("sphere", {"radius": 1.0}),
+    ("cube", {"size": 1.6}),
+    ("plane", {"width": 2.0, "length": 1.2, "axis": "Y"}),
+    ("cylinder", {"radius": 0.7, "height": 1.5, "axis": "X"}),
+    ("cone", {"radius": 0.8, "height": 1.6, "axis": "Y"}),
+    ("capsule", {"radius": 0.5, "height": 1.0, "axis": "Z"}),
+]
+
+
+@pytest.mark.parametrize(("kind", "params"), SHAPES)
+def test_analytic_intersection_matches_brute_force(kind, params):
+    rng = np.random.default_rng(7)
+    n = 400
+    o = rng.normal(size=(n, 3))
+    o = 4.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    target = rng.uniform(-1.0, 1.0, size=(n, 3))
+    d = target - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    h = intersect_shape(
+        kind, params, torch.tensor(o, dtype=torch.float64), torch.tensor(d, dtype=torch.float64)
+    )
+    fast = h.t.numpy()
+    ref = reference_intersect(kind, params, o, d, t_max=8.0, steps=3000)
+    both = np.isfinite(fast) & np.isfinite(ref)
+    # Hit/miss agree except for grazing rays the march can step over.
+    assert np.mean(np.isfinite(fast) == np.isfinite(ref)) > 0.98
+    assert both.sum() > 0.3 * n
+    np.testing.assert_allclose(fast[both], ref[both], atol=1e-6)
+    # Normals are outward: they face the incoming ray at first contact from outside (a
+    # double-sided plane has no outside).
+    if kind != "plane":
+        nrm = h.normal.numpy()[both]
+        assert np.all((nrm * d[both]).sum(1) <= 1e-9)
+
+
+def test_sphere_silhouette_radius_matches_projection():
+    D, r, F, gate, W = 500.0, 40.0, 50.0, 36.0, 96
+    sph = _prim(0, "sphere", {"radius": r}, translate(0, 0, -D))
+    tr = Tracer(_frame([sph], size=W, focal=F, gate=gate), aa_levels=0, max_depth=0)
+    s = tr.trace()
+    hit = (s.surface_id == 0).sum().item()
+    # Corner samples: each stands for 1 px^2, so the hit count is the disc's area in px^2.
+    radius_px = math.sqrt(hit / math.pi)
+    expected_px = F * math.tan(math.asin(r / D)) / (gate / W)  # silhouette cone's half-angle
+    assert abs(radius_px - expected_px) < 0.3
+
+
+def test_field_of_view_matches_gate_and_focal_length():
+    D, F, gate, W = 800.0, 35.0, 24.0, 40
+    half = D * gate / (2 * F)  # the plane exactly fills the frame
+    plane = _prim(0, "plane", {"width": 2 * half, "length": 2 * half, "axis": "Z"}, translate(0, 0, -D))
+    s = Tracer(_frame([plane], size=W, focal=F, gate=gate), aa_levels=0, max_depth=0, overscan_px=3).trace()
+    x, y = s.film_xy[:, 0], s.film_xy[:, 1]
+    inside = (x > 0.25) & (x < W - 0.25) & (y > 0.25) & (y < W - 0.25)
+    outside = (x < -0.25) | (x > W + 0.25) | (y < -0.25) | (y > W + 0.25)
+    assert bool((s.surface_id[inside] == 0).all())
+    assert bool((s.surface_id[outside] == -1).all())
+    assert s.film_xy[:, 0].min() == -3 and s.film_xy[:, 0].max() == W + 3
+    # Depth is axial: the same for every point of a fronto-parallel plane.
+    np.testing.assert_allclose(s.depth[s.surface_id == 0].numpy(), D, rtol=1e-5)
+
+
+def test_texture_orientation_top_left_mark(tmp_path):
+    from cinelens.image import write_exr
+
+    tex_path = tmp_path / "tex.exr"
+    write_exr(tex_path, {"R,G,B": paper_texture(64)})
+    D, F, gate, W = 400.0, 40.0, 20.0, 32
+    half = D * gate / (2 * F)
+    plane = _prim(
+        0,
+        "plane",
+        {"width": 2 * half, "length": 2 * half, "axis": "Z"},
+        translate(0, 0, -D),
+        diffuse_color=Texture(str(tex_path), color_space="raw"),
+    )
+    r = Tracer(_frame([plane], size=W, focal=F, gate=gate), aa_levels=0, max_depth=0, ambient=1.0).run()
+    img = r.rgb.numpy()
+    # The mark covers the top-left eighth of the image: raster pixels (0..3, 0..3) here.
+    assert img[1, 1, 0] > 0.9 and img[1, 1, 1] < 0.05
+    for y, x in ((1, W - 2), (W - 2, 1), (W - 2, W - 2)):
+        assert not (img[y, x, 0] > 0.9 and img[y, x, 1] < 0.05)
+
+
+def test_cube_face_texture_is_upright():
+    f = paper_frame(64)
+    cube = f.scene.primitives[0]
+    cube.world_from_object = translate(0, 0, -400)
+    cube.world_from_object_open = cube.world_from_object_close = cube.world_from_object
+    f.scene.primitives = [cube]
+    f.scene.lights = []
+    r = Tracer(f, aa_levels=0, max_depth=0, ambient=1.0).run()
+    img = r.rgb.numpy()
+    red = (img[..., 0] > 0.8) & (img[..., 1] < 0.1) & (img[..., 2] < 0.1)
+    ys, xs = np.nonzero(red)
+    assert len(ys) > 4
+    # The front (+z) face spans the frame centre; its mark is in its top-left corner.
+    assert ys.mean() < 32 and xs.mean() < 32
+
+
+def _lit_scene(**mat):
+    ground = _prim(
+        0,
+        "plane",
+        {"width": 2000.0, "length": 2000.0, "axis": "Y"},
+        translate(0, -100, -600),
+        diffuse_color=np.array([0.8, 0.8, 0.8]),
+        **mat,
+    )
+    ball = _prim(
+        1, "sphere", {"radius": 40.0}, translate(0, -20, -600), diffuse_color=np.array([0.9, 0.1, 0.1])
+    )
+    light = Light("/World/Light", "point", np.ones(3), translate(0, 400, -600))
+    return ground, ball, light
+
+
+def test_shadow_lies_where_geometry_says():
+    ground, ball, light = _lit_scene()
+    fr = _frame([ground, ball], [light], size=8, focal=50.0, gate=36.0)
+    tr = Tracer(fr, max_depth=0, ambient=0.0)
+    # Straight below the ball (light overhead) the ground is in shadow; 200 mm to the side it is lit.
+    cam = fr.camera
+    pts = torch.tensor([[0.0, -100.0, -600.0], [200.0, -100.0, -600.0]], dtype=torch.float64)
+    x, y, _ = cam.project(pts)
+    out = tr.trace_points(x.float(), y.float())
+    # The line of sight from the camera (origin) to (0, -100, -600) passes 79 mm from the ball's
+    # centre, so the ground there is visible.
+    assert int(out["surface_id"][0]) == 0 and int(out["surface_id"][1]) == 0
+    assert float(out["rgb"][0].sum()) < 1e-6
+    assert float(out["rgb"][1].sum()) > 0.1
+    no_shadow = Tracer(fr, max_depth=0, ambient=0.0, shadows=False).trace_points(x.float(), y.float())
+    assert float(no_shadow["rgb"][0].sum()) > 0.1
+
+
+def test_mirror_reflects_the_ball():
+    ground, ball, light = _lit_scene(roughness=0.0, metallic=1.0)
+    ground.material.diffuse_color = np.array([0.9, 0.9, 0.9])
+    fr = _frame([ground, ball], [light], size=8)
+    cam = fr.camera
+    # Mirror point on the ground plane y = -100 that reflects the ball's centre (0, -20, -600):
+    # image of the centre is (0, -180, -600); the line from the eye crosses y = -100 at z = -600 * 100 / 180.
+    z = -600.0 * 100.0 / 180.0
+    pts = torch.tensor([[0.0, -100.0, z], [300.0, -100.0, z]], dtype=torch.float64)
+    x, y, _ = cam.project(pts)
+    on = Tracer(fr, max_depth=1, ambient=0.3).trace_points(x.float(), y.float())
+    off = Tracer(fr, max_depth=0, ambient=0.3).trace_points(x.float(), y.float())
+    assert int(on["surface_id"][0]) == 0
+    red = on["rgb"][0] - off["rgb"][0]
+    assert float(red[0]) > 0.1 and float(red[0]) > 3 * float(red[1])  # the ball is red
+    side = on["rgb"][1] - off["rgb"][1]
+    assert float(side[0]) < float(red[0])
+
+
+def test_clear_glass_with_unit_ior_is_invisible():
+    ground, ball, light = _lit_scene()
+    glass = _prim(
+        2,
+        "plane",
+        {"width": 500.0, "length": 500.0, "axis": "Z"},
+        translate(0, 0, -300),
+        opacity=0.0,
+        ior=1.0,
+    )
+    a = Tracer(_frame([ground, ball], [light], size=24), max_depth=2, aa_levels=0).run()
+    b = Tracer(_frame([ground, ball, glass], [light], size=24), max_depth=2, aa_levels=0).run()
+    np.testing.assert_allclose(a.rgb.numpy(), b.rgb.numpy(), atol=2e-3)
+    assert bool((b.surface_id == 2).any())  # the glass is the first hit, yet shows what is behind it
+
+
+def test_adaptive_sampler_counts_on_a_synthetic_edge():
+    W, H, edge = 12, 7, 5.3
+
+    def trace(x, y):
+        v = (x >= edge).float()[:, None].expand(-1, 3)
+        return {"rgb": v.contiguous()}
+
+    res = adaptive_sample(W, H, 0, 2, 25.0, trace)
+    # Level 1: the column of pixels holding the edge splits: per pixel 1 centre + 2 side midpoints,
+    # plus the H + 1 top/bottom midpoints shared down the column.
+    # Level 2: in each split pixel the two quarter squares holding the edge split again.
+    assert res.counts == [(W + 1) * (H + 1), 4 * H + 1, 8 * H + 1]
+    w = res.weights()
+    assert abs(float(w.sum()) - W * H) < 1e-4
+    res0 = adaptive_sample(W, H, 0, 2, 255.0, trace)
+    assert res0.counts == [(W + 1) * (H + 1), 0]
+
+
+def test_paper_scene_samples_and_image():
+    r = Tracer(paper_frame(96), overscan_px=2.5).run()
+    s = r.samples
+    s.validate()
+    assert r.rgb.shape == (96, 96, 3)
+    assert s.overscan_px == 3
+    assert len(s) > 99 * 99  # corners of the frame and the margin, plus subdivision
+    assert r.counts[1] > 0
+    assert set(torch.unique(s.surface_id).tolist()) == {0, 1, 2}
+    np.testing.assert_allclose(float(s.weight.sum()), (96 + 6) ** 2, rtol=1e-6)
+    assert s.id_to_path[1] == "/World/BrownSphere"
+    # Depths near the paper's distances: sphere ~290 mm, cube ~550 mm, background ~980 mm.
+    assert 265 < float(s.depth[s.surface_id == 1].min()) < 290
+    assert 450 < float(s.depth[s.surface_id == 0].min()) < 550
+    assert 900 < float(s.depth[s.surface_id == 2].max()) < 990
+
+
+def test_determinism_same_frame_twice():
+    f = paper_frame(48, shutter=(-0.25, 0.25), cube_motion_mm=(20.0, 0.0, 0.0))
+    a = Tracer(f).trace()
+    b = Tracer(f).trace()
+    for name in ("film_xy", "rgb", "depth", "surface_id", "motion", "depth_open", "depth_close", "weight"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_object_motion_vectors_match_finite_differences():
+    delta = np.array([30.0, -10.0, 40.0])
+    f = paper_frame(48, shutter=(-0.25, 0.25), cube_motion_mm=tuple(delta))
+    tr = Tracer(f, aa_levels=0, max_depth=0)
+    s = tr.trace()
+    cube = s.surface_id == 0
+    static = s.surface_id == 2
+    assert int(cube.sum()) > 50
+    assert float(s.motion[static].abs().max()) == 0.0
+    # Finite differences of the projection of each cube point moved by -delta/2 and +delta/2.
+    x, y = s.film_xy[cube, 0].double(), s.film_xy[cube, 1].double()
+    o, d = f.camera.pinhole_rays(x, y)
+    hits = tr.intersect(o.float(), d.float())
+    P = hits.p.double()
+    dd = torch.tensor(delta, dtype=torch.float64)
+    xo, yo, zo = f.camera.project(P - dd / 2)
+    xc, yc, zc = f.camera.project(P + dd / 2)
+    np.testing.assert_allclose(s.motion[cube, 0].numpy(), (xc - xo).numpy(), atol=2e-3)
+    np.testing.assert_allclose(s.motion[cube, 1].numpy(), (yc - yo).numpy(), atol=2e-3)
+    np.testing.assert_allclose(s.depth_close[cube].numpy(), zc.numpy(), rtol=1e-5)
+    np.testing.assert_allclose(s.depth_open[cube].numpy(), zo.numpy(), rtol=1e-5)
+
+
+def test_camera_motion_vectors():
+    sph = _prim(0, "sphere", {"radius": 50.0}, translate(0, 0, -500))
+    base = _frame([sph], size=16, shutter=(0.0, 0.5))
+    cam_o = Camera(base.camera.lens, base.camera.filmback, base.camera.shutter, translate(-5, 0, 0))
+    cam_c = Camera(base.camera.lens, base.camera.filmback, base.camera.shutter, translate(5, 0, 0))
+    f = Frame(1.0, base.camera, base.scene, camera_open=cam_o, camera_close=cam_c)
+    s = Tracer(f, aa_levels=0, max_depth=0).trace()
+    hit = s.surface_id == 0
+    # The camera moves +x by 10 mm: static points at depth z move -10 F / z on film (mm).
+    pitch = 36.0 / 16
+    expect = -10.0 * 50.0 / s.depth[hit] / pitch
+    np.testing.assert_allclose(s.motion[hit, 0].numpy(), expect.numpy(), rtol=2e-2, atol=1e-3)
+    # Missed rays look at infinity: no motion from a camera translation.
+    assert float(s.motion[~hit].abs().max()) < 1e-3
+
+
+def _uv_sphere_mesh(r, n=48):
+    th = np.linspace(0, np.pi, n)
+    ph = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    pts = np.stack([r * np.sin(T) * np.sin(P), r * np.cos(T), r * np.sin(T) * np.cos(P)], -1).reshape(-1, 3)
+    idx = np.arange(n * 2 * n).reshape(n, 2 * n)
+    a, b = idx[:-1], np.roll(idx, -1, axis=1)[:-1]
+    c, d = idx[1:], np.roll(idx, -1, axis=1)[1:]
+    tris = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
+    return MeshData(pts, tris)
+
+
+def test_mesh_through_embree_matches_analytic_sphere():
+    r, D = 40.0, 400.0
+    mesh = Primitive(0, "/World/Mesh", "mesh", {}, translate(0, 0, -D), mesh=_uv_sphere_mesh(r, 64))
+    sph = _prim(0, "sphere", {"radius": r}, translate(0, 0, -D))
+    a = Tracer(_frame([mesh], size=40), aa_levels=0, max_depth=0).trace()
+    b = Tracer(_frame([sph], size=40), aa_levels=0, max_depth=0).trace()
+    assert abs(int((a.surface_id == 0).sum()) - int((b.surface_id == 0).sum())) <= 8
+    both = (a.surface_id == 0) & (b.surface_id == 0)
+    np.testing.assert_allclose(a.depth[both].numpy(), b.depth[both].numpy(), atol=0.5)
+
+
+def test_deforming_mesh_motion_uses_points_at_both_times():
+    pts = np.array([[-100.0, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    shift = np.array([6.0, 0.0, 0.0])
+    m = MeshData(pts, tris, points_open=pts - shift / 2, points_close=pts + shift / 2)
+    prim = Primitive(0, "/World/Card", "mesh", {}, translate(0, 0, -300), mesh=m)
+    s = Tracer(_frame([prim], size=16, shutter=(-0.25, 0.25)), aa_levels=0, max_depth=0).trace()
+    hit = s.surface_id == 0
+    expect_px = 6.0 * 50.0 / 300.0 / (36.0 / 16)
+    np.testing.assert_allclose(s.motion[hit, 0].numpy(), expect_px, rtol=1e-4)
+    np.testing.assert_allclose(s.motion[hit, 1].numpy(), 0.0, atol=1e-4)
+
+
+def test_bicubic_patch_is_a_surface():
+    # A flat bicubic Bezier patch (4 x 4 control points, order 4) in z = 0, 200 mm square.
+    g = np.linspace(-100, 100, 4)
+    X, Y = np.meshgrid(g, g)
+    pts = np.stack([X, Y, np.zeros_like(X)], -1).reshape(-1, 3)
+    knots = np.array([0, 0, 0, 0, 1, 1, 1, 1.0])
+    patch = PatchData(pts, 4, 4, 4, 4, knots, knots)
+    prim = Primitive(0, "/World/Patch", "patch", {}, translate(0, 0, -300), patch=patch)
+    s = Tracer(_frame([prim], size=16), aa_levels=0, max_depth=0).trace()
+    hit = s.surface_id == 0
+    assert int(hit.sum()) > 100
+    np.testing.assert_allclose(s.depth[hit].numpy(), 300.0, rtol=1e-5)
+
+
+def test_bump_map_changes_shading_not_geometry():
+    f = paper_frame(48)
+    a = Tracer(f, max_depth=0, aa_levels=0).trace()
+    f.scene.primitives[1].material.bump = None
+    b = Tracer(f, max_depth=0, aa_levels=0).trace()
+    ball = a.surface_id == 1
+    assert torch.equal(a.surface_id, b.surface_id) and torch.equal(a.depth, b.depth)
+    assert float((a.rgb[ball] - b.rgb[ball]).abs().mean()) > 1e-3
+
+
+def test_settings_are_checked():
+    with pytest.raises(OptionError, match="aa_levels"):
+        Tracer(paper_frame(8), aa_levels=-1)
+    with pytest.raises(OptionError, match="overscan"):
+        Tracer(paper_frame(8), overscan_px=-2)
+    with pytest.raises(OptionError, match="no_such"):
+        Tracer(paper_frame(8), no_such=1)
+
+
+def test_rotated_cube_normals_point_at_the_camera():
+    cube = _prim(0, "cube", {"size": 100.0}, translate(0, 0, -500) @ rotate("y", 30) @ rotate("x", 20))
+    tr = Tracer(_frame([cube], size=16), aa_levels=0, max_depth=0)
+    o, d = tr.camera.pinhole_rays(
+        torch.full((5,), 8.0, dtype=torch.float64), torch.linspace(6, 10, 5).double()
+    )
+    h = tr.intersect(o.float(), d.float())
+    assert bool((h.prim == 0).all())
+    assert bool(((h.ng * d.float()).sum(-1) < 0).all())
