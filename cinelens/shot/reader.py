@@ -227,6 +227,11 @@ class Shot:
         return out
 
     def camera_at(self, t: float, frame: float | None = None, shutter: Shutter | None = None) -> CameraSample:
+        return _guarded(self._file, self._camera_at, t, frame, shutter)
+
+    def _camera_at(
+        self, t: float, frame: float | None = None, shutter: Shutter | None = None
+    ) -> CameraSample:
         """The render camera at time code ``t`` (sub-frame times too).
 
         Parameters
@@ -462,6 +467,9 @@ class Shot:
         ShotError
             Naming the file, prim, attribute and frame of the first problem found.
         """
+        return _guarded(self._file, self._frame, t)
+
+    def _frame(self, t: float) -> Frame:
         from pxr import Usd, UsdGeom
 
         t = float(t)
@@ -505,6 +513,9 @@ class Shot:
 
         The same problem at several frames is reported once with the frames it occurs at.
         """
+        return _guarded(self._file, self._validate, frames, check_textures)
+
+    def _validate(self, frames, check_textures) -> list[str]:
         frames = self.frames() if frames is None else frames
         groups: dict[tuple, tuple[ShotProblem, list[float]]] = {}
         other: list[str] = []
@@ -551,6 +562,9 @@ class Shot:
 
     def describe(self, frames: list[float] | None = None) -> dict:
         """What ``cinelens shot info`` prints, as plain JSON-ready values."""
+        return _guarded(self._file, self._describe, frames)
+
+    def _describe(self, frames) -> dict:
         frames = self.frames() if frames is None else frames
         rows = []
         for f in frames:
@@ -622,6 +636,25 @@ def _check_textures(paths: list[str]) -> list[str]:
 
 
 # ----------------------------------------------------------------------------------------
+def _guarded(file, fn, *args, **kwargs):
+    """Call ``fn``; turn anything USD or numpy throws that is not a cinelens error into a ShotError.
+
+    Malformed shots reach corners of ``pxr`` that raise ``RuntimeError``, ``Boost.Python``
+    argument errors, ``TypeError`` ...; the user must see one line naming the file, never a
+    traceback.
+    """
+    try:
+        return fn(*args, **kwargs)
+    except CinelensError:
+        raise
+    except (Exception, ArithmeticError) as e:  # noqa: BLE001 - the boundary of the USD layer
+        from cinelens.shot._usd import usd_error_text
+
+        msg, loc = usd_error_text(e)
+        where = f"{file}:{loc}" if loc else str(file)
+        raise ShotError(f"{where}: cannot evaluate the shot: {type(e).__name__}: {msg}") from e
+
+
 def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
     """Open a USD shot.
 
@@ -644,6 +677,10 @@ def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
         attribute. Per-frame problems (lens values, textures) are raised by :meth:`Shot.frame`
         and listed all at once by :meth:`Shot.validate`.
     """
+    return _guarded(str(path), _read_shot, path, camera)
+
+
+def _read_shot(path, camera) -> Shot:
     from pxr import Usd, UsdGeom, UsdRender
 
     p = Path(path)
@@ -904,7 +941,7 @@ def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
         vap = cam.GetVerticalApertureAttr().Get(start) or 1.0
         shot.pixel_aspect = float(hap) / float(vap) * h_px / w_px
     if warns:
-        warnings.warn(ShotWarning(" | ".join(warns)), stacklevel=2)
+        warnings.warn(ShotWarning(" | ".join(warns)), stacklevel=4)
     return shot
 
 

@@ -1,0 +1,153 @@
+"""``cinelens shot info|validate``: what a USD shot holds, and whether the renderer can use it.
+
+``shot_app`` is the ``cinelens shot`` sub-command group; ``shot render`` (issue 8) joins it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+
+import typer
+
+from cinelens.cli.app import app
+
+shot_app = typer.Typer(
+    name="shot",
+    help="USD shots: inspect them (info), check them (validate).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(shot_app, name="shot")
+
+_SHOT_HELP = "The shot: a USD file (.usda, .usdc, .usd)."
+_CAMERA_HELP = "Camera prim path to use instead of the RenderSettings camera, e.g. /World/Camera."
+
+
+def _open(shot: str, camera: str | None):
+    """read_shot with its warnings collected (printed by the caller, once)."""
+    from cinelens.shot import read_shot
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return read_shot(shot, camera=camera)
+
+
+def _warn(lines: list[str]) -> None:
+    for w in lines:
+        typer.echo("cinelens: warning: " + " ".join(w.split()), err=True)
+
+
+def _frames(s, text: str | None) -> list[float]:
+    from cinelens.shot import parse_frames
+
+    if text is None:
+        return s.frames()
+    return parse_frames(text, "--frames", start=s.start, end=s.end)
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(highlight=False, soft_wrap=False, width=None if sys.stdout.isatty() else 140)
+
+
+@shot_app.command("info")
+def info(
+    shot: str = typer.Argument(..., help=_SHOT_HELP, show_default=False),
+    frames: str | None = typer.Option(
+        None,
+        "--frames",
+        help="Frames to tabulate: 12, 1-48, 1-48x2 or 1,5,9-12 (default: the whole shot).",
+        show_default=False,
+    ),
+    camera: str | None = typer.Option(None, "--camera", help=_CAMERA_HELP, show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+) -> None:
+    """Frame range, fps, resolution, camera, prims and lights (with surface ids), and per frame the
+    focal length, f-stop, focus distance (and its source), shutter, exposure and fade."""
+    s = _open(shot, camera)
+    fs = _frames(s, frames)
+    d = s.describe(fs)
+    _warn(s.warnings)
+    if as_json:
+        typer.echo(json.dumps(d, indent=2))
+        return
+    from rich.table import Table
+
+    con = _console()
+    con.print(f"[bold]{d['file']}[/bold]")
+    if d["doc"]:
+        con.print(d["doc"])
+    con.print(
+        f"frames {d['frame_range'][0]:g}-{d['frame_range'][1]:g} at {d['fps']:g} fps · "
+        f"{d['resolution'][0]}x{d['resolution'][1]} px (pixel aspect {d['pixel_aspect']:g}) · "
+        f"gate {d['gate_mm'][0]:g}x{d['gate_mm'][1]:g} mm · camera {d['camera']}"
+        + (f" (from {d['render_settings']})" if d["render_settings"] else "")
+        + f" · {d['meters_per_unit']:g} m per scene unit"
+    )
+    t = Table(title="prims", title_justify="left")
+    for c in ("surface id", "kind", "path"):
+        t.add_column(c, justify="right" if c == "surface id" else "left")
+    for p in d["prims"]:
+        t.add_row(str(p["surface_id"]), p["kind"], p["path"])
+    for lg in d["lights"]:
+        t.add_row(str(lg["surface_id"]), f"light ({lg['type']})", lg["path"])
+    con.print(t)
+    t = Table(title="camera per frame", title_justify="left")
+    for c in ("frame", "focal mm", "f-stop", "focus mm", "focus from", "shutter", "exposure", "fade"):
+        t.add_column(c, justify="left" if c == "focus from" else "right")
+    for r in d["frames"]:
+        fade = f"{r['fade_amount']:.3g}"
+        if r["fade_amount"] > 0:
+            fade += " to (" + ", ".join(f"{c:g}" for c in r["fade_color"]) + ")"
+        t.add_row(
+            f"{r['frame']:g}",
+            f"{r['focal_length_mm']:.4g}",
+            "pinhole" if r["f_stop"] == 0 else f"{r['f_stop']:.3g}",
+            f"{r['focus_distance_mm']:.5g}",
+            r["focus_source"],
+            f"{r['shutter_open']:g}..{r['shutter_close']:g} ({r['shutter_angle_deg']:g}°)",
+            f"{r['exposure']:+.3g}",
+            fade,
+        )
+    con.print(t)
+
+
+@shot_app.command("validate")
+def validate(
+    shot: str = typer.Argument(..., help=_SHOT_HELP, show_default=False),
+    frames: str | None = typer.Option(
+        None, "--frames", help="Frames to check (default: the whole shot).", show_default=False
+    ),
+    camera: str | None = typer.Option(None, "--camera", help=_CAMERA_HELP, show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="Print {problems, warnings} as JSON."),
+) -> None:
+    """Check everything the renderer needs at every frame: camera, lens values, focus, shutter,
+    geometry, materials and textures. Exit 0 when the shot is fine; otherwise list every problem
+    (one line each) and exit 2."""
+    from cinelens.errors import CinelensError
+
+    try:
+        s = _open(shot, camera)
+    except CinelensError as e:
+        problems, warns, fs = [str(e)], [], []
+    else:
+        fs = _frames(s, frames)
+        problems, warns = s.validate(fs), s.warnings
+    if as_json:
+        typer.echo(
+            json.dumps({"file": shot, "ok": not problems, "problems": problems, "warnings": warns}, indent=2)
+        )
+    else:
+        _warn(warns)
+        for p in problems:
+            typer.echo("problem: " + " ".join(p.split()))
+        if not problems:
+            typer.echo(f"ok: {shot}: {len(fs)} frames, {len(s.primitives)} prims, {len(s.lights)} lights")
+        else:
+            typer.echo(f"{len(problems)} problem{'s' if len(problems) != 1 else ''} in {shot}", err=True)
+    if problems:
+        raise typer.Exit(2)
