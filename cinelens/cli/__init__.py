@@ -7,6 +7,7 @@ inside its function, so ``cinelens --help`` stays fast.
 from __future__ import annotations
 
 from cinelens.cli import dof as _dof  # noqa: F401  (registers the command)
+from cinelens.cli import shot as _shot  # noqa: F401  (registers `cinelens shot ...`)
 from cinelens.cli.app import app
 
 
