@@ -1,0 +1,193 @@
+"""``cinelens shot render``: a whole shot to a frame sequence, in process or on a dask cluster."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import typer
+
+from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli.shot import shot_app
+from cinelens.errors import CinelensError, OptionError
+
+
+class FramesFailed(CinelensError):
+    """Some frames failed; the others were written. Exit code 1."""
+
+    exit_code = 1
+
+
+@shot_app.command("render")
+def render(
+    shot: str = typer.Argument(..., help="The shot (.usda)."),
+    output: Path | None = typer.Option(
+        None, "--output", "-o", help="Output folder (default: render/<shot>)."
+    ),
+    frames: str | None = typer.Option(None, "--frames", "-f", help="Frames: 12, 1-48, 1-48x2 or 1,5,9-12."),
+    resolution: str | None = typer.Option(None, "--resolution", "-r", help="WIDTHxHEIGHT, e.g. 512x512."),
+    scale: str | None = typer.Option(None, "--scale", help="Scale of the shot's resolution, e.g. 0.5."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    camera: str | None = typer.Option(None, "--camera", help="Render camera prim path (overrides the shot)."),
+    samples_out: bool = typer.Option(
+        False, "--samples-out", help="Also write each frame's samples (deep EXR)."
+    ),
+    resume: bool = typer.Option(False, "--resume", help="Skip frames already complete for these settings."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Render over existing frames."),
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", help="dask scheduler address tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."
+    ),
+    workers: int = typer.Option(0, "--workers", help="Start a local dask cluster of N worker processes."),
+    film: str | None = typer.Option(None, "--film", help="fixed-fov or paper (overrides cinelens:film)."),
+    compositing: str | None = typer.Option(
+        None, "--compositing", help="layered or paper (overrides the shot)."
+    ),
+    psf: str | None = typer.Option(None, "--psf", help="PSF model: lommel, disk, gaussian, polygon."),
+    aa_levels: int = typer.Option(2, "--aa-levels", help="Adaptive antialiasing depth of the tracer (0-8)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Render a shot: for each frame trace -> focus (depth of field, motion blur) -> filters -> write.
+
+    Writes DIR/<shot>.<frame>.exr (beauty, alpha, Z, id, motion, pin-hole; lens values in the
+    metadata) and .png, then <shot>.contact.png and <shot>.preview.gif. Frames are written atomically;
+    --resume skips frames already complete for the same shot and settings.
+    """
+    from cinelens import farm
+    from cinelens.render import RenderOptions, finish_shot, parse_resolution, plan_frames, render_frame
+
+    if resume and overwrite:
+        raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
+    device = parse_choice("--device", device, ("cpu", "cuda"))
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise OptionError("--device", "cuda", "cpu (no CUDA device is available here)")
+    res = parse_resolution(resolution) if resolution else None
+    sc = parse_number("--scale", scale) if scale is not None else None
+    if sc is not None and not 0 < sc <= 16:
+        raise OptionError("--scale", scale, "a factor in (0, 16]")
+    if workers < 0:
+        raise OptionError("--workers", workers, "a number of worker processes >= 0")
+    if film is not None:
+        film = parse_choice("--film", film, ("fixed-fov", "paper"))
+    if compositing is not None:
+        compositing = parse_choice("--compositing", compositing, ("layered", "paper"))
+    if not 0 <= aa_levels <= 8:
+        raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
+    out_dir = output or Path("render") / Path(shot).stem
+    options = RenderOptions(
+        output_dir=str(out_dir),
+        resolution=res,
+        scale=sc,
+        device=device,
+        camera=camera,
+        samples_out=samples_out,
+        aa_levels=aa_levels,
+        film=film,
+        compositing=compositing,
+        psf=psf,
+    )
+    todo, skipped, key = plan_frames(shot, options, frames, resume=resume, overwrite=overwrite)
+    address = farm.scheduler_address(scheduler)
+    results, t0 = [], time.perf_counter()
+
+    from cinelens.render import FrameResult, frame_paths, shot_name
+
+    skipped_results = [
+        FrameResult(
+            f,
+            "skipped",
+            paths={k: str(v) for k, v in frame_paths(out_dir, shot_name(shot), f).items() if k != "samples"},
+        )
+        for f in skipped
+    ]
+
+    def report(r) -> None:
+        results.append(r)
+        if r.status == "failed":
+            typer.echo(f"cinelens: frame {r.frame:g} failed: {r.error}", err=True)
+
+    if quiet or as_json or not sys.stderr.isatty():
+        farm.run_frames(
+            render_frame, todo, shot, options, key, scheduler=address, workers=workers, on_result=report
+        )
+    else:
+        _with_progress(render_frame, todo, shot, options, key, address, workers, report)
+    summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
+    if as_json:
+        typer.echo(json.dumps(summary.as_json()))
+    elif not quiet:
+        _print_summary(summary, skipped)
+    if summary.failed:
+        frames_text = ", ".join(f"{r.frame:g}" for r in summary.failed)
+        raise FramesFailed(
+            f"{len(summary.failed)} of {len(summary.frames)} frames failed: {frames_text} "
+            f"(the others are in {out_dir})"
+        )
+
+
+def _with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from cinelens import farm
+
+    columns = (
+        TextColumn("[bold]{task.fields[frame]}"),
+        TextColumn("{task.fields[stage]:<8}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task("render", total=len(todo), frame="", stage="")
+
+        def stage(frame, name):
+            bar.update(task, frame=f"frame {frame:g}", stage=name)
+
+        def done(r):
+            report(r)
+            bar.advance(task)
+
+        if address or workers > 0:
+            bar.update(task, frame="farm", stage=f"{workers or 'cluster'} workers")
+            farm.run_frames(fn, todo, shot, options, key, scheduler=address, workers=workers, on_result=done)
+        else:
+            farm.run_frames(lambda f, *a: fn(f, *a, progress=stage), todo, shot, options, key, on_result=done)
+
+
+def _print_summary(summary, skipped) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(stderr=False)
+    rendered = [r for r in summary.frames if r.status == "rendered"]
+    console.print(
+        f"{Path(summary.shot).name}: {len(rendered)} rendered, {len(skipped)} skipped, "
+        f"{len(summary.failed)} failed in {summary.seconds:.1f} s"
+    )
+    table = Table()
+    table.add_column("stage")
+    table.add_column("total (s)", justify="right")
+    table.add_column("per frame (s)", justify="right")
+    for stage, secs in summary.stage_seconds().items():
+        table.add_row(stage, f"{secs:.2f}", f"{secs / max(1, len(rendered)):.2f}")
+    console.print(table)
+    if rendered:
+        console.print(f"samples per frame: {sum(r.samples for r in rendered) / len(rendered):,.0f}")
+    console.print(f"frames:        {summary.output_dir}")
+    if summary.contact_sheet:
+        console.print(f"contact sheet: {summary.contact_sheet}")
+        console.print(f"preview:       {summary.preview}")
