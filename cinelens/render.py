@@ -105,12 +105,8 @@ def frame_label(frame: float) -> str:
 
 def frame_paths(output_dir: str | os.PathLike, shot_name: str, frame: float) -> dict[str, Path]:
     """The files of one frame: ``DIR/<shot>.<frame:04d>.exr|png`` (and the samples file)."""
-    base = Path(output_dir) / f"{shot_name}.{frame_label(frame)}"
-    return {
-        "exr": base.with_suffix(".exr"),
-        "png": base.with_suffix(".png"),
-        "samples": Path(f"{base}.samples.exr"),
-    }
+    base = f"{Path(output_dir) / shot_name}.{frame_label(frame)}"
+    return {"exr": Path(base + ".exr"), "png": Path(base + ".png"), "samples": Path(base + ".samples.exr")}
 
 
 def shot_name(shot_path: str | os.PathLike) -> str:

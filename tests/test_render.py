@@ -1,0 +1,207 @@
+"""``cinelens shot render``: outputs, atomic writes, resume, failures, the frame farm."""
+
+from __future__ import annotations
+
+import errno
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cinelens.cli.app import app
+from cinelens.image import read_exr
+from cinelens.render import RenderOptions, frame_paths, plan_frames, render_frame, render_key
+
+ROOT = Path(__file__).resolve().parent.parent
+FOCUS_PULL = ROOT / "shots" / "focus_pull.usda"
+RES = "24x24"
+runner = CliRunner()
+
+
+def render(*args: str):
+    return runner.invoke(app, ["shot", "render", *args])
+
+
+def summary(result) -> dict:
+    assert result.exit_code in (0, 1), result.output
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render")
+    r = render(str(FOCUS_PULL), "-o", str(out), "--frames", "1,48", "--resolution", RES, "--json")
+    return out, summary(r)
+
+
+def test_outputs_per_frame_and_per_shot(rendered):
+    out, s = rendered
+    assert s["rendered"] == 2 and s["failed"] == [] and s["skipped"] == 0
+    for f in (1, 48):
+        p = frame_paths(out, "focus_pull", f)
+        img = read_exr(p["exr"])
+        assert (img.width, img.height) == (24, 24)
+        for ch in (
+            "R",
+            "G",
+            "B",
+            "A",
+            "Z",
+            "id",
+            "motion.x",
+            "motion.y",
+            "pinhole.R",
+            "pinhole.G",
+            "pinhole.B",
+        ):
+            assert ch in img.channels
+        assert img.metadata["complete"] == 1 and len(img.metadata["render_key"]) == 32
+        assert img.metadata["focal_length_mm"] == pytest.approx(55.0)
+        assert p["png"].read_bytes()[:4] == b"\x89PNG"
+        assert np.isfinite(img.pixels).all() and img.channel("A").max() > 0.99
+    meta1 = read_exr(frame_paths(out, "focus_pull", 1)["exr"]).metadata
+    meta48 = read_exr(frame_paths(out, "focus_pull", 48)["exr"]).metadata
+    assert meta1["focus_distance_mm"] == pytest.approx(290.0) and meta48[
+        "focus_distance_mm"
+    ] == pytest.approx(980.0)
+    assert Path(s["contact_sheet"]).is_file() and Path(s["preview"]).read_bytes()[:3] == b"GIF"
+    assert set(s["stage_seconds"]) >= {"trace", "focus", "filters", "write"}
+    assert not list(out.glob(".*tmp*")), "temporary files left behind"
+
+
+def test_existing_frames_need_resume_or_overwrite(rendered):
+    out, _ = rendered
+    r = render(str(FOCUS_PULL), "-o", str(out), "--frames", "1,48", "--resolution", RES)
+    assert r.exit_code == 2
+    line = r.output.strip()
+    assert line.count("\n") == 0 and "--resume" in line and "--overwrite" in line
+
+
+def test_resume_skips_complete_frames_and_redoes_damaged_or_stale_ones(tmp_path, rendered):
+    src, _ = rendered
+    out = tmp_path / "frames"
+    out.mkdir()
+    for f in src.glob("focus_pull.00*"):
+        (out / f.name).write_bytes(f.read_bytes())
+    args = [str(FOCUS_PULL), "-o", str(out), "--frames", "1,48", "--resolution", RES, "--json"]
+    mtime = frame_paths(out, "focus_pull", 48)["exr"].stat().st_mtime_ns
+    s = summary(render(*args, "--resume"))
+    assert s["skipped"] == 2 and s["rendered"] == 0
+    # A truncated EXR is present but not complete: it is rendered again.
+    exr1 = frame_paths(out, "focus_pull", 1)["exr"]
+    exr1.write_bytes(exr1.read_bytes()[:500])
+    s = summary(render(*args, "--resume"))
+    assert (s["rendered"], s["skipped"]) == (1, 1)
+    assert [f["frame"] for f in s["frames"] if f["status"] == "rendered"] == [1.0]
+    assert frame_paths(out, "focus_pull", 48)["exr"].stat().st_mtime_ns == mtime
+    # Other pixel settings: nothing is complete for this render.
+    s = summary(render(*args, "--resume", "--aa-levels", "1"))
+    assert s["rendered"] == 2
+
+
+def test_a_failing_frame_is_reported_and_the_others_render(tmp_path):
+    shot = tmp_path / "broken_pull.usda"
+    shot.write_text(f"""#usda 1.0
+(
+    subLayers = [@{FOCUS_PULL.as_posix()}@]
+    startTimeCode = 1
+    endTimeCode = 48
+    metersPerUnit = 0.01
+)
+over "World"
+{{
+    over "Camera"
+    {{
+        float focusDistance.timeSamples = {{ 1: 29, 2: 1, 3: 29 }}
+    }}
+}}
+""")
+    out = tmp_path / "out"
+    r = render(str(shot), "-o", str(out), "--frames", "1-3", "--resolution", RES, "--json")
+    assert r.exit_code == 1
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["rendered"] == 2 and [f["frame"] for f in s["failed"]] == [2.0]
+    assert "focus" in s["failed"][0]["error"].lower()
+    assert frame_paths(out, "broken_pull", 1)["exr"].is_file()
+    assert frame_paths(out, "broken_pull", 3)["exr"].is_file()
+    assert not frame_paths(out, "broken_pull", 2)["exr"].exists()
+    assert "1 of 3 frames failed: 2" in r.stderr
+
+
+def test_full_disk_loses_no_work(tmp_path, monkeypatch):
+    import cinelens.image
+
+    options = RenderOptions(str(tmp_path), resolution=(16, 16))
+    key = render_key(FOCUS_PULL, options)
+    real = cinelens.image.write_exr
+
+    def full(path, *a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(cinelens.image, "write_exr", full)
+    r = render_frame(5.0, str(FOCUS_PULL), options, key)
+    assert r.status == "failed" and "No space left on device" in r.error
+    assert not frame_paths(tmp_path, "focus_pull", 5)["exr"].exists()
+    monkeypatch.setattr(cinelens.image, "write_exr", real)
+    assert render_frame(5.0, str(FOCUS_PULL), options, key).status == "rendered"
+    todo, skipped, _ = plan_frames(str(FOCUS_PULL), options, "5", resume=True, overwrite=False)
+    assert (todo, skipped) == ([], [5.0])
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--frames", "0-3"], "--frames"),
+        (["--frames", "a-b"], "--frames"),
+        (["--resolution", "64"], "--resolution"),
+        (["--resolution", "99999x64"], "--resolution"),
+        (["--scale", "-1"], "--scale"),
+        (["--device", "tpu"], "--device"),
+        (["--film", "imax"], "--film"),
+        (["--resume", "--overwrite"], "--resume"),
+    ],
+)
+def test_bad_options_are_one_line(tmp_path, args, needle):
+    r = render(str(FOCUS_PULL), "-o", str(tmp_path), *args)
+    assert r.exit_code == 2, r.output
+    assert r.output.strip().count("\n") == 0 and needle in r.output
+
+
+def test_missing_shot_is_one_line(tmp_path):
+    r = render(str(tmp_path / "nope.usda"))
+    assert r.exit_code == 2 and "nope.usda" in r.output and "Traceback" not in r.output
+
+
+def test_local_cluster_matches_serial(tmp_path, rendered):
+    pytest.importorskip("dask.distributed")
+    serial, _ = rendered
+    out = tmp_path / "farm"
+    cmd = [
+        sys.executable,
+        "-m",
+        "cinelens",
+        "shot",
+        "render",
+        str(FOCUS_PULL),
+        "-o",
+        str(out),
+        "--frames",
+        "1,48",
+        "--resolution",
+        RES,
+        "--workers",
+        "2",
+        "--json",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1])["rendered"] == 2
+    for f in (1, 48):
+        a = read_exr(frame_paths(serial, "focus_pull", f)["exr"])
+        b = read_exr(frame_paths(out, "focus_pull", f)["exr"])
+        np.testing.assert_array_equal(a.pixels, b.pixels)
+        assert a.metadata["render_key"] == b.metadata["render_key"]
