@@ -40,7 +40,7 @@ class ShotProblem(ShotError):
             where.append(f"{self.file}:{self.location}" if self.location else self.file)
         subject = ""
         if self.prim:
-            subject = f"<{self.prim}>" + (f".{self.attribute}" if self.attribute else "")
+            subject = f"<{self.prim}.{self.attribute}>" if self.attribute else f"<{self.prim}>"
         elif self.attribute:
             subject = self.attribute
         if frame_text is None and self.frame is not None:

@@ -133,6 +133,7 @@ class Shot:
     _renderables: list[Renderable] = field(default_factory=list)
     _light_list: list[Renderable] = field(default_factory=list)
     _file: str = ""
+    _collect: list | None = None
 
     # ------------------------------------------------------------------------------------
     @property
@@ -170,18 +171,30 @@ class Shot:
             kind=kind,
         )
 
+    def _fail(self, problem: ShotProblem, fallback=None):
+        """Raise ``problem``, or (while :meth:`validate` collects) record it and go on with ``fallback``."""
+        if self._collect is None:
+            raise problem
+        self._collect.append(problem)
+        return fallback
+
     def _num(self, attr, t, frame, default=None):
+        fb = 1.0 if default is None else float(default)
         v = attr.Get(t) if attr else None
         if v is None:
             if default is not None:
                 return float(default)
-            raise self._problem("has no value", attr, frame, "missing")
+            return self._fail(self._problem("has no value", attr, frame, "missing"), fb)
         try:
             x = float(v)
         except (TypeError, ValueError):
-            raise self._problem(f"invalid value {v!r}: expected a number", attr, frame, "type") from None
+            return self._fail(
+                self._problem(f"invalid value {v!r}: expected a number", attr, frame, "type"), fb
+            )
         if not math.isfinite(x):
-            raise self._problem(f"invalid value {x!r}: expected a finite number", attr, frame, "nonfinite")
+            return self._fail(
+                self._problem(f"invalid value {x!r}: expected a finite number", attr, frame, "nonfinite"), fb
+            )
         return _tidy(x, attr)
 
     def settings_at(self, t: float, frame: float | None = None) -> dict:
@@ -205,7 +218,10 @@ class Shot:
                 or (s.sdf_type == "token" and tn == Sdf.ValueTypeNames.String)
             )
             if not ok:
-                raise self._problem(f"has type {tn}; expected {s.sdf_type}", attr, frame, "type")
+                out[s.key] = self._fail(
+                    self._problem(f"has type {tn}; expected {s.sdf_type}", attr, frame, "type"), s.default
+                )
+                continue
             v = attr.Get(t)
             if v is None:
                 out[s.key] = s.default
@@ -222,7 +238,7 @@ class Shot:
                 v = str(v)
             why = s.check(v)
             if why:
-                raise self._problem(why, attr, frame, "range")
+                v = self._fail(self._problem(why, attr, frame, "range"), s.default)
             out[s.key] = v
         return out
 
@@ -253,31 +269,45 @@ class Shot:
         tenth = 0.1 * k  # tenths of a scene unit -> mm
         proj = cam.GetProjectionAttr().Get(t)
         if proj != UsdGeom.Tokens.perspective:
-            raise self._problem(
-                f"projection {proj!r} is not supported: expected perspective",
-                cam.GetProjectionAttr(),
-                frame,
-                "projection",
+            self._fail(
+                self._problem(
+                    f"projection {proj!r} is not supported: expected perspective",
+                    cam.GetProjectionAttr(),
+                    frame,
+                    "projection",
+                )
             )
         fl_attr = cam.GetFocalLengthAttr()
         F = _mm(self._num(fl_attr, t, frame) * tenth)
         if not F > 0:
-            raise self._problem(
-                f"invalid focal length {F:g} mm: expected a number > 0", fl_attr, frame, "range"
+            F = self._fail(
+                self._problem(
+                    f"invalid focal length {F:g} mm: expected a number > 0", fl_attr, frame, "range"
+                ),
+                50.0,
             )
         ha, va = cam.GetHorizontalApertureAttr(), cam.GetVerticalApertureAttr()
         gw = _mm(self._num(ha, t, frame) * tenth)
         gh = _mm(self._num(va, t, frame) * tenth)
         for a, v in ((ha, gw), (va, gh)):
             if not v > 0:
-                raise self._problem(f"invalid aperture {v:g} mm: expected a number > 0", a, frame, "range")
+                self._fail(
+                    self._problem(f"invalid aperture {v:g} mm: expected a number > 0", a, frame, "range")
+                )
+        gw, gh = (gw, gh) if gw > 0 and gh > 0 else (36.0, 24.0)
         ox = _mm(self._num(cam.GetHorizontalApertureOffsetAttr(), t, frame, 0.0) * tenth)
         oy = _mm(self._num(cam.GetVerticalApertureOffsetAttr(), t, frame, 0.0) * tenth)
         fs_attr = cam.GetFStopAttr()
         n = self._num(fs_attr, t, frame, 0.0)
         if n < 0:
-            raise self._problem(
-                f"invalid f-stop {n:g}: expected a number > 0 (or 0 for a pinhole)", fs_attr, frame, "range"
+            n = self._fail(
+                self._problem(
+                    f"invalid f-stop {n:g}: expected a number > 0 (or 0 for a pinhole)",
+                    fs_attr,
+                    frame,
+                    "range",
+                ),
+                0.0,
             )
         if self.disable_depth_of_field:
             n = 0.0
@@ -287,8 +317,14 @@ class Shot:
             s_open = self._num(so_attr, t, frame, 0.0)
             s_close = self._num(sc_attr, t, frame, 0.0)
             if s_close < s_open:
-                raise self._problem(
-                    f"shutter:close {s_close:g} is before shutter:open {s_open:g}", sc_attr, frame, "shutter"
+                s_open = s_close = self._fail(
+                    self._problem(
+                        f"shutter:close {s_close:g} is before shutter:open {s_open:g}",
+                        sc_attr,
+                        frame,
+                        "shutter",
+                    ),
+                    0.0,
                 )
             if self.disable_motion_blur:
                 s_open = s_close = 0.0
@@ -302,23 +338,30 @@ class Shot:
             else (k, 1e6 * k)
         )
         if not (math.isfinite(near) and math.isfinite(far) and 0 < near < far):
-            raise self._problem(
-                f"invalid clipping range ({near:g}, {far:g}) mm: expected 0 < near < far",
-                cr_attr,
-                frame,
-                "range",
+            near, far = 1.0, 1e9
+            self._fail(
+                self._problem(
+                    f"invalid clipping range ({near:g}, {far:g}) mm: expected 0 < near < far",
+                    cr_attr,
+                    frame,
+                    "range",
+                )
             )
         exposure = self._exposure(cam, t, frame)
         # Transform: camera -> world in mm, scale removed.
         xf = UsdGeom.XformCache(Usd.TimeCode(t))
         m = mm_matrix(xf.GetLocalToWorldTransform(prim), k)
         if not np.all(np.isfinite(m)):
-            raise self._problem("transform holds NaN or infinite values", None, frame, "xform")
+            self._fail(self._problem("transform holds NaN or infinite values", None, frame, "xform"))
+            m = np.eye(4)
         w, scales = rigid(m)
         if np.linalg.det(w[:3, :3]) < 0 or np.any(scales < 1e-12):
-            raise self._problem(
-                "transform is mirrored or degenerate (a negative or zero scale)", None, frame, "xform"
+            self._fail(
+                self._problem(
+                    "transform is mirrored or degenerate (a negative or zero scale)", None, frame, "xform"
+                )
             )
+            w = np.eye(4)
         settings = self.settings_at(t, frame)
         # Focus: attribute, or the depth of the focus target.
         fd_attr = cam.GetFocusDistanceAttr()
@@ -329,20 +372,26 @@ class Shot:
             U = self._target_depth(target, w, t, frame)
             source = f"target:{target}"
             if n > 0 and not U > F:
-                raise self._problem(
-                    f"focus target <{target}> is {U:.6g} mm from the lens, at or inside the "
-                    f"focal length {F:g} mm",
-                    prim.GetRelationship(FOCUS_TARGET),
+                n = 0.0
+                self._fail(
+                    self._problem(
+                        f"focus target <{target}> is {U:.6g} mm from the lens, at or inside the "
+                        f"focal length {F:g} mm",
+                        prim.GetRelationship(FOCUS_TARGET),
+                        frame,
+                        "focus",
+                    )
+                )
+        elif n > 0 and not U > F:
+            n = 0.0
+            self._fail(
+                self._problem(
+                    f"focus distance {U:.6g} mm is at or inside the focal length {F:g} mm "
+                    f"(expected more than {F:g} mm)",
+                    fd_attr,
                     frame,
                     "focus",
                 )
-        elif n > 0 and not U > F:
-            raise self._problem(
-                f"focus distance {U:.6g} mm is at or inside the focal length {F:g} mm "
-                f"(expected more than {F:g} mm)",
-                fd_attr,
-                frame,
-                "focus",
             )
         try:
             aperture = ApertureShape(
@@ -350,7 +399,8 @@ class Shot:
             )
             lens = Lens(F, n, U, aperture)
         except CinelensError as e:
-            raise self._problem(str(e), None, frame, "lens") from None
+            self._fail(self._problem(str(e), None, frame, "lens"))
+            lens = Lens(F, 0.0, U)
         w_px, h_px = self.resolution
         gw, gh = self._conform(gw, gh)
         filmback = Filmback(gw, gh, w_px, h_px, ox, oy)
@@ -398,7 +448,9 @@ class Shot:
             a = getter()
             v = self._num(a, t, frame, dflt)
             if not v > 0:
-                raise self._problem(f"invalid value {v:g}: expected a number > 0", a, frame, "range")
+                v = self._fail(
+                    self._problem(f"invalid value {v:g}: expected a number > 0", a, frame, "range"), dflt
+                )
             parts[name] = v
         scale = (
             parts["exposure:time"]
@@ -417,11 +469,13 @@ class Shot:
         if not targets:
             return None
         if len(targets) > 1:
-            raise self._problem(f"has {len(targets)} targets: expected one prim", rel, frame, "target")
+            return self._fail(
+                self._problem(f"has {len(targets)} targets: expected one prim", rel, frame, "target")
+            )
         tp = targets[0]
         prim = self._stage.GetPrimAtPath(tp) if tp.IsPrimPath() else None
         if prim is None or not prim.IsValid():
-            raise self._problem(f"target <{tp}> is not a prim", rel, frame, "target")
+            return self._fail(self._problem(f"target <{tp}> is not a prim", rel, frame, "target"))
         return str(tp)
 
     def _target_depth(self, target: str, world_from_camera: np.ndarray, t, frame) -> float:
@@ -516,26 +570,59 @@ class Shot:
         return _guarded(self._file, self._validate, frames, check_textures)
 
     def _validate(self, frames, check_textures) -> list[str]:
+        from pxr import Usd, UsdGeom
+
         frames = self.frames() if frames is None else frames
         groups: dict[tuple, tuple[ShotProblem, list[float]]] = {}
         other: list[str] = []
         textures: set[str] = set()
-        for f in frames:
-            try:
-                fr = self.frame(f)
-            except ShotProblem as e:
+
+        def note(e: BaseException, f: float) -> None:
+            if isinstance(e, ShotProblem):
                 key = (e.file, e.prim, e.attribute, e.kind)
                 if key in groups:
-                    groups[key][1].append(f)
+                    if f not in groups[key][1]:
+                        groups[key][1].append(f)
                 else:
                     groups[key] = (e, [f])
-                continue
+            elif str(e) not in other:
+                other.append(str(e))
+
+        def attempt(fn, f, *args):
+            try:
+                return fn(*args)
             except ShotError as e:
-                msg = str(e)
-                if msg not in other:
-                    other.append(msg)
-                continue
-            for p in fr.scene.primitives:
+                note(e, f)
+            except Exception as e:  # noqa: BLE001 - same boundary as _guarded
+                note(
+                    ShotError(
+                        f"{self._file}: cannot evaluate the shot at frame {f:g}: {type(e).__name__}: {e}"
+                    ),
+                    f,
+                )
+            return None
+
+        for f in frames:
+            # The camera: collect every problem instead of stopping at the first.
+            self._collect = []
+            try:
+                cs = attempt(self._camera_at, f, f)
+                found = self._collect
+            finally:
+                self._collect = None
+            for e in found:
+                note(e, f)
+            sh = cs.camera.shutter if cs is not None else Shutter()
+            t0, t1 = f + sh.open, f + sh.close
+            caches = (
+                UsdGeom.XformCache(Usd.TimeCode(f)),
+                UsdGeom.XformCache(Usd.TimeCode(t0)),
+                UsdGeom.XformCache(Usd.TimeCode(t1)),
+            )
+            for r in self._renderables:
+                p = attempt(self._reader.primitive, f, r, f, t0, t1, caches, f)
+                if p is None:
+                    continue
                 m = p.material
                 for tex in (
                     m.diffuse_color,
@@ -549,6 +636,8 @@ class Shot:
                 ):
                     if tex is not None and hasattr(tex, "path"):
                         textures.add(tex.path)
+            for r in self._light_list:
+                attempt(self._reader.light, f, r, f, caches[0], f)
         out = []
         for e, fs in groups.values():
             text = e.format(frame_text=frame_list_text(fs)) if e.frame is not None else str(e)
