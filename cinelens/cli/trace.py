@@ -1,0 +1,97 @@
+"""``cinelens trace``: the hidden-surface processor alone: pin-hole image, AOVs, deep samples."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from cinelens.cli.app import app
+
+
+@app.command("trace")
+def trace(
+    shot: str = typer.Argument(..., help="The shot: a USD file (.usda, .usdc, .usd).", show_default=False),
+    frame: str | None = typer.Option(
+        None, "--frame", "-f", help="Frame to trace (default: the shot's first frame).", show_default=False
+    ),
+    output: str = typer.Option("out", "--output", "-o", help="Output folder."),
+    camera: str | None = typer.Option(
+        None, "--camera", help="Camera prim path instead of the RenderSettings camera.", show_default=False
+    ),
+    aa_levels: int = typer.Option(
+        2, "--aa-levels", help="Adaptive 2x2 subdivision levels (0: corners only)."
+    ),
+    threshold: str = typer.Option(
+        "25", "--threshold", help="Split a pixel whose corners differ by more than this many 8-bit levels."
+    ),
+    overscan: str = typer.Option("0", "--overscan", help="Margin traced around the frame, px."),
+    max_depth: int = typer.Option(1, "--max-depth", help="Reflection / refraction bounces."),
+    shadows: bool = typer.Option(True, "--shadows/--no-shadows", help="Trace shadow rays."),
+    samples: bool = typer.Option(True, "--samples/--no-samples", help="Also write the deep samples file."),
+    device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
+) -> None:
+    """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
+
+    Writes OUTPUT/<shot>.<frame>.exr (RGBA + Z, id, motion AOVs, camera/lens metadata), a PNG
+    preview beside it, and OUTPUT/<shot>.<frame>.samples.exr: every point sample as a deep EXR.
+    Prints the sample count and the time taken.
+    """
+    import warnings
+
+    from cinelens.cli._common import parse_choice, parse_number
+    from cinelens.errors import OptionError
+
+    thr = parse_number("--threshold", threshold, allow_zero=True)
+    margin = parse_number("--overscan", overscan, allow_zero=True)
+    dev = parse_choice("--device", device, ("cpu", "cuda"))
+    if not 0 <= aa_levels <= 8:
+        raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
+    if not 0 <= max_depth <= 16:
+        raise OptionError("--max-depth", max_depth, "an integer 0..16")
+    import torch
+
+    if dev == "cuda" and not torch.cuda.is_available():
+        raise OptionError("--device", device, "cpu (no CUDA device is available here)")
+
+    from cinelens.shot import parse_frames, read_shot
+    from cinelens.trace import Tracer
+    from cinelens.trace.output import write_trace_outputs
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        s = read_shot(shot, camera=camera)
+    for w in caught:
+        typer.echo("cinelens: warning: " + " ".join(str(w.message).split()), err=True)
+    if frame is None:
+        t = s.frames()[0]
+    else:
+        ts = parse_frames(frame, "--frame", start=s.start, end=s.end)
+        if len(ts) != 1:
+            raise OptionError("--frame", frame, "one frame number, e.g. 12")
+        t = ts[0]
+    t0 = time.perf_counter()
+    fr = s.frame(t)
+    result = Tracer(
+        fr,
+        aa_levels=aa_levels,
+        aa_threshold=thr,
+        overscan_px=margin,
+        max_depth=max_depth,
+        shadows=shadows,
+        device=dev,
+    ).run()
+    label = f"{int(t):04d}" if float(t).is_integer() else f"{t:g}"
+    stem = f"{Path(shot).stem}.{label}"
+    paths = write_trace_outputs(result, output, stem, samples=samples)
+    total = time.perf_counter() - t0
+    n = len(result.samples)
+    fb = fr.camera.filmback
+    typer.echo(
+        f"frame {t:g}: {n} samples ({n / (fb.width_px * fb.height_px):.2f} per pixel, levels "
+        f"{'/'.join(str(c) for c in result.counts)}), traced in {result.seconds:.2f} s, "
+        f"{total:.2f} s with files"
+    )
+    for kind, p in paths.items():
+        typer.echo(f"  {kind:<8} {p}")
