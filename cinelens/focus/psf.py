@@ -276,7 +276,7 @@ def radial_tables(model: PsfModel, specs, offsets, *, energy_tol, radial_step_px
         for iy, oy in enumerate(offsets):
             for ix, ox in enumerate(offsets):
                 w = annulus_weights(edges, half_max, float(ox), float(oy))
-                full[:, iy, ix, :] = (w @ rho.T).T
+                full[:, iy, ix, :] = np.maximum((w @ rho.T).T, 0.0)
         full = full.reshape(len(live), g, g, 2 * half_max + 1, 2 * half_max + 1)
         for j, i in enumerate(live):
             half = int(math.ceil(radii[j]))
@@ -331,7 +331,9 @@ class DiskModel(PsfModel):
             for iy, oy in enumerate(offsets):
                 for ix, ox in enumerate(offsets):
                     x0, x1, y0, y1 = _window_pixels(half, float(ox), float(oy))
-                    t[iy, ix] = disk_pixel_area(x0, x1, y0, y1, np.full(x0.shape, r)).reshape(t.shape[-2:])
+                    a = disk_pixel_area(x0, x1, y0, y1, np.full(x0.shape, r))
+                    a[_pixel_distance_range(x0, x1, y0, y1)[0] >= r] = 0.0  # exact zeros outside
+                    t[iy, ix] = np.maximum(a, 0.0).reshape(t.shape[-2:])
             t /= t.sum(axis=(-1, -2), keepdims=True)
             out.append(t)
         return out
@@ -399,14 +401,13 @@ def reference_table(
     x = 0.5 * (x + 1.0)
     w = 0.5 * w
     size = 2 * half + 1
-    out = np.zeros((size, size))
-    for a in range(size):
-        for b in range(size):
-            px = (b - half - ox) + x[None, :]
-            py = (a - half - oy) + x[:, None]
-            px, py = np.broadcast_arrays(px, py)
-            f = model.density(spec, px, py) * (np.hypot(px, py) <= r_max_px)
-            out[a, b] = np.sum(w[:, None] * w[None, :] * f)
+    cells = np.arange(size, dtype=np.float64) - half
+    # every node of every pixel at once: (row a, column b, node i, node j)
+    px = (cells[None, :, None, None] - ox) + x[None, None, None, :]
+    py = (cells[:, None, None, None] - oy) + x[None, None, :, None]
+    px, py = np.broadcast_arrays(px, py)
+    f = model.density(spec, px, py) * (np.hypot(px, py) <= r_max_px)
+    out = np.einsum("abij,i,j->ab", f, w, w)
     if normalise:
         out /= out.sum()
     return out

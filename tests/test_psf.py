@@ -1,0 +1,308 @@
+"""PSF tables and banks: the contract, pixel integration against the slow reference, the cache."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cinelens.camera import Filmback, Lens
+from cinelens.errors import InputError, OptionError
+from cinelens.focus import psf as psfmod
+from cinelens.focus.psf import (
+    PSF_MODELS,
+    DiskModel,
+    PsfBank,
+    PsfSpec,
+    build_psf_bank,
+    default_cache_dir,
+    disk_pixel_area,
+    radial_tables,
+    reference_table,
+    register_psf_model,
+)
+from cinelens.optics.diffraction import encircled_energy
+
+LENS = Lens(55.0, 5.6, 290.0)
+FILM = Filmback(30.0, 30.0, 64, 64)  # the paper's gate at a test resolution
+
+
+def _bank(**kw):
+    kw.setdefault("cache", False)
+    return build_psf_bank(LENS, FILM, kw.pop("zmin", 270.0), kw.pop("zmax", 1000.0), **kw)
+
+
+@pytest.fixture(scope="module")
+def lommel_bank():
+    return _bank()
+
+
+def test_bank_follows_the_contract(lommel_bank):
+    b = lommel_bank
+    k = b.depths_mm.numel()
+    assert b.depths_mm.dtype == torch.float64 and b.coc_radius_px.dtype == torch.float64
+    assert torch.all(b.depths_mm[1:] > b.depths_mm[:-1])
+    assert b.depths_mm[0] == 270.0 and b.depths_mm[-1] == 1000.0
+    assert b.coc_radius_px.shape == (k,) and len(b.tables) == k
+    assert torch.equal(b.offsets, torch.tensor([0.0, 0.5], dtype=torch.float64))
+    assert b.model == "lommel" and b.film == "fixed-fov" and b.params["cache_key"]
+    for t in b.tables:
+        assert t.dtype == torch.float32 and t.ndim == 5 and t.shape[:3] == (1, 2, 2)
+        assert t.shape[-1] == t.shape[-2] and t.shape[-1] % 2 == 1
+        assert torch.all(t >= 0)
+        torch.testing.assert_close(t.sum(dim=(-1, -2)), torch.ones(1, 2, 2), atol=1e-5, rtol=0)
+
+
+def test_coc_radius_is_eq8_on_the_chosen_film(lommel_bank):
+    from cinelens.optics import coc_diameter
+
+    z = lommel_bank.depths_mm.numpy()
+    want = coc_diameter(z, 290.0, 55.0, 5.6, film="fixed-fov") / 2 / FILM.pixel_pitch_mm
+    np.testing.assert_allclose(lommel_bank.coc_radius_px.numpy(), want, rtol=1e-12)
+    paper = _bank(film="paper", zmin=900.0, zmax=1000.0)
+    np.testing.assert_allclose(
+        paper.coc_radius_px.numpy(),
+        coc_diameter(paper.depths_mm.numpy(), 290.0, 55.0, 5.6) / 2 / FILM.pixel_pitch_mm,
+    )
+
+
+def test_error_bounded_spacing_and_the_papers_uniform_spacing(lommel_bank):
+    r = lommel_bank.coc_radius_px.numpy()
+    assert np.abs(np.diff(r)).max() <= 0.25 + 1e-9
+    assert 290.0 in lommel_bank.depths_mm.tolist()  # the focused depth is a node (radius 0)
+    fine = _bank(max_step_px=0.1, model="disk")
+    assert np.abs(np.diff(fine.coc_radius_px.numpy())).max() <= 0.1 + 1e-9
+    assert fine.depths_mm.numel() > lommel_bank.depths_mm.numel()
+    uni = _bank(spacing="uniform", model="disk")  # the paper: 10 mm steps
+    d = np.diff(uni.depths_mm.numpy())
+    assert d.max() <= 10.0 + 1e-9 and uni.depths_mm.numel() == 74
+    one = _bank(zmin=500.0, zmax=500.0, model="disk")
+    assert one.depths_mm.numel() == 2  # a single depth still gives k0 + 1
+
+
+def test_lookup_interpolates_linearly_and_clamps(lommel_bank):
+    b = lommel_bank
+    z = b.depths_mm
+    mid = 0.75 * z[3] + 0.25 * z[4]
+    k0, t = b.lookup(torch.stack([z[0] - 50, z[3], mid, z[-1], z[-1] + 1e4]))
+    assert k0.tolist()[:3] == [0, 3, 3] and k0[-1] == len(z) - 2 and k0[-2] == len(z) - 2
+    torch.testing.assert_close(t, torch.tensor([0.0, 0.0, 0.25, 1.0, 1.0], dtype=torch.float64))
+    assert PsfBank.attenuation(200.0) == pytest.approx(1 / 200.0**2)  # eq. (20)'s 1/z^2, kept apart
+    torch.testing.assert_close(PsfBank.attenuation(torch.tensor([10.0])), torch.tensor([0.01]))
+    table = b.table_for(float(mid))
+    assert table.sum(dim=(-1, -2)).allclose(torch.ones(1, 2, 2), atol=1e-5)
+
+
+@pytest.mark.parametrize("model", ["lommel", "disk", "gaussian"])
+def test_tables_sum_to_one_are_symmetric_for_a_centred_sample_and_grow(model):
+    b = _bank(model=model, zmin=290.0, zmax=1000.0)
+    sizes = b.sizes
+    assert sizes == sorted(sizes)  # behind the focus: more blur with depth
+    second = []
+    for t in b.tables:
+        c = t[0, 1, 1].double()  # offset (0.5, 0.5): the pixel centre
+        torch.testing.assert_close(c, c.flip(0), atol=1e-7, rtol=0)
+        torch.testing.assert_close(c, c.flip(1), atol=1e-7, rtol=0)
+        torch.testing.assert_close(c, c.T, atol=1e-7, rtol=0)
+        s = c.shape[-1]
+        y, x = torch.meshgrid(torch.arange(s) - s // 2, torch.arange(s) - s // 2, indexing="ij")
+        second.append(float((c * (x**2 + y**2)).sum()) if model != "lommel" else float(c[s // 2, s // 2]))
+    if model == "lommel":  # the peak falls with defocus (its tail keeps every table wide)
+        assert all(a >= b - 1e-6 for a, b in zip(second[:-1], second[1:], strict=True))
+        assert second[0] > 0.5 > second[-1]
+    else:
+        assert all(a <= b + 1e-9 for a, b in zip(second[:-1], second[1:], strict=True))
+    # the corner offset (0, 0) of the pinhole-like in-focus table: shared by four pixels
+    t0 = b.tables[0][0, 0, 0].double()
+    s = t0.shape[-1] // 2
+    if t0.shape[-1] > 1:
+        quad = t0[s - 1 : s + 1, s - 1 : s + 1]
+        torch.testing.assert_close(quad, quad.flip(0).flip(1), atol=1e-7, rtol=0)
+
+
+def _spec(u, v_per_px):
+    return PsfSpec(500.0, u / v_per_px if v_per_px else 0.0, u, v_per_px, 550.0, LENS)
+
+
+@pytest.mark.parametrize(("u", "vpp"), [(0.0, 3.0), (30.0, 4.0), (60.0, 6.0)])
+def test_lommel_tables_match_the_slow_reference_and_converge(u, vpp):
+    model = PSF_MODELS["lommel"]
+    spec = _spec(u, vpp)
+    offs = np.array([0.0, 0.5, 0.25])
+    errs = []
+    refs = {}
+    for step in (1 / 8, 1 / 32):
+        (t,), (radius,) = radial_tables(model, [spec], offs, energy_tol=2e-2, radial_step_px=step)
+        half = t.shape[-1] // 2
+        e = 0.0
+        for iy, ix in ((0, 0), (1, 1), (2, 0)):
+            key = (iy, ix, half, round(radius, 6))
+            if key not in refs:
+                refs[key] = reference_table(model, spec, offs[ix], offs[iy], half, nodes=24, r_max_px=radius)
+            ref = refs[key]
+            e = max(e, np.abs(t[iy, ix] - ref).max() / ref.max())
+        errs.append(e)
+    assert errs[1] < errs[0] / 4  # second-order convergence as the annuli are refined
+    assert errs[1] < 2e-3
+
+
+def test_lommel_support_leaves_out_less_than_the_tolerance():
+    model = PSF_MODELS["lommel"]
+    specs = [_spec(0.0, 40.0), _spec(200.0, 40.0), _spec(674.0, 60.0)]
+    tables, radii = radial_tables(model, specs, np.array([0.0, 0.5]), energy_tol=1e-4, radial_step_px=1 / 32)
+    for s, t, r in zip(specs, tables, radii, strict=True):
+        left = 1.0 - encircled_energy(s.u, [r * s.v_per_px])[0]
+        assert 0 <= left < 1e-4
+        assert t.shape[-1] == 2 * math.ceil(r) + 1
+        # zeros outside the support: pixels entirely beyond the cut radius
+        half = t.shape[-1] // 2
+        y, x = np.mgrid[-half : half + 1, -half : half + 1]
+        far = np.hypot(np.abs(x) - 1.0, np.abs(y) - 1.0) > r + 0.01
+        assert np.all(t[0, 0][far & (np.abs(x) > 1) & (np.abs(y) > 1)] == 0.0)
+
+
+def test_disk_tables_are_exact_areas_and_match_lommel_in_diameter_for_large_u():
+    disk = PSF_MODELS["disk"]
+    spec = _spec(300.0, 60.0)  # CoC radius 5 px
+    (t,) = disk.tables([spec], np.array([0.25]), energy_tol=1e-4, radial_step_px=1 / 32)
+    ref = reference_table(disk, spec, 0.25, 0.25, t.shape[-1] // 2, nodes=64)
+    assert np.abs(t[0, 0] - ref).max() < 5e-3 * t.max()  # reference: GL on a step function
+    assert disk_pixel_area(-1.0, 1.0, -1.0, 1.0, np.array([0.5]))[0] == pytest.approx(math.pi / 4)
+    assert disk_pixel_area(0.0, 1.0, 0.0, 1.0, np.array([2.0]))[0] == pytest.approx(1.0)
+
+    def radius_at(table, frac):
+        s = table.shape[-1]
+        y, x = np.mgrid[:s, :s] - s // 2
+        r = np.hypot(x, y).ravel()
+        order = np.argsort(r)
+        cum = np.cumsum(table.ravel()[order])
+        return r[order][np.searchsorted(cum, frac)]
+
+    (lt,), _ = radial_tables(
+        PSF_MODELS["lommel"], [spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=1 / 32
+    )
+    (dt,) = disk.tables([spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=1 / 32)
+    for frac in (0.5, 0.8, 0.9):
+        assert radius_at(lt[0, 0], frac) == pytest.approx(radius_at(dt[0, 0], frac), abs=0.75)
+
+
+def test_gaussian_has_the_disks_second_moment():
+    g = PSF_MODELS["gaussian"]
+    spec = _spec(300.0, 60.0)
+    (t,) = g.tables([spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=1 / 32)
+    s = t.shape[-1]
+    y, x = np.mgrid[:s, :s] - s // 2
+    m2 = float((t[0, 0] * (x**2 + y**2)).sum())
+    assert m2 == pytest.approx(5.0**2 / 2 + 1 / 6, rel=1e-3)  # + the pixel's own variance, 2 x 1/12
+
+
+def test_pinhole_and_in_focus_tables():
+    pin = build_psf_bank(Lens(55.0, 0.0, 290.0), FILM, 300.0, 900.0, cache=False)
+    assert all(t.shape == (1, 2, 2, 1, 1) for t in pin.tables)
+    assert float(pin.coc_radius_px.abs().max()) == 0.0
+    disk = _bank(model="disk", zmin=290.0, zmax=291.0)
+    assert disk.tables[0].shape[-1] == 1  # a CoC far below a pixel: one pixel
+
+
+def test_chromatic_rgb_tables():
+    b = _bank(chromatic="rgb", zmin=290.0, zmax=300.0, max_step_px=1.0)
+    t = b.tables[0]
+    assert t.shape[0] == 3
+    torch.testing.assert_close(t.sum(dim=(-1, -2)), torch.ones(3, 2, 2), atol=1e-5, rtol=0)
+    c = t[:, 1, 1]
+    s = c.shape[-1] // 2
+    assert c[2, s, s] > c[1, s, s] > c[0, s, s]  # blue's Airy disk is the smallest: the sharpest peak
+    spec = _bank(chromatic="spectral", zmin=800.0, zmax=800.0, model="disk")
+    assert spec.tables[0].shape[0] == 3 and len(spec.params["wavelengths_nm"]) == 16
+
+
+def test_offsets_grid(lommel_bank):
+    b = _bank(offsets=4, zmin=600.0, zmax=610.0, model="disk")
+    assert b.offsets.tolist() == [0.0, 0.25, 0.5, 0.75]
+    t = b.tables[0][0]
+    # moving the sample by a quarter pixel right moves mass right
+    s = t.shape[-1]
+    x = torch.arange(s, dtype=torch.float32) - s // 2
+    cx = [(t[0, ix].sum(0) * x).sum() for ix in range(4)]
+    assert cx[0] < cx[1] < cx[2] < cx[3]
+
+
+def test_disk_cache_roundtrip_and_key(tmp_path, monkeypatch):
+    a = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)
+    files = list(tmp_path.glob("psf-*.pt"))
+    assert len(files) == 1 and a.params["cache_key"] in files[0].name
+
+    def boom(*args, **kw):
+        raise RuntimeError("rebuilt instead of read from the cache")
+
+    monkeypatch.setattr(psfmod.LommelModel, "tables", boom)
+    b = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)  # must come from disk
+    assert all(torch.equal(x, y) for x, y in zip(a.tables, b.tables, strict=True))
+    assert torch.equal(a.depths_mm, b.depths_mm)
+    monkeypatch.undo()
+    # every parameter that changes the result changes the key
+    keys = {a.params["cache_key"]}
+    for kw in (
+        {"film": "paper"},
+        {"wavelength_nm": 600.0},
+        {"offsets": 3},
+        {"max_step_px": 0.5},
+        {"energy_tol": 1e-3},
+        {"model": "disk"},
+    ):
+        keys.add(build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path, **kw).params["cache_key"])
+    keys.add(
+        build_psf_bank(Lens(55.0, 8.0, 290.0), FILM, 500.0, 600.0, cache_dir=tmp_path).params["cache_key"]
+    )
+    keys.add(
+        build_psf_bank(LENS, Filmback(30.0, 30.0, 72, 72), 500.0, 600.0, cache_dir=tmp_path).params[
+            "cache_key"
+        ]
+    )
+    assert len(keys) == 9 and len(list(tmp_path.glob("psf-*.pt"))) == 9
+    # a corrupt cache entry is rebuilt
+    files[0].write_bytes(b"not a torch file")
+    c = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)
+    assert all(torch.equal(x, y) for x, y in zip(a.tables, c.tables, strict=True))
+
+
+def test_default_cache_dir_honours_the_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("CINELENS_CACHE_DIR", str(tmp_path / "c"))
+    assert default_cache_dir() == tmp_path / "c"
+    build_psf_bank(LENS, FILM, 700.0, 710.0, model="disk")
+    assert len(list((tmp_path / "c").glob("psf-*.pt"))) == 1
+    monkeypatch.delenv("CINELENS_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert default_cache_dir() == tmp_path / "x" / "cinelens" / "psf"
+
+
+def test_register_a_model():
+    class Half(DiskModel):
+        def density(self, spec, x_px, y_px):
+            return super().density(spec, x_px, y_px)
+
+    register_psf_model("test-half", Half())
+    try:
+        b = _bank(model="test-half", zmin=600.0, zmax=620.0)
+        assert b.model == "test-half"
+    finally:
+        PSF_MODELS.pop("test-half")
+    with pytest.raises(OptionError):
+        register_psf_model("bad", object())
+
+
+def test_bad_arguments_are_one_line_errors():
+    with pytest.raises(OptionError, match="psf model"):
+        _bank(model="bokeh")
+    with pytest.raises(OptionError, match="film"):
+        _bank(film="sideways")
+    with pytest.raises(OptionError, match="spacing"):
+        _bank(spacing="log")
+    with pytest.raises(OptionError, match="max_step_px"):
+        _bank(max_step_px=0)
+    with pytest.raises(InputError, match="depth range"):
+        _bank(zmin=40.0, zmax=100.0)
+    with pytest.raises(InputError, match="depth range"):
+        _bank(zmin=500.0, zmax=400.0)
