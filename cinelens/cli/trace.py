@@ -30,6 +30,9 @@ def trace(
     max_depth: int = typer.Option(1, "--max-depth", help="Reflection / refraction bounces."),
     shadows: bool = typer.Option(True, "--shadows/--no-shadows", help="Trace shadow rays."),
     samples: bool = typer.Option(True, "--samples/--no-samples", help="Also write the deep samples file."),
+    scale: str = typer.Option(
+        "1", "--scale", help="Resolution scale (0.25: a quarter-size proxy, same gate)."
+    ),
     device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
 ) -> None:
     """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
@@ -46,6 +49,9 @@ def trace(
     thr = parse_number("--threshold", threshold, allow_zero=True)
     margin = parse_number("--overscan", overscan, allow_zero=True)
     dev = parse_choice("--device", device, ("cpu", "cuda"))
+    k = parse_number("--scale", scale)
+    if k > 8:
+        raise OptionError("--scale", scale, "a factor > 0 and <= 8")
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
@@ -73,6 +79,10 @@ def trace(
         t = ts[0]
     t0 = time.perf_counter()
     fr = s.frame(t)
+    if k != 1:
+        from cinelens.trace import scale_frame
+
+        fr = scale_frame(fr, k)
     result = Tracer(
         fr,
         aa_levels=aa_levels,

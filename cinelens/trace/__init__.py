@@ -5,6 +5,6 @@ returns the samples together with the pin-hole image and its AOVs.
 """
 
 from cinelens.trace.paper import paper_frame
-from cinelens.trace.tracer import Hits, Tracer, TraceResult, TraceSettings
+from cinelens.trace.tracer import Hits, Tracer, TraceResult, TraceSettings, scale_frame
 
-__all__ = ["Hits", "TraceResult", "TraceSettings", "Tracer", "paper_frame"]
+__all__ = ["Hits", "TraceResult", "TraceSettings", "Tracer", "paper_frame", "scale_frame"]

@@ -151,6 +151,21 @@ class TraceResult:
     seconds: float = 0.0
 
 
+def scale_frame(frame: Frame, factor: float) -> Frame:
+    """The same frame with the raster scaled by ``factor`` (same gate: a proxy resolution)."""
+    from dataclasses import replace as _replace
+
+    def sc(cam):
+        fb = cam.filmback
+        w = max(1, round(fb.width_px * factor))
+        h = max(1, round(fb.height_px * factor))
+        return _replace(cam, filmback=_replace(fb, width_px=w, height_px=h))
+
+    return _replace(
+        frame, camera=sc(frame.camera), camera_open=sc(frame.camera_open), camera_close=sc(frame.camera_close)
+    )
+
+
 def _mat(m, device) -> torch.Tensor:
     return torch.as_tensor(np.asarray(m, np.float64), dtype=torch.float32, device=device)
 

@@ -1,0 +1,103 @@
+"""``cinelens trace`` on the real shot, through CliRunner and the installed entry point."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cinelens.cli import app
+from cinelens.image import read_exr
+from cinelens.samples.deepexr import read_deep_exr
+
+ROOT = Path(__file__).resolve().parent.parent
+SHOT = ROOT / "shots" / "potmesil1981.usda"
+
+pytestmark = pytest.mark.skipif(not SHOT.exists(), reason="shots/potmesil1981.usda not present")
+torch.set_num_threads(2)
+
+
+def test_trace_the_paper_shot_frame_12(tmp_path):
+    from cinelens.shot import read_shot
+    from cinelens.trace import Tracer, scale_frame
+
+    shot = read_shot(SHOT)
+    fr = scale_frame(shot.frame(12), 0.125)
+    assert fr.camera.filmback.width_px == 64
+    r = Tracer(fr, aa_levels=1).run()
+    s = r.samples
+    s.validate()
+    paths = {p: s.id_to_path[p] for p in torch.unique(s.surface_id).tolist() if p >= 0}
+    names = {v.rsplit("/", 1)[-1] for v in paths.values()}
+    assert {"Cube", "BrownSphere", "Background"} <= names
+    by = {v.rsplit("/", 1)[-1]: k for k, v in paths.items()}
+    # The paper's distances: sphere ~290 mm (radius 20), cube ~550 mm (edge 100), background ~980 mm.
+    sph = s.depth[s.surface_id == by["BrownSphere"]]
+    assert 260 < float(sph.min()) < 290
+    cube = s.depth[s.surface_id == by["Cube"]]
+    assert 450 < float(cube.min()) < 560
+    bg = s.depth[s.surface_id == by["Background"]]
+    assert 900 < float(bg.max()) <= 990
+
+
+def test_cli_writes_image_aovs_and_samples(tmp_path):
+    res = CliRunner().invoke(
+        app, ["trace", str(SHOT), "--frame", "12", "-o", str(tmp_path), "--scale", "0.125", "--overscan", "2"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "samples" in res.output and "traced in" in res.output
+    img = read_exr(tmp_path / "potmesil1981.0012.exr")
+    assert img.pixels.shape == (64, 64, 8)
+    for c in ("R", "G", "B", "A", "Z", "id", "motion.x", "motion.y"):
+        assert c in img.channels
+    assert img.metadata["lens"]["focal_length_mm"] == pytest.approx(55.0)
+    assert img.metadata["frame"] == 12.0
+    assert (tmp_path / "potmesil1981.0012.png").stat().st_size > 1000
+    s = read_deep_exr(tmp_path / "potmesil1981.0012.samples.exr")
+    n = int(res.output.split(" samples")[0].split()[-1])
+    assert len(s) == n
+    assert s.overscan_px == 2 and s.width_px == 64
+    z = img.channel("Z")
+    assert np.all(z > 0) and z.max() < 1000
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    r = CliRunner().invoke(app, ["trace", str(SHOT), "--frame", "99", "-o", str(tmp_path)])
+    assert r.exit_code == 2
+    assert "--frame" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(app, ["trace", str(SHOT), "--overscan", "-3", "-o", str(tmp_path)])
+    assert r.exit_code == 2 and "--overscan" in r.output
+    r = CliRunner().invoke(app, ["trace", str(tmp_path / "nope.usda"), "-o", str(tmp_path)])
+    assert r.exit_code == 2 and "nope.usda" in r.output
+
+
+def test_real_entry_point(tmp_path):
+    exe = Path(sys.executable).parent / "cinelens"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cinelens"]
+    p = subprocess.run(
+        cmd
+        + [
+            "trace",
+            str(SHOT),
+            "--frame",
+            "12",
+            "-o",
+            str(tmp_path),
+            "--scale",
+            "0.0625",
+            "--aa-levels",
+            "0",
+            "--no-samples",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 0, p.stderr
+    assert "1089 samples" in p.stdout  # 33 x 33 pixel corners, no subdivision
+    assert (tmp_path / "potmesil1981.0012.exr").exists()
+    assert not (tmp_path / "potmesil1981.0012.samples.exr").exists()
