@@ -84,6 +84,9 @@ def simple_shot(
 def write_text(path: Path, text: str) -> Path:
     path.write_text(text)
     layer = Sdf.Layer.Find(str(path.resolve()))
-    if layer is not None:
-        layer.Reload(force=True)
+    if layer is not None:  # a layer still open in this process: make it re-read the file
+        try:
+            layer.Reload(force=True)
+        except Exception:  # noqa: BLE001 - broken text is what some tests write; read_shot reports it
+            pass
     return path
