@@ -1,0 +1,115 @@
+"""``cinelens psf`` through typer's CliRunner and through the installed entry point."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cinelens.cli.app import app
+
+ARGS = [
+    "psf",
+    "--focal-length",
+    "55",
+    "--f-stop",
+    "5.6",
+    "--focus",
+    "290",
+    "--depth",
+    "980",
+    "--width-px",
+    "96",
+]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CINELENS_CACHE_DIR", str(tmp_path / "cache"))
+
+
+def _run(args):
+    import cinelens.cli  # noqa: F401  (registers the commands)
+
+    return CliRunner().invoke(app, args)
+
+
+def test_prints_coc_u_airy_and_energy():
+    r = _run(ARGS)
+    assert r.exit_code == 0, r.output
+    out = r.output
+    # fixed-fov: C = (F/n) F |1/U - 1/P| = 1.3115 mm on the 30 mm gate = 4.20 px at 96 px
+    assert "CoC diameter:   1.3115 mm = 4.20 px" in out
+    assert "u:              668.85" in out
+    assert "Airy radius:    3.76 µm" in out
+    assert "energy in CoC:  97.82 %" in out
+
+
+def test_json_and_paper_film():
+    r = _run([*ARGS, "--json", "--film", "paper"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["coc_diameter_mm"] == pytest.approx(1.3115 * 290 / 235, rel=1e-4)  # U/(U - F) more blur
+    assert d["u"] == pytest.approx(668.85, abs=0.01)  # same u: the film position does not change it
+    assert d["film"] == "paper" and d["table_px"] % 2 == 1
+
+
+@pytest.mark.parametrize("model", ["disk", "gaussian"])
+def test_other_models(model):
+    r = _run([*ARGS, "--json", "--model", model])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["model"] == model
+    assert d["energy_in_coc"] == pytest.approx(1.0 if model == "disk" else 1 - 2.718281828**-2, rel=1e-6)
+
+
+def test_plot(tmp_path):
+    out = tmp_path / "psf.png"
+    r = _run([*ARGS, "--plot", str(out)])
+    assert r.exit_code == 0, r.output
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"plot written to {out}" in r.output
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--model", "bokeh"], "--model: invalid value 'bokeh'"),
+        (["--depth", "30"], "--depth: invalid value '30'"),
+        (["--film", "sideways"], "--film: invalid value"),
+        (["--wavelength", "90"], "--wavelength: invalid value"),
+        (["--f-stop", "-1"], "--f-stop: invalid value"),
+        (["--width-px", "12.5"], "--width-px: invalid value"),
+        (["--plot", "noext"], "--plot: invalid value"),
+        (["--format", "vista"], "--format: invalid value"),
+    ],
+)
+def test_bad_options_are_one_line_errors(extra, message):
+    args = list(ARGS)
+    for i in range(0, len(extra), 2):  # replace the option when given, else append
+        if extra[i] in args:
+            args[args.index(extra[i]) + 1] = extra[i + 1]
+        else:
+            args += extra[i : i + 2]
+    r = _run(args)
+    assert r.exit_code == 2
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("cinelens: error: ") and message in lines[0], r.output
+
+
+def test_real_entry_point(tmp_path):
+    exe = Path(sys.executable).with_name("cinelens")
+    env = dict(os.environ, CINELENS_CACHE_DIR=str(tmp_path / "cache"))
+    ok = subprocess.run([str(exe), *ARGS, "--json"], capture_output=True, text=True, env=env, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["coc_diameter_px"] == pytest.approx(4.197, abs=1e-3)
+    assert list((tmp_path / "cache").glob("psf-*.pt"))  # the bank went to the cache folder
+    bad = subprocess.run(
+        [str(exe), *ARGS[:-2], "--width-px", "0"], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
