@@ -17,8 +17,6 @@ from cinelens.samples import CHANNELS, SampleBuffer
 from cinelens.samples.deepexr import DEEP_CHANNELS, read_deep_exr, write_deep_exr
 from cinelens.trace import Tracer, paper_frame
 
-torch.set_num_threads(2)
-
 
 @pytest.fixture(scope="module")
 def traced():

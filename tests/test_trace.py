@@ -16,8 +16,6 @@ from cinelens.trace.paper import paper_texture, rotate, translate
 from cinelens.trace.sampler import adaptive_sample
 from cinelens.trace.shapes import intersect_shape, reference_intersect
 
-torch.set_num_threads(2)
-
 
 def _frame(prims, lights=(), size=32, focal=50.0, gate=36.0, shutter=(0.0, 0.0), cam=np.eye(4), **cams):
     camera = Camera(Lens(focal, 0.0, 1000.0), Filmback(gate, gate, size, size), Shutter(*shutter), cam)

@@ -19,7 +19,6 @@ ROOT = Path(__file__).resolve().parent.parent
 SHOT = ROOT / "shots" / "potmesil1981.usda"
 
 pytestmark = pytest.mark.skipif(not SHOT.exists(), reason="shots/potmesil1981.usda not present")
-torch.set_num_threads(2)
 
 
 def test_trace_the_paper_shot_frame_12(tmp_path):

@@ -76,6 +76,11 @@ class TraceSettings:
         Rays traced per batch (bounds memory).
     device : str or None
         Torch device (None: cuda if available else cpu).
+    threads : int or None
+        Torch CPU threads while tracing (restored afterwards); None leaves torch's setting. The
+        default is 1: the tracer's element-wise passes gain little from intra-op threads, and on a
+        busy machine they lose badly (measured on 2 shared cores: 0.85 s with 1 thread, 11-21 s
+        with 2, for the same 256x256 frame).
     """
 
     aa_levels: int = 2
@@ -91,6 +96,7 @@ class TraceSettings:
     miss_depth_mm: float | None = None
     chunk_rays: int = 1 << 19
     device: str | None = None
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.aa_levels, int) and 0 <= self.aa_levels <= 8):
@@ -103,6 +109,8 @@ class TraceSettings:
             raise OptionError("max_depth", self.max_depth, "an integer 0..16")
         if self.light_falloff not in ("none", "inverse_square"):
             raise OptionError("light_falloff", self.light_falloff, "'none' or 'inverse_square'")
+        if self.threads is not None and int(self.threads) < 1:
+            raise OptionError("threads", self.threads, "an integer >= 1 (or None)")
         if self.light_samples < 1:
             raise OptionError("light_samples", self.light_samples, "an integer >= 1")
 
@@ -690,6 +698,17 @@ class Tracer:
 
     def run(self) -> TraceResult:
         """Trace the frame: samples plus the pin-hole image and its AOVs."""
+        threads = self.settings.threads
+        if threads is None or self.device.type != "cpu":
+            return self._run()
+        old = torch.get_num_threads()
+        torch.set_num_threads(int(threads))
+        try:
+            return self._run()
+        finally:
+            torch.set_num_threads(old)
+
+    def _run(self) -> TraceResult:
         t0 = time.perf_counter()
         fb = self.camera.filmback
         W, H = fb.width_px, fb.height_px
