@@ -357,3 +357,109 @@ def test_rotated_cube_normals_point_at_the_camera():
     h = tr.intersect(o.float(), d.float())
     assert bool((h.prim == 0).all())
     assert bool(((h.ng * d.float()).sum(-1) < 0).all())
+
+
+def test_adaptive_sampler_matches_recursive_reference():
+    from cinelens.trace.sampler import reference_adaptive_sample
+
+    W, H, m, levels = 9, 7, 1, 3
+
+    def colour(x, y):
+        inside = (x - 4.2) ** 2 + (y - 3.1) ** 2 < 2.7**2
+        stripe = (x + 2 * y) % 3.0 < 0.4
+        return np.where(inside, 0.9, 0.05) * np.array([1.0, 0.5, 0.2]) + np.where(stripe, 0.3, 0.0)
+
+    def trace(x, y):
+        xs, ys = x.double().numpy(), y.double().numpy()
+        rgb = np.stack([colour(a, b) for a, b in zip(xs, ys, strict=True)])
+        return {"rgb": torch.tensor(rgb, dtype=torch.float32)}
+
+    res = adaptive_sample(W, H, m, levels, 25.0, trace)
+    ref = reference_adaptive_sample(W, H, m, levels, 25.0, colour)
+    fast = {(int(k % res.stride), int(k // res.stride)) for k in res.keys.tolist()}
+    assert fast == set(ref)
+    assert sum(res.counts[1:]) > 0
+
+
+def test_mip_lookup_is_a_box_filter_and_wraps():
+    from cinelens.trace.texture import MipTexture
+
+    rng = np.random.default_rng(0)
+    img = rng.uniform(size=(16, 16, 3)).astype(np.float32)
+    mt = MipTexture(img)
+    # Footprint of 4 texels: level 2, whose texels are 4x4 box means of the image.
+    boxes = img.reshape(4, 4, 4, 4, 3).mean((1, 3))
+    uv = torch.tensor([[(1 + 0.5) / 4, 1 - (2 + 0.5) / 4]])  # level-2 texel (row 2, col 1)
+    got = mt.lookup(uv, torch.tensor([4 / 16]))
+    np.testing.assert_allclose(got.numpy()[0], boxes[2, 1], rtol=1e-5)
+    # Half-way between levels 2 and 3 the result blends them equally.
+    lvl3 = img.reshape(2, 8, 2, 8, 3).mean((1, 3))
+    got = mt.lookup(torch.tensor([[0.25, 0.75]]), torch.tensor([(2**2.5) / 16]))
+    np.testing.assert_allclose(
+        got.numpy()[0],
+        0.5 * (mt.lookup(torch.tensor([[0.25, 0.75]]), torch.tensor([4 / 16]))[0].numpy() + lvl3[0, 0]),
+        rtol=1e-5,
+    )
+    uv = torch.tensor([[0.3, 0.6]])
+    for mode in ("repeat", "clamp", "mirror", "black"):
+        inside = mt.lookup(uv, None, mode, mode)
+        assert torch.isfinite(inside).all()
+    np.testing.assert_allclose(
+        mt.lookup(uv + 1.0, None, "repeat", "repeat").numpy(),
+        mt.lookup(uv, None, "repeat", "repeat").numpy(),
+        atol=1e-6,
+    )
+    np.testing.assert_allclose(
+        mt.lookup(torch.tensor([[1.7, 0.5]]), None, "clamp", "clamp").numpy(),
+        mt.lookup(torch.tensor([[0.999, 0.5]]), None, "clamp", "clamp").numpy(),
+        atol=1e-6,
+    )
+    assert float(mt.lookup(torch.tensor([[1.7, 0.5]]), None, "black", "black").abs().max()) == 0.0
+
+
+@pytest.mark.parametrize("kind", ["rect", "sphere"])
+def test_area_lights_cast_soft_shadows(kind):
+    ground, ball, _ = _lit_scene()
+    M = translate(0, 400, -600) @ rotate("x", -90)  # emitting straight down (local -z)
+    light = Light("/World/Area", kind, np.ones(3), M, radius_mm=120.0, width_mm=240.0, height_mm=240.0)
+    fr = _frame([ground, ball], [light], size=8)
+    tr = Tracer(fr, max_depth=0, ambient=0.0, light_samples=64)
+    xs = np.array([0.0, 60.0, 400.0])  # under the ball, at the shadow's edge, far away
+    pts = torch.tensor([[x, -100.0, -600.0] for x in xs], dtype=torch.float64)
+    x, y, _ = fr.camera.project(pts)
+    lum = tr.trace_points(x.float(), y.float())["rgb"].sum(-1)
+    full = (
+        Tracer(fr, max_depth=0, ambient=0.0, light_samples=64, shadows=False)
+        .trace_points(x.float(), y.float())["rgb"]
+        .sum(-1)
+    )
+    frac = (lum / full).tolist()
+    assert frac[0] < 0.05
+    assert 0.05 < frac[1] < 0.95  # penumbra: part of the light is hidden
+    assert frac[2] > 0.999
+
+
+def test_inverse_square_falloff():
+    ground, _, light = _lit_scene()
+    fr = _frame([ground], [light], size=8)
+    pts = torch.tensor([[0.0, -100.0, -600.0]], dtype=torch.float64)
+    x, y, _ = fr.camera.project(pts)
+    a = Tracer(fr, max_depth=0, ambient=0.0).trace_points(x.float(), y.float())["rgb"]
+    b = Tracer(fr, max_depth=0, ambient=0.0, light_falloff="inverse_square").trace_points(
+        x.float(), y.float()
+    )["rgb"]
+    np.testing.assert_allclose((b / a).numpy(), (1000.0 / 500.0) ** 2, rtol=1e-3)
+
+
+def test_fresnel_dielectric():
+    from cinelens.trace.tracer import fresnel_dielectric
+
+    cos = torch.tensor([1.0, 0.5, 0.0, 0.3])
+    eta = torch.tensor([1 / 1.5, 1 / 1.5, 1 / 1.5, 1.5])
+    r, cost, tir = fresnel_dielectric(cos, eta)
+    assert float(r[0]) == pytest.approx(((1.5 - 1) / (1.5 + 1)) ** 2, rel=1e-6)  # normal incidence: 0.04
+    assert float(r[2]) == pytest.approx(1.0)  # grazing
+    assert bool(tir[3]) and float(r[3]) == 1.0  # inside glass beyond the critical angle
+    assert 0.04 < float(r[1]) < 1.0
+    # Snell's law: sin_t = eta sin_i.
+    assert float(torch.sqrt(1 - cost[1] ** 2)) == pytest.approx(float(eta[1] * math.sqrt(1 - 0.25)), rel=1e-6)

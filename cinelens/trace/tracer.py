@@ -159,6 +159,33 @@ class TraceResult:
     seconds: float = 0.0
 
 
+def fresnel_dielectric(
+    cos_i: torch.Tensor, eta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Unpolarised Fresnel reflectance of a dielectric interface (Whitted's F weighting).
+
+    Parameters
+    ----------
+    cos_i : torch.Tensor
+        Cosine of the angle of incidence (>= 0).
+    eta : torch.Tensor
+        Ratio of refractive indices n_incident / n_transmitted.
+
+    Returns
+    -------
+    reflectance, cos_t, total_internal_reflection : torch.Tensor
+        ``R = (r_s^2 + r_p^2) / 2`` with ``r_s = (eta cos_i - cos_t) / (eta cos_i + cos_t)``,
+        ``r_p = (cos_i - eta cos_t) / (cos_i + eta cos_t)`` (Snell: ``sin_t = eta sin_i``); 1 under
+        total internal reflection.
+    """
+    sin2t = eta * eta * (1 - cos_i * cos_i)
+    tir = sin2t > 1
+    cost = torch.sqrt((1 - sin2t).clamp_min(0))
+    rs = (eta * cos_i - cost) / (eta * cos_i + cost).clamp_min(1e-12)
+    rp = (cos_i - eta * cost) / (cos_i + eta * cost).clamp_min(1e-12)
+    return torch.where(tir, torch.ones_like(cos_i), 0.5 * (rs * rs + rp * rp)), cost, tir
+
+
 def scale_frame(frame: Frame, factor: float) -> Frame:
     """The same frame with the raster scaled by ``factor`` (same gate: a proxy resolution)."""
     from dataclasses import replace as _replace
@@ -568,12 +595,7 @@ class Tracer:
             kr = schlick * ((1 - rough) ** 2)[:, None] * opac
             # Dielectric interface for transparent surfaces (exact unpolarised Fresnel).
             eta = torch.where(front, 1.0 / mat["ior"].clamp_min(1e-3), mat["ior"].clamp_min(1e-3))
-            sin2t = eta * eta * (1 - cosi * cosi)
-            tir = sin2t > 1
-            cost = torch.sqrt((1 - sin2t).clamp_min(0))
-            rs = (eta * cosi - cost) / (eta * cosi + cost).clamp_min(1e-12)
-            rp = (cosi - eta * cost) / (cosi + eta * cost).clamp_min(1e-12)
-            fr = torch.where(tir, torch.ones_like(cosi), 0.5 * (rs * rs + rp * rp))
+            fr, cost, tir = fresnel_dielectric(cosi, eta)
             kr = kr + (1 - opac) * fr[:, None]
             kt = (1 - opac) * (1 - fr)[:, None]
             refl_d = _normalize(dh + 2 * cosi[:, None] * ns)
