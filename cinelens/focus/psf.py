@@ -259,7 +259,7 @@ def radial_tables(model: PsfModel, specs, offsets, *, energy_tol, radial_step_px
         vpp = np.repeat([specs[i].v_per_px for i in live], m_count)
         r0 = np.tile(edges[:-1], len(live))
         r1 = np.tile(edges[1:], len(live))
-        d_e = _annulus_energy(uu, r0 * vpp, r1 * vpp, 1.5, 5).reshape(len(live), m_count)
+        d_e = _annulus_energy(uu, r0 * vpp, r1 * vpp, 1.5, 5, wide=(6.0, 9)).reshape(len(live), m_count)
         cum = np.cumsum(d_e, axis=1)
         # support: the first edge where the energy left out is below tol (total energy is 1)
         radii = []
@@ -273,11 +273,17 @@ def radial_tables(model: PsfModel, specs, offsets, *, energy_tol, radial_step_px
         half_max = int(math.ceil(max(radii)))
         g = offsets.size
         full = np.zeros((len(live), g, g, (2 * half_max + 1) ** 2))
+        side = 2 * half_max + 1
         for iy, oy in enumerate(offsets):
             for ix, ox in enumerate(offsets):
+                if ix < iy:  # a radial PSF: offset (x, y) is the transpose of offset (y, x)
+                    full[:, iy, ix, :] = (
+                        full[:, ix, iy, :].reshape(-1, side, side).transpose(0, 2, 1).reshape(len(live), -1)
+                    )
+                    continue
                 w = annulus_weights(edges, half_max, float(ox), float(oy))
                 full[:, iy, ix, :] = np.maximum((w @ rho.T).T, 0.0)
-        full = full.reshape(len(live), g, g, 2 * half_max + 1, 2 * half_max + 1)
+        full = full.reshape(len(live), g, g, side, side)
         for j, i in enumerate(live):
             half = int(math.ceil(radii[j]))
             c = half_max
@@ -696,9 +702,12 @@ def build_psf_bank(
     for k in range(depths.size):
         per_wl = mono[k * n_wl : (k + 1) * n_wl]
         s = max(t.shape[-1] for t in per_wl)
-        stack = np.stack([_pad_np(t, s) for t in per_wl])  # (L, G, G, S, S)
-        chans = np.tensordot(weights, stack, axes=(1, 0))  # (C, G, G, S, S)
-        chans /= chans.sum(axis=(-1, -2), keepdims=True)
+        if len(per_wl) == 1 and weights.shape == (1, 1):
+            chans = per_wl[0][None]  # (1, G, G, S, S), already normalised
+        else:
+            stack = np.stack([_pad_np(t, s) for t in per_wl])  # (L, G, G, S, S)
+            chans = np.einsum("cl,l...->c...", weights, stack)  # (C, G, G, S, S)
+            chans /= chans.sum(axis=(-1, -2), keepdims=True)
         tables.append(torch.from_numpy(chans.astype(np.float32)))
     data = {
         "depths_mm": torch.from_numpy(depths),

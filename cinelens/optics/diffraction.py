@@ -337,22 +337,42 @@ def encircled_energy(u: float, v_edges, *, dv_max: float = 1.0, nodes: int = 5) 
     return e[-v_edges.size :]
 
 
-def _annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5) -> np.ndarray:
-    """∫_{v0}^{v1} I(u, s) 2πs ds / 4π for each interval (u, v0, v1 arrays of equal length)."""
+def _annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5, *, wide: tuple[float, int] | None = None):
+    """∫_{v0}^{v1} I(u, s) 2πs ds / 4π for each interval (u, v0, v1 arrays of equal length).
+
+    Composite Gauss-Legendre: sub-intervals no wider than ``dv_max`` with ``nodes`` points;
+    with ``wide = (dv_wide, nodes_wide)``, intervals wider than ``dv_wide`` use sub-intervals of
+    up to ``dv_wide`` with ``nodes_wide`` points instead (9 points on 6 v units integrate the
+    fringes, period about π, to ~1e-12).
+    """
     u = np.asarray(u, dtype=np.float64)
     v0 = np.asarray(v0, dtype=np.float64)
     v1 = np.asarray(v1, dtype=np.float64)
-    n_sub = np.maximum(1, np.ceil((v1 - v0) / dv_max)).astype(np.int64)
-    owner = np.repeat(np.arange(u.size), n_sub)
-    first = np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
-    k = np.arange(owner.size) - first
-    h = (v1 - v0)[owner] / n_sub[owner]
-    a = v0[owner] + k * h
-    x, w = np.polynomial.legendre.leggauss(nodes)
-    s = a[:, None] + 0.5 * h[:, None] * (x[None, :] + 1.0)
-    ii = lommel_intensity(np.broadcast_to(u[owner][:, None], s.shape), s)
-    sub = 0.5 * h * np.sum(w[None, :] * ii * s, axis=1) * 2.0 * np.pi / TOTAL_ENERGY
-    return np.bincount(owner, weights=sub, minlength=u.size)
+    width = v1 - v0
+    groups = [(np.ones(u.size, dtype=bool), dv_max, nodes)]
+    if wide is not None:
+        is_wide = width > wide[0]
+        groups = [(~is_wide, dv_max, nodes), (is_wide, wide[0], wide[1])]
+    us, ss, ws, owners = [], [], [], []
+    for sel, dv, nn in groups:
+        idx = np.flatnonzero(sel)
+        if not idx.size:
+            continue
+        n_sub = np.maximum(1, np.ceil(width[idx] / dv)).astype(np.int64)
+        owner = np.repeat(idx, n_sub)
+        first = np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
+        k = np.arange(owner.size) - first
+        h = width[owner] / np.repeat(n_sub, n_sub)
+        a = v0[owner] + k * h
+        x, w = np.polynomial.legendre.leggauss(nn)
+        s_ = a[:, None] + 0.5 * h[:, None] * (x[None, :] + 1.0)
+        us.append(np.repeat(u[owner], nn))
+        ss.append(s_.ravel())
+        ws.append((0.5 * h[:, None] * w[None, :] * s_).ravel())
+        owners.append(np.repeat(owner, nn))
+    ii = lommel_intensity(np.concatenate(us), np.concatenate(ss))
+    weights = np.concatenate(ws) * ii * (2.0 * np.pi / TOTAL_ENERGY)
+    return np.bincount(np.concatenate(owners), weights=weights, minlength=u.size)
 
 
 # --------------------------------------------------------------------------------------------
