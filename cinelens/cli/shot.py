@@ -48,6 +48,10 @@ def _frames(s, text: str | None) -> list[float]:
     return parse_frames(text, "--frames", start=s.start, end=s.end)
 
 
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
 def _console():
     from rich.console import Console
 
@@ -146,7 +150,8 @@ def validate(
         for p in problems:
             typer.echo("problem: " + " ".join(p.split()))
         if not problems:
-            typer.echo(f"ok: {shot}: {len(fs)} frames, {len(s.primitives)} prims, {len(s.lights)} lights")
+            counts = f"{_n(len(fs), 'frame')}, {_n(len(s.primitives), 'prim')}, {_n(len(s.lights), 'light')}"
+            typer.echo(f"ok: {shot}: {counts}")
         else:
             typer.echo(f"{len(problems)} problem{'s' if len(problems) != 1 else ''} in {shot}", err=True)
     if problems:

@@ -1,0 +1,110 @@
+"""`cinelens shot info|validate` on every bundled shot, through CliRunner and the real entry point."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+
+import pytest
+from typer.testing import CliRunner
+
+from cinelens.cli.app import app
+from cinelens.shot import SETTINGS, frames, read_shot
+from tests._shot_util import ROOT, SHOTS
+
+BUNDLED = ["potmesil1981", "focus_pull", "defocus_ramp", "fade", "motion", "focus_track", "highlights"]
+
+
+def test_every_listed_shot_is_bundled_and_documented():
+    present = sorted(p.stem for p in SHOTS.glob("*.usda"))
+    assert present == sorted(BUNDLED)
+    for name in BUNDLED:
+        shot = read_shot(SHOTS / f"{name}.usda")
+        assert len(shot.doc) > 60, name  # the layer doc says what the shot shows
+        text = (SHOTS / f"{name}.usda").read_text()
+        assert "subLayers = [@./scene/" in text  # geometry is shared, not copied
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_shot_info_json_of_each_bundled_shot(name):
+    res = CliRunner().invoke(app, ["shot", "info", str(SHOTS / f"{name}.usda"), "--json"])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    assert d["camera"] and d["fps"] == 24 and d["prims"] and d["lights"]
+    assert len(d["frames"]) == d["frame_range"][1] - d["frame_range"][0] + 1
+    ids = [p["surface_id"] for p in d["prims"]] + [lg["surface_id"] for lg in d["lights"]]
+    assert len(set(ids)) == len(ids) and all(0 <= i < 2**24 for i in ids)
+    rows = d["frames"]
+    if name == "potmesil1981":
+        assert d["resolution"] == [512, 512] and d["gate_mm"] == [30, 30]
+        assert [r["f_stop"] for r in rows] == [0] + [5.6] * 4 + [11] * 4 + [22] * 4
+    elif name == "focus_pull":
+        assert rows[0]["focus_distance_mm"] == 290 and rows[-1]["focus_distance_mm"] == 980
+        assert len(rows) == 48
+    elif name == "defocus_ramp":
+        assert rows[0]["f_stop"] == 22 and rows[-1]["f_stop"] == pytest.approx(2.8, abs=1e-4)
+        assert {r["focus_distance_mm"] for r in rows} == {2000}
+    elif name == "fade":
+        fades = [r["fade_amount"] for r in rows]
+        assert fades[0] == 1 and fades[11] == 0 and fades[24] == 0 and fades[-1] == 1
+        assert all(r["fade_color"] == [0, 0, 0] for r in rows)
+    elif name == "motion":
+        assert all(r["shutter_angle_deg"] == 180 for r in rows)
+    elif name == "focus_track":
+        assert all(r["focus_source"] == "target:/World/Geo/BrownSphere" for r in rows)
+        assert rows[0]["focus_distance_mm"] == pytest.approx(290)
+        assert rows[-1]["focus_distance_mm"] == pytest.approx(800)
+    elif name == "highlights":
+        assert d["resolution"] == [960, 540] and len(d["lights"]) >= 6
+
+
+def test_shot_info_table_and_frames_option():
+    res = CliRunner().invoke(app, ["shot", "info", str(SHOTS / "focus_track.usda"), "--frames", "1-48x12"])
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "frames 1-48 at 24 fps" in out and "512x512" in out and "/World/Camera" in out
+    assert "/World/Geo/BrownSphere" in out and "light (SphereLight)" in out
+    rows = [ln for ln in out.splitlines() if re.match(r"^│\s+\d+ │", ln)]
+    frame_rows = [ln for ln in rows if "target:" in ln]
+    assert [int(ln.split("│")[1]) for ln in frame_rows] == [1, 13, 25, 37]
+
+
+def test_validate_every_bundled_shot():
+    for name in BUNDLED:
+        res = CliRunner().invoke(app, ["shot", "validate", str(SHOTS / f"{name}.usda")])
+        assert res.exit_code == 0, res.output
+        assert res.stdout.startswith(f"ok: {SHOTS / name}.usda")
+
+
+def test_real_entry_point(cinelens_exe, tmp_path):
+    ok = subprocess.run(
+        [*cinelens_exe, "shot", "info", str(SHOTS / "fade.usda"), "--json", "--frames", "12"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["frames"][0]["fade_amount"] == 0
+    bad = tmp_path / "bad.usda"
+    bad.write_text('#usda 1.0\ndef Camera "C" {\n  float focalLength = \n}\n')
+    r = subprocess.run([*cinelens_exe, "shot", "info", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith("cinelens: error: ")
+    assert "Traceback" not in r.stderr + r.stdout and re.search(
+        r"bad\.usda:\d+:\d+: not a valid USD shot", r.stderr
+    )
+
+
+def test_parse_frames():
+    assert frames.parse_frames("1-5") == [1, 2, 3, 4, 5]
+    assert frames.parse_frames("1-9x4,2") == [1, 5, 9, 2]
+    assert frames.parse_frames("12.5") == [12.5]
+    with pytest.raises(Exception, match="--frames"):
+        frames.parse_frames("5-1")
+
+
+def test_docs_list_every_cinelens_attribute():
+    doc = (ROOT / "docs" / "shots.md").read_text()
+    for s in SETTINGS:
+        assert f"`{s.usd_name}`" in doc, s.usd_name
+    assert "`cinelens:focusTarget`" in doc and "`cinelens:focusTarget:point`" in doc
