@@ -108,3 +108,25 @@ def test_docs_list_every_cinelens_attribute():
     for s in SETTINGS:
         assert f"`{s.usd_name}`" in doc, s.usd_name
     assert "`cinelens:focusTarget`" in doc and "`cinelens:focusTarget:point`" in doc
+
+
+def test_info_prints_unsupported_prims_once_as_a_warning(tmp_path):
+    from pxr import UsdGeom
+
+    from tests._shot_util import simple_shot
+
+    stage = simple_shot(tmp_path / "odd.usda")
+    UsdGeom.Points.Define(stage, "/World/Dust")
+    UsdGeom.BasisCurves.Define(stage, "/World/Hair")
+    stage.GetRootLayer().Save()
+    res = CliRunner().invoke(app, ["shot", "info", str(tmp_path / "odd.usda"), "--json"])
+    assert res.exit_code == 0, res.output
+    warns = [ln for ln in res.stderr.splitlines() if ln.startswith("cinelens: warning: ")]
+    assert (
+        len(warns) == 1
+        and "BasisCurves (1: /World/Hair)" in warns[0]
+        and "Points (1: /World/Dust)" in warns[0]
+    )
+    assert json.loads(res.stdout)["warnings"] and [p["path"] for p in json.loads(res.stdout)["prims"]] == [
+        "/World/Ball"
+    ]
