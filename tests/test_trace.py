@@ -463,3 +463,15 @@ def test_fresnel_dielectric():
     assert 0.04 < float(r[1]) < 1.0
     # Snell's law: sin_t = eta sin_i.
     assert float(torch.sqrt(1 - cost[1] ** 2)) == pytest.approx(float(eta[1] * math.sqrt(1 - 0.25)), rel=1e-6)
+
+
+def test_camera_pan_moves_the_background_at_infinity():
+    base = _frame([], size=16, shutter=(0.0, 1.0))
+    pan = 2.0  # degrees about +y over the shutter: the view turns left, the world slides right
+    cam_o = Camera(base.camera.lens, base.camera.filmback, base.camera.shutter, rotate("y", -pan / 2))
+    cam_c = Camera(base.camera.lens, base.camera.filmback, base.camera.shutter, rotate("y", pan / 2))
+    f = Frame(1.0, base.camera, base.scene, camera_open=cam_o, camera_close=cam_c)
+    s = Tracer(f, aa_levels=0, max_depth=0).trace()
+    centre = (s.film_xy[:, 0] == 8) & (s.film_xy[:, 1] == 8)
+    expect = 50.0 * math.tan(math.radians(pan)) / (36.0 / 16)
+    assert float(s.motion[centre, 0]) == pytest.approx(expect, rel=1e-3)

@@ -37,10 +37,8 @@ def trace(
 ) -> None:
     """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
 
-    Writes OUTPUT/<shot>.<frame>.exr (RGBA + Z, id, motion AOVs, camera/lens metadata), a PNG
-    preview beside it, and OUTPUT/<shot>.<frame>.samples.exr: every point sample as a deep EXR.
-    Prints the sample count and the time taken.
-    """
+    Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR). Prints the sample count and the time taken.
+    """  # noqa: E501
     import warnings
 
     from cinelens.cli._common import parse_choice, parse_number

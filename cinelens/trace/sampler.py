@@ -224,7 +224,6 @@ def reference_adaptive_sample(
     """
     import numpy as np
 
-
     S = 1 << int(levels)
     seen: dict[tuple[int, int], object] = {}
 

@@ -693,13 +693,10 @@ class Tracer:
         if sh.duration > 0:
             p_open, p_close = self._motion(hits)
             far = 1e4 * self.miss_depth
-            # Rays that miss: the direction at infinity, moved only by the camera.
+            # Rays that miss: a point (almost) at infinity along the frame's ray, so only the
+            # camera's rotation moves it.
             p_open = torch.where(miss[:, None], o + far * d, p_open).to(torch.float64)
             p_close = torch.where(miss[:, None], o + far * d, p_close).to(torch.float64)
-            if cam_o is not cam:
-                p_open = torch.where(miss[:, None], self._far_point(cam_o, x64, y64), p_open)
-            if cam_c is not cam:
-                p_close = torch.where(miss[:, None], self._far_point(cam_c, x64, y64), p_close)
             xo, yo, zo = cam_o.project(p_open)
             xc, yc, zc = cam_c.project(p_close)
             motion = torch.stack([xc - xo, yc - yo], -1).to(torch.float32)
@@ -713,10 +710,6 @@ class Tracer:
             "depth_open": d_open,
             "depth_close": d_close,
         }
-
-    def _far_point(self, cam, x64: torch.Tensor, y64: torch.Tensor) -> torch.Tensor:
-        o, d = cam.pinhole_rays(x64, y64)
-        return o + 1e4 * self.miss_depth * d
 
     def run(self) -> TraceResult:
         """Trace the frame: samples plus the pin-hole image and its AOVs."""
