@@ -475,3 +475,53 @@ def test_camera_pan_moves_the_background_at_infinity():
     centre = (s.film_xy[:, 0] == 8) & (s.film_xy[:, 1] == 8)
     expect = 50.0 * math.tan(math.radians(pan)) / (36.0 / 16)
     assert float(s.motion[centre, 0]) == pytest.approx(expect, rel=1e-3)
+
+
+def _moller_trumbore(o, d, V):
+    """All rays x all triangles, float64: nearest t and triangle index (reference for Embree)."""
+    e1, e2 = V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]
+    p = np.cross(d[:, None, :], e2[None])
+    det = (e1[None] * p).sum(-1)
+    inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
+    s = o[:, None, :] - V[None, :, 0]
+    u = (s * p).sum(-1) * inv
+    q = np.cross(s, e1[None])
+    v = (d[:, None, :] * q).sum(-1) * inv
+    t = (e2[None] * q).sum(-1) * inv
+    ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    t = np.where(ok, t, np.inf)
+    return t.min(1), t.argmin(1)
+
+
+def test_embree_mesh_hits_match_a_brute_force_reference():
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-60, 60, size=(60, 3))
+    tris = rng.integers(0, 60, size=(40, 3))
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])]
+    uv = rng.uniform(size=(len(tris), 3, 2))
+    M = translate(10, -5, -400) @ rotate("y", 20)
+    prim = Primitive(0, "/World/Soup", "mesh", {}, M, mesh=MeshData(pts, tris, uv=uv))
+    tr = Tracer(_frame([prim], size=24), max_depth=0)
+    xs = torch.linspace(0, 24, 25, dtype=torch.float64)
+    yy, xx = torch.meshgrid(xs, xs, indexing="ij")
+    o, d = tr.camera.pinhole_rays(xx.flatten(), yy.flatten())
+    h = tr.intersect(o.float(), d.float())
+    V = (pts @ M[:3, :3].T + M[:3, 3])[tris]
+    t_ref, tri_ref = _moller_trumbore(o.numpy(), d.numpy(), V)
+    hit = np.isfinite(t_ref)
+    assert hit.sum() > 50
+    agree = (h.prim.numpy() == 0) == hit
+    assert agree.mean() > 0.99  # edge-grazing rays may differ in float32
+    both = hit & (h.prim.numpy() == 0)
+    np.testing.assert_allclose(h.t.numpy()[both], t_ref[both], rtol=1e-5)
+    same_tri = h.tri.numpy()[both] == tri_ref[both]
+    assert same_tri.mean() > 0.99
+    # The interpolated uv of a hit is the barycentric mix of its triangle's corner uvs.
+    P = h.p.double().numpy()[both][same_tri]
+    Vt = V[tri_ref[both][same_tri]]
+    e1, e2, r = Vt[:, 1] - Vt[:, 0], Vt[:, 2] - Vt[:, 0], P - Vt[:, 0]
+    G = np.stack([e1, e2], -1)
+    bary = np.linalg.lstsq(G[0], r[0], rcond=None)[0]
+    uvt = uv[tri_ref[both][same_tri][0]]
+    expect = (1 - bary.sum()) * uvt[0] + bary[0] * uvt[1] + bary[1] * uvt[2]
+    np.testing.assert_allclose(h.uv.numpy()[both][same_tri][0], expect, atol=1e-4)

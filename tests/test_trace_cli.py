@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -100,3 +101,32 @@ def test_real_entry_point(tmp_path):
     assert "1089 samples" in p.stdout  # 33 x 33 pixel corners, no subdivision
     assert (tmp_path / "potmesil1981.0012.exr").exists()
     assert not (tmp_path / "potmesil1981.0012.samples.exr").exists()
+
+
+def test_traced_field_of_view_matches_the_usd_gate_and_focal_length():
+    from pxr import Usd, UsdGeom
+
+    from cinelens.shot import read_shot
+    from cinelens.trace import Tracer, scale_frame
+
+    stage = Usd.Stage.Open(str(SHOT))
+    cam = next(UsdGeom.Camera(p) for p in stage.Traverse() if p.IsA(UsdGeom.Camera))
+    hap = cam.GetHorizontalApertureAttr().Get(12)
+    vap = cam.GetVerticalApertureAttr().Get(12)
+    fl = cam.GetFocalLengthAttr().Get(12)
+    fr = scale_frame(read_shot(SHOT).frame(12), 0.0625)
+    tr = Tracer(fr, max_depth=0)
+    W, H = fr.camera.filmback.width_px, fr.camera.filmback.height_px
+    # Rays through the left/right and top/bottom frame edges hit the background sphere; the angle
+    # between the hit points seen from the camera is the field of view.
+    x = torch.tensor([0.0, W, W / 2, W / 2], dtype=torch.float64)
+    y = torch.tensor([H / 2, H / 2, 0.0, H], dtype=torch.float64)
+    o, d = fr.camera.pinhole_rays(x, y)
+    hits = tr.intersect(o.float(), d.float())
+    assert bool((hits.prim >= 0).all())
+    v = hits.p.double() - torch.as_tensor(fr.camera.position_mm)
+    v = v / v.norm(dim=-1, keepdim=True)
+    hfov = math.degrees(math.acos(float((v[0] * v[1]).sum())))
+    vfov = math.degrees(math.acos(float((v[2] * v[3]).sum())))
+    assert hfov == pytest.approx(math.degrees(2 * math.atan(hap / (2 * fl))), abs=1e-3)
+    assert vfov == pytest.approx(math.degrees(2 * math.atan(vap / (2 * fl))), abs=1e-3)
