@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip
 TORCH_PIN ?= torch==2.13.0
 
 .DEFAULT_GOAL := help
-.PHONY: help demo test lint bench figures golden clean venv venv-dev
+.PHONY: help demo test lint bench golden clean venv venv-dev
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 12
@@ -30,8 +30,12 @@ $(VENV)/.installed-dev: $(BIN)/activate pyproject.toml
 venv: $(VENV)/.installed        ## create .venv and install cinelens
 venv-dev: $(VENV)/.installed-dev  ## create .venv and install cinelens with dev extras
 
-demo: $(VENV)/.installed  ## run the main job on the bundled default
-	$(BIN)/cinelens dof --criterion paper --focal-length 55 --f-stop 5.6,11,22 --focus 2000,980,550,290
+DEMO_SHOT ?= shots/focus_pull.usda
+DEMO_RES  ?= 128x128
+DEMO_OUT  ?= render/focus_pull
+
+demo: $(VENV)/.installed  ## render the default shot (the focus pull) and print where the frames are
+	$(BIN)/cinelens shot render $(DEMO_SHOT) --resolution $(DEMO_RES) -o $(DEMO_OUT) --overwrite
 
 test: $(VENV)/.installed-dev  ## run the whole test suite
 	$(BIN)/python -m pytest -q
@@ -42,6 +46,9 @@ lint: $(VENV)/.installed-dev  ## ruff check and format check
 
 bench: $(VENV)/.installed-dev  ## run the benchmarks; results go to docs/benchmarks.md
 	$(BIN)/python -m bench $(ARGS)
+
+golden: $(VENV)/.installed-dev  ## regenerate tests/golden/ after a reviewed change
+	$(BIN)/python -m tests.sequences regenerate
 
 clean:  ## remove caches and build output (keeps .venv)
 	rm -rf .pytest_cache .ruff_cache .hypothesis build dist *.egg-info
