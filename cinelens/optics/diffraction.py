@@ -189,6 +189,7 @@ def _series_orders(u: np.ndarray, v: np.ndarray, tol: float):
 def _lommel_series(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
     inside, t, m_fwd, m_miller, forward = _series_orders(u, v, tol)
     out = np.empty_like(u)
+    jobs = []
     for sel, m_count, sums in ((forward, m_fwd, _sums_forward), (~forward, m_miller, _sums_miller)):
         ids = np.flatnonzero(sel)
         if not ids.size:
@@ -197,11 +198,33 @@ def _lommel_series(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
         order = np.argsort(counts, kind="stable")
         ids, counts = ids[order], counts[order]
         for start in range(0, ids.size, _CHUNK):
-            idx = ids[start : start + _CHUNK]
-            uu, vv = u[idx], v[idx]
-            s1, e2, j0 = sums(t[idx], vv, counts[start : start + _CHUNK])
-            out[idx] = _combine(uu, vv, inside[idx], s1, e2, j0)
+            jobs.append((sums, ids[start : start + _CHUNK], counts[start : start + _CHUNK]))
+
+    def work(job):
+        sums, idx, cnt = job
+        uu, vv = u[idx], v[idx]
+        s1, e2, j0 = sums(t[idx], vv, cnt)
+        out[idx] = _combine(uu, vv, inside[idx], s1, e2, j0)
+
+    threads = min(_threads(), len(jobs))
+    if threads > 1:  # numpy releases the GIL inside each ufunc: chunks run in parallel
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(work, jobs))
+    else:
+        for job in jobs:
+            work(job)
     return out
+
+
+def _threads() -> int:
+    import os
+
+    try:
+        return max(1, int(os.environ.get("CINELENS_THREADS", "0")) or len(os.sched_getaffinity(0)))
+    except (ValueError, AttributeError):
+        return max(1, os.cpu_count() or 1)
 
 
 def _combine(u, v, inside, s1, e2, j0):
