@@ -106,7 +106,7 @@ def convergence() -> None:
     for u, vpp in ((0.0, 3.0), (30.0, 4.0), (60.0, 6.0)):
         spec = PsfSpec(500.0, u / vpp, u, vpp, 550.0, lens)
         errs = []
-        ref = None
+        ref, ref_r = None, None
         for step in steps:
             (t,), (radius,) = radial_tables(
                 model, [spec], np.array([0.25]), energy_tol=2e-2, radial_step_px=step
