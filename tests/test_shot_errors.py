@@ -371,3 +371,49 @@ def test_fuzz_reader_never_leaks_a_traceback(tmp_path, text):
     assert "Traceback" not in res.output + res.stderr
     res = _cli(["shot", "info", str(p), "--frames", "1"])
     assert res.exit_code in (0, 2) and "Traceback" not in res.output + res.stderr
+
+
+_SCENE = (SHOTS / "scene" / "potmesil_scene.usda").read_text()
+
+
+@st.composite
+def broken_scenes(draw):
+    text = _SCENE
+    for _ in range(draw(st.integers(1, 3))):
+        pos = draw(st.integers(0, len(text)))
+        op = draw(st.sampled_from(["insert", "delete", "replace_number"]))
+        if op == "insert":
+            text = text[:pos] + draw(st.sampled_from(_TOKENS)) + text[pos:]
+        elif op == "delete":
+            text = text[:pos] + text[pos + draw(st.integers(1, 20)) :]
+        else:
+            nums = list(re.finditer(r"-?\d+(\.\d+)?", text))
+            m = nums[draw(st.integers(0, len(nums) - 1))]
+            text = (
+                text[: m.start()]
+                + draw(st.sampled_from(_TOKENS[:6] + ["-2", "0.0", "3", "7"]))
+                + text[m.end() :]
+            )
+    return text
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(text=broken_scenes())
+def test_fuzz_the_paper_scene_layer(tmp_path, text):
+    """Mutations of the shared scene layer (meshes, materials, textures, lights) behind a real shot."""
+    import shutil
+
+    if not (tmp_path / "textures").exists():
+        shutil.copytree(SHOTS / "textures", tmp_path / "textures")
+        (tmp_path / "scene").mkdir()
+        shutil.copy(SHOTS / "focus_pull.usda", tmp_path / "shot.usda")
+    write_text(tmp_path / "scene" / "potmesil_scene.usda", text)
+    write_text(tmp_path / "shot.usda", (tmp_path / "shot.usda").read_text())
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            shot = read_shot(tmp_path / "shot.usda")
+            problems = shot.validate([1, 24])
+        assert all("\n" not in q and "cannot evaluate" not in q for q in problems), problems
+    except CinelensError as e:
+        assert "\n" not in str(e) and "cannot evaluate" not in str(e), str(e)

@@ -72,9 +72,12 @@ def info(
 ) -> None:
     """Frame range, fps, resolution, camera, prims and lights (with surface ids), and per frame the
     focal length, f-stop, focus distance (and its source), shutter, exposure and fade."""
+    from cinelens.shot._usd import quiet_stderr
+
     s = _open(shot, camera)
     fs = _frames(s, frames)
-    d = s.describe(fs)
+    with quiet_stderr():  # USD's own Tf warnings: every problem is reported as a cinelens line
+        d = s.describe(fs)
     _warn(s.warnings)
     if as_json:
         typer.echo(json.dumps(d, indent=2))
@@ -139,8 +142,11 @@ def validate(
     except CinelensError as e:
         problems, warns, fs = [str(e)], [], []
     else:
+        from cinelens.shot._usd import quiet_stderr
+
         fs = _frames(s, frames)
-        problems, warns = s.validate(fs), s.warnings
+        with quiet_stderr():
+            problems, warns = s.validate(fs), s.warnings
     if as_json:
         typer.echo(
             json.dumps({"file": shot, "ok": not problems, "problems": problems, "warnings": warns}, indent=2)

@@ -28,7 +28,7 @@ import numpy as np
 from cinelens.camera import ApertureShape, Camera, Filmback, Lens, Shutter
 from cinelens.errors import CinelensError, ShotError
 from cinelens.scene.types import Frame, Scene
-from cinelens.shot._usd import authored_layer, open_stage, prim_layer
+from cinelens.shot._usd import authored_layer, open_stage, prim_layer, usd_error_text
 from cinelens.shot.attributes import (
     FOCUS_TARGET,
     FOCUS_TARGET_POINT,
@@ -45,8 +45,8 @@ from cinelens.shot.scene_eval import (
     Renderable,
     SceneReader,
     _short,
-    mm_matrix,
     rigid,
+    world_mm,
 )
 
 #: Largest accepted resolution per side, pixels.
@@ -350,11 +350,16 @@ class Shot:
         exposure = self._exposure(cam, t, frame)
         # Transform: camera -> world in mm, scale removed.
         xf = UsdGeom.XformCache(Usd.TimeCode(t))
-        m = mm_matrix(xf.GetLocalToWorldTransform(prim), k)
-        if not np.all(np.isfinite(m)):
-            self._fail(self._problem("transform holds NaN or infinite values", None, frame, "xform"))
+        try:
+            m = world_mm(xf, prim, k)
+        except ValueError as e:
+            self._fail(self._problem(str(e), None, frame, "xform"))
             m = np.eye(4)
-        w, scales = rigid(m)
+        try:
+            w, scales = rigid(m)
+        except ValueError as e:
+            self._fail(self._problem(str(e), None, frame, "xform"))
+            w, scales = np.eye(4), np.ones(3)
         if np.linalg.det(w[:3, :3]) < 0 or np.any(scales < 1e-12):
             self._fail(
                 self._problem(
@@ -478,6 +483,12 @@ class Shot:
             return self._fail(self._problem(f"target <{tp}> is not a prim", rel, frame, "target"))
         return str(tp)
 
+    def _target_world(self, xf, prim, frame) -> np.ndarray:
+        try:
+            return world_mm(xf, prim, self.mm_per_unit)
+        except ValueError as e:
+            raise self._problem(f"focus target <{prim.GetPath()}>: {e}", None, frame, "target") from None
+
     def _target_depth(self, target: str, world_from_camera: np.ndarray, t, frame) -> float:
         """Depth (mm, along the camera axis) of the target's bounding-box centre or focus point."""
         from pxr import Usd, UsdGeom
@@ -495,13 +506,23 @@ class Shot:
                 raise self._problem(
                     f"invalid value {v!r}: expected a point", pt_attr, frame, "type"
                 ) from None
-            p_world = mm_matrix(xf.GetLocalToWorldTransform(prim), k) @ local
+            p_world = self._target_world(xf, prim, frame) @ local
         else:
             purposes = [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]
-            box = UsdGeom.BBoxCache(Usd.TimeCode(t), purposes, useExtentsHint=False).ComputeWorldBound(prim)
+            try:
+                box = UsdGeom.BBoxCache(Usd.TimeCode(t), purposes, useExtentsHint=False).ComputeWorldBound(
+                    prim
+                )
+            except RuntimeError as e:
+                raise self._problem(
+                    f"focus target <{prim.GetPath()}>: cannot compute its bounds: {usd_error_text(e)[0]}",
+                    None,
+                    frame,
+                    "target",
+                ) from None
             rng = box.ComputeAlignedRange()
             if rng.IsEmpty():  # a transform with no geometry under it: use its origin
-                p_world = mm_matrix(xf.GetLocalToWorldTransform(prim), k) @ np.array([0, 0, 0, 1.0])
+                p_world = self._target_world(xf, prim, frame) @ np.array([0, 0, 0, 1.0])
             else:
                 c = box.ComputeCentroid()
                 p_world = np.array([c[0] * k, c[1] * k, c[2] * k, 1.0])

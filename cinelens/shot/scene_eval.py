@@ -56,6 +56,38 @@ def mm_matrix(gf_matrix, mm_per_unit: float) -> np.ndarray:
     return k @ m
 
 
+def world_mm(cache, prim, mm_per_unit: float) -> np.ndarray:
+    """``mm_matrix`` of a prim's local-to-world transform from an ``XformCache``.
+
+    Raises ValueError (with USD's message) for transforms USD cannot evaluate, e.g. an xformOp
+    whose value type does not fit its op, and for NaN / infinite results.
+    """
+    from cinelens.shot._usd import usd_error_text
+
+    try:
+        m = mm_matrix(cache.GetLocalToWorldTransform(prim), mm_per_unit)
+    except RuntimeError as e:  # Tf.ErrorException
+        raise ValueError(f"invalid transform: {usd_error_text(e)[0]}") from None
+    if not np.all(np.isfinite(m)):
+        raise ValueError("transform holds NaN or infinite values")
+    return m
+
+
+def flattened(primvar, t):
+    """A primvar's values at time t with its indices applied; ValueError for bad indices."""
+    values = primvar.Get(t)
+    if values is None:
+        return None
+    indices = primvar.GetIndices(t) if primvar.IsIndexed() else None
+    if indices is None or len(indices) == 0:
+        return values
+    idx = np.asarray(indices, dtype=np.int64)
+    if idx.min() < 0 or idx.max() >= len(values):
+        bad = int(idx[(idx < 0) | (idx >= len(values))][0])
+        raise ValueError(f"index {bad} out of range for {len(values)} values")
+    return np.asarray(values)[idx]
+
+
 def rigid(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split a column-vector transform into a rigid one (nearest rotation, same origin) and its scales.
 
@@ -66,7 +98,12 @@ def rigid(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Lengths of the three axis images (the scale along each local axis).
     """
     a = np.asarray(m[:3, :3], dtype=np.float64)
-    u, _, vt = np.linalg.svd(a)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("transform holds NaN or infinite values")
+    try:
+        u, _, vt = np.linalg.svd(a)
+    except np.linalg.LinAlgError:
+        raise ValueError("transform cannot be decomposed (degenerate)") from None
     r = u @ vt
     out = np.eye(4)
     out[:3, :3] = r
@@ -177,9 +214,10 @@ class SceneReader:
 
         prim = self.stage.GetPrimAtPath(r.path)
         c, c0, c1 = caches
-        w = mm_matrix(c.GetLocalToWorldTransform(prim), self.mm)
-        w0 = mm_matrix(c0.GetLocalToWorldTransform(prim), self.mm)
-        w1 = mm_matrix(c1.GetLocalToWorldTransform(prim), self.mm)
+        try:
+            w, w0, w1 = (world_mm(cache, prim, self.mm) for cache in (c, c0, c1))
+        except ValueError as e:
+            raise self.problem(str(e), prim, None, frame, "xform") from None
         if not (np.all(np.isfinite(w)) and np.all(np.isfinite(w0)) and np.all(np.isfinite(w1))):
             raise self.problem("transform holds NaN or infinite values", prim, None, frame, "xform")
         gp = UsdGeom.Gprim(prim)
@@ -300,7 +338,7 @@ class SceneReader:
             normals = self._flatten(
                 prim,
                 npv.GetAttr(),
-                npv.ComputeFlattened(t),
+                self._flat(prim, npv, t, frame),
                 npv.GetInterpolation(),
                 face_of_tri,
                 tris,
@@ -341,7 +379,7 @@ class SceneReader:
             uv = self._flatten(
                 prim,
                 st.GetAttr(),
-                st.ComputeFlattened(t),
+                self._flat(prim, st, t, frame),
                 st.GetInterpolation(),
                 face_of_tri,
                 tris,
@@ -368,6 +406,12 @@ class SceneReader:
         return MeshData(
             points=pts, triangles=tris, normals=normals, uv=uv, points_open=p_open, points_close=p_close
         )
+
+    def _flat(self, prim, primvar, t, frame):
+        try:
+            return flattened(primvar, t)
+        except ValueError as e:
+            raise self.problem(str(e), prim, primvar.GetAttr(), frame, "indices") from None
 
     def _flatten(
         self, prim, attr, values, interp, face_of_tri, tris, corners, n_points, n_faces, n_fv, width, frame
@@ -466,7 +510,7 @@ class SceneReader:
             out = Material()
             dc = UsdGeom.Gprim(prim).GetDisplayColorPrimvar()
             if dc and dc.HasAuthoredValue():
-                v = dc.ComputeFlattened(t)
+                v = self._flat(prim, dc, t, frame)
                 if v is not None and len(v):
                     out.diffuse_color = np.asarray(v[0], dtype=np.float64)
             return out
@@ -622,7 +666,10 @@ class SceneReader:
             kelvin = self.scalar(prim, api.GetColorTemperatureAttr(), t, frame, positive=True, default=6500)
             rgb = rgb * np.asarray(UsdLux.BlackbodyTemperatureAsRgb(kelvin), dtype=np.float64)
         color = intensity * 2.0**exposure * rgb
-        w, scales = rigid(mm_matrix(cache.GetLocalToWorldTransform(prim), self.mm))
+        try:
+            w, scales = rigid(world_mm(cache, prim, self.mm))
+        except ValueError as e:
+            raise self.problem(str(e), prim, None, frame, "xform") from None
         out = Light(
             path=r.path,
             kind="point",
