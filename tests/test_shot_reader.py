@@ -619,3 +619,59 @@ def test_focus_pull_is_eased_and_monotonic():
     assert all(b >= a for a, b in zip(d, d[1:], strict=False))
     steps = np.diff(d)
     assert steps[8] < steps[20] and steps[-9] < steps[30]  # slow start, slow end
+
+
+def _triangulate_reference(counts, indices, holes, left_handed):
+    """Slow, obvious twin of the vectorised fan triangulation: (triangles, face of each, corners)."""
+    tris, faces, corners = [], [], []
+    start = 0
+    for f, n in enumerate(counts):
+        if n >= 3 and f not in holes:
+            for k in range(1, n - 1):
+                c = [start, start + k, start + k + 1]
+                if left_handed:
+                    c = [c[0], c[2], c[1]]
+                corners.append(c)
+                tris.append([indices[i] for i in c])
+                faces.append(f)
+        start += n
+    return tris, faces, corners
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mesh_fast_path_matches_reference_twin(tmp_path, seed):
+    rng = np.random.default_rng(seed)
+    n_points = 30
+    counts = rng.integers(3, 7, size=25).tolist()
+    indices = rng.integers(0, n_points, size=sum(counts)).tolist()
+    holes = sorted(set(rng.integers(0, 25, size=3).tolist()))
+    left = bool(seed % 2)
+    interp = ["faceVarying", "vertex", "uniform"][seed]
+    n_vals = {"faceVarying": sum(counts), "vertex": n_points, "uniform": len(counts)}[interp]
+    normals = rng.normal(size=(n_vals, 3))
+    uv = rng.random(size=(sum(counts), 2))
+    path = tmp_path / "poly.usda"
+    stage = new_stage(path)
+    add_camera(stage)
+    m = UsdGeom.Mesh.Define(stage, "/World/M")
+    m.CreatePointsAttr([tuple(p) for p in rng.normal(size=(n_points, 3))])
+    m.CreateFaceVertexCountsAttr(counts)
+    m.CreateFaceVertexIndicesAttr(indices)
+    m.CreateHoleIndicesAttr(holes)
+    m.CreateSubdivisionSchemeAttr("none")
+    m.CreateOrientationAttr("leftHanded" if left else "rightHanded")
+    m.CreateNormalsAttr([tuple(v) for v in normals])
+    m.SetNormalsInterpolation(interp)
+    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+    )
+    pv.Set([tuple(v) for v in uv])
+    stage.GetRootLayer().Save()
+    md = read_shot(path).frame(1).scene.primitives[0].mesh
+    tris, faces, corners = _triangulate_reference(counts, indices, holes, left)
+    np.testing.assert_array_equal(md.triangles, tris)
+    for i in range(len(tris)):
+        for j in range(3):
+            ref = {"faceVarying": corners[i][j], "vertex": tris[i][j], "uniform": faces[i]}[interp]
+            np.testing.assert_allclose(md.normals[i, j], normals[ref], rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(md.uv[i, j], uv[corners[i][j]], rtol=1e-6, atol=1e-6)
