@@ -15,7 +15,7 @@ from cinelens.cli.app import app
 
 shot_app = typer.Typer(
     name="shot",
-    help="USD shots: inspect them (info), check them (validate).",
+    help="USD shots: inspect them (info), check them (validate), render them (render).",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -70,8 +70,12 @@ def info(
     camera: str | None = typer.Option(None, "--camera", help=_CAMERA_HELP, show_default=False),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ) -> None:
-    """Frame range, fps, resolution, camera, prims and lights (with surface ids), and per frame the
-    focal length, f-stop, focus distance (and its source), shutter, exposure and fade."""
+    """Show a shot: frame range, fps, resolution, camera, prims, lights and the lens per frame.
+
+    Prints the prims and lights with their surface ids, and per frame the focal length, f-stop,
+    focus distance (and where it came from: the attribute or the focus target), shutter, exposure
+    and fade.
+    """
     from cinelens.shot._usd import quiet_stderr
 
     s = _open(shot, camera)
@@ -132,9 +136,12 @@ def validate(
     camera: str | None = typer.Option(None, "--camera", help=_CAMERA_HELP, show_default=False),
     as_json: bool = typer.Option(False, "--json", help="Print {problems, warnings} as JSON."),
 ) -> None:
-    """Check everything the renderer needs at every frame: camera, lens values, focus, shutter,
-    geometry, materials and textures. Exit 0 when the shot is fine; otherwise list every problem
-    (one line each) and exit 2."""
+    """Check that the renderer can use every frame of a shot; list every problem.
+
+    Evaluates camera, lens values, focus, shutter, cinelens: settings, geometry, materials,
+    textures and lights at every frame. Exits 0 when the shot is fine; otherwise prints every
+    problem (one line each, with the frames it occurs at) and exits 2.
+    """
     from cinelens.errors import CinelensError
 
     try:
