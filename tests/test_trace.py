@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cinelens.camera import Camera, Filmback, Lens, Shutter
 from cinelens.errors import OptionError
@@ -525,3 +527,31 @@ def test_embree_mesh_hits_match_a_brute_force_reference():
     uvt = uv[tri_ref[both][same_tri][0]]
     expect = (1 - bary.sum()) * uvt[0] + bary[0] * uvt[1] + bary[1] * uvt[2]
     np.testing.assert_allclose(h.uv.numpy()[both][same_tri][0], expect, atol=1e-4)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(0.1, 50.0),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    st.sampled_from(["sphere", "cube", "cylinder", "cone", "capsule"]),
+)
+def test_hits_lie_on_the_surface(size, origin_dir, aim, kind):
+    """Property: a hit point is inside the solid grown by 1e-7 and outside it shrunk by 1e-7."""
+    from cinelens.trace.shapes import inside_shape
+
+    u = np.array(origin_dir)
+    u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-6 else np.array([0.0, 0.0, 1.0])
+    o = 3.0 * size * u  # outside every shape (bounding radius < 1.2 size)
+    d = 0.4 * size * np.array(aim) - o
+    d = d / np.linalg.norm(d)
+    params = {"radius": 0.5 * size, "height": size, "size": size, "axis": "Y"}
+    h = intersect_shape(kind, params, torch.tensor(o[None]), torch.tensor(d[None]))
+    t = float(h.t[0])
+    if not math.isfinite(t):
+        return
+    p = (o + t * d)[None]
+    grow = {k: (v * (1 + 1e-7) if isinstance(v, float) else v) for k, v in params.items()}
+    shrink = {k: (v * (1 - 1e-7) if isinstance(v, float) else v) for k, v in params.items()}
+    assert inside_shape(kind, grow, p)[0]
+    assert not inside_shape(kind, shrink, p)[0]
