@@ -417,3 +417,22 @@ def test_fuzz_the_paper_scene_layer(tmp_path, text):
         assert all("\n" not in q and "cannot evaluate" not in q for q in problems), problems
     except CinelensError as e:
         assert "\n" not in str(e) and "cannot evaluate" not in str(e), str(e)
+
+
+def test_validate_opens_textures_and_warns_on_unit_mismatch(tmp_path):
+    import shutil
+
+    shutil.copytree(SHOTS / "textures", tmp_path / "textures")
+    (tmp_path / "textures" / "wrinkle.png").write_bytes(b"\x89PNG\r\n\x1a\n but not really a PNG")
+    (tmp_path / "scene").mkdir()
+    scene = (
+        (SHOTS / "scene" / "potmesil_scene.usda")
+        .read_text()
+        .replace("metersPerUnit = 0.01", "metersPerUnit = 1")
+    )
+    write_text(tmp_path / "scene" / "potmesil_scene.usda", scene)
+    write_text(tmp_path / "shot.usda", (SHOTS / "fade.usda").read_text())
+    res = _cli(["shot", "validate", str(tmp_path / "shot.usda"), "--frames", "1"])
+    assert res.exit_code == 2
+    assert "wrinkle.png: texture cannot be read" in res.stdout
+    assert "metersPerUnit 1 differs from the shot's 0.01" in res.stderr
