@@ -555,3 +555,14 @@ def test_hits_lie_on_the_surface(size, origin_dir, aim, kind):
     shrink = {k: (v * (1 - 1e-7) if isinstance(v, float) else v) for k, v in params.items()}
     assert inside_shape(kind, grow, p)[0]
     assert not inside_shape(kind, shrink, p)[0]
+
+
+def test_bad_scene_values_raise_one_line_errors():
+    from cinelens.errors import ShotError
+
+    flat = _prim(0, "sphere", {"radius": 1.0}, np.diag([1.0, 0.0, 1.0, 1.0]))
+    with pytest.raises(ShotError, match="/World/P0: world_from_object"):
+        Tracer(_frame([flat]))
+    odd = _prim(0, "torus", {}, np.eye(4))
+    with pytest.raises(ShotError, match="unsupported shape kind 'torus'"):
+        Tracer(_frame([odd]))

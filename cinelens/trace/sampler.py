@@ -23,8 +23,6 @@ from dataclasses import dataclass
 
 import torch
 
-from cinelens.image.io import encode_srgb  # noqa: F401  (documented reference; torch twin below)
-
 
 def srgb_encode_torch(x: torch.Tensor) -> torch.Tensor:
     """Linear -> sRGB-encoded in [0, 1] (IEC 61966-2-1), torch, any device."""
@@ -223,6 +221,8 @@ def reference_adaptive_sample(
     a dict. ``rgb_at(x_px, y_px) -> (3,)`` linear RGB. Returns ``{(X, Y): rgb}`` on the lattice.
     """
     import numpy as np
+
+    from cinelens.image.io import encode_srgb
 
     S = 1 << int(levels)
     seen: dict[tuple[int, int], object] = {}

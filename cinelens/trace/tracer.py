@@ -232,6 +232,8 @@ class Tracer:
         self.camera = frame.camera
         dev = self.settings.device or ("cuda" if torch.cuda.is_available() else "cpu")
         self.device = torch.device(dev)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise OptionError("device", dev, "cpu (no CUDA device is available)")
         self.textures = TextureCache(self.device)
         prims = list(frame.scene.primitives)
         self.prims: list[Primitive] = prims
@@ -240,6 +242,10 @@ class Tracer:
                 raise ShotError(f"{p.path}: unsupported shape kind {p.kind!r}")
         self.analytic = [i for i, p in enumerate(prims) if p.kind in ANALYTIC_KINDS]
         self._M = [_mat(p.world_from_object, self.device) for p in prims]
+        for p in prims:
+            M = np.asarray(p.world_from_object, np.float64)
+            if M.shape != (4, 4) or not np.all(np.isfinite(M)) or abs(np.linalg.det(M[:3, :3])) < 1e-300:
+                raise ShotError(f"{p.path}: world_from_object must be a finite invertible 4x4 matrix")
         self._Minv = [
             _mat(np.linalg.inv(np.asarray(p.world_from_object, np.float64)), self.device) for p in prims
         ]
