@@ -260,7 +260,7 @@ class Shot:
             Use this shutter instead of the one authored at ``t`` (the frame's shutter at its
             open / close times).
         """
-        from pxr import Gf, Usd, UsdGeom
+        from pxr import Usd, UsdGeom
 
         frame = t if frame is None else frame
         prim = self._stage.GetPrimAtPath(self.camera_path)
@@ -417,7 +417,6 @@ class Shot:
             exposure=exposure,
             clipping_range_mm=(near, far),
         )
-        _ = Gf  # imported for side effects of pxr initialisation order
         return CameraSample(camera, settings, source)
 
     def _conform(self, gw: float, gh: float) -> tuple[float, float]:
