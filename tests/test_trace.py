@@ -566,3 +566,16 @@ def test_bad_scene_values_raise_one_line_errors():
     odd = _prim(0, "torus", {}, np.eye(4))
     with pytest.raises(ShotError, match="unsupported shape kind 'torus'"):
         Tracer(_frame([odd]))
+
+
+@pytest.mark.parametrize(("a", "b", "splits"), [(0.0, 0.04, True), (0.5, 0.75, False)])
+def test_threshold_is_measured_on_display_encoded_values(a, b, splits):
+    # An edge through the middle of pixel column 2: two corners at a, two at b; each corner is
+    # |enc(a) - enc(b)| / 2 from the mean. Dark 0 | 0.04: 28 display levels (5 linear) -> split;
+    # bright 0.5 | 0.75: 18.5 display levels (32 linear) -> no split.
+    def trace(x, y):
+        v = torch.where(x > 2.5, b, a).float()[:, None].expand(-1, 3)
+        return {"rgb": v.contiguous()}
+
+    res = adaptive_sample(5, 3, 0, 1, 25.0, trace)
+    assert (res.counts[1] > 0) == splits
