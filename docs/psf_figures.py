@@ -108,7 +108,7 @@ def convergence() -> None:
         errs = []
         ref, ref_r = None, None
         for step in steps:
-            (t,), (radius,) = radial_tables(
+            (t,), (radius,), _ = radial_tables(
                 model, [spec], np.array([0.25]), energy_tol=2e-2, radial_step_px=step
             )
             half = t.shape[-1] // 2

@@ -134,7 +134,7 @@ def test_lommel_tables_match_the_slow_reference_and_converge(u, vpp):
     errs = []
     refs = {}
     for step in (1 / 8, 1 / 32):
-        (t,), (radius,) = radial_tables(model, [spec], offs, energy_tol=2e-2, radial_step_px=step)
+        (t,), (radius,), _ = radial_tables(model, [spec], offs, energy_tol=2e-2, radial_step_px=step)
         half = t.shape[-1] // 2
         e = 0.0
         for iy, ix in ((0, 0), (1, 1), (2, 0)):
@@ -151,10 +151,12 @@ def test_lommel_tables_match_the_slow_reference_and_converge(u, vpp):
 def test_lommel_support_leaves_out_less_than_the_tolerance():
     model = PSF_MODELS["lommel"]
     specs = [_spec(0.0, 40.0), _spec(200.0, 40.0), _spec(674.0, 60.0)]
-    tables, radii = radial_tables(model, specs, np.array([0.0, 0.5]), energy_tol=1e-4, radial_step_px=1 / 32)
-    for s, t, r in zip(specs, tables, radii, strict=True):
-        left = 1.0 - encircled_energy(s.u, [r * s.v_per_px])[0]
-        assert 0 <= left < 1e-4
+    tables, radii, left = radial_tables(
+        model, specs, np.array([0.0, 0.5]), energy_tol=1e-4, radial_step_px=1 / 32
+    )
+    for s, t, r, lo in zip(specs, tables, radii, left, strict=True):
+        exact = 1.0 - encircled_energy(s.u, [r * s.v_per_px])[0]
+        assert 0 <= exact < 1e-4 and lo == pytest.approx(exact, abs=1e-8)
         assert t.shape[-1] == 2 * math.ceil(r) + 1
         # zeros outside the support: pixels entirely beyond the cut radius
         half = t.shape[-1] // 2
@@ -180,7 +182,7 @@ def test_disk_tables_are_exact_areas_and_match_lommel_in_diameter_for_large_u():
         cum = np.cumsum(table.ravel()[order])
         return r[order][np.searchsorted(cum, frac)]
 
-    (lt,), _ = radial_tables(
+    (lt,), _, _ = radial_tables(
         PSF_MODELS["lommel"], [spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=1 / 32
     )
     (dt,) = disk.tables([spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=1 / 32)
@@ -306,3 +308,21 @@ def test_bad_arguments_are_one_line_errors():
         _bank(zmin=40.0, zmax=100.0)
     with pytest.raises(InputError, match="depth range"):
         _bank(zmin=500.0, zmax=400.0)
+
+
+def test_max_radius_caps_the_support():
+    small = _bank(zmin=600.0, zmax=600.0, max_radius_px=6.0, offsets=1)
+    assert all(t.shape[-1] == 13 for t in small.tables)  # 2 ceil(6) + 1
+    torch.testing.assert_close(small.tables[0].sum(dim=(-1, -2)), torch.ones(1, 1, 1), atol=1e-5, rtol=0)
+    # a high-resolution raster: the 1e-4 tail would need ~420 px; the default cap is 256 px
+    big = build_psf_bank(LENS, Filmback(30.0, 30.0, 2048, 2048), 290.0, 290.0, offsets=1, cache=False)
+    assert big.tables[0].shape[-1] == 2 * 256 + 1
+    tables, radii, left = radial_tables(
+        PSF_MODELS["lommel"],
+        [_spec(0.0, 15.0)],
+        np.array([0.5]),
+        energy_tol=1e-4,
+        radial_step_px=1 / 32,
+        max_radius_px=256.0,
+    )
+    assert radii[0] <= 257 and 1e-4 < left[0] < 2e-4  # 2 / (π v) at v = 256 x 15

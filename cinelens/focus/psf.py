@@ -40,6 +40,8 @@ from cinelens.errors import InputError, OptionError
 CACHE_VERSION = 1
 #: Default energy a table may leave out beyond its support.
 DEFAULT_ENERGY_TOL = 1e-4
+#: Default cap on a table's radius, px (the Lommel tail is wide; see build_psf_bank).
+DEFAULT_MAX_RADIUS_PX = 256.0
 #: Default width of the annuli over which the radial PSF is shared among pixels, px.
 DEFAULT_RADIAL_STEP_PX = 1.0 / 32.0
 FILMS = ("fixed-fov", "paper")
@@ -90,12 +92,20 @@ class PsfModel:
     radial: bool = True
 
     def tables(
-        self, specs: Sequence[PsfSpec], offsets: np.ndarray, *, energy_tol: float, radial_step_px: float
+        self,
+        specs: Sequence[PsfSpec],
+        offsets: np.ndarray,
+        *,
+        energy_tol: float,
+        radial_step_px: float,
+        max_radius_px: float = math.inf,
     ) -> list[np.ndarray]:
         """Tables for each spec: (G, G, S, S) float64, summing to 1, S odd.
 
         ``offsets`` (G,) are the sub-pixel offsets per axis; table ``[iy, ix]`` is for a sample
-        at ``(offsets[ix], offsets[iy])`` inside its pixel.
+        at ``(offsets[ix], offsets[iy])`` inside its pixel (rows +y down, raster convention).
+        The support leaves out less than ``energy_tol`` of the energy, but its radius stays
+        within ``max_radius_px``; ``radial_step_px`` is the integration step of radial models.
         """
         raise NotImplementedError
 
@@ -228,70 +238,97 @@ class LommelModel(PsfModel):
         # Beyond the shadow the tail is Airy-like: energy left out ≈ 2 / (π v) (Rayleigh).
         return (spec.u + 2.0 / (math.pi * energy_tol) * 1.05 + 20.0) / spec.v_per_px
 
-    def tables(self, specs, offsets, *, energy_tol, radial_step_px):
-        return radial_tables(self, specs, offsets, energy_tol=energy_tol, radial_step_px=radial_step_px)[0]
+    def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
+        return radial_tables(
+            self,
+            specs,
+            offsets,
+            energy_tol=energy_tol,
+            radial_step_px=radial_step_px,
+            max_radius_px=max_radius_px,
+        )[0]
 
 
-def radial_tables(model: PsfModel, specs, offsets, *, energy_tol, radial_step_px):
+def radial_tables(
+    model: PsfModel,
+    specs,
+    offsets,
+    *,
+    energy_tol,
+    radial_step_px,
+    max_radius_px: float = math.inf,
+    chunk: int = 64,
+):
     """Pixel tables of a radial model by the annulus method (module docstring).
 
-    Returns ``(tables, radii_px)``: the (G, G, S, S) tables and the radius each was cut at.
+    The support of each table is the first annulus edge where the energy left out falls below
+    ``energy_tol``, but at most ``max_radius_px``. Returns ``(tables, radii_px, left_out)``: the
+    (G, G, S, S) tables, the radius each was cut at, and the fraction of energy beyond it.
     """
+    out: list[np.ndarray | None] = [None] * len(specs)
+    radii_out = [0.0] * len(specs)
+    left_out = [0.0] * len(specs)
+    live = [i for i, s in enumerate(specs) if s.v_per_px > 0 and math.isfinite(s.v_per_px)]
+    for i in set(range(len(specs))) - set(live):
+        out[i] = _delta_table(offsets)
+    if not live:
+        return out, radii_out, left_out
+    supports = [min(model.support_radius_px(specs[i], energy_tol), max_radius_px) for i in live]
+    edges = _radial_edges([specs[i] for i in live], energy_tol, radial_step_px, supports)
+    weights: dict = {}
+    for start in range(0, len(live), chunk):  # bounded memory for long or spectral banks
+        part = live[start : start + chunk]
+        tabs, radii, left = _radial_chunk(
+            model, [specs[i] for i in part], offsets, edges, energy_tol, max_radius_px, weights
+        )
+        for j, i in enumerate(part):
+            out[i], radii_out[i], left_out[i] = tabs[j], radii[j], left[j]
+    return out, radii_out, left_out
+
+
+def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weights):
     from cinelens.optics.diffraction import _annulus_energy
 
-    if True:
-        out: list[np.ndarray | None] = [None] * len(specs)
-        radii_out = [0.0] * len(specs)
-        live = [i for i, s in enumerate(specs) if s.v_per_px > 0 and math.isfinite(s.v_per_px)]
-        for i in set(range(len(specs))) - set(live):
-            out[i] = _delta_table(offsets)
-        if not live:
-            return out, radii_out
-        edges = _radial_edges(
-            [specs[i] for i in live],
-            energy_tol,
-            radial_step_px,
-            [model.support_radius_px(specs[i], energy_tol) for i in live],
-        )
-        # energy of every annulus, every spec (one vectorised Lommel call)
-        m_count = edges.size - 1
-        uu = np.repeat([specs[i].u for i in live], m_count)
-        vpp = np.repeat([specs[i].v_per_px for i in live], m_count)
-        r0 = np.tile(edges[:-1], len(live))
-        r1 = np.tile(edges[1:], len(live))
-        d_e = _annulus_energy(uu, r0 * vpp, r1 * vpp, 1.5, 5, wide=(6.0, 9)).reshape(len(live), m_count)
-        cum = np.cumsum(d_e, axis=1)
-        # support: the first edge where the energy left out is below tol (total energy is 1)
-        radii = []
-        for j in range(len(live)):
-            left = 1.0 - cum[j]
-            ok = np.flatnonzero(left < energy_tol)
-            m_stop = int(ok[0]) + 1 if ok.size else m_count
-            d_e[j, m_stop:] = 0.0
-            radii.append(edges[m_stop])
-        rho = d_e / (math.pi * (edges[1:] ** 2 - edges[:-1] ** 2))[None, :]  # mean energy per px²
-        half_max = int(math.ceil(max(radii)))
-        g = offsets.size
-        full = np.zeros((len(live), g, g, (2 * half_max + 1) ** 2))
-        side = 2 * half_max + 1
-        for iy, oy in enumerate(offsets):
-            for ix, ox in enumerate(offsets):
-                if ix < iy:  # a radial PSF: offset (x, y) is the transpose of offset (y, x)
-                    full[:, iy, ix, :] = (
-                        full[:, ix, iy, :].reshape(-1, side, side).transpose(0, 2, 1).reshape(len(live), -1)
-                    )
-                    continue
-                w = annulus_weights(edges, half_max, float(ox), float(oy))
-                full[:, iy, ix, :] = np.maximum((w @ rho.T).T, 0.0)
-        full = full.reshape(len(live), g, g, side, side)
-        for j, i in enumerate(live):
-            half = int(math.ceil(radii[j]))
-            c = half_max
-            t = full[j, :, :, c - half : c + half + 1, c - half : c + half + 1].copy()
-            t /= t.sum(axis=(-1, -2), keepdims=True)
-            out[i] = t
-            radii_out[i] = float(radii[j])
-        return out, radii_out
+    n = len(specs)
+    m_count = edges.size - 1
+    # energy of every annulus of every spec (one vectorised call)
+    uu = np.repeat([s.u for s in specs], m_count)
+    vpp = np.repeat([s.v_per_px for s in specs], m_count)
+    r0 = np.tile(edges[:-1], n)
+    r1 = np.tile(edges[1:], n)
+    d_e = _annulus_energy(uu, r0 * vpp, r1 * vpp, 1.5, 5, wide=(6.0, 9)).reshape(n, m_count)
+    cum = np.cumsum(d_e, axis=1)
+    radii, left = [], []
+    for j in range(n):
+        lo = 1.0 - cum[j]  # energy left out beyond each outer edge (the total is exactly 1)
+        ok = np.flatnonzero(lo < energy_tol)
+        m_stop = int(ok[0]) + 1 if ok.size else m_count
+        m_stop = max(1, min(m_stop, int(np.searchsorted(edges, max_radius_px, side="right")) - 1))
+        d_e[j, m_stop:] = 0.0
+        radii.append(float(edges[m_stop]))
+        left.append(float(max(lo[m_stop - 1], 0.0)))
+    rho = d_e / (math.pi * (edges[1:] ** 2 - edges[:-1] ** 2))[None, :]  # mean energy per px²
+    half_max = int(math.ceil(max(radii)))
+    side = 2 * half_max + 1
+    g = offsets.size
+    halves = [int(math.ceil(r)) for r in radii]
+    tabs = [np.empty((g, g, 2 * h + 1, 2 * h + 1)) for h in halves]
+    for iy, oy in enumerate(offsets):
+        for ix, ox in enumerate(offsets):
+            if ix < iy:  # a radial PSF: offset (x, y) is the transpose of offset (y, x)
+                for t in tabs:
+                    t[iy, ix] = t[ix, iy].T
+                continue
+            key = (half_max, float(ox), float(oy))
+            if key not in weights:
+                weights.clear()  # keep one matrix at a time
+                weights[key] = annulus_weights(edges, half_max, float(ox), float(oy))
+            full = np.maximum(weights[key] @ rho.T, 0.0).T.reshape(n, side, side)
+            for j, h in enumerate(halves):
+                tabs[j][iy, ix] = full[j, half_max - h : half_max + h + 1, half_max - h : half_max + h + 1]
+    for t in tabs:
+        t /= t.sum(axis=(-1, -2), keepdims=True)
+    return tabs, radii, left
 
 
 def _radial_edges(specs, energy_tol, step, supports) -> np.ndarray:
@@ -324,7 +361,7 @@ class DiskModel(PsfModel):
     def support_radius_px(self, spec, energy_tol):
         return spec.coc_radius_px
 
-    def tables(self, specs, offsets, *, energy_tol, radial_step_px):
+    def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
         out = []
         for s in specs:
             r = s.coc_radius_px
@@ -358,7 +395,7 @@ class GaussianModel(PsfModel):
     def support_radius_px(self, spec, energy_tol):
         return self.sigma_px(spec) * math.sqrt(2.0 * math.log(1.0 / energy_tol))
 
-    def tables(self, specs, offsets, *, energy_tol, radial_step_px):
+    def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
         from scipy.special import erf
 
         out = []
@@ -367,7 +404,7 @@ class GaussianModel(PsfModel):
             if sig < 1e-3:
                 out.append(_delta_table(offsets))
                 continue
-            half = int(math.ceil(self.support_radius_px(s, energy_tol)))
+            half = int(math.ceil(min(self.support_radius_px(s, energy_tol), max_radius_px)))
             idx = np.arange(-half, half + 2, dtype=np.float64)
             g = offsets.size
             # 1-D pixel integrals for each offset: (G, S)
@@ -572,6 +609,7 @@ def build_psf_bank(
     cache: bool = True,
     energy_tol: float = DEFAULT_ENERGY_TOL,
     radial_step_px: float = DEFAULT_RADIAL_STEP_PX,
+    max_radius_px: float = DEFAULT_MAX_RADIUS_PX,
 ) -> PsfBank:
     """Build (or load from the disk cache) the PSF tables for a frame's depth range.
 
@@ -605,6 +643,9 @@ def build_psf_bank(
         Energy a table may leave out beyond its support (default 1e-4).
     radial_step_px : float
         Annulus width of the pixel integration of radial models, px (refine to converge).
+    max_radius_px : float
+        Largest table radius, px (default 256): bounds the memory of high-resolution banks, where
+        the Lommel tail would otherwise need ``2 / (π energy_tol)`` v units of radius.
 
     Returns
     -------
@@ -623,6 +664,7 @@ def build_psf_bank(
         ("uniform_step_mm", uniform_step_mm, 0.0),
         ("energy_tol", energy_tol, 0.0),
         ("radial_step_px", radial_step_px, 0.0),
+        ("max_radius_px", max_radius_px, 0.0),
     ):
         if not (isinstance(val, int | float) and math.isfinite(val) and val > lo):
             raise OptionError(name, val, "a number > 0")
@@ -671,6 +713,7 @@ def build_psf_bank(
         "uniform_step_mm": uniform_step_mm,
         "energy_tol": energy_tol,
         "radial_step_px": radial_step_px,
+        "max_radius_px": max_radius_px,
     }
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
     params["cache_key"] = key
@@ -696,7 +739,9 @@ def build_psf_bank(
                 specs.append(
                     PsfSpec(float(z), float(r), float(p["u"]), float(p["v_per_mm"]) * pitch, float(wl), lens)
                 )
-    mono = PSF_MODELS[model].tables(specs, offs, energy_tol=energy_tol, radial_step_px=radial_step_px)
+    mono = PSF_MODELS[model].tables(
+        specs, offs, energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px
+    )
     n_wl = wavelengths.size
     tables = []
     for k in range(depths.size):
