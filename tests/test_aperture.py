@@ -183,9 +183,13 @@ class TestFraunhofer:
         assert pattern_scale_px(650, 8, 0.005) / pattern_scale_px(450, 8, 0.005) == pytest.approx(650 / 450)
         assert pattern_scale_px(550, 8, 0.0055) == pytest.approx(1.6)
 
-    def test_too_large_grid(self):
-        with pytest.raises(OptionError, match="size"):
-            fraunhofer_psf(6, 2001, 0.1)
+    def test_pattern_finer_than_the_fft_allows(self, monkeypatch):
+        import cinelens.optics.aperture as ap
+
+        monkeypatch.setattr(ap, "MAX_FFT_SIZE", 256)
+        k = fraunhofer_psf(6, 41, 0.1, dtype=torch.float64)  # needs 25x sub-sampling: 9 px computed
+        assert k.shape == (41, 41) and float(k.sum()) == pytest.approx(1.0)
+        assert float(k[:16].abs().sum()) == 0.0 and float(k[20, 20]) > 0.9
         with pytest.raises(OptionError, match="size"):
             fraunhofer_psf(6, 10, 3.0)
 

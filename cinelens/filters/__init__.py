@@ -6,6 +6,18 @@ Kernel builders (:mod:`cinelens.filters.kernels`) are kept apart from the code t
 """
 
 from cinelens.filters.convolve import direct_convolve_reference, fft_convolve
+from cinelens.filters.distortion import (
+    BrownConrady,
+    apply_st_map,
+    cos4_factor,
+    distort_image,
+    source_map,
+    st_map,
+    undistort_image,
+    vignette,
+)
+from cinelens.filters.frame import apply_frame_filters
+from cinelens.filters.grade import cross_dissolve, dissolve_plan, exposure, fade, fade_amount
 from cinelens.filters.kernels import (
     KERNEL_CACHE,
     KernelCache,
@@ -16,6 +28,20 @@ from cinelens.filters.kernels import (
 from cinelens.filters.star import apply_kernel, diffraction_filter, star_filter
 
 __all__ = [
+    "BrownConrady",
+    "apply_frame_filters",
+    "apply_st_map",
+    "cos4_factor",
+    "cross_dissolve",
+    "dissolve_plan",
+    "distort_image",
+    "exposure",
+    "fade",
+    "fade_amount",
+    "source_map",
+    "st_map",
+    "undistort_image",
+    "vignette",
     "KERNEL_CACHE",
     "KernelCache",
     "apply_kernel",

@@ -46,8 +46,11 @@ CURVED_SEGMENTS_PER_BLADE: int = 32
 #: intensity is then exact at every sample (no self-overlap of the periodic pupil).
 MIN_PUPIL_GRID: float = 2.5
 
-#: Largest FFT grid side the Fraunhofer builder accepts.
+#: Largest FFT grid side the Fraunhofer builder uses.
 MAX_FFT_SIZE: int = 4096
+
+#: Largest sub-sampling of a pixel; finer patterns (``scale_px < 2.5 / 63``) give a one-pixel kernel.
+MAX_OVERSAMPLE: int = 63
 
 
 def _shape(aperture: ApertureShape | int | None) -> ApertureShape:
@@ -338,20 +341,33 @@ def fraunhofer_psf(
     if not (math.isfinite(scale_px) and scale_px > 0):
         raise OptionError("scale_px", scale_px, "a finite number > 0")
     o = _oversample(scale_px)
-    n = size * o
-    if n > MAX_FFT_SIZE:
-        raise OptionError(
-            "size",
-            size,
-            f"at most {MAX_FFT_SIZE // o} pixels at this pattern scale "
-            f"({scale_px:.3g} px per pupil frequency needs {o}x sub-sampling)",
-        )
+    if o > MAX_OVERSAMPLE:
+        # The whole pattern is finer than 1/25 px: all but ~0.2 scale_px of its energy (the blade spikes'
+        # 1/ν tail beyond one pixel) lies in the centre pixel.
+        k = torch.zeros(size, size, device=device, dtype=dtype)
+        k[size // 2, size // 2] = 1.0
+        return k
+    inner = size
+    if size * o > MAX_FFT_SIZE:
+        # A pattern far finer than a pixel: compute the central part that the FFT size allows; the tail
+        # beyond it (energy ~ 1/radius for straight blades, ~ 1/radius² for a circle) is folded back in
+        # by the periodic FFT and the normalisation.
+        inner = max(1, (MAX_FFT_SIZE // o) - (1 - (MAX_FFT_SIZE // o) % 2))
+        if MAX_FFT_SIZE // o < 1:
+            k = torch.zeros(size, size, device=device, dtype=dtype)
+            k[size // 2, size // 2] = 1.0
+            return k
+    n = inner * o
     spacing = o * scale_px / n
     pupil = pupil_mask(aperture, n, spacing, device=device, dtype=torch.float32)
     field = torch.fft.fft2(pupil.to(torch.complex64))
     inten = torch.fft.fftshift(field.real**2 + field.imag**2).to(torch.float64)
-    k = inten.reshape(size, o, size, o).sum(dim=(1, 3))
-    return (k / k.sum()).to(dtype)
+    k = inten.reshape(inner, o, inner, o).sum(dim=(1, 3))
+    k = k / k.sum()
+    if inner < size:
+        pad = (size - inner) // 2
+        k = torch.nn.functional.pad(k, (pad, pad, pad, pad))
+    return k.to(dtype)
 
 
 def polygon_fourier_transform(vertices: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:

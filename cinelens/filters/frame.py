@@ -1,0 +1,170 @@
+"""The per-shot entry point: the camera's ``cinelens:`` filter settings applied to one rendered frame.
+
+The shot renderer (``cinelens/render.py``) calls :func:`apply_frame_filters` after the focus processor. The
+keys it reads are those of ``cinelens.shot.attributes.SETTINGS`` (``Frame.settings``), listed in
+docs/filters.md; camera values (exposure, lens, filmback) come from the :class:`cinelens.camera.Camera`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+
+from cinelens.camera.lens import ApertureShape
+from cinelens.errors import OptionError
+from cinelens.filters.convolve import check_image
+from cinelens.filters.distortion import BrownConrady, distort_image, vignette
+from cinelens.filters.grade import exposure, fade
+from cinelens.filters.kernels import KERNEL_CACHE, KernelCache
+from cinelens.filters.star import diffraction_filter, star_filter
+from cinelens.optics.aperture import pattern_scale_px
+
+#: The order of the effects: optics in front of the lens, the lens's geometry, the film, the grade.
+ORDER = ("exposure", "star", "diffraction", "distortion", "vignetting", "fade")
+
+#: Star spike length when the shot does not set ``star_length_px``: this fraction of the image width.
+DEFAULT_STAR_LENGTH_FRACTION = 0.04
+#: Orders per spike when the shot does not set ``star_spacing_px`` (spacing = length / this).
+DEFAULT_STAR_ORDERS = 25.0
+#: Largest side of the diffraction kernel of a shot, pixels (it is 120 pattern scales wide, odd, at least 3).
+DEFAULT_DIFFRACTION_SIZE = 63
+
+
+def _get(settings: Mapping, key: str, default=None):
+    if key in settings:
+        return settings[key]
+    return settings.get("cinelens:" + key, default)
+
+
+def _aperture(settings: Mapping, camera) -> ApertureShape:
+    lens = getattr(camera, "lens", None)
+    if lens is not None and getattr(lens, "aperture", None) is not None:
+        return lens.aperture
+    return ApertureShape(
+        int(_get(settings, "aperture_blades", 0) or 0),
+        float(_get(settings, "aperture_rotation_deg", 0.0) or 0.0),
+        float(_get(settings, "aperture_curvature", 0.0) or 0.0),
+    )
+
+
+def _scale_px(camera, default: float) -> float:
+    """``2 λ n / p`` at 550 nm from the camera, or ``default`` without one (or for a pinhole)."""
+    lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
+    if lens is None or fb is None or not getattr(lens, "f_number", 0):
+        return default
+    return pattern_scale_px(550.0, float(lens.f_number), float(fb.pixel_pitch_mm))
+
+
+def apply_frame_filters(
+    image: torch.Tensor, settings: Mapping | None, *, camera=None, cache: KernelCache | None = KERNEL_CACHE
+) -> torch.Tensor:
+    """Apply a frame's exposure, star / diffraction filters, distortion, vignetting and fade.
+
+    Parameters
+    ----------
+    image : torch.Tensor, (B, C, H, W)
+        Scene-linear; C = 3 (RGB) or 4 (RGBA: the optical filters act on RGB, the geometric ones on all).
+    settings : mapping
+        ``Frame.settings`` (keys with or without the ``cinelens:`` prefix): ``fade_amount`` (0 the picture
+        .. 1 the colour), ``fade_color``, ``aperture_*`` (used without a camera), ``star_points`` (0 off,
+        4, 6, 8), ``star_strength``, ``star_rotation_deg``, optional ``star_length_px``,
+        ``star_spacing_px``, ``star_threshold``; ``diffraction_strength``; ``distortion_k1`` ..
+        ``distortion_p2``; ``vignetting``; ``exposure`` (stops, used without a camera).
+    camera : cinelens.camera.Camera, optional
+        Supplies ``exposure`` (stops), the iris (``lens.aperture``), the f-number and pixel pitch (the
+        physical diffraction scale) and the focal length in pixels (the distortion normalisation).
+    cache : KernelCache or None
+        Where star / diffraction kernels are kept between frames.
+
+    Returns
+    -------
+    torch.Tensor, (B, C, H, W)
+        A new tensor; the input is not modified. Effects run in :data:`ORDER`.
+    """
+    check_image(image)
+    s = settings or {}
+    out = image
+    _, c, h, w = image.shape
+    rgb = slice(0, 3) if c >= 3 else slice(0, c)
+
+    stops = getattr(camera, "exposure", None) if camera is not None else _get(s, "exposure", 0.0)
+    if stops:
+        out = exposure(out, float(stops))
+
+    aperture = _aperture(s, camera)
+    points = int(_get(s, "star_points", 0) or 0)
+    star_strength = float(_get(s, "star_strength", 0.0) or 0.0)
+    if points and star_strength > 0:
+        length = float(_get(s, "star_length_px", 0.0) or DEFAULT_STAR_LENGTH_FRACTION * w)
+        spacing = float(_get(s, "star_spacing_px", 0.0) or length / DEFAULT_STAR_ORDERS)
+        filtered = star_filter(
+            out[:, rgb].contiguous(),
+            points,
+            strength=star_strength,
+            rotation_deg=float(_get(s, "star_rotation_deg", 0.0) or 0.0),
+            length_px=length,
+            spacing_px=spacing,
+            threshold=float(_get(s, "star_threshold", 0.0) or 0.0),
+            aperture=aperture,
+            scale_px=_scale_px(camera, 0.5),
+            cache=cache,
+        )
+        out = _put(out, rgb, filtered)
+
+    diff_strength = float(_get(s, "diffraction_strength", 0.0) or 0.0)
+    if diff_strength > 0:
+        scale = _scale_px(camera, 4.0)
+        filtered = diffraction_filter(
+            out[:, rgb].contiguous(),
+            aperture,
+            scale_px=scale,
+            size=max(3, min(DEFAULT_DIFFRACTION_SIZE, 2 * math.ceil(60.0 * scale) + 1)),
+            strength=diff_strength,
+            cache=cache,
+        )
+        out = _put(out, rgb, filtered)
+
+    model = BrownConrady(
+        *(float(_get(s, f"distortion_{k}", 0.0) or 0.0) for k in ("k1", "k2", "k3", "p1", "p2"))
+    )
+    if not model.is_identity:
+        out = distort_image(out, model, focal_px=_focal_px(camera))
+
+    if bool(_get(s, "vignetting", False)):
+        lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
+        if lens is None or fb is None:
+            raise OptionError(
+                "vignetting", True, "a camera (focal length and filmback) to compute cos^4 from"
+            )
+        out = _put(
+            out,
+            rgb,
+            vignette(out[:, rgb], focal_length_mm=lens.focal_length_mm, filmback_width_mm=fb.width_mm),
+        )
+
+    shot_fade = float(_get(s, "fade_amount", 0.0) or 0.0)
+    if shot_fade > 0:
+        colour = _get(s, "fade_color", None)
+        colour = (0.0, 0.0, 0.0) if colour is None else tuple(float(v) for v in colour)
+        # The shot's fade_amount is how far towards the colour (0 the picture, 1 the colour);
+        # fade() takes the picture's share, 1 - fade_amount (both end points stay exact).
+        out = _put(out, rgb, fade(out[:, rgb], 1.0 - shot_fade, colour[: len(range(*rgb.indices(c)))]))
+    return out if out is not image else image.clone()
+
+
+def _put(out: torch.Tensor, rgb: slice, filtered: torch.Tensor) -> torch.Tensor:
+    if filtered.shape[1] == out.shape[1]:
+        return filtered
+    res = out.clone()
+    res[:, rgb] = filtered
+    return res
+
+
+def _focal_px(camera) -> float | None:
+    lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
+    if lens is None or fb is None:
+        return None
+    f = float(lens.focal_length_mm) / float(fb.pixel_pitch_mm)
+    return f if math.isfinite(f) and f > 0 else None
