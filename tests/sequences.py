@@ -71,8 +71,10 @@ class Comparison:
         return self.max_diff <= HARD_FAIL and self.fraction_over <= FAIL_FRACTION
 
     def __str__(self) -> str:
-        return (f"max |diff| {self.max_diff:.4f} (limit {HARD_FAIL}), {100 * self.fraction_over:.2f}% of pixels "
-                f"over {FAIL_THRESHOLD} (limit {100 * FAIL_FRACTION:.1f}%)")
+        return (
+            f"max |diff| {self.max_diff:.4f} (limit {HARD_FAIL}), {100 * self.fraction_over:.2f}% of pixels "
+            f"over {FAIL_THRESHOLD} (limit {100 * FAIL_FRACTION:.1f}%)"
+        )
 
 
 def compare(actual: np.ndarray, expected: np.ndarray) -> Comparison:
@@ -108,8 +110,11 @@ def regenerate() -> list[Path]:
         for shot in shots():
             for f in shot_frames(shot):
                 rgba = render_small(shot, f, Path(tmp))
-                p = write_exr(golden_path(shot, f), {"R,G,B,A": rgba},
-                              {"shot": shot.name, "frame": f, "resolution_px": list(RESOLUTION)})
+                p = write_exr(
+                    golden_path(shot, f),
+                    {"R,G,B,A": rgba},
+                    {"shot": shot.name, "frame": f, "resolution_px": list(RESOLUTION)},
+                )
                 written.append(p)
                 print(f"  {p.relative_to(ROOT)}", flush=True)
     return written
