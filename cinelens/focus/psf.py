@@ -276,17 +276,19 @@ def radial_tables(
     supports = [min(model.support_radius_px(specs[i], energy_tol), max_radius_px) for i in live]
     edges = _radial_edges([specs[i] for i in live], energy_tol, radial_step_px, supports)
     weights: dict = {}
+    # the weight matrices are shared by all specs: built once per offset for the widest support
+    half_all = int(math.ceil(min(edges[-1], max_radius_px)))
     for start in range(0, len(live), chunk):  # bounded memory for long or spectral banks
         part = live[start : start + chunk]
         tabs, radii, left = _radial_chunk(
-            model, [specs[i] for i in part], offsets, edges, energy_tol, max_radius_px, weights
+            model, [specs[i] for i in part], offsets, edges, energy_tol, max_radius_px, weights, half_all
         )
         for j, i in enumerate(part):
             out[i], radii_out[i], left_out[i] = tabs[j], radii[j], left[j]
     return out, radii_out, left_out
 
 
-def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weights):
+def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weights, half_all):
     from cinelens.optics.diffraction import _annulus_energy
 
     n = len(specs)
@@ -308,7 +310,7 @@ def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weigh
         radii.append(float(edges[m_stop]))
         left.append(float(max(lo[m_stop - 1], 0.0)))
     rho = d_e / (math.pi * (edges[1:] ** 2 - edges[:-1] ** 2))[None, :]  # mean energy per px²
-    half_max = int(math.ceil(max(radii)))
+    half_max = max(half_all, int(math.ceil(max(radii))))
     side = 2 * half_max + 1
     g = offsets.size
     halves = [int(math.ceil(r)) for r in radii]
@@ -321,7 +323,6 @@ def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weigh
                 continue
             key = (half_max, float(ox), float(oy))
             if key not in weights:
-                weights.clear()  # keep one matrix at a time
                 weights[key] = annulus_weights(edges, half_max, float(ox), float(oy))
             full = np.maximum(weights[key] @ rho.T, 0.0).T.reshape(n, side, side)
             for j, h in enumerate(halves):
