@@ -8,6 +8,8 @@ import mpmath as mp
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cinelens.errors import LensError, OptionError
 from cinelens.optics import coc_diameter
@@ -239,6 +241,25 @@ def test_radial_profile_integrates_to_one():
     total = np.trapezoid(f * 2 * np.pi * r, r)
     assert total == pytest.approx(1.0, abs=2e-3)  # the rest is the faint tail beyond 3 mm
     assert radial_profile(290.0, 290.0, 55.0, 5.6, [0.0], normalise="peak")[0] == pytest.approx(1.0)
+    # in pixels of a filmback: the same curve, per px²
+    from cinelens.camera import Filmback
+
+    fb = Filmback(30.0, 30.0, 512, 512)
+    rp = np.array([0.0, 3.0, 10.0])
+    px = radial_profile(980.0, 290.0, 55.0, 5.6, rp, filmback=fb)
+    mm = radial_profile(980.0, 290.0, 55.0, 5.6, rp * fb.pixel_pitch_mm)
+    np.testing.assert_allclose(px, mm * fb.pixel_pitch_mm**2, rtol=1e-12)
+    with pytest.raises(OptionError):
+        radial_profile(980.0, 290.0, 55.0, 5.6, rp, normalise="max")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, 1000.0), st.floats(0.0, 1.0))
+def test_intensity_is_between_zero_and_the_focus_peak(u, frac):
+    v = frac * (1.5 * u + 50.0)
+    i = lommel_intensity(u, v)
+    assert 0.0 <= i <= 1.0 + 1e-12
+    assert i <= float(axial_intensity(0.0))
 
 
 def test_chromatic_channels():

@@ -145,7 +145,7 @@ def lommel_intensity(u, v, *, tol: float = 1e-10):
         np.maximum(out, 0.0, out=out)
         return _from_numpy(out.reshape(shape), ref, scalar)
     out = np.empty(ua.shape, dtype=np.float64)
-    zero_u = (ua == 0) & ~tiny_v
+    zero_u = (ua < 1e-7) & ~tiny_v  # I(u, v) = Airy + O(u^2): exact to ~1e-14 here
     small = (ua < _SMALL_U) & (va <= ua) & ~tiny_v & ~zero_u
     rest = ~(tiny_v | zero_u | small)
 
@@ -466,34 +466,38 @@ def radial_profile(
     focus,
     focal_length,
     f_number,
-    r_mm,
+    r,
     *,
     wavelength_nm=DEFAULT_WAVELENGTH_NM,
     film="fixed-fov",
     normalise="energy",
+    filmback=None,
 ):
-    """The PSF of a point at ``depth`` as a function of the radius on the film.
+    """The PSF of a point at ``depth`` as a function of the radius on the film, in mm or in pixels.
 
     Parameters
     ----------
     depth, focus, focal_length, f_number : float
         As :func:`defocus`.
-    r_mm : array
-        Radii on the film, mm.
+    r : array
+        Radii on the film: mm, or pixels when ``filmback`` is given.
     normalise : {"energy", "peak"}
-        ``"energy"``: per mm² so that ``∫ PSF 2πr dr = 1``; ``"peak"``: I/I0 (1 at an in-focus centre).
+        ``"energy"``: per unit area (mm², or px² with ``filmback``) so that ``∫ PSF 2πr dr = 1``;
+        ``"peak"``: I/I0 (1 at an in-focus centre).
+    filmback : Filmback, optional
+        Measure ``r`` in pixels of this filmback (its mean pixel pitch).
 
     Returns
     -------
-    array like ``r_mm``.
+    array like ``r``.
     """
     p = defocus(depth, focus, focal_length, f_number, wavelength_nm=wavelength_nm, film=film)
-    r = np.asarray(r_mm, dtype=np.float64)
-    i = lommel_intensity(float(p["u"]), r * float(p["v_per_mm"]))
+    scale = float(p["v_per_mm"]) * (filmback.pixel_pitch_mm if filmback is not None else 1.0)  # v per unit r
+    i = lommel_intensity(float(p["u"]), np.asarray(r, dtype=np.float64) * scale)
     if normalise == "peak":
         return i
     if normalise == "energy":
-        return i * float(p["v_per_mm"]) ** 2 / TOTAL_ENERGY
+        return i * scale**2 / TOTAL_ENERGY
     raise OptionError("normalise", normalise, "one of energy, peak")
 
 
