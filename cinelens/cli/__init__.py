@@ -11,6 +11,7 @@ from cinelens.cli import shot as _shot  # noqa: F401  (registers `cinelens shot 
 from cinelens.cli import render as _render  # noqa: F401  (registers `cinelens shot render`)
 from cinelens.cli import trace as _trace  # noqa: F401  (registers `cinelens trace`)
 from cinelens.cli import psf as _psf  # noqa: F401  (registers `cinelens psf`)
+from cinelens.cli import filter as _filter  # noqa: F401  (registers `cinelens filter ...`)
 from cinelens.cli.app import app
 
 
