@@ -12,8 +12,6 @@ from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
 
-MODELS = ("lommel", "disk", "gaussian")
-
 
 def psf_summary(
     lens, filmback, depth_mm: float, *, model: str, film: str, wavelength_nm: float, cache: bool = True
@@ -46,10 +44,12 @@ def psf_summary(
             e_geo, e_plus = 1.0, 1.0
     elif model == "disk":
         e_geo = e_plus = 1.0
-    else:  # Gaussian with sigma = R / 2 (GaussianModel)
+    elif model == "gaussian":  # sigma = R / 2 (GaussianModel)
         sigma = coc_r / 2.0
         e_geo = 1.0 - math.exp(-(coc_r**2) / (2 * sigma**2)) if sigma > 0 else 1.0
         e_plus = 1.0 - math.exp(-((coc_r + 3 * airy) ** 2) / (2 * sigma**2)) if sigma > 0 else 1.0
+    else:  # any other registered model: from its table, pixels weighted by their area inside the circle
+        e_geo, e_plus = (_table_energy_inside(bank, r / pitch) for r in (coc_r, coc_r + 3 * airy))
     table = bank.tables[0]
     return {
         "focal_length_mm": lens.focal_length_mm,
@@ -70,6 +70,21 @@ def psf_summary(
         "pixel_pitch_mm": pitch,
         "_bank": bank,
     }
+
+
+def _table_energy_inside(bank, radius_px: float) -> float:
+    import numpy as np
+
+    from cinelens.focus.psf import disk_pixel_area
+
+    t = bank.tables[0][0, -1, -1].double().numpy()
+    s = t.shape[-1]
+    off = float(bank.offsets[-1])
+    idx = np.arange(s, dtype=np.float64) - s // 2
+    x0 = np.broadcast_to(idx[None, :] - off, (s, s))
+    y0 = np.broadcast_to(idx[:, None] - off, (s, s))
+    area = disk_pixel_area(x0, x0 + 1, y0, y0 + 1, np.full((s, s), max(radius_px, 0.0)))
+    return float((t * area).sum())
 
 
 def plot_psf(summary: dict, path: Path) -> Path:
@@ -99,10 +114,15 @@ def plot_psf(summary: dict, path: Path) -> Path:
     elif summary["model"] == "disk":
         y = (np.abs(r) <= r_coc).astype(float)
         ylabel = "relative intensity (uniform disk)"
-    else:
+    elif summary["model"] == "gaussian":
         s = max(r_coc / 2, 1e-9)
         y = np.exp(-(r**2) / (2 * s * s))
         ylabel = "relative intensity (Gaussian, σ = R/2)"
+    else:  # another registered model: the table's middle row, per pixel
+        row = table[table.shape[0] // 2]
+        cols = np.arange(row.size) - row.size // 2
+        y = np.interp(r, cols, row / max(row.max(), 1e-30), left=0.0, right=0.0)
+        ylabel = "pixel table, middle row (relative)"
     ax.plot(r * pitch, y, lw=0.6, color="C0")
     for sgn in (-1, 1):
         ax.axvline(
@@ -149,7 +169,9 @@ def psf(
     focus: str = typer.Option(..., "--focus", "-U", help="Focused distance in --units."),
     depth: str = typer.Option(..., "--depth", "-z", help="Depth of the point in --units."),
     model: str = typer.Option(
-        "lommel", "--model", help="PSF model: lommel (diffraction, default), disk, gaussian."
+        "lommel",
+        "--model",
+        help="PSF model: lommel (diffraction, default), disk, gaussian, or any registered.",
     ),
     film: str = typer.Option(
         "fixed-fov",
@@ -175,7 +197,9 @@ def psf(
     from cinelens.camera import Filmback, Lens
 
     units = parse_choice("--units", units, UNITS_MM)
-    model = parse_choice("--model", model, MODELS)
+    from cinelens.focus.psf import PSF_MODELS
+
+    model = parse_choice("--model", model, PSF_MODELS)
     film = parse_choice("--film", film, ("fixed-fov", "paper"))
     F = parse_number("--focal-length", focal_length)
     n = parse_number("--f-stop", f_stop, allow_zero=True)

@@ -259,7 +259,7 @@ def radial_tables(
     max_radius_px: float = math.inf,
     chunk: int = 64,
 ):
-    """Pixel tables of a radial model by the annulus method (module docstring).
+    """Pixel tables of the Lommel pattern by the annulus method (module docstring).
 
     The support of each table is the first annulus edge where the energy left out falls below
     ``energy_tol``, but at most ``max_radius_px``. Returns ``(tables, radii_px, left_out)``: the
