@@ -43,7 +43,7 @@ def _check_output(output: Path) -> None:
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
     if not output.parent.exists():
-        raise ImageIOError(f"{output}: the output directory {output.parent} does not exist")
+        raise InputError(f"{output}: the output directory {output.parent} does not exist")
 
 
 def _device(device: str):
