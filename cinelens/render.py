@@ -114,10 +114,12 @@ def shot_name(shot_path: str | os.PathLike) -> str:
 
 
 def render_key(shot_path: str | os.PathLike, options: RenderOptions) -> str:
-    """A digest of the shot's layers (and textures) and of the pixel-changing options."""
+    """A digest of cinelens's version, the shot's layers (and textures) and the pixel-changing options."""
     from cinelens.shot.digest import shot_digest
 
-    h = hashlib.sha256()
+    from cinelens import __version__
+
+    h = hashlib.sha256(__version__.encode())
     h.update(shot_digest(shot_path).encode())
     h.update(json.dumps(options.pixel_key(), sort_keys=True, default=str).encode())
     return h.hexdigest()[:32]
@@ -334,6 +336,7 @@ def render_frame(
                 "shot": str(shot_path),
                 "samples": len(samples),
                 "overscan_px": margin,
+            "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
                 "focus": focused.metadata,
                 "complete": 1,
             }

@@ -120,7 +120,8 @@ def test_exposure_attributes_fold_into_stops(tmp_path):
     cam.CreateExposureFStopAttr(2.8)
     stage.GetRootLayer().Save()
     c = read_shot(path).camera_at(1).camera
-    assert 2**c.exposure == pytest.approx(cam.ComputeLinearExposureScale(1), rel=1e-6)
+    # USD evaluates the float32 attributes in single precision: agree to 1e-5 (1.4e-5 stops).
+    assert 2**c.exposure == pytest.approx(cam.ComputeLinearExposureScale(1), rel=1e-5)
 
 
 def test_conform_policies(tmp_path):
