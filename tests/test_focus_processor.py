@@ -321,3 +321,23 @@ def test_motion_fast_matches_reference(shutters):
     acc_r = _reference(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
     err = np.abs(acc_f - acc_r)
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
+
+
+@pytest.mark.parametrize("mode", ["paper", "layered"])
+def test_real_lommel_bank_flat_field_and_determinism(mode):
+    """With the default builder (issue 3's Lommel tables): a flat field stays flat; runs are identical."""
+    colour = torch.tensor([0.3, 0.6, 0.1])
+    buf = grid_samples(
+        W,
+        H,
+        per_px=2,
+        margin_px=10,
+        rgb_fn=lambda X, Y: colour.repeat(len(X), 1),
+        depth_fn=lambda X, Y: 600.0 + 0.0 * X,
+    )
+    proc = FocusProcessor(mode=mode)
+    a = proc(buf, _camera())
+    np.testing.assert_allclose(_img(a), np.broadcast_to(colour.numpy(), (H, W, 3)), rtol=1e-5)
+    np.testing.assert_allclose(a.alpha.numpy(), 1.0, rtol=1e-4)
+    assert a.bank.model == "lommel" and float(a.bank.coc_radius_px.max()) > 1.5
+    assert torch.equal(a.image, proc(buf, _camera()).image)

@@ -185,3 +185,34 @@ def test_fft_and_direct_agree_on_a_big_kernel():
     a = splat(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
     b = splat(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
     _compare(b, a, rtol=2e-5)
+
+
+@pytest.mark.parametrize("model", ["lommel", "disk", "gaussian"])
+def test_fast_matches_reference_on_real_banks(model):
+    """The issue-3 tables (diffraction tails, exact disk edges) through both implementations."""
+    from cinelens.camera import Filmback, Lens
+    from cinelens.focus.psf import build_psf_bank
+
+    bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0, model=model)
+    x, y, rgb, z, wt = _random_set(11, 200, 30, 36, 200.0, 900.0)
+    ref = _reference(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0)
+    for method in ("direct", "fft"):
+        fast = splat(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0, method=method).double().numpy()
+        _compare(fast, ref)
+        _compare(_ratio(fast), _ratio(ref))
+    assert max(t.shape[-1] for t in bank.tables) > 5
+
+
+def test_psf_floor_keeps_each_table_sum():
+    from cinelens.camera import Filmback, Lens
+    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus.splat import prepare_tables
+
+    bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0)
+    for t, p in zip(bank.tables, prepare_tables(bank, 1e-4), strict=True):
+        torch.testing.assert_close(
+            p.double().sum(dim=(-1, -2)), t.double().sum(dim=(-1, -2)), rtol=1e-6, atol=0
+        )
+        assert p.shape[-1] <= t.shape[-1] and p.shape[-1] % 2 == 1
+        for sl in p.reshape(-1, *p.shape[-2:]):  # per (channel, offset) slice
+            assert float(sl[sl > 0].min()) >= 1e-4 * float(sl.max()) * 0.999

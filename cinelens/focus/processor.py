@@ -76,6 +76,10 @@ class FocusOptions:
         Convolution method of the accumulation.
     tile_px : int
         Tile size of the convolutions (memory bound).
+    psf_floor : float
+        Table entries below this fraction of their peak are dropped and the table rescaled to keep its sum
+        (the paper keeps only the CoC itself: "the table entries outside of the circle of confusion are
+        filled with zeros"; the Lommel tails beyond reach ~100 px at 1e-12 of the peak).
     psf_options : dict
         Passed on to ``build_psf_bank`` (``wavelength_nm``, ``chromatic``, ``spacing``, ``max_step_px``,
         ``uniform_step_mm``).
@@ -95,6 +99,7 @@ class FocusOptions:
     breathing: bool = True
     method: str = "auto"
     tile_px: int = 512
+    psf_floor: float = _splat.PSF_FLOOR
     psf_options: dict = field(default_factory=dict)
     cache_dir: str | None = None
 
@@ -111,6 +116,8 @@ class FocusOptions:
             raise OptionError("--motion-step", self.motion_step_px, "a step > 0 px")
         if self.method not in _splat.METHODS:
             raise OptionError("--method", self.method, "one of " + ", ".join(_splat.METHODS))
+        if not 0 <= self.psf_floor < 1:
+            raise OptionError("--psf-floor", self.psf_floor, "a fraction in [0, 1)")
         if int(self.tile_px) < 16:
             raise OptionError("--tile", self.tile_px, "a tile of at least 16 px")
 
@@ -294,6 +301,7 @@ def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: 
             z_ref_mm=z_ref,
             method=opts.method,
             tile_px=int(opts.tile_px),
+            floor=float(opts.psf_floor),
         )
         acc = part if acc is None else acc + part
     return acc
@@ -344,3 +352,82 @@ def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: flo
     if opts.normalise:
         out = _ratio(out, alpha.expand(3, -1, -1))
     return out, alpha
+
+
+def samples_from_image(
+    rgb,
+    depth_mm,
+    *,
+    motion_px=None,
+    source: str = "image",
+    depth_channel: str = "Z",
+    focal_length_mm: float | None = None,
+    device="cpu",
+):
+    """A SampleBuffer from a flat image: one sample at the centre of each pixel (any renderer's beauty + Z).
+
+    Parameters
+    ----------
+    rgb : array, (H, W, 3) scene-linear
+    depth_mm : array, (H, W), mm (already converted from the file's units)
+    motion_px : array, (H, W, 2), optional
+        Film displacement over the shutter interval, px, +y down; the path is centred on the pixel
+        (buffer shutter (-0.5, 0.5) frames), as renderers' vector passes are.
+    source, depth_channel : str
+        Named in error messages (file name, channel).
+    focal_length_mm : float, optional
+        Depths inside it are an error.
+
+    Raises
+    ------
+    SampleError
+        NaN/inf or non-positive depths, NaN/inf colours or motion: how many pixels and the first one.
+    LensError
+        Depths inside the focal length.
+    """
+    from cinelens.samples.buffer import SampleBuffer
+
+    rgb = np.asarray(rgb, dtype=np.float32)
+    z = np.asarray(depth_mm, dtype=np.float64)
+    h, w = z.shape
+
+    def where(mask, what, cls=SampleError):
+        ys, xs = np.nonzero(mask)
+        raise cls(
+            f"{source}: {int(mask.sum())} of {h * w} pixels have {what} (first at x={int(xs[0])}, "
+            f"y={int(ys[0])})"
+        )
+
+    bad = ~np.isfinite(z)
+    if bad.any():
+        where(bad, f"NaN or infinite depth in channel {depth_channel!r}")
+    if (z <= 0).any():
+        where(z <= 0, f"negative or zero depth in channel {depth_channel!r}")
+    if focal_length_mm is not None and (z <= focal_length_mm).any():
+        where(
+            z <= focal_length_mm,
+            f"a depth inside the focal length {focal_length_mm:g} mm in channel {depth_channel!r}",
+            LensError,
+        )
+    if not np.isfinite(rgb).all():
+        where(~np.isfinite(rgb).all(axis=-1), "NaN or infinite colour values")
+    ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    xy = torch.tensor(np.stack([xs.ravel(), ys.ravel()], 1), dtype=torch.float32, device=device)
+    mv = None
+    if motion_px is not None:
+        m = np.asarray(motion_px, dtype=np.float32).reshape(-1, 2)
+        if not np.isfinite(m).all():
+            where(~np.isfinite(m).all(axis=-1).reshape(h, w), "NaN or infinite motion vectors")
+        mv = torch.tensor(m, device=device)
+    n = h * w
+    return SampleBuffer(
+        film_xy=xy,
+        rgb=torch.tensor(rgb.reshape(-1, 3), device=device),
+        depth=torch.tensor(z.ravel(), dtype=torch.float32, device=device),
+        surface_id=torch.zeros(n, dtype=torch.int32, device=device),
+        width_px=w,
+        height_px=h,
+        motion=mv,
+        shutter=(-0.5, 0.5) if mv is not None else (0.0, 0.0),
+        metadata={"source": source},
+    )

@@ -44,6 +44,41 @@ N_BASE = 5
 
 METHODS = ("auto", "direct", "fft")
 
+#: Table entries below this fraction of their table's peak are set to zero (and the table rescaled to its
+#: sum), in both implementations: diffraction tails reach ~100 px at 1e-12 of the peak and would otherwise
+#: make every table the size of the largest.
+PSF_FLOOR = 1e-4
+
+_PREPARED: dict = {}
+
+
+def prepare_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
+    """The bank's tables with entries below ``floor x peak`` zeroed, rescaled and cropped to their support.
+
+    Each (channel, offset) slice keeps its sum (1 for the contract's tables); the result is cropped to the
+    smallest centred odd square holding every non-zero entry. Cached per bank (the last few).
+    """
+    key = (id(bank), float(floor))
+    hit = _PREPARED.get(key)
+    if hit is not None and hit[0] is bank:
+        return hit[1]
+    out = []
+    for t in bank.tables:
+        t64 = t.double()
+        peak = t64.amax(dim=(-1, -2), keepdim=True)
+        kept = torch.where(t64 >= floor * peak, t64, torch.zeros_like(t64))
+        total, left = t64.sum(dim=(-1, -2), keepdim=True), kept.sum(dim=(-1, -2), keepdim=True)
+        kept = kept * torch.where(left > 0, total / torch.where(left > 0, left, 1), 0)
+        S = t.shape[-1]
+        nz = torch.nonzero(kept.abs().sum(dim=(0, 1, 2)) > 0)
+        r = int((nz - S // 2).abs().max()) if len(nz) else 0
+        c = S // 2
+        out.append(kept[..., c - r : c + r + 1, c - r : c + r + 1].to(torch.float32).contiguous())
+    if len(_PREPARED) > 8:
+        _PREPARED.clear()
+    _PREPARED[key] = (bank, out)
+    return out
+
 
 def lattice(x_px: torch.Tensor, y_px: torch.Tensor, grid: int):
     """Snap raster positions to the sub-pixel lattice of spacing ``1/grid`` px.
@@ -109,6 +144,7 @@ def _reference(
     *,
     attenuation: bool = True,
     z_ref_mm: float = 1.0,
+    floor: float = PSF_FLOOR,
 ) -> np.ndarray:
     """Eq. (20)'s accumulation, one sample at a time (float64; for tests and baselines only).
 
@@ -124,6 +160,8 @@ def _reference(
         Multiply each weight by the 1/z^2 of eq. (20).
     z_ref_mm : float
         Constant scale of the attenuation (see :func:`base_values`).
+    floor : float
+        Table entries below this fraction of the peak are dropped (:func:`prepare_tables`).
 
     Returns
     -------
@@ -142,7 +180,7 @@ def _reference(
     ).numpy()
     i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
     k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
-    tables = [t.detach().double().cpu().numpy() for t in bank.tables]
+    tables = [t.detach().double().cpu().numpy() for t in prepare_tables(bank, floor)]
     acc = np.zeros((N_BASE, C, height, width))
     for n in range(len(z)):
         i, j, iy, ix = int(i_all[n]), int(j_all[n]), int(iy_all[n]), int(ix_all[n])
@@ -202,6 +240,7 @@ def splat(
     method: str = "auto",
     tile_px: int = 512,
     fft_dtype: torch.dtype = torch.float64,
+    floor: float = PSF_FLOOR,
 ) -> torch.Tensor:
     """Eq. (20)'s accumulation, batched: one impulse image per depth table, convolved with the table.
 
@@ -216,6 +255,8 @@ def splat(
     fft_dtype : torch.dtype
         Real dtype of the FFTs (float64 keeps per-pixel relative errors below 1e-4 even where a pixel gets
         a small fraction of a bright neighbour's PSF).
+    floor : float
+        As in :func:`_reference`.
 
     Returns
     -------
@@ -241,35 +282,42 @@ def splat(
     acc = torch.zeros(N_BASE, C, height, width, dtype=torch.float32, device=dev)
     if len(z) == 0:
         return acc
+    tables = prepare_tables(bank, floor)
     # Two contributions per sample: (1 - t) to table k0 and t to table k1 (P&C 1981, §3.2: linear
-    # interpolation between the two nearest tables, moved out of the sum by linearity).
-    kk = torch.cat([k0, k1])
-    ww = torch.cat([w0, w1])
-    idx = torch.arange(len(z), device=dev).repeat(2)
-    keep = ww > 0
-    sizes = torch.tensor([int(t.shape[-1]) for t in bank.tables], device=dev)
-    r_all = sizes[kk] // 2
-    ii, jj = i[idx], j[idx]
-    keep &= (
-        (ii >= -r_all) & (ii < height + r_all) & (jj >= -r_all) & (jj < width + r_all)
-    )  # reaches the frame
-    kk, ww, idx = kk[keep], ww[keep], idx[keep]
-    order = torch.argsort(kk, stable=True)
-    kk, ww, idx = kk[order], ww[order], idx[order]
-    tables_k, counts = torch.unique_consecutive(kk, return_counts=True)
-    start = 0
-    for k, cnt in zip(tables_k.tolist(), counts.tolist(), strict=True):
-        sel = idx[start : start + cnt]
-        wsel = ww[start : start + cnt]
-        start += cnt
-        table = bank.tables[k].to(device=dev)
+    # interpolation between the two nearest tables, moved out of the sum by linearity). With the samples
+    # sorted by k0, table k's contributions are two contiguous runs: k0 == k (weight 1 - t) and
+    # k0 == k - 1 (weight t).
+    order = torch.argsort(k0, stable=True)
+    k0, k1, w0, w1 = k0[order], k1[order], w0[order], w1[order]
+    i, j, phase, vals = i[order], j[order], (iy * grid + ix)[order], vals[order]
+    ks, counts = torch.unique_consecutive(k0, return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    run = {
+        int(k): (int(a), int(a + c))
+        for k, a, c in zip(ks.tolist(), starts.tolist(), counts.tolist(), strict=True)
+    }
+    for k in sorted(set(run) | {kk + 1 for kk in run if kk + 1 < len(tables)}):
+        parts = []
+        if k in run:
+            a, b = run[k]
+            parts.append((slice(a, b), w0[a:b]))
+        if k - 1 in run:
+            a, b = run[k - 1]
+            up = k1[a:b] == k  # k1 == k0 at the clamped last table: no second contribution
+            parts.append((slice(a, b), torch.where(up, w1[a:b], torch.zeros_like(w1[a:b]))))
+        if len(parts) == 1:
+            sl, wt = parts[0]
+            ti, tj, tp, tv = i[sl], j[sl], phase[sl], vals[sl] * wt[:, None]
+        else:
+            ti, tj, tp = (torch.cat([v[sl] for sl, _ in parts]) for v in (i, j, phase))
+            tv = torch.cat([vals[sl] * wt[:, None] for sl, wt in parts])
         _splat_table(
             acc,
-            table,
-            i[sel],
-            j[sel],
-            (iy[sel] * grid + ix[sel]),
-            vals[sel] * wsel[:, None],
+            tables[k].to(device=dev),
+            ti,
+            tj,
+            tp,
+            tv,
             P,
             method=method,
             tile_px=tile_px,
@@ -284,6 +332,11 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
     H, W = acc.shape[-2:]
     r = S // 2
     kern = table.reshape(C, P, S, S)
+    keep = (vals[:, N_BASE - 1] != 0) & (i >= -r) & (i < H + r) & (j >= -r) & (j < W + r)  # reaches the frame
+    if not bool(keep.all()):
+        i, j, phase, vals = i[keep], j[keep], phase[keep], vals[keep]
+    if len(i) == 0:
+        return
     if S == 1:  # an in-focus table: each sample lands in its own pixel
         inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
         i, j, phase, vals = i[inside], j[inside], phase[inside], vals[inside]
@@ -298,7 +351,6 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
     ox0, ox1 = max(int(j.min()) - r, 0), min(int(j.max()) + r + 1, W)
     if oy0 >= oy1 or ox0 >= ox1:
         return
-    kmin = float(kern[kern > 0].min()) if bool((kern > 0).any()) else 0.0
     kflip = kern.flip(-1, -2).float()
     for ty0 in range(oy0, oy1, tile_px):
         ty1 = min(ty0 + tile_px, oy1)
@@ -327,45 +379,36 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
                     else "direct"
                 )
             if use == "fft":
-                out = _fft_tile(imp, kern, r, ty1 - ty0, tx1 - tx0, kmin, fft_dtype)
-                if out is None:  # FFT noise could hide a tiny contribution: do it exactly
-                    use = "direct"
-            if use == "direct":
+                occ = torch.zeros(P, hi * wi, dtype=torch.float64, device=acc.device)
+                occ[lp, li * wi + lj] = 1.0
+                out = _fft_tile(imp, occ.view(P, hi, wi), kern, r, ty1 - ty0, tx1 - tx0, fft_dtype)
+            else:
                 out = F.conv2d(
                     imp.float(), kflip
                 )  # (5, C, th, tw); conv2d correlates, so the kernel is flipped
             acc[:, :, ty0:ty1, tx0:tx1] += out.to(acc.dtype)
 
 
-def _fft_tile(imp, kern, r, th, tw, kmin, fft_dtype):
-    """Circular FFT convolution of an impulse tile with a table; None when float noise could swamp a value.
+def _fft_tile(imp, occ, kern, r, th, tw, fft_dtype):
+    """Circular FFT convolution of an impulse tile with a table, with exact zeros where nothing reaches.
 
     The valid outputs of a tile grown by the kernel radius never wrap around, so an FFT of the tile's own
-    size is enough. Pixels the samples do not reach are set to exact zeros from the coverage channel:
-    a reached pixel's coverage is at least ``min(contribution) * min(table entry)``.
+    size is enough. Which pixels the samples reach is a convolution of 0/1 occupancy with the 0/1 support
+    of the table: integers, >= 1 where reached, so a threshold of 1/2 is exact despite FFT rounding.
     """
     _, P, hi, wi = imp.shape
-    C, _, S, _ = kern.shape
     nh, nw = _next_fast(hi), _next_fast(wi)
-    cov_imp = imp[N_BASE - 1]
-    vmin = float(cov_imp[cov_imp > 0].min()) if bool((cov_imp > 0).any()) else 0.0
-    tau = 0.5 * vmin * kmin
-    noise = (
-        64.0
-        * torch.finfo(fft_dtype).eps
-        * float(cov_imp.abs().sum())
-        * float(kern.max())
-        * math.log2(nh * nw)
-    )
-    if not tau > noise:
-        return None
     spec_k = torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw))  # (C, P, nh, nw//2+1)
+    spec_s = torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw))  # (P, ...)
     total = None
+    reach = None
     for p in range(P):
         spec_i = torch.fft.rfft2(imp[:, p].to(fft_dtype), s=(nh, nw))  # (5, ...)
         term = spec_i[:, None] * spec_k[None, :, p]
         total = term if total is None else total + term
+        t_occ = torch.fft.rfft2(occ[p].to(fft_dtype), s=(nh, nw)) * spec_s[p]
+        reach = t_occ if reach is None else reach + t_occ
     full = torch.fft.irfft2(total, s=(nh, nw))  # (5, C, nh, nw)
     out = full[:, :, 2 * r : 2 * r + th, 2 * r : 2 * r + tw]
-    reached = out[N_BASE - 1] >= tau  # (C, th, tw)
-    return torch.where(reached[None], out, torch.zeros((), dtype=out.dtype, device=out.device))
+    reached = torch.fft.irfft2(reach, s=(nh, nw))[2 * r : 2 * r + th, 2 * r : 2 * r + tw] > 0.5
+    return torch.where(reached, out, torch.zeros((), dtype=out.dtype, device=out.device))
