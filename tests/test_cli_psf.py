@@ -113,3 +113,17 @@ def test_real_entry_point(tmp_path):
         [str(exe), *ARGS[:-2], "--width-px", "0"], capture_output=True, text=True, env=env, timeout=120
     )
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
+
+
+def test_a_registered_model_is_accepted(tmp_path):
+    from cinelens.focus.psf import PSF_MODELS, DiskModel, register_psf_model
+
+    register_psf_model("test-disk2", DiskModel())
+    try:
+        r = _run([*ARGS, "--json", "--model", "test-disk2", "--plot", str(tmp_path / "p.png")])
+        assert r.exit_code == 0, r.output
+        d = json.loads(r.output.splitlines()[0])
+        assert d["energy_in_coc"] == pytest.approx(1.0, abs=1e-5)  # a disk: all of it, from its table
+        assert (tmp_path / "p.png").exists()
+    finally:
+        PSF_MODELS.pop("test-disk2")

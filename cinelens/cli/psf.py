@@ -48,8 +48,13 @@ def psf_summary(
         sigma = coc_r / 2.0
         e_geo = 1.0 - math.exp(-(coc_r**2) / (2 * sigma**2)) if sigma > 0 else 1.0
         e_plus = 1.0 - math.exp(-((coc_r + 3 * airy) ** 2) / (2 * sigma**2)) if sigma > 0 else 1.0
-    else:  # any other registered model: from its table, pixels weighted by their area inside the circle
-        e_geo, e_plus = (_table_energy_inside(bank, r / pitch) for r in (coc_r, coc_r + 3 * airy))
+    else:  # any other registered model: integrate its density over the circle
+        from cinelens.focus.psf import PsfSpec
+
+        spec = PsfSpec(depth_mm, coc_r / pitch, u, v_per_mm * pitch, wavelength_nm, lens)
+        e_geo, e_plus = (
+            _model_energy_inside(model, spec, r / pitch * (1 + 1e-9)) for r in (coc_r, coc_r + 3 * airy)
+        )
     table = bank.tables[0]
     return {
         "focal_length_mm": lens.focal_length_mm,
@@ -72,19 +77,22 @@ def psf_summary(
     }
 
 
-def _table_energy_inside(bank, radius_px: float) -> float:
+def _model_energy_inside(model: str, spec, radius_px: float) -> float:
+    """∫∫ over the disk r < radius of the model's density (polar Gauss-Legendre x uniform angles)."""
     import numpy as np
 
-    from cinelens.focus.psf import disk_pixel_area
+    from cinelens.focus.psf import PSF_MODELS
 
-    t = bank.tables[0][0, -1, -1].double().numpy()
-    s = t.shape[-1]
-    off = float(bank.offsets[-1])
-    idx = np.arange(s, dtype=np.float64) - s // 2
-    x0 = np.broadcast_to(idx[None, :] - off, (s, s))
-    y0 = np.broadcast_to(idx[:, None] - off, (s, s))
-    area = disk_pixel_area(x0, x0 + 1, y0, y0 + 1, np.full((s, s), max(radius_px, 0.0)))
-    return float((t * area).sum())
+    if radius_px <= 0:
+        return 0.0
+    x, w = np.polynomial.legendre.leggauss(400)
+    r = 0.5 * radius_px * (x + 1.0)
+    wr = 0.5 * radius_px * w
+    th = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
+    px = r[:, None] * np.cos(th)[None, :]
+    py = r[:, None] * np.sin(th)[None, :]
+    f = PSF_MODELS[model].density(spec, px, py)
+    return float(np.sum(wr * r * f.mean(axis=1)) * 2 * np.pi)
 
 
 def plot_psf(summary: dict, path: Path) -> Path:
