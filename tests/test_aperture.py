@@ -207,3 +207,55 @@ def test_coc_kernel_conserves_energy(blades, rot, curv, radius, dx, dy):
     k = coc_kernel(ApertureShape(blades, rot, curv), radius, offset=(dx, dy), dtype=torch.float64)
     assert float(k.sum()) == pytest.approx(1.0, abs=1e-12)
     assert float(k.min()) >= 0.0
+
+
+class TestPolygonPsfModel:
+    """The "polygon" model in the PSF registry: bokeh highlights take the iris's shape and orientation."""
+
+    @staticmethod
+    def _spec(depth, radius, aperture):
+        from cinelens.camera import Lens
+        from cinelens.focus.psf import PsfSpec
+
+        lens = Lens(50.0, 2.0, 2000.0, aperture=aperture)
+        return PsfSpec(depth, radius, 0.0, 1.0, 550.0, lens)
+
+    def test_registered(self):
+        from cinelens.focus.psf import PSF_MODELS
+
+        assert "polygon" in PSF_MODELS and not PSF_MODELS["polygon"].radial
+
+    @pytest.mark.parametrize("ox,oy", [(0.0, 0.0), (0.5, 0.5), (0.25, 0.75)])
+    def test_tables_match_the_density_by_brute_force(self, ox, oy):
+        from cinelens.focus.psf import PSF_MODELS, reference_table
+
+        model = PSF_MODELS["polygon"]
+        spec = self._spec(5000.0, 4.3, ApertureShape(5, 18.0))
+        t = model.tables([spec], np.array([ox]), energy_tol=1e-4, radial_step_px=0.03)[0][0, 0]
+        half = t.shape[-1] // 2
+        ref = reference_table(model, spec, ox, oy, half, nodes=48) if ox == oy else None
+        if ref is None:  # offsets differ per axis: build the (G, G) pair and take [iy, ix]
+            tt = model.tables([spec], np.array([ox, oy]), energy_tol=1e-4, radial_step_px=0.03)[0]
+            t = tt[1, 0]  # sample at (offsets[0], offsets[1]) = (ox, oy)
+            ref = reference_table(model, spec, ox, oy, half, nodes=48)
+        assert t.sum() == pytest.approx(1.0)
+        assert np.abs(t - ref).sum() < 0.02
+
+    def test_bank_far_and_near_bokeh_orientation(self):
+        from cinelens.camera import Filmback, Lens
+        from cinelens.focus.psf import build_psf_bank
+
+        lens = Lens(50.0, 1.4, 2000.0, aperture=ApertureShape(5, 90.0))  # a vertex straight up
+        bank = build_psf_bank(
+            lens, Filmback(36.0, 24.0, 384, 256), 700.0, 50000.0, model="polygon", offsets=1, cache=False
+        )
+        far = bank.tables[-1][0, 0, 0].numpy()
+        near = bank.tables[0][0, 0, 0].numpy()
+        for k in (far, near):
+            assert k.sum() == pytest.approx(1.0, abs=1e-5)
+        c = far.shape[0] // 2
+        rows = np.nonzero(far.sum(axis=1) > 1e-6)[0]
+        assert c - rows.min() > rows.max() - c  # far: vertex up, as the iris
+        c = near.shape[0] // 2
+        rows = np.nonzero(near.sum(axis=1) > 1e-6)[0]
+        assert rows.max() - c > c - rows.min()  # near: point-reflected
