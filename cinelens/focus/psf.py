@@ -795,3 +795,5 @@ def _atomic_save(data: dict, path: Path) -> None:
             os.unlink(tmp)
         except (OSError, UnboundLocalError):
             pass
+
+import cinelens.filters.polygon_psf  # noqa: E402, F401  (registers the "polygon" n-blade iris model, issue 7)
