@@ -18,8 +18,24 @@ SHOT = ROOT / "shots" / "focus_pull.usda"
 
 
 def _render(out: Path, resolution: str, frames: str, workers: int, device: str) -> dict:
-    cmd = [sys.executable, "-m", "cinelens", "shot", "render", str(SHOT), "-o", str(out), "--resolution",
-           resolution, "--frames", frames, "--overwrite", "--json", "--device", device]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cinelens",
+        "shot",
+        "render",
+        str(SHOT),
+        "-o",
+        str(out),
+        "--resolution",
+        resolution,
+        "--frames",
+        frames,
+        "--overwrite",
+        "--json",
+        "--device",
+        device,
+    ]
     if workers:
         cmd += ["--workers", str(workers)]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
@@ -33,8 +49,13 @@ def run(report) -> None:
     n = 4 if report.quick else 48
     with tempfile.TemporaryDirectory() as tmp:
         serial = _render(Path(tmp) / "serial", resolution, frames, 0, report.device)
-        report.add(f"focus_pull {resolution} x {n} frames, serial: wall time", serial["seconds"], "s",
-                   target=None if report.quick else 180.0, note="target < 3 minutes")
+        report.add(
+            f"focus_pull {resolution} x {n} frames, serial: wall time",
+            serial["seconds"],
+            "s",
+            target=None if report.quick else 180.0,
+            note="target < 3 minutes",
+        )
         stages = serial["stage_seconds"]
         for stage in ("shot", "trace", "focus", "filters", "write"):
             if stage in stages:
@@ -43,5 +64,9 @@ def run(report) -> None:
         report.add("  samples per frame (mean)", sum(samples) / max(1, len(samples)), "")
         farm = _render(Path(tmp) / "farm", resolution, frames, 2, report.device)
         report.add(f"focus_pull {resolution} x {n} frames, --workers 2: wall time", farm["seconds"], "s")
-        report.add("  speed-up of --workers 2 over serial", serial["seconds"] / farm["seconds"], "x",
-                   note="2 cores; each worker single-threaded")
+        report.add(
+            "  speed-up of --workers 2 over serial",
+            serial["seconds"] / farm["seconds"],
+            "x",
+            note="2 cores; each worker single-threaded",
+        )

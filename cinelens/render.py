@@ -115,9 +115,8 @@ def shot_name(shot_path: str | os.PathLike) -> str:
 
 def render_key(shot_path: str | os.PathLike, options: RenderOptions) -> str:
     """A digest of cinelens's version, the shot's layers (and textures) and the pixel-changing options."""
-    from cinelens.shot.digest import shot_digest
-
     from cinelens import __version__
+    from cinelens.shot.digest import shot_digest
 
     h = hashlib.sha256(__version__.encode())
     h.update(shot_digest(shot_path).encode())
@@ -336,7 +335,7 @@ def render_frame(
                 "shot": str(shot_path),
                 "samples": len(samples),
                 "overscan_px": margin,
-            "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
+                "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
                 "focus": focused.metadata,
                 "complete": 1,
             }

@@ -48,8 +48,13 @@ class FilmFormat:
 FILM_FORMATS: dict[str, FilmFormat] = {
     f.name: f
     for f in (
-        FilmFormat("paper-30mm", 30.0, 30.0, 0.028,
-                   "Potmesil & Chakravarty 1981, section 4 (30x30 mm gate); c = diagonal/1500"),
+        FilmFormat(
+            "paper-30mm",
+            30.0,
+            30.0,
+            0.028,
+            "Potmesil & Chakravarty 1981, section 4 (30x30 mm gate); c = diagonal/1500",
+        ),
         FilmFormat("full-frame", 36.0, 24.0, 0.030, "135 still format; c = diagonal/1500 (0.029) rounded"),
         FilmFormat("super35", 24.89, 18.66, 0.025, "Super 35 (4-perf full aperture); ASC Manual: 0.001 in"),
         FilmFormat("aps-c", 23.6, 15.6, 0.020, "APS-C (Nikon DX); c = diagonal/1500 (0.019) rounded"),

@@ -65,7 +65,9 @@ class Lens:
         if not (math.isfinite(n) and n >= 0):
             raise LensError(f"f-stop: invalid value {n}: expected a number > 0 (or 0 for a pinhole)")
         if n > 0 and not (U > F):
-            raise LensError(f"focus distance: invalid value {U} mm: expected more than the focal length {F} mm")
+            raise LensError(
+                f"focus distance: invalid value {U} mm: expected more than the focal length {F} mm"
+            )
 
     @property
     def is_pinhole(self) -> bool:

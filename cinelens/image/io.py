@@ -55,8 +55,14 @@ class ExrImage:
         return np.stack([self.channel(n) for n in names], axis=-1)
 
 
-def write_exr(path: str | os.PathLike, layers: dict[str, np.ndarray], metadata: dict[str, Any] | None = None,
-              *, compression: str = "zip", half: tuple[str, ...] = ()) -> Path:
+def write_exr(
+    path: str | os.PathLike,
+    layers: dict[str, np.ndarray],
+    metadata: dict[str, Any] | None = None,
+    *,
+    compression: str = "zip",
+    half: tuple[str, ...] = (),
+) -> Path:
     """Write a multi-channel EXR atomically.
 
     Parameters
@@ -160,7 +166,9 @@ def to_display(linear_rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.clip(np.round(enc * 255.0), 0, 255).astype(np.uint8)
 
 
-def write_png(path: str | os.PathLike, image: np.ndarray, *, linear: bool = True, exposure: float = 0.0) -> Path:
+def write_png(
+    path: str | os.PathLike, image: np.ndarray, *, linear: bool = True, exposure: float = 0.0
+) -> Path:
     """Write a PNG preview atomically.
 
     ``image`` is (H, W, 3) or (H, W) scene-linear float (``linear=True``: the sRGB display
@@ -252,5 +260,5 @@ def _get_metadata(spec) -> dict[str, Any]:
                 value = json.loads(value)
             except json.JSONDecodeError:
                 pass
-        meta[attr.name[len(META_PREFIX):]] = value
+        meta[attr.name[len(META_PREFIX) :]] = value
     return meta

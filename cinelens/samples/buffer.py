@@ -92,7 +92,9 @@ class SampleBuffer:
             if t.dtype != dtype:
                 t = t.to(dtype)
             if tuple(t.shape) != (n, *trailing):
-                raise SampleError(f"samples: field {name!r} has shape {tuple(t.shape)}, expected {(n, *trailing)}")
+                raise SampleError(
+                    f"samples: field {name!r} has shape {tuple(t.shape)}, expected {(n, *trailing)}"
+                )
             setattr(self, name, t)
 
     def __len__(self) -> int:
