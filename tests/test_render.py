@@ -205,3 +205,43 @@ def test_local_cluster_matches_serial(tmp_path, rendered):
         b = read_exr(frame_paths(out, "focus_pull", f)["exr"])
         np.testing.assert_array_equal(a.pixels, b.pixels)
         assert a.metadata["render_key"] == b.metadata["render_key"]
+
+
+def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "cinelens",
+        "shot",
+        "render",
+        str(FOCUS_PULL),
+        "-o",
+        str(out),
+        "--frames",
+        "1-12",
+        "--resolution",
+        RES,
+        "--quiet",
+    ]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(out.glob("focus_pull.*.exr"))) < 2:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "cinelens: error: interrupted"
+    assert "Traceback" not in err
+    assert not list(out.glob(".*tmp*")), "a half-written file was left behind"
+    done = sorted(out.glob("focus_pull.*.exr"))
+    assert 2 <= len(done) < 12
+    for f in done:
+        assert read_exr(f).metadata["complete"] == 1
+    s = summary(
+        render(str(FOCUS_PULL), "-o", str(out), "--frames", "1-12", "--resolution", RES, "--resume", "--json")
+    )
+    assert s["skipped"] == len(done) and s["rendered"] == 12 - len(done)

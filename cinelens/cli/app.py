@@ -71,6 +71,8 @@ class CinelensGroup(TyperGroup):
             echo(error_line(f"{e.strerror or e}{where}"), err=True)
             sys.exit(1)
         if isinstance(rv, int) and rv != 0:
+            if rv == 130:  # typer turns Ctrl-C into Exit(130) before it reaches the handler above
+                echo(error_line("interrupted"), err=True)
             sys.exit(rv)
         sys.exit(0)
 
