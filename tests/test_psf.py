@@ -326,3 +326,26 @@ def test_max_radius_caps_the_support():
         max_radius_px=256.0,
     )
     assert radii[0] <= 257 and 1e-4 < left[0] < 2e-4  # 2 / (π v) at v = 256 x 15
+
+
+def test_psf_table_at_any_offset(lommel_bank):
+    from cinelens.focus.psf import psf_table
+
+    k = len(lommel_bank.tables) - 2
+    z = float(lommel_bank.depths_mm[k])
+    centre = psf_table(LENS, FILM, z, offset=(0.5, 0.5))
+    np.testing.assert_allclose(centre, lommel_bank.tables[k][:, 1, 1].double().numpy(), atol=1e-6)
+    corner = psf_table(LENS, FILM, z, offset=(0.0, 0.0), model="disk")
+    bank = _bank(model="disk", zmin=z, zmax=z + 1.0)
+    np.testing.assert_allclose(corner, bank.tables[0][:, 0, 0].double().numpy(), atol=1e-6)
+    odd = psf_table(LENS, FILM, z, offset=(0.1, 0.7), model="disk")
+    assert odd.shape[0] == 1 and odd.sum() == pytest.approx(1.0)
+    s = odd.shape[-1]
+    y, x = np.mgrid[:s, :s] - s // 2
+    # centre of mass at the sample: (0.1, 0.7) in the pixel = (-0.4, +0.2) from the pixel centre
+    assert float((odd[0] * x).sum()) == pytest.approx(-0.4, abs=0.02)
+    assert float((odd[0] * y).sum()) == pytest.approx(0.2, abs=0.02)
+    with pytest.raises(OptionError):
+        psf_table(LENS, FILM, z, offset=(1.0, 0.0))
+    with pytest.raises(InputError):
+        psf_table(LENS, FILM, 30.0)

@@ -652,7 +652,7 @@ def build_psf_bank(
     -------
     PsfBank
     """
-    from cinelens.optics.diffraction import chromatic_channels, defocus
+    from cinelens.optics.diffraction import chromatic_channels
 
     if model not in PSF_MODELS:
         raise OptionError("psf model", model, "one of " + ", ".join(PSF_MODELS))
@@ -730,31 +730,23 @@ def build_psf_bank(
                 pass
     offs = np.arange(offsets, dtype=np.float64) / offsets
     r_px = np.asarray(radius_px(depths), dtype=np.float64)
-    specs = []
-    for z, r in zip(depths, r_px, strict=True):
-        for wl in wavelengths:
-            if pinhole:
-                specs.append(PsfSpec(float(z), 0.0, 0.0, 0.0, float(wl), lens))
-            else:
-                p = defocus(z, U, F, lens.f_number, wavelength_nm=wl, film=film)
-                specs.append(
-                    PsfSpec(float(z), float(r), float(p["u"]), float(p["v_per_mm"]) * pitch, float(wl), lens)
-                )
-    mono = PSF_MODELS[model].tables(
-        specs, offs, energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px
-    )
-    n_wl = wavelengths.size
-    tables = []
-    for k in range(depths.size):
-        per_wl = mono[k * n_wl : (k + 1) * n_wl]
-        s = max(t.shape[-1] for t in per_wl)
-        if len(per_wl) == 1 and weights.shape == (1, 1):
-            chans = per_wl[0][None]  # (1, G, G, S, S), already normalised
-        else:
-            stack = np.stack([_pad_np(t, s) for t in per_wl])  # (L, G, G, S, S)
-            chans = np.einsum("cl,l...->c...", weights, stack)  # (C, G, G, S, S)
-            chans /= chans.sum(axis=(-1, -2), keepdims=True)
-        tables.append(torch.from_numpy(chans.astype(np.float32)))
+    tables = [
+        torch.from_numpy(t.astype(np.float32))
+        for t in _tabulate(
+            lens,
+            pitch,
+            depths,
+            r_px,
+            wavelengths,
+            weights,
+            offs,
+            model,
+            film,
+            energy_tol=energy_tol,
+            radial_step_px=radial_step_px,
+            max_radius_px=max_radius_px,
+        )
+    ]
     data = {
         "depths_mm": torch.from_numpy(depths),
         "coc_radius_px": torch.from_numpy(r_px),
@@ -764,6 +756,128 @@ def build_psf_bank(
     if path is not None:
         _atomic_save(data, path)
     return _bank_from(data, params, device)
+
+
+def _tabulate(
+    lens,
+    pitch,
+    depths,
+    r_px,
+    wavelengths,
+    weights,
+    offs,
+    model,
+    film,
+    *,
+    energy_tol,
+    radial_step_px,
+    max_radius_px,
+) -> list[np.ndarray]:
+    """(C, G, G, S, S) float64 tables, one per depth: monochrome model tables mixed into channels."""
+    from cinelens.optics.diffraction import defocus
+
+    specs = []
+    for z, r in zip(depths, r_px, strict=True):
+        for wl in wavelengths:
+            if lens.is_pinhole:
+                specs.append(PsfSpec(float(z), 0.0, 0.0, 0.0, float(wl), lens))
+            else:
+                p = defocus(
+                    z,
+                    lens.focus_distance_mm,
+                    lens.focal_length_mm,
+                    lens.f_number,
+                    wavelength_nm=wl,
+                    film=film,
+                )
+                specs.append(
+                    PsfSpec(float(z), float(r), float(p["u"]), float(p["v_per_mm"]) * pitch, float(wl), lens)
+                )
+    mono = PSF_MODELS[model].tables(
+        specs, offs, energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px
+    )
+    n_wl = len(wavelengths)
+    tables = []
+    for k in range(len(depths)):
+        per_wl = mono[k * n_wl : (k + 1) * n_wl]
+        s = max(t.shape[-1] for t in per_wl)
+        if len(per_wl) == 1 and weights.shape == (1, 1):
+            chans = per_wl[0][None]  # (1, G, G, S, S), already normalised
+        else:
+            stack = np.stack([_pad_np(t, s) for t in per_wl])  # (L, G, G, S, S)
+            chans = np.einsum("cl,l...->c...", weights, stack)  # (C, G, G, S, S)
+            chans /= chans.sum(axis=(-1, -2), keepdims=True)
+        tables.append(chans)
+    return tables
+
+
+def psf_table(
+    lens: Lens,
+    filmback: Filmback,
+    depth_mm: float,
+    *,
+    offset=(0.5, 0.5),
+    model: str = "lommel",
+    film: str = "fixed-fov",
+    wavelength_nm=550.0,
+    chromatic: bool | str = False,
+    energy_tol: float = DEFAULT_ENERGY_TOL,
+    radial_step_px: float = DEFAULT_RADIAL_STEP_PX,
+    max_radius_px: float = DEFAULT_MAX_RADIUS_PX,
+) -> np.ndarray:
+    """The PSF of one depth integrated over pixel squares (eq. (21)) for a sample at any offset.
+
+    Parameters
+    ----------
+    offset : (float, float)
+        Sample position inside its pixel, ``(x, y)`` in [0, 1) px from the pixel's top-left corner.
+    Others as :func:`build_psf_bank` (no cache: one table is cheap).
+
+    Returns
+    -------
+    (C, S, S) float64 array summing to 1 per channel; entry (S//2, S//2) is the sample's pixel.
+    """
+    from cinelens.optics.diffraction import chromatic_channels
+
+    if model not in PSF_MODELS:
+        raise OptionError("psf model", model, "one of " + ", ".join(PSF_MODELS))
+    if film not in FILMS:
+        raise OptionError("film", film, "one of " + ", ".join(FILMS))
+    try:
+        ox, oy = (float(o) for o in offset)
+    except (TypeError, ValueError):
+        raise OptionError("offset", offset, "two numbers in [0, 1)") from None
+    if not (0.0 <= ox < 1.0 and 0.0 <= oy < 1.0):
+        raise OptionError("offset", offset, "two numbers in [0, 1)")
+    z = float(depth_mm)
+    if not (math.isfinite(z) and z > lens.focal_length_mm):
+        raise InputError(
+            f"depth: invalid value {depth_mm} mm: expected more than the focal length "
+            f"{lens.focal_length_mm} mm"
+        )
+    wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
+    if lens.is_pinhole:
+        r = 0.0
+    else:
+        film_dist = lens.focal_length_mm if film == "fixed-fov" else lens.focused_image_distance_mm
+        r = (lens.aperture_diameter_mm / 2.0) * film_dist * abs(1.0 / lens.focus_distance_mm - 1.0 / z)
+        r /= filmback.pixel_pitch_mm  # eq. (8) / 2, px
+    offs = np.array([ox]) if ox == oy else np.array([ox, oy])
+    (t,) = _tabulate(
+        lens,
+        filmback.pixel_pitch_mm,
+        [z],
+        [r],
+        wavelengths,
+        weights,
+        offs,
+        model,
+        film,
+        energy_tol=energy_tol,
+        radial_step_px=radial_step_px,
+        max_radius_px=max_radius_px,
+    )
+    return t[:, -1, 0] if offs.size == 2 else t[:, 0, 0]  # [iy -> oy, ix -> ox]
 
 
 def _pad_np(t: np.ndarray, s: int) -> np.ndarray:
@@ -795,5 +909,6 @@ def _atomic_save(data: dict, path: Path) -> None:
             os.unlink(tmp)
         except (OSError, UnboundLocalError):
             pass
+
 
 import cinelens.filters.polygon_psf  # noqa: E402, F401  (registers the "polygon" n-blade iris model, issue 7)
