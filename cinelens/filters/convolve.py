@@ -15,7 +15,7 @@ import torch.nn.functional as F
 
 from cinelens.errors import InputError
 
-_FFT_CACHE: dict[tuple, torch.Tensor] = {}
+_FFT_CACHE: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 _FFT_CACHE_MAX = 8
 
 
@@ -52,13 +52,16 @@ def _check_kernel(image: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
 
 
 def _kernel_spectrum(kernel: torch.Tensor, fh: int, fw: int, device, dtype) -> torch.Tensor:
-    key = (kernel.data_ptr(), kernel._version, tuple(kernel.shape), fh, fw, str(device), dtype)
-    spec = _FFT_CACHE.get(key)
-    if spec is None:
-        spec = torch.fft.rfft2(kernel.to(device=device, dtype=dtype), s=(fh, fw))
-        if len(_FFT_CACHE) >= _FFT_CACHE_MAX:
-            _FFT_CACHE.pop(next(iter(_FFT_CACHE)))
-        _FFT_CACHE[key] = spec
+    # Keyed by the kernel object itself (the entry holds a reference, so its id cannot be reused while
+    # cached) and its version counter (an in-place change invalidates it).
+    key = (id(kernel), kernel._version, tuple(kernel.shape), fh, fw, str(device), dtype)
+    hit = _FFT_CACHE.get(key)
+    if hit is not None and hit[0] is kernel:
+        return hit[1]
+    spec = torch.fft.rfft2(kernel.to(device=device, dtype=dtype), s=(fh, fw))
+    if len(_FFT_CACHE) >= _FFT_CACHE_MAX:
+        _FFT_CACHE.pop(next(iter(_FFT_CACHE)))
+    _FFT_CACHE[key] = (kernel, spec)
     return spec
 
 

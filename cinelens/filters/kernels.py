@@ -172,6 +172,21 @@ class KernelCache:
 #: The process-wide kernel cache.
 KERNEL_CACHE = KernelCache()
 
+_TENSORS: OrderedDict[tuple[str, str], torch.Tensor] = OrderedDict()
+
+
+def _tensor(key: str, arr: np.ndarray, device) -> torch.Tensor:
+    """The same tensor object for the same kernel and device, so FFT spectra of it can be reused."""
+    dkey = (key, str(torch.device(device) if device is not None else torch.device("cpu")))
+    t = _TENSORS.get(dkey)
+    if t is None or t.shape != arr.shape:
+        t = torch.as_tensor(arr, device=device)
+        _TENSORS[dkey] = t
+        while len(_TENSORS) > 16:
+            _TENSORS.popitem(last=False)
+    _TENSORS.move_to_end(dkey)
+    return t
+
 
 def _aperture_params(aperture: ApertureShape | int | None) -> dict:
     if aperture is None:
@@ -256,7 +271,7 @@ def diffraction_kernel(
         arr = (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
-    return torch.as_tensor(arr, device=device)
+    return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
 
 
 # --------------------------------------------------------------------------- star kernel
@@ -377,7 +392,7 @@ def star_kernel(
         arr = _build_star(params, aperture, device).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
-    return torch.as_tensor(arr, device=device)
+    return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
 
 
 def _build_star(p: dict, aperture, device) -> torch.Tensor:
