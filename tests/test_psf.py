@@ -198,6 +198,9 @@ def test_gaussian_has_the_disks_second_moment():
     y, x = np.mgrid[:s, :s] - s // 2
     m2 = float((t[0, 0] * (x**2 + y**2)).sum())
     assert m2 == pytest.approx(5.0**2 / 2 + 1 / 6, rel=1e-3)  # + the pixel's own variance, 2 x 1/12
+    (t2,) = g.tables([spec], np.array([0.25]), energy_tol=1e-4, radial_step_px=1 / 32)
+    ref = reference_table(g, spec, 0.25, 0.25, t2.shape[-1] // 2, nodes=12)
+    np.testing.assert_allclose(t2[0, 0], ref, atol=1e-7)  # exact erf integrals vs brute force
 
 
 def test_pinhole_and_in_focus_tables():
