@@ -352,3 +352,16 @@ def test_psf_table_at_any_offset(lommel_bank):
         psf_table(LENS, FILM, z, offset=(1.0, 0.0))
     with pytest.raises(InputError):
         psf_table(LENS, FILM, 30.0)
+
+
+def test_the_radius_cap_never_cuts_into_the_coc():
+    spec = _spec(3000.0, 100.0)  # CoC radius 30 px
+    (t,), (r,), (left,) = radial_tables(
+        PSF_MODELS["lommel"],
+        [spec],
+        np.array([0.5]),
+        energy_tol=1e-4,
+        radial_step_px=1 / 16,
+        max_radius_px=10.0,
+    )
+    assert r >= 30.0 + 12 * 3.8317 / 100.0 and left < 0.02

@@ -262,8 +262,10 @@ def radial_tables(
     """Pixel tables of the Lommel pattern by the annulus method (module docstring).
 
     The support of each table is the first annulus edge where the energy left out falls below
-    ``energy_tol``, but at most ``max_radius_px``. Returns ``(tables, radii_px, left_out)``: the
-    (G, G, S, S) tables, the radius each was cut at, and the fraction of energy beyond it.
+    ``energy_tol``, but at most ``max_radius_px`` (or the CoC radius plus 12 Airy radii and 2 px,
+    whichever is larger: the cap trims the faint tail, never the pattern itself). Returns
+    ``(tables, radii_px, left_out)``: the (G, G, S, S) tables, the radius each was cut at, and the
+    fraction of energy beyond it.
     """
     out: list[np.ndarray | None] = [None] * len(specs)
     radii_out = [0.0] * len(specs)
@@ -273,22 +275,35 @@ def radial_tables(
         out[i] = _delta_table(offsets)
     if not live:
         return out, radii_out, left_out
-    supports = [min(model.support_radius_px(specs[i], energy_tol), max_radius_px) for i in live]
+    caps = {i: _tail_cap(specs[i], max_radius_px) for i in live}
+    supports = [min(model.support_radius_px(specs[i], energy_tol), caps[i]) for i in live]
     edges = _radial_edges([specs[i] for i in live], energy_tol, radial_step_px, supports)
     weights: dict = {}
     # the weight matrices are shared by all specs: built once per offset for the widest support
-    half_all = int(math.ceil(min(edges[-1], max_radius_px)))
+    half_all = int(math.ceil(min(edges[-1], max(caps.values()))))
     for start in range(0, len(live), chunk):  # bounded memory for long or spectral banks
         part = live[start : start + chunk]
         tabs, radii, left = _radial_chunk(
-            model, [specs[i] for i in part], offsets, edges, energy_tol, max_radius_px, weights, half_all
+            model,
+            [specs[i] for i in part],
+            offsets,
+            edges,
+            energy_tol,
+            [caps[i] for i in part],
+            weights,
+            half_all,
         )
         for j, i in enumerate(part):
             out[i], radii_out[i], left_out[i] = tabs[j], radii[j], left[j]
     return out, radii_out, left_out
 
 
-def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weights, half_all):
+def _tail_cap(spec, max_radius_px: float) -> float:
+    """The cap on a table's radius: ``max_radius_px``, but never inside the CoC and its edge rings."""
+    return max(float(max_radius_px), spec.coc_radius_px + 12.0 * 3.8317 / spec.v_per_px + 2.0)
+
+
+def _radial_chunk(model, specs, offsets, edges, energy_tol, caps, weights, half_all):
     from cinelens.optics.diffraction import _annulus_energy
 
     n = len(specs)
@@ -305,7 +320,7 @@ def _radial_chunk(model, specs, offsets, edges, energy_tol, max_radius_px, weigh
         lo = 1.0 - cum[j]  # energy left out beyond each outer edge (the total is exactly 1)
         ok = np.flatnonzero(lo < energy_tol)
         m_stop = int(ok[0]) + 1 if ok.size else m_count
-        m_stop = max(1, min(m_stop, int(np.searchsorted(edges, max_radius_px, side="right")) - 1))
+        m_stop = max(1, min(m_stop, int(np.searchsorted(edges, caps[j], side="right")) - 1))
         d_e[j, m_stop:] = 0.0
         radii.append(float(edges[m_stop]))
         left.append(float(max(lo[m_stop - 1], 0.0)))
@@ -405,7 +420,7 @@ class GaussianModel(PsfModel):
             if sig < 1e-3:
                 out.append(_delta_table(offsets))
                 continue
-            half = int(math.ceil(min(self.support_radius_px(s, energy_tol), max_radius_px)))
+            half = int(math.ceil(self.support_radius_px(s, energy_tol)))  # compact: no cap needed
             idx = np.arange(-half, half + 2, dtype=np.float64)
             g = offsets.size
             # 1-D pixel integrals for each offset: (G, S)
