@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,6 +31,8 @@ from cinelens.filters import (
     vignette,
 )
 from cinelens.filters.distortion import map_compression, source_map_reference, warp_image
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _smooth(h=120, w=160, b=1):
@@ -300,3 +303,34 @@ def test_fade_exposure_properties(a, stops):
     img = torch.rand(1, 3, 6, 6, generator=torch.Generator().manual_seed(0))
     out = fade(exposure(img, stops), a)
     assert np.allclose(out.numpy(), (img * 2.0**stops * a).numpy(), rtol=1e-5, atol=1e-7)
+
+
+class TestRealShots:
+    """apply_frame_filters on the settings the shot reader gives for the bundled shots (real USD)."""
+
+    def test_highlights_star_from_the_camera(self):
+        from cinelens.shot import read_shot
+
+        frame = read_shot(ROOT / "shots" / "highlights.usda").frame(1)
+        assert frame.settings["star_points"] == 6 and frame.camera.lens.aperture.blades == 6
+        img = torch.zeros(1, 3, 270, 480)
+        img[0, :, 135, 240] = 1000.0
+        out = apply_frame_filters(img, frame.settings, camera=frame.camera)
+        assert float(out.sum()) == pytest.approx(float(img.sum()), rel=1e-4)  # star + diffraction move light
+        # a spike at the shot's 15°: along (cos 15°, -sin 15°) in raster axes, at 10 px
+        x = 240 + round(10 * math.cos(math.radians(15)))
+        y = 135 - round(10 * math.sin(math.radians(15)))
+        off = 240 + round(10 * math.cos(math.radians(45))), 135 - round(10 * math.sin(math.radians(45)))
+        assert float(out[0, 1, y, x]) > 5 * float(out[0, 1, off[1], off[0]])
+
+    def test_fade_shot_end_points(self):
+        from cinelens.shot import read_shot
+
+        shot = read_shot(ROOT / "shots" / "fade.usda")
+        img = torch.rand(1, 3, 16, 16) + 0.1
+        first, held = shot.frame(1), shot.frame(24)
+        assert first.settings["fade_amount"] == 1.0 and held.settings["fade_amount"] == 0.0
+        assert torch.equal(
+            apply_frame_filters(img, first.settings, camera=first.camera), torch.zeros_like(img)
+        )
+        assert torch.equal(apply_frame_filters(img, held.settings, camera=held.camera), img)
