@@ -217,3 +217,16 @@ def test_kernel_cache_memory_and_disk(tmp_path):
     assert fresh.hits == 1 and torch.equal(a, c)
     star_kernel(4, length_px=13, spacing_px=2.0, band_nm=BAND, cache=cache)  # another key
     assert cache.misses == 2
+
+
+def test_module_twins_match_functions():
+    from cinelens.filters import BrownConrady, DiffractionFilter, LensDistortion, StarFilter, distort_image
+
+    img = torch.rand(1, 3, 40, 48)
+    kw = dict(strength=0.2, length_px=10, spacing_px=1.5)
+    assert torch.equal(StarFilter(4, **kw)(img), star_filter(img, 4, **kw))
+    assert torch.equal(
+        DiffractionFilter(6, scale_px=3.0, size=15)(img), diffraction_filter(img, 6, scale_px=3.0, size=15)
+    )
+    m = BrownConrady(-0.05)
+    assert torch.equal(LensDistortion(m)(img), distort_image(img, m))

@@ -8,6 +8,7 @@ Kernel builders (:mod:`cinelens.filters.kernels`) are kept apart from the code t
 from cinelens.filters.convolve import direct_convolve_reference, fft_convolve
 from cinelens.filters.distortion import (
     BrownConrady,
+    LensDistortion,
     apply_st_map,
     cos4_factor,
     distort_image,
@@ -25,10 +26,13 @@ from cinelens.filters.kernels import (
     spectral_weights,
     star_kernel,
 )
-from cinelens.filters.star import apply_kernel, diffraction_filter, star_filter
+from cinelens.filters.star import DiffractionFilter, StarFilter, apply_kernel, diffraction_filter, star_filter
 
 __all__ = [
     "BrownConrady",
+    "DiffractionFilter",
+    "LensDistortion",
+    "StarFilter",
     "apply_frame_filters",
     "apply_st_map",
     "cos4_factor",

@@ -428,3 +428,16 @@ def vignette(
         device=image.device,
     )
     return image * k.to(image.dtype)
+
+
+class LensDistortion(torch.nn.Module):
+    """Module twin of :func:`warp_image`: ``LensDistortion(BrownConrady(-0.05))(image)`` distorts."""
+
+    def __init__(self, model: BrownConrady, direction: str = "distort", **kwargs):
+        super().__init__()
+        if direction not in ("distort", "undistort"):
+            raise OptionError("direction", direction, "distort or undistort")
+        self.model, self.direction, self.kwargs = model, direction, kwargs
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return warp_image(image, self.model, self.direction, **self.kwargs)

@@ -59,8 +59,15 @@ class PolygonModel(PsfModel):
             t = np.empty((g, g, size, size))
             for iy, oy in enumerate(offsets):  # G² tables (4 for the paper's offsets): not a hot loop
                 for ix, ox in enumerate(offsets):
-                    k = coc_kernel(s.lens.aperture, r, size=size, offset=(float(ox) - 0.5, float(oy) - 0.5),
-                                   near=self._near(s), supersample=ss, dtype=torch.float64)
+                    k = coc_kernel(
+                        s.lens.aperture,
+                        r,
+                        size=size,
+                        offset=(float(ox) - 0.5, float(oy) - 0.5),
+                        near=self._near(s),
+                        supersample=ss,
+                        dtype=torch.float64,
+                    )
                     t[iy, ix] = k.numpy()
             out.append(t)
         return out

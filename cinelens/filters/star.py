@@ -163,3 +163,27 @@ def diffraction_filter(
         return image.clone()
     k = diffraction_kernel(aperture, size=size, scale_px=scale_px, device=image.device, cache=cache)
     return apply_kernel(image, k, s, threshold, border)
+
+
+class StarFilter(torch.nn.Module):
+    """Module twin of :func:`star_filter` (the kornia pattern): parameters fixed at construction."""
+
+    def __init__(self, points: int = 6, **kwargs):
+        super().__init__()
+        self.points = points
+        self.kwargs = kwargs
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return star_filter(image, self.points, **self.kwargs)
+
+
+class DiffractionFilter(torch.nn.Module):
+    """Module twin of :func:`diffraction_filter`."""
+
+    def __init__(self, aperture: ApertureShape | int | None = None, **kwargs):
+        super().__init__()
+        self.aperture = aperture
+        self.kwargs = kwargs
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return diffraction_filter(image, self.aperture, **self.kwargs)
