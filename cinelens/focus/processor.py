@@ -202,6 +202,9 @@ class FocusProcessor:
             m = lens.focused_image_distance_mm / lens.focal_length_mm
             cx, cy = fb.film_to_raster(0.0, 0.0)
             x, y, mv = cx + m * (x - cx), cy + m * (y - cy), mv * m
+            area = m * m  # each sample now stands for m^2 times the film area
+        else:
+            area = 1.0
         x, y, mv = x * s, y * s, mv * s
         fb_s = Filmback(fb.width_mm, fb.height_mm, W * s, H * s, fb.offset_x_mm, fb.offset_y_mm)
         F_mm = lens.focal_length_mm
@@ -239,11 +242,16 @@ class FocusProcessor:
             radius_px_fn=radius_fn,
         )
         # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
-        w = w * (s * s)
+        w = w * (s * s * area)
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
-        rgb_out, alpha = resolve(px, py, rgb, z, w, bank, H * s, W * s, opts, z_ref)
-        if s > 1:  # the paper's sub-pixel evaluation of eq. (20): average of the s x s squares
-            rgb_out = F.avg_pool2d(rgb_out[None], s)[0]
+        rgb_out, alpha, valid = resolve(px, py, rgb, z, w, bank, H * s, W * s, opts, z_ref)
+        if s > 1:
+            # The paper's sub-pixel evaluation of eq. (20): the average of the s x s squares' values. A square
+            # that no sample reaches has no value (eq. (20) is 0/0 there) and is left out of the average.
+            v = valid.to(rgb_out.dtype)[None, None]
+            n_valid = F.avg_pool2d(v, s)[0]
+            total = F.avg_pool2d(rgb_out[None] * v, s)[0]
+            rgb_out = _ratio(total, n_valid.expand_as(total))
             alpha = F.avg_pool2d(alpha[None, None], s)[0, 0]
         meta = {
             "focal_length_mm": float(lens.focal_length_mm),
@@ -322,11 +330,11 @@ def _ratio(num, den):
 
 
 def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: float):
-    """Accumulate and resolve into (rgb (3, H, W), alpha (H, W)) with the chosen compositing mode."""
+    """Accumulate and resolve into (rgb (3, H, W), alpha (H, W), reached (H, W) bool) with the chosen mode."""
     if opts.mode == "paper":
         num, den, cov = split(accumulate(x, y, rgb, z, w, bank, height, width, opts, z_ref))
         rgb_out = _ratio(num, den) if opts.normalise else num  # P&C 1981, eq. (20)
-        return rgb_out, cov.clamp(0.0, 1.0)
+        return rgb_out, cov.clamp(0.0, 1.0), den[0] > 0
     # Layered: slabs are runs of consecutive tables k0 that hold samples; a gap of one empty table between
     # runs means no table is shared (a sample touches k0 and k0 + 1 only).
     k0, _, _, _ = _splat.interpolation(bank, z)
@@ -351,7 +359,7 @@ def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: flo
     alpha = 1.0 - trans
     if opts.normalise:
         out = _ratio(out, alpha.expand(3, -1, -1))
-    return out, alpha
+    return out, alpha, alpha > 0
 
 
 def samples_from_image(
