@@ -259,3 +259,15 @@ class TestPolygonPsfModel:
         c = near.shape[0] // 2
         rows = np.nonzero(near.sum(axis=1) > 1e-6)[0]
         assert rows.max() - c > c - rows.min()  # near: point-reflected
+
+
+def test_monochromatic_pattern_radius_scales_with_wavelength():
+    """The Airy ring of the computed PSF moves ∝ λ at fixed f-number and pitch; each λ has unit energy."""
+    rings = []
+    for lam in (450.0, 650.0):
+        s = pattern_scale_px(lam, 16.0, 0.0002)  # large patterns: 72 and 104 px per pupil frequency
+        k = fraunhofer_psf(None, 151, s, dtype=torch.float64).numpy()
+        assert k.sum() == pytest.approx(1.0)
+        prof = k[75, 75:]
+        rings.append(int(np.argmin(prof[:75])))
+    assert rings[1] / rings[0] == pytest.approx(650.0 / 450.0, rel=0.05)

@@ -49,6 +49,9 @@ MIN_PUPIL_GRID: float = 2.5
 #: Largest FFT grid side the Fraunhofer builder uses.
 MAX_FFT_SIZE: int = 4096
 
+#: Fewest samples across the pupil's diameter in the FFT grid (large patterns get a larger grid).
+MIN_PUPIL_SAMPLES: int = 64
+
 #: Largest sub-sampling of a pixel; finer patterns (``scale_px < 2.5 / 63``) give a one-pixel kernel.
 MAX_OVERSAMPLE: int = 63
 
@@ -358,10 +361,16 @@ def fraunhofer_psf(
             k[size // 2, size // 2] = 1.0
             return k
     n = inner * o
-    spacing = o * scale_px / n
-    pupil = pupil_mask(aperture, n, spacing, device=device, dtype=torch.float32)
+    grid = o * scale_px  # the FFT grid's extent in pupil units (one frequency step = one sub-sample)
+    # At least MIN_PUPIL_SAMPLES samples across the pupil's diameter: a larger grid at the same extent,
+    # whose central n x n frequencies are kept (the tail beyond them is then not folded back in).
+    nfft = max(n, min(MAX_FFT_SIZE, int(math.ceil(MIN_PUPIL_SAMPLES * grid / 2.0))))
+    nfft += 1 - nfft % 2 if n % 2 == 1 else nfft % 2
+    pupil = pupil_mask(aperture, nfft, grid / nfft, device=device, dtype=torch.float32)
     field = torch.fft.fft2(pupil.to(torch.complex64))
     inten = torch.fft.fftshift(field.real**2 + field.imag**2).to(torch.float64)
+    c0 = nfft // 2 - n // 2
+    inten = inten[c0 : c0 + n, c0 : c0 + n]
     k = inten.reshape(inner, o, inner, o).sum(dim=(1, 3))
     k = k / k.sum()
     if inner < size:
