@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import InputError, OptionError
@@ -230,3 +232,29 @@ def test_module_twins_match_functions():
     )
     m = BrownConrady(-0.05)
     assert torch.equal(LensDistortion(m)(img), distort_image(img, m))
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    points=st.sampled_from([4, 6, 8]),
+    strength=st.floats(0.01, 1.0),
+    rot=st.floats(0, 360),
+    threshold=st.floats(0, 5),
+    seed=st.integers(0, 2**16),
+)
+def test_star_energy_property(points, strength, rot, threshold, seed):
+    g = torch.Generator().manual_seed(seed)
+    img = torch.zeros(1, 3, 64, 64)
+    img[..., 20:44, 20:44] = torch.rand(1, 3, 24, 24, generator=g) ** 8 * 100
+    out = star_filter(
+        img,
+        points,
+        strength=strength,
+        rotation_deg=rot,
+        length_px=8,
+        spacing_px=1.5,
+        threshold=threshold,
+        band_nm=BAND,
+        border="zero",
+    )
+    assert float(out.double().sum()) == pytest.approx(float(img.double().sum()), rel=1e-5)

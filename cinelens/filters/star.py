@@ -17,7 +17,13 @@ import torch
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.filters.convolve import check_image, fft_convolve
-from cinelens.filters.kernels import KERNEL_CACHE, KernelCache, diffraction_kernel, star_kernel
+from cinelens.filters.kernels import (
+    KERNEL_CACHE,
+    VISIBLE_BAND_NM,
+    KernelCache,
+    diffraction_kernel,
+    star_kernel,
+)
 
 #: Rec.709 luminance weights (linear RGB), for the threshold.
 LUMA_709 = (0.2126, 0.7152, 0.0722)
@@ -104,6 +110,7 @@ def star_filter(
     scale_px: float = 0.5,
     size: int | None = None,
     border: str = "reflect",
+    band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
     cache: KernelCache | None = KERNEL_CACHE,
 ) -> torch.Tensor:
     """Cross-screen star filter (4-, 6- or 8-point) on a scene-linear image.
@@ -129,6 +136,7 @@ def star_filter(
         aperture=aperture,
         scale_px=scale_px,
         size=size,
+        band_nm=band_nm,
         device=image.device,
         cache=cache,
     )
@@ -144,6 +152,7 @@ def diffraction_filter(
     strength: float = 1.0,
     threshold: float = 0.0,
     border: str = "reflect",
+    band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
     cache: KernelCache | None = KERNEL_CACHE,
 ) -> torch.Tensor:
     """Convolve with the band-integrated Fraunhofer PSF of the iris (Airy for a circle, spikes for blades).
@@ -161,7 +170,9 @@ def diffraction_filter(
     _threshold(threshold)
     if s == 0.0:
         return image.clone()
-    k = diffraction_kernel(aperture, size=size, scale_px=scale_px, device=image.device, cache=cache)
+    k = diffraction_kernel(
+        aperture, size=size, scale_px=scale_px, band_nm=band_nm, device=image.device, cache=cache
+    )
     return apply_kernel(image, k, s, threshold, border)
 
 
