@@ -271,3 +271,15 @@ def test_monochromatic_pattern_radius_scales_with_wavelength():
         prof = k[75, 75:]
         rings.append(int(np.argmin(prof[:75])))
     assert rings[1] / rings[0] == pytest.approx(650.0 / 450.0, rel=0.05)
+
+
+def test_polygon_model_wide_coc_matches_brute_force():
+    """Wide CoCs use one sample per pixel plus the edge ramp: within 0.5 % (L1) of eq. (21) by brute force."""
+    from cinelens.camera import Lens
+    from cinelens.focus.psf import PSF_MODELS, PsfSpec, reference_table
+
+    model = PSF_MODELS["polygon"]
+    spec = PsfSpec(9000.0, 40.0, 0.0, 1.0, 550.0, Lens(50.0, 1.4, 3000.0, aperture=ApertureShape(7, 33.0)))
+    t = model.tables([spec], np.array([0.5]), energy_tol=1e-4, radial_step_px=0.03)[0][0, 0]
+    ref = reference_table(model, spec, 0.5, 0.5, t.shape[-1] // 2, nodes=12)
+    assert np.abs(t - ref).sum() < 0.005

@@ -55,7 +55,7 @@ class PolygonModel(PsfModel):
                 continue
             half = int(math.ceil(self.support_radius_px(s, energy_tol) + 1.0))
             size = 2 * half + 1
-            ss = int(min(16, max(4, math.ceil(16.0 / r))))
+            ss = int(min(16, max(1, math.ceil(32.0 / r))))  # the edge ramp anti-aliases wide CoCs by itself
             t = np.empty((g, g, size, size))
             for iy, oy in enumerate(offsets):  # G² tables (4 for the paper's offsets): not a hot loop
                 for ix, ox in enumerate(offsets):
