@@ -129,7 +129,26 @@ def run(report) -> None:
             note="smooth test image in [0.2, 0.8]",
         )
 
+        from cinelens.camera import Filmback, Lens
+        from cinelens.focus.psf import build_psf_bank
+
+        lens = Lens(50.0, 1.4, 3000.0, aperture=iris)
+        fb = Filmback(36.0, 20.25, w, h)
+        t0 = time.perf_counter()
+        bank = build_psf_bank(lens, fb, 500.0, 100000.0, model="polygon", cache=False)
+        report.add(
+            f"polygon PSF bank {w}x{h}, f/1.4, 0.5-100 m",
+            time.perf_counter() - t0,
+            "s",
+            note=f"{len(bank.tables)} tables x 4 offsets, CoC up to {float(bank.coc_radius_px.max()):.0f} px",
+        )
+
         t = _median_time(lambda: fraunhofer_psf(iris, 255, 4.0), reps)
-        report.add("Fraunhofer PSF of a 6-blade iris, 255 px, one wavelength", t, "s", note="squared modulus of FFT(pupil)")
+        report.add(
+            "Fraunhofer PSF of a 6-blade iris, 255 px, one wavelength",
+            t,
+            "s",
+            note="squared modulus of FFT(pupil)",
+        )
     finally:
         torch.set_num_threads(threads)
