@@ -101,6 +101,30 @@ class TestCommands:
         assert st.channels == ("R", "G", "B") and st.metadata["st_map"]["direction"] == "distort"
         assert st.channel("R")[24, 32] == pytest.approx(32.5 / 64, abs=2e-3)
 
+    def test_distort_alpha_is_filtered_depth_is_nearest(self, tmp_path):
+        rgba = np.ones((40, 60, 4), np.float32)
+        rgba[:, 45:, 3] = 0.0  # alpha edge, off the centre column (which the warp keeps)
+        z = np.where(np.arange(60)[None, :] < 45, 100.0, 900.0).astype(np.float32) * np.ones(
+            (40, 1), np.float32
+        )
+        write_exr(tmp_path / "a.exr", {"R,G,B,A": rgba, "Z": z})
+        _ok(
+            run(
+                "distort",
+                tmp_path / "a.exr",
+                "-o",
+                tmp_path / "o.exr",
+                "--k1",
+                "0.08",
+                "--filter",
+                "bilinear",
+            )
+        )
+        e = read_exr(tmp_path / "o.exr")
+        a = e.channel("A")[5:-5, 5:-5]
+        assert np.any((a > 0.05) & (a < 0.95))  # a filtered alpha edge
+        assert set(np.unique(e.channel("Z")[5:-5, 5:-5])) <= {100.0, 900.0}  # no invented depth
+
     def test_vignette(self, scene):
         _ok(
             run(

@@ -305,7 +305,9 @@ def distort(
     vignette: bool = typer.Option(False, "--vignette", help="Also apply natural cos^4 vignetting."),
     focal_length: str = typer.Option("50", "--focal-length", help="Focal length, mm (for --vignette)."),
     gate_width: str = typer.Option("36", "--gate-width", help="Film gate width, mm (for --vignette)."),
-    rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="Colour channels (others: nearest)."),
+    rgb_channels: str = typer.Option(
+        "R,G,B", "--rgb-channels", help="Colour channels (with A: --filter; others nearest)."
+    ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
 ) -> None:
     """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting."""
@@ -356,8 +358,12 @@ def distort(
     if vignette:
         warped = apply_vignette(warped, focal_length_mm=fl, filmback_width_mm=gw, centre_px=cpx)
     out[..., idx] = warped[0].permute(1, 2, 0).cpu().numpy()
-    rest = [i for i in range(len(img.channels)) if i not in idx]
-    if rest:  # depth, ids, alpha...: nearest, so no value is invented between two surfaces
+    alpha = [i for i, n in enumerate(img.channels) if n in ("A", "alpha") and i not in idx]
+    if alpha:  # coverage is filtered like colour
+        a = warp_image(_to_tensor(img.pixels, alpha, dev), model, direction, filter=flt, supersample=ss, **kw)
+        out[..., alpha] = a[0].permute(1, 2, 0).cpu().numpy()
+    rest = [i for i in range(len(img.channels)) if i not in idx and i not in alpha]
+    if rest:  # depth, ids, motion...: nearest, so no value is invented between two surfaces
         other = _to_tensor(img.pixels, rest, dev)
         out[..., rest] = (
             warp_image(other, model, direction, filter="nearest", supersample=1, **kw)[0]
