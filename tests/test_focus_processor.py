@@ -341,3 +341,20 @@ def test_real_lommel_bank_flat_field_and_determinism(mode):
     np.testing.assert_allclose(a.alpha.numpy(), 1.0, rtol=1e-4)
     assert a.bank.model == "lommel" and float(a.bank.coc_radius_px.max()) > 1.5
     assert torch.equal(a.image, proc(buf, _camera()).image)
+
+
+def test_chunking_by_table_runs_changes_nothing(monkeypatch):
+    import cinelens.focus.processor as proc_mod
+
+    buf = grid_samples(
+        W,
+        H,
+        per_px=2,
+        margin_px=4,
+        rgb_fn=lambda X, Y: torch.stack([X / W, Y / H, X * 0 + 1], 1),
+        depth_fn=lambda X, Y: 300.0 + 10 * X.double(),
+    )
+    whole = _proc(mode="paper")(buf, _camera())
+    monkeypatch.setattr(proc_mod, "CHUNK_POINTS", 500)
+    chunked = _proc(mode="paper")(buf, _camera())
+    torch.testing.assert_close(chunked.image, whole.image, rtol=1e-5, atol=1e-6)

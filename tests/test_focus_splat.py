@@ -185,6 +185,9 @@ def test_fft_and_direct_agree_on_a_big_kernel():
     a = splat(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
     b = splat(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
     _compare(b, a, rtol=2e-5)
+    for method in ("fft", "direct"):  # tiles much smaller than the kernel radius (41 px)
+        c = splat(x, y, rgb, z, wt, bank, 100, 120, method=method, tile_px=16).double().numpy()
+        _compare(c, a, rtol=2e-5)
 
 
 @pytest.mark.parametrize("model", ["lommel", "disk", "gaussian"])

@@ -95,7 +95,7 @@ class FocusOptions:
     psf: str = "lommel"
     offsets: int = 2
     motion_blur: bool = True
-    motion_step_px: float = 0.5
+    motion_step_px: float = 1.0
     breathing: bool = True
     method: str = "auto"
     tile_px: int = 512
@@ -291,17 +291,20 @@ def _radius_fn(bank):
 
 
 def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: float) -> torch.Tensor:
-    """Eq. (20)'s accumulation (5, C, H, W) of all points, in chunks of :data:`CHUNK_POINTS`."""
-    acc = None
-    n = int(z.shape[0])
-    for a in range(0, max(n, 1), CHUNK_POINTS):
-        b = min(a + CHUNK_POINTS, n)
-        part = _splat.splat(
-            x[a:b],
-            y[a:b],
-            rgb[a:b],
-            z[a:b],
-            w[a:b],
+    """Eq. (20)'s accumulation (5, C, H, W) of all points, in chunks of about :data:`CHUNK_POINTS`.
+
+    The chunks are runs of depth tables (the points sorted by their nearer table k0), so each table is
+    convolved once, or twice where a chunk boundary falls on it; the sum is linear, so chunking changes
+    nothing but memory.
+    """
+
+    def run(sel):
+        return _splat.splat(
+            x[sel],
+            y[sel],
+            rgb[sel],
+            z[sel],
+            w[sel],
             bank,
             height,
             width,
@@ -311,7 +314,22 @@ def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: 
             tile_px=int(opts.tile_px),
             floor=float(opts.psf_floor),
         )
+
+    n = int(z.shape[0])
+    if n <= CHUNK_POINTS:
+        return run(slice(None))
+    k0 = _splat.interpolation(bank, z)[0]
+    order = torch.argsort(k0, stable=True)
+    _, counts = torch.unique_consecutive(k0[order], return_counts=True)
+    acc, a, b = None, 0, 0
+    for c in counts.tolist() + [None]:
+        if c is not None and (b - a == 0 or b - a + c <= CHUNK_POINTS):
+            b += c
+            continue
+        part = run(order[a:b])
         acc = part if acc is None else acc + part
+        if c is not None:
+            a, b = b, b + c
     return acc
 
 

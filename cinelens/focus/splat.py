@@ -352,17 +352,41 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
     if oy0 >= oy1 or ox0 >= ox1:
         return
     kflip = kern.flip(-1, -2).float()
-    for ty0 in range(oy0, oy1, tile_px):
+    # Bucket the samples by the tile their pixel lies in (tiles of the output region, rows and columns
+    # clamped to it); a tile's input region (the tile grown by the kernel radius) is then gathered from the
+    # buckets it overlaps, so the work per table stays linear in its samples whatever the number of tiles.
+    nty = (oy1 - oy0 + tile_px - 1) // tile_px
+    ntx = (ox1 - ox0 + tile_px - 1) // tile_px
+    if nty * ntx > 1:
+        by = torch.div(i - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
+        bx = torch.div(j - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
+        border = torch.argsort(by * ntx + bx, stable=True)
+        i, j, phase, vals = i[border], j[border], phase[border], vals[border]
+        counts = torch.bincount((by * ntx + bx)[border], minlength=nty * ntx).tolist()
+        starts = [0]
+        for c in counts:
+            starts.append(starts[-1] + c)
+    reach_t = (r + tile_px - 1) // tile_px  # how many neighbouring tiles a sample can reach into
+    for a, ty0 in enumerate(range(oy0, oy1, tile_px)):
         ty1 = min(ty0 + tile_px, oy1)
-        for tx0 in range(ox0, ox1, tile_px):
+        for b, tx0 in enumerate(range(ox0, ox1, tile_px)):
             tx1 = min(tx0 + tile_px, ox1)
             # Input region: the tile grown by the kernel radius; samples there reach the tile.
             iy0, ix0 = ty0 - r, tx0 - r
             hi, wi = ty1 - ty0 + 2 * r, tx1 - tx0 + 2 * r
-            m = (i >= iy0) & (i < iy0 + hi) & (j >= ix0) & (j < ix0 + wi)
+            if nty * ntx > 1:
+                parts = [
+                    slice(starts[aa * ntx + bb], starts[aa * ntx + bb + 1])
+                    for aa in range(max(a - reach_t, 0), min(a + reach_t + 1, nty))
+                    for bb in range(max(b - reach_t, 0), min(b + reach_t + 1, ntx))
+                ]
+                ci, cj, cp, cv = (torch.cat([v[sl] for sl in parts]) for v in (i, j, phase, vals))
+            else:
+                ci, cj, cp, cv = i, j, phase, vals
+            m = (ci >= iy0) & (ci < iy0 + hi) & (cj >= ix0) & (cj < ix0 + wi)
             if not bool(m.any()):
                 continue
-            li, lj, lp, lv = i[m] - iy0, j[m] - ix0, phase[m], vals[m]
+            li, lj, lp, lv = ci[m] - iy0, cj[m] - ix0, cp[m], cv[m]
             imp = torch.zeros(N_BASE, P, hi * wi, dtype=torch.float64, device=acc.device)
             imp.index_put_(
                 (torch.arange(N_BASE, device=acc.device)[:, None], lp[None, :], (li * wi + lj)[None, :]),
