@@ -200,6 +200,7 @@ class TestErrors:
             (["star", "{in}", "-o", "{out}", "--threshold", "-1"], "--threshold"),
             (["star", "{in}", "-o", "{out}", "--length", "10", "--spacing", "12"], "--spacing"),
             (["star", "{in}", "-o", "{out}", "--length", "0"], "--length"),
+            (["star", "{in}", "-o", "{out}", "--falloff", "-3"], "--falloff"),
             (["star", "{in}", "-o", "{out}", "--size", "40"], "--size"),
             (["star", "{in}", "-o", "{out}", "--blades", "2"], "blades"),
             (["star", "{in}", "-o", "{out}", "--curvature", "2"], "curvature"),

@@ -258,3 +258,21 @@ def test_star_energy_property(points, strength, rot, threshold, seed):
         border="zero",
     )
     assert float(out.double().sum()) == pytest.approx(float(img.double().sum()), rel=1e-5)
+
+
+def test_falloff_keeps_energy_and_shortens_spikes():
+    m = np.arange(-300_000, 300_001)
+    w = star_order_weights(m, 0.05, 0.2, falloff_orders=4.0)
+    assert w.sum() == pytest.approx(1.0, abs=1e-9) and w[300_000] == pytest.approx(0.8)
+    plain = star_kernel(4, length_px=40, spacing_px=2.0, band_nm=BAND, size=121, cache=None)
+    soft = star_kernel(4, length_px=40, spacing_px=2.0, falloff_px=6.0, band_nm=BAND, size=121, cache=None)
+    assert torch.allclose(soft.sum(dim=(1, 2)), torch.ones(3), atol=1e-5)
+    r = np.arange(1, 61)
+
+    def mean_r(k):
+        arm = k.sum(dim=0)[60, 61:].double().numpy()
+        return (arm * r).sum() / arm.sum()
+
+    assert mean_r(soft) < 0.6 * mean_r(plain)
+    with pytest.raises(OptionError, match="falloff_px"):
+        star_kernel(4, falloff_px=-1.0)

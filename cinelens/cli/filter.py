@@ -145,6 +145,9 @@ def star(
     spacing: str = typer.Option(
         None, "--spacing", help="First diffraction order at 550 nm, px (default length/25)."
     ),
+    falloff: str = typer.Option(
+        "0", "--falloff", help="Artistic fade of the spikes, exp(-r/FALLOFF), px (0: none)."
+    ),
     blades: int = typer.Option(
         0, "--blades", help="Iris blades (0: circle); each order is the iris's pattern."
     ),
@@ -175,6 +178,7 @@ def star(
     img, idx = _read(input, rgb_channels)
     length_px = parse_number("--length", length) if length is not None else 0.04 * img.width
     spacing_px = parse_number("--spacing", spacing) if spacing is not None else length_px / 25.0
+    fo = parse_number("--falloff", falloff, allow_zero=True)
     if spacing_px >= length_px:
         raise OptionError(
             "--spacing",
@@ -190,6 +194,7 @@ def star(
         length_px=length_px,
         spacing_px=spacing_px,
         threshold=thr,
+        falloff_px=fo,
         aperture=ap,
         scale_px=_scale(None, f_stop, pixel_um, img.width),
         size=size,

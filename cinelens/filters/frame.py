@@ -70,8 +70,8 @@ def apply_frame_filters(
         ``Frame.settings`` (keys with or without the ``cinelens:`` prefix): ``fade_amount`` (0 the picture
         .. 1 the colour), ``fade_color``, ``aperture_*`` (used without a camera), ``star_points`` (0 off,
         4, 6, 8), ``star_strength``, ``star_rotation_deg``, optional ``star_length_px``,
-        ``star_spacing_px``, ``star_threshold``; ``diffraction_strength``; ``distortion_k1`` ..
-        ``distortion_p2``; ``vignetting``; ``exposure`` (stops, used without a camera).
+        ``star_spacing_px``, ``star_threshold``, ``star_falloff_px``; ``diffraction_strength``;
+        ``distortion_k1`` .. ``distortion_p2``; ``vignetting``; ``exposure`` (stops, used without a camera).
     camera : cinelens.camera.Camera, optional
         Supplies ``exposure`` (stops), the iris (``lens.aperture``), the f-number and pixel pitch (the
         physical diffraction scale) and the focal length in pixels (the distortion normalisation).
@@ -107,6 +107,7 @@ def apply_frame_filters(
             length_px=length,
             spacing_px=spacing,
             threshold=float(_get(s, "star_threshold", 0.0) or 0.0),
+            falloff_px=float(_get(s, "star_falloff_px", 0.0) or 0.0),
             aperture=aperture,
             scale_px=_scale_px(camera, 0.5),
             cache=cache,

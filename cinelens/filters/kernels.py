@@ -277,16 +277,26 @@ def diffraction_kernel(
 # --------------------------------------------------------------------------- star kernel
 
 
-def star_order_weights(orders: np.ndarray, line_fraction: float, diffracted: float) -> np.ndarray:
+def star_order_weights(
+    orders: np.ndarray, line_fraction: float, diffracted: float, falloff_orders: float = 0.0
+) -> np.ndarray:
     """Energy of each diffraction order of one thin-line grating, float64, summing to 1 over all orders.
 
-    ``w_0 = 1 - q`` (the undiffracted light) and ``w_m = q sinc²(m d) / (1/d - 1)`` for ``m != 0``, where
-    ``d = line_fraction`` (line width over period) and ``q = diffracted`` the fraction this grating diffracts.
-    ``Σ_m sinc²(m d) = 1/d`` over all integers, so the weights of all orders sum to exactly 1.
+    ``w_0 = 1 - q`` (the undiffracted light) and ``w_m = q e_m / Σ_{m'≠0} e_m'`` for ``m != 0``, with the
+    thin-line envelope ``e_m = sinc²(m d)`` (``d = line_fraction``, line width over period;
+    ``q = diffracted``, the fraction this grating diffracts). ``Σ_m sinc²(m d) = 1/d`` over all integers, so the normalisation
+    is ``1/d - 1`` in closed form. An artistic ``falloff_orders`` > 0 multiplies the envelope by
+    ``exp(-|m| / falloff_orders)`` (the normalisation is then summed numerically); the weights of all orders
+    still sum to exactly 1.
     """
     m = np.asarray(orders, dtype=np.float64)
     d = float(line_fraction)
-    w = diffracted * np.sinc(m * d) ** 2 / (1.0 / d - 1.0)
+    if falloff_orders and falloff_orders > 0:
+        mm = np.arange(1, int(min(2_000_000, 60.0 * falloff_orders + 10.0 / d)) + 1, dtype=np.float64)
+        norm = 2.0 * float(np.sum(np.sinc(mm * d) ** 2 * np.exp(-mm / falloff_orders)))
+        w = diffracted * np.sinc(m * d) ** 2 * np.exp(-np.abs(m) / falloff_orders) / norm
+    else:
+        w = diffracted * np.sinc(m * d) ** 2 / (1.0 / d - 1.0)
     return np.where(m == 0, 1.0 - diffracted, w)
 
 
@@ -325,6 +335,7 @@ def star_kernel(
     length_px: float = 60.0,
     spacing_px: float = 3.0,
     strength: float = 0.1,
+    falloff_px: float = 0.0,
     aperture: ApertureShape | int | None = None,
     scale_px: float = 0.5,
     size: int | None = None,
@@ -350,6 +361,9 @@ def star_kernel(
     strength : float
         Fraction of the light the whole filter diffracts, in (0, 1]. It shapes the kernel only through the
         weak cross-terms of crossed gratings (off-spike dots, second order in ``strength``).
+    falloff_px : float
+        Artistic falloff: 0 (default) is the physical ``sinc²`` envelope; > 0 also fades the spikes as
+        ``exp(-r / falloff_px)`` (r at 550 nm), energy kept.
     aperture : ApertureShape or int
         The iris: each order is a copy of its diffraction pattern (:func:`diffraction_kernel`).
     scale_px : float
@@ -374,6 +388,9 @@ def star_kernel(
     if not (0.0 < strength <= 1.0):
         raise OptionError("strength", strength, "a fraction in (0, 1]")
     scale_px = _positive("scale_px", scale_px)
+    falloff_px = float(falloff_px)
+    if not (math.isfinite(falloff_px) and falloff_px >= 0):
+        raise OptionError("falloff_px", falloff_px, "a number of pixels >= 0 (0: none)")
     size = default_star_size(length_px, band_nm) if size is None else _odd("size", size)
     params = {
         "points": int(points),
@@ -381,6 +398,7 @@ def star_kernel(
         "length_px": length_px,
         "spacing_px": spacing_px,
         "strength": strength,
+        "falloff_px": falloff_px,
         "aperture": _aperture_params(aperture),
         "scale_px": scale_px,
         "size": size,
@@ -414,7 +432,11 @@ def _build_star(p: dict, aperture, device) -> torch.Tensor:
         for j in range(gratings):
             angle = math.radians(p["rotation_deg"] + 180.0 * j / gratings)
             comb = _splat_comb(
-                nfft, angle, p["spacing_px"] * r, lambda m: star_order_weights(m, d, q), device
+                nfft,
+                angle,
+                p["spacing_px"] * r,
+                lambda m: star_order_weights(m, d, q, p["falloff_px"] / p["spacing_px"]),
+                device,
             )
             f = torch.fft.rfft2(torch.fft.ifftshift(comb))
             spec = f if spec is None else spec * f
