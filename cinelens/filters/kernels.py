@@ -282,12 +282,12 @@ def star_order_weights(
 ) -> np.ndarray:
     """Energy of each diffraction order of one thin-line grating, float64, summing to 1 over all orders.
 
-    ``w_0 = 1 - q`` (the undiffracted light) and ``w_m = q e_m / Σ_{m'≠0} e_m'`` for ``m != 0``, with the
-    thin-line envelope ``e_m = sinc²(m d)`` (``d = line_fraction``, line width over period;
-    ``q = diffracted``, the fraction this grating diffracts). ``Σ_m sinc²(m d) = 1/d`` over all integers, so the normalisation
-    is ``1/d - 1`` in closed form. An artistic ``falloff_orders`` > 0 multiplies the envelope by
-    ``exp(-|m| / falloff_orders)`` (the normalisation is then summed numerically); the weights of all orders
-    still sum to exactly 1.
+    ``w_0 = 1 - q`` (the undiffracted light) and ``w_m = q e_m / Σ_{m'≠0} e_m'`` for ``m != 0``, with
+    the thin-line envelope ``e_m = sinc²(m d)`` (``d = line_fraction``, line width over period;
+    ``q = diffracted``, the fraction this grating diffracts). ``Σ_m sinc²(m d) = 1/d`` over all
+    integers, so the normalisation is ``1/d - 1`` in closed form. An artistic ``falloff_orders`` > 0
+    multiplies the envelope by ``exp(-|m| / falloff_orders)`` (the normalisation is then summed
+    numerically); the weights of all orders still sum to exactly 1.
     """
     m = np.asarray(orders, dtype=np.float64)
     d = float(line_fraction)
