@@ -276,3 +276,13 @@ def test_falloff_keeps_energy_and_shortens_spikes():
     assert mean_r(soft) < 0.6 * mean_r(plain)
     with pytest.raises(OptionError, match="falloff_px"):
         star_kernel(4, falloff_px=-1.0)
+
+
+def test_grating_spacing_in_physical_units():
+    from cinelens.filters.kernels import grating_spacing_px
+
+    # 10 lines/mm on a 50 mm lens, 18.75 µm pixels (36 mm / 1920): 0.55e-3 * 50 / (0.1 * 0.01875) = 14.67 px
+    assert grating_spacing_px(0.1, 50.0, 36.0 / 1920) == pytest.approx(14.6667, rel=1e-4)
+    assert grating_spacing_px(0.1, 50.0, 0.01875, 700.0) > grating_spacing_px(0.1, 50.0, 0.01875, 450.0)
+    with pytest.raises(OptionError, match="period_mm"):
+        grating_spacing_px(0.0, 50.0, 0.01)

@@ -322,6 +322,35 @@ def _splat_comb(size_fft: int, angle_rad: float, spacing_px: float, weights_fn, 
     return grid.reshape(size_fft, size_fft)
 
 
+def grating_spacing_px(
+    period_mm: float,
+    focal_length_mm: float,
+    pixel_pitch_mm: float,
+    wavelength_nm: float = REFERENCE_WAVELENGTH_NM,
+) -> float:
+    """First-order distance of a star-filter grating on the film, pixels: ``λ F / (Λ p)``.
+
+    Parameters
+    ----------
+    period_mm : float
+        Line spacing ``Λ`` of the cross-screen grating, mm (e.g. 0.1 for 10 lines per mm).
+    focal_length_mm : float
+        Focal length ``F`` (the grating sits in front of the lens: angle ``λ/Λ`` becomes ``F λ/Λ`` on film).
+    pixel_pitch_mm : float
+        Pixel pitch ``p``, mm.
+    wavelength_nm : float
+        Wavelength, nm (550: the ``spacing_px`` of :func:`star_kernel`).
+    """
+    for name, v in (
+        ("period_mm", period_mm),
+        ("focal_length_mm", focal_length_mm),
+        ("pixel_pitch_mm", pixel_pitch_mm),
+        ("wavelength_nm", wavelength_nm),
+    ):
+        _positive(name, v)
+    return wavelength_nm * 1e-6 * focal_length_mm / (period_mm * pixel_pitch_mm)
+
+
 def default_star_size(length_px: float, band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> int:
     """Odd kernel side that holds the reddest spike to 1.25 times its length."""
     reach = 1.25 * length_px * band_nm[1] / REFERENCE_WAVELENGTH_NM
