@@ -22,6 +22,7 @@ keyed by every parameter that shapes them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -99,6 +100,24 @@ def band_wavelengths(band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> n
     if not (step > 0 and stop >= start):
         raise OptionError("band", band_nm, "(start, stop, step) with stop >= start and step > 0")
     return start + step * np.arange(int(math.floor((stop - start) / step + 1e-9)) + 1)
+
+
+@contextlib.contextmanager
+def single_thread(device=None):
+    """Run torch on one CPU thread inside the block (kernel builds: many small FFTs and elementwise ops).
+
+    On the 2-core development box two torch threads made a star-kernel build 25x slower (14.7 s against
+    0.53 s for a 960x540 shot); one thread is never slower for work this fine-grained. No-op off the CPU.
+    """
+    if device is not None and torch.device(device).type != "cpu":
+        yield
+        return
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 # --------------------------------------------------------------------------- cache
@@ -260,18 +279,23 @@ def diffraction_kernel(
     key = KernelCache.key("diffraction", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        wl = band_wavelengths(band_nm)
-        w = spectral_weights(wl)
-        acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
-        for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
-            psf = fraunhofer_psf(
-                aperture, size, scale_px * lam / REFERENCE_WAVELENGTH_NM, device=device, dtype=torch.float64
-            )
-            acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
-        arr = (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
+        with single_thread(device):
+            arr = _build_diffraction(aperture, size, scale_px, band_nm, device)
         if cache is not None:
             cache.put(key, arr)
     return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
+
+
+def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device) -> np.ndarray:
+    wl = band_wavelengths(band_nm)
+    w = spectral_weights(wl)
+    acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
+    for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
+        psf = fraunhofer_psf(
+            aperture, size, scale_px * lam / REFERENCE_WAVELENGTH_NM, device=device, dtype=torch.float64
+        )
+        acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
+    return (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
 
 
 # --------------------------------------------------------------------------- star kernel
@@ -436,7 +460,8 @@ def star_kernel(
     key = KernelCache.key("star", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        arr = _build_star(params, aperture, device).cpu().numpy()
+        with single_thread(device):
+            arr = _build_star(params, aperture, device).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
     return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)

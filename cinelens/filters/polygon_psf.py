@@ -17,6 +17,7 @@ import math
 import numpy as np
 import torch
 
+from cinelens.filters.kernels import single_thread
 from cinelens.focus.psf import PsfModel, register_psf_model
 from cinelens.optics.aperture import boundary_radius, coc_kernel, equal_area_scale
 
@@ -46,6 +47,10 @@ class PolygonModel(PsfModel):
 
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, **_kw) -> list[np.ndarray]:
         """(G, G, S, S) float64 tables summing to 1; sample at ``(offsets[ix], offsets[iy])`` in its pixel."""
+        with single_thread():  # many small tables: one CPU thread is far faster on a busy box
+            return self._tables(specs, offsets, energy_tol)
+
+    def _tables(self, specs, offsets, energy_tol) -> list[np.ndarray]:
         out = []
         g = offsets.size
         for s in specs:
