@@ -233,6 +233,17 @@ SETTINGS: tuple[Setting, ...] = (
         float(2**16),
     ),
     Setting(
+        "cinelens:filter:star:falloff",
+        "star_falloff_px",
+        "float",
+        0.0,
+        "px",
+        "Artistic fade of the star filter's spikes, exp(-r / falloff); 0 keeps the physical envelope.",
+        "float cinelens:filter:star:falloff = 40",
+        0.0,
+        float(2**16),
+    ),
+    Setting(
         "cinelens:filter:star:spacing",
         "star_spacing_px",
         "float",
