@@ -85,6 +85,11 @@ class FocusOptions:
         ``uniform_step_mm``).
     cache_dir : str or None
         Where ``build_psf_bank`` caches tables.
+    threads : int or None
+        torch CPU threads while processing (restored afterwards); None leaves torch's setting. The default
+        is 1: on a busy machine torch's intra-op threads wait on each other (measured on the shared 2-core
+        machine, 512^2 paper frame: 1.3-3.8 s with 1 thread, 3.4-17.7 s with 2); farms run one frame per
+        worker anyway.
     """
 
     mode: str = DEFAULT_MODE
@@ -98,10 +103,11 @@ class FocusOptions:
     motion_step_px: float = 1.0
     breathing: bool = True
     method: str = "auto"
-    tile_px: int = 512
+    tile_px: int = 1024
     psf_floor: float = _splat.PSF_FLOOR
     psf_options: dict = field(default_factory=dict)
     cache_dir: str | None = None
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -116,6 +122,8 @@ class FocusOptions:
             raise OptionError("--motion-step", self.motion_step_px, "a step > 0 px")
         if self.method not in _splat.METHODS:
             raise OptionError("--method", self.method, "one of " + ", ".join(_splat.METHODS))
+        if self.threads is not None and int(self.threads) < 1:
+            raise OptionError("--threads", self.threads, "a thread count >= 1")
         if not 0 <= self.psf_floor < 1:
             raise OptionError("--psf-floor", self.psf_floor, "a fraction in [0, 1)")
         if int(self.tile_px) < 16:
@@ -186,6 +194,17 @@ class FocusProcessor:
 
     def __call__(self, samples, camera: Camera, *, lens: Lens | None = None) -> FocusResult:
         """Render ``samples`` (a SampleBuffer) through ``camera``'s lens (or ``lens``) onto its filmback."""
+        threads = self.options.threads
+        if threads is None or samples.device.type != "cpu":
+            return self._process(samples, camera, lens)
+        before = torch.get_num_threads()
+        torch.set_num_threads(int(threads))
+        try:
+            return self._process(samples, camera, lens)
+        finally:
+            torch.set_num_threads(before)
+
+    def _process(self, samples, camera: Camera, lens: Lens | None) -> FocusResult:
         opts = self.options
         samples.validate("samples")
         lens = lens or camera.lens

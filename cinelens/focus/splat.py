@@ -238,7 +238,7 @@ def splat(
     attenuation: bool = True,
     z_ref_mm: float = 1.0,
     method: str = "auto",
-    tile_px: int = 512,
+    tile_px: int = 1024,
     fft_dtype: torch.dtype = torch.float64,
     floor: float = PSF_FLOOR,
 ) -> torch.Tensor:
@@ -352,6 +352,7 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
     if oy0 >= oy1 or ox0 >= ox1:
         return
     kflip = kern.flip(-1, -2).float()
+    spectra: dict = {}  # the table's FFTs per tile size
     # Bucket the samples by the tile their pixel lies in (tiles of the output region, rows and columns
     # clamped to it); a tile's input region (the tile grown by the kernel radius) is then gathered from the
     # buckets it overlaps, so the work per table stays linear in its samples whatever the number of tiles.
@@ -405,7 +406,7 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
             if use == "fft":
                 occ = torch.zeros(P, hi * wi, dtype=torch.float64, device=acc.device)
                 occ[lp, li * wi + lj] = 1.0
-                out = _fft_tile(imp, occ.view(P, hi, wi), kern, r, ty1 - ty0, tx1 - tx0, fft_dtype)
+                out = _fft_tile(imp, occ.view(P, hi, wi), kern, r, ty1 - ty0, tx1 - tx0, fft_dtype, spectra)
             else:
                 out = F.conv2d(
                     imp.float(), kflip
@@ -413,7 +414,7 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
             acc[:, :, ty0:ty1, tx0:tx1] += out.to(acc.dtype)
 
 
-def _fft_tile(imp, occ, kern, r, th, tw, fft_dtype):
+def _fft_tile(imp, occ, kern, r, th, tw, fft_dtype, spectra=None):
     """Circular FFT convolution of an impulse tile with a table, with exact zeros where nothing reaches.
 
     The valid outputs of a tile grown by the kernel radius never wrap around, so an FFT of the tile's own
@@ -422,8 +423,13 @@ def _fft_tile(imp, occ, kern, r, th, tw, fft_dtype):
     """
     _, P, hi, wi = imp.shape
     nh, nw = _next_fast(hi), _next_fast(wi)
-    spec_k = torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw))  # (C, P, nh, nw//2+1)
-    spec_s = torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw))  # (P, ...)
+    spectra = {} if spectra is None else spectra
+    if (nh, nw) not in spectra:
+        spectra[(nh, nw)] = (
+            torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw)),  # (C, P, nh, nw//2+1)
+            torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw)),  # (P, ...)
+        )
+    spec_k, spec_s = spectra[(nh, nw)]
     total = None
     reach = None
     for p in range(P):
