@@ -4,7 +4,8 @@ Input: a synthetic stand-in for the paper's samples (§4): a (2 res + 1)^2 grid 
 at 512 x 512, the paper's own sample grid) with the paper's depth layout: a sphere of radius 20 mm whose
 front is at 290 mm, a cube face receding from 520 to 600 mm, a background at 980 mm; 55 mm lens, 30 mm
 gate. Timings are wall-clock on a shared machine (other engineers' jobs run beside it): read them as
-upper bounds. Peak memory is the process's peak resident set during the case (Linux VmHWM, reset before
+upper bounds; the processor runs with one torch thread (``FocusOptions.threads``, see its docstring).
+Peak memory is the process's peak resident set during the case (Linux VmHWM, reset before
 each case through /proc/self/clear_refs), and on CUDA torch's peak allocation.
 """
 
@@ -78,6 +79,16 @@ class _Peak:
         self.device = device
 
     def __enter__(self):
+        import gc
+
+        gc.collect()
+        try:  # hand freed heap back to the OS, so the peak measures this case, not earlier ones
+            import ctypes
+
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
+        self.base_mb = _rss_mb()
         try:
             Path("/proc/self/clear_refs").write_text("5")
         except OSError:
@@ -89,6 +100,16 @@ class _Peak:
     def __exit__(self, *exc):
         self.rss_mb = _hwm_mb()
         self.cuda_mb = torch.cuda.max_memory_allocated() / 2**20 if self.device.startswith("cuda") else None
+
+
+def _rss_mb() -> float:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return float(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
 
 
 def _hwm_mb() -> float:
@@ -135,7 +156,8 @@ def _bank(lens, res, buf, film="fixed-fov", device="cpu"):
 
 
 def _mem_note(peak: _Peak) -> str:
-    s = f"peak RSS {peak.rss_mb:.0f} MB"
+    extra = peak.rss_mb - peak.base_mb
+    s = f"peak RSS {peak.rss_mb:.0f} MB (+{extra:.0f} MB over {peak.base_mb:.0f} MB before)"
     if peak.cuda_mb is not None:
         s += f", CUDA peak {peak.cuda_mb:.0f} MB"
     return s
@@ -224,8 +246,9 @@ def run(report) -> None:
     for mode, film in (("layered", "fixed-fov"), ("paper", "paper")):
         b = bank if film == "fixed-fov" else _bank(cam.lens, res, buf, film=film, device=dev)
         p = FocusProcessor(mode=mode, film=film, bank=b)
+        p(buf, cam)
         with _Peak(dev) as pk:
-            t, _ = _time(lambda p=p: p(buf, cam), dev)
+            t, _ = _time(lambda p=p: p(buf, cam), dev, repeat=1 if quick else 3)
         report.add(f"focus {res}² mode {mode}, film {film}", t, "s", target=2.0, note=_mem_note(pk))
     p2 = FocusProcessor(mode="paper", subpixel=2)
     with _Peak(dev) as pk:
@@ -239,7 +262,8 @@ def run(report) -> None:
     # Blur-size independence: the same input at f/22 (CoCs 4x smaller).
     cam22 = paper_camera(res, 22.0)
     p22 = FocusProcessor(mode="paper", bank=_bank(cam22.lens, res, buf, device=dev))
-    t22, _ = _time(lambda: p22(buf, cam22), dev)
+    p22(buf, cam22)
+    t22, _ = _time(lambda: p22(buf, cam22), dev, repeat=1 if quick else 3)
     report.add(
         f"focus {res}² at f/22 (4x smaller CoCs) / at f/5.6",
         t22 / t_fast,
@@ -254,7 +278,7 @@ def run(report) -> None:
         bk = _bank(c2.lens, r2, b2, device=dev)
         p = FocusProcessor(mode="paper", bank=bk)
         with _Peak(dev) as pk:
-            t, _ = _time(lambda p=p, b2=b2, c2=c2: p(b2, c2), dev)
+            t, _ = _time(lambda p=p, b2=b2, c2=c2: p(b2, c2), dev, repeat=2 if r2 <= 1024 else 1)
         n_ratio = (r2 / res) ** 2
         nlogn = n_ratio * math.log(r2 * r2) / math.log(res * res)
         report.add(
@@ -271,14 +295,15 @@ def run(report) -> None:
     bm = _bank(camm.lens, res, mb, device=dev)
     pm = FocusProcessor(mode="paper", bank=bm)
     with _Peak(dev) as pk:
-        tm, _ = _time(lambda: pm(mb, camm), dev)
-    t_static, _ = _time(lambda: pm(mb, paper_camera(res)), dev)
+        tm, _ = _time(lambda: pm(mb, camm), dev, repeat=1 if quick else 2)
+    t_static, _ = _time(lambda: pm(mb, paper_camera(res)), dev, repeat=1 if quick else 3)
     report.add(
         f"focus {res}² with motion (cube 24 px + 40 mm over the shutter) / static",
         tm / t_static,
         "x",
         note=f"{tm:.2f} s vs {t_static:.2f} s static; {_mem_note(pk)}",
     )
+    _motion_shot(report, dev, quick)
     if str(dev).startswith("cuda"):
         hd = SampleBuffer(*_hd_samples(dev))
         chd = Camera(Lens(55.0, 5.6, 290.0), Filmback(36.0, 20.25, 1920, 1080))
@@ -299,3 +324,50 @@ def _bank_hd(cam, buf, dev):
     from cinelens.focus.psf import build_psf_bank
 
     return build_psf_bank(cam.lens, cam.filmback, float(buf.depth.min()), float(buf.depth.max()), device=dev)
+
+
+def _motion_shot(report, dev, quick: bool) -> None:
+    """The motion.usda shot's own samples (traced by cinelens's tracer): motion blur against static."""
+    import dataclasses
+
+    from cinelens.focus.processor import FocusProcessor
+    from cinelens.render import load_shot
+    from cinelens.trace import Tracer
+
+    shot_path = Path(__file__).resolve().parent.parent / "shots" / "motion.usda"
+    try:
+        frame = load_shot(shot_path).frame(24.0)
+    except Exception as e:  # the shot reader or tracer not available: say so rather than fail the topic
+        report.add("motion.usda frame 24: motion / static", "n/a", note=f"could not read the shot: {e}")
+        return
+    w = 128 if quick else 512
+    fb = frame.camera.filmback
+    h = max(1, round(w * fb.height_px / fb.width_px))
+
+    def cam(c):
+        return dataclasses.replace(c, filmback=dataclasses.replace(c.filmback, width_px=w, height_px=h))
+
+    frame = dataclasses.replace(
+        frame,
+        camera=cam(frame.camera),
+        camera_open=cam(frame.camera_open),
+        camera_close=cam(frame.camera_close),
+    )
+    t0 = time.perf_counter()
+    samples = Tracer(frame, overscan_px=24, device=dev).run().samples
+    t_trace = time.perf_counter() - t0
+    still = dataclasses.replace(frame.camera, shutter=Shutter(0.0, 0.0))
+    proc = FocusProcessor(mode="layered")
+    proc(samples, still)  # warm-up: the PSF bank is built (and reused: same lens and depth range)
+    t_static, _ = _time(lambda: proc(samples, still), dev, repeat=1 if quick else 3)
+    with _Peak(dev) as pk:
+        t_motion, r = _time(lambda: proc(samples, frame.camera), dev, repeat=1 if quick else 2)
+    moving = int(((samples.motion != 0).any(dim=-1)).sum())
+    report.add(
+        f"motion.usda frame 24 at {w}x{h} ({len(samples)} samples, {moving} moving): motion / static",
+        t_motion / t_static,
+        "x",
+        note=f"{t_motion:.2f} s vs {t_static:.2f} s static, mode layered; shutter "
+        f"{frame.camera.shutter.open:g}..{frame.camera.shutter.close:g}; traced in {t_trace:.1f} s; "
+        + _mem_note(pk),
+    )
