@@ -305,7 +305,7 @@ def run(report) -> None:
     )
     _motion_shot(report, dev, quick)
     if str(dev).startswith("cuda"):
-        hd = SampleBuffer(*_hd_samples(dev))
+        hd = _hd_samples(dev)
         chd = Camera(Lens(55.0, 5.6, 290.0), Filmback(36.0, 20.25, 1920, 1080))
         php = FocusProcessor(mode="paper", bank=_bank_hd(chd, hd, dev))
         php(hd, chd)
@@ -317,7 +317,7 @@ def _hd_samples(dev):
     b = paper_standin(1920, n=3841, device=dev)
     keep = b.film_xy[:, 1] <= 1080
     b = b.select(keep)
-    return b.film_xy, b.rgb, b.depth, b.surface_id, 1920, 1080
+    return SampleBuffer(b.film_xy, b.rgb, b.depth, b.surface_id, 1920, 1080, weight=b.weight)
 
 
 def _bank_hd(cam, buf, dev):

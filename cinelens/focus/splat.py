@@ -216,13 +216,15 @@ def _next_fast(n: int) -> int:
     return best
 
 
-def _fft_cost(h: int, w: int, n_in: int, n_out: int) -> float:
+def _fft_cost(h: int, w: int, P: int, C: int) -> float:
+    """Seconds, roughly, for an FFT tile (measured on one CPU thread: ~1e-9 s per channel per n log2 n)."""
     a = _next_fast(h) * _next_fast(w)
-    return 6.0 * (n_in + n_out) * a * math.log2(max(a, 2))
+    return 1.0e-9 * (N_BASE * P + P + N_BASE * C + C) * a * math.log2(max(a, 2))
 
 
-def _direct_cost(h: int, w: int, s: int, n_in: int, n_out: int) -> float:
-    return float(h * w * s * s) * n_in * n_out / N_BASE
+def _direct_cost(h: int, w: int, s: int, P: int, C: int) -> float:
+    """Seconds, roughly, for a direct tile: conv2d at ~2.3e-10 s per MAC, with a floor for small kernels."""
+    return 2.3e-10 * float(h * w * max(s * s, 90)) * N_BASE * P * C
 
 
 def splat(
@@ -353,21 +355,27 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
         return
     kflip = kern.flip(-1, -2).float()
     spectra: dict = {}  # the table's FFTs per tile size
-    # Bucket the samples by the tile their pixel lies in (tiles of the output region, rows and columns
-    # clamped to it); a tile's input region (the tile grown by the kernel radius) is then gathered from the
-    # buckets it overlaps, so the work per table stays linear in its samples whatever the number of tiles.
+    # Give each sample to every tile it reaches (rows i - r .. i + r, columns likewise; usually one tile),
+    # sorted by tile: the work per table stays linear in its samples whatever the number of tiles.
     nty = (oy1 - oy0 + tile_px - 1) // tile_px
     ntx = (ox1 - ox0 + tile_px - 1) // tile_px
     if nty * ntx > 1:
-        by = torch.div(i - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
-        bx = torch.div(j - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
-        border = torch.argsort(by * ntx + bx, stable=True)
-        i, j, phase, vals = i[border], j[border], phase[border], vals[border]
-        counts = torch.bincount((by * ntx + bx)[border], minlength=nty * ntx).tolist()
+        a_lo = torch.div(i - r - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
+        a_hi = torch.div(i + r - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
+        b_lo = torch.div(j - r - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
+        b_hi = torch.div(j + r - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
+        na, nb = a_hi - a_lo + 1, b_hi - b_lo + 1
+        copies = na * nb
+        src = torch.repeat_interleave(torch.arange(len(i), device=i.device), copies)
+        k = torch.arange(len(src), device=i.device) - (torch.cumsum(copies, 0) - copies)[src]
+        tid = (a_lo[src] + torch.div(k, nb[src], rounding_mode="floor")) * ntx + b_lo[src] + k % nb[src]
+        order = torch.argsort(tid, stable=True)
+        src = src[order]
+        i, j, phase, vals = i[src], j[src], phase[src], vals[src]
+        counts = torch.bincount(tid, minlength=nty * ntx).tolist()
         starts = [0]
         for c in counts:
             starts.append(starts[-1] + c)
-    reach_t = (r + tile_px - 1) // tile_px  # how many neighbouring tiles a sample can reach into
     for a, ty0 in enumerate(range(oy0, oy1, tile_px)):
         ty1 = min(ty0 + tile_px, oy1)
         for b, tx0 in enumerate(range(ox0, ox1, tile_px)):
@@ -376,12 +384,8 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
             iy0, ix0 = ty0 - r, tx0 - r
             hi, wi = ty1 - ty0 + 2 * r, tx1 - tx0 + 2 * r
             if nty * ntx > 1:
-                parts = [
-                    slice(starts[aa * ntx + bb], starts[aa * ntx + bb + 1])
-                    for aa in range(max(a - reach_t, 0), min(a + reach_t + 1, nty))
-                    for bb in range(max(b - reach_t, 0), min(b + reach_t + 1, ntx))
-                ]
-                ci, cj, cp, cv = (torch.cat([v[sl] for sl in parts]) for v in (i, j, phase, vals))
+                sl = slice(starts[a * ntx + b], starts[a * ntx + b + 1])
+                ci, cj, cp, cv = i[sl], j[sl], phase[sl], vals[sl]
             else:
                 ci, cj, cp, cv = i, j, phase, vals
             m = (ci >= iy0) & (ci < iy0 + hi) & (cj >= ix0) & (cj < ix0 + wi)
@@ -399,8 +403,7 @@ def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype
             if use == "auto":
                 use = (
                     "fft"
-                    if _fft_cost(hi, wi, N_BASE * P, N_BASE * C)
-                    < _direct_cost(ty1 - ty0, tx1 - tx0, S, N_BASE * P, C)
+                    if _fft_cost(hi, wi, P, C) < _direct_cost(ty1 - ty0, tx1 - tx0, S, P, C)
                     else "direct"
                 )
             if use == "fft":
