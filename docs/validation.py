@@ -158,7 +158,8 @@ scene = {{'type': 'scene', 'integrator': {{'type': 'path', 'max_depth': 1}},
     'sampler': {{'type': 'stratified', 'sample_count': {spp}}},
     'film': {{'type': 'hdrfilm', 'width': res, 'height': res, 'rfilter': {{'type': 'box'}},
               'pixel_format': 'rgb'}}}},
-  'plane': {{'type': 'rectangle', 'to_world': T().translate([0, 0, {PLANE_Z}]).scale(1e5).rotate([1, 0, 0], 180),
+  'plane': {{'type': 'rectangle',
+    'to_world': T().translate([0, 0, {PLANE_Z}]).scale(1e5).rotate([1, 0, 0], 180),
     'emitter': {{'type': 'area', 'radiance': {{'type': 'rgb', 'value': {list(PLANE_COLOURS[0])}}}}},
     'bsdf': {{'type': 'diffuse', 'reflectance': {{'type': 'rgb', 'value': [0, 0, 0]}}}}}}}}
 for k, s in enumerate({spheres}):

@@ -313,8 +313,8 @@ def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: 
     """Eq. (20)'s accumulation (5, C, H, W) of all points, in chunks of about :data:`CHUNK_POINTS`.
 
     The chunks are runs of depth tables (the points sorted by their nearer table k0), so each table is
-    convolved once, or twice where a chunk boundary falls on it; the sum is linear, so chunking changes
-    nothing but memory.
+    convolved once, or twice where a chunk boundary falls on it; a single table holding more points than a
+    chunk is split too (memory stays bounded). The sum is linear, so chunking changes nothing but memory.
     """
 
     def run(sel):
@@ -340,15 +340,22 @@ def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: 
     k0 = _splat.interpolation(bank, z)[0]
     order = torch.argsort(k0, stable=True)
     _, counts = torch.unique_consecutive(k0[order], return_counts=True)
-    acc, a, b = None, 0, 0
-    for c in counts.tolist() + [None]:
-        if c is not None and (b - a == 0 or b - a + c <= CHUNK_POINTS):
-            b += c
-            continue
+    # Cut points: table-run boundaries, and inside a run longer than a chunk every CHUNK_POINTS points.
+    cuts, pos, start = [0], 0, 0
+    for c in counts.tolist():
+        if pos + c - start > CHUNK_POINTS and pos > start:
+            cuts.append(pos)
+            start = pos
+        pos += c
+        while pos - start > CHUNK_POINTS:
+            start += CHUNK_POINTS
+            cuts.append(start)
+    if cuts[-1] != n:
+        cuts.append(n)
+    acc = None
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         part = run(order[a:b])
         acc = part if acc is None else acc + part
-        if c is not None:
-            a, b = b, b + c
     return acc
 
 
