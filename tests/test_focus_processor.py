@@ -358,3 +358,17 @@ def test_chunking_by_table_runs_changes_nothing(monkeypatch):
     monkeypatch.setattr(proc_mod, "CHUNK_POINTS", 500)
     chunked = _proc(mode="paper")(buf, _camera())
     torch.testing.assert_close(chunked.image, whole.image, rtol=1e-5, atol=1e-6)
+
+
+def test_layered_hole_fill_shows_the_background_through_a_blurred_fringe():
+    """Focus on the background: inside a blurred foreground's silhouette, near its edge, the fringe is
+    semi-transparent; the background behind it was never sampled (first hits), and the hole fill lets it
+    show through instead of renormalising to the foreground's colour."""
+    buf = _occlusion_scene()  # dark square at 300 mm (|x - 20| < 8) before a white background at 3000 mm
+    cam = _camera(focus=3000.0)
+    filled = _img(_proc(mode="layered")(buf, cam))
+    plain = _img(_proc(mode="layered", hole_fill=False)(buf, cam))
+    inside = (slice(8, 24), W // 2 - 7)  # one pixel inside the square's edge
+    assert plain[inside][:, 0].max() < 1e-6  # the fringe renormalised to the square's own colour
+    assert filled[inside][:, 0].min() > 0.1  # the white background shows through
+    np.testing.assert_allclose(filled[:, W // 2], plain[:, W // 2], atol=1e-6)  # the centre is opaque

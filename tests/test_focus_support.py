@@ -15,9 +15,8 @@ import torch
 
 def disk_table(radius_px: float, grid: int = 2, channels: int = 1, supersample: int = 8) -> torch.Tensor:
     """(C, G, G, S, S) float32: a disk of ``radius_px`` integrated over pixels, per sub-pixel offset."""
-    if radius_px < 0.5 / supersample:
-        t = torch.ones(channels, grid, grid, 1, 1)
-        return t
+    if radius_px < 0.5:  # well inside a pixel: the whole energy in the sample's pixel (a simplification)
+        return torch.ones(channels, grid, grid, 1, 1)
     r = int(np.ceil(radius_px + 1.0))
     S = 2 * r + 1
     u = (np.arange(S * supersample) + 0.5) / supersample - r  # pixel-relative sample positions

@@ -85,6 +85,10 @@ class FocusOptions:
         ``uniform_step_mm``).
     cache_dir : str or None
         Where ``build_psf_bank`` caches tables.
+    hole_fill : bool
+        ``mode="layered"``: behind a nearer slab, where a farther slab's own samples come within the nearer
+        slabs' CoC radius, treat the farther slab as continuing (opaque, its colour filled from its nearest
+        samples), so a blurred foreground's fringe shows what is behind it instead of its own colour.
     threads : int or None
         torch CPU threads while processing (restored afterwards); None leaves torch's setting. The default
         is 1: on a busy machine torch's intra-op threads wait on each other (measured on the shared 2-core
@@ -108,6 +112,7 @@ class FocusOptions:
     psf_options: dict = field(default_factory=dict)
     cache_dir: str | None = None
     threads: int | None = 1
+    hole_fill: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -393,17 +398,69 @@ def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: flo
     slabs.append((cur[0], cur[-1]))
     out = torch.zeros(3, height, width, dtype=torch.float32, device=z.device)
     trans = torch.ones(height, width, dtype=torch.float32, device=z.device)
+    front = torch.zeros(
+        height, width, dtype=torch.bool, device=z.device
+    )  # pin-hole footprint of nearer slabs
+    r_front = 0.0  # their largest CoC radius, px
+    radii = bank.coc_radius_px.double().cpu()
     for lo, hi in slabs:  # tables are in ascending depth: front to back
         m = (k0 >= lo) & (k0 <= hi)
         num, den, cov = split(accumulate(x[m], y[m], rgb[m], z[m], w[m], bank, height, width, opts, z_ref))
         a = cov.clamp(0.0, 1.0)
         colour = _ratio(num, den)  # eq. (20) within the slab
+        own = _footprint(x[m], y[m], height, width)
+        if opts.hole_fill and bool(front.any()):
+            # Behind a nearer slab's blurred fringe this slab was never sampled (first hits only): where its
+            # own samples come within the nearer slabs' CoC radius, assume it continues, opaque, with the
+            # colour of its nearest samples (a push-pull fill).
+            hidden = front & _dilate(own, int(math.ceil(r_front)) + 1) & (a < 1)
+            if bool(hidden.any()):
+                colour = torch.where(den > 0, colour, _push_pull(num, den))
+                a = torch.where(hidden, torch.ones_like(a), a)
         out += trans * a * colour  # front-to-back "over"
         trans = trans * (1.0 - a)
+        front |= own
+        r_front = max(r_front, float(radii[lo : min(hi + 2, len(radii))].max()))
     alpha = 1.0 - trans
     if opts.normalise:
         out = _ratio(out, alpha.expand(3, -1, -1))
     return out, alpha, alpha > 0
+
+
+def _footprint(x, y, height: int, width: int) -> torch.Tensor:
+    """Pixels holding at least one of the points (their pin-hole footprint), (H, W) bool."""
+    j, i = torch.floor(x).long(), torch.floor(y).long()
+    ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
+    m = torch.zeros(height * width, dtype=torch.bool, device=x.device)
+    m[i[ok] * width + j[ok]] = True
+    return m.view(height, width)
+
+
+def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
+    """Dilation of a (H, W) bool mask by a (2r+1) square, separably."""
+    f = mask.float()[None, None]
+    f = F.max_pool2d(f, (1, 2 * r + 1), stride=1, padding=(0, r))
+    f = F.max_pool2d(f, (2 * r + 1, 1), stride=1, padding=(r, 0))
+    return f[0, 0] > 0
+
+
+def _push_pull(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
+    """Colour (3, H, W) filled where ``den`` is 0 from coarser and coarser averages (a push-pull pyramid)."""
+    levels = [(num, den[0] if den.dim() == 3 else den)]
+    while min(levels[-1][1].shape[-2:]) > 1:
+        n, d = levels[-1]
+        levels.append(
+            (
+                F.avg_pool2d(n[None], 2, ceil_mode=True)[0],
+                F.avg_pool2d(d[None, None], 2, ceil_mode=True)[0, 0],
+            )
+        )
+    n, d = levels[-1]
+    fill = _ratio(n, d.expand_as(n))
+    for n, d in reversed(levels[:-1]):
+        up = F.interpolate(fill[None], size=d.shape[-2:], mode="bilinear", align_corners=False)[0]
+        fill = torch.where(d > 0, _ratio(n, d.expand_as(n)), up)
+    return fill
 
 
 def samples_from_image(
