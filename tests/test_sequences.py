@@ -78,6 +78,19 @@ def _sharpness(luma: np.ndarray, mask: np.ndarray) -> float:
     return float((lap[m] ** 2).mean())
 
 
+def _dilate(mask: np.ndarray, k: int) -> np.ndarray:
+    """Grow a mask by k pixels (4-neighbourhood)."""
+    out = mask.copy()
+    for _ in range(k):
+        grown = out.copy()
+        grown[1:, :] |= out[:-1, :]
+        grown[:-1, :] |= out[1:, :]
+        grown[:, 1:] |= out[:, :-1]
+        grown[:, :-1] |= out[:, 1:]
+        out = grown
+    return out
+
+
 def _interior(mask: np.ndarray, k: int = 2) -> np.ndarray:
     """Erode a mask by k pixels (so silhouettes against other surfaces do not count)."""
     out = mask.copy()
@@ -147,9 +160,8 @@ over "World"
     d = motion[sphere].mean(axis=0)
     assert np.linalg.norm(d) > 2.0 and abs(d[0]) > 10 * abs(d[1])  # crossing the frame horizontally
     d /= np.linalg.norm(d)
-    ys, xs = np.nonzero(sphere)
-    region = np.zeros_like(sphere)
-    region[ys.min() - 4 : ys.max() + 5, xs.min() - 4 : xs.max() + 5] = True
+    # The silhouette band: within 3 px of the sphere's outline in the pin-hole id layer.
+    region = _dilate(sphere, 3) & ~_interior(sphere, 3)
 
     def energy(img):
         gy, gx = np.gradient(_luma(img))
@@ -157,5 +169,6 @@ over "World"
         return float((along[region] ** 2).sum()), float((across[region] ** 2).sum())
 
     (a_m, c_m), (a_s, c_s) = energy(moving), energy(still)
+    print(f"gradient energy moving/still: along the motion {a_m / a_s:.3f}, across it {c_m / c_s:.3f}")
     assert a_m / a_s < 0.95, (a_m / a_s, c_m / c_s)
     assert a_m / a_s < c_m / c_s - 0.03, (a_m / a_s, c_m / c_s)
