@@ -49,6 +49,22 @@ def golden_path(shot: Path, frame: float) -> Path:
     return GOLDEN / f"{shot.stem}.{frame_label(frame)}.exr"
 
 
+def camera_override(path: Path, shot: Path, camera_lines: str) -> Path:
+    """Write a shot at ``path`` that sublayers ``shot`` and overrides its camera with ``camera_lines``.
+
+    The bundled shots keep their camera at ``/World/Camera`` (48 frames, centimetres).
+    """
+    path.write_text(
+        "#usda 1.0\n(\n"
+        f"    subLayers = [@{Path(shot).resolve().as_posix()}@]\n"
+        "    startTimeCode = 1\n    endTimeCode = 48\n    metersPerUnit = 0.01\n)\n"
+        'over "World"\n{\n    over "Camera"\n    {\n'
+        + "".join(f"        {line.strip()}\n" for line in camera_lines.strip().splitlines())
+        + "    }\n}\n"
+    )
+    return path
+
+
 def render_small(shot: Path, frame: float, out_dir: Path) -> np.ndarray:
     """Render one frame at the reference size; return its RGBA (H, W, 4) float32."""
     from cinelens.image import read_exr

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from cinelens.cli.app import app
 from cinelens.image import read_exr
 from cinelens.render import RenderOptions, frame_paths, plan_frames, render_frame, render_key
+from tests.sequences import camera_override
 
 ROOT = Path(__file__).resolve().parent.parent
 FOCUS_PULL = ROOT / "shots" / "focus_pull.usda"
@@ -104,22 +105,9 @@ def test_resume_skips_complete_frames_and_redoes_damaged_or_stale_ones(tmp_path,
 
 
 def test_a_failing_frame_is_reported_and_the_others_render(tmp_path):
-    shot = tmp_path / "broken_pull.usda"
-    shot.write_text(f"""#usda 1.0
-(
-    subLayers = [@{FOCUS_PULL.as_posix()}@]
-    startTimeCode = 1
-    endTimeCode = 48
-    metersPerUnit = 0.01
-)
-over "World"
-{{
-    over "Camera"
-    {{
-        float focusDistance.timeSamples = {{ 1: 29, 2: 1, 3: 29 }}
-    }}
-}}
-""")
+    shot = camera_override(
+        tmp_path / "broken_pull.usda", FOCUS_PULL, "float focusDistance.timeSamples = { 1: 29, 2: 1, 3: 29 }"
+    )
     out = tmp_path / "out"
     r = render(str(shot), "-o", str(out), "--frames", "1-3", "--resolution", RES, "--json")
     assert r.exit_code == 1

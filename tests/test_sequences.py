@@ -34,22 +34,7 @@ def test_frame_matches_reference(shot: Path, frame: float, tmp_path):
 def test_a_perturbed_lens_fails_the_comparison(tmp_path):
     """The tolerance catches a real regression: the focus pull's first frame at f/4 instead of f/5.6."""
     shot = sequences.SHOTS / "focus_pull.usda"
-    perturbed = tmp_path / "focus_pull.usda"
-    perturbed.write_text(f"""#usda 1.0
-(
-    subLayers = [@{shot.as_posix()}@]
-    startTimeCode = 1
-    endTimeCode = 48
-    metersPerUnit = 0.01
-)
-over "World"
-{{
-    over "Camera"
-    {{
-        float fStop = 4
-    }}
-}}
-""")
+    perturbed = sequences.camera_override(tmp_path / "focus_pull.usda", shot, "float fStop = 4")
     expected = read_exr(sequences.golden_path(shot, 1.0)).layer("R", "G", "B", "A")
     same = sequences.compare(sequences.render_small(shot, 1.0, tmp_path / "a"), expected)
     changed = sequences.compare(sequences.render_small(perturbed, 1.0, tmp_path / "b"), expected)
@@ -134,23 +119,9 @@ def test_fade_brightness_follows_the_fade_curve(tmp_path):
 def test_motion_blur_streaks_along_the_motion(tmp_path):
     """The moving sphere's edges soften across the motion (gradients along it drop), not along it."""
     shot = sequences.SHOTS / "motion.usda"
-    static = tmp_path / "static_motion.usda"
-    static.write_text(f"""#usda 1.0
-(
-    subLayers = [@{shot.as_posix()}@]
-    startTimeCode = 1
-    endTimeCode = 48
-    metersPerUnit = 0.01
-)
-over "World"
-{{
-    over "Camera"
-    {{
-        double shutter:open = 0
-        double shutter:close = 0
-    }}
-}}
-""")
+    static = sequences.camera_override(
+        tmp_path / "static_motion.usda", shot, "double shutter:open = 0\ndouble shutter:close = 0"
+    )
     size = 192
     moving = _render("motion.usda", 24.0, tmp_path, size)
     still = _render(str(static), 24.0, tmp_path, size)
