@@ -31,7 +31,7 @@ venv: $(VENV)/.installed        ## create .venv and install cinelens
 venv-dev: $(VENV)/.installed-dev  ## create .venv and install cinelens with dev extras
 
 DEMO_SHOT ?= shots/focus_pull.usda
-DEMO_RES  ?= 128x128
+DEMO_RES  ?= 256x256
 DEMO_OUT  ?= render/focus_pull
 
 demo: $(VENV)/.installed  ## render the default shot (the focus pull) and print where the frames are
