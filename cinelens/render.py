@@ -236,11 +236,9 @@ def _focus_options(frame, options: RenderOptions):
 
 
 def _apply_filters(rgb, frame):
-    """The shot's per-frame filters (exposure, fade, star/diffraction, distortion) after focus."""
-    try:
-        from cinelens.filters import apply_frame_filters
-    except ImportError:  # filters without a per-shot entry point: exposure only
-        return rgb * (2.0 ** float(getattr(frame.camera, "exposure", 0.0)))
+    """The shot's per-frame filters (exposure, star / diffraction, distortion, vignetting, fade)."""
+    from cinelens.filters.frame import apply_frame_filters
+
     return apply_frame_filters(rgb, frame.settings or {}, camera=frame.camera)
 
 
