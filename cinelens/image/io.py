@@ -124,15 +124,26 @@ def write_exr(
     return Path(path)
 
 
-def read_exr(path: str | os.PathLike) -> ExrImage:
-    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+def open_image(path: str | os.PathLike, label: str = ""):
+    """Open an image for reading through OIIO, or raise :class:`ImageIOError` saying why.
+
+    Returns ``(oiio, inp, p)``: the module, an open ``ImageInput`` (the caller closes it) and the
+    path as a string. ``label`` prefixes the messages (``"texture"`` -> ``texture x.png: ...``).
+    """
     oiio = _oiio()
     p = str(path)
+    where = f"{label} {p}" if label else p
     if not Path(p).is_file():
-        raise ImageIOError(f"{p}: no such file")
+        raise ImageIOError(f"{where}: no such file")
     inp = oiio.ImageInput.open(p)
     if inp is None:
-        raise ImageIOError(f"{p}: cannot read: {oiio.geterror()}")
+        raise ImageIOError(f"{where}: cannot read: {oiio.geterror()}")
+    return oiio, inp, p
+
+
+def read_exr(path: str | os.PathLike) -> ExrImage:
+    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+    oiio, inp, p = open_image(path)
     try:
         spec = inp.spec()
         if spec.deep:
@@ -203,13 +214,7 @@ def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarr
     ``color_space``: ``"sRGB"`` decodes the sRGB transfer function, ``"raw"`` keeps the
     values, ``"auto"`` decodes 8/16-bit integer files (PNG, JPEG, TIFF) and keeps float files.
     """
-    oiio = _oiio()
-    p = str(path)
-    if not Path(p).is_file():
-        raise ImageIOError(f"texture {p}: no such file")
-    inp = oiio.ImageInput.open(p)
-    if inp is None:
-        raise ImageIOError(f"texture {p}: cannot read: {oiio.geterror()}")
+    oiio, inp, p = open_image(path, "texture")
     try:
         spec = inp.spec()
         data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)

@@ -45,6 +45,7 @@ import torch
 
 from cinelens.errors import ImageIOError, SampleError
 from cinelens.image.atomic import atomic_path
+from cinelens.image.io import open_image
 from cinelens.samples.buffer import SampleBuffer
 
 #: Deep channel names, in file order.
@@ -203,13 +204,7 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
     SampleError
         A deep image without the cinelens channels (the message lists what it has).
     """
-    oiio = _oiio()
-    p = str(path)
-    if not Path(p).is_file():
-        raise ImageIOError(f"{p}: no such file")
-    inp = oiio.ImageInput.open(p)
-    if inp is None:
-        raise ImageIOError(f"{p}: cannot read: {oiio.geterror()}")
+    oiio, inp, p = open_image(path)
     try:
         spec = inp.spec()
         if not spec.deep:
