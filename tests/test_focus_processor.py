@@ -343,8 +343,8 @@ def test_real_lommel_bank_flat_field_and_determinism(mode):
     assert torch.equal(a.image, proc(buf, _camera()).image)
 
 
-def test_chunking_by_table_runs_changes_nothing(monkeypatch):
-    import cinelens.focus.processor as proc_mod
+def test_chunking_of_the_sample_passes_changes_nothing(monkeypatch):
+    import cinelens.focus.splat as splat_mod
 
     buf = grid_samples(
         W,
@@ -355,7 +355,8 @@ def test_chunking_by_table_runs_changes_nothing(monkeypatch):
         depth_fn=lambda X, Y: 300.0 + 10 * X.double(),
     )
     whole = _proc(mode="paper")(buf, _camera())
-    monkeypatch.setattr(proc_mod, "CHUNK_POINTS", 500)
+    splat_mod_defaults = splat_mod.splat.__kwdefaults__
+    monkeypatch.setitem(splat_mod_defaults, "chunk", 333)  # chunks cut through table runs
     chunked = _proc(mode="paper")(buf, _camera())
     torch.testing.assert_close(chunked.image, whole.image, rtol=1e-5, atol=1e-6)
 

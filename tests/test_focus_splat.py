@@ -219,3 +219,28 @@ def test_psf_floor_keeps_each_table_sum():
         assert p.shape[-1] <= t.shape[-1] and p.shape[-1] % 2 == 1
         for sl in p.reshape(-1, *p.shape[-2:]):  # per (channel, offset) slice
             assert float(sl[sl > 0].min()) >= 1e-4 * float(sl.max()) * 0.999
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
+    """Samples exactly on table depths (t = 0 and t = 1, so a run gives one table nothing), a tall strip and
+    a wide strip (FFT regions much longer than wide), zero-weight samples alone in a corner (they reach
+    pixels with nothing: exact zeros), and per-sample chunks that cut through table runs."""
+    h, w = 40, 48
+    g = torch.Generator().manual_seed(11)
+    ys, xs = torch.meshgrid(torch.arange(4.0, 36.0, 0.5), torch.tensor([20.0, 20.5, 21.0]), indexing="ij")
+    tall = (xs.flatten(), ys.flatten(), torch.full((xs.numel(),), 400.0))  # on the last table's depth
+    xw, yw = torch.meshgrid(torch.arange(6.0, 42.0, 0.5), torch.tensor([8.0, 8.5]), indexing="xy")
+    wide = (xw.flatten(), yw.flatten(), torch.full((xw.numel(),), 300.0))  # on a middle table's depth
+    lone = (torch.tensor([44.0, 45.5]), torch.tensor([36.0, 37.0]), torch.tensor([250.0, 260.0]))
+    x, y, z = (torch.cat([a[k] for a in (tall, wide, lone)]).double() for k in range(3))
+    n = len(z)
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.1
+    wt[-2:] = 0.0
+    ref = _reference(x, y, rgb, z, wt, BANK, h, w)
+    for chunk in (7, 1 << 20):
+        fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method, tile_px=16, chunk=chunk).double().numpy()
+        _compare(fast, ref)
+        _compare(_ratio(fast), _ratio(ref))
+        assert (fast[:, :, 38:, 46:] == 0).all() and (ref[:, :, 38:, 46:] == 0).all()

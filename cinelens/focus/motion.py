@@ -73,6 +73,7 @@ def expand_paths(
     step_px: float = 0.5,
     radius_px_fn=None,
     max_steps: int = 4096,
+    with_source: bool = True,
 ):
     """Replace each moving sample by the points of its path over the camera's shutter.
 
@@ -91,7 +92,7 @@ def expand_paths(
     Returns
     -------
     x, y, rgb, depth, weight : the points, (M_total, ...) tensors; weight is ``w / M`` per point.
-    src : torch.LongTensor, (M_total,)
+    src : torch.LongTensor, (M_total,), or None with ``with_source=False`` and no moving sample
         Index of the sample each point comes from.
     """
     if not step_px > 0:
@@ -99,9 +100,11 @@ def expand_paths(
     s_open, s_close, b_open, b_dur, centred = _path_params(shutter_buffer, shutter_camera)
     dev = depth_mm.device
     n = int(depth_mm.shape[0])
-    moving = (motion_px != 0).any(dim=-1) | (depth_open != depth_close)
-    if s_close <= s_open or n == 0 or not bool(moving.any()):
-        return x_px, y_px, rgb, depth_mm, weight, torch.arange(n, device=dev)
+    moving = None
+    if s_close > s_open and n:
+        moving = (motion_px != 0).any(dim=-1) | (depth_open != depth_close)
+    if moving is None or not bool(moving.any()):  # every point is its sample
+        return x_px, y_px, rgb, depth_mm, weight, torch.arange(n, device=dev) if with_source else None
     frac = (s_close - s_open) / b_dur
     m = step_counts(
         motion_px,

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cinelens._heap import reuse_freed_memory
 from cinelens.camera import Camera, Filmback, Lens
 from cinelens.errors import LensError, OptionError, SampleError
 from cinelens.focus import motion as _motion
@@ -36,9 +37,6 @@ MODES = ("paper", "layered")
 FILMS = ("fixed-fov", "paper")
 #: The default compositing mode of shots and ``cinelens focus`` (see docs/validation.md for the scores).
 DEFAULT_MODE = "layered"
-
-#: Largest number of path points accumulated in one pass (bounds memory; the sum is linear).
-CHUNK_POINTS = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -200,12 +198,14 @@ class FocusProcessor:
     def __call__(self, samples, camera: Camera, *, lens: Lens | None = None) -> FocusResult:
         """Render ``samples`` (a SampleBuffer) through ``camera``'s lens (or ``lens``) onto its filmback."""
         threads = self.options.threads
-        if threads is None or samples.device.type != "cpu":
+        if samples.device.type != "cpu":
             return self._process(samples, camera, lens)
         before = torch.get_num_threads()
-        torch.set_num_threads(int(threads))
+        if threads is not None:
+            torch.set_num_threads(int(threads))
         try:
-            return self._process(samples, camera, lens)
+            with reuse_freed_memory():  # no page faults for every large temporary (see cinelens._heap)
+                return self._process(samples, camera, lens)
         finally:
             torch.set_num_threads(before)
 
@@ -218,22 +218,33 @@ class FocusProcessor:
         s = int(opts.subpixel)
         dev = samples.device
         sx, sy = W / samples.width_px, H / samples.height_px
-        x = samples.film_xy[:, 0].double() * sx
-        y = samples.film_xy[:, 1].double() * sy
-        mv = samples.motion.double() * torch.tensor([sx, sy], dtype=torch.float64, device=dev)
-        if opts.film == "paper" and opts.breathing and not lens.is_pinhole:
+        breathe = opts.film == "paper" and opts.breathing and not lens.is_pinhole
+        if sx == 1 and sy == 1 and s == 1 and not breathe:
+            x, y = samples.film_xy[:, 0], samples.film_xy[:, 1]  # as they are (the lattice snaps in float64)
+        else:
+            x = samples.film_xy[:, 0].double().mul_(sx)
+            y = samples.film_xy[:, 1].double().mul_(sy)
+        shutter_cam = (camera.shutter.open, camera.shutter.close) if opts.motion_blur else (0.0, 0.0)
+        if shutter_cam[1] > shutter_cam[0]:
+            mv = samples.motion.double() * torch.tensor([sx, sy], dtype=torch.float64, device=dev)
+        else:  # no exposure interval: the paths are not used
+            mv = samples.motion
+        if breathe:
             # Film at V_U instead of F: the image is V_U / F larger about the optical axis.
             m = lens.focused_image_distance_mm / lens.focal_length_mm
             cx, cy = fb.film_to_raster(0.0, 0.0)
-            x, y, mv = cx + m * (x - cx), cy + m * (y - cy), mv * m
+            x, y, mv = x.sub_(cx).mul_(m).add_(cx), y.sub_(cy).mul_(m).add_(cy), mv * m
             area = m * m  # each sample now stands for m^2 times the film area
         else:
             area = 1.0
-        x, y, mv = x * s, y * s, mv * s
+        if s > 1:
+            x, y, mv = x.mul_(s), y.mul_(s), mv * s
         fb_s = Filmback(fb.width_mm, fb.height_mm, W * s, H * s, fb.offset_x_mm, fb.offset_y_mm)
         F_mm = lens.focal_length_mm
         depths = [samples.depth, samples.depth_open, samples.depth_close]
         for name, d in zip(("depth", "depth_open", "depth_close"), depths, strict=True):
+            if len(d) == 0 or float(d.min()) > F_mm:
+                continue
             bad = d <= F_mm
             if bool(bad.any()):
                 k = int(torch.nonzero(bad)[0])
@@ -249,7 +260,6 @@ class FocusProcessor:
         bank = self.bank
         if bank is None:
             bank = self.bank_builder(lens, fb_s, dmin, max(dmax, dmin * (1 + 1e-9)), opts, dev)
-        shutter_cam = (camera.shutter.open, camera.shutter.close) if opts.motion_blur else (0.0, 0.0)
         radius_fn = _radius_fn(bank)
         px, py, rgb, z, w, _ = _motion.expand_paths(
             x,
@@ -264,9 +274,11 @@ class FocusProcessor:
             shutter_camera=shutter_cam,
             step_px=opts.motion_step_px * s,
             radius_px_fn=radius_fn,
+            with_source=False,
         )
         # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
-        w = w * (s * s * area)
+        if s * s * area != 1.0:
+            w = w * (s * s * area)
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
         rgb_out, alpha, valid = resolve(px, py, rgb, z, w, bank, H * s, W * s, opts, z_ref)
         if s > 1:
@@ -315,53 +327,23 @@ def _radius_fn(bank):
 
 
 def accumulate(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: float) -> torch.Tensor:
-    """Eq. (20)'s accumulation (5, C, H, W) of all points, in chunks of about :data:`CHUNK_POINTS`.
-
-    The chunks are runs of depth tables (the points sorted by their nearer table k0), so each table is
-    convolved once, or twice where a chunk boundary falls on it; a single table holding more points than a
-    chunk is split too (memory stays bounded). The sum is linear, so chunking changes nothing but memory.
-    """
-
-    def run(sel):
-        return _splat.splat(
-            x[sel],
-            y[sel],
-            rgb[sel],
-            z[sel],
-            w[sel],
-            bank,
-            height,
-            width,
-            attenuation=opts.depth_attenuation,
-            z_ref_mm=z_ref,
-            method=opts.method,
-            tile_px=int(opts.tile_px),
-            floor=float(opts.psf_floor),
-        )
-
-    n = int(z.shape[0])
-    if n <= CHUNK_POINTS:
-        return run(slice(None))
-    k0 = _splat.interpolation(bank, z)[0]
-    order = torch.argsort(k0, stable=True)
-    _, counts = torch.unique_consecutive(k0[order], return_counts=True)
-    # Cut points: table-run boundaries, and inside a run longer than a chunk every CHUNK_POINTS points.
-    cuts, pos, start = [0], 0, 0
-    for c in counts.tolist():
-        if pos + c - start > CHUNK_POINTS and pos > start:
-            cuts.append(pos)
-            start = pos
-        pos += c
-        while pos - start > CHUNK_POINTS:
-            start += CHUNK_POINTS
-            cuts.append(start)
-    if cuts[-1] != n:
-        cuts.append(n)
-    acc = None
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        part = run(order[a:b])
-        acc = part if acc is None else acc + part
-    return acc
+    """Eq. (20)'s accumulation (5, C, H, W) of all points (:func:`cinelens.focus.splat.splat`, which works
+    through the points a chunk at a time and the tables one at a time, so memory stays bounded)."""
+    return _splat.splat(
+        x,
+        y,
+        rgb,
+        z,
+        w,
+        bank,
+        height,
+        width,
+        attenuation=opts.depth_attenuation,
+        z_ref_mm=z_ref,
+        method=opts.method,
+        tile_px=int(opts.tile_px),
+        floor=float(opts.psf_floor),
+    )
 
 
 def split(acc: torch.Tensor):

@@ -44,6 +44,9 @@ N_BASE = 5
 
 METHODS = ("auto", "direct", "fft")
 
+#: Samples handled at a time by :func:`splat`'s per-sample passes (bounds their temporaries).
+CHUNK_SAMPLES = 1 << 20
+
 #: Table entries below this fraction of their table's peak are set to zero (and the table rescaled to its
 #: sum), in both implementations: diffraction tails reach ~100 px at 1e-12 of the peak and would otherwise
 #: make every table the size of the largest.
@@ -90,11 +93,15 @@ def lattice(x_px: torch.Tensor, y_px: torch.Tensor, grid: int):
     iy, ix : torch.LongTensor, (N,)
         Offset indices in ``0 .. grid-1`` (the sample sits at ``(j + ix/grid, i + iy/grid)``).
     """
-    gx = torch.floor(x_px.double() * grid + 0.5).long()
-    gy = torch.floor(y_px.double() * grid + 0.5).long()
-    j = torch.div(gx, grid, rounding_mode="floor")
-    i = torch.div(gy, grid, rounding_mode="floor")
-    return i, j, gy - grid * i, gx - grid * j
+
+    def axis(v):
+        g = (v.double() * grid).add_(0.5).floor_().long()  # floor(grid v + 1/2), in float64
+        cell = torch.div(g, grid, rounding_mode="floor")
+        return cell, g.sub_(cell * grid)
+
+    j, ix = axis(x_px)
+    i, iy = axis(y_px)
+    return i, j, iy, ix
 
 
 def interpolation(bank, depth_mm: torch.Tensor):
@@ -102,8 +109,7 @@ def interpolation(bank, depth_mm: torch.Tensor):
     k0, t = bank.lookup(depth_mm.double())
     k0 = k0.long()
     t = t.double()
-    t = torch.where(t < T_SNAP, torch.zeros_like(t), t)
-    t = torch.where(t > 1.0 - T_SNAP, torch.ones_like(t), t)
+    t = t.masked_fill(t < T_SNAP, 0.0).masked_fill_(t > 1.0 - T_SNAP, 1.0)
     k1 = torch.clamp(k0 + 1, max=len(bank.tables) - 1)
     return k0, k1, 1.0 - t, t
 
@@ -243,6 +249,7 @@ def splat(
     tile_px: int = 1024,
     fft_dtype: torch.dtype = torch.float64,
     floor: float = PSF_FLOOR,
+    chunk: int = CHUNK_SAMPLES,
 ) -> torch.Tensor:
     """Eq. (20)'s accumulation, batched: one impulse image per depth table, convolved with the table.
 
@@ -259,68 +266,106 @@ def splat(
         a small fraction of a bright neighbour's PSF).
     floor : float
         As in :func:`_reference`.
+    chunk : int
+        Samples handled at a time in the per-sample passes (bounds their temporaries).
 
     Returns
     -------
     torch.Tensor, (5, C, height, width) float32
+
+    Memory: 16 bytes per sample (its lattice position, table and interpolation weight, and the sort order),
+    the temporaries of ``chunk`` samples, one impulse image of 5 x P float32 values per pixel of the largest
+    table's region, and one tile's FFTs.
     """
     if method not in METHODS:
         raise OptionError("method", method, "one of " + ", ".join(METHODS))
     grid, C = _check(bank, height, width)
     P = grid * grid
+    H, W = int(height), int(width)
     dev = torch.as_tensor(x_px).device
     x = torch.as_tensor(x_px, device=dev)
     y = torch.as_tensor(y_px, device=dev)
     z = torch.as_tensor(depth_mm, device=dev)
-    vals = base_values(
-        torch.as_tensor(rgb, device=dev),
-        z,
-        torch.as_tensor(weight, device=dev),
-        attenuation=attenuation,
-        z_ref_mm=z_ref_mm,
-    )
-    i, j, iy, ix = lattice(x, y, grid)
-    k0, k1, w0, w1 = interpolation(bank, z)
-    acc = torch.zeros(N_BASE, C, height, width, dtype=torch.float32, device=dev)
-    if len(z) == 0:
+    rgb = torch.as_tensor(rgb, device=dev)
+    w = torch.as_tensor(weight, device=dev)
+    acc = torch.zeros(N_BASE, C, H, W, dtype=torch.float32, device=dev)
+    n = int(z.shape[0])
+    if n == 0:
         return acc
     tables = prepare_tables(bank, floor)
-    # Two contributions per sample: (1 - t) to table k0 and t to table k1 (P&C 1981, §3.2: linear
-    # interpolation between the two nearest tables, moved out of the sum by linearity). With the samples
-    # sorted by k0, table k's contributions are two contiguous runs: k0 == k (weight 1 - t) and
-    # k0 == k - 1 (weight t).
-    order = torch.argsort(k0, stable=True)
-    k0, k1, w0, w1 = k0[order], k1[order], w0[order], w1[order]
-    i, j, phase, vals = i[order], j[order], (iy * grid + ix)[order], vals[order]
-    ks, counts = torch.unique_consecutive(k0, return_counts=True)
-    starts = torch.cumsum(counts, 0) - counts
-    run = {
-        int(k): (int(a), int(a + c))
-        for k, a, c in zip(ks.tolist(), starts.tolist(), counts.tolist(), strict=True)
-    }
-    for k in sorted(set(run) | {kk + 1 for kk in run if kk + 1 < len(tables)}):
-        parts = []
-        if k in run:
-            a, b = run[k]
-            parts.append((slice(a, b), w0[a:b]))
-        if k - 1 in run:
-            a, b = run[k - 1]
-            up = k1[a:b] == k  # k1 == k0 at the clamped last table: no second contribution
-            parts.append((slice(a, b), torch.where(up, w1[a:b], torch.zeros_like(w1[a:b]))))
-        if len(parts) == 1:
-            sl, wt = parts[0]
-            ti, tj, tp, tv = i[sl], j[sl], phase[sl], vals[sl] * wt[:, None]
-        else:
-            ti, tj, tp = (torch.cat([v[sl] for sl, _ in parts]) for v in (i, j, phase))
-            tv = torch.cat([vals[sl] * wt[:, None] for sl, wt in parts])
-        _splat_table(
+    K = len(tables)
+    chunk = max(1, int(chunk))
+    # Pass 1, chunk by chunk: each sample's lattice position, nearer table k0 and interpolation weight t.
+    key_dtype = torch.int16 if K < 2**15 else torch.int32
+    i_all = torch.empty(n, dtype=torch.int32, device=dev)
+    j_all = torch.empty(n, dtype=torch.int32, device=dev)
+    ph_all = torch.empty(n, dtype=torch.uint8, device=dev)
+    t_all = torch.empty(n, dtype=torch.float32, device=dev)
+    key = torch.empty(n, dtype=key_dtype, device=dev)
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        i, j, iy, ix = lattice(x[a:b], y[a:b], grid)
+        k0, _, _, t = interpolation(bank, z[a:b])
+        i_all[a:b], j_all[a:b], t_all[a:b], key[a:b] = i, j, t, k0
+        ph_all[a:b] = iy.mul_(grid).add_(ix)
+    # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
+    # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0 (one
+    # stable sort of small integer keys), table k's contributions are two runs: k0 == k and k0 == k - 1.
+    order = torch.sort(key, stable=True).indices
+    counts = torch.bincount(key, minlength=K).tolist()
+    # Runs whose weights are all 0 for a table (t == 1 everywhere, or t == 0) give it nothing.
+    lower = torch.bincount(key, weights=(t_all < 1).to(torch.float32), minlength=K).tolist()
+    upper = torch.bincount(key, weights=(t_all > 0).to(torch.float32), minlength=K).tolist()
+    del key
+    starts = [0]
+    for c in counts:
+        starts.append(starts[-1] + c)
+    work = None  # the impulse image, reused from table to table
+    for k in range(K):
+        runs = [(starts[k], starts[k + 1], False)] if lower[k] > 0 else []
+        if k and upper[k - 1] > 0:
+            runs.append((starts[k - 1], starts[k], True))
+        if not runs:
+            continue
+        S = int(tables[k].shape[-1])
+        r = S // 2
+        idx = torch.cat([order[a:b] for a, b, _ in runs]) if len(runs) > 1 else order[runs[0][0] : runs[0][1]]
+        ti, tj = i_all.index_select(0, idx), j_all.index_select(0, idx)
+        imin, imax = (int(v) for v in torch.aminmax(ti))
+        jmin, jmax = (int(v) for v in torch.aminmax(tj))
+        R0, R1 = max(imin, -r), min(imax, H - 1 + r)  # the region that can reach the frame
+        C0, C1 = max(jmin, -r), min(jmax, W - 1 + r)
+        if R0 > R1 or C0 > C1:
+            continue
+        h, wd = R1 - R0 + 1, C1 - C0 + 1
+        need = N_BASE * P * h * wd
+        if work is None or work.numel() < need:
+            work = None
+            work = torch.empty(need, dtype=torch.float32, device=dev)
+        imp = work[:need].view(N_BASE, P * h * wd).zero_()
+        pos = 0
+        for a, b, up in runs:
+            for c0 in range(a, b, chunk):
+                c1 = min(c0 + chunk, b)
+                sl = slice(pos + c0 - a, pos + c1 - a)
+                cidx, i, j = idx[sl], ti[sl], tj[sl]
+                inside = (i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)
+                if not bool(inside.all()):
+                    sel = torch.nonzero(inside).squeeze(1)
+                    cidx, i, j = cidx.index_select(0, sel), i.index_select(0, sel), j.index_select(0, sel)
+                t = t_all.index_select(0, cidx)
+                wt = w.index_select(0, cidx).to(torch.float32) * (t if up else 1.0 - t)
+                vals = _values(rgb.index_select(0, cidx), z.index_select(0, cidx), wt, attenuation, z_ref_mm)
+                lin = ph_all.index_select(0, cidx).long().mul_(h).add_(i - R0).mul_(wd).add_(j - C0)
+                imp.index_add_(1, lin, vals)
+            pos += b - a
+        del idx, ti, tj
+        _convolve_table(
             acc,
-            tables[k].to(device=dev),
-            ti,
-            tj,
-            tp,
-            tv,
-            P,
+            tables[k].to(device=dev).reshape(C, P, S, S),
+            imp.view(N_BASE, P, h, wd),
+            R0,
+            C0,
             method=method,
             tile_px=tile_px,
             fft_dtype=fft_dtype,
@@ -328,120 +373,124 @@ def splat(
     return acc
 
 
-def _splat_table(acc, table, i, j, phase, vals, P, *, method, tile_px, fft_dtype):
-    """Add the contributions of one depth table's samples into ``acc`` (in place)."""
-    C, G, _, S, _ = table.shape
+def _values(rgb, depth_mm, wt, attenuation: bool, z_ref_mm: float) -> torch.Tensor:
+    """Base channels (5, n) float32 of samples with weights ``wt`` (film area x interpolation weight)."""
+    wa = (
+        wt * (z_ref_mm / depth_mm.to(torch.float64)).square_().to(torch.float32) if attenuation else wt
+    )  # P&C 1981, eq. (20): 1/z^2, scaled by z_ref^2 (see base_values)
+    vals = torch.empty(N_BASE, wt.shape[0], dtype=torch.float32, device=wt.device)
+    torch.mul(rgb.to(torch.float32).T, wa, out=vals[:3])
+    vals[3] = wa
+    vals[4] = wt
+    return vals
+
+
+def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dtype):
+    """Convolve one table's impulse image with the table and add it into ``acc`` (in place), tile by tile.
+
+    Parameters
+    ----------
+    acc : (5, C, H, W) float32
+    kern : (C, P, S, S) the table.
+    imp : (5, P, h, w) float32, the impulses of pixel rows ``R0 .. R0 + h - 1`` and columns
+        ``C0 .. C0 + w - 1`` (which may lie up to ``S // 2`` outside the frame).
+    """
+    C, P, S, _ = kern.shape
     H, W = acc.shape[-2:]
+    _, _, h, wd = imp.shape
     r = S // 2
-    kern = table.reshape(C, P, S, S)
-    keep = (vals[:, N_BASE - 1] != 0) & (i >= -r) & (i < H + r) & (j >= -r) & (j < W + r)  # reaches the frame
-    if not bool(keep.all()):
-        i, j, phase, vals = i[keep], j[keep], phase[keep], vals[keep]
-    if len(i) == 0:
+    R1, C1 = R0 + h - 1, C0 + wd - 1
+    oy0, oy1 = max(R0 - r, 0), min(R1 + r + 1, H)
+    ox0, ox1 = max(C0 - r, 0), min(C1 + r + 1, W)
+    if S == 1:  # an in-focus table: each sample adds to its own pixel only
+        acc[:, :, R0 : R1 + 1, C0 : C1 + 1] += torch.einsum("bphw,cp->bchw", imp, kern[:, :, 0, 0].float())
         return
-    if S == 1:  # an in-focus table: each sample lands in its own pixel
-        inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-        i, j, phase, vals = i[inside], j[inside], phase[inside], vals[inside]
-        contrib = vals[:, :, None] * kern[:, phase, 0, 0].T.double()[:, None, :]  # (n, 5, C)
-        flat = acc.view(N_BASE, C, H * W)
-        lin = i * W + j
-        tmp = torch.zeros(N_BASE, C, H * W, dtype=torch.float64, device=acc.device)
-        tmp.index_add_(2, lin, contrib.permute(1, 2, 0).contiguous())
-        flat += tmp.to(acc.dtype)
-        return
-    oy0, oy1 = max(int(i.min()) - r, 0), min(int(i.max()) + r + 1, H)
-    ox0, ox1 = max(int(j.min()) - r, 0), min(int(j.max()) + r + 1, W)
-    if oy0 >= oy1 or ox0 >= ox1:
-        return
-    kflip = kern.flip(-1, -2).float()
-    spectra: dict = {}  # the table's FFTs per tile size
-    # Give each sample to every tile it reaches (rows i - r .. i + r, columns likewise; usually one tile),
-    # sorted by tile: the work per table stays linear in its samples whatever the number of tiles.
-    nty = (oy1 - oy0 + tile_px - 1) // tile_px
-    ntx = (ox1 - ox0 + tile_px - 1) // tile_px
-    if nty * ntx > 1:
-        a_lo = torch.div(i - r - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
-        a_hi = torch.div(i + r - oy0, tile_px, rounding_mode="floor").clamp(0, nty - 1)
-        b_lo = torch.div(j - r - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
-        b_hi = torch.div(j + r - ox0, tile_px, rounding_mode="floor").clamp(0, ntx - 1)
-        na, nb = a_hi - a_lo + 1, b_hi - b_lo + 1
-        copies = na * nb
-        src = torch.repeat_interleave(torch.arange(len(i), device=i.device), copies)
-        k = torch.arange(len(src), device=i.device) - (torch.cumsum(copies, 0) - copies)[src]
-        tid = (a_lo[src] + torch.div(k, nb[src], rounding_mode="floor")) * ntx + b_lo[src] + k % nb[src]
-        order = torch.argsort(tid, stable=True)
-        src = src[order]
-        i, j, phase, vals = i[src], j[src], phase[src], vals[src]
-        counts = torch.bincount(tid, minlength=nty * ntx).tolist()
-        starts = [0]
-        for c in counts:
-            starts.append(starts[-1] + c)
-    for a, ty0 in enumerate(range(oy0, oy1, tile_px)):
+    kflip = None
+    spectra: dict = {}  # the table's FFTs per FFT size
+    for ty0 in range(oy0, oy1, tile_px):
         ty1 = min(ty0 + tile_px, oy1)
-        for b, tx0 in enumerate(range(ox0, ox1, tile_px)):
+        for tx0 in range(ox0, ox1, tile_px):
             tx1 = min(tx0 + tile_px, ox1)
-            # Input region: the tile grown by the kernel radius; samples there reach the tile.
-            iy0, ix0 = ty0 - r, tx0 - r
-            hi, wi = ty1 - ty0 + 2 * r, tx1 - tx0 + 2 * r
-            if nty * ntx > 1:
-                sl = slice(starts[a * ntx + b], starts[a * ntx + b + 1])
-                ci, cj, cp, cv = i[sl], j[sl], phase[sl], vals[sl]
-            else:
-                ci, cj, cp, cv = i, j, phase, vals
-            m = (ci >= iy0) & (ci < iy0 + hi) & (cj >= ix0) & (cj < ix0 + wi)
-            if not bool(m.any()):
-                continue
-            li, lj, lp, lv = ci[m] - iy0, cj[m] - ix0, cp[m], cv[m]
-            imp = torch.zeros(N_BASE, P, hi * wi, dtype=torch.float64, device=acc.device)
-            imp.index_put_(
-                (torch.arange(N_BASE, device=acc.device)[:, None], lp[None, :], (li * wi + lj)[None, :]),
-                lv.T.contiguous(),
-                accumulate=True,
-            )
-            imp = imp.view(N_BASE, P, hi, wi)
+            # The impulses that reach the tile: rows e0..e1, columns f0..f1 of the region.
+            e0, e1 = max(ty0 - r, R0), min(ty1 - 1 + r, R1)
+            f0, f1 = max(tx0 - r, C0), min(tx1 - 1 + r, C1)
+            th, tw = ty1 - ty0, tx1 - tx0
+            # Linear convolution: output index o is image row e0 - r + o; the FFT size is large enough that
+            # nothing wraps onto the wanted rows o = ty0 - e0 + r ...
+            oh, ow = ty0 - e0 + r, tx0 - f0 + r
+            Lh = max(e1 - e0 + 1 + 2 * r - oh, oh + th)
+            Lw = max(f1 - f0 + 1 + 2 * r - ow, ow + tw)
             use = method
             if use == "auto":
-                use = (
-                    "fft"
-                    if _fft_cost(hi, wi, P, C) < _direct_cost(ty1 - ty0, tx1 - tx0, S, P, C)
-                    else "direct"
-                )
+                use = "fft" if _fft_cost(Lh, Lw, P, C) < _direct_cost(th, tw, S, P, C) else "direct"
+            part = imp[:, :, e0 - R0 : e1 - R0 + 1, f0 - C0 : f1 - C0 + 1]
             if use == "fft":
-                occ = torch.zeros(P, hi * wi, dtype=torch.float64, device=acc.device)
-                occ[lp, li * wi + lj] = 1.0
-                out = _fft_tile(imp, occ.view(P, hi, wi), kern, r, ty1 - ty0, tx1 - tx0, fft_dtype, spectra)
+                out = _fft_tile(part, kern, (oh, ow), (th, tw), (Lh, Lw), fft_dtype, spectra)
             else:
-                out = F.conv2d(
-                    imp.float(), kflip
-                )  # (5, C, th, tw); conv2d correlates, so the kernel is flipped
-            acc[:, :, ty0:ty1, tx0:tx1] += out.to(acc.dtype)
+                if kflip is None:
+                    kflip = kern.flip(-1, -2).float()
+                # conv2d correlates (kernel flipped); its input is the tile grown by r, zeros outside.
+                pad = (f0 - (tx0 - r), (tx1 + r - 1) - f1, e0 - (ty0 - r), (ty1 + r - 1) - e1)
+                out = F.conv2d(F.pad(part, pad), kflip)  # (5, C, th, tw)
+            acc[:, :, ty0:ty1, tx0:tx1] += out
+            del out
 
 
-def _fft_tile(imp, occ, kern, r, th, tw, fft_dtype, spectra=None):
-    """Circular FFT convolution of an impulse tile with a table, with exact zeros where nothing reaches.
+def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
+    """Linear convolution of an impulse tile with a table by FFT, exact zeros where nothing reaches.
 
-    The valid outputs of a tile grown by the kernel radius never wrap around, so an FFT of the tile's own
-    size is enough. Which pixels the samples reach is a convolution of 0/1 occupancy with the 0/1 support
-    of the table: integers, >= 1 where reached, so a threshold of 1/2 is exact despite FFT rounding.
+    Parameters
+    ----------
+    imp : (5, P, hi, wi) impulses (any float dtype; channel 4 is the coverage weight, > 0 at every
+        sample).
+    kern : (C, P, S, S) the table.
+    offset, size : the output rows/columns wanted, as (row, column) offsets into the linear convolution
+        (index ``o`` is input index ``o - r``) and their count.
+    length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
+        lands on the wanted outputs.
+
+    Which pixels the samples reach is a convolution of the 0/1 occupancy (coverage > 0) with the 0/1
+    support of the table: integers, >= 1 where reached, so a threshold of 1/2 is exact despite rounding.
+
+    Returns
+    -------
+    (5, C, th, tw) float64
     """
     _, P, hi, wi = imp.shape
-    nh, nw = _next_fast(hi), _next_fast(wi)
+    nh, nw = _next_fast(length[0]), _next_fast(length[1])
+    (oh, ow), (th, tw) = offset, size
     spectra = {} if spectra is None else spectra
     if (nh, nw) not in spectra:
         spectra[(nh, nw)] = (
-            torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw)),  # (C, P, nh, nw//2+1)
-            torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw)),  # (P, ...)
+            _padded_rfft2(kern.to(fft_dtype), nh, nw),  # (C, P, nh, nw//2+1)
+            _padded_rfft2((kern > 0).any(dim=0).to(fft_dtype), nh, nw),  # (P, ...)
         )
     spec_k, spec_s = spectra[(nh, nw)]
     total = None
     reach = None
     for p in range(P):
-        spec_i = torch.fft.rfft2(imp[:, p].to(fft_dtype), s=(nh, nw))  # (5, ...)
-        term = spec_i[:, None] * spec_k[None, :, p]
-        total = term if total is None else total + term
-        t_occ = torch.fft.rfft2(occ[p].to(fft_dtype), s=(nh, nw)) * spec_s[p]
-        reach = t_occ if reach is None else reach + t_occ
+        spec_i = torch.fft.rfft2(imp[:, p].to(fft_dtype), s=(nh, nw))[:, None]  # (5, 1, ...)
+        if total is None:
+            total = spec_i * spec_k[None, :, p]
+        else:
+            total.addcmul_(spec_i, spec_k[None, :, p])
+        del spec_i
+        spec_o = torch.fft.rfft2((imp[N_BASE - 1, p] > 0).to(fft_dtype), s=(nh, nw))
+        if reach is None:
+            reach = spec_o.mul_(spec_s[p])
+        else:
+            reach.addcmul_(spec_o, spec_s[p])
+        del spec_o
     full = torch.fft.irfft2(total, s=(nh, nw))  # (5, C, nh, nw)
-    out = full[:, :, 2 * r : 2 * r + th, 2 * r : 2 * r + tw]
-    reached = torch.fft.irfft2(reach, s=(nh, nw))[2 * r : 2 * r + th, 2 * r : 2 * r + tw] > 0.5
-    return torch.where(reached, out, torch.zeros((), dtype=out.dtype, device=out.device))
+    del total
+    out = full[:, :, oh : oh + th, ow : ow + tw]
+    unreached = torch.fft.irfft2(reach, s=(nh, nw))[oh : oh + th, ow : ow + tw] < 0.5
+    return out.masked_fill_(unreached, 0.0)
+
+
+def _padded_rfft2(a: torch.Tensor, nh: int, nw: int) -> torch.Tensor:
+    """``rfft2(a, s=(nh, nw))`` of a small (..., h, w) array (a table); the row transforms on its rows."""
+    if 2 * a.shape[-2] > nh:
+        return torch.fft.rfft2(a, s=(nh, nw))
+    rows = torch.fft.rfft(a, n=nw, dim=-1)  # (..., h, nw//2+1)
+    return torch.fft.fft(rows, n=nh, dim=-2)

@@ -123,16 +123,21 @@ class SampleBuffer:
         """
         for name in ("film_xy", "rgb", "depth", "motion", "depth_open", "depth_close", "weight"):
             t = getattr(self, name)
+            if t.is_floating_point() and bool(torch.isfinite(t.sum())):
+                continue  # a finite sum: no NaN, no inf (an overflowing one falls through to the exact test)
             bad = ~torch.isfinite(t)
             if t.dim() > 1:
                 bad = bad.any(dim=-1)
             if bool(bad.any()):
                 self._raise(source, name, "NaN or infinite values", bad)
         for name in ("depth", "depth_open", "depth_close"):
-            bad = getattr(self, name) <= 0
+            t = getattr(self, name)
+            if len(t) and float(t.min()) > 0:
+                continue
+            bad = t <= 0
             if bool(bad.any()):
                 self._raise(source, name, "non-positive depths", bad)
-        if bool((self.weight < 0).any()):
+        if len(self.weight) and float(self.weight.min()) < 0:
             self._raise(source, "weight", "negative weights", self.weight < 0)
 
     def _raise(self, source: str, name: str, what: str, bad: torch.Tensor) -> None:
