@@ -141,7 +141,7 @@ def _time(fn, device, repeat: int = 1):
     return best, out
 
 
-def _bank(lens, res, buf, film="fixed-fov", device="cpu"):
+def _bank(lens, res, buf, film="fixed-fov", device="cpu", **kw):
     from cinelens.focus.psf import build_psf_bank
 
     d = [buf.depth, buf.depth_open, buf.depth_close]
@@ -152,6 +152,7 @@ def _bank(lens, res, buf, film="fixed-fov", device="cpu"):
         float(max(x.max() for x in d)),
         film=film,
         device=device,
+        **kw,
     )
 
 
@@ -180,15 +181,15 @@ def run(report) -> None:
         note="built once per lens setting; cached on disk by the renderer",
     )
     proc = FocusProcessor(mode="paper", bank=bank)
-    proc(buf, cam)  # warm-up
     with _Peak(dev) as pk:
-        t_fast, res_fast = _time(lambda: proc(buf, cam), dev, repeat=1 if quick else 3)
+        proc(buf, cam)  # the first frame: its peak memory, from a trimmed heap
+    t_fast, res_fast = _time(lambda: proc(buf, cam), dev, repeat=1 if quick else 3)
     report.add(
         f"focus {res}² paper scene f/5.6 @290 mm, mode paper ({len(buf)} samples)",
         t_fast,
         "s",
         target=2.0,
-        note=_mem_note(pk) + "; best of 3; tables prebuilt",
+        note=_mem_note(pk) + "; best of 3 after a first frame; tables prebuilt",
     )
     # The reference, on the same input: every sample (or a strided subset in quick mode, scaled up).
     x, y = buf.film_xy[:, 0].cpu(), buf.film_xy[:, 1].cpu()
@@ -246,9 +247,9 @@ def run(report) -> None:
     for mode, film in (("layered", "fixed-fov"), ("paper", "paper")):
         b = bank if film == "fixed-fov" else _bank(cam.lens, res, buf, film=film, device=dev)
         p = FocusProcessor(mode=mode, film=film, bank=b)
-        p(buf, cam)
         with _Peak(dev) as pk:
-            t, _ = _time(lambda p=p: p(buf, cam), dev, repeat=1 if quick else 3)
+            p(buf, cam)
+        t, _ = _time(lambda p=p: p(buf, cam), dev, repeat=1 if quick else 3)
         report.add(f"focus {res}² mode {mode}, film {film}", t, "s", target=2.0, note=_mem_note(pk))
     p2 = FocusProcessor(mode="paper", subpixel=2)
     with _Peak(dev) as pk:
@@ -278,7 +279,8 @@ def run(report) -> None:
         bk = _bank(c2.lens, r2, b2, device=dev)
         p = FocusProcessor(mode="paper", bank=bk)
         with _Peak(dev) as pk:
-            t, _ = _time(lambda p=p, b2=b2, c2=c2: p(b2, c2), dev, repeat=2 if r2 <= 1024 else 1)
+            p(b2, c2)  # the first frame at this size: its peak memory
+        t, _ = _time(lambda p=p, b2=b2, c2=c2: p(b2, c2), dev, repeat=2)
         n_ratio = (r2 / res) ** 2
         nlogn = n_ratio * math.log(r2 * r2) / math.log(res * res)
         report.add(
@@ -286,9 +288,30 @@ def run(report) -> None:
             t / t_fast,
             "x",
             target=nlogn,
-            note=f"{t:.2f} s; target = N log N ratio {nlogn:.2f}; {_mem_note(pk)}",
+            note=f"{t:.2f} s, best of 2 after a first frame; {len(bk.tables)} tables; target = N log N "
+            f"ratio {nlogn:.2f}; {_mem_note(pk)}",
         )
         del b2, bk, p
+    # The same growth with the paper's own tables (10 mm apart: as many tables at every size), which
+    # separates the work per table from the number of tables the error-bounded spacing adds.
+    r2 = sizes[-1]
+    times = {}
+    for rr in (res, r2):
+        bu = paper_standin(rr, device=dev)
+        cu = paper_camera(rr)
+        bk = _bank(cu.lens, rr, bu, device=dev, spacing="uniform")
+        p = FocusProcessor(mode="paper", bank=bk)
+        p(bu, cu)
+        times[rr], _ = _time(lambda p=p, bu=bu, cu=cu: p(bu, cu), dev, repeat=2)
+        del bu, p
+    nlogn = (r2 / res) ** 2 * math.log(r2 * r2) / math.log(res * res)
+    report.add(
+        f"focus {r2}² / {res}² with the paper's 10 mm tables ({len(bk.tables)} at both sizes)",
+        times[r2] / times[res],
+        "x",
+        target=nlogn,
+        note=f"{times[r2]:.2f} s vs {times[res]:.2f} s, best of 2 after a first frame",
+    )
     # Motion: the cube slides 24 px and recedes 40 mm over the shutter, against the static frame.
     mb = paper_standin(res, device=dev, motion_px=24.0)
     camm = paper_camera(res, shutter=(0.0, 1.0))

@@ -1,14 +1,17 @@
-"""Keep freed memory in the process heap while a frame is processed (glibc; a no-op elsewhere).
+"""Keep freed memory in the process heap for the next large allocation (glibc; a no-op elsewhere).
 
 glibc's ``malloc`` serves every block above its mmap threshold (at most 32 MiB) with a fresh ``mmap`` and
-hands it back to the kernel on ``free``, so each of the many large, short-lived tensors of a frame (impulse
-tiles, FFT spectra, per-sample arrays) is page-faulted in again, 4 KiB at a time. Measured on the 2-core
-development machine (``python -m bench --only focus``, 1024 x 1024 paper frame): 1.1 M minor faults and
-2.2 s of kernel time in a 5.8 s frame; with the heap kept, 15 k faults and 3.1 s in all.
+hands it back to the kernel on ``free``, so each of a frame's many large, short-lived tensors (per-sample
+arrays, impulse images, FFT spectra) is page-faulted in again, 4 KiB at a time, and the next frame does it
+all over again. Measured on the 2-core development machine (the 1024 x 1024 paper frame of
+``python -m bench --only focus``): 1.1 M minor faults and 2.2 s of kernel time in a 5.8 s frame before;
+see docs/focus.md for the figures with the heap kept.
 
-:func:`reuse_freed_memory` turns mmap off (``M_MMAP_MAX = 0``) and raises the trim threshold for the
-duration of a block, so freed blocks are reused, then restores glibc's defaults and returns the free heap
-to the kernel (``malloc_trim``). See mallopt(3).
+:func:`retain_freed_memory` turns mmap off (``M_MMAP_MAX = 0``) and raises the trim threshold, so freed
+blocks stay in the heap and are reused, within a frame and from frame to frame (as PyTorch's CUDA caching
+allocator does on the GPU): the process keeps its peak heap. :func:`release_memory` restores glibc's
+defaults and hands the free heap back to the kernel (``malloc_trim``). :func:`reuse_freed_memory` does
+the first for the duration of a block and the second after it. See mallopt(3).
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ _DEFAULT_MMAP_MAX = 65536
 _KEEP_BYTES = 2**31 - 1  # the largest value mallopt takes (an int)
 
 _lock = threading.Lock()
-_depth = 0
+_depth = 0  # open reuse_freed_memory() blocks
+_retained = False  # retain_freed_memory() called and not released
 
 
 def _libc():
@@ -43,24 +47,55 @@ def _libc():
 _LIBC = _libc()
 
 
+def _keep() -> None:
+    _LIBC.mallopt(_M_MMAP_MAX, 0)
+    _LIBC.mallopt(_M_TRIM_THRESHOLD, _KEEP_BYTES)
+
+
+def _restore() -> None:
+    _LIBC.mallopt(_M_MMAP_MAX, _DEFAULT_MMAP_MAX)
+    _LIBC.mallopt(_M_TRIM_THRESHOLD, _DEFAULT_TRIM_THRESHOLD)
+    _LIBC.malloc_trim(0)
+
+
+def retain_freed_memory() -> None:
+    """From now on, freed memory stays in the heap for reuse (until :func:`release_memory`)."""
+    global _retained
+    if _LIBC is None:
+        return
+    with _lock:
+        if not _retained and _depth == 0:
+            _keep()
+        _retained = True
+
+
+def release_memory() -> None:
+    """Undo :func:`retain_freed_memory`: glibc's defaults back, the free heap handed to the kernel."""
+    global _retained
+    if _LIBC is None:
+        return
+    with _lock:
+        if _retained and _depth == 0:
+            _restore()
+        _retained = False
+
+
 @contextlib.contextmanager
 def reuse_freed_memory():
-    """Within the block, freed memory stays in the heap for the next allocation (nestable, thread-safe)."""
+    """Within the block, freed memory stays in the heap for the next allocation (nestable, thread-safe);
+    after it, the defaults are back (unless :func:`retain_freed_memory` is in force)."""
     global _depth
     if _LIBC is None:
         yield
         return
     with _lock:
         _depth += 1
-        if _depth == 1:
-            _LIBC.mallopt(_M_MMAP_MAX, 0)
-            _LIBC.mallopt(_M_TRIM_THRESHOLD, _KEEP_BYTES)
+        if _depth == 1 and not _retained:
+            _keep()
     try:
         yield
     finally:
         with _lock:
             _depth -= 1
-            if _depth == 0:
-                _LIBC.mallopt(_M_MMAP_MAX, _DEFAULT_MMAP_MAX)
-                _LIBC.mallopt(_M_TRIM_THRESHOLD, _DEFAULT_TRIM_THRESHOLD)
-                _LIBC.malloc_trim(0)
+            if _depth == 0 and not _retained:
+                _restore()

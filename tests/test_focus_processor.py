@@ -373,3 +373,19 @@ def test_layered_hole_fill_shows_the_background_through_a_blurred_fringe():
     assert plain[inside][:, 0].max() < 1e-6  # the fringe renormalised to the square's own colour
     assert filled[inside][:, 0].min() > 0.1  # the white background shows through
     np.testing.assert_allclose(filled[:, W // 2], plain[:, W // 2], atol=1e-6)  # the centre is opaque
+
+
+def test_keeping_freed_memory_changes_no_pixel():
+    """The heap policy of cinelens._heap (kept between frames or only within one) leaves results alone,
+    and its calls nest and undo cleanly."""
+    from cinelens import _heap
+
+    buf = grid_samples(W, H, per_px=2, depth_fn=lambda X, Y: 300.0 + 10 * X.double())
+    kept = _proc(mode="paper", keep_memory=True)(buf, _camera())
+    _heap.release_memory()
+    with _heap.reuse_freed_memory(), _heap.reuse_freed_memory():
+        _heap.retain_freed_memory()
+        _heap.release_memory()
+    plain = _proc(mode="paper", keep_memory=False)(buf, _camera())
+    assert torch.equal(kept.image, plain.image)
+    assert _heap._depth == 0 and not _heap._retained

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cinelens._heap import reuse_freed_memory
+from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.camera import Camera, Filmback, Lens
 from cinelens.errors import LensError, OptionError, SampleError
 from cinelens.focus import motion as _motion
@@ -87,6 +87,10 @@ class FocusOptions:
         ``mode="layered"``: behind a nearer slab, where a farther slab's own samples come within the nearer
         slabs' CoC radius, treat the farther slab as continuing (opaque, its colour filled from its nearest
         samples), so a blurred foreground's fringe shows what is behind it instead of its own colour.
+    keep_memory : bool
+        On CPU, keep freed memory in the process heap for the next frame instead of handing it back to the
+        kernel and page-faulting it in again (:mod:`cinelens._heap`; the process keeps its peak heap, which
+        ``cinelens._heap.release_memory()`` returns). Off: kept only while a frame is processed.
     threads : int or None
         torch CPU threads while processing (restored afterwards); None leaves torch's setting. The default
         is 1: on a busy machine torch's intra-op threads wait on each other (measured on the shared 2-core
@@ -111,6 +115,7 @@ class FocusOptions:
     cache_dir: str | None = None
     threads: int | None = 1
     hole_fill: bool = True
+    keep_memory: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -204,7 +209,9 @@ class FocusProcessor:
         if threads is not None:
             torch.set_num_threads(int(threads))
         try:
-            with reuse_freed_memory():  # no page faults for every large temporary (see cinelens._heap)
+            if self.options.keep_memory:  # the next frame reuses this one's memory (see cinelens._heap)
+                retain_freed_memory()
+            with reuse_freed_memory():  # no page faults for every large temporary
                 return self._process(samples, camera, lens)
         finally:
             torch.set_num_threads(before)
