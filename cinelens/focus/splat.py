@@ -273,7 +273,7 @@ def splat(
     -------
     torch.Tensor, (5, C, height, width) float32
 
-    Memory: 16 bytes per sample (its lattice position, table and interpolation weight, and the sort order),
+    Memory: 23 bytes per sample (15 for its lattice position, table and interpolation weight, 8 for the sort),
     the temporaries of ``chunk`` samples, one impulse image of 5 x P float32 values per pixel of the largest
     table's region, and one tile's FFTs.
     """
