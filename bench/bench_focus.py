@@ -141,6 +141,15 @@ def _time(fn, device, repeat: int = 1):
     return best, out
 
 
+def _alternate(small, big, device, repeat: int = 3):
+    """Best times of ``small()`` and ``big()``, run in turn ``repeat`` times each."""
+    ts, tb = math.inf, math.inf
+    for _ in range(repeat):
+        ts = min(ts, _time(small, device)[0])
+        tb = min(tb, _time(big, device)[0])
+    return ts, tb
+
+
 def _bank(lens, res, buf, film="fixed-fov", device="cpu", **kw):
     from cinelens.focus.psf import build_psf_bank
 
@@ -273,6 +282,8 @@ def run(report) -> None:
     )
     # Scaling with the output size (proportionally more samples).
     sizes = [128, 256] if quick else [1024, 2048]
+    # Timings on this shared machine drift by 20% from minute to minute, so each ratio is the best of
+    # three frames at each size, the sizes taken in turn.
     for r2 in sizes:
         b2 = paper_standin(r2, device=dev)
         c2 = paper_camera(r2)
@@ -280,37 +291,38 @@ def run(report) -> None:
         p = FocusProcessor(mode="paper", bank=bk)
         with _Peak(dev) as pk:
             p(b2, c2)  # the first frame at this size: its peak memory
-        t, _ = _time(lambda p=p, b2=b2, c2=c2: p(b2, c2), dev, repeat=2)
+        t_small, t = _alternate(lambda: proc(buf, cam), lambda p=p, b2=b2, c2=c2: p(b2, c2), dev)
         n_ratio = (r2 / res) ** 2
         nlogn = n_ratio * math.log(r2 * r2) / math.log(res * res)
         report.add(
             f"focus {r2}² ({len(b2)} samples) / {res}²",
-            t / t_fast,
+            t / t_small,
             "x",
             target=nlogn,
-            note=f"{t:.2f} s, best of 2 after a first frame; {len(bk.tables)} tables; target = N log N "
-            f"ratio {nlogn:.2f}; {_mem_note(pk)}",
+            note=f"{t:.2f} s vs {t_small:.2f} s, best of 3 each in turn; {len(bk.tables)} tables; target = "
+            f"N log N ratio {nlogn:.2f}; {_mem_note(pk)}",
         )
         del b2, bk, p
     # The same growth with the paper's own tables (10 mm apart: as many tables at every size), which
     # separates the work per table from the number of tables the error-bounded spacing adds.
     r2 = sizes[-1]
-    times = {}
+    procs = []
     for rr in (res, r2):
         bu = paper_standin(rr, device=dev)
         cu = paper_camera(rr)
         bk = _bank(cu.lens, rr, bu, device=dev, spacing="uniform")
         p = FocusProcessor(mode="paper", bank=bk)
         p(bu, cu)
-        times[rr], _ = _time(lambda p=p, bu=bu, cu=cu: p(bu, cu), dev, repeat=2)
-        del bu, p
+        procs.append((lambda p=p, bu=bu, cu=cu: p(bu, cu), len(bk.tables)))
+    t_small, t = _alternate(procs[0][0], procs[1][0], dev)
+    del procs
     nlogn = (r2 / res) ** 2 * math.log(r2 * r2) / math.log(res * res)
     report.add(
         f"focus {r2}² / {res}² with the paper's 10 mm tables ({len(bk.tables)} at both sizes)",
-        times[r2] / times[res],
+        t / t_small,
         "x",
         target=nlogn,
-        note=f"{times[r2]:.2f} s vs {times[res]:.2f} s, best of 2 after a first frame",
+        note=f"{t:.2f} s vs {t_small:.2f} s, best of 3 each in turn",
     )
     # Motion: the cube slides 24 px and recedes 40 mm over the shutter, against the static frame.
     mb = paper_standin(res, device=dev, motion_px=24.0)

@@ -462,8 +462,8 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     spectra = {} if spectra is None else spectra
     if (nh, nw) not in spectra:
         spectra[(nh, nw)] = (
-            _padded_rfft2(kern.to(fft_dtype), nh, nw),  # (C, P, nh, nw//2+1)
-            _padded_rfft2((kern > 0).any(dim=0).to(fft_dtype), nh, nw),  # (P, ...)
+            torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw)),  # (C, P, nh, nw//2+1)
+            torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw)),  # (P, ...)
         )
     spec_k, spec_s = spectra[(nh, nw)]
     total = None
@@ -486,11 +486,3 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     out = full[:, :, oh : oh + th, ow : ow + tw]
     unreached = torch.fft.irfft2(reach, s=(nh, nw))[oh : oh + th, ow : ow + tw] < 0.5
     return out.masked_fill_(unreached, 0.0)
-
-
-def _padded_rfft2(a: torch.Tensor, nh: int, nw: int) -> torch.Tensor:
-    """``rfft2(a, s=(nh, nw))`` of a small (..., h, w) array (a table); the row transforms on its rows."""
-    if 2 * a.shape[-2] > nh:
-        return torch.fft.rfft2(a, s=(nh, nw))
-    rows = torch.fft.rfft(a, n=nw, dim=-1)  # (..., h, nw//2+1)
-    return torch.fft.fft(rows, n=nh, dim=-2)
