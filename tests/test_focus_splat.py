@@ -244,3 +244,14 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
         _compare(fast, ref)
         _compare(_ratio(fast), _ratio(ref))
         assert (fast[:, :, 38:, 46:] == 0).all() and (ref[:, :, 38:, 46:] == 0).all()
+
+
+def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
+    """A chromatic bank's channels have different supports; where one channel's PSF reaches and another's
+    does not, the other channel must be an exact 0 (not FFT noise: eq. (20) divides channel by channel)."""
+    bank3 = disk_bank([110.0, 491.0], [12.0, 12.0], grid=1, channels=3)
+    x, y, rgb, z, wt = _random_set(17, 26, 35, 37, 105.0, 496.0)
+    ref = _reference(x, y, rgb, z, wt, bank3, 35, 37)
+    fast = splat(x, y, rgb, z, wt, bank3, 35, 37, method="fft").double().numpy()
+    _compare(fast, ref)
+    assert (ref == 0).any() and (fast[ref == 0] == 0).all()

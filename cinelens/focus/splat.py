@@ -449,8 +449,10 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
         lands on the wanted outputs.
 
-    Which pixels the samples reach is a convolution of the 0/1 occupancy (coverage > 0) with the 0/1
-    support of the table: integers, >= 1 where reached, so a threshold of 1/2 is exact despite rounding.
+    Which pixels the samples reach, in each PSF channel, is a convolution of the 0/1 occupancy (coverage
+    > 0) with the channel's 0/1 support: integers, >= 1 where reached, so a threshold of 1/2 is exact
+    despite rounding (per channel: a chromatic table's red support is wider than its blue one, and eq. (20)
+    divides channel by channel).
 
     Returns
     -------
@@ -463,7 +465,7 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     if (nh, nw) not in spectra:
         spectra[(nh, nw)] = (
             torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw)),  # (C, P, nh, nw//2+1)
-            torch.fft.rfft2((kern > 0).any(dim=0).to(fft_dtype), s=(nh, nw)),  # (P, ...)
+            torch.fft.rfft2((kern > 0).to(fft_dtype), s=(nh, nw)),  # (C, P, ...): each channel's support
         )
     spec_k, spec_s = spectra[(nh, nw)]
     total = None
@@ -475,14 +477,14 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
         else:
             total.addcmul_(spec_i, spec_k[None, :, p])
         del spec_i
-        spec_o = torch.fft.rfft2((imp[N_BASE - 1, p] > 0).to(fft_dtype), s=(nh, nw))
+        spec_o = torch.fft.rfft2((imp[N_BASE - 1, p] > 0).to(fft_dtype), s=(nh, nw))[None]  # (1, ...)
         if reach is None:
-            reach = spec_o.mul_(spec_s[p])
+            reach = spec_o * spec_s[:, p]
         else:
-            reach.addcmul_(spec_o, spec_s[p])
+            reach.addcmul_(spec_o, spec_s[:, p])
         del spec_o
     full = torch.fft.irfft2(total, s=(nh, nw))  # (5, C, nh, nw)
     del total
     out = full[:, :, oh : oh + th, ow : ow + tw]
-    unreached = torch.fft.irfft2(reach, s=(nh, nw))[oh : oh + th, ow : ow + tw] < 0.5
-    return out.masked_fill_(unreached, 0.0)
+    unreached = torch.fft.irfft2(reach, s=(nh, nw))[:, oh : oh + th, ow : ow + tw] < 0.5  # (C, th, tw)
+    return out.masked_fill_(unreached[None], 0.0)
