@@ -389,3 +389,32 @@ def test_keeping_freed_memory_changes_no_pixel():
     plain = _proc(mode="paper", keep_memory=False)(buf, _camera())
     assert torch.equal(kept.image, plain.image)
     assert _heap._depth == 0 and not _heap._retained
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("mode", ["paper", "layered"])
+@pytest.mark.parametrize("chromatic", [False, True])
+def test_output_is_a_weighted_mean_of_the_input_colours(seed, mode, chromatic):
+    """Eq. (20) and the layered composite are weighted means: every channel of every reached pixel lies
+    within the samples' range (a chromatic channel may be 0 where only other wavelengths reach), finite,
+    and exactly 0 where nothing reaches. Random scattered samples, HDR colours, fringes with tiny coverage
+    (where 1 - transmittance used to cancel in float32), motion, both films."""
+    g = torch.Generator().manual_seed(seed)
+    w, h, n = 48, 45, 215
+    xy = torch.rand(n, 2, generator=g) * torch.tensor([w + 10.0, h + 10.0]) - 5
+    rgb = torch.rand(n, 3, generator=g) * torch.tensor([1.0, 10.0, 0.01]) + 0.001
+    z = torch.rand(n, generator=g) * 2000.0 + 200.0
+    mv = (torch.rand(n, 2, generator=g) - 0.5) * 8.0
+    buf = SampleBuffer(xy, rgb, z, torch.zeros(n, dtype=torch.int32), w, h, motion=mv, shutter=(0.0, 1.0))
+    cam = Camera(Lens(50.0, 1.4, 300.0), Filmback(36.0, 36.0 * h / w, w, h), Shutter(0.0, 0.5))
+    for film in ("fixed-fov", "paper"):
+        res = FocusProcessor(mode=mode, film=film, psf_options={"chromatic": chromatic})(buf, cam)
+        img, alpha = res.rgb[0], res.alpha[0, 0]
+        assert torch.isfinite(img).all() and torch.isfinite(alpha).all()
+        reached = alpha > 0
+        assert (img[:, ~reached] == 0).all()
+        lo, hi = rgb.min(0).values, rgb.max(0).values
+        for c in range(3):
+            v = img[c][reached]
+            floor = 0.0 if chromatic else float(lo[c]) * (1 - 1e-5)
+            assert float(v.min()) >= floor and float(v.max()) <= float(hi[c]) * (1 + 1e-5), (film, c)

@@ -387,6 +387,10 @@ def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: flo
     slabs.append((cur[0], cur[-1]))
     out = torch.zeros(3, height, width, dtype=torch.float32, device=z.device)
     trans = torch.ones(height, width, dtype=torch.float32, device=z.device)
+    # The composite's alpha, summed as sum(trans x a) rather than taken as 1 - trans: equal in exact
+    # arithmetic, but 1 - trans cancels in float32 where the coverage is tiny (a = 8e-8 gives 6e-8), and
+    # out / alpha would no longer be a weighted mean of the slabs' colours.
+    alpha = torch.zeros(height, width, dtype=torch.float32, device=z.device)
     front = torch.zeros(
         height, width, dtype=torch.bool, device=z.device
     )  # pin-hole footprint of nearer slabs
@@ -407,10 +411,11 @@ def resolve(x, y, rgb, z, w, bank, height, width, opts: FocusOptions, z_ref: flo
                 colour = torch.where(den > 0, colour, _push_pull(num, den))
                 a = torch.where(hidden, torch.ones_like(a), a)
         out += trans * a * colour  # front-to-back "over"
+        alpha += trans * a
         trans = trans * (1.0 - a)
         front |= own
         r_front = max(r_front, float(radii[lo : min(hi + 2, len(radii))].max()))
-    alpha = 1.0 - trans
+    alpha = alpha.clamp_(0.0, 1.0)
     if opts.normalise:
         out = _ratio(out, alpha.expand(3, -1, -1))
     return out, alpha, alpha > 0
@@ -434,21 +439,24 @@ def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
 
 
 def _push_pull(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
-    """Colour (3, H, W) filled where ``den`` is 0 from coarser and coarser averages (a push-pull pyramid)."""
-    levels = [(num, den[0] if den.dim() == 3 else den)]
+    """Colour (3, H, W) filled where ``den`` is 0 from coarser and coarser averages (a push-pull pyramid).
+
+    ``den`` is (3, H, W), one denominator per channel (a chromatic bank's differ), or (H, W).
+    """
+    levels = [(num, den if den.dim() == 3 else den.expand_as(num))]
     while min(levels[-1][1].shape[-2:]) > 1:
         n, d = levels[-1]
         levels.append(
             (
                 F.avg_pool2d(n[None], 2, ceil_mode=True)[0],
-                F.avg_pool2d(d[None, None], 2, ceil_mode=True)[0, 0],
+                F.avg_pool2d(d[None], 2, ceil_mode=True)[0],
             )
         )
     n, d = levels[-1]
-    fill = _ratio(n, d.expand_as(n))
+    fill = _ratio(n, d)
     for n, d in reversed(levels[:-1]):
         up = F.interpolate(fill[None], size=d.shape[-2:], mode="bilinear", align_corners=False)[0]
-        fill = torch.where(d > 0, _ratio(n, d.expand_as(n)), up)
+        fill = torch.where(d > 0, _ratio(n, d), up)
     return fill
 
 
