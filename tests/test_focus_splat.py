@@ -255,3 +255,38 @@ def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
     fast = splat(x, y, rgb, z, wt, bank3, 35, 37, method="fft").double().numpy()
     _compare(fast, ref)
     assert (ref == 0).any() and (fast[ref == 0] == 0).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10**6),
+    grid=st.sampled_from([1, 2, 3]),
+    channels=st.sampled_from([1, 3]),
+    radii=st.lists(st.sampled_from([0.0, 0.3, 1.0, 2.5, 7.5, 12.0]), min_size=2, max_size=5),
+    size=st.tuples(st.integers(1, 30), st.integers(1, 30)),
+    n=st.integers(1, 200),
+    on_tables=st.booleans(),
+    zero_weights=st.booleans(),
+    chunk=st.sampled_from([1, 7, 1 << 20]),
+    tile=st.sampled_from([16, 1024]),
+)
+def test_fast_matches_reference_on_random_banks(
+    seed, grid, channels, radii, size, n, on_tables, zero_weights, chunk, tile
+):
+    """Random banks (G = 1..3, mono and chromatic, 1x1 tables), depths on the tables' own depths, zero
+    weights, chunks and tiles of any size: fast = reference, and exactly 0 wherever the reference is."""
+    depths = [100.0 + 80.0 * k for k in range(len(radii))]
+    bank = disk_bank(depths, radii, grid=grid, channels=channels)
+    h, w = size
+    x, y, rgb, z, wt = _random_set(seed, n, h, w, depths[0] - 5, depths[-1] + 5)
+    g = torch.Generator().manual_seed(seed)
+    if on_tables:
+        pick = torch.randint(0, len(depths), (n,), generator=g)
+        z = torch.where(torch.rand(n, generator=g) < 0.5, torch.tensor(depths, dtype=torch.float64)[pick], z)
+    if zero_weights:
+        wt = torch.where(torch.rand(n, generator=g) < 0.2, torch.zeros_like(wt), wt)
+    ref = _reference(x, y, rgb, z, wt, bank, h, w)
+    for method in ("direct", "fft"):
+        fast = splat(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk).double().numpy()
+        _compare(fast, ref)
+        assert (fast[ref == 0] == 0).all()
