@@ -115,19 +115,29 @@ def interpolation(bank, depth_mm: torch.Tensor):
 
 
 def base_values(
-    rgb: torch.Tensor, depth_mm: torch.Tensor, weight: torch.Tensor, *, attenuation: bool, z_ref_mm: float
+    rgb: torch.Tensor,
+    depth_mm: torch.Tensor,
+    weight: torch.Tensor,
+    *,
+    attenuation: bool,
+    z_ref_mm: float,
+    dtype: torch.dtype = torch.float64,
 ) -> torch.Tensor:
-    """Per-sample base channels ``[w a r, w a g, w a b, w a, w]``, (N, 5) float64.
+    """Per-sample base channels ``[w a r, w a g, w a b, w a, w]``, (5, N) in ``dtype``.
 
     ``a = (z_ref / z)^2`` is the paper's 1/z^2 factor (eq. (20)) scaled by the constant ``z_ref^2`` so it
     stays near 1 in float32 (the scale cancels in the normalised eq. (20)); ``a = 1`` without attenuation.
+    ``a`` is computed in float64 whatever ``dtype`` (the reference uses float64, the fast path float32).
     """
-    w = weight.double()
-    a = (
-        (z_ref_mm / depth_mm.double()) ** 2 if attenuation else torch.ones_like(w)
+    w = weight.to(dtype)
+    wa = (
+        w * (z_ref_mm / depth_mm.to(torch.float64)).square_().to(dtype) if attenuation else w
     )  # P&C 1981, eq. (20): 1/z^2
-    wa = w * a
-    return torch.cat([wa[:, None] * rgb.double(), wa[:, None], w[:, None]], dim=1)
+    vals = torch.empty(N_BASE, w.shape[0], dtype=dtype, device=w.device)
+    torch.mul(rgb.to(dtype).T, wa, out=vals[:3])
+    vals[3] = wa
+    vals[4] = w
+    return vals
 
 
 def _check(bank, height: int, width: int) -> tuple[int, int]:
@@ -183,7 +193,7 @@ def _reference(
         torch.as_tensor(weight).cpu(),
         attenuation=attenuation,
         z_ref_mm=z_ref_mm,
-    ).numpy()
+    ).T.numpy()  # (N, 5)
     i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
     k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
     tables = [t.detach().double().cpu().numpy() for t in prepare_tables(bank, floor)]
@@ -355,7 +365,14 @@ def splat(
                     cidx, i, j = cidx.index_select(0, sel), i.index_select(0, sel), j.index_select(0, sel)
                 t = t_all.index_select(0, cidx)
                 wt = w.index_select(0, cidx).to(torch.float32) * (t if up else 1.0 - t)
-                vals = _values(rgb.index_select(0, cidx), z.index_select(0, cidx), wt, attenuation, z_ref_mm)
+                vals = base_values(
+                    rgb.index_select(0, cidx),
+                    z.index_select(0, cidx),
+                    wt,
+                    attenuation=attenuation,
+                    z_ref_mm=z_ref_mm,
+                    dtype=torch.float32,
+                )
                 lin = ph_all.index_select(0, cidx).long().mul_(h).add_(i - R0).mul_(wd).add_(j - C0)
                 imp.index_add_(1, lin, vals)
             pos += b - a
@@ -371,18 +388,6 @@ def splat(
             fft_dtype=fft_dtype,
         )
     return acc
-
-
-def _values(rgb, depth_mm, wt, attenuation: bool, z_ref_mm: float) -> torch.Tensor:
-    """Base channels (5, n) float32 of samples with weights ``wt`` (film area x interpolation weight)."""
-    wa = (
-        wt * (z_ref_mm / depth_mm.to(torch.float64)).square_().to(torch.float32) if attenuation else wt
-    )  # P&C 1981, eq. (20): 1/z^2, scaled by z_ref^2 (see base_values)
-    vals = torch.empty(N_BASE, wt.shape[0], dtype=torch.float32, device=wt.device)
-    torch.mul(rgb.to(torch.float32).T, wa, out=vals[:3])
-    vals[3] = wa
-    vals[4] = wt
-    return vals
 
 
 def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dtype):
