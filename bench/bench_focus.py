@@ -102,23 +102,25 @@ class _Peak:
         self.cuda_mb = torch.cuda.max_memory_allocated() / 2**20 if self.device.startswith("cuda") else None
 
 
-def _rss_mb() -> float:
+def _status_mb(field: str) -> float:
+    """A ``/proc/self/status`` memory field (``VmRSS``, ``VmHWM``) in MB, or NaN where there is none."""
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return float(line.split()[1]) / 1024
     except OSError:
         pass
     return float("nan")
 
 
+def _rss_mb() -> float:
+    return _status_mb("VmRSS")
+
+
 def _hwm_mb() -> float:
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return float(line.split()[1]) / 1024
-    except OSError:
-        pass
+    hwm = _status_mb("VmHWM")
+    if hwm == hwm:  # not NaN
+        return hwm
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -139,6 +141,17 @@ def _time(fn, device, repeat: int = 1):
         _sync(device)
         best = min(best, time.perf_counter() - t0)
     return best, out
+
+
+def _paper_case(res: int, device, **bank_kw):
+    """The paper-layout frame at ``res``: (run one frame, its samples, its bank)."""
+    from cinelens.focus.processor import FocusProcessor
+
+    buf = paper_standin(res, device=device)
+    cam = paper_camera(res)
+    bank = _bank(cam.lens, res, buf, device=device, **bank_kw)
+    proc = FocusProcessor(mode="paper", bank=bank)
+    return (lambda: proc(buf, cam)), buf, bank
 
 
 def _alternate(small, big, device, repeat: int = 3):
@@ -285,13 +298,10 @@ def run(report) -> None:
     # Timings on this shared machine drift by 20% from minute to minute, so each ratio is the best of
     # three frames at each size, the sizes taken in turn.
     for r2 in sizes:
-        b2 = paper_standin(r2, device=dev)
-        c2 = paper_camera(r2)
-        bk = _bank(c2.lens, r2, b2, device=dev)
-        p = FocusProcessor(mode="paper", bank=bk)
+        frame, b2, bk = _paper_case(r2, dev)
         with _Peak(dev) as pk:
-            p(b2, c2)  # the first frame at this size: its peak memory
-        t_small, t = _alternate(lambda: proc(buf, cam), lambda p=p, b2=b2, c2=c2: p(b2, c2), dev)
+            frame()  # the first frame at this size: its peak memory
+        t_small, t = _alternate(lambda: proc(buf, cam), frame, dev)
         n_ratio = (r2 / res) ** 2
         nlogn = n_ratio * math.log(r2 * r2) / math.log(res * res)
         report.add(
@@ -302,20 +312,15 @@ def run(report) -> None:
             note=f"{t:.2f} s vs {t_small:.2f} s, best of 3 each in turn; {len(bk.tables)} tables; target = "
             f"N log N ratio {nlogn:.2f}; {_mem_note(pk)}",
         )
-        del b2, bk, p
+        del frame, b2, bk
     # The same growth with the paper's own tables (10 mm apart: as many tables at every size), which
     # separates the work per table from the number of tables the error-bounded spacing adds.
     r2 = sizes[-1]
-    procs = []
-    for rr in (res, r2):
-        bu = paper_standin(rr, device=dev)
-        cu = paper_camera(rr)
-        bk = _bank(cu.lens, rr, bu, device=dev, spacing="uniform")
-        p = FocusProcessor(mode="paper", bank=bk)
-        p(bu, cu)
-        procs.append((lambda p=p, bu=bu, cu=cu: p(bu, cu), len(bk.tables)))
-    t_small, t = _alternate(procs[0][0], procs[1][0], dev)
-    del procs
+    small, _, _ = _paper_case(res, dev, spacing="uniform")
+    big, _, bk = _paper_case(r2, dev, spacing="uniform")
+    small(), big()  # first frames
+    t_small, t = _alternate(small, big, dev)
+    del small, big
     nlogn = (r2 / res) ** 2 * math.log(r2 * r2) / math.log(res * res)
     report.add(
         f"focus {r2}² / {res}² with the paper's 10 mm tables ({len(bk.tables)} at both sizes)",
