@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cinelens.focus.splat import _reference, splat
+from cinelens.focus.splat import _reference, _tile_grid, splat
 from tests.test_focus_support import disk_bank
 
 
@@ -290,3 +290,25 @@ def test_fast_matches_reference_on_random_banks(
         fast = splat(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk).double().numpy()
         _compare(fast, ref)
         assert (fast[ref == 0] == 0).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    h=st.integers(1, 3000),
+    w=st.integers(1, 3000),
+    r=st.integers(0, 200),
+    tile=st.sampled_from([1, 16, 37, 256, 1024]),
+)
+def test_tiles_cover_the_region_within_the_area_bound(h, w, r, tile):
+    ny, nx = _tile_grid(h, w, r, tile, 4, 1)
+    th, tw = -(-h // ny), -(-w // nx)
+    assert 1 <= ny <= h and 1 <= nx <= w
+    assert th * tw <= tile * tile  # the memory bound
+    assert th * ny >= h and tw * nx >= w  # equal tiles cover the region
+
+
+def test_a_tall_depth_band_stays_one_tile():
+    """The receding cube face at 2048^2: each table's band is ~1000 x 100 px with a 141 px kernel. Cutting
+    it at 1024 rows would transform a second tile of 100 rows plus the kernel's border (30% more FFT)."""
+    assert _tile_grid(1125, 240, 70, 1024, 4, 1) == (1, 1)
+    assert _tile_grid(2048, 2048, 89, 1024, 4, 1) == (2, 2)  # 1024^2 px at most

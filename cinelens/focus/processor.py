@@ -73,7 +73,7 @@ class FocusOptions:
     method : {"auto", "direct", "fft"}
         Convolution method of the accumulation.
     tile_px : int
-        Tile size of the convolutions (memory bound).
+        Tiles of the convolutions are at most ``tile_px**2`` output px, of any shape (memory bound).
     psf_floor : float
         Table entries below this fraction of their peak are dropped and the table rescaled to keep its sum
         (the paper keeps only the CoC itself: "the table entries outside of the circle of confusion are

@@ -27,6 +27,7 @@ pixel column ``j = gx // G`` and offset index ``ix = gx - G j``; likewise in y.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -51,6 +52,9 @@ CHUNK_SAMPLES = 1 << 20
 #: sum), in both implementations: diffraction tails reach ~100 px at 1e-12 of the peak and would otherwise
 #: make every table the size of the largest.
 PSF_FLOOR = 1e-4
+
+#: Seconds, roughly, that a tile costs beyond its FFTs (Python, slicing, the table's spectra at its size).
+TILE_OVERHEAD_S = 1e-3
 
 _PREPARED: dict = {}
 
@@ -216,6 +220,7 @@ def _reference(
     return acc
 
 
+@functools.lru_cache(maxsize=4096)
 def _next_fast(n: int) -> int:
     """Smallest 2^a 3^b 5^c >= n (fast FFT sizes)."""
     best = 1 << max(0, (n - 1).bit_length())
@@ -241,6 +246,27 @@ def _fft_cost(h: int, w: int, P: int, C: int) -> float:
 def _direct_cost(h: int, w: int, s: int, P: int, C: int) -> float:
     """Seconds, roughly, for a direct tile: conv2d at ~2.3e-10 s per MAC, with a floor for small kernels."""
     return 2.3e-10 * float(h * w * max(s * s, 90)) * N_BASE * P * C
+
+
+def _tile_grid(h: int, w: int, r: int, tile_px: int, P: int, C: int) -> tuple[int, int]:
+    """Rows and columns of tiles for an ``h`` x ``w`` px output region, each at most ``tile_px**2`` px.
+
+    Tiles bound the memory of one FFT, not its shape: a tall strip (a receding face's depth band) stays
+    one tile instead of being cut into ``tile_px`` squares, each of which would be transformed with its
+    own ``2 r`` px border. Among tilings into equal tiles within the area, the one with the least FFT cost.
+    """
+    limit = max(1, int(tile_px) ** 2)
+    lowest = -(-h // limit)  # fewest tile rows with tiles of at most ``limit`` rows
+    guess = -(-h // int(tile_px))
+    best = None
+    for ny in sorted({max(lowest, min(h, c)) for c in (1, 2, 3, 4, guess - 1, guess, guess + 1, 2 * guess)}):
+        th = -(-h // ny)
+        nx = -(-w // (limit // th))
+        tw = -(-w // nx)
+        cost = ny * nx * (_fft_cost(th + 2 * r, tw + 2 * r, P, C) + TILE_OVERHEAD_S)
+        if best is None or cost < best[0]:
+            best = (cost, ny, nx)
+    return best[1], best[2]
 
 
 def splat(
@@ -270,7 +296,8 @@ def splat(
     method : {"auto", "direct", "fft"}
         How each table is convolved: ``conv2d``, FFT, or whichever the cost model finds cheaper per tile.
     tile_px : int
-        Output tiles are at most ``tile_px`` x ``tile_px`` px; bounds the memory of one convolution.
+        Output tiles are at most ``tile_px**2`` px (any shape, :func:`_tile_grid`); bounds the memory of one
+        convolution.
     fft_dtype : torch.dtype
         Real dtype of the FFTs (float64 keeps per-pixel relative errors below 1e-4 even where a pixel gets
         a small fraction of a bright neighbour's PSF).
@@ -412,10 +439,12 @@ def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dt
         return
     kflip = None
     spectra: dict = {}  # the table's FFTs per FFT size
-    for ty0 in range(oy0, oy1, tile_px):
-        ty1 = min(ty0 + tile_px, oy1)
-        for tx0 in range(ox0, ox1, tile_px):
-            tx1 = min(tx0 + tile_px, ox1)
+    ny, nx = _tile_grid(oy1 - oy0, ox1 - ox0, r, tile_px, P, C)
+    step_y, step_x = -(-(oy1 - oy0) // ny), -(-(ox1 - ox0) // nx)
+    for ty0 in range(oy0, oy1, step_y):
+        ty1 = min(ty0 + step_y, oy1)
+        for tx0 in range(ox0, ox1, step_x):
+            tx1 = min(tx0 + step_x, ox1)
             # The impulses that reach the tile: rows e0..e1, columns f0..f1 of the region.
             e0, e1 = max(ty0 - r, R0), min(ty1 - 1 + r, R1)
             f0, f1 = max(tx0 - r, C0), min(tx1 - 1 + r, C1)
@@ -453,43 +482,52 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
         (index ``o`` is input index ``o - r``) and their count.
     length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
         lands on the wanted outputs.
+    spectra : dict, optional
+        Per FFT size, the table's spectra and a zero-padded input buffer, reused by the table's other
+        tiles of that size.
 
     Which pixels the samples reach, in each PSF channel, is a convolution of the 0/1 occupancy (coverage
     > 0) with the channel's 0/1 support: integers, >= 1 where reached, so a threshold of 1/2 is exact
     despite rounding (per channel: a chromatic table's red support is wider than its blue one, and eq. (20)
-    divides channel by channel).
+    divides channel by channel). The occupancy is a sixth input channel, transformed with the five base
+    channels; its product with the support spectra is a sixth output channel, inverted with them.
 
     Returns
     -------
     (5, C, th, tw) float64
     """
     _, P, hi, wi = imp.shape
+    C = kern.shape[0]
     nh, nw = _next_fast(length[0]), _next_fast(length[1])
     (oh, ow), (th, tw) = offset, size
     spectra = {} if spectra is None else spectra
     if (nh, nw) not in spectra:
-        spectra[(nh, nw)] = (
-            torch.fft.rfft2(kern.to(fft_dtype), s=(nh, nw)),  # (C, P, nh, nw//2+1)
-            torch.fft.rfft2((kern > 0).to(fft_dtype), s=(nh, nw)),  # (C, P, ...): each channel's support
-        )
-    spec_k, spec_s = spectra[(nh, nw)]
-    total = None
-    reach = None
+        both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
+        # The input buffer is zero outside the extent written into it (tracked as ``filled``).
+        buf = torch.zeros(N_BASE + 1, nh, nw, dtype=fft_dtype, device=imp.device)
+        spectra[(nh, nw)] = [torch.fft.rfft2(both, s=(nh, nw)), buf, (0, 0)]
+    entry = spectra[(nh, nw)]
+    spec_ks, buf, filled = entry
+    if filled[0] > hi:
+        buf[:, hi : filled[0]].zero_()
+    if filled[1] > wi:
+        buf[:, :, wi : filled[1]].zero_()
+    entry[2] = (hi, wi)
+    total = None  # (6, C, nh, nw//2+1): the five base channels' spectra and the reach's
     for p in range(P):
-        spec_i = torch.fft.rfft2(imp[:, p].to(fft_dtype), s=(nh, nw))[:, None]  # (5, 1, ...)
+        buf[:N_BASE, :hi, :wi].copy_(imp[:, p])
+        buf[N_BASE, :hi, :wi].copy_(imp[N_BASE - 1, p] > 0)
+        spec = torch.fft.rfft2(buf)  # (6, nh, nw//2+1)
         if total is None:
-            total = spec_i * spec_k[None, :, p]
+            total = torch.empty((N_BASE + 1, C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
+            torch.mul(spec[:N_BASE, None], spec_ks[None, :C, p], out=total[:N_BASE])
+            torch.mul(spec[N_BASE, None], spec_ks[C:, p], out=total[N_BASE])
         else:
-            total.addcmul_(spec_i, spec_k[None, :, p])
-        del spec_i
-        spec_o = torch.fft.rfft2((imp[N_BASE - 1, p] > 0).to(fft_dtype), s=(nh, nw))[None]  # (1, ...)
-        if reach is None:
-            reach = spec_o * spec_s[:, p]
-        else:
-            reach.addcmul_(spec_o, spec_s[:, p])
-        del spec_o
-    full = torch.fft.irfft2(total, s=(nh, nw))  # (5, C, nh, nw)
+            total[:N_BASE].addcmul_(spec[:N_BASE, None], spec_ks[None, :C, p])
+            total[N_BASE].addcmul_(spec[N_BASE, None], spec_ks[C:, p])
+        del spec
+    full = torch.fft.irfft2(total, s=(nh, nw))  # (6, C, nh, nw)
     del total
-    out = full[:, :, oh : oh + th, ow : ow + tw]
-    unreached = torch.fft.irfft2(reach, s=(nh, nw))[:, oh : oh + th, ow : ow + tw] < 0.5  # (C, th, tw)
+    out = full[:N_BASE, :, oh : oh + th, ow : ow + tw]
+    unreached = full[N_BASE, :, oh : oh + th, ow : ow + tw] < 0.5  # (C, th, tw)
     return out.masked_fill_(unreached[None], 0.0)
