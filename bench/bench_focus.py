@@ -313,6 +313,24 @@ def run(report) -> None:
             f"N log N ratio {nlogn:.2f}; {_mem_note(pk)}",
         )
         del frame, b2, bk
+    # Blur-size dependence at the largest size, where the default bank's table count follows the blur.
+    r2 = sizes[-1]
+    buf2 = paper_standin(r2, device=dev)
+    runs = []
+    for f_number in (5.6, 22.0):
+        c2 = paper_camera(r2, f_number)
+        p2 = FocusProcessor(mode="paper", bank=_bank(c2.lens, r2, buf2, device=dev))
+        runs.append((lambda p2=p2, c2=c2, b2=buf2: p2(b2, c2), len(p2.bank.tables)))
+        runs[-1][0]()  # first frame
+    t56, t22 = _alternate(runs[0][0], runs[1][0], dev, repeat=2)
+    report.add(
+        f"focus {r2}² at f/22 / at f/5.6",
+        t22 / t56,
+        "x",
+        note=f"{t22:.2f} s ({runs[1][1]} tables) vs {t56:.2f} s ({runs[0][1]} tables), best of 2 each in "
+        "turn; 1 = independent of blur size",
+    )
+    del runs, buf2
     # The same growth with the paper's own tables (10 mm apart: as many tables at every size), which
     # separates the work per table from the number of tables the error-bounded spacing adds.
     r2 = sizes[-1]
