@@ -434,6 +434,8 @@ def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dt
     R1, C1 = R0 + h - 1, C0 + wd - 1
     oy0, oy1 = max(R0 - r, 0), min(R1 + r + 1, H)
     ox0, ox1 = max(C0 - r, 0), min(C1 + r + 1, W)
+    if oy0 >= oy1 or ox0 >= ox1:  # nothing of it reaches the frame
+        return
     if S == 1:  # an in-focus table: each sample adds to its own pixel only
         acc[:, :, R0 : R1 + 1, C0 : C1 + 1] += torch.einsum("bphw,cp->bchw", imp, kern[:, :, 0, 0].float())
         return
