@@ -143,12 +143,13 @@ def _time(fn, device, repeat: int = 1):
     return best, out
 
 
-def _paper_case(res: int, device, **bank_kw):
-    """The paper-layout frame at ``res``: (run one frame, its samples, its bank)."""
+def _paper_case(res: int, device, f_number: float = 5.6, buf=None, **bank_kw):
+    """The paper-layout frame at ``res`` (``buf``: its samples, if already built): (run one frame, its
+    samples, its bank)."""
     from cinelens.focus.processor import FocusProcessor
 
-    buf = paper_standin(res, device=device)
-    cam = paper_camera(res)
+    buf = paper_standin(res, device=device) if buf is None else buf
+    cam = paper_camera(res, f_number)
     bank = _bank(cam.lens, res, buf, device=device, **bank_kw)
     proc = FocusProcessor(mode="paper", bank=bank)
     return (lambda: proc(buf, cam)), buf, bank
@@ -315,25 +316,20 @@ def run(report) -> None:
         del frame, b2, bk
     # Blur-size dependence at the largest size, where the default bank's table count follows the blur.
     r2 = sizes[-1]
-    buf2 = paper_standin(r2, device=dev)
-    runs = []
-    for f_number in (5.6, 22.0):
-        c2 = paper_camera(r2, f_number)
-        p2 = FocusProcessor(mode="paper", bank=_bank(c2.lens, r2, buf2, device=dev))
-        runs.append((lambda p2=p2, c2=c2, b2=buf2: p2(b2, c2), len(p2.bank.tables)))
-        runs[-1][0]()  # first frame
-    t56, t22 = _alternate(runs[0][0], runs[1][0], dev, repeat=2)
+    f56, buf2, b56 = _paper_case(r2, dev)
+    f22, _, b22 = _paper_case(r2, dev, f_number=22.0, buf=buf2)
+    f56(), f22()  # first frames
+    t56, t22 = _alternate(f56, f22, dev, repeat=2)
     report.add(
         f"focus {r2}² at f/22 / at f/5.6",
         t22 / t56,
         "x",
-        note=f"{t22:.2f} s ({runs[1][1]} tables) vs {t56:.2f} s ({runs[0][1]} tables), best of 2 each in "
-        "turn; 1 = independent of blur size",
+        note=f"{t22:.2f} s ({len(b22.tables)} tables) vs {t56:.2f} s ({len(b56.tables)} tables), best of 2 "
+        "each in turn; 1 = independent of blur size",
     )
-    del runs, buf2
+    del f56, f22, buf2, b56, b22
     # The same growth with the paper's own tables (10 mm apart: as many tables at every size), which
     # separates the work per table from the number of tables the error-bounded spacing adds.
-    r2 = sizes[-1]
     small, _, _ = _paper_case(res, dev, spacing="uniform")
     big, _, bk = _paper_case(r2, dev, spacing="uniform")
     small(), big()  # first frames
