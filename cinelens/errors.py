@@ -7,6 +7,8 @@ them into exit codes (:attr:`CinelensError.exit_code`).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class CinelensError(Exception):
     """Base class of every error cinelens reports to a user."""
@@ -42,3 +44,15 @@ class ImageIOError(CinelensError):
 
 class SampleError(InputError):
     """A sample buffer or depth image holds invalid data (NaN, inf, negative depth, ...)."""
+
+
+def check_choice(name: str, value, choices: Iterable[str]):
+    """Return ``value`` if it is one of ``choices``; else raise :class:`OptionError` listing them.
+
+    ``name`` is the field or option as the caller knows it (a library field such as ``mode``; the
+    CLI passes its flag, ``--mode``).
+    """
+    choices = tuple(choices)
+    if value not in choices:
+        raise OptionError(name, value, "one of " + ", ".join(choices))
+    return value

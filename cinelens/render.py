@@ -192,7 +192,6 @@ def overscan_px(frame, film: str, device: str) -> float:
     Light from outside the frame blurs into it (DESIGN.md, "Borders"): the tracer traces this
     margin around the frame. Capped at :data:`MAX_OVERSCAN_FRACTION` of the larger side.
     """
-    from cinelens.optics import coc_diameter
     from cinelens.trace import Tracer
 
     cam = frame.camera
@@ -210,13 +209,9 @@ def overscan_px(frame, film: str, device: str) -> float:
     if d.numel() == 0:
         return 0.0
     dmin, dmax = float(d.min()), float(d.max())
-    c = max(
-        coc_diameter(x, lens.focus_distance_mm, lens.focal_length_mm, lens.f_number, film=film)
-        for x in (dmin, dmax)
-    )
-    if film == "paper":  # the frame breathes: V_U / F larger
-        c *= lens.focused_image_distance_mm / lens.focal_length_mm
-    radius = 0.5 * fb.mm_to_px(c) + 2.0
+    # on the paper film the frame breathes: V_U / F larger
+    c = max(lens.coc_radius_px(x, fb, film) for x in (dmin, dmax)) * lens.film_magnification(film)
+    radius = c + 2.0
     return float(min(radius, MAX_OVERSCAN_FRACTION * max(fb.width_px, fb.height_px)))
 
 

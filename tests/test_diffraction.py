@@ -23,8 +23,8 @@ from cinelens.optics.diffraction import (
     encircled_energy_airy,
     lommel_intensity,
     radial_profile,
-    spectral_weights,
 )
+from cinelens.optics.spectrum import spectral_weights
 
 # ---------------------------------------------------------------------------------------------
 # arbitrary-precision references
@@ -222,7 +222,7 @@ def test_u_at_the_papers_settings_and_airy_radius():
     assert float(near["u"]) == pytest.approx(float(k * (a / 55.0) ** 2 * abs(vz)), rel=0.5)
     with pytest.raises(LensError):
         defocus(50.0, 290.0, 55.0, 5.6)
-    with pytest.raises(LensError):
+    with pytest.raises(OptionError, match="film"):
         defocus(500.0, 290.0, 55.0, 5.6, film="sideways")
 
 
@@ -269,7 +269,8 @@ def test_chromatic_channels():
     assert wl.tolist() == [610.0, 550.0, 465.0] and np.array_equal(w, np.eye(3))
     wl, w = chromatic_channels("620,540,450")
     assert wl.tolist() == [620.0, 540.0, 450.0]
-    wl, w = spectral_weights()
+    wl, w = chromatic_channels("spectral")
+    np.testing.assert_array_equal(w, spectral_weights(wl).T)
     assert w.shape == (3, wl.size) and np.allclose(w.sum(axis=1), 1.0) and np.all(w >= 0)
     # red weighs long wavelengths, blue short ones
     mean = (w * wl).sum(axis=1)

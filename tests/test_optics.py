@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cinelens.errors import LensError
+from cinelens.errors import LensError, OptionError
 from cinelens.optics import (
     coc_diameter,
     coc_diameter_at_infinity,
@@ -70,7 +70,9 @@ def test_coc_criterion_against_independent_formula():
         def solve(lo, hi, U=U):
             for _ in range(200):
                 mid = 0.5 * (lo + hi)
-                if (coc_diameter(mid, U, F, n) - c) * (coc_diameter(lo, U, F, n) - c) <= 0:
+                if (coc_diameter(mid, U, F, n, film="paper") - c) * (
+                    coc_diameter(lo, U, F, n, film="paper") - c
+                ) <= 0:
                     hi = mid
                 else:
                     lo = mid
@@ -99,11 +101,11 @@ def test_paper_hyperfocal_near_limit_is_half():
 def test_coc_standard_form_and_limit():
     F, n, U = 55.0, 5.6, 290.0
     P = np.array([150.0, 290.0, 980.0, 1e9])
-    c = coc_diameter(P, U, F, n)
+    c = coc_diameter(P, U, F, n, film="paper")
     expected = (F / n) * np.abs(P - U) / P * F / (U - F)
     np.testing.assert_allclose(c, expected, rtol=1e-12)
     assert c[1] == 0
-    assert coc_diameter_at_infinity(U, F, n) == pytest.approx(c[-1], rel=1e-6)
+    assert coc_diameter_at_infinity(U, F, n, film="paper") == pytest.approx(c[-1], rel=1e-6)
     # Fixed-fov film is smaller by (U - F)/U: the 1.23x of the focus issue at 290 mm.
     ratio = coc_diameter(980.0, U, F, n, film="paper") / coc_diameter(980.0, U, F, n, film="fixed-fov")
     assert ratio == pytest.approx(U / (U - F)) and round(ratio, 2) == 1.23
@@ -111,10 +113,10 @@ def test_coc_standard_form_and_limit():
 
 
 def test_same_kind_out_as_in():
-    assert isinstance(coc_diameter(500.0, 290.0, 55.0, 5.6), float)
-    a = coc_diameter(np.array([500.0, 600.0]), 290.0, 55.0, 5.6)
+    assert isinstance(coc_diameter(500.0, 290.0, 55.0, 5.6, film="paper"), float)
+    a = coc_diameter(np.array([500.0, 600.0]), 290.0, 55.0, 5.6, film="paper")
     assert isinstance(a, np.ndarray) and a.shape == (2,)
-    t = coc_diameter(torch.tensor([500.0, 600.0], dtype=torch.float64), 290.0, 55.0, 5.6)
+    t = coc_diameter(torch.tensor([500.0, 600.0], dtype=torch.float64), 290.0, 55.0, 5.6, film="paper")
     assert isinstance(t, torch.Tensor) and t.dtype == torch.float64
     np.testing.assert_allclose(t.numpy(), a)
     near, far, _ = depth_of_field(torch.tensor([2000.0, 20000.0], dtype=torch.float64), 55.0, 5.6)
@@ -130,13 +132,17 @@ def test_same_kind_out_as_in():
         (lambda: depth_of_field(500.0, -1.0, 2.0), "focal length"),
         (lambda: hyperfocal_distance(55.0, 2.0, criterion="coc", coc=0.0), "circle of confusion"),
         (lambda: hyperfocal_distance(55.0, 2.0, criterion="eye"), "criterion"),
-        (lambda: coc_diameter(np.array([500.0, 40.0]), 290.0, 55.0, 5.6), "depth"),
-        (lambda: coc_diameter(500.0, 290.0, 55.0, 5.6, film="anamorphic"), "film"),
+        (lambda: coc_diameter(np.array([500.0, 40.0]), 290.0, 55.0, 5.6, film="paper"), "depth"),
     ],
 )
 def test_impossible_lenses_raise(call, msg):
     with pytest.raises(LensError, match=msg):
         call()
+
+
+def test_an_unknown_film_is_an_option_error():
+    with pytest.raises(OptionError, match="film: invalid value 'anamorphic'"):
+        coc_diameter(500.0, 290.0, 55.0, 5.6, film="anamorphic")
 
 
 lenses = st.tuples(
@@ -171,11 +177,11 @@ def test_far_grows_without_bound_as_focus_approaches_hyperfocal(lens):
 @given(F=st.floats(10.0, 200.0), n=st.floats(1.0, 22.0), s=st.floats(1.2, 50.0))
 def test_coc_zero_at_focus_monotone_and_asymmetric(F, n, s):
     U = F * s
-    assert coc_diameter(U, U, F, n) == 0
+    assert coc_diameter(U, U, F, n, film="paper") == 0
     behind = np.linspace(U, U * 20, 200)
     front = np.linspace(U, F * 1.01, 200)
-    assert np.all(np.diff(coc_diameter(behind, U, F, n)) > 0)
-    assert np.all(np.diff(coc_diameter(front, U, F, n)) > 0)
+    assert np.all(np.diff(coc_diameter(behind, U, F, n, film="paper")) > 0)
+    assert np.all(np.diff(coc_diameter(front, U, F, n, film="paper")) > 0)
     # Fig. 5: for the same distance from the focus, the CoC in front is larger than behind.
     d = (U - F) * 0.5
-    assert coc_diameter(U - d, U, F, n) > coc_diameter(U + d, U, F, n)
+    assert coc_diameter(U - d, U, F, n, film="paper") > coc_diameter(U + d, U, F, n, film="paper")

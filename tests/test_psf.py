@@ -24,6 +24,7 @@ from cinelens.focus.psf import (
     register_psf_model,
 )
 from cinelens.optics.diffraction import encircled_energy
+from cinelens.optics.spectrum import band_wavelengths
 
 LENS = Lens(55.0, 5.6, 290.0)
 FILM = Filmback(30.0, 30.0, 64, 64)  # the paper's gate at a test resolution
@@ -64,7 +65,7 @@ def test_coc_radius_is_eq8_on_the_chosen_film(lommel_bank):
     paper = _bank(film="paper", zmin=900.0, zmax=1000.0)
     np.testing.assert_allclose(
         paper.coc_radius_px.numpy(),
-        coc_diameter(paper.depths_mm.numpy(), 290.0, 55.0, 5.6) / 2 / FILM.pixel_pitch_mm,
+        coc_diameter(paper.depths_mm.numpy(), 290.0, 55.0, 5.6, film="paper") / 2 / FILM.pixel_pitch_mm,
     )
 
 
@@ -220,7 +221,7 @@ def test_chromatic_rgb_tables():
     s = c.shape[-1] // 2
     assert c[2, s, s] > c[1, s, s] > c[0, s, s]  # blue's Airy disk is the smallest: the sharpest peak
     spec = _bank(chromatic="spectral", zmin=800.0, zmax=800.0, model="disk")
-    assert spec.tables[0].shape[0] == 3 and len(spec.params["wavelengths_nm"]) == 16
+    assert spec.tables[0].shape[0] == 3 and spec.params["wavelengths_nm"] == band_wavelengths().tolist()
 
 
 def test_offsets_grid(lommel_bank):

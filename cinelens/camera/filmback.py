@@ -34,10 +34,6 @@ class FilmFormat:
     coc_mm: float
     source: str
 
-    @property
-    def diagonal_mm(self) -> float:
-        return (self.width_mm**2 + self.height_mm**2) ** 0.5
-
 
 #: Film-format presets. The CoC values follow two published conventions:
 #: the American Society of Cinematographers' *American Cinematographer Manual* (ASC, 10th ed.,
@@ -131,10 +127,6 @@ class Filmback:
     def mm_to_px(self, length_mm):
         """Convert a length on the film (mm) to pixels (float, array or tensor)."""
         return length_mm / self.pixel_pitch_mm
-
-    def px_to_mm(self, length_px):
-        """Convert a length in pixels to millimetres on the film."""
-        return length_px * self.pixel_pitch_mm
 
     def raster_to_film(self, x_px, y_px):
         """Raster position (px, origin top-left, +y down) to film position (mm, +y up)."""

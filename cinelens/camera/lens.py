@@ -1,40 +1,20 @@
-"""The lens: focal length, f-number, focus distance and aperture shape (immutable values)."""
+"""The lens: focal length, f-number, focus distance and aperture shape (immutable values).
+
+A :class:`Lens` checks itself once, when it is made (:func:`cinelens.optics.thin_lens.check_lens`);
+the quantities it derives — the film distance, the frame's magnification, the circle of confusion
+— trust it. They are the one definition of each that the PSF bank, the overscan estimate, the
+focus processor's breathing and the filters use.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from cinelens.errors import LensError
+from cinelens.camera.filmback import Filmback
+from cinelens.optics.aperture import ApertureShape
+from cinelens.optics.thin_lens import Film, check_lens, coc_radius_on_film, film_distance
 
-
-@dataclass(frozen=True)
-class ApertureShape:
-    """The shape of the iris.
-
-    Attributes
-    ----------
-    blades : int
-        Number of straight iris blades; 0 means a circular aperture (the paper's).
-    rotation_deg : float
-        Rotation of the polygon, degrees counter-clockwise from +x.
-    curvature : float
-        Blade curvature in [0, 1]: 0 straight blades, 1 a circle.
-    """
-
-    blades: int = 0
-    rotation_deg: float = 0.0
-    curvature: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.blades != 0 and self.blades < 3:
-            raise LensError(f"aperture blades: invalid value {self.blades}: expected 0 (circle) or >= 3")
-        if not 0.0 <= self.curvature <= 1.0:
-            raise LensError(f"aperture curvature: invalid value {self.curvature}: expected 0..1")
-
-    @property
-    def is_circular(self) -> bool:
-        return self.blades == 0 or self.curvature >= 1.0
+__all__ = ["ApertureShape", "Lens"]
 
 
 @dataclass(frozen=True)
@@ -59,15 +39,7 @@ class Lens:
     aperture: ApertureShape = field(default_factory=ApertureShape)
 
     def __post_init__(self) -> None:
-        F, n, U = self.focal_length_mm, self.f_number, self.focus_distance_mm
-        if not (math.isfinite(F) and F > 0):
-            raise LensError(f"focal length: invalid value {F} mm: expected a number > 0")
-        if not (math.isfinite(n) and n >= 0):
-            raise LensError(f"f-stop: invalid value {n}: expected a number > 0 (or 0 for a pinhole)")
-        if n > 0 and not (U > F):
-            raise LensError(
-                f"focus distance: invalid value {U} mm: expected more than the focal length {F} mm"
-            )
+        check_lens(self.focal_length_mm, self.f_number, self.focus_distance_mm)
 
     @property
     def is_pinhole(self) -> bool:
@@ -78,7 +50,42 @@ class Lens:
         """Effective lens (entrance pupil) diameter d = F/n, mm; 0 for a pinhole."""
         return 0.0 if self.is_pinhole else self.focal_length_mm / self.f_number
 
-    @property
-    def focused_image_distance_mm(self) -> float:
-        """Image distance V_U of the plane in focus, eq. (1): V = F U / (U - F), mm."""
-        return self.focal_length_mm * self.focus_distance_mm / (self.focus_distance_mm - self.focal_length_mm)
+    def film_distance_mm(self, film: Film) -> float:
+        """Distance of the film behind the lens, mm: F for ``"fixed-fov"``, V_U for ``"paper"``.
+
+        A pinhole has no focused image distance: its film is at F on either convention.
+        """
+        if self.is_pinhole:
+            return self.focal_length_mm
+        return float(film_distance(self.focus_distance_mm, self.focal_length_mm, film))
+
+    def film_magnification(self, film: Film) -> float:
+        """How much larger the image is than on a film at F: ``V_U / F`` for ``"paper"``, else 1.
+
+        With the film at the focused image distance the frame breathes with focus (eq. (1)).
+        """
+        return self.film_distance_mm(film) / self.focal_length_mm
+
+    def coc_radius_mm(self, depth_mm, film: Film):
+        """Geometric circle-of-confusion radius on the film of points at ``depth_mm``, mm (eq. (8) / 2).
+
+        Parameters
+        ----------
+        depth_mm : float, numpy array or torch tensor
+            Object distances P along the optical axis, mm (> F).
+        film : {"fixed-fov", "paper"}
+            Where the film sits (:data:`cinelens.optics.thin_lens.Film`).
+
+        Returns
+        -------
+        Same kind as ``depth_mm``: 0 for a pinhole.
+        """
+        if self.is_pinhole:
+            return 0.0 * depth_mm
+        return coc_radius_on_film(
+            depth_mm, self.focus_distance_mm, self.aperture_diameter_mm, self.film_distance_mm(film)
+        )
+
+    def coc_radius_px(self, depth_mm, filmback: Filmback, film: Film):
+        """:meth:`coc_radius_mm` in pixels of ``filmback`` (its mean pixel pitch)."""
+        return self.coc_radius_mm(depth_mm, film) / filmback.pixel_pitch_mm

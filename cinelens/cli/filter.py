@@ -10,6 +10,7 @@ import typer
 from cinelens.cli._common import parse_choice, parse_number, parse_number_list
 from cinelens.cli.app import app
 from cinelens.errors import ImageIOError, InputError, OptionError
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 
 filter_app = typer.Typer(
     help="Special-effect filters on scene-linear EXRs: star, diffraction, distort, fade, dissolve.",
@@ -96,7 +97,7 @@ def _scale(scale: str | None, f_stop: str, pixel_um: str | None, width: int) -> 
         return parse_number("--scale", scale)
     n = parse_number("--f-stop", f_stop)
     pitch_mm = parse_number("--pixel-um", pixel_um) * 1e-3 if pixel_um is not None else 36.0 / width
-    return pattern_scale_px(550.0, n, pitch_mm)
+    return pattern_scale_px(DEFAULT_WAVELENGTH_NM, n, pitch_mm)
 
 
 def _fraction(option: str, text: str) -> float:

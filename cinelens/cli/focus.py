@@ -10,6 +10,7 @@ import typer
 from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError, SampleError
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
 
 def parse_gate(text: str, width_px: int, height_px: int) -> tuple[float, float]:
@@ -98,7 +99,7 @@ def focus(
     ),
     motion_scale: str = typer.Option("1", "--motion-scale", help="Factor on the motion vectors (-1 flips)."),
     film: str = typer.Option(
-        "fixed-fov", "--film", help="Film convention: fixed-fov (film at F) or paper (eq. 8)."
+        DEFAULT_FILM, "--film", help="Film convention: fixed-fov (film at F) or paper (eq. 8)."
     ),
     mode: str = typer.Option(None, "--mode", help="Compositing: layered (default) or paper (eq. 20's sum)."),
     psf: str = typer.Option("lommel", "--psf", help="PSF model of the tables: lommel, disk, gaussian, ..."),
@@ -122,7 +123,7 @@ def focus(
     import torch
 
     from cinelens.camera import Camera, Filmback, Lens, Shutter
-    from cinelens.focus.processor import DEFAULT_MODE, FILMS, MODES, FocusProcessor, samples_from_image
+    from cinelens.focus.processor import DEFAULT_MODE, MODES, FocusProcessor, samples_from_image
     from cinelens.image import read_exr, write_exr, write_png
 
     t0 = time.perf_counter()

@@ -11,6 +11,8 @@ import typer
 from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM, check_wavelength
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
 
 def psf_summary(
@@ -104,7 +106,7 @@ def plot_psf(summary: dict, path: Path) -> Path:
     import numpy as np
 
     from cinelens.image import atomic_path
-    from cinelens.optics.diffraction import lommel_intensity
+    from cinelens.optics.diffraction import AIRY_FIRST_ZERO, lommel_intensity
 
     pitch = summary["pixel_pitch_mm"]
     r_coc = summary["coc_diameter_px"] / 2
@@ -115,7 +117,7 @@ def plot_psf(summary: dict, path: Path) -> Path:
     extent = max(1.3 * r_coc + 4 * r_airy, 2.0)
     r = np.linspace(-extent, extent, 12001)
     u = summary["u"]
-    v_per_px = (3.8317059702075125 / r_airy) if r_airy > 0 else 0.0
+    v_per_px = (AIRY_FIRST_ZERO / r_airy) if r_airy > 0 else 0.0
     if summary["model"] == "lommel":
         y = lommel_intensity(u, np.abs(r) * v_per_px) if v_per_px else (r == 0).astype(float)
         ylabel = "I(u, v) / I0  (eq. 13)"
@@ -182,11 +184,11 @@ def psf(
         help="PSF model: lommel (diffraction, default), disk, gaussian, or any registered.",
     ),
     film: str = typer.Option(
-        "fixed-fov",
+        DEFAULT_FILM,
         "--film",
         help="fixed-fov: film at the focal length (default); paper: at the focused image.",
     ),
-    wavelength: str = typer.Option("550", "--wavelength", help="Wavelength in nm."),
+    wavelength: str = typer.Option(f"{DEFAULT_WAVELENGTH_NM:g}", "--wavelength", help="Wavelength in nm."),
     film_format: str = typer.Option(
         "paper-30mm", "--format", help="Gate preset (paper-30mm, full-frame, ...)."
     ),
@@ -208,14 +210,12 @@ def psf(
     from cinelens.focus.psf import PSF_MODELS
 
     model = parse_choice("--model", model, PSF_MODELS)
-    film = parse_choice("--film", film, ("fixed-fov", "paper"))
+    film = parse_choice("--film", film, FILMS)
     F = parse_number("--focal-length", focal_length)
     n = parse_number("--f-stop", f_stop, allow_zero=True)
     U = parse_number("--focus", focus) * UNITS_MM[units]
     z = parse_number("--depth", depth) * UNITS_MM[units]
-    wl = parse_number("--wavelength", wavelength)
-    if not 200 <= wl <= 2000:
-        raise OptionError("--wavelength", wavelength, "a wavelength in nm between 200 and 2000")
+    wl = check_wavelength("--wavelength", parse_number("--wavelength", wavelength))
     w = parse_number("--width-px", width_px)
     if w != int(w) or not 1 <= w <= 65536:
         raise OptionError("--width-px", width_px, "a whole number of pixels 1..65536")

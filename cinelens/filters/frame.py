@@ -20,6 +20,7 @@ from cinelens.filters.grade import exposure, fade
 from cinelens.filters.kernels import KERNEL_CACHE, KernelCache
 from cinelens.filters.star import diffraction_filter, star_filter
 from cinelens.optics.aperture import pattern_scale_px
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 
 #: The order of the effects: optics in front of the lens, the lens's geometry, the film, the grade.
 ORDER = ("exposure", "star", "diffraction", "distortion", "vignetting", "fade")
@@ -54,7 +55,7 @@ def _scale_px(camera, default: float) -> float:
     lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
     if lens is None or fb is None or not getattr(lens, "f_number", 0):
         return default
-    return pattern_scale_px(550.0, float(lens.f_number), float(fb.pixel_pitch_mm))
+    return pattern_scale_px(DEFAULT_WAVELENGTH_NM, float(lens.f_number), float(fb.pixel_pitch_mm))
 
 
 def apply_frame_filters(

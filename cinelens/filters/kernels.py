@@ -23,12 +23,10 @@ keyed by every parameter that shapes them.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import json
 import math
 import os
-import warnings
 from collections import OrderedDict
 from pathlib import Path
 
@@ -38,68 +36,15 @@ import torch
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.optics.aperture import fraunhofer_psf
-
-#: Reference wavelength, nm: pattern scales and star spacings are given at this wavelength.
-REFERENCE_WAVELENGTH_NM: float = 550.0
-
-#: Default spectral sampling of the visible band, nm (start, stop, step).
-VISIBLE_BAND_NM: tuple[float, float, float] = (380.0, 780.0, 20.0)
+from cinelens.optics.spectrum import (
+    DEFAULT_WAVELENGTH_NM,
+    VISIBLE_BAND_NM,
+    band_wavelengths,
+    spectral_weights,
+)
 
 #: Star filter point counts and the number of crossed gratings that make them.
 STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
-
-
-# --------------------------------------------------------------------------- spectral weights
-
-
-@functools.lru_cache(maxsize=8)
-def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Matplotlib.*")
-        import colour
-
-        with colour.utilities.suppress_warnings(colour_runtime_warnings=True, colour_usage_warnings=True):
-            cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
-            xyz = np.asarray(cmfs[np.asarray(wavelengths, dtype=np.float64)], dtype=np.float64).reshape(-1, 3)
-            rgb = np.asarray(colour.XYZ_to_RGB(xyz, "sRGB"), dtype=np.float64)
-    # Out-of-gamut spectral colours have negative lobes; a kernel with negative light would ring in HDR,
-    # so the weights are clipped to the gamut (positive-only variant, notes/ecosystem.md §3).
-    rgb = np.clip(rgb, 0.0, None)
-    total = rgb.sum(axis=0)
-    if np.any(total <= 0):
-        raise OptionError(
-            "wavelengths", list(wavelengths), "a band that reaches every RGB channel (380-780 nm)"
-        )
-    return rgb / total
-
-
-def spectral_weights(wavelengths_nm) -> np.ndarray:
-    """Linear-sRGB weights of each wavelength for an equal-energy spectrum.
-
-    Parameters
-    ----------
-    wavelengths_nm : sequence of float
-        Wavelengths, nm, inside 360-830 (the CIE 1931 table).
-
-    Returns
-    -------
-    numpy.ndarray, (L, 3) float64
-        ``w[l, c] >= 0``; each column sums to 1, so a white point stays white and every channel's kernel
-        keeps unit energy. Computed from ``colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]`` and
-        ``colour.XYZ_to_RGB(..., "sRGB")``, negative lobes clipped.
-    """
-    wl = tuple(float(w) for w in np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64)))
-    if not wl or min(wl) < 360.0 or max(wl) > 830.0:
-        raise OptionError("wavelengths", list(wl), "wavelengths between 360 and 830 nm")
-    return _spectral_weights_cached(wl).copy()
-
-
-def band_wavelengths(band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> np.ndarray:
-    """Wavelengths ``start, start + step, ..., stop`` (inclusive), nm."""
-    start, stop, step = (float(x) for x in band_nm)
-    if not (step > 0 and stop >= start):
-        raise OptionError("band", band_nm, "(start, stop, step) with stop >= start and step > 0")
-    return start + step * np.arange(int(math.floor((stop - start) / step + 1e-9)) + 1)
 
 
 @contextlib.contextmanager
@@ -292,7 +237,7 @@ def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device) ->
     acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
     for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
         psf = fraunhofer_psf(
-            aperture, size, scale_px * lam / REFERENCE_WAVELENGTH_NM, device=device, dtype=torch.float64
+            aperture, size, scale_px * lam / DEFAULT_WAVELENGTH_NM, device=device, dtype=torch.float64
         )
         acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
     return (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
@@ -350,7 +295,7 @@ def grating_spacing_px(
     period_mm: float,
     focal_length_mm: float,
     pixel_pitch_mm: float,
-    wavelength_nm: float = REFERENCE_WAVELENGTH_NM,
+    wavelength_nm: float = DEFAULT_WAVELENGTH_NM,
 ) -> float:
     """First-order distance of a star-filter grating on the film, pixels: ``λ F / (Λ p)``.
 
@@ -377,7 +322,7 @@ def grating_spacing_px(
 
 def default_star_size(length_px: float, band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> int:
     """Odd kernel side that holds the reddest spike to 1.25 times its length."""
-    reach = 1.25 * length_px * band_nm[1] / REFERENCE_WAVELENGTH_NM
+    reach = 1.25 * length_px * band_nm[1] / DEFAULT_WAVELENGTH_NM
     return 2 * int(math.ceil(reach)) + 1
 
 
@@ -475,13 +420,13 @@ def _build_star(p: dict, aperture, device) -> torch.Tensor:
     d = p["spacing_px"] / p["length_px"]
     nfft = 2 * size + 1  # linear (not circular) convolution of the combs, then the centre crop
     c = nfft // 2
-    psf_size = min(size, 2 * int(math.ceil(8.0 * p["scale_px"] * 780.0 / REFERENCE_WAVELENGTH_NM)) + 1)
+    psf_size = min(size, 2 * int(math.ceil(8.0 * p["scale_px"] * 780.0 / DEFAULT_WAVELENGTH_NM)) + 1)
     psf_size = max(psf_size, 3)
     wl = band_wavelengths(p["band"])
     w = spectral_weights(wl)
     acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
     for i, lam in enumerate(wl):  # a few FFTs per wavelength
-        r = lam / REFERENCE_WAVELENGTH_NM
+        r = lam / DEFAULT_WAVELENGTH_NM
         spec = None
         for j in range(gratings):
             angle = math.radians(p["rotation_deg"] + 180.0 * j / gratings)

@@ -30,11 +30,10 @@ from cinelens.camera import Camera, Filmback, Lens
 from cinelens.errors import LensError, OptionError, SampleError
 from cinelens.focus import motion as _motion
 from cinelens.focus import splat as _splat
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
 
 #: Compositing modes: eq. (20) over all samples, or depth slabs composited front to back.
 MODES = ("paper", "layered")
-#: Film conventions (where the film sits): at the focal length, or at the focused image distance (eq. (8)).
-FILMS = ("fixed-fov", "paper")
 #: The default compositing mode of shots and ``cinelens focus`` (see docs/validation.md for the scores).
 DEFAULT_MODE = "layered"
 
@@ -99,7 +98,7 @@ class FocusOptions:
     """
 
     mode: str = DEFAULT_MODE
-    film: str = "fixed-fov"
+    film: Film = DEFAULT_FILM
     depth_attenuation: bool = True
     normalise: bool = True
     subpixel: int = 1
@@ -225,7 +224,8 @@ class FocusProcessor:
         s = int(opts.subpixel)
         dev = samples.device
         sx, sy = W / samples.width_px, H / samples.height_px
-        breathe = opts.film == "paper" and opts.breathing and not lens.is_pinhole
+        m = lens.film_magnification(opts.film) if opts.breathing else 1.0
+        breathe = m != 1.0
         if sx == 1 and sy == 1 and s == 1 and not breathe:
             x, y = samples.film_xy[:, 0], samples.film_xy[:, 1]  # as they are (the lattice snaps in float64)
         else:
@@ -238,7 +238,6 @@ class FocusProcessor:
             mv = samples.motion
         if breathe:
             # Film at V_U instead of F: the image is V_U / F larger about the optical axis.
-            m = lens.focused_image_distance_mm / lens.focal_length_mm
             cx, cy = fb.film_to_raster(0.0, 0.0)
             x, y, mv = x.sub_(cx).mul_(m).add_(cx), y.sub_(cy).mul_(m).add_(cy), mv * m
             area = m * m  # each sample now stands for m^2 times the film area

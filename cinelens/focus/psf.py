@@ -34,17 +34,19 @@ import numpy as np
 import torch
 
 from cinelens.camera import Filmback, Lens
-from cinelens.errors import InputError, OptionError
+from cinelens.errors import InputError, OptionError, check_choice
+from cinelens.optics.diffraction import AIRY_FIRST_ZERO
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
 
 #: Bump when the numbers a bank holds change for the same parameters (invalidates the cache).
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 #: Default energy a table may leave out beyond its support.
 DEFAULT_ENERGY_TOL = 1e-4
 #: Default cap on a table's radius, px (the Lommel tail is wide; see build_psf_bank).
 DEFAULT_MAX_RADIUS_PX = 256.0
 #: Default width of the annuli over which the radial PSF is shared among pixels, px.
 DEFAULT_RADIAL_STEP_PX = 1.0 / 32.0
-FILMS = ("fixed-fov", "paper")
 SPACINGS = ("error-bounded", "uniform")
 
 
@@ -300,7 +302,7 @@ def radial_tables(
 
 def _tail_cap(spec, max_radius_px: float) -> float:
     """The cap on a table's radius: ``max_radius_px``, but never inside the CoC and its edge rings."""
-    return max(float(max_radius_px), spec.coc_radius_px + 12.0 * 3.8317 / spec.v_per_px + 2.0)
+    return max(float(max_radius_px), spec.coc_radius_px + 12.0 * AIRY_FIRST_ZERO / spec.v_per_px + 2.0)
 
 
 def _radial_chunk(model, specs, offsets, edges, energy_tol, caps, weights, half_all):
@@ -351,7 +353,7 @@ def _radial_edges(specs, energy_tol, step, supports) -> np.ndarray:
     """Annulus edges shared by a group of specs, px: fine near the centre and across every CoC,
     geometrically coarser in the faint outer tail."""
     step = float(step)
-    airy = [3.8317 / s.v_per_px for s in specs]
+    airy = [AIRY_FIRST_ZERO / s.v_per_px for s in specs]
     h_min = max(min(min(airy) / 24.0, step), 1e-5)
     r_fine = max(s.coc_radius_px + 12.0 * a for s, a in zip(specs, airy, strict=True)) + 2.0
     r_max = max(supports) + 1.0
@@ -613,8 +615,8 @@ def build_psf_bank(
     depth_max_mm: float,
     *,
     model: str = "lommel",
-    film: str = "fixed-fov",
-    wavelength_nm=550.0,
+    film: Film = DEFAULT_FILM,
+    wavelength_nm=DEFAULT_WAVELENGTH_NM,
     chromatic: bool | str = False,
     offsets: int = 2,
     spacing: str = "error-bounded",
@@ -671,8 +673,7 @@ def build_psf_bank(
 
     if model not in PSF_MODELS:
         raise OptionError("psf model", model, "one of " + ", ".join(PSF_MODELS))
-    if film not in FILMS:
-        raise OptionError("film", film, "one of " + ", ".join(FILMS))
+    check_choice("film", film, FILMS)
     if spacing not in SPACINGS:
         raise OptionError("spacing", spacing, "one of " + ", ".join(SPACINGS))
     for name, val, lo in (
@@ -696,15 +697,9 @@ def build_psf_bank(
     wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
     pitch = filmback.pixel_pitch_mm
     U = lens.focus_distance_mm
-    pinhole = lens.is_pinhole
-    film_dist = F if film == "fixed-fov" else (lens.focused_image_distance_mm if not pinhole else F)
 
     def radius_px(z):
-        if pinhole:
-            return 0.0 * z
-        return (
-            (lens.aperture_diameter_mm / 2.0) * film_dist * np.abs(1.0 / U - 1.0 / z) / pitch
-        )  # eq. (8) / 2
+        return lens.coc_radius_px(z, filmback, film)
 
     depths = depth_nodes(
         lens, zmin, zmax, radius_px, spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm
@@ -833,8 +828,8 @@ def psf_table(
     *,
     offset=(0.5, 0.5),
     model: str = "lommel",
-    film: str = "fixed-fov",
-    wavelength_nm=550.0,
+    film: Film = DEFAULT_FILM,
+    wavelength_nm=DEFAULT_WAVELENGTH_NM,
     chromatic: bool | str = False,
     energy_tol: float = DEFAULT_ENERGY_TOL,
     radial_step_px: float = DEFAULT_RADIAL_STEP_PX,
@@ -856,8 +851,7 @@ def psf_table(
 
     if model not in PSF_MODELS:
         raise OptionError("psf model", model, "one of " + ", ".join(PSF_MODELS))
-    if film not in FILMS:
-        raise OptionError("film", film, "one of " + ", ".join(FILMS))
+    check_choice("film", film, FILMS)
     try:
         ox, oy = (float(o) for o in offset)
     except (TypeError, ValueError):
@@ -871,12 +865,7 @@ def psf_table(
             f"{lens.focal_length_mm} mm"
         )
     wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
-    if lens.is_pinhole:
-        r = 0.0
-    else:
-        film_dist = lens.focal_length_mm if film == "fixed-fov" else lens.focused_image_distance_mm
-        r = (lens.aperture_diameter_mm / 2.0) * film_dist * abs(1.0 / lens.focus_distance_mm - 1.0 / z)
-        r /= filmback.pixel_pitch_mm  # eq. (8) / 2, px
+    r = lens.coc_radius_px(z, filmback, film)
     offs = np.array([ox]) if ox == oy else np.array([ox, oy])
     (t,) = _tabulate(
         lens,

@@ -7,7 +7,7 @@ diffraction pattern (the Fraunhofer pattern of the polygon, with its blade spike
 
 Conventions
 -----------
-* The aperture is described by :class:`cinelens.camera.lens.ApertureShape` (``blades``, ``rotation_deg``,
+* The aperture is described by :class:`ApertureShape` (``blades``, ``rotation_deg``,
   ``curvature``). ``blades == 0`` or ``curvature == 1`` is the paper's circle.
 * **Equal area.** Every shape is scaled to the area of the circle of the same f-number, ``π R²`` with
   ``R = F / (2 n)``: the f-number keeps meaning the light the lens passes, so switching the iris shape
@@ -32,12 +32,12 @@ Goodman, J. W. (2005). Introduction to Fourier Optics, 3rd ed., §4.2-4.4 (Fraun
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from cinelens.camera.lens import ApertureShape
-from cinelens.errors import OptionError
+from cinelens.errors import LensError, OptionError
 
 #: Straight segments per blade used to approximate curved blades as polygons (reference twins only).
 CURVED_SEGMENTS_PER_BLADE: int = 32
@@ -54,6 +54,35 @@ MIN_PUPIL_SAMPLES: int = 64
 
 #: Largest sub-sampling of a pixel; finer patterns (``scale_px < 2.5 / 63``) give a one-pixel kernel.
 MAX_OVERSAMPLE: int = 63
+
+
+@dataclass(frozen=True)
+class ApertureShape:
+    """The shape of the iris.
+
+    Attributes
+    ----------
+    blades : int
+        Number of straight iris blades; 0 means a circular aperture (the paper's).
+    rotation_deg : float
+        Rotation of the polygon, degrees counter-clockwise from +x.
+    curvature : float
+        Blade curvature in [0, 1]: 0 straight blades, 1 a circle.
+    """
+
+    blades: int = 0
+    rotation_deg: float = 0.0
+    curvature: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.blades != 0 and self.blades < 3:
+            raise LensError(f"aperture blades: invalid value {self.blades}: expected 0 (circle) or >= 3")
+        if not 0.0 <= self.curvature <= 1.0:
+            raise LensError(f"aperture curvature: invalid value {self.curvature}: expected 0..1")
+
+    @property
+    def is_circular(self) -> bool:
+        return self.blades == 0 or self.curvature >= 1.0
 
 
 def _shape(aperture: ApertureShape | int | None) -> ApertureShape:

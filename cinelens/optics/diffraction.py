@@ -34,15 +34,20 @@ import numpy as np
 from scipy import special
 
 from cinelens.errors import LensError, OptionError
+from cinelens.optics.spectrum import (
+    DEFAULT_WAVELENGTH_NM,
+    RGB_WAVELENGTHS_NM,
+    WAVELENGTH_RANGE_NM,
+    band_wavelengths,
+    check_wavelength,
+    spectral_weights,
+)
+from cinelens.optics.thin_lens import DEFAULT_FILM, Film, coc_radius_on_film, film_distance
 
 #: First zero of J1: the Airy pattern's first dark ring, in v units.
 AIRY_FIRST_ZERO = 3.8317059702075125
 #: Total energy ∫ I 2πv dv of every pattern with I(0, 0) = 1.
 TOTAL_ENERGY = 4.0 * math.pi
-#: Default wavelength, nm (the paper's monochromatic case; green).
-DEFAULT_WAVELENGTH_NM = 550.0
-#: Per-channel wavelengths of the simple chromatic option, nm (R, G, B).
-RGB_WAVELENGTHS_NM = (610.0, 550.0, 465.0)
 
 # Numerical parameters of the series evaluation (see docs/psf.md, "Numerics").
 _SMALL_U = 0.5  # below this, inside the shadow, Gauss-Legendre quadrature of the integral
@@ -407,7 +412,9 @@ def wavenumber(wavelength_nm=DEFAULT_WAVELENGTH_NM):
     return 2.0 * math.pi / (np.asarray(wavelength_nm, dtype=np.float64) * 1e-6)
 
 
-def defocus(depth, focus, focal_length, f_number, *, wavelength_nm=DEFAULT_WAVELENGTH_NM, film="fixed-fov"):
+def defocus(
+    depth, focus, focal_length, f_number, *, wavelength_nm=DEFAULT_WAVELENGTH_NM, film: Film = DEFAULT_FILM
+):
     """The dimensionless defocus and radius scale of a point at ``depth``.
 
     Parameters
@@ -428,15 +435,14 @@ def defocus(depth, focus, focal_length, f_number, *, wavelength_nm=DEFAULT_WAVEL
         ``z_mm``: image-side defocus V_P - V_U, mm (signed; eq. (17)'s z);
         ``u``: |u| = k a^2 |1/P - 1/U| (eqs. (15), (17); Fresnel form, see module notes);
         ``v_per_mm``: v per millimetre of radius on the chosen film (eqs. (16), (18));
-        ``coc_radius_mm``: geometric CoC radius u / v_per_mm on that film (equals eq. (8) / 2);
-        ``airy_radius_mm``: radius of the first dark ring at focus, 3.8317 / v_per_mm.
+        ``coc_radius_mm``: geometric CoC radius on that film (eq. (8) / 2; equals u / v_per_mm);
+        ``airy_radius_mm``: radius of the first dark ring at focus, ``AIRY_FIRST_ZERO / v_per_mm``.
     """
-    if film not in ("fixed-fov", "paper"):
-        raise LensError(f"film: invalid value {film!r}: expected one of fixed-fov, paper")
     P = np.asarray(depth, dtype=np.float64)
     U = np.asarray(focus, dtype=np.float64)
     F = np.asarray(focal_length, dtype=np.float64)
     n = np.asarray(f_number, dtype=np.float64)
+    film_dist = film_distance(U, F, film)
     if np.any(~(F > 0)) or np.any(~(n > 0)):
         raise LensError(f"lens: invalid focal length {focal_length} mm or f-stop {f_number}: expected > 0")
     if np.any(~(P > F)) or np.any(~(U > F)):
@@ -448,15 +454,12 @@ def defocus(depth, focus, focal_length, f_number, *, wavelength_nm=DEFAULT_WAVEL
     V_U = F * U / (U - F)  # eq. (1)
     V_P = F * P / (P - F)
     u = k * a * a * np.abs(1.0 / P - 1.0 / U)  # eqs. (15)/(17), Fresnel form
-    film_dist = F if film == "fixed-fov" else V_U
     v_per_mm = k * a / film_dist  # eqs. (16)/(18)
-    if film == "fixed-fov":
-        v_per_mm = v_per_mm * np.ones_like(U)
     return {
         "z_mm": V_P - V_U,
         "u": u,
         "v_per_mm": v_per_mm,
-        "coc_radius_mm": u / v_per_mm,
+        "coc_radius_mm": coc_radius_on_film(P, U, 2.0 * a, film_dist),
         "airy_radius_mm": AIRY_FIRST_ZERO / v_per_mm,
     }
 
@@ -505,33 +508,6 @@ def radial_profile(
 # chromatic weights
 
 
-def spectral_weights(step_nm: float = 20.0, lo_nm: float = 400.0, hi_nm: float = 700.0):
-    """Wavelengths and per-channel weights for an RGB PSF integrated over the visible band.
-
-    The weight of wavelength λ in channel c is the linear-sRGB (Rec. 709) colour-matching
-    function ``M_XYZ→RGB · [x̄, ȳ, z̄](λ)`` of the CIE 1931 2° observer (colour-science), with the
-    negative lobes clipped to zero; each channel's weights sum to 1.
-
-    Returns
-    -------
-    wavelengths_nm : (L,) float64
-    weights : (3, L) float64, rows R, G, B, each summing to 1.
-    """
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        import colour
-
-        cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
-        matrix = colour.models.RGB_COLOURSPACE_sRGB.matrix_XYZ_to_RGB
-    wl = np.arange(lo_nm, hi_nm + 0.5 * step_nm, step_nm)
-    xyz = np.stack([cmfs[w] for w in wl])  # (L, 3)
-    rgb = np.clip(xyz @ np.asarray(matrix).T, 0.0, None).T  # (3, L)
-    rgb /= rgb.sum(axis=1, keepdims=True)
-    return wl, rgb
-
-
 def chromatic_channels(chromatic, wavelength_nm=DEFAULT_WAVELENGTH_NM):
     """Resolve the ``chromatic`` option into wavelengths and per-channel weights.
 
@@ -540,7 +516,8 @@ def chromatic_channels(chromatic, wavelength_nm=DEFAULT_WAVELENGTH_NM):
     chromatic : bool, str or sequence of 3 floats
         ``False``: one channel at ``wavelength_nm``. ``True`` or ``"rgb"``: three channels at
         610 / 550 / 465 nm. ``"spectral"``: three channels, each a CIE-weighted integral over
-        400-700 nm (:func:`spectral_weights`). Three numbers: per-channel wavelengths, nm.
+        the visible band (:data:`cinelens.optics.spectrum.VISIBLE_BAND_NM`, :func:`spectral_weights`).
+        Three numbers: per-channel wavelengths, nm.
 
     Returns
     -------
@@ -548,14 +525,12 @@ def chromatic_channels(chromatic, wavelength_nm=DEFAULT_WAVELENGTH_NM):
     weights : (C, L) float64, C = 1 or 3, rows summing to 1.
     """
     if chromatic is False or chromatic is None or chromatic == "off" or chromatic == "mono":
-        w = float(wavelength_nm)
-        if not (math.isfinite(w) and 200.0 <= w <= 2000.0):
-            raise OptionError("wavelength", wavelength_nm, "a wavelength in nm between 200 and 2000")
-        return np.array([w]), np.ones((1, 1))
+        return np.array([check_wavelength("wavelength", wavelength_nm)]), np.ones((1, 1))
     if chromatic is True or chromatic == "rgb":
         return np.array(RGB_WAVELENGTHS_NM), np.eye(3)
     if chromatic == "spectral":
-        return spectral_weights()
+        wl = band_wavelengths()
+        return wl, spectral_weights(wl).T
     expected = "off, rgb, spectral or three wavelengths in nm"
     if isinstance(chromatic, str):
         try:
@@ -566,6 +541,9 @@ def chromatic_channels(chromatic, wavelength_nm=DEFAULT_WAVELENGTH_NM):
         wl = np.asarray(chromatic, dtype=np.float64).ravel()
     except (TypeError, ValueError):
         raise OptionError("chromatic", chromatic, expected) from None
-    if wl.size != 3 or not np.all((wl >= 200) & (wl <= 2000)):
-        raise OptionError("chromatic", chromatic, "off, rgb, spectral or three wavelengths in nm (200-2000)")
+    lo, hi = WAVELENGTH_RANGE_NM
+    if wl.size != 3 or not np.all((wl >= lo) & (wl <= hi)):
+        raise OptionError(
+            "chromatic", chromatic, f"off, rgb, spectral or three wavelengths in nm ({lo:g}-{hi:g})"
+        )
     return wl, np.eye(3)

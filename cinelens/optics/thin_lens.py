@@ -25,16 +25,23 @@ Notes on the paper's text
 from __future__ import annotations
 
 import math
+from typing import Literal
 
-from cinelens.errors import LensError
+from cinelens.errors import LensError, check_choice
 from cinelens.optics._array import any_true, safe_divide, where
 
 #: The two depth-of-field acceptability criteria.
 CRITERIA = ("coc", "paper")
 #: The criterion ``cinelens dof`` uses unless told otherwise (see docs/optics.md).
 DEFAULT_CRITERION = "coc"
-#: Film conventions: where the film sits (see docs/optics.md and docs/focus.md).
-FILM_CONVENTIONS = ("fixed-fov", "paper")
+#: Where the film sits. ``"fixed-fov"``: at the focal length F, as USD cameras and ray tracers (pbrt,
+#: Mitsuba, Cycles) place it, so the field of view does not change with focus. ``"paper"``: at the
+#: focused image distance V_U of eq. (1), as eq. (8) is written, so the frame breathes with focus.
+Film = Literal["fixed-fov", "paper"]
+#: The film conventions, in the order options list them.
+FILMS: tuple[Film, ...] = ("fixed-fov", "paper")
+#: The film convention used unless one is chosen (see docs/optics.md and docs/focus.md).
+DEFAULT_FILM: Film = "fixed-fov"
 #: The paper's eye-resolution criterion: a patch of U/1000 at distance U (1 milliradian).
 PAPER_RESOLUTION = 1000.0
 
@@ -50,6 +57,44 @@ def _require_beyond_focal(name: str, distance, focal_length) -> None:
         raise LensError(
             f"{name}: invalid value {distance} mm: expected more than the focal length {focal_length} mm"
         )
+
+
+def check_lens(focal_length: float, f_number: float, focus: float) -> None:
+    """Check one lens setting: F > 0 and finite, n >= 0 (0 is a pinhole) and finite, U > F unless a pinhole.
+
+    Raises
+    ------
+    LensError
+        Naming the first impossible value and what was expected.
+    """
+    F, n, U = focal_length, f_number, focus
+    if not (math.isfinite(F) and F > 0):
+        raise LensError(f"focal length: invalid value {F} mm: expected a number > 0")
+    if not (math.isfinite(n) and n >= 0):
+        raise LensError(f"f-stop: invalid value {n}: expected a number > 0 (or 0 for a pinhole)")
+    if n > 0 and not (U > F):
+        raise LensError(f"focus distance: invalid value {U} mm: expected more than the focal length {F} mm")
+
+
+def film_distance(focus, focal_length, film: Film):
+    """Distance of the film behind the lens, mm.
+
+    F for ``"fixed-fov"``; the focused image distance V_U = F U / (U - F) for ``"paper"`` (eq. (1)).
+    """
+    check_choice("film", film, FILMS)
+    if film == "fixed-fov":
+        return focal_length + 0.0 * focus
+    return focal_length * focus / (focus - focal_length)  # P&C 1981, eq. (1)
+
+
+def coc_radius_on_film(depth, focus, aperture_diameter, film_distance_mm):
+    """Geometric CoC radius on a film ``film_distance_mm`` behind the lens, mm (eq. (8) / 2).
+
+    Similar triangles through a lens of diameter d focused at U: a point at depth P images to a
+    disc of radius ``(d / 2) · D · |1/U - 1/P|`` on a film at distance D. With D = V_U this is the
+    paper's eq. (8) (see the module notes), with D = F the fixed-field-of-view film.
+    """
+    return (aperture_diameter / 2.0) * film_distance_mm * abs(1.0 / focus - 1.0 / depth)  # eq. (8) / 2
 
 
 def image_distance(object_distance, focal_length):
@@ -156,7 +201,7 @@ def depth_of_field(focus, focal_length, f_number, *, criterion: str = DEFAULT_CR
     return near, far, H
 
 
-def coc_diameter(depth, focus, focal_length, f_number, *, film: str = "paper"):
+def coc_diameter(depth, focus, focal_length, f_number, *, film: Film):
     """Diameter of the circle of confusion on the film for an object at ``depth``.
 
     Parameters
@@ -169,16 +214,18 @@ def coc_diameter(depth, focus, focal_length, f_number, *, film: str = "paper"):
         F.
     f_number : float or array
         n; the lens diameter is F/n. 0 gives a pinhole (zero CoC).
-    film : {"paper", "fixed-fov"}
+    film : {"fixed-fov", "paper"}
         ``"paper"``: the film at the focused image distance V_U, P&C 1981 eq. (8) —
         ``C = (F/n) F |P - U| / (P (U - F))`` (see the module notes on the printed form).
         ``"fixed-fov"``: the film at the focal length (USD cameras, pbrt, Mitsuba, Cycles) —
-        ``C = (F/n) F |1/U - 1/P|``, smaller by ``(U - F)/U``.
+        ``C = (F/n) F |1/U - 1/P|``, smaller by ``(U - F)/U``. No default: the two differ by
+        ``U/(U - F)``, so every caller says which it means.
 
     Returns
     -------
     float or array, mm
     """
+    check_choice("film", film, FILMS)
     _require_positive("focal length", focal_length)
     _require_beyond_focal("depth", depth, focal_length)
     _require_beyond_focal("focus distance", focus, focal_length)
@@ -188,24 +235,19 @@ def coc_diameter(depth, focus, focal_length, f_number, *, film: str = "paper"):
         if not isinstance(f_number, float | int)
         else (aperture if f_number > 0 else 0.0)
     )
-    if film == "paper":
-        return aperture * focal_length * abs(depth - focus) / (depth * (focus - focal_length))  # eq. (8)
-    if film == "fixed-fov":
-        return aperture * focal_length * abs(1.0 / focus - 1.0 / depth)
-    raise LensError(f"film: invalid value {film!r}: expected one of {', '.join(FILM_CONVENTIONS)}")
+    return 2.0 * coc_radius_on_film(depth, focus, aperture, film_distance(focus, focal_length, film))
 
 
-def coc_diameter_at_infinity(focus, focal_length, f_number, *, film: str = "paper"):
+def coc_diameter_at_infinity(focus, focal_length, f_number, *, film: Film):
     """Limit of :func:`coc_diameter` as the depth P -> infinity, mm.
 
     ``"paper"``: ``F^2 / (n (U - F))`` (P&C 1981, §2.3, corrected; see module notes).
     ``"fixed-fov"``: ``F^2 / (n U)``.
     """
+    check_choice("film", film, FILMS)
     _require_positive("focal length", focal_length)
     _require_positive("f-stop", f_number)
     _require_beyond_focal("focus distance", focus, focal_length)
     if film == "paper":
         return focal_length**2 / (f_number * (focus - focal_length))
-    if film == "fixed-fov":
-        return focal_length**2 / (f_number * focus)
-    raise LensError(f"film: invalid value {film!r}: expected one of {', '.join(FILM_CONVENTIONS)}")
+    return focal_length**2 / (f_number * focus)
