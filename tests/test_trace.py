@@ -454,7 +454,7 @@ def test_inverse_square_falloff():
 
 
 def test_fresnel_dielectric():
-    from cinelens.trace.tracer import fresnel_dielectric
+    from cinelens.trace.shade import fresnel_dielectric
 
     cos = torch.tensor([1.0, 0.5, 0.0, 0.3])
     eta = torch.tensor([1 / 1.5, 1 / 1.5, 1 / 1.5, 1.5])

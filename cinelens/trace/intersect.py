@@ -1,0 +1,164 @@
+"""Ray-scene intersection: nearest hits of world rays, and shadow-ray transmittance.
+
+Analytic shapes are intersected one primitive at a time over the whole batch, in object space
+(:mod:`cinelens.trace.shapes`), after a bounding-sphere test picks the rays that can reach them;
+meshes and patches go through one Embree BVH (:mod:`cinelens.trace.meshes`) and their hits are
+completed from the flat triangle tables of :mod:`cinelens.trace.compile`. The slow twin is
+:func:`cinelens.trace.shapes.reference_intersect`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from cinelens.scene.types import Texture
+from cinelens.trace.compile import SceneTables
+from cinelens.trace.shapes import intersect_shape
+
+
+def normalize(v: torch.Tensor) -> torch.Tensor:
+    """Unit vectors along the last axis (zero vectors stay zero)."""
+    return v / torch.linalg.norm(v, dim=-1, keepdim=True).clamp_min(1e-30)
+
+
+@dataclass
+class Hits:
+    """Nearest hits of a batch of world rays.
+
+    ``prim`` is the primitive index (-1: miss); ``t`` the distance (mm, inf on miss); ``p`` world
+    points; ``ng`` unit geometric normals (outward); ``ns`` unit shading normals; ``uv``;
+    ``dpdu``/``dpdv`` world tangents; ``tri``/``bary`` the triangle and barycentrics of mesh hits.
+    """
+
+    t: torch.Tensor
+    prim: torch.Tensor
+    p: torch.Tensor
+    ng: torch.Tensor
+    ns: torch.Tensor
+    uv: torch.Tensor
+    dpdu: torch.Tensor
+    dpdv: torch.Tensor
+    tri: torch.Tensor
+    bary: torch.Tensor
+
+
+def intersect(scene: SceneTables, o: torch.Tensor, d: torch.Tensor) -> Hits:
+    """Nearest hits of world rays ``o + t d`` (``d`` unit), (N, 3) each, against every primitive."""
+    n = o.shape[0]
+    dev = o.device
+    inf = torch.full((n,), math.inf, device=dev)
+    t = inf.clone()
+    prim = torch.full((n,), -1, dtype=torch.int64, device=dev)
+    z3 = torch.zeros(n, 3, device=dev)
+    ng, uv, dpdu, dpdv = z3.clone(), torch.zeros(n, 2, device=dev), z3.clone(), z3.clone()
+    for i in scene.analytic:
+        P = scene.prims[i]
+        cand = bound_candidates(scene, i, o, d, t)
+        if cand.numel() == 0:
+            continue
+        Minv = scene.object_from_world[i]
+        oc, dc = o[cand], d[cand]
+        h = intersect_shape(P.kind, P.params, oc @ Minv[:3, :3].T + Minv[:3, 3], dc @ Minv[:3, :3].T)
+        better = h.t < t[cand]
+        if not bool(better.any()):
+            continue
+        sel = cand[better]
+        M = scene.world_from_object[i]
+        t[sel] = h.t[better]
+        prim[sel] = i
+        ng[sel] = h.normal[better] @ Minv[:3, :3]  # n_world = Minv^T n
+        uv[sel] = h.uv[better]
+        dpdu[sel] = h.dpdu[better] @ M[:3, :3].T
+        dpdv[sel] = h.dpdv[better] @ M[:3, :3].T
+    tri = torch.full((n,), -1, dtype=torch.int64, device=dev)
+    bary = torch.zeros(n, 2, device=dev)
+    ns = ng
+    tables = scene.mesh_tables
+    if tables is not None:
+        r = scene.meshes.intersect(o, d)
+        mt = torch.as_tensor(r["t"], dtype=torch.float32, device=dev)
+        better = mt < t
+        if bool(better.any()):
+            sel = torch.nonzero(better).flatten()
+            geom = torch.as_tensor(r["geom"], device=dev)[sel]
+            gt = tables.tri_offset[geom] + torch.as_tensor(r["tri"], device=dev)[sel]
+            bu = torch.as_tensor(r["u"], dtype=torch.float32, device=dev)[sel]
+            bv = torch.as_tensor(r["v"], dtype=torch.float32, device=dev)[sel]
+            V = tables.tri_world[gt]
+            e1, e2 = V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]
+            ngm = torch.linalg.cross(e1, e2, dim=-1)
+            w = torch.stack([1 - bu - bv, bu, bv], -1)
+            T = tables.tri_uv[gt]
+            uvm = (w[:, :, None] * T).sum(1)
+            du1, du2 = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]
+            det = du1[:, 0] * du2[:, 1] - du1[:, 1] * du2[:, 0]
+            ok = det.abs() > 1e-12
+            sdet = torch.where(ok, det, torch.ones_like(det))
+            pu = (du2[:, 1:2] * e1 - du1[:, 1:2] * e2) / sdet[:, None]
+            pv = (-du2[:, 0:1] * e1 + du1[:, 0:1] * e2) / sdet[:, None]
+            pu = torch.where(ok[:, None], pu, e1)
+            pv = torch.where(ok[:, None], pv, e2)
+            nsm = (w[:, :, None] * tables.tri_normal[gt]).sum(1)
+            nsm = torch.where(tables.tri_has_n[gt][:, None], nsm, ngm)
+            t = t.clone()
+            t[sel] = mt[sel]
+            prim = prim.clone()
+            prim[sel] = tables.geom_prim[geom]
+            ng = ng.clone()
+            ng[sel] = ngm
+            uv = uv.clone()
+            uv[sel] = uvm
+            dpdu = dpdu.clone()
+            dpdu[sel] = pu
+            dpdv = dpdv.clone()
+            dpdv[sel] = pv
+            ns = ng.clone()
+            ns[sel] = nsm
+            tri[sel] = gt
+            bary[sel] = torch.stack([bu, bv], -1)
+    ng = normalize(ng)
+    ns = normalize(ns) if ns is not ng else ng
+    p = o + torch.nan_to_num(t, posinf=0.0)[:, None] * d
+    return Hits(t, prim, p, ng, ns, uv, dpdu, dpdv, tri, bary)
+
+
+def bound_candidates(
+    scene: SceneTables, i: int, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor
+) -> torch.Tensor:
+    """Indices of the rays that meet primitive ``i``'s bounding sphere before ``t_max``."""
+    c, r = scene.bounds[i]
+    oc = o - c
+    b = (oc * d).sum(-1)
+    cc = (oc * oc).sum(-1) - r * r
+    disc = b * b - cc
+    sq = torch.sqrt(disc.clamp_min(0))
+    ok = (disc >= 0) & (-b + sq > 0) & (-b - sq < t_max)
+    return torch.nonzero(ok).flatten()
+
+
+def transmittance(scene: SceneTables, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """Fraction of light passing ``o + t d`` for ``0 < t < dist`` (shadow rays), (N,).
+
+    Opaque surfaces block the ray. An analytic shape whose material has a constant
+    ``opacity < 1`` lets ``1 - opacity`` through (once per shape, without refraction: the
+    classic filtered shadow of Whitted-style tracers); meshes and textured opacity block.
+    """
+    trans = torch.ones(o.shape[0], dtype=o.dtype, device=o.device)
+    for i in scene.analytic:
+        P = scene.prims[i]
+        cand = bound_candidates(scene, i, o, d, dist)
+        if cand.numel() == 0:
+            continue
+        Minv = scene.object_from_world[i]
+        oc, dc = o[cand], d[cand]
+        h = intersect_shape(P.kind, P.params, oc @ Minv[:3, :3].T + Minv[:3, 3], dc @ Minv[:3, :3].T)
+        op = P.material.opacity
+        through = 0.0 if isinstance(op, Texture) else min(max(1.0 - float(op), 0.0), 1.0)
+        trans[cand] = torch.where(h.t < dist[cand], trans[cand] * through, trans[cand])
+    if scene.mesh_tables is not None:
+        occ = torch.as_tensor(scene.meshes.occluded(o, d, dist), device=o.device)
+        trans = torch.where(occ, torch.zeros_like(trans), trans)
+    return trans
