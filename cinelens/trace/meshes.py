@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from embreex import rtcore_scene
+from embreex.mesh_construction import TriangleMesh
 
 from cinelens.errors import ShotError
 from cinelens.scene.types import MeshData, PatchData, Primitive
@@ -138,9 +140,6 @@ class EmbreeMeshes:
     """All mesh-like primitives of a scene in one Embree BVH (world mm, frame time)."""
 
     def __init__(self, prims: list[Primitive], patch_resolution: int = 48):
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
         self.geoms: list[MeshGeometry] = []
         self.scene = rtcore_scene.EmbreeScene()
         self.world_points: list[np.ndarray] = []

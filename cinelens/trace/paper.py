@@ -17,8 +17,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from cinelens.camera import Camera, Filmback, Lens, Shutter
+from cinelens.image import write_exr
 from cinelens.scene.types import Frame, Light, Material, Primitive, Scene, Texture
 
 
@@ -54,8 +56,6 @@ def paper_texture(size: int = 256) -> np.ndarray:
 
 def wrinkle_texture(size: int = 128, seed: int = 1981) -> np.ndarray:
     """Smoothed, periodic noise heights in [0, 1], (size, size, 1)."""
-    from scipy.ndimage import gaussian_filter
-
     rng = np.random.default_rng(seed)
     h = gaussian_filter(rng.standard_normal((size, size)), 2.0, mode="wrap")
     h = (h - h.min()) / (h.max() - h.min())
@@ -64,8 +64,6 @@ def wrinkle_texture(size: int = 128, seed: int = 1981) -> np.ndarray:
 
 def write_paper_textures(directory: str | os.PathLike | None = None) -> tuple[Path, Path]:
     """Write the two textures as EXR files (linear, float) once; returns their paths."""
-    from cinelens.image import write_exr
-
     d = Path(directory) if directory else Path(tempfile.gettempdir()) / "cinelens-paper-textures"
     d.mkdir(parents=True, exist_ok=True)
     a, b = d / "paper_cube.exr", d / "paper_wrinkle.exr"

@@ -21,7 +21,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+
+from cinelens.image.io import encode_srgb
 
 
 def srgb_encode_torch(x: torch.Tensor) -> torch.Tensor:
@@ -220,10 +223,6 @@ def reference_adaptive_sample(
     Visits every pixel square and splits it recursively, tracing each lattice point once through
     a dict. ``rgb_at(x_px, y_px) -> (3,)`` linear RGB. Returns ``{(X, Y): rgb}`` on the lattice.
     """
-    import numpy as np
-
-    from cinelens.image.io import encode_srgb
-
     S = 1 << int(levels)
     seen: dict[tuple[int, int], object] = {}
 

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from cinelens.errors import ShotError
+from cinelens.image import read_texture
 from cinelens.scene.types import Texture
 
 
@@ -132,18 +133,11 @@ class TextureCache:
     def __init__(self, device: torch.device | str = "cpu"):
         self.device = torch.device(device)
         self._cache: dict[tuple[str, str], MipTexture] = {}
-        #: In-memory images by path (tests and the built-in paper scene use this to avoid files).
-        self.images: dict[str, np.ndarray] = {}
 
     def get(self, tex: Texture) -> MipTexture:
         key = (tex.path, tex.color_space)
         if key not in self._cache:
-            if tex.path in self.images:
-                img = self.images[tex.path]
-            else:
-                from cinelens.image import read_texture
-
-                img = read_texture(tex.path, tex.color_space)
+            img = read_texture(tex.path, tex.color_space)
             self._cache[key] = MipTexture(img, self.device)
         return self._cache[key]
 
