@@ -7,27 +7,22 @@ from pathlib import Path
 
 import numpy as np
 
+from cinelens.image import write_exr, write_png
+from cinelens.image.layers import frame_layers
+from cinelens.samples.deepexr import write_deep_exr
 from cinelens.trace.tracer import TraceResult
-
-#: Channels of the pin-hole EXR, besides R, G, B, A.
-PINHOLE_AOVS = ("Z", "id", "motion.x", "motion.y")
 
 
 def pinhole_layers(result: TraceResult) -> dict[str, np.ndarray]:
-    """The pin-hole image and its AOVs as ``write_exr`` layers, (H, W[, C]) float32.
-
-    ``id`` holds surface ids as float32 (exact below 2**24, the shot reader's id limit; -1 = miss).
-    """
-    rgb = result.rgb.detach().cpu().numpy().astype(np.float32)
-    h, w = rgb.shape[:2]
-    mot = result.motion.detach().cpu().numpy().astype(np.float32)
-    return {
-        "R,G,B": rgb,
-        "A": np.ones((h, w), np.float32),
-        "Z": result.depth.detach().cpu().numpy().astype(np.float32),
-        "id": result.surface_id.detach().cpu().numpy().astype(np.float32),
-        "motion.x,motion.y": mot,
-    }
+    """The pin-hole image and its AOVs as frame EXR layers (:mod:`cinelens.image.layers`), alpha 1."""
+    rgb = result.rgb.detach().cpu().numpy()
+    return frame_layers(
+        beauty=rgb,
+        alpha=np.ones(rgb.shape[:2], np.float32),
+        depth=result.depth.detach().cpu().numpy(),
+        surface_id=result.surface_id.detach().cpu().numpy(),
+        motion=result.motion.detach().cpu().numpy(),
+    )
 
 
 def pinhole_metadata(result: TraceResult) -> dict:
@@ -48,9 +43,6 @@ def write_trace_outputs(
 ) -> dict[str, Path]:
     """Write ``<stem>.exr`` (pin-hole image + AOVs), ``<stem>.png`` (sRGB preview) and, with
     ``samples``, ``<stem>.samples.exr`` (deep samples) into ``directory``; returns their paths."""
-    from cinelens.image import write_exr, write_png
-    from cinelens.samples.deepexr import write_deep_exr
-
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     paths = {
