@@ -1,7 +1,7 @@
 """Where frames run: in this process (the default), or on a dask.distributed cluster.
 
 Frames are independent, so the farm is a map: each task is one call of a picklable, importable
-function (``cinelens.render.render_frame``) that writes its own files into the shared output
+function (:func:`cinelens.render.render_frame`) that writes its own files into the shared output
 folder and returns a small result. Results come back as they finish; the caller's
 ``on_result`` sees each one (progress, summary). Dask is optional (``pip install cinelens[farm]``).
 """
@@ -27,7 +27,7 @@ def scheduler_address(option: str | None) -> str | None:
 @contextmanager
 def dask_client(address: str | None, workers: int) -> Iterator[Any]:
     """A dask client on an existing scheduler (``address``) or on a local cluster of ``workers``."""
-    try:
+    try:  # dask is optional (the `farm` extra): imported only when a cluster is asked for
         from dask.distributed import Client, LocalCluster
     except ImportError:
         raise InputError("the frame farm needs dask.distributed: pip install 'cinelens[farm]'") from None
@@ -87,9 +87,9 @@ def run_frames(
             if on_result:
                 on_result(results[f])
         return [results[f] for f in frames]
-    from dask.distributed import as_completed
-
     with dask_client(scheduler, workers) as client:
+        from dask.distributed import as_completed  # optional; dask_client has said if it is missing
+
         futures = {
             client.submit(fn, f, *args, pure=False, key=f"cinelens-frame-{f:g}-{os.getpid()}"): f
             for f in frames

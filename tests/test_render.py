@@ -10,11 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from cinelens.cli.app import app
 from cinelens.image import read_exr
 from cinelens.render import RenderOptions, frame_paths, plan_frames, render_frame, render_key
+from cinelens.samples.deepexr import read_deep_exr
 from tests.sequences import camera_override
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,6 +74,24 @@ def test_outputs_per_frame_and_per_shot(rendered):
     assert Path(s["contact_sheet"]).is_file() and Path(s["preview"]).read_bytes()[:3] == b"GIF"
     assert set(s["stage_seconds"]) >= {"trace", "focus", "filters", "write"}
     assert not list(out.glob(".*tmp*")), "temporary files left behind"
+
+
+def test_samples_out_writes_the_deep_samples_of_each_frame(tmp_path):
+    out = tmp_path / "out"
+    s = summary(
+        render(
+            str(FOCUS_PULL), "-o", str(out), "--frames", "1", "--resolution", RES, "--samples-out", "--json"
+        )
+    )
+    assert s["rendered"] == 1 and s["failed"] == []
+    (frame,) = s["frames"]
+    path = frame_paths(out, "focus_pull", 1)["samples"]
+    assert frame["paths"]["samples"] == str(path) and path.is_file()
+    samples = read_deep_exr(path)
+    assert len(samples) == frame["samples"] > 0
+    assert (samples.width_px, samples.height_px) == (24, 24)
+    assert samples.id_to_path and torch.isfinite(samples.depth).all()
+    assert read_exr(frame_paths(out, "focus_pull", 1)["exr"]).metadata["samples"] == len(samples)
 
 
 def test_existing_frames_need_resume_or_overwrite(rendered):

@@ -8,7 +8,18 @@ import time
 from pathlib import Path
 
 import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
 
+from cinelens import farm
 from cinelens.cli._common import parse_choice, parse_number
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, OptionError
@@ -55,15 +66,24 @@ def render(
     metadata) and .png, then <shot>.contact.png and <shot>.preview.gif. Frames are written atomically;
     --resume skips frames already complete for the same shot and settings.
     """
-    from cinelens import farm
-    from cinelens.render import RenderOptions, finish_shot, parse_resolution, plan_frames, render_frame
+    # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
+    import torch
+
+    from cinelens.render import (
+        FrameResult,
+        RenderOptions,
+        finish_shot,
+        frame_paths,
+        parse_resolution,
+        plan_frames,
+        render_frame,
+        shot_name,
+    )
 
     if resume and overwrite:
         raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
     device = parse_choice("--device", device, ("cpu", "cuda"))
     if device == "cuda":
-        import torch
-
         if not torch.cuda.is_available():
             raise OptionError("--device", "cuda", "cpu (no CUDA device is available here)")
     res = parse_resolution(resolution) if resolution else None
@@ -94,8 +114,6 @@ def render(
     todo, skipped, key = plan_frames(shot, options, frames, resume=resume, overwrite=overwrite)
     address = farm.scheduler_address(scheduler)
     results, t0 = [], time.perf_counter()
-
-    from cinelens.render import FrameResult, frame_paths, shot_name
 
     skipped_results = [
         FrameResult(
@@ -131,17 +149,6 @@ def render(
 
 
 def _with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    from cinelens import farm
-
     columns = (
         TextColumn("[bold]{task.fields[frame]}"),
         TextColumn("{task.fields[stage]:<8}"),
@@ -169,9 +176,6 @@ def _with_progress(fn, todo, shot, options, key, address, workers, report) -> No
 
 
 def _print_summary(summary, skipped) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     console = Console(stderr=False)
     rendered = [r for r in summary.frames if r.status == "rendered"]
     console.print(

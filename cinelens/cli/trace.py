@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import typer
 
+from cinelens.cli._common import parse_choice, parse_number
 from cinelens.cli.app import app
+from cinelens.errors import OptionError
 
 
 @app.command("trace")
@@ -39,10 +42,12 @@ def trace(
 
     Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR). Prints the sample count and the time taken.
     """  # noqa: E501
-    import warnings
+    # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
+    import torch
 
-    from cinelens.cli._common import parse_choice, parse_number
-    from cinelens.errors import OptionError
+    from cinelens.shot import parse_frames, read_shot
+    from cinelens.trace import Tracer, scale_frame
+    from cinelens.trace.output import write_trace_outputs
 
     thr = parse_number("--threshold", threshold, allow_zero=True)
     margin = parse_number("--overscan", overscan, allow_zero=True)
@@ -54,14 +59,8 @@ def trace(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
         raise OptionError("--max-depth", max_depth, "an integer 0..16")
-    import torch
-
     if dev == "cuda" and not torch.cuda.is_available():
         raise OptionError("--device", device, "cpu (no CUDA device is available here)")
-
-    from cinelens.shot import parse_frames, read_shot
-    from cinelens.trace import Tracer
-    from cinelens.trace.output import write_trace_outputs
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -78,8 +77,6 @@ def trace(
     t0 = time.perf_counter()
     fr = s.frame(t)
     if k != 1:
-        from cinelens.trace import scale_frame
-
         fr = scale_frame(fr, k)
     result = Tracer(
         fr,

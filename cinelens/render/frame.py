@@ -1,0 +1,241 @@
+"""The pipeline for one frame: trace -> focus -> filters -> write.
+
+:func:`render_frame` is a module-level, picklable function that reads the shot, renders one frame
+and writes its files atomically, so it runs the same in this process or on a dask worker
+(:mod:`cinelens.farm`). Before tracing, a coarse pin-hole pass (:func:`overscan_px`) sizes the
+margin that light from outside the frame blurs in from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+import traceback
+from collections.abc import Callable
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cinelens import image
+from cinelens.errors import CinelensError
+from cinelens.filters.frame import apply_frame_filters
+from cinelens.focus.processor import FocusOptions, FocusProcessor
+from cinelens.image.layers import frame_layers
+from cinelens.optics import coc_diameter
+from cinelens.render.outputs import frame_paths, shot_name
+from cinelens.render.types import FrameResult, RenderOptions
+from cinelens.samples.deepexr import write_deep_exr
+from cinelens.shot import read_shot
+from cinelens.trace import Tracer, resize_frame, scale_frame
+
+#: Overscan is capped at this fraction of the larger frame side (a very near, very blurred
+#: object would otherwise ask for an enormous margin).
+MAX_OVERSCAN_FRACTION = 0.5
+
+
+@lru_cache(maxsize=4)
+def _cached_shot(path: str, mtime: float, camera: str | None):
+    return read_shot(path, camera=camera)
+
+
+def load_shot(shot_path: str | os.PathLike, camera: str | None = None):
+    """Read a shot, reusing it within a process while the file is unchanged."""
+    p = str(Path(shot_path).resolve())
+    try:
+        mtime = os.stat(p).st_mtime
+    except OSError:
+        mtime = -1.0
+    return _cached_shot(p, mtime, camera)
+
+
+def _resized(frame, options: RenderOptions):
+    """The frame with its cameras' rasters set to the requested resolution (or scale)."""
+    if options.resolution:
+        return resize_frame(frame, *options.resolution)
+    if options.scale:
+        return scale_frame(frame, options.scale)
+    return frame
+
+
+def overscan_px(frame, film: str, device: str) -> float:
+    """The largest CoC radius in px over the frame's visible depths (from a coarse pin-hole pass).
+
+    Light from outside the frame blurs into it: the tracer traces this margin around the frame.
+    Capped at :data:`MAX_OVERSCAN_FRACTION` of the larger side.
+    """
+    cam = frame.camera
+    lens, fb = cam.lens, cam.filmback
+    if lens.is_pinhole:
+        return 0.0
+    w = 48
+    h = max(1, round(w * fb.height_px / fb.width_px))
+    small = dataclasses.replace(
+        frame, camera=dataclasses.replace(cam, filmback=dataclasses.replace(fb, width_px=w, height_px=h))
+    )
+    res = Tracer(small, aa_levels=0, max_depth=0, shadows=False, device=device).run()
+    d = res.samples.depth.double()
+    d = d[d > lens.focal_length_mm * 1.0001]
+    if d.numel() == 0:
+        return 0.0
+    dmin, dmax = float(d.min()), float(d.max())
+    c = max(
+        coc_diameter(x, lens.focus_distance_mm, lens.focal_length_mm, lens.f_number, film=film)
+        for x in (dmin, dmax)
+    )
+    if film == "paper":  # the frame breathes: V_U / F larger
+        c *= lens.focused_image_distance_mm / lens.focal_length_mm
+    radius = 0.5 * fb.mm_to_px(c) + 2.0
+    return float(min(radius, MAX_OVERSCAN_FRACTION * max(fb.width_px, fb.height_px)))
+
+
+def _focus_options(frame, options: RenderOptions):
+    s = frame.settings or {}
+    film = options.film or s.get("film", "fixed-fov")
+    mode = options.compositing or s.get("compositing", "default")
+    kwargs: dict[str, Any] = {"film": film, "psf": options.psf or s.get("psf_model", "lommel")}
+    if mode and mode != "default":
+        kwargs["mode"] = mode
+    wl = s.get("wavelength_nm")
+    if wl:
+        kwargs["psf_options"] = {"wavelength_nm": float(wl)}
+    return FocusOptions(**kwargs)
+
+
+def _apply_filters(rgb, frame):
+    """The shot's per-frame filters (exposure, star / diffraction, distortion, vignetting, fade)."""
+    return apply_frame_filters(rgb, frame.settings or {}, camera=frame.camera)
+
+
+def _lens_metadata(frame) -> dict:
+    cam = frame.camera
+    lens, fb = cam.lens, cam.filmback
+    return {
+        "frame": float(frame.time),
+        "focal_length_mm": float(lens.focal_length_mm),
+        "f_number": float(lens.f_number),
+        "focus_distance_mm": float(lens.focus_distance_mm),
+        "focus_source": frame.focus_source,
+        "gate_mm": [float(fb.width_mm), float(fb.height_mm)],
+        "resolution_px": [int(fb.width_px), int(fb.height_px)],
+        "shutter": [float(cam.shutter.open), float(cam.shutter.close)],
+        "exposure": float(cam.exposure),
+        "world_from_camera": np.asarray(cam.world_from_camera, np.float64).tolist(),
+        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in (frame.settings or {}).items()},
+    }
+
+
+def render_frame(
+    frame_time: float,
+    shot_path: str,
+    options: RenderOptions,
+    key: str,
+    progress: Callable[[float, str], None] | None = None,
+) -> FrameResult:
+    """Render one frame of a shot and write its files; never raises for a bad frame.
+
+    Parameters
+    ----------
+    frame_time : float
+        USD time code of the frame.
+    shot_path : str
+        The shot's ``.usda``.
+    options : RenderOptions
+    key : str
+        The render key (:func:`render_key`) stored in the EXR for ``--resume``.
+    progress : callable, optional
+        ``progress(frame, stage)`` as each stage starts.
+
+    Returns
+    -------
+    FrameResult
+        ``status`` "rendered", or "failed" with a one-line ``error`` (KeyboardInterrupt still
+        propagates, leaving no partial file behind).
+    """
+    name = shot_name(shot_path)
+    paths = frame_paths(options.output_dir, name, frame_time)
+    result = FrameResult(frame_time, "rendered")
+    clock = time.perf_counter()
+
+    def stage(s: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        if result.seconds:
+            last = next(reversed(result.seconds))
+            result.seconds[last] = round(now - clock, 4)
+        result.seconds[s] = 0.0
+        clock = now
+        if progress:
+            progress(frame_time, s)
+
+    try:
+        stage("shot")
+        shot = load_shot(shot_path, options.camera)
+        frame = _resized(shot.frame(frame_time), options)
+        fopts = _focus_options(frame, options)
+        stage("trace")
+        margin = overscan_px(frame, fopts.film, options.device)
+        traced = Tracer(frame, aa_levels=options.aa_levels, overscan_px=margin, device=options.device).run()
+        samples = traced.samples
+        result.samples = len(samples)
+        stage("focus")
+        focused = FocusProcessor(fopts)(samples, frame.camera)
+        stage("filters")
+        rgb = _apply_filters(focused.rgb, frame)
+        stage("write")
+        beauty = rgb[0].permute(1, 2, 0).detach().cpu().numpy()
+        alpha = focused.alpha[0, 0].detach().cpu().numpy()
+        meta = _lens_metadata(frame)
+        meta.update(
+            {
+                "render_key": key,
+                "shot": str(shot_path),
+                "samples": len(samples),
+                "overscan_px": margin,
+                "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
+                "focus": focused.metadata,
+                "complete": 1,
+            }
+        )
+        layers = frame_layers(
+            beauty=beauty,
+            alpha=alpha,
+            depth=traced.depth.detach().cpu().numpy(),
+            surface_id=traced.surface_id.detach().cpu().numpy(),
+            motion=traced.motion.detach().cpu().numpy(),
+            pinhole=traced.rgb.detach().cpu().numpy(),
+        )
+        if options.samples_out:
+            write_deep_exr(paths["samples"], samples)
+            result.paths["samples"] = str(paths["samples"])
+        # Through the module, so that a test can stand in for the writer (a full disk).
+        image.write_png(paths["png"], beauty)
+        image.write_exr(paths["exr"], layers, meta)  # last: its presence marks the frame done
+        result.paths.update(exr=str(paths["exr"]), png=str(paths["png"]))
+        result.summary = {
+            "focal_length_mm": meta["focal_length_mm"],
+            "f_number": meta["f_number"],
+            "focus_distance_mm": meta["focus_distance_mm"],
+        }
+        stage("done")
+        result.seconds.pop("done", None)
+    except KeyboardInterrupt:
+        raise
+    except CinelensError as e:
+        result.status, result.error = "failed", " ".join(str(e).split())
+    except OSError as e:  # disk full, permissions: outside the library's own checks
+        result.status, result.error = (
+            "failed",
+            f"{e.strerror or e}" + (f" ({e.filename})" if e.filename else ""),
+        )
+    except Exception as e:  # a bug: keep going with the other frames, say where
+        tb = traceback.extract_tb(e.__traceback__)[-1]
+        result.status = "failed"
+        result.error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})"
+    finally:
+        if torch.cuda.is_available():
+            torch.cuda.empty_cache()
+    return result

@@ -1,0 +1,105 @@
+"""The shot loop around :func:`~cinelens.render.frame.render_frame`: which frames to render, and the
+shot's summary, contact sheet and animated preview once they are done.
+
+Where the frames run (in process or on a dask cluster) is :mod:`cinelens.farm`'s business; the
+CLI calls :func:`plan_frames`, hands the frames to the farm and gives the results to
+:func:`finish_shot`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from cinelens.errors import InputError
+from cinelens.image.preview import animated_preview, contact_sheet
+from cinelens.render.frame import load_shot
+from cinelens.render.outputs import contact_label, frame_is_complete, frame_paths, render_key, shot_name
+from cinelens.render.types import FrameResult, RenderOptions
+from cinelens.shot import parse_frames
+
+
+@dataclass
+class ShotRender:
+    """The outcome of a whole shot: every frame's result, the total time, the contact sheet and preview."""
+
+    shot: str
+    output_dir: str
+    frames: list[FrameResult]
+    seconds: float
+    contact_sheet: str | None = None
+    preview: str | None = None
+
+    @property
+    def failed(self) -> list[FrameResult]:
+        return [r for r in self.frames if r.status == "failed"]
+
+    def stage_seconds(self) -> dict[str, float]:
+        total: dict[str, float] = {}
+        for r in self.frames:
+            for k, v in r.seconds.items():
+                total[k] = total.get(k, 0.0) + v
+        return total
+
+    def as_json(self) -> dict:
+        return {
+            "shot": self.shot,
+            "output_dir": self.output_dir,
+            "seconds": round(self.seconds, 3),
+            "rendered": sum(r.status == "rendered" for r in self.frames),
+            "skipped": sum(r.status == "skipped" for r in self.frames),
+            "failed": [{"frame": r.frame, "error": r.error} for r in self.failed],
+            "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds().items()},
+            "contact_sheet": self.contact_sheet,
+            "preview": self.preview,
+            "frames": [dataclasses.asdict(r) for r in self.frames],
+        }
+
+
+def plan_frames(
+    shot_path: str, options: RenderOptions, frames_text: str | None, *, resume: bool, overwrite: bool
+) -> tuple[list[float], list[float], str]:
+    """Which frames to render and which to skip; raise InputError when existing files would be lost.
+
+    Returns ``(to_render, skipped, key)``.
+    """
+    shot = load_shot(shot_path, options.camera)
+    frames = parse_frames(frames_text, start=shot.start, end=shot.end) if frames_text else shot.frames()
+    key = render_key(shot_path, options)
+    name = shot_name(shot_path)
+    todo, skipped, existing = [], [], []
+    for f in frames:
+        paths = frame_paths(options.output_dir, name, f)
+        if resume and frame_is_complete(paths, key):
+            skipped.append(f)
+            continue
+        if paths["exr"].exists() and not (resume or overwrite):
+            existing.append(f)
+        todo.append(f)
+    if existing:
+        first = frame_paths(options.output_dir, name, existing[0])["exr"]
+        raise InputError(
+            f"{first} and {len(existing) - 1} other frame file(s) exist: pass --resume to keep "
+            "finished frames or --overwrite to render them again"
+        )
+    return todo, skipped, key
+
+
+def finish_shot(
+    shot_path: str, options: RenderOptions, results: list[FrameResult], seconds: float
+) -> ShotRender:
+    """Write the contact sheet and the animated preview of every finished frame of the shot."""
+    name = shot_name(shot_path)
+    out = ShotRender(str(shot_path), options.output_dir, sorted(results, key=lambda r: r.frame), seconds)
+    done = [r for r in out.frames if r.status != "failed"]
+    pngs = [frame_paths(options.output_dir, name, r.frame)["png"] for r in done]
+    pngs_ok = [(r, p) for r, p in zip(done, pngs, strict=True) if p.is_file()]
+    if pngs_ok:
+        labels = [contact_label(r) for r, _ in pngs_ok]
+        sheet = Path(options.output_dir) / f"{name}.contact.png"
+        gif = Path(options.output_dir) / f"{name}.preview.gif"
+        fps = float(load_shot(shot_path, options.camera).fps or 24.0)
+        out.contact_sheet = str(contact_sheet([p for _, p in pngs_ok], labels, sheet, title=name))
+        out.preview = str(animated_preview([p for _, p in pngs_ok], gif, fps=fps))
+    return out

@@ -1,0 +1,81 @@
+"""What a render is asked for (:class:`RenderOptions`) and what a frame gives back (:class:`FrameResult`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from cinelens.errors import OptionError
+from cinelens.shot import MAX_RESOLUTION
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """Everything that decides a render's pixels and where they go.
+
+    Attributes
+    ----------
+    output_dir : str
+        Folder of the frame files.
+    resolution : tuple[int, int] or None
+        Override of the shot's resolution (width, height), px.
+    scale : float or None
+        Scale of the shot's resolution (``--scale 0.5``); ignored when ``resolution`` is given.
+    device : str
+        Torch device for the tracer and the focus processor.
+    camera : str or None
+        Render camera prim path (overrides the shot's choice).
+    samples_out : bool
+        Also write each frame's samples as a deep EXR (``<shot>.<frame>.samples.exr``).
+    aa_levels : int
+        The tracer's adaptive subdivision depth.
+    film, compositing, psf : str or None
+        Override the shot's ``cinelens:film``, ``cinelens:compositing`` and ``cinelens:psf:model``.
+    """
+
+    output_dir: str
+    resolution: tuple[int, int] | None = None
+    scale: float | None = None
+    device: str = "cpu"
+    camera: str | None = None
+    samples_out: bool = False
+    aa_levels: int = 2
+    film: str | None = None
+    compositing: str | None = None
+    psf: str | None = None
+
+    def pixel_key(self) -> dict:
+        """The options that change pixels (not where files go, nor the device)."""
+        d = dataclasses.asdict(self)
+        for k in ("output_dir", "device", "samples_out"):
+            d.pop(k)
+        return d
+
+
+@dataclass
+class FrameResult:
+    """What rendering one frame produced (small and picklable: it travels back from workers)."""
+
+    frame: float
+    status: str  # "rendered" | "skipped" | "failed"
+    paths: dict[str, str] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    samples: int = 0
+    error: str | None = None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status != "failed"
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``512x512`` -> (512, 512); OptionError otherwise."""
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise OptionError("--resolution", text, "WIDTHxHEIGHT in pixels, e.g. 512x512") from None
+    if not (1 <= w <= MAX_RESOLUTION and 1 <= h <= MAX_RESOLUTION):
+        raise OptionError("--resolution", text, f"1..{MAX_RESOLUTION} px per side")
+    return w, h
