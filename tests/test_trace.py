@@ -16,7 +16,8 @@ from cinelens.scene.types import Frame, Light, Material, MeshData, PatchData, Pr
 from cinelens.trace import Tracer, paper_frame
 from cinelens.trace.paper import paper_texture, rotate, translate
 from cinelens.trace.sampler import adaptive_sample
-from cinelens.trace.shapes import intersect_shape, reference_intersect
+from cinelens.trace.shapes import intersect_shape
+from tests.reference.trace import reference_adaptive_sample, reference_intersect
 
 
 def _frame(prims, lights=(), size=32, focal=50.0, gate=36.0, shutter=(0.0, 0.0), cam=np.eye(4), **cams):
@@ -362,7 +363,6 @@ def test_rotated_cube_normals_point_at_the_camera():
 
 
 def test_adaptive_sampler_matches_recursive_reference():
-    from cinelens.trace.sampler import reference_adaptive_sample
 
     W, H, m, levels = 9, 7, 1, 3
 

@@ -4,7 +4,7 @@ Analytic shapes are intersected one primitive at a time over the whole batch, in
 (:mod:`cinelens.trace.shapes`), after a bounding-sphere test picks the rays that can reach them;
 meshes and patches go through one Embree BVH (:mod:`cinelens.trace.meshes`) and their hits are
 completed from the flat triangle tables of :mod:`cinelens.trace.compile`. The slow twin is
-:func:`cinelens.trace.shapes.reference_intersect`.
+``tests.reference.trace.reference_intersect``.
 """
 
 from __future__ import annotations

@@ -21,10 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
-
-from cinelens.image.io import encode_srgb
 
 
 def srgb_encode_torch(x: torch.Tensor) -> torch.Tensor:
@@ -213,34 +210,3 @@ def pixel_image(res: AdaptiveResult, rgb: torch.Tensor, width_px: int, height_px
     acc.index_add_(0, pix, mean / 4 * area[:, None])
     img = acc.reshape(Ht, Wt, -1)[m : m + height_px, m : m + width_px]
     return img.to(torch.float32)
-
-
-def reference_adaptive_sample(
-    width_px: int, height_px: int, margin_px: int, levels: int, threshold: float, rgb_at
-) -> dict[tuple[int, int], object]:
-    """Slow, plainly recursive twin of :func:`adaptive_sample` (tests only).
-
-    Visits every pixel square and splits it recursively, tracing each lattice point once through
-    a dict. ``rgb_at(x_px, y_px) -> (3,)`` linear RGB. Returns ``{(X, Y): rgb}`` on the lattice.
-    """
-    S = 1 << int(levels)
-    seen: dict[tuple[int, int], object] = {}
-
-    def val(X, Y):
-        if (X, Y) not in seen:
-            seen[(X, Y)] = np.asarray(rgb_at(X / S - margin_px, Y / S - margin_px), np.float64)
-        return seen[(X, Y)]
-
-    def square(X, Y, s, level):
-        corners = [encode_srgb(val(X + dx * s, Y + dy * s)) for dy in (0, 1) for dx in (0, 1)]
-        mean = sum(corners) / 4
-        if level < levels and max(float(np.abs(c - mean).max()) for c in corners) > threshold / 255.0:
-            h = s // 2
-            for dy in (0, 1):
-                for dx in (0, 1):
-                    square(X + dx * h, Y + dy * h, h, level + 1)
-
-    for j in range(height_px + 2 * margin_px):
-        for i in range(width_px + 2 * margin_px):
-            square(i * S, j * S, S, 0)
-    return seen

@@ -18,7 +18,7 @@ texture filtering) is chosen so that ``dpdu x dpdv`` points outwards and texture
 * plane: ``u`` along the width axis, ``v`` along the length axis;
 * cylinder / cone / capsule body: ``u`` around the axis, ``v`` along it.
 
-The slow float64 twin :func:`reference_intersect` marches each ray through the shape's
+The slow float64 twin ``tests.reference.trace.reference_intersect`` marches each ray through the shape's
 inside/outside test and bisects the first crossing; tests compare the two.
 """
 
@@ -404,38 +404,3 @@ def inside_shape(kind: str, params: dict, p: np.ndarray) -> np.ndarray:
         zc = np.clip(z, -hh, hh)
         return x * x + y * y + (z - zc) ** 2 <= r * r
     raise ValueError(kind)
-
-
-def reference_intersect(
-    kind: str, params: dict, o: np.ndarray, d: np.ndarray, t_max: float, steps: int = 4000
-) -> np.ndarray:
-    """Brute-force nearest hit distances (float64): march ``steps`` points to ``t_max``, bisect the first
-    change of the inside test. ``inf`` where no change is found. Planes are solved in closed form."""
-    o = np.asarray(o, np.float64)
-    d = np.asarray(d, np.float64)
-    n = o.shape[0]
-    if kind == "plane":
-        nv, ua, va = (np.array(v, float) for v in _PLANE_AXES[str(params.get("axis", "Z")).upper()])
-        t = -(o @ nv) / (d @ nv)
-        p = o + t[:, None] * d
-        ok = (np.abs(p @ ua) <= params["width"] / 2) & (np.abs(p @ va) <= params["length"] / 2) & (t > 0)
-        return np.where(ok, t, np.inf)
-    ts = np.linspace(0.0, t_max, steps)
-    start = inside_shape(kind, params, o)
-    out = np.full(n, np.inf)
-    lo = np.zeros(n)
-    hi = np.zeros(n)
-    found = np.zeros(n, bool)
-    for k in range(1, steps):
-        ins = inside_shape(kind, params, o + ts[k] * d)
-        new = (~found) & (ins != start)
-        lo[new], hi[new] = ts[k - 1], ts[k]
-        found |= new
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        ins = inside_shape(kind, params, o + mid[:, None] * d)
-        same = ins == start
-        lo = np.where(same, mid, lo)
-        hi = np.where(same, hi, mid)
-    out[found] = 0.5 * (lo + hi)[found]
-    return out
