@@ -223,13 +223,13 @@ def overscan_px(frame, film: str, device: str) -> float:
 def _focus_options(frame, options: RenderOptions):
     from cinelens.focus.processor import FocusOptions
 
-    s = frame.settings or {}
-    film = options.film or s.get("film", "fixed-fov")
-    mode = options.compositing or s.get("compositing", "default")
-    kwargs: dict[str, Any] = {"film": film, "psf": options.psf or s.get("psf_model", "lommel")}
+    s = frame.settings
+    film = options.film or s.film
+    mode = options.compositing or s.compositing
+    kwargs: dict[str, Any] = {"film": film, "psf": options.psf or s.psf_model}
     if mode and mode != "default":
         kwargs["mode"] = mode
-    wl = s.get("wavelength_nm")
+    wl = s.wavelength_nm
     if wl:
         kwargs["psf_options"] = {"wavelength_nm": float(wl)}
     return FocusOptions(**kwargs)
@@ -239,7 +239,7 @@ def _apply_filters(rgb, frame):
     """The shot's per-frame filters (exposure, star / diffraction, distortion, vignetting, fade)."""
     from cinelens.filters.frame import apply_frame_filters
 
-    return apply_frame_filters(rgb, frame.settings or {}, camera=frame.camera)
+    return apply_frame_filters(rgb, frame.settings, camera=frame.camera)
 
 
 def _lens_metadata(frame) -> dict:
@@ -256,7 +256,9 @@ def _lens_metadata(frame) -> dict:
         "shutter": [float(cam.shutter.open), float(cam.shutter.close)],
         "exposure": float(cam.exposure),
         "world_from_camera": np.asarray(cam.world_from_camera, np.float64).tolist(),
-        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in (frame.settings or {}).items()},
+        "settings": {
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in frame.settings.as_dict().items()
+        },
     }
 
 

@@ -1,8 +1,8 @@
 """The per-shot entry point: the camera's ``cinelens:`` filter settings applied to one rendered frame.
 
 The shot renderer (``cinelens/render.py``) calls :func:`apply_frame_filters` after the focus processor. The
-keys it reads are those of ``cinelens.shot.attributes.SETTINGS`` (``Frame.settings``), listed in
-docs/filters.md; camera values (exposure, lens, filmback) come from the :class:`cinelens.camera.Camera`.
+settings it reads are the fields of :class:`cinelens.scene.settings.ShotSettings` (``Frame.settings``), listed
+in docs/filters.md; camera values (exposure, lens, filmback) come from the :class:`cinelens.camera.Camera`.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from cinelens.filters.grade import exposure, fade
 from cinelens.filters.kernels import KERNEL_CACHE, KernelCache
 from cinelens.filters.star import diffraction_filter, star_filter
 from cinelens.optics.aperture import pattern_scale_px
+from cinelens.scene.settings import PREFIX, ShotSettings
 
 #: The order of the effects: optics in front of the lens, the lens's geometry, the film, the grade.
 ORDER = ("exposure", "star", "diffraction", "distortion", "vignetting", "fade")
@@ -32,20 +33,21 @@ DEFAULT_STAR_ORDERS = 25.0
 DEFAULT_DIFFRACTION_SIZE = 63
 
 
-def _get(settings: Mapping, key: str, default=None):
-    if key in settings:
-        return settings[key]
-    return settings.get("cinelens:" + key, default)
+def _exposure_key(settings: ShotSettings | Mapping | None) -> float:
+    """The key ``exposure`` (stops) of a plain mapping, read without a camera (``ShotSettings`` has none)."""
+    if not isinstance(settings, Mapping):
+        return 0.0
+    return settings["exposure"] if "exposure" in settings else settings.get(PREFIX + "exposure", 0.0)
 
 
-def _aperture(settings: Mapping, camera) -> ApertureShape:
+def _aperture(settings: ShotSettings, camera) -> ApertureShape:
     lens = getattr(camera, "lens", None)
     if lens is not None and getattr(lens, "aperture", None) is not None:
         return lens.aperture
     return ApertureShape(
-        int(_get(settings, "aperture_blades", 0) or 0),
-        float(_get(settings, "aperture_rotation_deg", 0.0) or 0.0),
-        float(_get(settings, "aperture_curvature", 0.0) or 0.0),
+        int(settings.aperture_blades or 0),
+        float(settings.aperture_rotation_deg or 0.0),
+        float(settings.aperture_curvature or 0.0),
     )
 
 
@@ -58,7 +60,11 @@ def _scale_px(camera, default: float) -> float:
 
 
 def apply_frame_filters(
-    image: torch.Tensor, settings: Mapping | None, *, camera=None, cache: KernelCache | None = KERNEL_CACHE
+    image: torch.Tensor,
+    settings: ShotSettings | Mapping | None,
+    *,
+    camera=None,
+    cache: KernelCache | None = KERNEL_CACHE,
 ) -> torch.Tensor:
     """Apply a frame's exposure, star / diffraction filters, distortion, vignetting and fade.
 
@@ -66,8 +72,9 @@ def apply_frame_filters(
     ----------
     image : torch.Tensor, (B, C, H, W)
         Scene-linear; C = 3 (RGB) or 4 (RGBA: the optical filters act on RGB, the geometric ones on all).
-    settings : mapping
-        ``Frame.settings`` (keys with or without the ``cinelens:`` prefix): ``fade_amount`` (0 the picture
+    settings : ShotSettings or mapping
+        ``Frame.settings``, or a plain mapping of the same keys (with or without the ``cinelens:`` prefix,
+        see :meth:`ShotSettings.from_mapping`): ``fade_amount`` (0 the picture
         .. 1 the colour), ``fade_color``, ``aperture_*`` (used without a camera), ``star_points`` (0 off,
         4, 6, 8), ``star_strength``, ``star_rotation_deg``, optional ``star_length_px``,
         ``star_spacing_px``, ``star_threshold``, ``star_falloff_px``; ``diffraction_strength``;
@@ -84,37 +91,37 @@ def apply_frame_filters(
         A new tensor; the input is not modified. Effects run in :data:`ORDER`.
     """
     check_image(image)
-    s = settings or {}
+    s = settings if isinstance(settings, ShotSettings) else ShotSettings.from_mapping(settings)
     out = image
     _, c, h, w = image.shape
     rgb = slice(0, 3) if c >= 3 else slice(0, c)
 
-    stops = getattr(camera, "exposure", None) if camera is not None else _get(s, "exposure", 0.0)
+    stops = getattr(camera, "exposure", None) if camera is not None else _exposure_key(settings)
     if stops:
         out = exposure(out, float(stops))
 
     aperture = _aperture(s, camera)
-    points = int(_get(s, "star_points", 0) or 0)
-    star_strength = float(_get(s, "star_strength", 0.0) or 0.0)
+    points = int(s.star_points or 0)
+    star_strength = float(s.star_strength or 0.0)
     if points and star_strength > 0:
-        length = float(_get(s, "star_length_px", 0.0) or DEFAULT_STAR_LENGTH_FRACTION * w)
-        spacing = float(_get(s, "star_spacing_px", 0.0) or length / DEFAULT_STAR_ORDERS)
+        length = float(s.star_length_px or DEFAULT_STAR_LENGTH_FRACTION * w)
+        spacing = float(s.star_spacing_px or length / DEFAULT_STAR_ORDERS)
         filtered = star_filter(
             out[:, rgb].contiguous(),
             points,
             strength=star_strength,
-            rotation_deg=float(_get(s, "star_rotation_deg", 0.0) or 0.0),
+            rotation_deg=float(s.star_rotation_deg or 0.0),
             length_px=length,
             spacing_px=spacing,
-            threshold=float(_get(s, "star_threshold", 0.0) or 0.0),
-            falloff_px=float(_get(s, "star_falloff_px", 0.0) or 0.0),
+            threshold=float(s.star_threshold or 0.0),
+            falloff_px=float(s.star_falloff_px or 0.0),
             aperture=aperture,
             scale_px=_scale_px(camera, 0.5),
             cache=cache,
         )
         out = _put(out, rgb, filtered)
 
-    diff_strength = float(_get(s, "diffraction_strength", 0.0) or 0.0)
+    diff_strength = float(s.diffraction_strength or 0.0)
     if diff_strength > 0:
         scale = _scale_px(camera, 4.0)
         filtered = diffraction_filter(
@@ -128,12 +135,15 @@ def apply_frame_filters(
         out = _put(out, rgb, filtered)
 
     model = BrownConrady(
-        *(float(_get(s, f"distortion_{k}", 0.0) or 0.0) for k in ("k1", "k2", "k3", "p1", "p2"))
+        *(
+            float(v or 0.0)
+            for v in (s.distortion_k1, s.distortion_k2, s.distortion_k3, s.distortion_p1, s.distortion_p2)
+        )
     )
     if not model.is_identity:
         out = distort_image(out, model, focal_px=_focal_px(camera))
 
-    if bool(_get(s, "vignetting", False)):
+    if bool(s.vignetting):
         lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
         if lens is None or fb is None:
             raise OptionError(
@@ -145,9 +155,9 @@ def apply_frame_filters(
             vignette(out[:, rgb], focal_length_mm=lens.focal_length_mm, filmback_width_mm=fb.width_mm),
         )
 
-    shot_fade = float(_get(s, "fade_amount", 0.0) or 0.0)
+    shot_fade = float(s.fade_amount or 0.0)
     if shot_fade > 0:
-        colour = _get(s, "fade_color", None)
+        colour = s.fade_color
         colour = (0.0, 0.0, 0.0) if colour is None else tuple(float(v) for v in colour)
         # The shot's fade_amount is how far towards the colour (0 the picture, 1 the colour);
         # fade() takes the picture's share, 1 - fade_amount (both end points stay exact).

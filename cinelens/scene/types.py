@@ -17,6 +17,9 @@ from typing import Literal
 
 import numpy as np
 
+from cinelens.camera import Camera
+from cinelens.scene.settings import ShotSettings
+
 ShapeKind = Literal["sphere", "cube", "cylinder", "cone", "capsule", "plane", "mesh", "patch"]
 LightKind = Literal["point", "sphere", "distant", "rect"]
 
@@ -223,19 +226,20 @@ class Frame:
     scene : Scene
         Geometry and lights at ``time`` (with transforms at shutter open / close inside).
     camera_open, camera_close : cinelens.camera.Camera
-        The camera at shutter open / close (for motion vectors from camera moves).
-    settings : dict
+        The camera at shutter open / close (for motion vectors from camera moves); ``camera``
+        when not given.
+    settings : ShotSettings
         The camera's ``cinelens:`` attributes evaluated at ``time`` (fade, PSF model, filters...).
     focus_source : str
         ``"attribute"`` (``focusDistance``) or ``"target:<prim path>"`` (``cinelens:focusTarget``).
     """
 
     time: float
-    camera: object
+    camera: Camera
     scene: Scene
-    camera_open: object | None = None
-    camera_close: object | None = None
-    settings: dict = field(default_factory=dict)
+    camera_open: Camera | None = None
+    camera_close: Camera | None = None
+    settings: ShotSettings = field(default_factory=ShotSettings)
     focus_source: str = "attribute"
 
     def __post_init__(self) -> None:

@@ -4,7 +4,8 @@ USD reports problems three ways: ``Tf.ErrorException`` (a ``RuntimeError``) with
 "Error in '...' at line N in file X.cpp : '<message>'" parts, of which the useful ones start with
 ``<file>:<line>:<col>:``; Tf *warnings* printed straight to the process's stderr (missing sublayers,
 references); and silence (missing textures). This module turns the first two into
-:class:`~cinelens.errors.ShotError` lines and keeps USD's own stderr noise off the terminal.
+:class:`~cinelens.errors.ShotError` lines and keeps USD's own stderr noise off the terminal;
+:func:`guarded` turns whatever else a malformed shot makes ``pxr`` throw into one such line.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from cinelens.errors import ShotError
+from pxr import Sdf, Tf, Usd
+
+from cinelens.errors import CinelensError, ShotError
 
 _PART = re.compile(r"Error in '[^']*' at line \d+ in file [^:]+ : '(.*?)'\s*(?=Error in '|$)", re.S)
 _LOCATED = re.compile(r"^(?P<file>/?[^:\n]+):(?P<line>\d+):(?P<col>\d+): (?P<msg>.*)$", re.S)
@@ -74,8 +77,6 @@ def open_stage(path: str | os.PathLike):
     The file must exist and be a readable USD layer; sublayers and references must resolve
     (USD itself only prints a warning and carries on without them).
     """
-    from pxr import Sdf, Tf, Usd
-
     p = Path(path)
     if not p.exists():
         raise ShotError(f"{p}: no such file")
@@ -131,3 +132,20 @@ def prim_layer(prim) -> str | None:
     except Exception:  # noqa: BLE001
         return None
     return None
+
+
+def guarded(file, fn, *args, **kwargs):
+    """Call ``fn``; turn anything USD or numpy throws that is not a cinelens error into a ShotError.
+
+    Malformed shots reach corners of ``pxr`` that raise ``RuntimeError``, ``Boost.Python``
+    argument errors, ``TypeError`` ...; the user must see one line naming the file, never a
+    traceback.
+    """
+    try:
+        return fn(*args, **kwargs)
+    except CinelensError:
+        raise
+    except (Exception, ArithmeticError) as e:  # noqa: BLE001 - the boundary of the USD layer
+        msg, loc = usd_error_text(e)
+        where = f"{file}:{loc}" if loc else str(file)
+        raise ShotError(f"{where}: cannot evaluate the shot: {type(e).__name__}: {msg}") from e

@@ -10,6 +10,8 @@ import hashlib
 import os
 from pathlib import Path
 
+from pxr import Sdf
+
 from cinelens.shot._usd import open_stage, quiet_stderr
 
 
@@ -23,8 +25,6 @@ def _file_digest(path: str) -> str:
 
 def shot_digest(path: str | os.PathLike) -> str:
     """SHA-256 over the shot's used layers and the files of its asset-valued attributes."""
-    from pxr import Sdf
-
     stage = open_stage(path)
     files: set[str] = set()
     with quiet_stderr():

@@ -1,14 +1,23 @@
-"""Located shot errors: which file, prim, attribute and frame, in one line (no ``pxr`` here)."""
+"""Located shot errors: which file, prim, attribute and frame, in one line.
+
+:class:`ProblemBuilder` is the one place that turns "this prim / attribute is wrong at this frame"
+into a :class:`ShotProblem` naming the file that authored it; :class:`ProblemCollector` and
+:data:`RAISE` are where the evaluators send what they find (collect everything for
+``Shot.validate``, or stop at the first problem when rendering).
+"""
 
 from __future__ import annotations
 
+import os
+
 from cinelens.errors import ShotError
+from cinelens.shot._usd import authored_layer, prim_layer
 
 
 class ShotProblem(ShotError):
     """A :class:`ShotError` that knows where it is.
 
-    The message reads ``<file>[:line:col]: <prim>[.<attribute>] [at frame <t>]: <detail>``.
+    The message reads ``<file>: <prim>[.<attribute>] [at frame <t>]: <detail>``.
 
     Attributes
     ----------
@@ -28,16 +37,15 @@ class ShotProblem(ShotError):
         attribute: str | None = None,
         frame: float | None = None,
         kind: str = "",
-        location: str | None = None,
     ):
         self.file, self.prim, self.attribute, self.frame = file, prim, attribute, frame
-        self.detail, self.kind, self.location = detail, kind or detail, location
+        self.detail, self.kind = detail, kind or detail
         super().__init__(self.format())
 
     def format(self, frame_text: str | None = None) -> str:
         where = []
         if self.file:
-            where.append(f"{self.file}:{self.location}" if self.location else self.file)
+            where.append(self.file)
         subject = ""
         if self.prim:
             subject = f"<{self.prim}.{self.attribute}>" if self.attribute else f"<{self.prim}>"
@@ -50,6 +58,78 @@ class ShotProblem(ShotError):
         if subject:
             where.append(subject)
         return ": ".join([*where, " ".join(self.detail.split())])
+
+
+def short_path(path: str) -> str:
+    """A path relative to the working directory when that is shorter."""
+    try:
+        rel = os.path.relpath(path)
+    except ValueError:
+        return path
+    return rel if len(rel) < len(path) and not rel.startswith("../../") else path
+
+
+class ProblemBuilder:
+    """Builds the :class:`ShotProblem` for a prim or attribute of one shot.
+
+    The file named is the layer holding the strongest opinion of the attribute, else the layer
+    defining the prim, else the shot file itself.
+
+    Parameters
+    ----------
+    root_file : str
+        The shot file as the user named it.
+    """
+
+    def __init__(self, root_file: str):
+        self.root_file = root_file
+
+    def __call__(self, detail: str, prim=None, attr=None, frame=None, kind: str = "") -> ShotProblem:
+        """The problem ``detail`` of ``prim`` (a ``Usd.Prim``) or its ``attr`` at ``frame``."""
+        return ShotProblem(
+            detail,
+            file=self.file_of(prim, attr),
+            prim=str(prim.GetPath()) if prim is not None else None,
+            attribute=attr.GetName() if attr is not None else None,
+            frame=frame,
+            kind=kind,
+        )
+
+    def file_of(self, prim=None, attr=None) -> str:
+        """The file to name for ``attr`` (a ``Usd.Property``) or ``prim``."""
+        layer = authored_layer(attr) if attr is not None else None
+        if layer is None and prim is not None:
+            layer = prim_layer(prim)
+        return short_path(layer) if layer else self.root_file
+
+
+class RaiseFirst:
+    """Problems stop the evaluation: :meth:`report` raises (rendering a frame)."""
+
+    def report(self, problem: ShotProblem, fallback=None):
+        raise problem
+
+
+class ProblemCollector:
+    """Problems are kept and the evaluation goes on with a fallback value (``Shot.validate``).
+
+    Attributes
+    ----------
+    problems : list of ShotProblem
+        In the order found.
+    """
+
+    def __init__(self) -> None:
+        self.problems: list[ShotProblem] = []
+
+    def report(self, problem: ShotProblem, fallback=None):
+        """Keep ``problem``; return ``fallback`` for the evaluation to go on with."""
+        self.problems.append(problem)
+        return fallback
+
+
+#: Where problems go unless a caller collects them.
+RAISE = RaiseFirst()
 
 
 def frame_list_text(frames: list[float]) -> str:
