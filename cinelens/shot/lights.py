@@ -32,7 +32,12 @@ def read_light(reader: AttributeReader, prim, surface_id: int, t, cache, frame, 
     intensity = reader.number(prim, api.GetIntensityAttr(), t, frame, nonnegative=True, default=1.0)
     exposure = reader.number(prim, api.GetExposureAttr(), t, frame, default=0.0)
     col = api.GetColorAttr().Get(t)
-    rgb = np.asarray(col if col is not None else (1.0, 1.0, 1.0), dtype=np.float64)
+    try:
+        rgb = np.asarray(col if col is not None else (1.0, 1.0, 1.0), dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise reader.problem(
+            f"invalid colour {col!r}: expected three numbers", prim, api.GetColorAttr(), frame, "type"
+        ) from None
     if not np.all(np.isfinite(rgb)) or np.any(rgb < 0):
         raise reader.problem(
             f"invalid colour {tuple(rgb)}: expected finite values >= 0",

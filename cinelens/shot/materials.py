@@ -125,7 +125,14 @@ def read_texture(reader: AttributeReader, shader, channel, t, frame) -> Texture:
     def vec4(name, default):
         i = shader.GetInput(name)
         v = i.Get(t) if i else None
-        return np.asarray(v, dtype=np.float64).reshape(4) if v is not None else np.array(default, float)
+        if v is None:
+            return np.array(default, float)
+        try:
+            return np.asarray(v, dtype=np.float64).reshape(4)
+        except (TypeError, ValueError):
+            raise reader.problem(
+                f"invalid value {v!r}: expected four numbers", shader.GetPrim(), i.GetAttr(), frame, "type"
+            ) from None
 
     cs = token("sourceColorSpace", "auto")
     if cs not in ("raw", "sRGB"):

@@ -160,7 +160,12 @@ def _flatten(
 ) -> np.ndarray | None:
     if values is None:
         return None
-    a = np.asarray(values, dtype=np.float64)
+    try:
+        a = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise reader.problem(
+            f"has values of the wrong type ({attr.GetTypeName()})", prim, attr, frame, "type"
+        ) from None
     if a.ndim != 2 or a.shape[1] != width:
         raise reader.problem(f"expected {width}-component values", prim, attr, frame, "type")
     need = {
