@@ -15,6 +15,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM, WAVELENGTH_RANGE_NM
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
+
 #: Prefix a mapping's keys may carry (``"cinelens:fade_amount"``), see :meth:`ShotSettings.from_mapping`.
 PREFIX = "cinelens:"
 
@@ -160,23 +163,22 @@ SETTINGS: tuple[Setting, ...] = (
         "cinelens:psf:wavelength",
         "wavelength_nm",
         "float",
-        550.0,
+        DEFAULT_WAVELENGTH_NM,
         "nm",
         "Wavelength used for the monochromatic diffraction PSF (eq. 15).",
         "float cinelens:psf:wavelength = 550",
-        300.0,
-        1000.0,
+        *WAVELENGTH_RANGE_NM,
     ),
     Setting(
         "cinelens:film",
         "film",
         "token",
-        "fixed-fov",
+        DEFAULT_FILM,
         "",
         "Film convention: `fixed-fov` (film at the focal length, as USD cameras and ray tracers; "
         "the frame does not breathe) or `paper` (eq. 8 literally: film at the focused image distance).",
         'token cinelens:film = "paper"',
-        choices=("fixed-fov", "paper"),
+        choices=FILMS,
     ),
     Setting(
         "cinelens:compositing",
