@@ -1,6 +1,6 @@
 """``cinelens shot info|validate``: what a USD shot holds, and whether the renderer can use it.
 
-``shot_app`` is the ``cinelens shot`` sub-command group; ``shot render`` (issue 8) joins it.
+``shot_app`` is the ``cinelens shot`` sub-command group; ``shot render`` (:mod:`cinelens.cli.render`) joins it.
 """
 
 from __future__ import annotations
