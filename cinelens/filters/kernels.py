@@ -35,6 +35,7 @@ import torch
 
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
+from cinelens.image.atomic import atomic_path
 from cinelens.optics.aperture import fraunhofer_psf
 from cinelens.optics.spectrum import (
     DEFAULT_WAVELENGTH_NM,
@@ -115,13 +116,15 @@ class KernelCache:
         return None
 
     def put(self, key: str, arr: np.ndarray) -> None:
+        """Keep ``arr`` in memory and, with a directory, write ``<key>.npy`` there atomically.
+
+        A failed disk write raises (the kernel stays cached in memory) and leaves no partial file.
+        """
         self._remember(key, arr)
         d = self.directory
         if d is not None:
-            d.mkdir(parents=True, exist_ok=True)
-            tmp = d / f".{key}.{os.getpid()}.tmp.npy"
-            np.save(tmp, arr)
-            os.replace(tmp, d / f"{key}.npy")
+            with atomic_path(d / f"{key}.npy") as tmp:
+                np.save(tmp, arr)
 
     def _remember(self, key: str, arr: np.ndarray) -> None:
         self._mem[key] = arr
