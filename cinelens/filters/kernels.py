@@ -43,6 +43,7 @@ from cinelens.optics.spectrum import (
     band_wavelengths,
     spectral_weights,
 )
+from cinelens.threads import torch_threads
 
 #: Star filter point counts and the number of crossed gratings that make them.
 STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
@@ -227,7 +228,7 @@ def diffraction_kernel(
     key = KernelCache.key("diffraction", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        with single_thread(device):
+        with torch_threads(1, device):  # many small FFTs: one CPU thread is fastest
             arr = _build_diffraction(aperture, size, scale_px, band_nm, device)
         if cache is not None:
             cache.put(key, arr)
@@ -408,7 +409,7 @@ def star_kernel(
     key = KernelCache.key("star", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        with single_thread(device):
+        with torch_threads(1, device):  # many small FFTs: one CPU thread is fastest
             arr = _build_star(params, aperture, device).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
