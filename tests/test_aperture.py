@@ -18,15 +18,13 @@ from cinelens.optics.aperture import (
     aperture_vertices,
     boundary_radius,
     coc_kernel,
-    coc_kernel_reference,
     equal_area_scale,
     fraunhofer_psf,
-    fraunhofer_psf_reference,
     pattern_scale_px,
-    polygon_fourier_transform,
     pupil_mask,
     spike_angles_deg,
 )
+from tests.reference.optics import coc_kernel_reference, fraunhofer_psf_reference, polygon_fourier_transform
 
 
 def _polar(size: int):

@@ -30,7 +30,8 @@ from cinelens.filters import (
     undistort_image,
     vignette,
 )
-from cinelens.filters.distortion import map_compression, source_map_reference, warp_image
+from cinelens.filters.distortion import map_compression, warp_image
+from tests.reference.filters import source_map_reference
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,13 +15,13 @@ from cinelens.filters import (
     apply_kernel,
     diffraction_filter,
     diffraction_kernel,
-    direct_convolve_reference,
     fft_convolve,
     spectral_weights,
     star_filter,
     star_kernel,
 )
 from cinelens.filters.kernels import band_wavelengths, star_order_weights
+from tests.reference.filters import direct_convolve_reference
 from tests.test_aperture import count_spikes
 
 BAND = (400.0, 700.0, 50.0)  # coarse spectral sampling keeps the tests fast

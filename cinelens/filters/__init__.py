@@ -5,7 +5,7 @@ Kernel builders (:mod:`cinelens.filters.kernels`) are kept apart from the code t
 (:mod:`cinelens.filters.convolve`, :mod:`cinelens.filters.star`).
 """
 
-from cinelens.filters.convolve import direct_convolve_reference, fft_convolve
+from cinelens.filters.convolve import fft_convolve
 from cinelens.filters.distortion import (
     BrownConrady,
     LensDistortion,
@@ -51,7 +51,6 @@ __all__ = [
     "apply_kernel",
     "diffraction_filter",
     "diffraction_kernel",
-    "direct_convolve_reference",
     "fft_convolve",
     "spectral_weights",
     "star_filter",

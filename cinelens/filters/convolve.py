@@ -1,4 +1,4 @@
-"""Applying kernels: FFT convolution of (B, C, H, W) images, and its direct float64 twin.
+"""Applying kernels: FFT convolution of (B, C, H, W) images.
 
 Borders: ``border="zero"`` is the linear convolution of the frame alone: light from outside the frame does
 not enter it, light spread beyond the frame leaves it; for a kernel that sums to 1 and an image whose light
@@ -113,29 +113,3 @@ def fft_convolve(image: torch.Tensor, kernel: torch.Tensor, border: str = "zero"
     img = torch.fft.rfft2(x, s=(fh, fw))
     full = torch.fft.irfft2(img * spec, s=(fh, fw))
     return full[..., oy : oy + h, ox : ox + w].to(image.dtype)
-
-
-def direct_convolve_reference(
-    image: torch.Tensor, kernel: torch.Tensor, border: str = "zero"
-) -> torch.Tensor:
-    """Slow float64 twin of :func:`fft_convolve` (spatial convolution), for tests only."""
-    check_image(image)
-    kernel = _check_kernel(image, kernel)
-    if border != "zero":
-        ph, pw = kernel.shape[-2] // 2, kernel.shape[-1] // 2
-        mode = (
-            "reflect"
-            if (border == "reflect" and ph < image.shape[2] and pw < image.shape[3])
-            else "replicate"
-        )
-        padded = F.pad(image.to(torch.float64), (pw, pw, ph, ph), mode=mode)
-        return direct_convolve_reference(padded, kernel)[
-            ..., ph : ph + image.shape[2], pw : pw + image.shape[3]
-        ]
-    c = image.shape[1]
-    k = kernel.to(torch.float64)
-    if k.shape[0] == 1:
-        k = k.expand(c, -1, -1)
-    weight = torch.flip(k, dims=(-2, -1))[:, None]  # conv2d correlates; flip for convolution
-    out = F.conv2d(image.to(torch.float64), weight, padding=(k.shape[-2] // 2, k.shape[-1] // 2), groups=c)
-    return out

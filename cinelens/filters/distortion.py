@@ -182,8 +182,8 @@ def source_map(
     Notes
     -----
     The map is smooth (a polynomial, or its inverse), so it is evaluated exactly (Newton for ``D⁻¹``) on a
-    grid every :data:`MAP_GRID_STEP` samples and upsampled bilinearly; :func:`source_map_reference`
-    evaluates every sample exactly and the tests check they agree to ~1e-3 px. Maps are cached by their
+    grid every :data:`MAP_GRID_STEP` samples and upsampled bilinearly; the tests check it against the exact
+    map at every sample (their reference twin) to ~1e-3 px. Maps are cached by their
     parameters, so a sequence pays once.
     """
     if direction not in ("distort", "undistort"):
@@ -210,24 +210,6 @@ def source_map(
         _MAP_CACHE.pop(next(iter(_MAP_CACHE)))
     _MAP_CACHE[key] = out
     return out
-
-
-def source_map_reference(
-    height: int,
-    width: int,
-    model: BrownConrady,
-    direction: str = "distort",
-    *,
-    focal_px: float | None = None,
-    centre_px: tuple[float, float] | None = None,
-    supersample: int = 1,
-) -> torch.Tensor:
-    """Slow twin of :func:`source_map`: the exact map at every sample (float64, CPU), for tests."""
-    f, cx, cy = _frame(height, width, focal_px, centre_px)
-    s = int(supersample)
-    px = (torch.arange(width * s, dtype=torch.float64) + 0.5) / s
-    py = (torch.arange(height * s, dtype=torch.float64) + 0.5) / s
-    return _exact_map(px, py, model, direction, f, cx, cy)
 
 
 def map_compression(src: torch.Tensor, step: int = 1, *, quantile: bool = True) -> float:
