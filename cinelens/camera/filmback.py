@@ -1,6 +1,6 @@
 """The film gate: its size in millimetres, its raster in pixels, and the mm <-> px mapping.
 
-Raster convention (DESIGN.md): pixel (i, j) covers [j, j+1) x [i, i+1); raster (0, 0) is the
+Raster convention: pixel (i, j) covers [j, j+1) x [i, i+1); raster (0, 0) is the
 top-left corner of the frame and +y points down. Film coordinates are millimetres on the film
 plane, centred on the optical axis (plus the gate offset), +y up, as in USD camera space.
 """
@@ -19,7 +19,7 @@ class FilmFormat:
     Attributes
     ----------
     name : str
-        Preset name used on the command line (``--format``).
+        Preset name (:func:`film_format`; the CLI's ``--format``).
     width_mm, height_mm : float
         Gate (image area) size in millimetres.
     coc_mm : float
@@ -67,7 +67,7 @@ def film_format(name: str) -> FilmFormat:
     """Look up a film format preset by name; raise :class:`OptionError` listing the presets."""
     key = str(name).strip().lower()
     if key not in FILM_FORMATS:
-        raise OptionError("--format", name, "one of " + ", ".join(FILM_FORMATS))
+        raise OptionError("format", name, "one of " + ", ".join(FILM_FORMATS))
     return FILM_FORMATS[key]
 
 

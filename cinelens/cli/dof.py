@@ -197,8 +197,7 @@ def dof(
     the printed lengths are in --units. With --criterion paper,
     `cinelens dof -F 55 --f-stop 5.6,11,22 --focus 2000,980,550,290` reproduces the paper's Table 1.
     """
-    from cinelens.camera import DEFAULT_FORMAT
-    from cinelens.camera import film_format as lookup_format
+    from cinelens.camera import DEFAULT_FORMAT, FILM_FORMATS
 
     criterion = parse_choice("--criterion", criterion, ("coc", "paper"))
     units = parse_choice("--units", units, UNITS_MM)
@@ -215,7 +214,7 @@ def dof(
     elif coc is not None:
         coc_mm = parse_number("--coc", coc)
     else:
-        coc_mm = lookup_format(film_format or DEFAULT_FORMAT).coc_mm
+        coc_mm = FILM_FORMATS[parse_choice("--format", film_format or DEFAULT_FORMAT, FILM_FORMATS)].coc_mm
     if plot is not None and not plot.suffix:
         raise OptionError("--plot", str(plot), "a file name ending in .png, .svg or .pdf")
     rows = compute_rows(focal_lengths, f_stops, focuses, criterion, coc_mm)

@@ -508,6 +508,8 @@ def dissolve(
 
     a = sequence_files(first, "first sequence")
     b = sequence_files(second, "second sequence")
+    if not 0 <= overlap <= min(len(a), len(b)):
+        raise OptionError("--overlap", overlap, f"a number of frames from 0 to {min(len(a), len(b))}")
     plan = dissolve_plan(len(a), len(b), overlap)
     first_out = frame_path(output, 0)
     _check_output(first_out)

@@ -204,7 +204,7 @@ def psf(
     Example (the paper's hardest setting):
     `cinelens psf --focal-length 55 --f-stop 5.6 --focus 290 --depth 980 --plot psf.png`.
     """
-    from cinelens.camera import Filmback, Lens
+    from cinelens.camera import FILM_FORMATS, Filmback, Lens
 
     units = parse_choice("--units", units, UNITS_MM)
     from cinelens.focus.psf import PSF_MODELS
@@ -226,7 +226,7 @@ def psf(
     if plot is not None and not plot.suffix:
         raise OptionError("--plot", str(plot), "a file name ending in .png, .svg or .pdf")
     lens = Lens(F, n, U)
-    filmback = Filmback.from_format(film_format, int(w))
+    filmback = Filmback.from_format(parse_choice("--format", film_format, FILM_FORMATS), int(w))
     s = psf_summary(lens, filmback, z, model=model, film=film, wavelength_nm=wl)
     if as_json:
         typer.echo(json.dumps({k: v for k, v in s.items() if not k.startswith("_")}))

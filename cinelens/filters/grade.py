@@ -126,7 +126,7 @@ def dissolve_plan(n_a: int, n_b: int, overlap: int) -> list[tuple[int | None, in
     if n_a < 1 or n_b < 1:
         raise InputError(f"cross-dissolve: both sequences need frames (got {n_a} and {n_b})")
     if not (0 <= overlap <= min(n_a, n_b)):
-        raise OptionError("--overlap", overlap, f"a number of frames from 0 to {min(n_a, n_b)}")
+        raise OptionError("overlap", overlap, f"a number of frames from 0 to {min(n_a, n_b)}")
     plan: list[tuple[int | None, int | None, float]] = [(i, None, 0.0) for i in range(n_a - overlap)]
     for k in range(overlap):
         plan.append((n_a - overlap + k, k, (k + 1) / (overlap + 1)))
