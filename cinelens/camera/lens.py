@@ -88,4 +88,4 @@ class Lens:
 
     def coc_radius_px(self, depth_mm, filmback: Filmback, film: Film):
         """:meth:`coc_radius_mm` in pixels of ``filmback`` (its mean pixel pitch)."""
-        return self.coc_radius_mm(depth_mm, film) / filmback.pixel_pitch_mm
+        return filmback.mm_to_px(self.coc_radius_mm(depth_mm, film))

@@ -17,13 +17,8 @@ import torch
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.filters.convolve import check_image, fft_convolve
-from cinelens.filters.kernels import (
-    KERNEL_CACHE,
-    VISIBLE_BAND_NM,
-    KernelCache,
-    diffraction_kernel,
-    star_kernel,
-)
+from cinelens.filters.kernels import KERNEL_CACHE, KernelCache, diffraction_kernel, star_kernel
+from cinelens.optics.spectrum import VISIBLE_BAND_NM
 
 #: Rec.709 luminance weights (linear RGB), for the threshold.
 LUMA_709 = (0.2126, 0.7152, 0.0722)

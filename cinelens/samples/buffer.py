@@ -30,9 +30,6 @@ CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
     "weight": (torch.float32, (), "px^2", "film area the sample stands for (adaptive sampling)"),
 }
 
-#: Fields that may be left out when a buffer is built; their defaults are derived.
-OPTIONAL = ("motion", "depth_open", "depth_close", "weight")
-
 
 @dataclass
 class SampleBuffer:
@@ -103,10 +100,6 @@ class SampleBuffer:
     @property
     def device(self) -> torch.device:
         return self.depth.device
-
-    @property
-    def has_motion(self) -> bool:
-        return bool(torch.any(self.motion != 0)) or bool(torch.any(self.depth_open != self.depth_close))
 
     def to(self, device: str | torch.device) -> SampleBuffer:
         """A copy with every tensor on ``device``."""
