@@ -14,18 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import OpenImageIO as oiio
 
 from cinelens.errors import ImageIOError
 from cinelens.image.atomic import atomic_path
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
-
-
-def _oiio():
-    import OpenImageIO as oiio
-
-    return oiio
 
 
 @dataclass
@@ -80,7 +75,6 @@ def write_exr(
     half : tuple[str, ...]
         Channels stored as half floats on disk (the rest are float32).
     """
-    oiio = _oiio()
     names: list[str] = []
     planes: list[np.ndarray] = []
     shape = None
@@ -130,7 +124,6 @@ def open_image(path: str | os.PathLike, label: str = ""):
     Returns ``(oiio, inp, p)``: the module, an open ``ImageInput`` (the caller closes it) and the
     path as a string. ``label`` prefixes the messages (``"texture"`` -> ``texture x.png: ...``).
     """
-    oiio = _oiio()
     p = str(path)
     where = f"{label} {p}" if label else p
     if not Path(p).is_file():
@@ -185,7 +178,6 @@ def write_png(
     ``image`` is (H, W, 3) or (H, W) scene-linear float (``linear=True``: the sRGB display
     transform is applied) or already-encoded uint8 / float in [0, 1] (``linear=False``).
     """
-    oiio = _oiio()
     a = np.asarray(image)
     if a.ndim == 2:
         a = a[..., None]

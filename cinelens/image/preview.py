@@ -10,13 +10,13 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from PIL import Image, ImageDraw, ImageFont
+
 from cinelens.errors import ImageIOError
 from cinelens.image.atomic import atomic_path
 
 
 def _open_all(paths: Sequence[str | os.PathLike]):
-    from PIL import Image
-
     images = []
     for p in paths:
         try:
@@ -53,8 +53,6 @@ def contact_sheet(
     title : str
         A line of text above the grid.
     """
-    from PIL import Image, ImageDraw, ImageFont
-
     images = _open_all(paths)
     n = len(images)
     cols = columns or min(8, max(1, math.ceil(math.sqrt(n))))
@@ -86,8 +84,6 @@ def animated_preview(
     paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, fps: float = 24.0, max_width: int = 512
 ) -> Path:
     """Write the frames as a looping animated GIF at ``fps`` (atomically)."""
-    from PIL import Image
-
     images = _open_all(paths)
     w0, h0 = images[0].size
     if w0 > max_width:

@@ -41,6 +41,7 @@ from itertools import repeat
 from pathlib import Path
 
 import numpy as np
+import OpenImageIO as oiio
 import torch
 
 from cinelens.errors import ImageIOError, SampleError
@@ -64,12 +65,6 @@ DEEP_CHANNELS = (
     "depth.close",
     "weight",
 )
-
-
-def _oiio():
-    import OpenImageIO as oiio
-
-    return oiio
 
 
 def _layout(buf: SampleBuffer, fx: np.ndarray) -> tuple[int, int, int, int]:
@@ -99,7 +94,6 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
     -------
     pathlib.Path
     """
-    oiio = _oiio()
     b = buf.to("cpu")
     n = len(b)
     xy = b.film_xy.numpy()
