@@ -1,4 +1,8 @@
-"""Tiny array-namespace helpers so the optics work on floats, numpy arrays and torch tensors alike."""
+"""Tiny array-namespace helpers so the optics work on floats, numpy arrays and torch tensors alike.
+
+torch is imported inside the helpers, and only once a tensor has been passed in (so it is already
+loaded): the thin-lens maths and ``cinelens dof`` stay free of torch's start-up time.
+"""
 
 from __future__ import annotations
 
@@ -42,3 +46,30 @@ def any_true(x) -> bool:
     if _is_torch(x):
         return bool(x.any())
     return bool(np.any(x))
+
+
+def to_numpy(*xs):
+    """``(torch_ref, arrays)``: each input as a float64 numpy array; ``torch_ref`` the last tensor among
+    them (None without one), whose device and dtype :func:`from_numpy` gives the result back."""
+    torch_ref = None
+    out = []
+    for x in xs:
+        if _is_torch(x):
+            torch_ref = x
+            out.append(x.detach().to("cpu").double().numpy())
+        else:
+            out.append(np.asarray(x, dtype=np.float64))
+    return torch_ref, out
+
+
+def from_numpy(result: np.ndarray, torch_ref, scalar: bool):
+    """``result`` as a tensor like ``torch_ref`` (its device; its dtype if floating, else float64), else as
+    a float when ``scalar``, else as it is."""
+    if torch_ref is not None:
+        import torch
+
+        dtype = torch_ref.dtype if torch_ref.is_floating_point() else torch.float64
+        return torch.as_tensor(result, device=torch_ref.device).to(dtype)
+    if scalar:
+        return float(result)
+    return result
