@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from cinelens.cli import dof as _dof  # noqa: F401  (registers the command)
 from cinelens.cli import filter as _filter  # noqa: F401  (registers `cinelens filter ...`)
+from cinelens.cli import filter_distort as _filter_distort  # noqa: F401  (`filter distort`)
+from cinelens.cli import filter_grade as _filter_grade  # noqa: F401  (`filter fade`, `dissolve`)
 from cinelens.cli import focus as _focus  # noqa: F401  (registers `cinelens focus`)
 from cinelens.cli import psf as _psf  # noqa: F401  (registers `cinelens psf`)
 from cinelens.cli import render as _render  # noqa: F401  (registers `cinelens shot render`)

@@ -1,0 +1,165 @@
+"""``cinelens filter fade`` and ``cinelens filter dissolve``: the grade, in scene-linear light."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import typer
+
+from cinelens.cli._common import parse_number
+from cinelens.cli.filter import (
+    check_output,
+    filter_app,
+    parse_fraction,
+    put_rgb,
+    read_input,
+    to_tensor,
+    torch_device,
+    write_output,
+)
+from cinelens.errors import ImageIOError, InputError, OptionError
+
+FRAME_TOKEN = re.compile(r"(#+|%0?(\d*)d)")
+
+
+# ------------------------------------------------------------------------------------------- fade
+
+
+@filter_app.command("fade")
+def fade_cmd(
+    input: Path = typer.Argument(..., help="Scene-linear EXR."),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="Output EXR (RGB faded, other channels as they are)."
+    ),
+    level: str = typer.Option(
+        ..., "--level", help="Picture level: 1 the image unchanged, 0 only the fade colour."
+    ),
+    color: str = typer.Option("0,0,0", "--color", help="Fade colour R,G,B, scene-linear (default black)."),
+    exposure: str = typer.Option("0", "--exposure", help="Exposure change first, stops."),
+    rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+) -> None:
+    """Exposure (stops) and a fade to/from a colour, in scene-linear light."""
+    from cinelens.filters.grade import exposure as apply_exposure
+    from cinelens.filters.grade import fade
+
+    a = parse_fraction("--level", level)
+    parts = [p.strip() for p in str(color).split(",")]
+    col = [parse_number("--color", p, allow_zero=True) for p in parts]
+    if len(col) not in (1, 3):
+        raise OptionError("--color", color, "one number or three numbers R,G,B >= 0")
+    stops = parse_number("--exposure", exposure, positive=False)
+    check_output(output)
+    dev = torch_device(device)
+    img, idx = read_input(input, rgb_channels)
+    rgb = to_tensor(img.pixels, idx, dev)
+    if stops:
+        rgb = apply_exposure(rgb, stops)
+    out = fade(rgb, a, col if len(col) == 3 else col * 3)
+    write_output(
+        output,
+        img,
+        put_rgb(img, idx, out),
+        {"filter": "fade", "fade": {"level": a, "color": col, "exposure": stops}},
+    )
+    typer.echo(
+        f"{output}: picture level {a:g} over ({', '.join(f'{c:g}' for c in col)}), exposure {stops:+g} stops"
+    )
+
+
+# ------------------------------------------------------------------------------------------- dissolve
+
+
+def sequence_files(pattern: str, option: str) -> list[tuple[int, Path]]:
+    """Frames of a sequence pattern (``shot.####.exr`` or ``shot.%04d.exr``) or one file, sorted by number."""
+    p = Path(pattern)
+    m = list(FRAME_TOKEN.finditer(p.name))
+    if not m:
+        if not p.is_file():
+            raise ImageIOError(f"{pattern}: no such file ({option})")
+        return [(0, p)]
+    tok = m[-1]
+    regex = re.compile(
+        "^" + re.escape(p.name[: tok.start()]) + r"(-?\d+)" + re.escape(p.name[tok.end() :]) + "$"
+    )
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise ImageIOError(f"{pattern}: the directory {folder} does not exist ({option})")
+    frames = sorted(
+        (int(mm.group(1)), folder / f.name) for f in folder.iterdir() if (mm := regex.match(f.name))
+    )
+    if not frames:
+        raise ImageIOError(f"{pattern}: no frames match ({option})")
+    return frames
+
+
+def frame_path(pattern: str, number: int) -> Path:
+    """The file of frame ``number`` in an output pattern."""
+    p = Path(pattern)
+    m = list(FRAME_TOKEN.finditer(p.name))
+    if not m:
+        raise OptionError("-o/--output", pattern, "a sequence pattern with a frame token, e.g. out.####.exr")
+    tok = m[-1]
+    width = len(tok.group(0)) if tok.group(0).startswith("#") else int(tok.group(2) or 0)
+    return p.with_name(p.name[: tok.start()] + f"{number:0{width}d}" + p.name[tok.end() :])
+
+
+@filter_app.command("dissolve")
+def dissolve(
+    first: str = typer.Argument(..., help="First sequence: a pattern like a.####.exr (or a.%04d.exr)."),
+    second: str = typer.Argument(..., help="Second sequence, the same size and channels."),
+    output: str = typer.Option(..., "-o", "--output", help="Output pattern, e.g. out.####.exr."),
+    overlap: int = typer.Option(
+        ..., "--overlap", help="Frames over which the first dissolves into the second."
+    ),
+    start: int = typer.Option(
+        None, "--start", help="Number of the first output frame (default: the first's)."
+    ),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+) -> None:
+    """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames)."""
+    import torch
+
+    from cinelens.filters.grade import cross_dissolve, dissolve_plan
+    from cinelens.image import read_exr
+
+    a = sequence_files(first, "first sequence")
+    b = sequence_files(second, "second sequence")
+    if not 0 <= overlap <= min(len(a), len(b)):
+        raise OptionError("--overlap", overlap, f"a number of frames from 0 to {min(len(a), len(b))}")
+    plan = dissolve_plan(len(a), len(b), overlap)
+    first_out = frame_path(output, 0)
+    check_output(first_out)
+    dev = torch_device(device)
+    n0 = a[0][0] if start is None else int(start)
+    ref = None
+    for k, (ia, ib, t) in enumerate(plan):
+        ea = read_exr(a[ia][1]) if ia is not None else None
+        eb = read_exr(b[ib][1]) if ib is not None else None
+        for e, path in (
+            (ea, a[ia][1] if ia is not None else None),
+            (eb, b[ib][1] if ib is not None else None),
+        ):
+            if e is None:
+                continue
+            if ref is None:
+                ref = (e.pixels.shape, e.channels, path)
+            elif e.pixels.shape != ref[0] or e.channels != ref[1]:
+                raise InputError(
+                    f"{path}: {e.width}x{e.height} with channels {','.join(e.channels)} does not match "
+                    f"{ref[2]} ({ref[0][1]}x{ref[0][0]}, {','.join(ref[1])})"
+                )
+        if ea is not None and eb is not None:
+            ta = torch.as_tensor(ea.pixels).permute(2, 0, 1)[None].to(dev)
+            tb = torch.as_tensor(eb.pixels).permute(2, 0, 1)[None].to(dev)
+            pix = cross_dissolve(ta, tb, t)[0].permute(1, 2, 0).cpu().numpy()
+            src = ea
+        else:
+            src = ea if ea is not None else eb
+            pix = src.pixels
+        write_output(frame_path(output, n0 + k), src, pix, {"filter": "dissolve", "dissolve": {"mix": t}})
+    typer.echo(
+        f"{frame_path(output, n0)} .. {frame_path(output, n0 + len(plan) - 1)}: {len(plan)} frames, "
+        f"{overlap}-frame dissolve"
+    )
