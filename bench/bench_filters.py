@@ -1,8 +1,7 @@
-"""Filter benchmarks (issue 7): star / diffraction filters and lens distortion on a 1920x1080 frame.
+"""Filter benchmarks: star / diffraction filters and lens distortion on a 1920x1080 frame.
 
-Targets from the issue: star filter under 1 s with its kernel cached; distortion under 0.5 s. Timings are
-the median of several runs; one torch thread (the 2-core development box is shared, and two torch threads
-on it were up to 100x slower under load).
+Targets: star filter under 1 s with its kernel cached; distortion under 0.5 s. Timings are the median of
+several runs, on one torch CPU thread (the kernel builds' own setting; docs/benchmarks.md has the figures).
 """
 
 from __future__ import annotations
@@ -35,11 +34,9 @@ def run(report) -> None:
     )
     from cinelens.filters.distortion import _MAP_CACHE
     from cinelens.optics.aperture import fraunhofer_psf, pattern_scale_px
+    from cinelens.threads import torch_threads
 
-    threads = torch.get_num_threads()
-    if report.device == "cpu":
-        torch.set_num_threads(1)
-    try:
+    with torch_threads(1, report.device):
         dev = torch.device(report.device)
         h, w = (540, 960) if report.quick else (1080, 1920)
         reps = 2 if report.quick else 5
@@ -150,5 +147,3 @@ def run(report) -> None:
             "s",
             note="squared modulus of FFT(pupil)",
         )
-    finally:
-        torch.set_num_threads(threads)

@@ -3,9 +3,7 @@
 glibc's ``malloc`` serves every block above its mmap threshold (at most 32 MiB) with a fresh ``mmap`` and
 hands it back to the kernel on ``free``, so each of a frame's many large, short-lived tensors (per-sample
 arrays, impulse images, FFT spectra) is page-faulted in again, 4 KiB at a time, and the next frame does it
-all over again. Measured on the 2-core development machine (the 1024 x 1024 paper frame of
-``python -m bench --only focus``): 1.1 M minor faults and 2.2 s of kernel time in a 5.8 s frame before;
-see docs/focus.md for the figures with the heap kept.
+all over again (docs/focus.md has the figures).
 
 :func:`retain_freed_memory` turns mmap off (``M_MMAP_MAX = 0``) and raises the trim threshold, so freed
 blocks stay in the heap and are reused, within a frame and from frame to frame (as PyTorch's CUDA caching

@@ -106,7 +106,7 @@ def test_coc_standard_form_and_limit():
     np.testing.assert_allclose(c, expected, rtol=1e-12)
     assert c[1] == 0
     assert coc_diameter_at_infinity(U, F, n, film="paper") == pytest.approx(c[-1], rel=1e-6)
-    # Fixed-fov film is smaller by (U - F)/U: the 1.23x of the focus issue at 290 mm.
+    # Fixed-fov film is smaller by (U - F)/U: 1.23x at the paper's 290 mm focus.
     ratio = coc_diameter(980.0, U, F, n, film="paper") / coc_diameter(980.0, U, F, n, film="fixed-fov")
     assert ratio == pytest.approx(U / (U - F)) and round(ratio, 2) == 1.23
     assert coc_diameter_at_infinity(U, F, n, film="fixed-fov") == pytest.approx(F * F / (n * U))
