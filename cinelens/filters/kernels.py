@@ -22,7 +22,6 @@ keyed by every parameter that shapes them.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
@@ -47,24 +46,6 @@ from cinelens.threads import torch_threads
 
 #: Star filter point counts and the number of crossed gratings that make them.
 STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
-
-
-@contextlib.contextmanager
-def single_thread(device=None):
-    """Run torch on one CPU thread inside the block (kernel builds: many small FFTs and elementwise ops).
-
-    On the 2-core development box two torch threads made a star-kernel build 25x slower (14.7 s against
-    0.53 s for a 960x540 shot); one thread is never slower for work this fine-grained. No-op off the CPU.
-    """
-    if device is not None and torch.device(device).type != "cpu":
-        yield
-        return
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
 
 
 # --------------------------------------------------------------------------- cache
