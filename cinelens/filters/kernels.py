@@ -22,7 +22,6 @@ keyed by every parameter that shapes them.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
@@ -35,6 +34,7 @@ import torch
 
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
+from cinelens.image.atomic import atomic_path
 from cinelens.optics.aperture import fraunhofer_psf
 from cinelens.optics.spectrum import (
     DEFAULT_WAVELENGTH_NM,
@@ -42,27 +42,10 @@ from cinelens.optics.spectrum import (
     band_wavelengths,
     spectral_weights,
 )
+from cinelens.threads import torch_threads
 
 #: Star filter point counts and the number of crossed gratings that make them.
 STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
-
-
-@contextlib.contextmanager
-def single_thread(device=None):
-    """Run torch on one CPU thread inside the block (kernel builds: many small FFTs and elementwise ops).
-
-    On the 2-core development box two torch threads made a star-kernel build 25x slower (14.7 s against
-    0.53 s for a 960x540 shot); one thread is never slower for work this fine-grained. No-op off the CPU.
-    """
-    if device is not None and torch.device(device).type != "cpu":
-        yield
-        return
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
 
 
 # --------------------------------------------------------------------------- cache
@@ -115,13 +98,15 @@ class KernelCache:
         return None
 
     def put(self, key: str, arr: np.ndarray) -> None:
+        """Keep ``arr`` in memory and, with a directory, write ``<key>.npy`` there atomically.
+
+        A failed disk write raises (the kernel stays cached in memory) and leaves no partial file.
+        """
         self._remember(key, arr)
         d = self.directory
         if d is not None:
-            d.mkdir(parents=True, exist_ok=True)
-            tmp = d / f".{key}.{os.getpid()}.tmp.npy"
-            np.save(tmp, arr)
-            os.replace(tmp, d / f"{key}.npy")
+            with atomic_path(d / f"{key}.npy") as tmp:
+                np.save(tmp, arr)
 
     def _remember(self, key: str, arr: np.ndarray) -> None:
         self._mem[key] = arr
@@ -224,7 +209,7 @@ def diffraction_kernel(
     key = KernelCache.key("diffraction", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        with single_thread(device):
+        with torch_threads(1, device):  # many small FFTs: one CPU thread is fastest
             arr = _build_diffraction(aperture, size, scale_px, band_nm, device)
         if cache is not None:
             cache.put(key, arr)
@@ -405,7 +390,7 @@ def star_kernel(
     key = KernelCache.key("star", params)
     arr = cache.get(key) if cache is not None else None
     if arr is None:
-        with single_thread(device):
+        with torch_threads(1, device):  # many small FFTs: one CPU thread is fastest
             arr = _build_star(params, aperture, device).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
