@@ -130,7 +130,7 @@ def run(report) -> None:
         )
 
         from cinelens.camera import Filmback, Lens
-        from cinelens.focus.psf import build_psf_bank
+        from cinelens.focus import build_psf_bank
 
         lens = Lens(50.0, 1.4, 3000.0, aperture=iris)
         fb = Filmback(36.0, 20.25, w, h)

@@ -165,7 +165,7 @@ def _alternate(small, big, device, repeat: int = 3):
 
 
 def _bank(lens, res, buf, film="fixed-fov", device="cpu", **kw):
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
 
     d = [buf.depth, buf.depth_open, buf.depth_close]
     return build_psf_bank(
@@ -375,7 +375,7 @@ def _hd_samples(dev):
 
 
 def _bank_hd(cam, buf, dev):
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
 
     return build_psf_bank(cam.lens, cam.filmback, float(buf.depth.min()), float(buf.depth.max()), device=dev)
 

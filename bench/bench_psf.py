@@ -1,4 +1,4 @@
-"""PSF benchmarks: Lommel evaluation speed and accuracy, and PSF bank build time (issue 3)."""
+"""PSF benchmarks: Lommel evaluation speed and accuracy, and PSF bank build time."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def run(report) -> None:
     import numpy as np
 
     from cinelens.camera import Filmback, Lens
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
     from cinelens.optics.diffraction import encircled_energy, lommel_intensity
 
     rng = np.random.default_rng(0)

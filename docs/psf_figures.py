@@ -11,13 +11,18 @@ from pathlib import Path
 
 import matplotlib
 
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # this checkout's cinelens and its tests' reference twins
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cinelens.camera import Filmback, Lens  # noqa: E402
-from cinelens.focus.psf import PSF_MODELS, PsfSpec, build_psf_bank, radial_tables, reference_table  # noqa: E402
+from cinelens.focus import PSF_MODELS, PsfSpec, build_psf_bank  # noqa: E402
+from cinelens.focus.psf_models import radial_tables  # noqa: E402
 from cinelens.optics.diffraction import AIRY_FIRST_ZERO, encircled_energy, lommel_intensity  # noqa: E402
+from tests.reference.focus import reference_table  # noqa: E402
 
 IMG = Path(__file__).resolve().parent / "img"
 

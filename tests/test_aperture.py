@@ -215,19 +215,20 @@ class TestPolygonPsfModel:
     @staticmethod
     def _spec(depth, radius, aperture):
         from cinelens.camera import Lens
-        from cinelens.focus.psf import PsfSpec
+        from cinelens.focus import PsfSpec
 
         lens = Lens(50.0, 2.0, 2000.0, aperture=aperture)
         return PsfSpec(depth, radius, 0.0, 1.0, 550.0, lens)
 
     def test_registered(self):
-        from cinelens.focus.psf import PSF_MODELS
+        from cinelens.focus import PSF_MODELS
 
         assert "polygon" in PSF_MODELS and not PSF_MODELS["polygon"].radial
 
     @pytest.mark.parametrize("ox,oy", [(0.0, 0.0), (0.5, 0.5), (0.25, 0.75)])
     def test_tables_match_the_density_by_brute_force(self, ox, oy):
-        from cinelens.focus.psf import PSF_MODELS, reference_table
+        from cinelens.focus import PSF_MODELS
+        from tests.reference.focus import reference_table
 
         model = PSF_MODELS["polygon"]
         spec = self._spec(5000.0, 4.3, ApertureShape(5, 18.0))
@@ -243,7 +244,7 @@ class TestPolygonPsfModel:
 
     def test_bank_far_and_near_bokeh_orientation(self):
         from cinelens.camera import Filmback, Lens
-        from cinelens.focus.psf import build_psf_bank
+        from cinelens.focus import build_psf_bank
 
         lens = Lens(50.0, 1.4, 2000.0, aperture=ApertureShape(5, 90.0))  # a vertex straight up
         bank = build_psf_bank(
@@ -276,7 +277,8 @@ def test_monochromatic_pattern_radius_scales_with_wavelength():
 def test_polygon_model_wide_coc_matches_brute_force():
     """Wide CoCs use one sample per pixel plus the edge ramp: within 0.5 % (L1) of eq. (21) by brute force."""
     from cinelens.camera import Lens
-    from cinelens.focus.psf import PSF_MODELS, PsfSpec, reference_table
+    from cinelens.focus import PSF_MODELS, PsfSpec
+    from tests.reference.focus import reference_table
 
     model = PSF_MODELS["polygon"]
     spec = PsfSpec(9000.0, 40.0, 0.0, 1.0, 550.0, Lens(50.0, 1.4, 3000.0, aperture=ApertureShape(7, 33.0)))

@@ -116,7 +116,8 @@ def test_real_entry_point(tmp_path):
 
 
 def test_a_registered_model_is_accepted(tmp_path):
-    from cinelens.focus.psf import PSF_MODELS, DiskModel, register_psf_model
+    from cinelens.focus import PSF_MODELS, register_psf_model
+    from cinelens.focus.psf_models import DiskModel
 
     register_psf_model("test-disk2", DiskModel())
     try:

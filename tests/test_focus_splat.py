@@ -194,7 +194,7 @@ def test_fft_and_direct_agree_on_a_big_kernel():
 def test_fast_matches_reference_on_real_banks(model):
     """The issue-3 tables (diffraction tails, exact disk edges) through both implementations."""
     from cinelens.camera import Filmback, Lens
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
 
     bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0, model=model)
     x, y, rgb, z, wt = _random_set(11, 200, 30, 36, 200.0, 900.0)
@@ -208,7 +208,7 @@ def test_fast_matches_reference_on_real_banks(model):
 
 def test_psf_floor_keeps_each_table_sum():
     from cinelens.camera import Filmback, Lens
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
     from cinelens.focus.splat import prepare_tables
 
     bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0)

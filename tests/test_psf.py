@@ -10,21 +10,21 @@ import torch
 
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import InputError, OptionError
-from cinelens.focus import psf as psfmod
-from cinelens.focus.psf import (
+from cinelens.focus import (
     PSF_MODELS,
-    DiskModel,
     PsfBank,
     PsfSpec,
     build_psf_bank,
     default_cache_dir,
-    disk_pixel_area,
-    radial_tables,
-    reference_table,
+    psf_table,
     register_psf_model,
 )
+from cinelens.focus import psf_models as psfmod
+from cinelens.focus.pixel_area import disk_pixel_area
+from cinelens.focus.psf_models import DiskModel, radial_tables
 from cinelens.optics.diffraction import encircled_energy
 from cinelens.optics.spectrum import band_wavelengths
+from tests.reference.focus import reference_table
 
 LENS = Lens(55.0, 5.6, 290.0)
 FILM = Filmback(30.0, 30.0, 64, 64)  # the paper's gate at a test resolution
@@ -333,8 +333,6 @@ def test_max_radius_caps_the_support():
 
 
 def test_psf_table_at_any_offset(lommel_bank):
-    from cinelens.focus.psf import psf_table
-
     k = len(lommel_bank.tables) - 2
     z = float(lommel_bank.depths_mm[k])
     centre = psf_table(LENS, FILM, z, offset=(0.5, 0.5))

@@ -19,7 +19,7 @@ def psf_summary(
     lens, filmback, depth_mm: float, *, model: str, film: str, wavelength_nm: float, cache: bool = True
 ) -> dict:
     """Everything ``cinelens psf`` prints, lengths in mm (px where named), plus the bank built."""
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
     from cinelens.optics.diffraction import AIRY_FIRST_ZERO, defocus, encircled_energy
 
     bank = build_psf_bank(
@@ -51,7 +51,7 @@ def psf_summary(
         e_geo = 1.0 - math.exp(-(coc_r**2) / (2 * sigma**2)) if sigma > 0 else 1.0
         e_plus = 1.0 - math.exp(-((coc_r + 3 * airy) ** 2) / (2 * sigma**2)) if sigma > 0 else 1.0
     else:  # any other registered model: integrate its density over the circle
-        from cinelens.focus.psf import PsfSpec
+        from cinelens.focus import PsfSpec
 
         spec = PsfSpec(depth_mm, coc_r / pitch, u, v_per_mm * pitch, wavelength_nm, lens)
         e_geo, e_plus = (
@@ -83,7 +83,7 @@ def _model_energy_inside(model: str, spec, radius_px: float) -> float:
     """∫∫ over the disk r < radius of the model's density (polar Gauss-Legendre x uniform angles)."""
     import numpy as np
 
-    from cinelens.focus.psf import PSF_MODELS
+    from cinelens.focus import PSF_MODELS
 
     if radius_px <= 0:
         return 0.0
@@ -207,7 +207,7 @@ def psf(
     from cinelens.camera import Filmback, Lens
 
     units = parse_choice("--units", units, UNITS_MM)
-    from cinelens.focus.psf import PSF_MODELS
+    from cinelens.focus import PSF_MODELS
 
     model = parse_choice("--model", model, PSF_MODELS)
     film = parse_choice("--film", film, FILMS)

@@ -5,7 +5,7 @@
 1. samples are mapped onto the output raster (and, with ``film="paper"``, magnified by ``V_U / F`` about
    the optical axis: the film sits at the focused image distance, so the frame breathes with focus);
 2. moving samples are stretched along their paths over the camera's shutter (:mod:`.motion`);
-3. the PSF tables (:mod:`.psf`, eqs. (13), (21)) are built for the lens, film convention and depth range;
+3. the PSF tables (:mod:`.psf_bank`, eqs. (13), (21)) are built for the lens, film convention and depth range;
 4. the tables are accumulated with eq. (20) (:mod:`.splat`), at ``subpixel`` x the output resolution when
    asked (the paper's 2 x 2 evaluation of eq. (20) per pixel, averaged);
 5. the accumulation is resolved: ``mode="paper"`` divides eq. (20)'s numerators by its denominator over
@@ -163,7 +163,7 @@ class FocusResult:
 
 
 def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device):
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus.psf_bank import build_psf_bank
 
     return build_psf_bank(
         lens,
@@ -189,7 +189,7 @@ class FocusProcessor:
         Use these tables instead of building them (they must match the lens, film and raster).
     bank_builder : callable, optional
         ``(lens, filmback, depth_min_mm, depth_max_mm, options, device) -> PsfBank``; defaults to
-        :func:`cinelens.focus.psf.build_psf_bank`.
+        :func:`cinelens.focus.psf_bank.build_psf_bank`.
     **overrides
         Fields of :class:`FocusOptions`, e.g. ``FocusProcessor(mode="paper", subpixel=2)``.
     """
