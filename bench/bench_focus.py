@@ -1,4 +1,4 @@
-"""Focus-processor benchmarks (issue 6): the batched eq. (20) beside the per-sample reference.
+"""Focus-processor benchmarks: the batched eq. (20) beside the per-sample reference.
 
 Input: a synthetic stand-in for the paper's samples (§4): a (2 res + 1)^2 grid over the frame (1025 x 1025
 at 512 x 512, the paper's own sample grid) with the paper's depth layout: a sphere of radius 20 mm whose
@@ -189,7 +189,8 @@ def _mem_note(peak: _Peak) -> str:
 
 def run(report) -> None:
     from cinelens.focus.processor import FocusProcessor
-    from cinelens.focus.splat import _reference, splat
+    from cinelens.focus.splat import splat
+    from tests.reference.focus import reference_splat
 
     dev = report.device
     quick = report.quick
@@ -220,7 +221,7 @@ def run(report) -> None:
     sel = slice(0, None, stride)
     kw = dict(z_ref_mm=cam.lens.focus_distance_mm)
     t0 = time.perf_counter()
-    ref = _reference(
+    ref = reference_splat(
         x[sel],
         y[sel],
         buf.rgb[sel].cpu(),

@@ -10,10 +10,11 @@ import torch
 
 from cinelens.camera import Camera, Filmback, Lens, Shutter
 from cinelens.errors import InputError, LensError, OptionError
-from cinelens.focus.motion import _reference_paths, expand_paths
+from cinelens.focus.motion import expand_paths
 from cinelens.focus.processor import FocusOptions, FocusProcessor
-from cinelens.focus.splat import _reference, splat
+from cinelens.focus.splat import splat
 from cinelens.samples.buffer import SampleBuffer
+from tests.reference.focus import reference_paths, reference_splat
 from tests.test_focus_support import disk_bank, fake_builder, grid_samples
 
 W, H = 40, 32
@@ -314,11 +315,11 @@ def test_motion_fast_matches_reference(shutters):
     bank = disk_bank([100.0, 200.0, 300.0, 400.0], [0.0, 2.5, 5.5, 9.0])
     kw = dict(shutter_buffer=shutters[0], shutter_camera=shutters[1], step_px=0.5)
     fast = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
-    ref = _reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+    ref = reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
     for a, b in zip(fast, ref, strict=True):
         torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-12)
     acc_f = splat(*fast[:2], fast[2], fast[3], fast[4], bank, 24, 30).double().numpy()
-    acc_r = _reference(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
+    acc_r = reference_splat(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
     err = np.abs(acc_f - acc_r)
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
 

@@ -8,7 +8,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cinelens.focus.splat import _reference, _tile_grid, splat
+from cinelens.focus.splat import _tile_grid, splat
+from tests.reference.focus import reference_splat
 from tests.test_focus_support import disk_bank
 
 
@@ -41,7 +42,7 @@ BANK = disk_bank([100.0, 200.0, 250.0, 300.0, 400.0], [0.0, 2.3, 0.4, 6.7, 14.5]
 @pytest.mark.parametrize("method", ["direct", "fft", "auto"])
 def test_fast_matches_reference_random(method):
     x, y, rgb, z, wt = _random_set(1, 300, 36, 44)
-    ref = _reference(x, y, rgb, z, wt, BANK, 36, 44)
+    ref = reference_splat(x, y, rgb, z, wt, BANK, 36, 44)
     fast = splat(x, y, rgb, z, wt, BANK, 36, 44, method=method, tile_px=24).double().numpy()
     _compare(fast, ref)
     _compare(_ratio(fast), _ratio(ref))
@@ -63,7 +64,7 @@ def test_fast_matches_reference_adversarial():
     x, y, z = (torch.tensor(v, dtype=torch.float64) for v in (xs, ys, zs))
     rgb = torch.rand(n, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 1e-3, 50.0])
     wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.01
-    ref = _reference(x, y, rgb, z, wt, BANK, h, w)
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
     for method in ("direct", "fft", "auto"):
         fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
         _compare(fast, ref)
@@ -74,12 +75,13 @@ def test_fast_matches_reference_chromatic_and_grid1():
     bank3 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=2, channels=3)
     x, y, rgb, z, wt = _random_set(5, 150, 20, 26, 100.0, 300.0)
     _compare(
-        splat(x, y, rgb, z, wt, bank3, 20, 26).double().numpy(), _reference(x, y, rgb, z, wt, bank3, 20, 26)
+        splat(x, y, rgb, z, wt, bank3, 20, 26).double().numpy(),
+        reference_splat(x, y, rgb, z, wt, bank3, 20, 26),
     )
     bank1 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=1)
     _compare(
         splat(x, y, rgb, z, wt, bank1, 20, 26, method="fft").double().numpy(),
-        _reference(x, y, rgb, z, wt, bank1, 20, 26),
+        reference_splat(x, y, rgb, z, wt, bank1, 20, 26),
     )
 
 
@@ -89,7 +91,7 @@ def test_fast_matches_reference_property(seed, n, method):
     x, y, rgb, z, wt = _random_set(seed, n, 16, 18)
     _compare(
         splat(x, y, rgb, z, wt, BANK, 16, 18, method=method).double().numpy(),
-        _reference(x, y, rgb, z, wt, BANK, 16, 18),
+        reference_splat(x, y, rgb, z, wt, BANK, 16, 18),
     )
 
 
@@ -198,7 +200,7 @@ def test_fast_matches_reference_on_real_banks(model):
 
     bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0, model=model)
     x, y, rgb, z, wt = _random_set(11, 200, 30, 36, 200.0, 900.0)
-    ref = _reference(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0)
+    ref = reference_splat(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0)
     for method in ("direct", "fft"):
         fast = splat(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0, method=method).double().numpy()
         _compare(fast, ref)
@@ -238,7 +240,7 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
     rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
     wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.1
     wt[-2:] = 0.0
-    ref = _reference(x, y, rgb, z, wt, BANK, h, w)
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
     for chunk in (7, 1 << 20):
         fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method, tile_px=16, chunk=chunk).double().numpy()
         _compare(fast, ref)
@@ -251,7 +253,7 @@ def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
     does not, the other channel must be an exact 0 (not FFT noise: eq. (20) divides channel by channel)."""
     bank3 = disk_bank([110.0, 491.0], [12.0, 12.0], grid=1, channels=3)
     x, y, rgb, z, wt = _random_set(17, 26, 35, 37, 105.0, 496.0)
-    ref = _reference(x, y, rgb, z, wt, bank3, 35, 37)
+    ref = reference_splat(x, y, rgb, z, wt, bank3, 35, 37)
     fast = splat(x, y, rgb, z, wt, bank3, 35, 37, method="fft").double().numpy()
     _compare(fast, ref)
     assert (ref == 0).any() and (fast[ref == 0] == 0).all()
@@ -285,7 +287,7 @@ def test_fast_matches_reference_on_random_banks(
         z = torch.where(torch.rand(n, generator=g) < 0.5, torch.tensor(depths, dtype=torch.float64)[pick], z)
     if zero_weights:
         wt = torch.where(torch.rand(n, generator=g) < 0.2, torch.zeros_like(wt), wt)
-    ref = _reference(x, y, rgb, z, wt, bank, h, w)
+    ref = reference_splat(x, y, rgb, z, wt, bank, h, w)
     for method in ("direct", "fft"):
         fast = splat(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk).double().numpy()
         _compare(fast, ref)

@@ -19,15 +19,13 @@ motion reproduces the static result exactly.
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from cinelens.errors import OptionError
 
 
-def _path_params(shutter_buffer, shutter_camera):
-    """(s_open, s_close, b_open, b_dur, centred) for the path formula."""
+def path_params(shutter_buffer, shutter_camera):
+    """``(s_open, s_close, b_open, b_dur, centred)`` of the path formula (module docstring), frames."""
     b_open, b_close = (float(v) for v in shutter_buffer)
     c_open, c_close = (float(v) for v in shutter_camera)
     b_dur = b_close - b_open
@@ -97,7 +95,7 @@ def expand_paths(
     """
     if not step_px > 0:
         raise OptionError("motion step", step_px, "a step > 0 px")
-    s_open, s_close, b_open, b_dur, centred = _path_params(shutter_buffer, shutter_camera)
+    s_open, s_close, b_open, b_dur, centred = path_params(shutter_buffer, shutter_camera)
     dev = depth_mm.device
     n = int(depth_mm.shape[0])
     moving = None
@@ -133,63 +131,4 @@ def expand_paths(
     z0, z1 = depth_open[src].double(), depth_close[src].double()
     z = torch.where(still, depth_mm[src].double(), z0 + (z1 - z0) * u)
     w = torch.where(still, weight[src].double(), weight[src].double() / mm)
-    return x, y, rgb[src], z, w, src
-
-
-def _reference_paths(
-    x_px,
-    y_px,
-    rgb,
-    depth_mm,
-    weight,
-    motion_px,
-    depth_open,
-    depth_close,
-    *,
-    shutter_buffer=(0.0, 0.0),
-    shutter_camera=(0.0, 0.0),
-    step_px: float = 0.5,
-    radius_px_fn=None,
-    max_steps: int = 4096,
-):
-    """:func:`expand_paths`, one sample at a time in plain Python floats (tests only)."""
-    s_open, s_close, b_open, b_dur, centred = _path_params(shutter_buffer, shutter_camera)
-    pts = []
-    for n in range(int(depth_mm.shape[0])):
-        mx, my = float(motion_px[n, 0]), float(motion_px[n, 1])
-        z0, z1 = float(depth_open[n]), float(depth_close[n])
-        moving = mx != 0 or my != 0 or z0 != z1
-        if s_close <= s_open or not moving:
-            pts.append((float(x_px[n]), float(y_px[n]), n, float(depth_mm[n]), float(weight[n])))
-            continue
-        frac = (s_close - s_open) / b_dur
-        length = math.hypot(mx, my) * frac
-        if radius_px_fn is not None:
-            dr = (
-                abs(
-                    float(radius_px_fn(torch.tensor([z1], dtype=torch.float64))[0])
-                    - float(radius_px_fn(torch.tensor([z0], dtype=torch.float64))[0])
-                )
-                * frac
-            )
-            length = max(length, dr)
-        m = min(max(math.ceil(length / step_px - 1e-9), 1), max_steps)
-        for k in range(m):
-            s = s_open + (k + 0.5) / m * (s_close - s_open)
-            u = (s - b_open) / b_dur
-            up = u - 0.5 if centred else s / b_dur
-            pts.append(
-                (
-                    float(x_px[n]) + mx * up,
-                    float(y_px[n]) + my * up,
-                    n,
-                    z0 + (z1 - z0) * u,
-                    float(weight[n]) / m,
-                )
-            )
-    x = torch.tensor([p[0] for p in pts], dtype=torch.float64)
-    y = torch.tensor([p[1] for p in pts], dtype=torch.float64)
-    src = torch.tensor([p[2] for p in pts], dtype=torch.long)
-    z = torch.tensor([p[3] for p in pts], dtype=torch.float64)
-    w = torch.tensor([p[4] for p in pts], dtype=torch.float64)
     return x, y, rgb[src], z, w, src

@@ -1,18 +1,17 @@
 """The accumulation of P&C 1981 eq. (20): every sample's pixel-integrated PSF, summed per pixel.
 
-Two implementations of the same computation:
+The paper's algorithm (§3.2, last paragraph) takes one sample at a time: it picks the two nearest depth
+tables, interpolates them linearly into a temporary table, displaces its centre to the sample's pixel and
+adds the four values (three numerators and the denominator of eq. (20)) of every pixel it overlaps. That
+literal form is the slow twin ``tests.reference.focus.reference_splat`` (float64 numpy, used by tests and
+as the benchmark's baseline only).
 
-* :func:`_reference` — the paper's algorithm literally (§3.2, last paragraph): for each sample, pick the
-  two nearest depth tables, interpolate them linearly into a temporary table, displace its centre to the
-  sample's pixel and add the four values (three numerators and the denominator of eq. (20)) of every pixel
-  it overlaps. float64 numpy, one Python iteration per sample: slow and plainly correct, used by tests and
-  as the benchmark's baseline only.
-* :func:`splat` — the fast path. Eq. (20) is linear in the tables, so splatting the interpolated table
-  ``(1 - t) T_k + t T_k+1`` is the same as putting weight ``(1 - t)`` into an impulse image of table ``k``
-  and ``t`` into one of table ``k + 1`` (one impulse image per sub-pixel offset), convolving each impulse
-  image with its table and summing. Each table's convolution is done directly (``conv2d``, small kernels)
-  or by FFT (large kernels), whichever the cost model says is cheaper, over tiles of the region the
-  table's samples reach, so memory stays bounded.
+:func:`splat` is the fast path. Eq. (20) is linear in the tables, so splatting the interpolated table
+``(1 - t) T_k + t T_k+1`` is the same as putting weight ``(1 - t)`` into an impulse image of table ``k``
+and ``t`` into one of table ``k + 1`` (one impulse image per sub-pixel offset), convolving each impulse
+image with its table and summing. Each table's convolution is done directly (``conv2d``, small kernels)
+or by FFT (large kernels), whichever the cost model says is cheaper, over tiles of the region the
+table's samples reach, so memory stays bounded.
 
 Both return the same accumulation ``acc`` of shape ``(5, C, H, W)``: base channels
 ``[w a r, w a g, w a b, w a, w]`` (``w`` the sample weight, ``a`` the 1/z^2 attenuation or 1, ``r, g, b``
@@ -30,11 +29,10 @@ from __future__ import annotations
 import functools
 import math
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cinelens.errors import OptionError
+from cinelens.errors import OptionError, check_choice
 
 #: Interpolation weights closer than this to 0 or 1 are snapped to 0 or 1 (in both implementations), so a
 #: sample lying on a table's depth does not reach the next table with a 1e-9 sliver of weight.
@@ -144,80 +142,13 @@ def base_values(
     return vals
 
 
-def _check(bank, height: int, width: int) -> tuple[int, int]:
+def check_raster(bank, height: int, width: int) -> tuple[int, int]:
+    """``(G, C)`` of ``bank`` (sub-pixel offsets per axis, PSF channels); an empty raster is an error."""
     if int(height) < 1 or int(width) < 1:
         raise OptionError("raster", f"{width}x{height}", "a raster of at least 1x1 px")
     grid = len(bank.offsets)
     C = int(bank.tables[0].shape[0])
     return grid, C
-
-
-def _reference(
-    x_px,
-    y_px,
-    rgb,
-    depth_mm,
-    weight,
-    bank,
-    height: int,
-    width: int,
-    *,
-    attenuation: bool = True,
-    z_ref_mm: float = 1.0,
-    floor: float = PSF_FLOOR,
-) -> np.ndarray:
-    """Eq. (20)'s accumulation, one sample at a time (float64; for tests and baselines only).
-
-    Parameters
-    ----------
-    x_px, y_px : (N,) raster position, px.
-    rgb : (N, 3) scene-linear intensity.
-    depth_mm : (N,) depth, mm.
-    weight : (N,) film area each sample stands for, px^2.
-    bank : PsfBank
-    height, width : output raster, px.
-    attenuation : bool
-        Multiply each weight by the 1/z^2 of eq. (20).
-    z_ref_mm : float
-        Constant scale of the attenuation (see :func:`base_values`).
-    floor : float
-        Table entries below this fraction of the peak are dropped (:func:`prepare_tables`).
-
-    Returns
-    -------
-    numpy.ndarray, (5, C, height, width) float64
-    """
-    grid, C = _check(bank, height, width)
-    x = torch.as_tensor(x_px).double().cpu()
-    y = torch.as_tensor(y_px).double().cpu()
-    z = torch.as_tensor(depth_mm).double().cpu()
-    vals = base_values(
-        torch.as_tensor(rgb).cpu(),
-        z,
-        torch.as_tensor(weight).cpu(),
-        attenuation=attenuation,
-        z_ref_mm=z_ref_mm,
-    ).T.numpy()  # (N, 5)
-    i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
-    k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
-    tables = [t.detach().double().cpu().numpy() for t in prepare_tables(bank, floor)]
-    acc = np.zeros((N_BASE, C, height, width))
-    for n in range(len(z)):
-        i, j, iy, ix = int(i_all[n]), int(j_all[n]), int(iy_all[n]), int(ix_all[n])
-        ta, tb = tables[k0s[n]][:, iy, ix], tables[k1s[n]][:, iy, ix]
-        s = max(ta.shape[-1], tb.shape[-1])
-        temp = np.zeros((C, s, s))  # the paper's "temporary table of coefficients"
-        for tab, wt in ((ta, w0s[n]), (tb, w1s[n])):
-            o = (s - tab.shape[-1]) // 2
-            temp[:, o : o + tab.shape[-1], o : o + tab.shape[-1]] += wt * tab  # linear interpolation in depth
-        r = s // 2
-        y0, y1 = max(i - r, 0), min(i + r + 1, height)
-        x0, x1 = max(j - r, 0), min(j + r + 1, width)
-        if y0 >= y1 or x0 >= x1:
-            continue
-        patch = temp[:, y0 - (i - r) : y1 - (i - r), x0 - (j - r) : x1 - (j - r)]
-        acc[:, :, y0:y1, x0:x1] += vals[n][:, None, None, None] * patch[None]
-    return acc
 
 
 @functools.lru_cache(maxsize=4096)
@@ -238,7 +169,7 @@ def _next_fast(n: int) -> int:
 
 
 def _fft_cost(h: int, w: int, P: int, C: int) -> float:
-    """Seconds, roughly, for an FFT tile (measured on one CPU thread: ~1e-9 s per channel per n log2 n)."""
+    """Seconds, roughly, for an FFT tile (cost model: ~1e-9 s per channel per n log2 n on one CPU thread)."""
     a = _next_fast(h) * _next_fast(w)
     return 1.0e-9 * (N_BASE * P + P + N_BASE * C + C) * a * math.log2(max(a, 2))
 
@@ -289,10 +220,18 @@ def splat(
 ) -> torch.Tensor:
     """Eq. (20)'s accumulation, batched: one impulse image per depth table, convolved with the table.
 
-    Same parameters and result as :func:`_reference` (on the device of ``x_px``), plus:
-
     Parameters
     ----------
+    x_px, y_px : (N,) raster position, px.
+    rgb : (N, 3) scene-linear intensity.
+    depth_mm : (N,) depth, mm.
+    weight : (N,) film area each sample stands for, px^2.
+    bank : PsfBank
+    height, width : output raster, px.
+    attenuation : bool
+        Multiply each weight by the 1/z^2 of eq. (20).
+    z_ref_mm : float
+        Constant scale of the attenuation (see :func:`base_values`).
     method : {"auto", "direct", "fft"}
         How each table is convolved: ``conv2d``, FFT, or whichever the cost model finds cheaper per tile.
     tile_px : int
@@ -302,21 +241,20 @@ def splat(
         Real dtype of the FFTs (float64 keeps per-pixel relative errors below 1e-4 even where a pixel gets
         a small fraction of a bright neighbour's PSF).
     floor : float
-        As in :func:`_reference`.
+        Table entries below this fraction of the peak are dropped (:func:`prepare_tables`).
     chunk : int
         Samples handled at a time in the per-sample passes (bounds their temporaries).
 
     Returns
     -------
-    torch.Tensor, (5, C, height, width) float32
+    torch.Tensor, (5, C, height, width) float32, on the device of ``x_px``
 
     Memory: 23 bytes per sample (15 for its lattice position, table and interpolation weight, 8 for the sort),
     the temporaries of ``chunk`` samples, one impulse image of 5 x P float32 values per pixel of the largest
     table's region, and one tile's FFTs.
     """
-    if method not in METHODS:
-        raise OptionError("method", method, "one of " + ", ".join(METHODS))
-    grid, C = _check(bank, height, width)
+    check_choice("method", method, METHODS)
+    grid, C = check_raster(bank, height, width)
     P = grid * grid
     H, W = int(height), int(width)
     dev = torch.as_tensor(x_px).device

@@ -1,7 +1,11 @@
-"""The focus processor's slow twins.
+"""The focus processor's slow twins: PSF tables, the accumulation of eq. (20), motion paths.
 
 Each computes what a fast path of :mod:`cinelens.focus` computes, the plain way: :func:`reference_table`
-integrates a model's density over pixel squares by brute-force quadrature (eq. (21)).
+integrates a model's density over pixel squares by brute-force quadrature (eq. (21)),
+:func:`reference_splat` is the paper's per-sample algorithm (§3.2, last paragraph: for each sample, pick
+the two nearest depth tables, interpolate them linearly into a temporary table, displace its centre to the
+sample's pixel and add the four values of eq. (20) of every pixel it overlaps), and
+:func:`reference_paths` expands motion paths one sample at a time in Python floats.
 """
 
 from __future__ import annotations
@@ -9,8 +13,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 
+from cinelens.focus.motion import path_params
 from cinelens.focus.psf_models import PsfModel, PsfSpec
+from cinelens.focus.splat import (
+    N_BASE,
+    PSF_FLOOR,
+    base_values,
+    check_raster,
+    interpolation,
+    lattice,
+    prepare_tables,
+)
 
 
 def reference_table(
@@ -41,3 +56,130 @@ def reference_table(
     if normalise:
         out /= out.sum()
     return out
+
+
+def reference_splat(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    bank,
+    height: int,
+    width: int,
+    *,
+    attenuation: bool = True,
+    z_ref_mm: float = 1.0,
+    floor: float = PSF_FLOOR,
+) -> np.ndarray:
+    """Eq. (20)'s accumulation, one sample at a time, float64: the twin of :func:`cinelens.focus.splat.splat`.
+
+    Parameters
+    ----------
+    x_px, y_px : (N,) raster position, px.
+    rgb : (N, 3) scene-linear intensity.
+    depth_mm : (N,) depth, mm.
+    weight : (N,) film area each sample stands for, px^2.
+    bank : PsfBank
+    height, width : output raster, px.
+    attenuation : bool
+        Multiply each weight by the 1/z^2 of eq. (20).
+    z_ref_mm : float
+        Constant scale of the attenuation (see :func:`base_values`).
+    floor : float
+        Table entries below this fraction of the peak are dropped (:func:`prepare_tables`).
+
+    Returns
+    -------
+    numpy.ndarray, (5, C, height, width) float64
+    """
+    grid, C = check_raster(bank, height, width)
+    x = torch.as_tensor(x_px).double().cpu()
+    y = torch.as_tensor(y_px).double().cpu()
+    z = torch.as_tensor(depth_mm).double().cpu()
+    vals = base_values(
+        torch.as_tensor(rgb).cpu(),
+        z,
+        torch.as_tensor(weight).cpu(),
+        attenuation=attenuation,
+        z_ref_mm=z_ref_mm,
+    ).T.numpy()  # (N, 5)
+    i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
+    k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
+    tables = [t.detach().double().cpu().numpy() for t in prepare_tables(bank, floor)]
+    acc = np.zeros((N_BASE, C, height, width))
+    for n in range(len(z)):
+        i, j, iy, ix = int(i_all[n]), int(j_all[n]), int(iy_all[n]), int(ix_all[n])
+        ta, tb = tables[k0s[n]][:, iy, ix], tables[k1s[n]][:, iy, ix]
+        s = max(ta.shape[-1], tb.shape[-1])
+        temp = np.zeros((C, s, s))  # the paper's "temporary table of coefficients"
+        for tab, wt in ((ta, w0s[n]), (tb, w1s[n])):
+            o = (s - tab.shape[-1]) // 2
+            temp[:, o : o + tab.shape[-1], o : o + tab.shape[-1]] += wt * tab  # linear interpolation in depth
+        r = s // 2
+        y0, y1 = max(i - r, 0), min(i + r + 1, height)
+        x0, x1 = max(j - r, 0), min(j + r + 1, width)
+        if y0 >= y1 or x0 >= x1:
+            continue
+        patch = temp[:, y0 - (i - r) : y1 - (i - r), x0 - (j - r) : x1 - (j - r)]
+        acc[:, :, y0:y1, x0:x1] += vals[n][:, None, None, None] * patch[None]
+    return acc
+
+
+def reference_paths(
+    x_px,
+    y_px,
+    rgb,
+    depth_mm,
+    weight,
+    motion_px,
+    depth_open,
+    depth_close,
+    *,
+    shutter_buffer=(0.0, 0.0),
+    shutter_camera=(0.0, 0.0),
+    step_px: float = 0.5,
+    radius_px_fn=None,
+    max_steps: int = 4096,
+):
+    """:func:`cinelens.focus.motion.expand_paths`, one sample at a time in plain Python floats."""
+    s_open, s_close, b_open, b_dur, centred = path_params(shutter_buffer, shutter_camera)
+    pts = []
+    for n in range(int(depth_mm.shape[0])):
+        mx, my = float(motion_px[n, 0]), float(motion_px[n, 1])
+        z0, z1 = float(depth_open[n]), float(depth_close[n])
+        moving = mx != 0 or my != 0 or z0 != z1
+        if s_close <= s_open or not moving:
+            pts.append((float(x_px[n]), float(y_px[n]), n, float(depth_mm[n]), float(weight[n])))
+            continue
+        frac = (s_close - s_open) / b_dur
+        length = math.hypot(mx, my) * frac
+        if radius_px_fn is not None:
+            dr = (
+                abs(
+                    float(radius_px_fn(torch.tensor([z1], dtype=torch.float64))[0])
+                    - float(radius_px_fn(torch.tensor([z0], dtype=torch.float64))[0])
+                )
+                * frac
+            )
+            length = max(length, dr)
+        m = min(max(math.ceil(length / step_px - 1e-9), 1), max_steps)
+        for k in range(m):
+            s = s_open + (k + 0.5) / m * (s_close - s_open)
+            u = (s - b_open) / b_dur
+            up = u - 0.5 if centred else s / b_dur
+            pts.append(
+                (
+                    float(x_px[n]) + mx * up,
+                    float(y_px[n]) + my * up,
+                    n,
+                    z0 + (z1 - z0) * u,
+                    float(weight[n]) / m,
+                )
+            )
+    x = torch.tensor([p[0] for p in pts], dtype=torch.float64)
+    y = torch.tensor([p[1] for p in pts], dtype=torch.float64)
+    src = torch.tensor([p[2] for p in pts], dtype=torch.long)
+    z = torch.tensor([p[3] for p in pts], dtype=torch.float64)
+    w = torch.tensor([p[4] for p in pts], dtype=torch.float64)
+    return x, y, rgb[src], z, w, src
