@@ -146,7 +146,7 @@ def _time(fn, device, repeat: int = 1):
 def _paper_case(res: int, device, f_number: float = 5.6, buf=None, **bank_kw):
     """The paper-layout frame at ``res`` (``buf``: its samples, if already built): (run one frame, its
     samples, its bank)."""
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
 
     buf = paper_standin(res, device=device) if buf is None else buf
     cam = paper_camera(res, f_number)
@@ -188,7 +188,7 @@ def _mem_note(peak: _Peak) -> str:
 
 
 def run(report) -> None:
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.focus.splat import splat
     from tests.reference.focus import reference_splat
 
@@ -385,7 +385,7 @@ def _motion_shot(report, dev, quick: bool) -> None:
     """The motion.usda shot's own samples (traced by cinelens's tracer): motion blur against static."""
     import dataclasses
 
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.render import load_shot
     from cinelens.trace import Tracer
 

@@ -216,7 +216,7 @@ def overscan_px(frame, film: str, device: str) -> float:
 
 
 def _focus_options(frame, options: RenderOptions):
-    from cinelens.focus.processor import FocusOptions
+    from cinelens.focus import FocusOptions
 
     s = frame.settings or {}
     film = options.film or s.get("film", "fixed-fov")
@@ -284,7 +284,7 @@ def render_frame(
     """
     import torch
 
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.image import write_exr, write_png
     from cinelens.trace import Tracer
 

@@ -46,7 +46,7 @@ def render_sheet(samples, frame, res: int, options: dict, title: str, path: Path
     import matplotlib.pyplot as plt
 
     from cinelens.camera import Lens
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.image import to_display
 
     cam = frame.camera

@@ -216,7 +216,7 @@ def main() -> None:
     ap.add_argument("--mitsuba-python", default=None)
     args = ap.parse_args()
     from cinelens.camera import Camera, Filmback, Lens
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.image import write_png
     from cinelens.optics import coc_diameter
 

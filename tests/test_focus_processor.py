@@ -10,8 +10,8 @@ import torch
 
 from cinelens.camera import Camera, Filmback, Lens, Shutter
 from cinelens.errors import InputError, LensError, OptionError
+from cinelens.focus import FocusOptions, FocusProcessor
 from cinelens.focus.motion import expand_paths
-from cinelens.focus.processor import FocusOptions, FocusProcessor
 from cinelens.focus.splat import splat
 from cinelens.samples.buffer import SampleBuffer
 from tests.reference.focus import reference_paths, reference_splat

@@ -1,4 +1,4 @@
-"""Hand-made PSF banks with the shape of cinelens.focus.psf.PsfBank, for the focus-processor tests.
+"""Hand-made PSF banks with the shape of cinelens.focus.PsfBank, for the focus-processor tests.
 
 A bank of uniform disks (the geometric CoC), integrated over pixel squares by supersampling, at given
 radii; ``lookup`` interpolates linearly in depth as the real bank does. Independent of the issue-3

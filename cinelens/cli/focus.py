@@ -123,7 +123,7 @@ def focus(
     import torch
 
     from cinelens.camera import Camera, Filmback, Lens, Shutter
-    from cinelens.focus.processor import DEFAULT_MODE, MODES, FocusProcessor, samples_from_image
+    from cinelens.focus import DEFAULT_MODE, MODES, FocusProcessor, samples_from_image
     from cinelens.image import read_exr, write_exr, write_png
 
     t0 = time.perf_counter()

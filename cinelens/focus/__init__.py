@@ -1,13 +1,32 @@
-"""The focus processor (P&C 1981, §3.2): PSF tables (:mod:`cinelens.focus.psf_models`,
-:mod:`cinelens.focus.psf_bank`), accumulation (:mod:`cinelens.focus.splat`), motion stretch and the
-processor that composes them.
+"""The focus processor (P&C 1981, §3.2): point samples + a camera -> an image with depth of field.
+
+One module per job:
+
+* :mod:`.options` — :class:`FocusOptions`, the compositing modes;
+* :mod:`.pixel_area` — the geometry of eq. (21): disk and annulus areas inside pixel squares;
+* :mod:`.psf_models` — the PSF models and their registry (Lommel, disk, Gaussian, n-blade polygon);
+* :mod:`.psf_bank` — tables at the depths of a frame (:class:`PsfBank`), their spacing and disk cache;
+* :mod:`.raster` — samples onto the output raster (resolution, sub-pixel evaluation, film breathing);
+* :mod:`.motion` — the motion stretch: a moving sample becomes points along its path;
+* :mod:`.splat` — the accumulation of eq. (20), batched as one convolution per table;
+* :mod:`.composite` — eq. (20)'s ratio, depth layers composited front to back, hole fill;
+* :mod:`.image_input` — any renderer's flat image (beauty + depth) as samples;
+* :mod:`.processor` — :class:`FocusProcessor`, which composes them.
 """
 
+from cinelens.focus.image_input import samples_from_image
+from cinelens.focus.options import DEFAULT_MODE, MODES, FocusOptions
+from cinelens.focus.processor import FocusProcessor, FocusResult
 from cinelens.focus.psf_bank import PsfBank, build_psf_bank, default_cache_dir, depth_nodes, psf_table
 from cinelens.focus.psf_models import PSF_MODELS, PsfModel, PsfSpec, register_psf_model
 
 __all__ = [
+    "DEFAULT_MODE",
+    "MODES",
     "PSF_MODELS",
+    "FocusOptions",
+    "FocusProcessor",
+    "FocusResult",
     "PsfBank",
     "PsfModel",
     "PsfSpec",
@@ -16,4 +35,5 @@ __all__ = [
     "depth_nodes",
     "psf_table",
     "register_psf_model",
+    "samples_from_image",
 ]
