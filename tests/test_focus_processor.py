@@ -326,7 +326,7 @@ def test_motion_fast_matches_reference(shutters):
 
 @pytest.mark.parametrize("mode", ["paper", "layered"])
 def test_real_lommel_bank_flat_field_and_determinism(mode):
-    """With the default builder (issue 3's Lommel tables): a flat field stays flat; runs are identical."""
+    """With the default builder (Lommel tables): a flat field stays flat; runs are identical."""
     colour = torch.tensor([0.3, 0.6, 0.1])
     buf = grid_samples(
         W,
@@ -399,7 +399,7 @@ def test_output_is_a_weighted_mean_of_the_input_colours(seed, mode, chromatic):
     """Eq. (20) and the layered composite are weighted means: every channel of every reached pixel lies
     within the samples' range (a chromatic channel may be 0 where only other wavelengths reach), finite,
     and exactly 0 where nothing reaches. Random scattered samples, HDR colours, fringes with tiny coverage
-    (where 1 - transmittance used to cancel in float32), motion, both films."""
+    (where 1 - transmittance would cancel in float32), motion, both films."""
     g = torch.Generator().manual_seed(seed)
     w, h, n = 48, 45, 215
     xy = torch.rand(n, 2, generator=g) * torch.tensor([w + 10.0, h + 10.0]) - 5

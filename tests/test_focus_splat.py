@@ -194,7 +194,7 @@ def test_fft_and_direct_agree_on_a_big_kernel():
 
 @pytest.mark.parametrize("model", ["lommel", "disk", "gaussian"])
 def test_fast_matches_reference_on_real_banks(model):
-    """The issue-3 tables (diffraction tails, exact disk edges) through both implementations."""
+    """``build_psf_bank``'s tables (diffraction tails, exact disk edges) through both implementations."""
     from cinelens.camera import Filmback, Lens
     from cinelens.focus import build_psf_bank
 

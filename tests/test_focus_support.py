@@ -1,8 +1,8 @@
 """Hand-made PSF banks with the shape of cinelens.focus.PsfBank, for the focus-processor tests.
 
 A bank of uniform disks (the geometric CoC), integrated over pixel squares by supersampling, at given
-radii; ``lookup`` interpolates linearly in depth as the real bank does. Independent of the issue-3
-builder, so the accumulation tests pin the splat alone.
+radii; ``lookup`` interpolates linearly in depth as the real bank does. Independent of
+``build_psf_bank``, so the accumulation tests pin the splat alone.
 """
 
 from __future__ import annotations
