@@ -1,4 +1,4 @@
-"""Focus-processor benchmarks (issue 6): the batched eq. (20) beside the per-sample reference.
+"""Focus-processor benchmarks: the batched eq. (20) beside the per-sample reference.
 
 Input: a synthetic stand-in for the paper's samples (§4): a (2 res + 1)^2 grid over the frame (1025 x 1025
 at 512 x 512, the paper's own sample grid) with the paper's depth layout: a sphere of radius 20 mm whose
@@ -146,7 +146,7 @@ def _time(fn, device, repeat: int = 1):
 def _paper_case(res: int, device, f_number: float = 5.6, buf=None, **bank_kw):
     """The paper-layout frame at ``res`` (``buf``: its samples, if already built): (run one frame, its
     samples, its bank)."""
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
 
     buf = paper_standin(res, device=device) if buf is None else buf
     cam = paper_camera(res, f_number)
@@ -165,7 +165,7 @@ def _alternate(small, big, device, repeat: int = 3):
 
 
 def _bank(lens, res, buf, film="fixed-fov", device="cpu", **kw):
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
 
     d = [buf.depth, buf.depth_open, buf.depth_close]
     return build_psf_bank(
@@ -188,8 +188,9 @@ def _mem_note(peak: _Peak) -> str:
 
 
 def run(report) -> None:
-    from cinelens.focus.processor import FocusProcessor
-    from cinelens.focus.splat import _reference, splat
+    from cinelens.focus import FocusProcessor
+    from cinelens.focus.splat import splat
+    from tests.reference.focus import reference_splat
 
     dev = report.device
     quick = report.quick
@@ -220,7 +221,7 @@ def run(report) -> None:
     sel = slice(0, None, stride)
     kw = dict(z_ref_mm=cam.lens.focus_distance_mm)
     t0 = time.perf_counter()
-    ref = _reference(
+    ref = reference_splat(
         x[sel],
         y[sel],
         buf.rgb[sel].cpu(),
@@ -375,7 +376,7 @@ def _hd_samples(dev):
 
 
 def _bank_hd(cam, buf, dev):
-    from cinelens.focus.psf import build_psf_bank
+    from cinelens.focus import build_psf_bank
 
     return build_psf_bank(cam.lens, cam.filmback, float(buf.depth.min()), float(buf.depth.max()), device=dev)
 
@@ -384,7 +385,7 @@ def _motion_shot(report, dev, quick: bool) -> None:
     """The motion.usda shot's own samples (traced by cinelens's tracer): motion blur against static."""
     import dataclasses
 
-    from cinelens.focus.processor import FocusProcessor
+    from cinelens.focus import FocusProcessor
     from cinelens.render import load_shot
     from cinelens.trace import Tracer
 

@@ -10,10 +10,11 @@ import torch
 
 from cinelens.camera import Camera, Filmback, Lens, Shutter
 from cinelens.errors import InputError, LensError, OptionError
-from cinelens.focus.motion import _reference_paths, expand_paths
-from cinelens.focus.processor import FocusOptions, FocusProcessor
-from cinelens.focus.splat import _reference, splat
+from cinelens.focus import FocusOptions, FocusProcessor
+from cinelens.focus.motion import expand_paths
+from cinelens.focus.splat import splat
 from cinelens.samples.buffer import SampleBuffer
+from tests.reference.focus import reference_paths, reference_splat
 from tests.test_focus_support import disk_bank, fake_builder, grid_samples
 
 W, H = 40, 32
@@ -314,18 +315,18 @@ def test_motion_fast_matches_reference(shutters):
     bank = disk_bank([100.0, 200.0, 300.0, 400.0], [0.0, 2.5, 5.5, 9.0])
     kw = dict(shutter_buffer=shutters[0], shutter_camera=shutters[1], step_px=0.5)
     fast = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
-    ref = _reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+    ref = reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
     for a, b in zip(fast, ref, strict=True):
         torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-12)
     acc_f = splat(*fast[:2], fast[2], fast[3], fast[4], bank, 24, 30).double().numpy()
-    acc_r = _reference(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
+    acc_r = reference_splat(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
     err = np.abs(acc_f - acc_r)
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
 
 
 @pytest.mark.parametrize("mode", ["paper", "layered"])
 def test_real_lommel_bank_flat_field_and_determinism(mode):
-    """With the default builder (issue 3's Lommel tables): a flat field stays flat; runs are identical."""
+    """With the default builder (Lommel tables): a flat field stays flat; runs are identical."""
     colour = torch.tensor([0.3, 0.6, 0.1])
     buf = grid_samples(
         W,
@@ -398,7 +399,7 @@ def test_output_is_a_weighted_mean_of_the_input_colours(seed, mode, chromatic):
     """Eq. (20) and the layered composite are weighted means: every channel of every reached pixel lies
     within the samples' range (a chromatic channel may be 0 where only other wavelengths reach), finite,
     and exactly 0 where nothing reaches. Random scattered samples, HDR colours, fringes with tiny coverage
-    (where 1 - transmittance used to cancel in float32), motion, both films."""
+    (where 1 - transmittance would cancel in float32), motion, both films."""
     g = torch.Generator().manual_seed(seed)
     w, h, n = 48, 45, 215
     xy = torch.rand(n, 2, generator=g) * torch.tensor([w + 10.0, h + 10.0]) - 5

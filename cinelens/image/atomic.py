@@ -8,16 +8,21 @@ from __future__ import annotations
 
 import contextlib
 import os
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (same extension); rename it to ``path`` on success."""
+    """Yield a temporary path beside ``path`` (same extension); rename it to ``path`` on success.
+
+    The temporary name is unique to the call, so two writers of one file (processes or threads)
+    never share it; the last rename wins.
+    """
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.stem}.tmp{os.getpid()}{final.suffix}")
+    tmp = final.with_name(f".{final.stem}.tmp{os.getpid()}-{uuid.uuid4().hex[:8]}{final.suffix}")
     try:
         yield tmp
         os.replace(tmp, final)

@@ -27,7 +27,6 @@ from cinelens.errors import LensError, OptionError
 from cinelens.optics.lommel import (
     AIRY_FIRST_ZERO,
     TOTAL_ENERGY,
-    _annulus_energy,  # noqa: F401  (the PSF tables import it from here)
     airy_intensity,
     axial_intensity,
     encircled_energy,

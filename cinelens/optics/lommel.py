@@ -318,12 +318,12 @@ def encircled_energy(u: float, v_edges, *, dv_max: float = 1.0, nodes: int = 5) 
     """
     v_edges = np.asarray(v_edges, dtype=np.float64)
     edges = np.concatenate([[0.0], v_edges]) if v_edges[0] > 0 else v_edges
-    pieces = _annulus_energy(np.full(edges.size - 1, float(u)), edges[:-1], edges[1:], dv_max, nodes)
+    pieces = annulus_energy(np.full(edges.size - 1, float(u)), edges[:-1], edges[1:], dv_max, nodes)
     e = np.concatenate([[0.0], np.cumsum(pieces)])
     return e[-v_edges.size :]
 
 
-def _annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5, *, wide: tuple[float, int] | None = None):
+def annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5, *, wide: tuple[float, int] | None = None):
     """∫_{v0}^{v1} I(u, s) 2πs ds / 4π for each interval (u, v0, v1 arrays of equal length).
 
     Composite Gauss-Legendre: sub-intervals no wider than ``dv_max`` with ``nodes`` points;
