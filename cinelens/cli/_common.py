@@ -41,6 +41,17 @@ def parse_choice(option: str, text: str, choices: Iterable[str]) -> str:
     return value
 
 
+def parse_resolution(text: str, max_px: int) -> tuple[int, int]:
+    """``--resolution 512x512`` -> (512, 512), each side 1..``max_px``; OptionError otherwise."""
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise OptionError("--resolution", text, "WIDTHxHEIGHT in pixels, e.g. 512x512") from None
+    if not (1 <= w <= max_px and 1 <= h <= max_px):
+        raise OptionError("--resolution", text, f"1..{max_px} px per side")
+    return w, h
+
+
 def _expected(positive: bool, allow_zero: bool) -> str:
     if not positive:
         return "a number"

@@ -20,9 +20,10 @@ from rich.progress import (
 from rich.table import Table
 
 from cinelens import farm
-from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._common import parse_choice, parse_number, parse_resolution
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, OptionError
+from cinelens.optics.thin_lens import FILMS
 
 
 class FramesFailed(CinelensError):
@@ -69,16 +70,17 @@ def render(
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
     import torch
 
+    from cinelens.focus import MODES
     from cinelens.render import (
         FrameResult,
         RenderOptions,
         finish_shot,
         frame_paths,
-        parse_resolution,
         plan_frames,
         render_frame,
         shot_name,
     )
+    from cinelens.shot import MAX_RESOLUTION
 
     if resume and overwrite:
         raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
@@ -86,16 +88,16 @@ def render(
     if device == "cuda":
         if not torch.cuda.is_available():
             raise OptionError("--device", "cuda", "cpu (no CUDA device is available here)")
-    res = parse_resolution(resolution) if resolution else None
+    res = parse_resolution(resolution, MAX_RESOLUTION) if resolution else None
     sc = parse_number("--scale", scale) if scale is not None else None
     if sc is not None and not 0 < sc <= 16:
         raise OptionError("--scale", scale, "a factor in (0, 16]")
     if workers < 0:
         raise OptionError("--workers", workers, "a number of worker processes >= 0")
     if film is not None:
-        film = parse_choice("--film", film, ("fixed-fov", "paper"))
+        film = parse_choice("--film", film, FILMS)
     if compositing is not None:
-        compositing = parse_choice("--compositing", compositing, ("layered", "paper"))
+        compositing = parse_choice("--compositing", compositing, MODES)
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     out_dir = output or Path("render") / Path(shot).stem

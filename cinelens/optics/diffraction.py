@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from cinelens.errors import LensError, OptionError
+from cinelens.errors import OptionError
 from cinelens.optics.lommel import (
     AIRY_FIRST_ZERO,
     TOTAL_ENERGY,
@@ -41,7 +41,14 @@ from cinelens.optics.spectrum import (
     check_wavelength,
     spectral_weights,
 )
-from cinelens.optics.thin_lens import DEFAULT_FILM, Film, coc_radius_on_film, film_distance
+from cinelens.optics.thin_lens import (
+    DEFAULT_FILM,
+    Film,
+    coc_radius_on_film,
+    film_distance,
+    require_beyond_focal,
+    require_positive,
+)
 
 __all__ = [
     "AIRY_FIRST_ZERO",
@@ -98,12 +105,10 @@ def defocus(
     F = np.asarray(focal_length, dtype=np.float64)
     n = np.asarray(f_number, dtype=np.float64)
     film_dist = film_distance(U, F, film)
-    if np.any(~(F > 0)) or np.any(~(n > 0)):
-        raise LensError(f"lens: invalid focal length {focal_length} mm or f-stop {f_number}: expected > 0")
-    if np.any(~(P > F)) or np.any(~(U > F)):
-        raise LensError(
-            f"depth {depth} mm or focus {focus} mm: expected more than the focal length {focal_length} mm"
-        )
+    require_positive("focal length", F)
+    require_positive("f-stop", n)
+    require_beyond_focal("depth", P, F)
+    require_beyond_focal("focus distance", U, F)
     k = wavenumber(wavelength_nm)
     a = F / n / 2.0
     V_U = F * U / (U - F)  # eq. (1)

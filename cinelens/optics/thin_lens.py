@@ -46,12 +46,14 @@ DEFAULT_FILM: Film = "fixed-fov"
 PAPER_RESOLUTION = 1000.0
 
 
-def _require_positive(name: str, value) -> None:
+def require_positive(name: str, value) -> None:
+    """:class:`LensError` naming ``name`` unless every ``value`` (float, array or tensor) is > 0."""
     if any_true(~(value > 0)) if not isinstance(value, float | int) else not value > 0:
         raise LensError(f"{name}: invalid value {value}: expected a number > 0")
 
 
-def _require_beyond_focal(name: str, distance, focal_length) -> None:
+def require_beyond_focal(name: str, distance, focal_length) -> None:
+    """:class:`LensError` naming ``name`` unless every ``distance`` exceeds the focal length (mm)."""
     bad = ~(distance > focal_length) if not isinstance(distance, float | int) else not distance > focal_length
     if any_true(bad):
         raise LensError(
@@ -112,15 +114,15 @@ def image_distance(object_distance, focal_length):
     -------
     float or array, mm
     """
-    _require_positive("focal length", focal_length)
-    _require_beyond_focal("object distance", object_distance, focal_length)
+    require_positive("focal length", focal_length)
+    require_beyond_focal("object distance", object_distance, focal_length)
     return focal_length * object_distance / (object_distance - focal_length)  # P&C 1981, eq. (1)
 
 
 def object_distance(image_distance_mm, focal_length):
     """Object distance U imaged at distance V (the lens law, eq. (1), solved for U)."""
-    _require_positive("focal length", focal_length)
-    _require_beyond_focal("image distance", image_distance_mm, focal_length)
+    require_positive("focal length", focal_length)
+    require_beyond_focal("image distance", image_distance_mm, focal_length)
     return focal_length * image_distance_mm / (image_distance_mm - focal_length)  # P&C 1981, eq. (1)
 
 
@@ -144,12 +146,12 @@ def hyperfocal_distance(focal_length, f_number, *, criterion: str = DEFAULT_CRIT
     -------
     float or array, mm
     """
-    _require_positive("focal length", focal_length)
-    _require_positive("f-stop", f_number)
+    require_positive("focal length", focal_length)
+    require_positive("f-stop", f_number)
     if criterion == "paper":
         return PAPER_RESOLUTION * focal_length / f_number  # P&C 1981, §2.2 (H = 1000 F/n)
     if criterion == "coc":
-        _require_positive("circle of confusion", coc)
+        require_positive("circle of confusion", coc)
         return focal_length**2 / (f_number * coc) + focal_length  # Ray 2002, eq. (10.9)
     raise LensError(f"criterion: invalid value {criterion!r}: expected one of {', '.join(CRITERIA)}")
 
@@ -186,9 +188,9 @@ def depth_of_field(focus, focal_length, f_number, *, criterion: str = DEFAULT_CR
     equivalent to eqs. (3)-(4). ``"coc"``: the exact thin-lens limits (Ray 2002, eqs. (10.10)-
     (10.11)), ``near = U (H - F) / (H + U - 2F)``, ``far = U (H - F) / (H - U)``.
     """
-    _require_positive("focal length", focal_length)
-    _require_positive("f-stop", f_number)
-    _require_beyond_focal("focus distance", focus, focal_length)
+    require_positive("focal length", focal_length)
+    require_positive("f-stop", f_number)
+    require_beyond_focal("focus distance", focus, focal_length)
     H = hyperfocal_distance(focal_length, f_number, criterion=criterion, coc=coc)
     if criterion == "paper":
         near = focus * H / (H + focus)  # P&C 1981, eq. (6)
@@ -226,9 +228,9 @@ def coc_diameter(depth, focus, focal_length, f_number, *, film: Film):
     float or array, mm
     """
     check_choice("film", film, FILMS)
-    _require_positive("focal length", focal_length)
-    _require_beyond_focal("depth", depth, focal_length)
-    _require_beyond_focal("focus distance", focus, focal_length)
+    require_positive("focal length", focal_length)
+    require_beyond_focal("depth", depth, focal_length)
+    require_beyond_focal("focus distance", focus, focal_length)
     aperture = safe_divide(focal_length, f_number)  # lens diameter d = F/n
     aperture = (
         where(f_number > 0, aperture, 0.0)
@@ -245,9 +247,9 @@ def coc_diameter_at_infinity(focus, focal_length, f_number, *, film: Film):
     ``"fixed-fov"``: ``F^2 / (n U)``.
     """
     check_choice("film", film, FILMS)
-    _require_positive("focal length", focal_length)
-    _require_positive("f-stop", f_number)
-    _require_beyond_focal("focus distance", focus, focal_length)
+    require_positive("focal length", focal_length)
+    require_positive("f-stop", f_number)
+    require_beyond_focal("focus distance", focus, focal_length)
     if film == "paper":
         return focal_length**2 / (f_number * (focus - focal_length))
     return focal_length**2 / (f_number * focus)

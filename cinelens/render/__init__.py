@@ -17,7 +17,7 @@ from cinelens.render.outputs import (
     shot_name,
 )
 from cinelens.render.shot import ShotRender, finish_shot, plan_frames
-from cinelens.render.types import FrameResult, RenderOptions, parse_resolution
+from cinelens.render.types import FrameResult, RenderOptions
 
 __all__ = [
     "MAX_OVERSCAN_FRACTION",
@@ -31,7 +31,6 @@ __all__ = [
     "frame_paths",
     "load_shot",
     "overscan_px",
-    "parse_resolution",
     "plan_frames",
     "render_frame",
     "render_key",

@@ -6,9 +6,6 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from cinelens.errors import OptionError
-from cinelens.shot import MAX_RESOLUTION
-
 
 @dataclass(frozen=True)
 class RenderOptions:
@@ -68,14 +65,3 @@ class FrameResult:
     @property
     def ok(self) -> bool:
         return self.status != "failed"
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    """``512x512`` -> (512, 512); OptionError otherwise."""
-    try:
-        w, h = (int(v) for v in str(text).lower().split("x"))
-    except ValueError:
-        raise OptionError("--resolution", text, "WIDTHxHEIGHT in pixels, e.g. 512x512") from None
-    if not (1 <= w <= MAX_RESOLUTION and 1 <= h <= MAX_RESOLUTION):
-        raise OptionError("--resolution", text, f"1..{MAX_RESOLUTION} px per side")
-    return w, h
