@@ -125,6 +125,26 @@ class TestCommands:
         assert np.any((a > 0.05) & (a < 0.95))  # a filtered alpha edge
         assert set(np.unique(e.channel("Z")[5:-5, 5:-5])) <= {100.0, 900.0}  # no invented depth
 
+    @pytest.mark.parametrize("undistort", [False, True])
+    def test_distort_does_not_ring_on_hdr_highlights(self, tmp_path, undistort):
+        """Street lamps (1000x the background) on a dim frame: the bicubic warp may not undershoot or
+        overshoot, so no black rings and no negative light; each lamp keeps its energy."""
+        img = np.full((90, 160, 3), 0.02, np.float32)
+        lamps = [(y, x) for y in (10, 44, 78) for x in (12, 58, 80, 101, 146)]
+        for y, x in lamps:
+            img[y : y + 2, x : x + 2] = 1000.0
+        write_exr(tmp_path / "hdr.exr", {"R,G,B": img})
+        args = ["distort", tmp_path / "hdr.exr", "-o", tmp_path / "o.exr", "--k1", "-0.08", "--k2", "0.01"]
+        _ok(run(*args, *(["--undistort"] if undistort else [])))
+        out = read_exr(tmp_path / "o.exr").channel("R")
+        assert out.min() >= 0.0
+        assert out.max() <= 1000.0 * (1 + 1e-6)
+        # the lamp at the centre of the frame: its light stays within 1 % (the warp is near identity there)
+        centre = out[38:56, 71:89].sum() - 0.02 * 18 * 18
+        assert centre == pytest.approx(4 * 1000.0, rel=0.01)
+        # no dark ring: the background next to every lamp stays at its level (within the cubic's smoothing)
+        assert np.percentile(out[5:-5, 5:-5], 1) >= 0.02 * 0.98
+
     def test_vignette(self, scene):
         _ok(
             run(

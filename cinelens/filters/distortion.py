@@ -18,7 +18,8 @@ diagonal, so ``r = 1`` at the corners. ``k1 < 0`` is barrel distortion, ``k1 > 0
   method on the analytic Jacobian (float64, converged to 1e-10; points where the model folds over have no
   preimage and come out black).
 
-Filtering: bicubic (Keys, a = -0.75, torch ``grid_sample``) or bilinear, with supersampling where the map
+Filtering: bicubic (Keys, a = -0.75, torch ``grid_sample``; each sample clamped to the range of
+its neighbourhood so HDR edges do not ring) or bilinear, with supersampling where the map
 minifies: ``supersample="auto"`` takes the largest local compression of the map (the largest singular
 value of its Jacobian, in source pixels per output pixel); above 1.25 it rounds it up (2 to 4) and averages
 that many samples per output pixel side (up to 1.25 the bicubic filter alone is kept: mild distortion).
@@ -264,9 +265,30 @@ def remap(
     grid = torch.stack([gx, gy], dim=-1)
     grid = torch.nan_to_num(grid, nan=-10.0).to(image.dtype)[None].expand(image.shape[0], -1, -1, -1)
     out = F.grid_sample(image, grid, mode=filter, padding_mode="zeros", align_corners=False)
+    if filter == "bicubic":
+        out = _clamp_to_neighbourhood(out, image, grid)
     if s > 1:
         out = F.avg_pool2d(out, s)
     return out
+
+
+def _clamp_to_neighbourhood(out: torch.Tensor, image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Clamp bicubic samples to the range of the pixels around each source position.
+
+    The Keys cubic has negative lobes: across an HDR edge (a 1000-unit lamp beside black) it
+    undershoots below zero and overshoots above the highlight, and the rings survive into the
+    frame as dark halos. Clamping each sample between the bilinear interpolations of the 3 x 3
+    minimum and maximum images bounds it by pixels of its own 4 x 4 neighbourhood, so the output
+    is never below the input's local minimum (>= 0 for a non-negative image) nor above its local
+    maximum; where the image is smooth the bounds are slack and the cubic is unchanged.
+
+    Shapes: ``out`` (B, C, H', W'), ``image`` (B, C, H, W), ``grid`` (B, H', W', 2).
+    """
+    lo = -F.max_pool2d(-image, 3, stride=1, padding=1)
+    hi = F.max_pool2d(image, 3, stride=1, padding=1)
+    lo = F.grid_sample(lo, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    hi = F.grid_sample(hi, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return torch.maximum(torch.minimum(out, hi), lo)
 
 
 #: ``supersample="auto"`` leaves minification up to this factor to the bicubic filter alone.
