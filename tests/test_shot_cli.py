@@ -63,7 +63,7 @@ def test_shot_info_table_and_frames_option():
     res = CliRunner().invoke(app, ["shot", "info", str(SHOTS / "focus_track.usda"), "--frames", "1-48x12"])
     assert res.exit_code == 0, res.output
     out = res.stdout
-    assert "frames 1-48 at 24 fps" in out and "512x512" in out and "/World/Camera" in out
+    assert "frames 1-48 (48 frames) at 24 fps" in out and "512x512" in out and "/World/Camera" in out
     assert "/World/Geo/BrownSphere" in out and "light (SphereLight)" in out
     rows = [ln for ln in out.splitlines() if re.match(r"^│\s+\d+ │", ln)]
     frame_rows = [ln for ln in rows if "target:" in ln]

@@ -6,7 +6,7 @@ The only package of cinelens that imports ``pxr``; every USD unit and axis is co
 from cinelens.scene.settings import SETTINGS, Setting, ShotSettings
 from cinelens.shot.attributes import FOCUS_TARGET, FOCUS_TARGET_POINT
 from cinelens.shot.camera_eval import CameraSample
-from cinelens.shot.frames import parse_frames
+from cinelens.shot.frames import FrameRange, parse_frames
 from cinelens.shot.ids import ID_LIMIT, assign_ids, path_hash_id
 from cinelens.shot.problems import ShotProblem
 from cinelens.shot.reader import Shot, ShotWarning, read_shot
@@ -19,6 +19,7 @@ __all__ = [
     "MAX_RESOLUTION",
     "SETTINGS",
     "CameraSample",
+    "FrameRange",
     "Setting",
     "Shot",
     "ShotProblem",

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import stat
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -78,16 +79,20 @@ def open_stage(path: str | os.PathLike):
     (USD itself only prints a warning and carries on without them).
     """
     p = Path(path)
-    if not p.exists():
-        raise ShotError(f"{p}: no such file")
-    if p.is_dir():
+    try:
+        st = os.stat(p)  # follows links: a link loop or an unreadable folder on the way fails here
+    except FileNotFoundError:
+        raise ShotError(f"{p}: no such file") from None
+    except (OSError, ValueError) as e:
+        raise ShotError(f"{p}: cannot read: {getattr(e, 'strerror', None) or e}") from None
+    if stat.S_ISDIR(st.st_mode):
         raise ShotError(f"{p}: is a directory, not a USD file")
     try:
         with open(p, "rb") as fh:
             fh.read(1)
     except OSError as e:
         raise ShotError(f"{p}: cannot read: {e.strerror or e}") from None
-    real = str(p.resolve())
+    real = os.path.realpath(p)
     with quiet_stderr():
         try:
             # A layer already open in this process (an earlier read, a test that just wrote

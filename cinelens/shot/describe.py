@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 
-def describe_shot(shot, frames: list[float] | None = None) -> dict:
+def describe_shot(shot, frames=None) -> dict:
     """The shot (a :class:`~cinelens.shot.Shot`) and its lens at ``frames`` (default: all).
+
+    A range longer than :data:`~cinelens.shot.frames.CHECK_FRAME_LIMIT` is tabulated at the frames
+    :meth:`Shot.checked_frames` picks (``frames_listed`` says of how many).
 
     Returns
     -------
     dict
         ``file``, ``doc``, ``frame_range``, ``fps``, ``time_codes_per_second``, ``resolution``,
         ``pixel_aspect``, ``camera``, ``render_settings``, ``meters_per_unit``, ``gate_mm``,
-        ``prims``, ``lights``, ``warnings`` and ``frames`` (one row per frame: focal length,
-        f-stop, focus distance and its source, shutter, exposure, fade).
+        ``prims``, ``lights``, ``warnings``, ``frame_count`` (frames in the shot), ``frames_listed``
+        (frames asked for) and ``frames`` (one row per tabulated frame: focal length, f-stop, focus
+        distance and its source, shutter, exposure, fade).
     """
     frames = shot.frames() if frames is None else frames
+    listed = len(frames)
+    frames = shot.checked_frames(frames)
     rows = []
     for f in frames:
         cs = shot.camera_at(f)
@@ -39,6 +45,8 @@ def describe_shot(shot, frames: list[float] | None = None) -> dict:
         "file": str(shot.path),
         "doc": shot.doc,
         "frame_range": [shot.start, shot.end],
+        "frame_count": len(shot.frames()),
+        "frames_listed": listed,
         "fps": shot.fps,
         "time_codes_per_second": shot.time_codes_per_second,
         "resolution": list(shot.resolution),

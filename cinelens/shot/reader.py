@@ -25,11 +25,12 @@ from cinelens.scene.types import Frame, Scene
 from cinelens.shot._usd import guarded, open_stage
 from cinelens.shot.camera_eval import CameraEvaluator, CameraSample
 from cinelens.shot.describe import describe_shot
+from cinelens.shot.frames import CHECK_FRAME_LIMIT, FrameRange, checked_frames
 from cinelens.shot.inventory import Inventory, take_inventory
 from cinelens.shot.problems import ProblemBuilder
 from cinelens.shot.render_setup import raster, render_camera, render_settings
 from cinelens.shot.scene_eval import SceneReader
-from cinelens.shot.stage import frame_range, mm_per_unit, read_stage_info
+from cinelens.shot.stage import authored_times, check_frame_step, frame_range, mm_per_unit, read_stage_info
 from cinelens.shot.validate import validate_shot
 from cinelens.shot.values import AttributeReader
 
@@ -113,10 +114,22 @@ class Shot:
         """Time codes between two frames (1 when time codes are frames)."""
         return self.time_codes_per_second / self.fps if self.fps > 0 else 1.0
 
-    def frames(self) -> list[float]:
-        """Every frame time of the shot, start to end."""
-        n = int(math.floor((self.end - self.start) / self.frame_step + 1e-9)) + 1
-        return [self.start + k * self.frame_step for k in range(max(n, 1))]
+    def frames(self) -> FrameRange:
+        """Every frame time of the shot, start to end: a lazy, sized, indexable range."""
+        return FrameRange.spanning(self.start, self.end, self.frame_step)
+
+    def checked_frames(self, frames=None, limit: int = CHECK_FRAME_LIMIT) -> list[float]:
+        """The frames ``shot info`` and ``shot validate`` evaluate among ``frames`` (default: all).
+
+        Every frame up to ``limit``; beyond it the first, the last, the frame of every authored
+        time sample, then evenly spaced frames, ``limit`` in all
+        (:func:`~cinelens.shot.frames.checked_frames`).
+        """
+        frames = self.frames() if frames is None else frames
+        if len(frames) <= limit:
+            return list(frames)
+        keys = guarded(str(self.path), authored_times, self.camera_eval.stage, self.start, self.end)
+        return checked_frames(frames, keys, limit)
 
     def settings_at(self, t: float, frame: float | None = None) -> ShotSettings:
         """The camera's ``cinelens:`` settings at time t (defaults where not authored)."""
@@ -168,14 +181,14 @@ class Shot:
             focus_source=cs.focus_source,
         )
 
-    def validate(self, frames: list[float] | None = None, *, check_textures: bool = True) -> list[str]:
+    def validate(self, frames=None, *, check_textures: bool = True) -> list[str]:
         """Every problem the renderer would meet, one line each (empty: the shot is fine).
 
         The same problem at several frames is reported once with the frames it occurs at.
         """
         return guarded(str(self.path), validate_shot, self, frames, check_textures=check_textures)
 
-    def describe(self, frames: list[float] | None = None) -> dict:
+    def describe(self, frames=None) -> dict:
         """What ``cinelens shot info`` prints, as plain JSON-ready values."""
         return guarded(str(self.path), describe_shot, self, frames)
 
@@ -215,6 +228,7 @@ def _read_shot(path, camera) -> Shot:
     cam_path = render_camera(stage, settings, camera, problem)
     cam_prim = stage.GetPrimAtPath(cam_path)
     start, end = frame_range(stage, cam_prim, file)
+    check_frame_step(start, end, info.fps, info.time_codes_per_second, file)
     ras = raster(settings, UsdGeom.Camera(cam_prim), start, problem)
     inventory = take_inventory(stage, cam_prim, ras.purposes, file)
     warns = [*info.warnings, *inventory.warnings]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pxr import UsdGeom
+from pxr import Gf, UsdGeom
 
 from cinelens.errors import ShotError
 from cinelens.shot.problems import short_path
@@ -92,3 +92,38 @@ def frame_range(stage, camera_prim, file: str) -> tuple[float, float]:
     if not (math.isfinite(start) and math.isfinite(end)) or end < start:
         raise ShotError(f"{file}: invalid frame range {start:g}-{end:g}: expected start <= end")
     return start, end
+
+
+def check_frame_step(start: float, end: float, fps: float, time_codes_per_second: float, file: str) -> float:
+    """Time codes per frame; :class:`ShotError` when frames ``start``..``end`` could not be told apart.
+
+    A frame is ``timeCodesPerSecond / framesPerSecond`` time codes long; it must be at least 16
+    float steps at the range's largest time code, which also bounds a range to about 2**49 frames.
+    """
+    step = time_codes_per_second / fps
+    scale = max(abs(start), abs(end), 1.0)
+    least = 16 * math.ulp(scale)
+    if not (math.isfinite(step) and step >= least):
+        raise ShotError(
+            f"{file}: timeCodesPerSecond {time_codes_per_second:g} / framesPerSecond {fps:g}: a frame "
+            f"would be {step:.3g} time codes, too short to tell frames {start:g}-{end:g} apart; "
+            f"expected timeCodesPerSecond / framesPerSecond >= {least:.3g}"
+        )
+    return step
+
+
+#: Most distinct time samples :func:`authored_times` collects.
+MAX_AUTHORED_TIMES = 100_000
+
+
+def authored_times(stage, start: float, end: float, limit: int = MAX_AUTHORED_TIMES) -> list[float]:
+    """The time codes in ``[start, end]`` at which any attribute of the stage has a time sample
+    (at most ``limit`` of them, in order)."""
+    interval = Gf.Interval(float(start), float(end))
+    times: set[float] = set()
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            times.update(float(t) for t in attr.GetTimeSamplesInInterval(interval))
+            if len(times) >= limit:
+                return sorted(times)[:limit]
+    return sorted(times)

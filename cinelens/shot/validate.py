@@ -56,9 +56,13 @@ class _Findings:
         return out
 
 
-def validate_shot(shot, frames: list[float] | None = None, *, check_textures: bool = True) -> list[str]:
-    """Every problem of ``shot`` (a :class:`~cinelens.shot.Shot`) at ``frames`` (default: all)."""
-    frames = shot.frames() if frames is None else frames
+def validate_shot(shot, frames=None, *, check_textures: bool = True) -> list[str]:
+    """Every problem of ``shot`` (a :class:`~cinelens.shot.Shot`) at ``frames`` (default: all).
+
+    Beyond :data:`~cinelens.shot.frames.CHECK_FRAME_LIMIT` frames, at the frames
+    :meth:`Shot.checked_frames` picks.
+    """
+    frames = shot.checked_frames(frames)
     found = _Findings(str(shot.path))
     textures: set[str] = set()
     for f in frames:
