@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from cinelens.camera import Filmback, Lens
-from cinelens.errors import InputError, OptionError, check_choice
+from cinelens.errors import ImageIOError, InputError, OptionError, check_choice
 from cinelens.focus.psf_models import PSF_MODELS, PsfSpec
 from cinelens.image.atomic import atomic_path
 from cinelens.optics.diffraction import chromatic_channels, defocus
@@ -459,5 +459,7 @@ def _save_cache(data: dict, path: Path) -> None:
     try:
         with atomic_path(path) as tmp:
             torch.save(data, tmp)
-    except OSError:  # a read-only or full cache folder only costs the next build time
+    except (OSError, ImageIOError, RuntimeError):
+        # A read-only or full cache folder only costs the next build time (torch.save raises
+        # RuntimeError when the disk fills; atomic_path removes the partial file).
         pass

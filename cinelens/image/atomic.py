@@ -1,38 +1,157 @@
-"""Atomic file writes: write beside the target under a temporary name, then rename.
+"""Atomic file writes: write beside the target under a temporary name, check, fsync, then rename.
 
-An interrupted write (Ctrl-C, a crash, a full disk) never leaves a half-written file under the
-final name; the temporary file is removed on failure.
+Every file cinelens writes (EXR, PNG, GIF, contact sheet, JSON, the PSF and kernel caches) goes
+through :func:`atomic_path`: the writer fills a temporary file in the target's folder, the write
+is checked, the file is flushed to the disk (``fsync``), renamed over the target, and the folder
+is flushed so that the rename itself survives a crash. An interrupted or failed write (Ctrl-C, a
+crash, a full disk, a read-only folder) never leaves a file under the final name, and the
+temporary file is removed. Failures are :class:`~cinelens.errors.ImageIOError` naming the final
+path: ``<path>: cannot write: No space left on device``.
+
+OpenImageIO's writers do not raise: :func:`oiio_write` checks every call's result (``open``,
+the write, ``close``) and raises with OIIO's message.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+import OpenImageIO as oiio
+
+from cinelens.errors import CinelensError, ImageIOError
+
+
+def _reason(e: BaseException) -> str:
+    """An OSError's reason without its path (the caller names the path): ``No space left on device``."""
+    return (getattr(e, "strerror", None) or str(e) or type(e).__name__) if isinstance(e, OSError) else str(e)
+
+
+def write_error(path: str | os.PathLike, e: BaseException | str) -> ImageIOError:
+    """``<path>: cannot write: <reason>`` as an :class:`ImageIOError`."""
+    reason = e if isinstance(e, str) else _reason(e)
+    return ImageIOError(f"{path}: cannot write: {' '.join(str(reason).split()) or 'unknown error'}")
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries (the rename); a filesystem that cannot is left as it is."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno not in (errno.EINVAL, errno.EBADF, errno.ENOTSUP):
+            raise
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (same extension); rename it to ``path`` on success.
+    """Yield a temporary path beside ``path`` (same extension); on success, fsync and rename it.
 
-    The temporary name is unique to the call, so two writers of one file (processes or threads)
-    never share it; the last rename wins.
+    The body writes the temporary file (and raises if that fails). The temporary name is unique
+    to the call, so two writers of one file (processes or threads) never share it; the last
+    rename wins.
+
+    Raises
+    ------
+    ImageIOError
+        ``<path>: cannot write: <reason>`` for an OSError in the body, an empty or missing
+        temporary file, or a failed fsync or rename; the temporary file is removed and nothing
+        appears under ``path``. Other errors of the body propagate as they are.
     """
     final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(final, e) from None
     tmp = final.with_name(f".{final.stem}.tmp{os.getpid()}-{uuid.uuid4().hex[:8]}{final.suffix}")
     try:
-        yield tmp
-        os.replace(tmp, final)
+        try:
+            yield tmp
+        except CinelensError:
+            raise
+        except OSError as e:
+            raise write_error(final, e) from None
+        try:
+            if not tmp.is_file():
+                raise write_error(final, "the writer produced no file")
+            _fsync_file(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(final.parent)
+        except OSError as e:
+            raise write_error(final, e) from None
     finally:
-        with contextlib.suppress(FileNotFoundError):
+        with contextlib.suppress(OSError):
             tmp.unlink()
 
 
+def oiio_write(
+    path: str | os.PathLike, tmp: Path, spec, write: Callable[[object], bool], what: str = "write"
+) -> None:
+    """Write ``tmp`` through an OpenImageIO ``ImageOutput``: ``open``, ``write(out)``, ``close``.
+
+    OIIO does not raise: a call returns False, or (the PNG writer, on a short write) returns True
+    and leaves the failure in ``geterror()``. Both are checked after every call; either raises
+    :class:`ImageIOError` naming ``path`` with OIIO's message. ``what`` names ``write`` in it.
+    """
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None:
+        raise write_error(path, oiio_error_text(oiio.geterror) or "no writer for this file type")
+
+    def check(ok: bool, step: str) -> None:
+        message = oiio_error_text(out.geterror).replace(str(tmp), Path(path).name)
+        if not ok or message:
+            raise write_error(path, _full_disk(tmp) + f"{step} failed" + (f": {message}" if message else ""))
+
+    opened = False
+    try:
+        check(out.open(str(tmp), spec), "opening the file")
+        opened = True
+        check(write(out), what)
+    except BaseException:
+        if opened:
+            out.close()
+        raise
+    check(out.close(), "closing the file")  # buffered data reaches the disk here
+    if tmp.stat().st_size == 0:
+        raise write_error(path, _full_disk(tmp) + "OpenImageIO wrote no data")
+
+
+def _full_disk(tmp: Path) -> str:
+    """``No space left on device: `` when the folder's filesystem is full (OIIO's messages do not say)."""
+    try:
+        full = os.statvfs(tmp.parent).f_bavail == 0
+    except (OSError, AttributeError):
+        full = False
+    return f"{os.strerror(errno.ENOSPC)}: " if full else ""
+
+
+def oiio_error_text(geterror: Callable[[], str] = oiio.geterror) -> str:
+    """OIIO's pending error text, one line; never raises (OIIO can hand back undecodable bytes)."""
+    try:
+        return " ".join(str(geterror()).split())
+    except Exception:  # noqa: BLE001 - the message is a nicety, the failure is reported anyway
+        return "unreadable error message from OpenImageIO"
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write a text file atomically; return its path."""
+    """Write a text file atomically (checked, fsynced); return its path."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)

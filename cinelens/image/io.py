@@ -17,7 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from cinelens.errors import ImageIOError
-from cinelens.image.atomic import atomic_path
+from cinelens.image.atomic import atomic_path, oiio_write
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
@@ -105,16 +105,7 @@ def write_exr(
     spec.attribute("compression", compression)
     _set_metadata(spec, metadata or {})
     with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise ImageIOError(f"{path}: {oiio.geterror()}")
-        try:
-            if not out.open(str(tmp), spec):
-                raise ImageIOError(f"{path}: cannot write: {out.geterror()}")
-            if not out.write_image(data):
-                raise ImageIOError(f"{path}: write failed: {out.geterror()}")
-        finally:
-            out.close()
+        oiio_write(path, tmp, spec, lambda out: out.write_image(data), "writing the pixels")
     return Path(path)
 
 
@@ -189,14 +180,7 @@ def write_png(
     h, w, c = a.shape
     spec = oiio.ImageSpec(w, h, c, oiio.UINT8)
     with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise ImageIOError(f"{path}: {oiio.geterror()}")
-        try:
-            if not out.open(str(tmp), spec) or not out.write_image(a):
-                raise ImageIOError(f"{path}: cannot write: {out.geterror()}")
-        finally:
-            out.close()
+        oiio_write(path, tmp, spec, lambda out: out.write_image(a), "writing the pixels")
     return Path(path)
 
 

@@ -45,7 +45,7 @@ import OpenImageIO as oiio
 import torch
 
 from cinelens.errors import ImageIOError, SampleError
-from cinelens.image.atomic import atomic_path
+from cinelens.image.atomic import atomic_path, oiio_error_text, oiio_write, write_error
 from cinelens.image.io import open_image
 from cinelens.samples.buffer import SampleBuffer
 
@@ -172,19 +172,13 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         else:
             vals = np.asarray(cols[name], np.float32)[order]
             deque(map(dd.set_deep_value, pl, repeat(c), sl, vals.tolist()), maxlen=0)
+    probe = oiio.ImageOutput.create(str(path))
+    if probe is None:
+        raise write_error(path, oiio_error_text() or "no writer for this file type")
+    if not probe.supports("deepdata"):
+        raise ImageIOError(f"{path}: this format cannot hold deep data; use .exr")
     with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise ImageIOError(f"{path}: {oiio.geterror()}")
-        try:
-            if not out.supports("deepdata"):
-                raise ImageIOError(f"{path}: this format cannot hold deep data; use .exr")
-            if not out.open(str(tmp), spec):
-                raise ImageIOError(f"{path}: cannot write: {out.geterror()}")
-            if not out.write_deep_image(dd):
-                raise ImageIOError(f"{path}: deep write failed: {out.geterror()}")
-        finally:
-            out.close()
+        oiio_write(path, tmp, spec, lambda out: out.write_deep_image(dd), "writing the deep samples")
     return Path(path)
 
 
