@@ -30,7 +30,7 @@ def render(*args: str):
 
 
 def summary(result) -> dict:
-    assert result.exit_code in (0, 1), result.output
+    assert result.exit_code in (0, 1, 2), result.output
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
@@ -130,7 +130,7 @@ def test_a_failing_frame_is_reported_and_the_others_render(tmp_path):
     )
     out = tmp_path / "out"
     r = render(str(shot), "-o", str(out), "--frames", "1-3", "--resolution", RES, "--json")
-    assert r.exit_code == 1
+    assert r.exit_code == 2  # a lens the shot asks for: the input's failure
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["rendered"] == 2 and [f["frame"] for f in s["failed"]] == [2.0]
     assert "focus" in s["failed"][0]["error"].lower()
@@ -138,6 +138,9 @@ def test_a_failing_frame_is_reported_and_the_others_render(tmp_path):
     assert frame_paths(out, "broken_pull", 3)["exr"].is_file()
     assert not frame_paths(out, "broken_pull", 2)["exr"].exists()
     assert "1 of 3 frames failed: 2" in r.stderr
+    assert f"cinelens: error: {out / 'broken_pull.0002.exr'} (frame 2): " in r.stderr
+    again = r.stderr.strip().splitlines()[-1].split("to render them again: ")[1]
+    assert again == f"cinelens shot render {shot} -o {out} --frames 2 --resolution {RES} --resume"
 
 
 def test_full_disk_loses_no_work(tmp_path, monkeypatch):
@@ -215,15 +218,37 @@ def test_local_cluster_matches_serial(tmp_path, rendered):
         assert a.metadata["render_key"] == b.metadata["render_key"]
 
 
-def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
-    import signal
-    import time
+# In the child: the real CLI, with a real SIGINT sent to its main thread on an event rather than
+# at a moment on the clock: when two frames are done and the third frame's first file is about to
+# be renamed into place (a Ctrl-C in the middle of writing).
+_CTRL_C_CHILD = """
+import os, signal, sys, threading, time
+import cinelens.image.atomic as atomic
+import cinelens.render as render
+from cinelens.cli import app
 
+real_render, real_replace, done = render.render_frame, os.replace, []
+
+def render_frame(*args, **kwargs):
+    result = real_render(*args, **kwargs)
+    done.append(result.frame)
+    print(f"frame {result.frame:g} done", file=sys.stderr, flush=True)
+    return result
+
+def replace(src, dst):
+    if len(done) == 2:
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+        time.sleep(60)  # the interrupt arrives here, before the rename
+    return real_replace(src, dst)
+
+render.render_frame, atomic.os.replace = render_frame, replace
+app(sys.argv[1:], prog_name="cinelens")
+"""
+
+
+def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
     out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "cinelens",
+    args = [
         "shot",
         "render",
         str(FOCUS_PULL),
@@ -235,18 +260,17 @@ def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
         RES,
         "--quiet",
     ]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(out.glob("focus_pull.*.exr"))) < 2:
-        time.sleep(0.05)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-c", _CTRL_C_CHILD, *args], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
+    err = p.stderr
     assert p.returncode == 130, err
     assert err.strip().splitlines()[-1] == "cinelens: error: interrupted"
-    assert "Traceback" not in err
-    assert not list(out.glob(".*tmp*")), "a half-written file was left behind"
+    assert "frame 2 done" in err and "frame 3 done" not in err and "Traceback" not in err
+    assert not [f.name for f in out.iterdir() if ".tmp" in f.name], "a half-written file was left behind"
     done = sorted(out.glob("focus_pull.*.exr"))
-    assert 2 <= len(done) < 12
+    assert [f.name for f in done] == ["focus_pull.0001.exr", "focus_pull.0002.exr"]
+    assert sorted(f.name for f in out.glob("*.png")) == ["focus_pull.0001.png", "focus_pull.0002.png"]
     for f in done:
         assert read_exr(f).metadata["complete"] == 1
     s = summary(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -21,19 +23,29 @@ from rich.table import Table
 
 from cinelens import farm
 from cinelens.cli._common import parse_choice, parse_number, parse_resolution
+from cinelens.cli.app import error_line
 from cinelens.cli.shot import shot_app
-from cinelens.errors import CinelensError, OptionError
+from cinelens.errors import CinelensError, InputError, OptionError
 from cinelens.optics.thin_lens import FILMS
 
 
 class FramesFailed(CinelensError):
-    """Some frames failed; the others were written. Exit code 1."""
+    """Some frames (or the contact sheet or preview) failed; the others were written.
 
-    exit_code = 1
+    Exit code 2 when every failure is the input's, the disk's or the folder's; 1 when one is
+    an internal error.
+    """
+
+    exit_code = 2
+
+    def __init__(self, message: str, *, internal: bool = False):
+        super().__init__(message)
+        self.exit_code = 1 if internal else 2
 
 
 @shot_app.command("render")
 def render(
+    ctx: typer.Context,
     shot: str = typer.Argument(..., help="The shot (.usda)."),
     output: Path | None = typer.Option(
         None, "--output", "-o", help="Output folder (default: render/<shot>)."
@@ -81,6 +93,7 @@ def render(
         shot_name,
     )
     from cinelens.shot import MAX_RESOLUTION
+    from cinelens.shot.frames import format_frames
 
     if resume and overwrite:
         raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
@@ -114,6 +127,7 @@ def render(
         psf=psf,
     )
     todo, skipped, key = plan_frames(shot, options, frames, resume=resume, overwrite=overwrite)
+    _check_output_folder(out_dir, "--output" if output else "the output folder")
     address = farm.scheduler_address(scheduler)
     results, t0 = [], time.perf_counter()
 
@@ -129,7 +143,9 @@ def render(
     def report(r) -> None:
         results.append(r)
         if r.status == "failed":
-            typer.echo(f"cinelens: frame {r.frame:g} failed: {r.error}", err=True)
+            where = r.paths.get("exr") or f"frame {r.frame:g}"
+            what = r.error.removeprefix(f"{where}: ")  # a failed write of the EXR names it already
+            typer.echo(error_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
     if quiet or as_json or not sys.stderr.isatty():
         farm.run_frames(
@@ -142,11 +158,20 @@ def render(
         typer.echo(json.dumps(summary.as_json()))
     elif not quiet:
         _print_summary(summary, skipped)
+    for line in summary.errors:
+        typer.echo(error_line(line), err=True)
     if summary.failed:
-        frames_text = ", ".join(f"{r.frame:g}" for r in summary.failed)
+        failed = [r.frame for r in summary.failed]
+        again = _resume_command(ctx, shot, out_dir, failed)
         raise FramesFailed(
-            f"{len(summary.failed)} of {len(summary.frames)} frames failed: {frames_text} "
-            f"(the others are in {out_dir})"
+            f"{len(failed)} of {len(summary.frames)} frames failed: {format_frames(failed)} "
+            f"(the others are in {out_dir}); to render them again: {again}",
+            internal=any(r.internal for r in summary.failed),
+        )
+    if summary.errors:
+        raise FramesFailed(
+            f"every frame is in {out_dir}, but {len(summary.errors)} shot file(s) could not be written: "
+            f"{summary.errors[0]}"
         )
 
 
@@ -197,3 +222,40 @@ def _print_summary(summary, skipped) -> None:
     if summary.contact_sheet:
         console.print(f"contact sheet: {summary.contact_sheet}")
         console.print(f"preview:       {summary.preview}")
+
+
+def _check_output_folder(folder: Path, where: str) -> None:
+    """Create the output folder now, so that an unusable one is one line before any frame renders."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError) as e:
+        raise InputError(
+            f"{where} {folder}: cannot create the folder: {getattr(e, 'strerror', None) or e}"
+        ) from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{where} {folder}: the folder is not writable")
+
+
+#: Options left out of the command that renders failed frames again (it names its own).
+_NOT_REPEATED = {"shot", "output", "frames", "resume", "overwrite", "quiet", "as_json"}
+
+
+def _resume_command(ctx: typer.Context, shot: str, out_dir: Path, frames: list[float]) -> str:
+    """``cinelens shot render SHOT -o DIR --frames F [the options given] --resume``, shell-quoted."""
+    from cinelens.shot.frames import format_frames
+
+    args = ["cinelens", "shot", "render", shot, "-o", str(out_dir), "--frames", format_frames(frames)]
+    for p in ctx.command.params:
+        if p.name in _NOT_REPEATED or not p.opts:
+            continue
+        source = ctx.get_parameter_source(p.name)
+        if source is None or source.name not in ("COMMANDLINE", "ENVIRONMENT"):
+            continue
+        value = ctx.params.get(p.name)
+        flag = max(p.opts, key=len)
+        if getattr(p, "is_flag", False):
+            if value:
+                args.append(flag)
+        elif value is not None:
+            args += [flag, str(value)]
+    return shlex.join([*args, "--resume"])

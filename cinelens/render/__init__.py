@@ -16,11 +16,12 @@ from cinelens.render.outputs import (
     render_key,
     shot_name,
 )
-from cinelens.render.shot import ShotRender, finish_shot, plan_frames
+from cinelens.render.shot import MAX_RENDER_FRAMES, ShotRender, finish_shot, plan_frames
 from cinelens.render.types import FrameResult, RenderOptions
 
 __all__ = [
     "MAX_OVERSCAN_FRACTION",
+    "MAX_RENDER_FRAMES",
     "FrameResult",
     "RenderOptions",
     "ShotRender",

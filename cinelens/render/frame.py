@@ -42,7 +42,7 @@ def _cached_shot(path: str, mtime: float, camera: str | None):
 
 def load_shot(shot_path: str | os.PathLike, camera: str | None = None):
     """Read a shot, reusing it within a process while the file is unchanged."""
-    p = str(Path(shot_path).resolve())
+    p = os.path.realpath(os.fspath(shot_path))  # never raises (a link loop is reported by read_shot)
     try:
         mtime = os.stat(p).st_mtime
     except OSError:
@@ -151,6 +151,7 @@ def render_frame(
     name = shot_name(shot_path)
     paths = frame_paths(options.output_dir, name, frame_time)
     result = FrameResult(frame_time, "rendered")
+    failed_exr = {"exr": str(paths["exr"])}  # what a failed frame names
     clock = time.perf_counter()
 
     def stage(s: str) -> None:
@@ -219,15 +220,16 @@ def render_frame(
         raise
     except CinelensError as e:
         result.status, result.error = "failed", " ".join(str(e).split())
+        result.paths = {**failed_exr, **result.paths}
     except OSError as e:  # disk full, permissions: outside the library's own checks
-        result.status, result.error = (
-            "failed",
-            f"{e.strerror or e}" + (f" ({e.filename})" if e.filename else ""),
-        )
+        where = f"{e.filename}: " if e.filename else ""
+        result.status, result.error = "failed", f"{where}{e.strerror or e}"
+        result.paths = {**failed_exr, **result.paths}
     except Exception as e:  # a bug: keep going with the other frames, say where
         tb = traceback.extract_tb(e.__traceback__)[-1]
-        result.status = "failed"
+        result.status, result.internal = "failed", True
         result.error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})"
+        result.paths = {**failed_exr, **result.paths}
     finally:
         if torch.cuda.is_available():
             torch.cuda.empty_cache()

@@ -12,12 +12,16 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from cinelens.errors import InputError
+from cinelens.errors import CinelensError, InputError
 from cinelens.image.preview import animated_preview, contact_sheet
 from cinelens.render.frame import load_shot
 from cinelens.render.outputs import contact_label, frame_is_complete, frame_paths, render_key, shot_name
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.shot import parse_frames
+from cinelens.shot.frames import frame_text
+
+#: Most frames one ``shot render`` plans (a longer shot renders in parts, with ``--frames``).
+MAX_RENDER_FRAMES = 100_000
 
 
 @dataclass
@@ -30,6 +34,8 @@ class ShotRender:
     seconds: float
     contact_sheet: str | None = None
     preview: str | None = None
+    #: One line per shot-level file (contact sheet, preview) that could not be written.
+    errors: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def failed(self) -> list[FrameResult]:
@@ -49,10 +55,11 @@ class ShotRender:
             "seconds": round(self.seconds, 3),
             "rendered": sum(r.status == "rendered" for r in self.frames),
             "skipped": sum(r.status == "skipped" for r in self.frames),
-            "failed": [{"frame": r.frame, "error": r.error} for r in self.failed],
+            "failed": [{"frame": r.frame, "path": r.paths.get("exr"), "error": r.error} for r in self.failed],
             "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds().items()},
             "contact_sheet": self.contact_sheet,
             "preview": self.preview,
+            "errors": list(self.errors),
             "frames": [dataclasses.asdict(r) for r in self.frames],
         }
 
@@ -66,6 +73,16 @@ def plan_frames(
     """
     shot = load_shot(shot_path, options.camera)
     frames = parse_frames(frames_text, start=shot.start, end=shot.end) if frames_text else shot.frames()
+    if len(frames) > MAX_RENDER_FRAMES:
+        where = (
+            f"--frames {frames_text}"
+            if frames_text
+            else f"{shot_path}: frames {frame_text(shot.start)}-{frame_text(shot.end)}"
+        )
+        raise InputError(
+            f"{where}: {len(frames):,} frames to render; at most {MAX_RENDER_FRAMES:,} frames per render "
+            "(render the shot in parts with --frames)"
+        )
     key = render_key(shot_path, options)
     name = shot_name(shot_path)
     todo, skipped, existing = [], [], []
@@ -89,7 +106,11 @@ def plan_frames(
 def finish_shot(
     shot_path: str, options: RenderOptions, results: list[FrameResult], seconds: float
 ) -> ShotRender:
-    """Write the contact sheet and the animated preview of every finished frame of the shot."""
+    """Write the contact sheet and the animated preview of every finished frame of the shot.
+
+    A sheet or preview that cannot be written (a full disk) is one line in ``errors``; the
+    frames stay as they are.
+    """
     name = shot_name(shot_path)
     out = ShotRender(str(shot_path), options.output_dir, sorted(results, key=lambda r: r.frame), seconds)
     done = [r for r in out.frames if r.status != "failed"]
@@ -100,6 +121,13 @@ def finish_shot(
         sheet = Path(options.output_dir) / f"{name}.contact.png"
         gif = Path(options.output_dir) / f"{name}.preview.gif"
         fps = float(load_shot(shot_path, options.camera).fps or 24.0)
-        out.contact_sheet = str(contact_sheet([p for _, p in pngs_ok], labels, sheet, title=name))
-        out.preview = str(animated_preview([p for _, p in pngs_ok], gif, fps=fps))
+        frames = [p for _, p in pngs_ok]
+        try:
+            out.contact_sheet = str(contact_sheet(frames, labels, sheet, title=name))
+        except CinelensError as e:
+            out.errors.append(" ".join(str(e).split()))
+        try:
+            out.preview = str(animated_preview(frames, gif, fps=fps))
+        except CinelensError as e:
+            out.errors.append(" ".join(str(e).split()))
     return out

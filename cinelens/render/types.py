@@ -56,11 +56,14 @@ class FrameResult:
 
     frame: float
     status: str  # "rendered" | "skipped" | "failed"
+    #: The frame's files (a failed frame names its EXR: the file it did not write).
     paths: dict[str, str] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     samples: int = 0
     error: str | None = None
     summary: dict[str, Any] = field(default_factory=dict)
+    #: A failure that is a bug in cinelens (not the input, the disk or the folder).
+    internal: bool = False
 
     @property
     def ok(self) -> bool:
