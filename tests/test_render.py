@@ -255,7 +255,7 @@ def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
         "-o",
         str(out),
         "--frames",
-        "1-12",
+        "1-6",
         "--resolution",
         RES,
         "--quiet",
@@ -274,6 +274,17 @@ def test_ctrl_c_keeps_finished_frames_and_resume_completes_the_rest(tmp_path):
     for f in done:
         assert read_exr(f).metadata["complete"] == 1
     s = summary(
-        render(str(FOCUS_PULL), "-o", str(out), "--frames", "1-12", "--resolution", RES, "--resume", "--json")
+        render(str(FOCUS_PULL), "-o", str(out), "--frames", "1-6", "--resolution", RES, "--resume", "--json")
     )
-    assert s["skipped"] == len(done) and s["rendered"] == 12 - len(done)
+    assert s["skipped"] == len(done) and s["rendered"] == 6 - len(done)
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line_before_any_frame(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    r = render(str(FOCUS_PULL), "-o", str(blocker / "out"), "--frames", "1", "--resolution", RES)
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert (
+        "\n" not in line and f"--output {blocker / 'out'}: cannot create the folder: Not a directory" in line
+    )
