@@ -18,6 +18,7 @@ from cinelens.render import MAX_RENDER_FRAMES
 from cinelens.shot import read_shot
 from cinelens.shot.frames import (
     CHECK_FRAME_LIMIT,
+    TABLE_FRAME_LIMIT,
     FrameRange,
     checked_frames,
     format_frames,
@@ -85,13 +86,13 @@ def test_info_and_validate_of_a_billion_frame_shot_answer_at_once(tmp_path):
     d = json.loads(r.stdout)
     assert d["frame_count"] == count and d["frames_listed"] == count
     rows = [row["frame"] for row in d["frames"]]
-    assert len(rows) == CHECK_FRAME_LIMIT and {1.0, 5e8, end} <= set(rows)
+    assert len(rows) == TABLE_FRAME_LIMIT and {1.0, 5e8, end} <= set(rows)
     f_stops = {row["frame"]: row["f_stop"] for row in d["frames"]}
     assert f_stops[1.0] == 4.0 and f_stops[5e8] == 8.0
     text = runner.invoke(app, ["shot", "info", str(shot)])
     shown = " ".join(text.stdout.split())
     assert text.exit_code == 0 and f"frames 1-{count} ({count:,} frames) at 24 fps" in shown
-    assert f"1,000 of {count:,} frames shown" in shown
+    assert f"{TABLE_FRAME_LIMIT} of {count:,} frames shown" in shown
     v = runner.invoke(app, ["shot", "validate", str(shot)])
     assert v.exit_code == 0, v.output
     assert f"1,000 of {count:,} frames checked" in v.stdout

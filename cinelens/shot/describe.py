@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from cinelens.shot.frames import TABLE_FRAME_LIMIT
+
 
 def describe_shot(shot, frames=None) -> dict:
     """The shot (a :class:`~cinelens.shot.Shot`) and its lens at ``frames`` (default: all).
 
-    A range longer than :data:`~cinelens.shot.frames.CHECK_FRAME_LIMIT` is tabulated at the frames
+    A range longer than :data:`~cinelens.shot.frames.TABLE_FRAME_LIMIT` is tabulated at the frames
     :meth:`Shot.checked_frames` picks (``frames_listed`` says of how many).
 
     Returns
@@ -20,7 +22,7 @@ def describe_shot(shot, frames=None) -> dict:
     """
     frames = shot.frames() if frames is None else frames
     listed = len(frames)
-    frames = shot.checked_frames(frames)
+    frames = shot.checked_frames(frames, TABLE_FRAME_LIMIT)
     rows = []
     for f in frames:
         cs = shot.camera_at(f)

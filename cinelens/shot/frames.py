@@ -26,6 +26,10 @@ MAX_LISTED_FRAMES = 1_000_000
 #: beyond it, the frames :func:`checked_frames` picks.
 CHECK_FRAME_LIMIT = 1000
 
+#: ``shot info`` tabulates every frame of a range up to this many, else the frames
+#: :func:`checked_frames` picks (a longer table is read by no one).
+TABLE_FRAME_LIMIT = 100
+
 
 @dataclass(frozen=True)
 class FrameRange(Sequence):
