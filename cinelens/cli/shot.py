@@ -40,7 +40,7 @@ def _warn(lines: list[str]) -> None:
         typer.echo("cinelens: warning: " + " ".join(w.split()), err=True)
 
 
-def _frames(s, text: str | None) -> list[float]:
+def _frames(s, text: str | None):
     from cinelens.shot import parse_frames
 
     if text is None:
@@ -49,7 +49,17 @@ def _frames(s, text: str | None) -> list[float]:
 
 
 def _n(count: int, noun: str) -> str:
-    return f"{count} {noun}{'' if count == 1 else 's'}"
+    return f"{count:,} {noun}{'' if count == 1 else 's'}"
+
+
+def _checked_text(checked: int, listed: int, verb: str = "checked") -> str:
+    """``48 frames``, or ``1,000 of 1,000,000,000 frames checked: the first, the last, ...``."""
+    if checked == listed:
+        return _n(listed, "frame")
+    return (
+        f"{checked:,} of {listed:,} frames {verb}: the first, the last, every authored time sample "
+        "and evenly spaced frames (pass --frames for others)"
+    )
 
 
 def _console():
@@ -77,6 +87,7 @@ def info(
     and fade.
     """
     from cinelens.shot._usd import quiet_stderr
+    from cinelens.shot.frames import frame_text
 
     s = _open(shot, camera)
     fs = _frames(s, frames)
@@ -93,7 +104,9 @@ def info(
     if d["doc"]:
         con.print(d["doc"])
     con.print(
-        f"frames {d['frame_range'][0]:g}-{d['frame_range'][1]:g} at {d['fps']:g} fps · "
+        f"frames {frame_text(d['frame_range'][0])}-{frame_text(d['frame_range'][1])} "
+        f"({_n(d['frame_count'], 'frame')}) "
+        f"at {d['fps']:g} fps · "
         f"{d['resolution'][0]}x{d['resolution'][1]} px (pixel aspect {d['pixel_aspect']:g}) · "
         f"gate {d['gate_mm'][0]:g}x{d['gate_mm'][1]:g} mm · camera {d['camera']}"
         + (f" (from {d['render_settings']})" if d["render_settings"] else "")
@@ -107,7 +120,11 @@ def info(
     for lg in d["lights"]:
         t.add_row(str(lg["surface_id"]), f"light ({lg['type']})", lg["path"])
     con.print(t)
-    t = Table(title="camera per frame", title_justify="left")
+    shown = len(d["frames"])
+    title = "camera per frame"
+    if shown != d["frames_listed"]:
+        title += ", " + _checked_text(shown, d["frames_listed"], "shown")
+    t = Table(title=title, title_justify="left")
     for c in ("frame", "focal mm", "f-stop", "focus mm", "focus from", "shutter", "exposure", "fade"):
         t.add_column(c, justify="left" if c == "focus from" else "right")
     for r in d["frames"]:
@@ -147,25 +164,45 @@ def validate(
     try:
         s = _open(shot, camera)
     except CinelensError as e:
-        problems, warns, fs = [str(e)], [], []
+        problems, warns, fs, listed = [str(e)], [], [], 0
     else:
         from cinelens.shot._usd import quiet_stderr
 
-        fs = _frames(s, frames)
+        every = _frames(s, frames)
+        listed = len(every)
         with quiet_stderr():
+            fs = s.checked_frames(every)
             problems, warns = s.validate(fs), s.warnings
     if as_json:
         typer.echo(
-            json.dumps({"file": shot, "ok": not problems, "problems": problems, "warnings": warns}, indent=2)
+            json.dumps(
+                {
+                    "file": shot,
+                    "ok": not problems,
+                    "problems": problems,
+                    "warnings": warns,
+                    "frames_checked": len(fs),
+                    "frames_listed": listed,
+                },
+                indent=2,
+            )
         )
     else:
         _warn(warns)
         for p in problems:
             typer.echo("problem: " + " ".join(p.split()))
         if not problems:
-            counts = f"{_n(len(fs), 'frame')}, {_n(len(s.primitives), 'prim')}, {_n(len(s.lights), 'light')}"
-            typer.echo(f"ok: {shot}: {counts}")
+            things = f"{_n(len(s.primitives), 'prim')}, {_n(len(s.lights), 'light')}"
+            frames_text = _checked_text(len(fs), listed)
+            line = f"{frames_text}, {things}" if len(fs) == listed else f"{things}; {frames_text}"
+            typer.echo(f"ok: {shot}: {line}")
         else:
-            typer.echo(f"{len(problems)} problem{'s' if len(problems) != 1 else ''} in {shot}", err=True)
+            if not listed:
+                checked = ""
+            elif len(fs) == listed:
+                checked = f" ({_n(listed, 'frame')} checked)"
+            else:
+                checked = f"; {_checked_text(len(fs), listed)}"
+            typer.echo(f"{_n(len(problems), 'problem')} in {shot}{checked}", err=True)
     if problems:
         raise typer.Exit(2)
