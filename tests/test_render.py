@@ -288,3 +288,18 @@ def test_an_output_folder_that_cannot_be_made_is_one_line_before_any_frame(tmp_p
     assert (
         "\n" not in line and f"--output {blocker / 'out'}: cannot create the folder: Not a directory" in line
     )
+
+
+def test_a_frame_that_fails_on_an_internal_error_exits_1(tmp_path, monkeypatch):
+    import cinelens.render.frame as frame_module
+
+    def broken(rgb, frame):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(frame_module, "_apply_filters", broken)
+    out = tmp_path / "out"
+    r = render(str(FOCUS_PULL), "-o", str(out), "--frames", "1", "--resolution", RES)
+    assert r.exit_code == 1, r.output
+    assert "internal error ZeroDivisionError: a bug" in r.stderr
+    assert r.stderr.strip().splitlines()[-1].endswith(f"--frames 1 --resolution {RES} --resume")
+    assert not list(out.glob("*.exr"))
