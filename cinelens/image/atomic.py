@@ -71,9 +71,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     Raises
     ------
     ImageIOError
-        ``<path>: cannot write: <reason>`` for an OSError in the body, an empty or missing
-        temporary file, or a failed fsync or rename; the temporary file is removed and nothing
-        appears under ``path``. Other errors of the body propagate as they are.
+        ``<path>: cannot write: <reason>`` for an OSError in the body, a missing temporary
+        file, or a failed fsync or rename; the temporary file is removed and nothing new appears
+        under ``path``. Other errors of the body (a CinelensError, Ctrl-C) propagate as they are,
+        with the same clean-up.
     """
     final = Path(path)
     try:
