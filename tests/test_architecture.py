@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "threads": 0,
     "_heap": 0,
     "optics": 1,
+    "budget": 1,
     "camera": 2,
     "scene": 3,
     "image": 4,
