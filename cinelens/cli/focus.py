@@ -7,7 +7,9 @@ from pathlib import Path
 
 import typer
 
+from cinelens.budget import BudgetError
 from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
+from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import OptionError, SampleError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
@@ -117,6 +119,7 @@ def focus(
     exposure: str = typer.Option("0", "--exposure", help="Exposure of the PNG preview, stops."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Cache PSF tables here."),
+    max_memory: str = max_memory_option(),
 ) -> None:
     """Defocus an image through a lens (P&C 1981 focus processor, eq. (20)): depth of field, motion blur."""
     import numpy as np
@@ -204,7 +207,20 @@ def focus(
         subpixel=subpixel,
         cache_dir=str(cache_dir) if cache_dir else None,
     )
-    res = proc(buf, cam)
+    try:
+        res = proc(buf, cam)
+    except BudgetError as err:  # the PSF bank's estimate: name the flags that shaped it
+        given = [
+            f"{flag} {text}"
+            for flag, text in (
+                ("--f-stop", f_stop),
+                ("--focal-length", focal_length),
+                ("--focus", focus_mm),
+                ("--gate", gate),
+            )
+            if text is not None
+        ]
+        raise err.at(", ".join(given) or f"{path} (its lens and depths)") from None
     rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
     meta = dict(res.metadata, source=path)
     write_exr(output, {"R,G,B,A": rgba}, meta)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cinelens.budget import MAX_EXTENT_PX, check_count, check_extent, check_memory, format_number
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import InputError, OptionError, check_choice
 from cinelens.focus.psf_models import PSF_MODELS, PsfSpec
@@ -38,6 +39,8 @@ DEFAULT_MAX_RADIUS_PX = 256.0
 #: Default width of the annuli over which the radial PSF is shared among pixels, px.
 DEFAULT_RADIAL_STEP_PX = 1.0 / 32.0
 SPACINGS = ("error-bounded", "uniform")
+#: Most tables a bank may hold (a bank that needs more is refused before its depths are listed).
+MAX_TABLES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,106 @@ def depth_nodes(
     return z
 
 
+@dataclass(frozen=True)
+class BankEstimate:
+    """What a bank will cost, known before it is built (:func:`estimate_psf_bank`)."""
+
+    depths_mm: np.ndarray
+    table_sides_px: np.ndarray
+    bytes: int
+
+
+def _node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm) -> float:
+    """How many depths :func:`depth_nodes` would list (an upper bound), without listing them."""
+    if spacing == "uniform":
+        return (zmax - zmin) / uniform_step_mm + 2.0
+    U = lens.focus_distance_mm
+    ends = [zmin, U, zmax] if zmin < U < zmax else [zmin, zmax]
+    r = [float(radius_px(z)) for z in ends]
+    return sum(abs(b - a) / max_step_px + 1.0 for a, b in zip(r[:-1], r[1:], strict=True)) + 2.0
+
+
+def estimate_psf_bank(
+    lens: Lens,
+    filmback: Filmback,
+    depth_min_mm: float,
+    depth_max_mm: float,
+    *,
+    model: str,
+    film: Film,
+    wavelengths: np.ndarray,
+    channels: int,
+    offsets: int,
+    spacing: str,
+    max_step_px: float,
+    uniform_step_mm: float,
+    energy_tol: float,
+    max_radius_px: float,
+    where: str = "psf bank",
+) -> BankEstimate:
+    """The depths, table sides and build memory of a bank; :class:`~cinelens.budget.BudgetError` first
+    when a CoC, an Airy pattern or a table would be over :data:`~cinelens.budget.MAX_EXTENT_PX` across,
+    or the bank would hold more than :data:`MAX_TABLES` tables.
+
+    The memory is the build's peak (per entry of every table the float64 model tables, one per
+    wavelength, the float64 channel mix and the float32 bank) plus the accumulation's FFTs of the largest
+    table over one output tile. Nothing large is allocated here.
+    """
+    zmin, zmax = float(depth_min_mm), float(depth_max_mm)
+    g = int(offsets)
+    wl = np.asarray(wavelengths, dtype=np.float64)
+
+    def radius_px(z):
+        return lens.coc_radius_px(z, filmback, film)
+
+    with np.errstate(all="ignore"):
+        ends = np.array([zmin, zmax])
+        if not lens.is_pinhole:
+            coc = np.asarray(radius_px(ends), dtype=np.float64)
+            k = int(np.argmax(np.where(np.isfinite(coc), coc, np.inf)))
+            check_extent(f"{where} (depth {zmin:g}..{zmax:g} mm)", "the CoC", 2.0 * float(coc[k]))
+            airy = _airy_px(lens, filmback, ends, wl, film)
+            check_extent(where, "the Airy pattern", 2.0 * float(np.max(airy)))
+        count = _node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
+        check_count(where, "the PSF tables", count, MAX_TABLES)
+        depths = depth_nodes(
+            lens, zmin, zmax, radius_px, spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm
+        )
+        if lens.is_pinhole:
+            sides = np.ones(depths.shape)
+        else:
+            r = np.asarray(radius_px(depths), dtype=np.float64)
+            a = _airy_px(lens, filmback, depths, wl, film)
+            bound = PSF_MODELS[model].table_radius_bound_px(
+                r, a, energy_tol=energy_tol, max_radius_px=max_radius_px
+            )
+            sides = 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
+        check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)
+        per_entry = 8 * len(wl) + 12 * int(channels)
+        nbytes = float(np.sum(sides * sides)) * g * g * per_entry
+        # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
+        # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
+        s_max = float(np.max(sides))
+        tile_h, tile_w = min(1024, int(filmback.height_px)), min(1024, int(filmback.width_px))
+        planes = 2 * int(channels) * g * g + 12 * int(channels)
+        nbytes += 8.0 * (s_max + tile_h) * (s_max + tile_w) * planes
+    check_memory(where, f"the {format_number(len(depths))} PSF tables and their FFTs", nbytes)
+    return BankEstimate(depths, sides.astype(np.int64), int(nbytes))
+
+
+def _airy_px(lens, filmback, depths, wavelengths, film) -> np.ndarray:
+    """Airy first-zero radius, px, at each depth for the longest wavelength."""
+    p = defocus(
+        np.asarray(depths, dtype=np.float64),
+        lens.focus_distance_mm,
+        lens.focal_length_mm,
+        lens.f_number,
+        wavelength_nm=float(np.max(wavelengths)),
+        film=film,
+    )
+    return np.asarray(p["airy_radius_mm"], dtype=np.float64) / filmback.pixel_pitch_mm
+
+
 def default_cache_dir() -> Path:
     """$CINELENS_CACHE_DIR, else $XDG_CACHE_HOME/cinelens/psf, else ~/.cache/cinelens/psf."""
     env = os.environ.get("CINELENS_CACHE_DIR")
@@ -231,6 +334,13 @@ def build_psf_bank(
     Returns
     -------
     PsfBank
+
+    Raises
+    ------
+    BudgetError
+        Before anything is built, when a CoC, the Airy pattern or a table would be over
+        :data:`~cinelens.budget.MAX_EXTENT_PX` across, or the tables would need more than the memory
+        budget (:func:`estimate_psf_bank`).
     """
     check_choice("psf model", model, PSF_MODELS)
     check_choice("film", film, FILMS)
@@ -260,9 +370,22 @@ def build_psf_bank(
     def radius_px(z):
         return lens.coc_radius_px(z, filmback, film)
 
-    depths = depth_nodes(
-        lens, zmin, zmax, radius_px, spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm
-    )
+    depths = estimate_psf_bank(
+        lens,
+        filmback,
+        zmin,
+        zmax,
+        model=model,
+        film=film,
+        wavelengths=wavelengths,
+        channels=int(weights.shape[0]),
+        offsets=offsets,
+        spacing=spacing,
+        max_step_px=max_step_px,
+        uniform_step_mm=uniform_step_mm,
+        energy_tol=energy_tol,
+        max_radius_px=max_radius_px,
+    ).depths_mm
     params = {
         "version": CACHE_VERSION,
         "model": model,
@@ -419,8 +542,25 @@ def psf_table(
             f"{lens.focal_length_mm} mm"
         )
     wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
-    r = lens.coc_radius_px(z, filmback, film)
     offs = np.array([ox]) if ox == oy else np.array([ox, oy])
+    estimate_psf_bank(
+        lens,
+        filmback,
+        z,
+        z,
+        model=model,
+        film=film,
+        wavelengths=wavelengths,
+        channels=int(weights.shape[0]),
+        offsets=offs.size,
+        spacing="uniform",
+        max_step_px=1.0,
+        uniform_step_mm=1.0,
+        energy_tol=energy_tol,
+        max_radius_px=max_radius_px,
+        where="psf table",
+    )
+    r = lens.coc_radius_px(z, filmback, film)
     (t,) = _tabulate(
         lens,
         filmback.pixel_pitch_mm,

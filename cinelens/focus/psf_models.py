@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -112,6 +112,16 @@ class PsfModel:
         """A radius outside which the energy is below ``energy_tol``, px."""
         raise NotImplementedError
 
+    def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol: float, max_radius_px: float):
+        """An upper bound on the radius of the tables :meth:`tables` builds, px (arrays broadcast).
+
+        Used to estimate a bank's size before building it (:func:`cinelens.focus.psf_bank.estimate_psf_bank`).
+        ``coc_px`` and ``airy_px`` are the geometric CoC radius and the Airy first-zero radius in pixels. The
+        default is the radial models' cap (the CoC plus 12 Airy radii and 2 px, at least ``max_radius_px``).
+        """
+        coc, airy = np.asarray(coc_px, dtype=np.float64), np.asarray(airy_px, dtype=np.float64)
+        return np.maximum(float(max_radius_px), coc + 12.0 * airy + 2.0)
+
 
 PSF_MODELS: dict[str, PsfModel] = {}
 
@@ -147,6 +157,12 @@ class LommelModel(PsfModel):
             return 0.0
         # Beyond the shadow the tail is Airy-like: energy left out ≈ 2 / (π v) (Rayleigh).
         return (spec.u + 2.0 / (math.pi * energy_tol) * 1.05 + 20.0) / spec.v_per_px
+
+    def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol, max_radius_px):
+        coc, airy = np.asarray(coc_px, dtype=np.float64), np.asarray(airy_px, dtype=np.float64)
+        support = coc + (2.0 / (math.pi * energy_tol) * 1.05 + 20.0) * airy / AIRY_FIRST_ZERO
+        cap = super().table_radius_bound_px(coc, airy, energy_tol=energy_tol, max_radius_px=max_radius_px)
+        return np.minimum(support, cap) + 1.0
 
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
         return radial_tables(
@@ -185,6 +201,9 @@ def radial_tables(
         out[i] = _delta_table(offsets)
     if not live:
         return out, radii_out, left_out
+    specs = list(specs)
+    for i in live:
+        specs[i] = _widened(model, specs[i], energy_tol, radial_step_px)
     caps = {i: _tail_cap(specs[i], max_radius_px) for i in live}
     supports = [min(model.support_radius_px(specs[i], energy_tol), caps[i]) for i in live]
     edges = _radial_edges([specs[i] for i in live], energy_tol, radial_step_px, supports)
@@ -206,6 +225,18 @@ def radial_tables(
         for j, i in enumerate(part):
             out[i], radii_out[i], left_out[i] = tabs[j], radii[j], left[j]
     return out, radii_out, left_out
+
+
+def _widened(model, spec, energy_tol: float, step_px: float):
+    """``spec``, its pattern widened to the first annulus edge when all but ``energy_tol`` of its energy lies
+    inside it (a pattern far finer than a pixel: a huge pixel pitch). The annulus method only sees the
+    energy of each annulus, so the table is the same, and the integration, whose steps are fixed in v,
+    stays bounded (each annulus is integrated in steps of a fixed width in v: a pixel 7e9 mm wide would
+    need 1e13 of them)."""
+    support = model.support_radius_px(spec, energy_tol)
+    if 0.0 < support < step_px:
+        return replace(spec, v_per_px=spec.v_per_px * support / step_px)
+    return spec
 
 
 def _tail_cap(spec, max_radius_px: float) -> float:
@@ -285,6 +316,9 @@ class DiskModel(PsfModel):
     def support_radius_px(self, spec, energy_tol):
         return spec.coc_radius_px
 
+    def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol, max_radius_px):
+        return np.asarray(coc_px, dtype=np.float64) + 1.0
+
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
         out = []
         for s in specs:
@@ -318,6 +352,9 @@ class GaussianModel(PsfModel):
 
     def support_radius_px(self, spec, energy_tol):
         return self.sigma_px(spec) * math.sqrt(2.0 * math.log(1.0 / energy_tol))
+
+    def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol, max_radius_px):
+        return np.asarray(coc_px, dtype=np.float64) / 2.0 * math.sqrt(2.0 * math.log(1.0 / energy_tol)) + 1.0
 
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
         out = []
@@ -361,6 +398,10 @@ class PolygonModel(PsfModel):
     def support_radius_px(self, spec, energy_tol: float) -> float:
         shape = spec.lens.aperture
         return float(spec.coc_radius_px) * (1.0 if shape.is_circular else equal_area_scale(shape))
+
+    def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol, max_radius_px):
+        # equal_area_scale <= 1.6 for any iris of >= 3 blades (the triangle's circumradius ratio is 1.56)
+        return np.asarray(coc_px, dtype=np.float64) * 1.6 + 2.0
 
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, **_kw) -> list[np.ndarray]:
         """(G, G, S, S) float64 tables summing to 1; sample at ``(offsets[ix], offsets[iy])`` in its pixel."""

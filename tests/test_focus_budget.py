@@ -1,0 +1,123 @@
+"""``cinelens focus`` on lens values that would hang or fill the machine: refused at once, with one line that
+names the flag, the estimate and the limit (exit 2), before any table is built."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cinelens.budget import BudgetError, memory_limit, set_max_memory
+from cinelens.camera import Filmback, Lens
+from cinelens.cli.app import app
+from cinelens.focus.psf_bank import build_psf_bank, estimate_psf_bank
+from cinelens.image import write_exr
+
+runner = CliRunner()
+W, H = 24, 16  # the fuzzed image size
+LENS = {"--focal-length": "50", "--f-stop": "2", "--focus": "3000", "--gate": "36x24"}
+
+
+@pytest.fixture(autouse=True)
+def _default_budget():
+    yield
+    set_max_memory()
+
+
+def _beauty(tmp_path: Path) -> Path:
+    rgb = np.full((H, W, 3), 0.5, np.float32)
+    z = np.full((H, W), 3000.0, np.float32)
+    z[:, W // 2 :] = 12000.0
+    return write_exr(tmp_path / "beauty.exr", {"R,G,B": rgb, "Z": z})
+
+
+def _focus(tmp_path, *extra, **lens):
+    args = dict(LENS, **{f"--{k.replace('_', '-')}": v for k, v in lens.items()})
+    flat = [x for kv in args.items() for x in kv]
+    t0 = time.perf_counter()
+    res = runner.invoke(
+        app, ["focus", str(_beauty(tmp_path)), "-o", str(tmp_path / "o.exr"), "--no-preview", *flat, *extra]
+    )
+    return res, time.perf_counter() - t0
+
+
+@pytest.mark.parametrize(
+    "option,value,message",
+    [
+        ("f_stop", "1e-30", "--f-stop 1e-30, --focal-length 50, --focus 3000, --gate 36x24: the CoC would be"),
+        ("f_stop", "6e-5", "PSF tables and their FFTs would need"),
+        ("f_stop", "1e308", "the Airy pattern would be"),
+        ("gate", "0.00025", "PSF tables and their FFTs would need"),
+        ("f_stop", "4131654", "PSF tables and their FFTs would need"),
+    ],
+)
+def test_extreme_lens_values_are_refused_at_once(tmp_path, option, value, message):
+    res, elapsed = _focus(tmp_path, "--max-memory", "8G", **{option: value})
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("cinelens: error: "), res.output
+    assert message in lines[0]
+    assert f"--{option.replace('_', '-')} {value}" in lines[0]
+    assert ("at most 65 536 px is supported" in lines[0]) or ("the memory budget is 8 GiB" in lines[0])
+    assert elapsed < 5.0
+    assert not (tmp_path / "o.exr").exists()
+
+
+def test_a_gate_kilometres_wide_is_quick(tmp_path):
+    # pixels 7e9 mm wide: every pattern is far inside its pixel (the annulus integration once needed 103 TiB)
+    res, elapsed = _focus(tmp_path, gate="176454789386", psf="lommel")
+    assert res.exit_code == 0, res.output
+    assert elapsed < 10.0
+
+
+def test_a_small_budget_refuses_an_ordinary_frame_and_none_lifts_it(tmp_path):
+    res, _ = _focus(tmp_path, "--max-memory", "1K", psf="disk")
+    assert res.exit_code == 2, res.output
+    assert "PSF tables and their FFTs would need" in res.output and "the memory budget is 1 KiB (--max-memory)" in res.output
+    res, _ = _focus(tmp_path, "--max-memory", "none", psf="disk")
+    assert res.exit_code == 0, res.output
+
+
+def test_no_limit_keeps_the_hard_caps(tmp_path):
+    res, elapsed = _focus(tmp_path, "--max-memory", "none", f_stop="1e-30")
+    assert res.exit_code == 2 and "at most 65 536 px is supported" in res.output
+    assert elapsed < 5.0
+
+
+def test_estimate_bounds_the_bank_it_builds():
+    lens = Lens(50.0, 2.0, 3000.0)
+    fb = Filmback(36.0, 24.0, 96, 64)
+    for model in ("lommel", "disk", "gaussian", "polygon"):
+        bank = build_psf_bank(lens, fb, 1000.0, 20000.0, model=model, cache=False)
+        est = estimate_psf_bank(
+            lens,
+            fb,
+            1000.0,
+            20000.0,
+            model=model,
+            film="fixed-fov",
+            wavelengths=np.array([550.0]),
+            channels=1,
+            offsets=2,
+            spacing="error-bounded",
+            max_step_px=0.25,
+            uniform_step_mm=10.0,
+            energy_tol=1e-4,
+            max_radius_px=256.0,
+        )
+        assert len(est.depths_mm) == len(bank.tables)
+        assert all(s >= t for s, t in zip(est.table_sides_px, bank.sizes, strict=True)), model
+        built = sum(t.numel() * 4 for t in bank.tables)
+        assert built <= est.bytes <= 64 * max(built, 2**20), model
+
+
+def test_library_names_its_parameters():
+    lens = Lens(50.0, 1e-30, 3000.0)
+    fb = Filmback(36.0, 24.0, W, H)
+    with pytest.raises(BudgetError, match=r"^psf bank \(depth 1000\.\.20000 mm\): the CoC would be"):
+        build_psf_bank(lens, fb, 1000.0, 20000.0, cache=False)
+    with memory_limit(1024), pytest.raises(BudgetError, match="the memory budget is 1 KiB"):
+        build_psf_bank(Lens(50.0, 2.0, 3000.0), fb, 1000.0, 20000.0, cache=False)
