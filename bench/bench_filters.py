@@ -92,6 +92,22 @@ def run(report) -> None:
         t = _median_time(lambda: diffraction_filter(img, iris, scale_px=4.0, size=127, cache=cache), reps)
         report.add(f"diffraction filter {w}x{h}, 127 px kernel cached", t, "s", note=f"median of {reps}")
 
+        # `cinelens filter diffraction` with its defaults (6 blades, f/8, a 36 mm gate, 127 px kernel): the
+        # kernel is built (not cached) per frame width; at 480 px the Airy pattern is sub-pixel (fast path)
+        for fw, fh in ((480, 270), (1920, 1080)):
+            frame = (torch.rand(1, 3, fh, fw, generator=g) * 0.05).to(dev)
+            frame[0, :, fh // 2, fw // 2] = 2000.0
+            sc = pattern_scale_px(550, 8, 36.0 / fw)
+            t0 = time.perf_counter()
+            diffraction_filter(frame, ApertureShape(6), scale_px=sc, size=127, cache=None)
+            report.add(
+                f"filter diffraction defaults {fw}x{fh} (kernel built)",
+                time.perf_counter() - t0,
+                "s",
+                note=f"Airy radius {0.6098 * sc:.3g} px; 21 wavelengths"
+                + ("; sub-pixel fast path" if 0.6098 * sc * 780 / 550 < 0.5 else ""),
+            )
+
         model = BrownConrady(-0.05, 0.01, 0.0, 0.0005, -0.0005)
         _MAP_CACHE.clear()
         t0 = time.perf_counter()

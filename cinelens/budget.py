@@ -149,11 +149,11 @@ def format_number(x: float) -> str:
     x = float(x)
     if not math.isfinite(x):
         return str(x)
-    if x == int(x) and abs(x) < 1e9:
+    if x == int(x) and abs(x) < 1e7:
         return f"{int(x):,}".replace(",", " ")
-    if 1e-3 <= abs(x) < 1e6:
+    if 1e-3 <= abs(x) < 1e4:
         return f"{x:.3g}"
-    return f"{x:.2g}".replace("e+", "e").replace("e0", "e").replace("e-0", "e-")
+    return f"{x:.3g}".replace("e+", "e").replace("e0", "e").replace("e-0", "e-")
 
 
 def check_extent(where: str, what: str, px: float, limit: int = MAX_EXTENT_PX) -> None:
@@ -164,12 +164,13 @@ def check_extent(where: str, what: str, px: float, limit: int = MAX_EXTENT_PX) -
     """
     if not (math.isfinite(px) and px <= limit):
         raise BudgetError(
-            where, f"{what} would be {format_number(px)} px across; at most {format_number(limit)} px is supported"
+            where,
+            f"{what} would be {format_number(px)} px across; at most {format_number(limit)} px is supported",
         )
 
 
 def check_count(where: str, what: str, count: float, limit: float) -> None:
-    """Raise :class:`BudgetError` unless ``count`` (of ``what``, e.g. "diffraction orders") is at most ``limit``."""
+    """Raise :class:`BudgetError` unless ``count`` (of ``what``, e.g. "the orders") is at most ``limit``."""
     if not (math.isfinite(count) and count <= limit):
         raise BudgetError(
             where, f"{what} would number {format_number(count)}; at most {format_number(limit)} are supported"

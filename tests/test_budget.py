@@ -103,7 +103,10 @@ def test_checks_are_one_line_input_errors():
         check_count("n", "the orders", 2000, 1000)
     with pytest.raises(BudgetError) as e:
         check_memory("focus", "the PSF tables", 58.6 * 2**30, 12 * 2**30)
-    assert str(e.value) == "focus: the PSF tables would need 58.6 GiB; the memory budget is 12 GiB (--max-memory)"
+    assert (
+        str(e.value)
+        == "focus: the PSF tables would need 58.6 GiB; the memory budget is 12 GiB (--max-memory)"
+    )
     assert "\n" not in str(e.value)
     check_memory("focus", "the PSF tables", 11 * 2**30, 12 * 2**30)
     with pytest.raises(BudgetError, match="cannot be allocated"):
@@ -121,6 +124,8 @@ def test_every_allocating_command_has_max_memory(command):
 
 
 def test_bad_max_memory_is_one_line_exit_2(tmp_path):
-    res = runner.invoke(app, ["filter", "star", str(tmp_path / "x.exr"), "-o", "o.exr", "--max-memory", "lots"])
+    res = runner.invoke(
+        app, ["filter", "star", str(tmp_path / "x.exr"), "-o", "o.exr", "--max-memory", "lots"]
+    )
     assert res.exit_code == 2, res.output
     assert "--max-memory: invalid value 'lots'" in res.output

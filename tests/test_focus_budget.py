@@ -47,7 +47,11 @@ def _focus(tmp_path, *extra, **lens):
 @pytest.mark.parametrize(
     "option,value,message",
     [
-        ("f_stop", "1e-30", "--f-stop 1e-30, --focal-length 50, --focus 3000, --gate 36x24: the CoC would be"),
+        (
+            "f_stop",
+            "1e-30",
+            "--f-stop 1e-30, --focal-length 50, --focus 3000, --gate 36x24: the CoC would be",
+        ),
         ("f_stop", "6e-5", "PSF tables and their FFTs would need"),
         ("f_stop", "1e308", "the Airy pattern would be"),
         ("gate", "0.00025", "PSF tables and their FFTs would need"),
@@ -76,7 +80,10 @@ def test_a_gate_kilometres_wide_is_quick(tmp_path):
 def test_a_small_budget_refuses_an_ordinary_frame_and_none_lifts_it(tmp_path):
     res, _ = _focus(tmp_path, "--max-memory", "1K", psf="disk")
     assert res.exit_code == 2, res.output
-    assert "PSF tables and their FFTs would need" in res.output and "the memory budget is 1 KiB (--max-memory)" in res.output
+    assert (
+        "PSF tables and their FFTs would need" in res.output
+        and "the memory budget is 1 KiB (--max-memory)" in res.output
+    )
     res, _ = _focus(tmp_path, "--max-memory", "none", psf="disk")
     assert res.exit_code == 0, res.output
 

@@ -7,11 +7,15 @@ the two optical filters (``star``, ``diffraction``); the geometric one is in
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 
 import typer
 
+from cinelens.budget import BudgetError
 from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
 from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
@@ -121,6 +125,54 @@ def _cache(cache_dir: Path | None):
     return KernelCache(directory=cache_dir) if cache_dir is not None else KERNEL_CACHE
 
 
+def _at_flag(err: BudgetError, flags: dict[str, str | None]) -> BudgetError:
+    """``err`` located at the flag that set the library parameter it names (``length_px 1e5`` ->
+    ``--length 1e5``); ``flags`` maps parameter names to ``"--flag text"`` (None: keep the library's)."""
+    name = err.where.split(" ", 1)[0]
+    where = flags.get(name)
+    return err.at(where) if where else err
+
+
+class _LazyProgress:
+    """A rich progress bar on stderr that appears only once the work has taken over ``delay`` seconds,
+    and never when ``enabled`` is false (``--quiet``, stderr not a terminal)."""
+
+    def __init__(
+        self, description: str, enabled: bool, delay: float = 1.0, console=None, clock=time.monotonic
+    ):
+        self.description, self.enabled, self.delay = description, enabled, delay
+        self.console, self.clock = console, clock
+        self.t0 = clock()
+        self._bar = None
+        self._task = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self._bar is None:
+            if self.clock() - self.t0 < self.delay:
+                return
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                console=self.console or Console(stderr=True),
+                transient=True,
+            )
+            self._bar.start()
+            self._task = self._bar.add_task(self.description, total=total)
+        self._bar.update(self._task, completed=done, total=total)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+
+
 # ------------------------------------------------------------------------------------------- star
 
 
@@ -160,10 +212,15 @@ def star(
         "8", "--f-stop", help="f-number: sets the iris pattern's scale with --pixel-um."
     ),
     pixel_um: str = typer.Option(None, "--pixel-um", help="Pixel pitch, µm (default: a 36 mm wide gate)."),
-    size: int = typer.Option(None, "--size", help="Kernel side, px, odd (default 1.25x the reddest spike)."),
+    size: int = typer.Option(
+        None,
+        "--size",
+        help="Kernel side, px, odd (default 1.25x the reddest spike, at most twice the image's diagonal).",
+    ),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
+    max_memory: str = max_memory_option(),
 ) -> None:
     """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders."""
     from cinelens.filters.kernels import STAR_POINTS
@@ -189,20 +246,34 @@ def star(
             f"less than --length ({length_px:g} px)",
         )
     rgb = to_tensor(img.pixels, idx, dev)
-    out = star_filter(
-        rgb,
-        points,
-        strength=s,
-        rotation_deg=rot,
-        length_px=length_px,
-        spacing_px=spacing_px,
-        threshold=thr,
-        falloff_px=fo,
-        aperture=ap,
-        scale_px=_scale(None, f_stop, pixel_um, img.width),
-        size=size,
-        cache=_cache(cache_dir),
-    )
+    length_flag = f"--length {length}" if length is not None else f"--length (default {length_px:g} px)"
+    pattern_flag = f"--f-stop {f_stop}" + (f" with --pixel-um {pixel_um}" if pixel_um is not None else "")
+    try:
+        out = star_filter(
+            rgb,
+            points,
+            strength=s,
+            rotation_deg=rot,
+            length_px=length_px,
+            spacing_px=spacing_px,
+            threshold=thr,
+            falloff_px=fo,
+            aperture=ap,
+            scale_px=_scale(None, f_stop, pixel_um, img.width),
+            size=size,
+            cache=_cache(cache_dir),
+        )
+    except BudgetError as err:
+        raise _at_flag(
+            err,
+            {
+                "length_px": length_flag,
+                "size": f"--size {size}" if size is not None else length_flag,
+                "spacing_px": f"--spacing {spacing}" if spacing is not None else length_flag,
+                "scale_px": pattern_flag,
+                "image": f"{input}",
+            },
+        ) from None
     meta = {
         "filter": "star",
         "star": {
@@ -245,6 +316,10 @@ def diffraction(
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
+    quiet: bool = typer.Option(
+        False, "--quiet", "-q", help="No progress bar (it shows on a terminal after 1 s)."
+    ),
+    max_memory: str = max_memory_option(),
 ) -> None:
     """Diffraction of the iris: the band-integrated |FFT(pupil)|² (Airy rings, blade spikes)."""
     from cinelens.filters.star import diffraction_filter
@@ -257,15 +332,29 @@ def diffraction(
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
     sc = _scale(scale, f_stop, pixel_um, img.width)
-    out = diffraction_filter(
-        to_tensor(img.pixels, idx, dev),
-        ap,
-        scale_px=sc,
-        size=size,
-        strength=s,
-        threshold=thr,
-        cache=_cache(cache_dir),
+    pattern_flag = (
+        f"--scale {scale}"
+        if scale is not None
+        else f"--f-stop {f_stop}" + (f" with --pixel-um {pixel_um}" if pixel_um is not None else "")
     )
+    bar = _LazyProgress("diffraction kernel", enabled=not quiet and sys.stderr.isatty())
+    try:
+        out = diffraction_filter(
+            to_tensor(img.pixels, idx, dev),
+            ap,
+            scale_px=sc,
+            size=size,
+            strength=s,
+            threshold=thr,
+            cache=_cache(cache_dir),
+            progress=bar,
+        )
+    except BudgetError as err:
+        raise _at_flag(
+            err, {"size": f"--size {size}", "scale_px": pattern_flag, "image": f"{input}"}
+        ) from None
+    finally:
+        bar.close()
     meta = {
         "filter": "diffraction",
         "diffraction": {

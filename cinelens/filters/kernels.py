@@ -32,10 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cinelens.budget import BudgetError, check_count, check_extent, check_memory, format_number
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.image.atomic import atomic_path
-from cinelens.optics.aperture import fraunhofer_psf
+from cinelens.optics.aperture import MAX_FFT_SIZE, MIN_PUPIL_SAMPLES, fraunhofer_psf
+from cinelens.optics.lommel import AIRY_FIRST_ZERO
 from cinelens.optics.spectrum import (
     DEFAULT_WAVELENGTH_NM,
     VISIBLE_BAND_NM,
@@ -46,6 +48,13 @@ from cinelens.threads import torch_threads
 
 #: Star filter point counts and the number of crossed gratings that make them.
 STAR_POINTS: dict[int, int] = {4: 2, 6: 3, 8: 4}
+#: Most diffraction orders one star grating may put inside its kernel.
+MAX_ORDERS: int = 1 << 20
+#: The Airy first dark ring in pixels is this times the pattern scale (``AIRY_FIRST_ZERO / 2π``).
+AIRY_PER_SCALE: float = AIRY_FIRST_ZERO / (2.0 * math.pi)
+#: Sub-pixel fast path of the diffraction kernel: the energy the pattern may put beyond the part of the
+#: kernel that is computed (it is folded back in by the FFT's periodicity and the normalisation).
+SUBPIXEL_TAIL_ENERGY: float = 0.005
 
 
 # --------------------------------------------------------------------------- cache
@@ -174,6 +183,7 @@ def diffraction_kernel(
     band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
     device: torch.device | str | None = None,
     cache: KernelCache | None = KERNEL_CACHE,
+    progress=None,
 ) -> torch.Tensor:
     """Band-integrated RGB Fraunhofer PSF of the iris.
 
@@ -192,14 +202,29 @@ def diffraction_kernel(
     device
         Device of the returned kernel.
     cache : KernelCache or None
+    progress : callable, optional
+        ``progress(done, total)`` after each wavelength of a build (not called on a cache hit).
 
     Returns
     -------
     torch.Tensor, (3, size, size) float32
         Linear-sRGB kernel; every channel sums to 1.
+
+    Notes
+    -----
+    Sub-pixel fast path: when the Airy pattern of the longest wavelength lies inside the centre pixel
+    (first dark ring < 0.5 px), only the centre of the kernel that holds all but
+    :data:`SUBPIXEL_TAIL_ENERGY` of the light is computed (:func:`subpixel_extent`) and the rest is zero.
+    The tail left out is folded back in by the FFT's periodicity and the normalisation, so no light is
+    lost; any pixel of a filtered image moves by at most ``2 · strength · SUBPIXEL_TAIL_ENERGY`` of the
+    image's peak against the full kernel.
+
+    Raises :class:`~cinelens.budget.BudgetError` before building when the kernel is over the hard cap,
+    the pattern is wider than the whole kernel, or the build would exceed the memory budget.
     """
     size = _odd("size", size)
     scale_px = _positive("scale_px", scale_px)
+    check_diffraction_kernel(size, scale_px, band_nm)
     params = {
         "aperture": _aperture_params(aperture),
         "size": size,
@@ -210,22 +235,73 @@ def diffraction_kernel(
     arr = cache.get(key) if cache is not None else None
     if arr is None:
         with torch_threads(1, device):  # many small FFTs: one CPU thread is fastest
-            arr = _build_diffraction(aperture, size, scale_px, band_nm, device)
+            arr = _build_diffraction(aperture, size, scale_px, band_nm, device, progress)
         if cache is not None:
             cache.put(key, arr)
     return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
 
 
-def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device) -> np.ndarray:
+def subpixel_extent(size: int, scale_px: float, band_nm=VISIBLE_BAND_NM) -> int:
+    """Side of the part of a diffraction kernel that the sub-pixel fast path computes (``size`` if none).
+
+    The fast path applies when the longest wavelength's Airy first dark ring lies inside the centre pixel
+    (``AIRY_PER_SCALE · s_red < 0.5`` px). Beyond radius ``r`` px the pattern holds the energy
+    ``1 - EE ≈ 1 / (π² ν)`` at pupil frequency ``ν = r / s`` (the Airy asymptote ``2 / (π v)``, ``v =
+    2πν``); straight blades carry up to twice that (their perimeter is longer than the circle's), so the
+    computed part reaches ``r = 2 s_red / (π² SUBPIXEL_TAIL_ENERGY)`` pixels.
+    """
+    s_red = scale_px * band_nm[1] / DEFAULT_WAVELENGTH_NM
+    if AIRY_PER_SCALE * s_red >= 0.5:
+        return size
+    r = 2.0 * s_red / (math.pi**2 * SUBPIXEL_TAIL_ENERGY)
+    return min(size, 2 * int(math.ceil(r)) + 1)
+
+
+def _fraunhofer_fft_side(size: int, scale_px: float) -> int:
+    """The FFT side :func:`~cinelens.optics.aperture.fraunhofer_psf` uses (its own rule, for estimates)."""
+    o = max(1, math.ceil(2.5 / scale_px))
+    o += 1 - o % 2
+    n = min(size * o, MAX_FFT_SIZE)
+    return int(max(n, min(MAX_FFT_SIZE, math.ceil(MIN_PUPIL_SAMPLES * o * scale_px / 2.0)))) + 1
+
+
+def _check_pattern_fits(where: str, size: int, scale_px: float, band_nm) -> None:
+    airy = AIRY_PER_SCALE * scale_px * band_nm[0] / DEFAULT_WAVELENGTH_NM
+    if airy > size:
+        raise BudgetError(
+            where,
+            f"the iris pattern's Airy radius would be {format_number(airy)} px, more than the whole "
+            f"{size} px kernel; at most {size} px is supported",
+        )
+
+
+def check_diffraction_kernel(size: int, scale_px: float, band_nm=VISIBLE_BAND_NM) -> None:
+    """Raise :class:`~cinelens.budget.BudgetError` when :func:`diffraction_kernel` should not build."""
+    check_extent(f"size {size}", "the diffraction kernel", size)
+    _check_pattern_fits(f"scale_px {format_number(scale_px)}", size, scale_px, band_nm)
+    inner = subpixel_extent(size, scale_px, band_nm)
+    nfft = _fraunhofer_fft_side(inner, scale_px * band_nm[0] / DEFAULT_WAVELENGTH_NM)
+    # the pupil and its FFT (about ten float64 planes), the float64 sum of three channels and its copies
+    check_memory(f"size {size}", "the diffraction kernel", 80.0 * nfft * nfft + 60.0 * size * size)
+
+
+def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device, progress=None) -> np.ndarray:
     wl = band_wavelengths(band_nm)
     w = spectral_weights(wl)
-    acc = torch.zeros(3, size, size, dtype=torch.float64, device=device)
+    inner = subpixel_extent(size, scale_px, band_nm)
+    acc = torch.zeros(3, inner, inner, dtype=torch.float64, device=device)
     for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
         psf = fraunhofer_psf(
-            aperture, size, scale_px * lam / DEFAULT_WAVELENGTH_NM, device=device, dtype=torch.float64
+            aperture, inner, scale_px * lam / DEFAULT_WAVELENGTH_NM, device=device, dtype=torch.float64
         )
         acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
-    return (acc / acc.sum(dim=(1, 2), keepdim=True)).to(torch.float32).cpu().numpy()
+        if progress is not None:
+            progress(i + 1, len(wl))
+    acc = acc / acc.sum(dim=(1, 2), keepdim=True)
+    if inner < size:
+        p = (size - inner) // 2
+        acc = torch.nn.functional.pad(acc, (p, p, p, p))
+    return acc.to(torch.float32).cpu().numpy()
 
 
 # --------------------------------------------------------------------------- star kernel
@@ -374,7 +450,15 @@ def star_kernel(
     falloff_px = float(falloff_px)
     if not (math.isfinite(falloff_px) and falloff_px >= 0):
         raise OptionError("falloff_px", falloff_px, "a number of pixels >= 0 (0: none)")
-    size = default_star_size(length_px, band_nm) if size is None else _odd("size", size)
+    if size is None:
+        where = f"length_px {format_number(length_px)}"
+        reach = 1.25 * length_px * band_nm[1] / DEFAULT_WAVELENGTH_NM
+        check_extent(where, "the star kernel", 2.0 * reach + 1.0)
+        size = default_star_size(length_px, band_nm)
+    else:
+        size = _odd("size", size)
+        where = f"size {size}"
+    check_star_kernel(where, size, spacing_px, scale_px, band_nm)
     params = {
         "points": int(points),
         "rotation_deg": float(rotation_deg),
@@ -395,6 +479,34 @@ def star_kernel(
         if cache is not None:
             cache.put(key, arr)
     return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
+
+
+def check_star_kernel(
+    where: str, size: int, spacing_px: float, scale_px: float, band_nm=VISIBLE_BAND_NM
+) -> None:
+    """Raise :class:`~cinelens.budget.BudgetError` when :func:`star_kernel` cannot or should not build.
+
+    ``where`` names the input that set ``size`` (``size`` or ``length_px``).
+    """
+    check_extent(where, "the star kernel", size)
+    nfft = 2 * size + 1
+    half = (nfft // 2 - 1) if nfft > 2 else 0
+    step = spacing_px * band_nm[0] / DEFAULT_WAVELENGTH_NM  # the bluest, densest orders
+    sp = f"spacing_px {format_number(spacing_px)}"
+    check_count(sp, "the diffraction orders of one grating", 2.0 * math.floor(half / step) + 1.0, MAX_ORDERS)
+    red = spacing_px * band_nm[1] / DEFAULT_WAVELENGTH_NM  # every wavelength needs an order in the kernel
+    if red > size // 2:
+        raise BudgetError(
+            sp,
+            f"the first diffraction order would land {format_number(red)} px out, outside the {size} px "
+            f"kernel; at most {size // 2} px is supported",
+        )
+    _check_pattern_fits(f"scale_px {format_number(scale_px)}", size, scale_px, band_nm)
+    psf_size = min(size, 2 * int(math.ceil(8.0 * scale_px * band_nm[1] / DEFAULT_WAVELENGTH_NM)) + 1)
+    fft = _fraunhofer_fft_side(max(psf_size, 3), scale_px * band_nm[0] / DEFAULT_WAVELENGTH_NM)
+    # per wavelength: the comb grids, their spectra and the lattice (float64 / complex128 planes of the
+    # (2 size + 1)² grid), the iris pattern's FFT, the float64 sum of three channels
+    check_memory(where, "the star kernel", 96.0 * nfft * nfft + 80.0 * fft * fft + 60.0 * size * size)
 
 
 def _build_star(p: dict, aperture, device) -> torch.Tensor:

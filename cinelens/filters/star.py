@@ -14,10 +14,17 @@ import math
 
 import torch
 
+from cinelens.budget import check_memory
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
-from cinelens.filters.convolve import check_image, fft_convolve
-from cinelens.filters.kernels import KERNEL_CACHE, KernelCache, diffraction_kernel, star_kernel
+from cinelens.filters.convolve import check_image, fft_convolve, next_fast_len
+from cinelens.filters.kernels import (
+    KERNEL_CACHE,
+    KernelCache,
+    default_star_size,
+    diffraction_kernel,
+    star_kernel,
+)
 from cinelens.optics.spectrum import VISIBLE_BAND_NM
 
 #: Rec.709 luminance weights (linear RGB), for the threshold.
@@ -87,9 +94,28 @@ def apply_kernel(
     s = _strength(strength)
     if s == 0.0:
         return image.clone()
+    b, c, ih, iw = image.shape
+    ks = int(kernel.shape[-1])
+    fh, fw = next_fast_len(ih + ks - 1), next_fast_len(iw + ks - 1)
+    # the padded image, its spectrum, the kernel's spectrum and the product (complex64), the result
+    check_memory("image", "the convolution", 24.0 * b * c * fh * fw + 8.0 * c * fh * fw)
     h = diffracted_part(image, threshold)
     k = kernel.to(image.device)
     return image - s * h + s * fft_convolve(h, k, border)
+
+
+def image_star_size(image: torch.Tensor, length_px: float, band_nm=VISIBLE_BAND_NM) -> int | None:
+    """The default star kernel side for ``image``: :func:`~cinelens.filters.kernels.default_star_size`, but
+    no wider than twice the image's diagonal (no spike can reach farther into the frame); None when
+    ``length_px`` is invalid (the kernel builder reports it)."""
+    try:
+        length = float(length_px)
+    except (TypeError, ValueError):
+        return None
+    if not (math.isfinite(length) and length > 0):
+        return None
+    frame = 2 * int(math.ceil(math.hypot(image.shape[-2], image.shape[-1]))) + 1
+    return min(default_star_size(length, band_nm), frame)
 
 
 def star_filter(
@@ -112,7 +138,8 @@ def star_filter(
     """Cross-screen star filter (4-, 6- or 8-point) on a scene-linear image.
 
     See :func:`cinelens.filters.kernels.star_kernel` for the physics and the parameters; ``strength`` is
-    the fraction of light diffracted into the spikes, ``threshold`` an optional luminance floor.
+    the fraction of light diffracted into the spikes, ``threshold`` an optional luminance floor. The default
+    ``size`` is :func:`image_star_size` (the kernel builder's default, at most twice the image's diagonal).
 
     Shape: input (B, C, H, W) with C = 3 (RGB; use ``image[:, :3]`` for RGBA), output the same.
     """
@@ -123,6 +150,8 @@ def star_filter(
     _threshold(threshold)
     if s == 0.0:
         return image.clone()
+    if size is None:
+        size = image_star_size(image, length_px, band_nm)
     k = star_kernel(
         points,
         rotation_deg=rotation_deg,
@@ -151,12 +180,15 @@ def diffraction_filter(
     border: str = "reflect",
     band_nm: tuple[float, float, float] = VISIBLE_BAND_NM,
     cache: KernelCache | None = KERNEL_CACHE,
+    progress=None,
 ) -> torch.Tensor:
     """Convolve with the band-integrated Fraunhofer PSF of the iris (Airy for a circle, spikes for blades).
 
     ``scale_px`` is ``2 λ n / p`` at 550 nm (:func:`cinelens.optics.aperture.pattern_scale_px`); the Airy
     first dark ring lies at ``0.61 scale_px`` pixels. ``strength`` 1 is the physical lens (all light passes
-    the iris); less mixes in the undiffracted image.
+    the iris); less mixes in the undiffracted image. ``progress(done, total)`` is called during a kernel
+    build (:func:`~cinelens.filters.kernels.diffraction_kernel`, which also documents the sub-pixel fast
+    path).
 
     Shape: input (B, 3, H, W), output the same.
     """
@@ -168,7 +200,13 @@ def diffraction_filter(
     if s == 0.0:
         return image.clone()
     k = diffraction_kernel(
-        aperture, size=size, scale_px=scale_px, band_nm=band_nm, device=image.device, cache=cache
+        aperture,
+        size=size,
+        scale_px=scale_px,
+        band_nm=band_nm,
+        device=image.device,
+        cache=cache,
+        progress=progress,
     )
     return apply_kernel(image, k, s, threshold, border)
 
