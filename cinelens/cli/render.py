@@ -21,6 +21,7 @@ from rich.table import Table
 
 from cinelens import farm
 from cinelens.cli._common import parse_choice, parse_number, parse_resolution
+from cinelens.cli._memory import max_memory_option
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, OptionError
 from cinelens.optics.thin_lens import FILMS
@@ -58,6 +59,7 @@ def render(
     ),
     psf: str | None = typer.Option(None, "--psf", help="PSF model: lommel, disk, gaussian, polygon."),
     aa_levels: int = typer.Option(2, "--aa-levels", help="Adaptive antialiasing depth of the tracer (0-8)."),
+    max_memory: str | None = max_memory_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
 
@@ -37,6 +38,7 @@ def trace(
         "1", "--scale", help="Resolution scale (0.25: a quarter-size proxy, same gate)."
     ),
     device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
+    max_memory: str | None = max_memory_option(),
 ) -> None:
     """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
 

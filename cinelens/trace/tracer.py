@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from cinelens.budget import check_extent, check_memory, format_number
 from cinelens.errors import OptionError
 from cinelens.samples.buffer import SampleBuffer
 from cinelens.scene.types import Frame
@@ -32,6 +33,23 @@ from cinelens.trace.motion import motion_vectors
 from cinelens.trace.sampler import AdaptiveResult, adaptive_sample, pixel_image
 from cinelens.trace.settings import TraceSettings
 from cinelens.trace.shade import shade
+
+#: Memory per point of the tracer's first pass (the ray, hit, shading and sample tensors of one lattice
+#: point), bytes: the estimate :func:`check_trace` holds against the memory budget.
+TRACE_BYTES_PER_POINT: int = 256
+
+
+def check_trace(width_px: int, height_px: int, margin_px: int) -> None:
+    """Raise :class:`~cinelens.budget.BudgetError` before tracing a raster (plus its overscan margin) whose
+    first pass alone (one point per pixel corner) would be over the extent cap or the memory budget;
+    adaptive refinement adds points only where pixels are split."""
+    w, h = int(width_px) + 2 * int(margin_px), int(height_px) + 2 * int(margin_px)
+    where = f"resolution {width_px}x{height_px}" + (f" with {margin_px} px overscan" if margin_px else "")
+    check_extent(where, "the traced raster", max(w, h))
+    points = (w + 1) * (h + 1)
+    check_memory(
+        where, f"the tracer's first pass ({format_number(points)} points)", TRACE_BYTES_PER_POINT * points
+    )
 
 
 @dataclass
@@ -137,6 +155,7 @@ class Tracer:
         fb = self.camera.filmback
         W, H = fb.width_px, fb.height_px
         margin = int(math.ceil(self.settings.overscan_px - 1e-9))
+        check_trace(W, H, margin)
         res: AdaptiveResult = adaptive_sample(
             W, H, margin, self.settings.aa_levels, self.settings.aa_threshold, self.trace_points, self.device
         )
