@@ -149,9 +149,9 @@ def format_number(x: float) -> str:
     x = float(x)
     if not math.isfinite(x):
         return str(x)
-    if x == int(x) and abs(x) < 1e7:
-        return f"{int(x):,}".replace(",", " ")
-    if 1e-3 <= abs(x) < 1e4:
+    if abs(x) < 1e7 and (x == int(x) or abs(x) >= 1000):
+        return f"{round(x):,}".replace(",", " ")
+    if 1e-3 <= abs(x) < 1000:
         return f"{x:.3g}"
     return f"{x:.3g}".replace("e+", "e").replace("e0", "e").replace("e-0", "e-")
 

@@ -129,3 +129,26 @@ def test_bad_max_memory_is_one_line_exit_2(tmp_path):
     )
     assert res.exit_code == 2, res.output
     assert "--max-memory: invalid value 'lots'" in res.output
+
+
+def test_tracer_checks_its_first_pass_before_tracing():
+    from cinelens.trace.tracer import check_trace
+
+    check_trace(1920, 1080, 8)
+    with pytest.raises(BudgetError, match="^resolution 100000x10: the traced raster would be 100 000 px across"):
+        check_trace(100_000, 10, 0)
+    with memory_limit(2**20), pytest.raises(BudgetError) as e:
+        check_trace(1920, 1080, 4)
+    assert str(e.value).startswith("resolution 1920x1080 with 4 px overscan: the tracer's first pass")
+    assert "the memory budget is 1 MiB (--max-memory)" in str(e.value)
+
+
+def test_trace_command_refuses_over_its_budget(tmp_path):
+    from tests._shot_util import simple_shot
+
+    shot = tmp_path / "s.usda"
+    simple_shot(shot, resolution=(64, 48))
+    res = runner.invoke(app, ["trace", str(shot), "-o", str(tmp_path / "out"), "--max-memory", "64K"])
+    assert res.exit_code == 2, res.output
+    assert "resolution 64x48: the tracer's first pass (3 185 points) would need" in res.output
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

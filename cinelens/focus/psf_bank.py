@@ -205,7 +205,7 @@ def estimate_psf_bank(
     or the bank would hold more than :data:`MAX_TABLES` tables.
 
     The memory is the build's peak (per entry of every table the float64 model tables, one per
-    wavelength, the float64 channel mix and the float32 bank) plus the accumulation's FFTs of the largest
+    wavelength, the float64 channel mix when there is one, and the float32 bank) plus the accumulation's FFTs of the largest
     table over one output tile. Nothing large is allocated here.
     """
     zmin, zmax = float(depth_min_mm), float(depth_max_mm)
@@ -226,7 +226,13 @@ def estimate_psf_bank(
         count = _node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
         check_count(where, "the PSF tables", count, MAX_TABLES)
         depths = depth_nodes(
-            lens, zmin, zmax, radius_px, spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm
+            lens,
+            zmin,
+            zmax,
+            radius_px,
+            spacing=spacing,
+            max_step_px=max_step_px,
+            uniform_step_mm=uniform_step_mm,
         )
         if lens.is_pinhole:
             sides = np.ones(depths.shape)
@@ -238,7 +244,8 @@ def estimate_psf_bank(
             )
             sides = 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
         check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)
-        per_entry = 8 * len(wl) + 12 * int(channels)
+        mixed = len(wl) > 1 or int(channels) > 1  # one wavelength into one channel is not copied
+        per_entry = 8 * len(wl) + (8 * int(channels) if mixed else 0) + 4 * int(channels)
         nbytes = float(np.sum(sides * sides)) * g * g * per_entry
         # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
         # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
