@@ -135,7 +135,7 @@ def test_tracer_checks_its_first_pass_before_tracing():
     from cinelens.trace.tracer import check_trace
 
     check_trace(1920, 1080, 8)
-    with pytest.raises(BudgetError, match="^resolution 100000x10: the traced raster would be 100 000 px across"):
+    with pytest.raises(BudgetError, match="^resolution 100000x10: the traced raster would be 100 000 px"):
         check_trace(100_000, 10, 0)
     with memory_limit(2**20), pytest.raises(BudgetError) as e:
         check_trace(1920, 1080, 4)

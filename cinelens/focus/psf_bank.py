@@ -205,8 +205,8 @@ def estimate_psf_bank(
     or the bank would hold more than :data:`MAX_TABLES` tables.
 
     The memory is the build's peak (per entry of every table the float64 model tables, one per
-    wavelength, the float64 channel mix when there is one, and the float32 bank) plus the accumulation's FFTs of the largest
-    table over one output tile. Nothing large is allocated here.
+    wavelength, the float64 channel mix when there is one, and the float32 bank) plus the
+    accumulation's FFTs of the largest table over one output tile. Nothing large is allocated here.
     """
     zmin, zmax = float(depth_min_mm), float(depth_max_mm)
     g = int(offsets)
