@@ -128,3 +128,20 @@ def test_library_names_its_parameters():
         build_psf_bank(lens, fb, 1000.0, 20000.0, cache=False)
     with memory_limit(1024), pytest.raises(BudgetError, match="the memory budget is 1 KiB"):
         build_psf_bank(Lens(50.0, 2.0, 3000.0), fb, 1000.0, 20000.0, cache=False)
+
+
+def test_long_motion_paths_are_held_to_the_budget(tmp_path):
+    rgb = np.full((H, W, 3), 0.5, np.float32)
+    z = np.full((H, W), 3000.0, np.float32)
+    mv = np.full((H, W), 1e6, np.float32)  # every sample streaks a million pixels: 4 096 points each
+    src = write_exr(tmp_path / "mv.exr", {"R,G,B": rgb, "Z": z, "MX": mv, "MY": mv})
+    args = ["focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "--psf", "disk"]
+    args += [x for kv in LENS.items() for x in kv] + ["--motion-channels", "MX,MY"]
+    t0 = time.perf_counter()
+    res = runner.invoke(app, [*args, "--max-memory", "64M"])
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith(
+        "cinelens: error: --motion-channels MX,MY: the 1 572 864 points of 384 samples'"
+    )
+    assert "the memory budget is 64 MiB (--max-memory)" in res.output
+    assert time.perf_counter() - t0 < 5.0

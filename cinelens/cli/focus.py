@@ -220,6 +220,11 @@ def focus(
             )
             if text is not None
         ]
+        if err.where == "motion paths":
+            moving = f"--motion-channels {motion_channels}" if motion_channels else f"{path} (its motion)"
+            raise err.at(
+                moving + (f" with --motion-scale {motion_scale}" if motion_scale != "1" else "")
+            ) from None
         raise err.at(", ".join(given) or f"{path} (its lens and depths)") from None
     rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
     meta = dict(res.metadata, source=path)

@@ -21,7 +21,12 @@ from __future__ import annotations
 
 import torch
 
+from cinelens.budget import check_memory, format_number
 from cinelens.errors import OptionError
+
+#: Memory per point of the expanded paths while they are built (indices, times, positions, depths,
+#: weights, colours, float64 temporaries), bytes: the estimate held against the memory budget.
+PATH_BYTES_PER_POINT: int = 160
 
 
 def path_params(shutter_buffer, shutter_camera):
@@ -114,6 +119,12 @@ def expand_paths(
         max_steps=max_steps,
     )
     m = torch.where(moving, m, torch.ones_like(m))
+    total = int(m.sum())
+    check_memory(
+        "motion paths",
+        f"the {format_number(total)} points of {n} samples' motion paths",
+        PATH_BYTES_PER_POINT * total,
+    )
     src = torch.repeat_interleave(torch.arange(n, device=dev), m)
     first = torch.cumsum(m, 0) - m
     k = torch.arange(int(src.shape[0]), device=dev) - first[src]
