@@ -7,7 +7,8 @@ and calls one of two checks before it builds anything:
   pixels (a CoC, a PSF table, a kernel, an FFT grid): a CoC 3e31 px across is never supported, on any
   machine.
 * :func:`check_memory` — the memory budget for inputs that are legal but too big for this machine. The
-  budget is :data:`DEFAULT_FRACTION` of the machine's physical memory (:func:`machine_memory`) unless
+  budget is :data:`DEFAULT_FRACTION` of the machine's memory (:func:`machine_memory`: the physical
+  memory, or a container's lower cgroup limit) unless
   set otherwise: ``--max-memory`` on the commands (parsed by :func:`parse_memory`), or
   :func:`set_max_memory` / :func:`memory_limit` in a program.
 
@@ -52,18 +53,31 @@ class BudgetError(InputError):
 
 
 def machine_memory() -> int:
-    """Physical memory of this machine, bytes (``MemTotal`` of /proc/meminfo, else ``os.sysconf``)."""
+    """Memory this process may use, bytes: the physical memory (``MemTotal`` of /proc/meminfo, else
+    ``os.sysconf``), or the container's cgroup limit when that is lower."""
+    total = None
     try:
         with open("/proc/meminfo", encoding="ascii") as f:
             for line in f:
                 if line.startswith("MemTotal:"):
-                    return int(line.split()[1]) * 1024
+                    total = int(line.split()[1]) * 1024
+                    break
     except (OSError, ValueError, IndexError):
         pass
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
-    except (AttributeError, ValueError, OSError):
-        return 8 * 2**30  # unknown: assume a small machine
+    if total is None:
+        try:
+            total = int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+        except (AttributeError, ValueError, OSError):
+            total = 8 * 2**30  # unknown: assume a small machine
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            with open(path, encoding="ascii") as f:
+                limit = int(f.read().strip())  # "max" (no limit) is not a number
+        except (OSError, ValueError):
+            continue
+        if 0 < limit < total:
+            total = limit
+    return total
 
 
 def default_budget() -> int:
