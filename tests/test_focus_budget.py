@@ -81,7 +81,7 @@ def test_a_small_budget_refuses_an_ordinary_frame_and_none_lifts_it(tmp_path):
     res, _ = _focus(tmp_path, "--max-memory", "1K", psf="disk")
     assert res.exit_code == 2, res.output
     assert (
-        "PSF tables and their FFTs would need" in res.output
+        "beauty.exr: the accumulation of 384 samples on 24x16 px would need" in res.output
         and "the memory budget is 1 KiB (--max-memory)" in res.output
     )
     res, _ = _focus(tmp_path, "--max-memory", "none", psf="disk")
@@ -145,3 +145,12 @@ def test_long_motion_paths_are_held_to_the_budget(tmp_path):
     )
     assert "the memory budget is 64 MiB (--max-memory)" in res.output
     assert time.perf_counter() - t0 < 5.0
+
+
+def test_the_subpixel_raster_is_held_to_the_budget(tmp_path):
+    res, elapsed = _focus(tmp_path, "--subpixel", "8", "--max-memory", "4M", psf="disk")
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith(
+        "cinelens: error: --subpixel 8: the accumulation of 384 samples on 192x128 px"
+    )
+    assert elapsed < 5.0

@@ -220,6 +220,8 @@ def focus(
             )
             if text is not None
         ]
+        if err.where.startswith("raster "):
+            raise err.at(f"--subpixel {subpixel}" if subpixel > 1 else path) from None
         if err.where == "motion paths":
             moving = f"--motion-channels {motion_channels}" if motion_channels else f"{path} (its motion)"
             raise err.at(

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from cinelens._heap import retain_freed_memory, reuse_freed_memory
+from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, SampleError
 from cinelens.focus.composite import average_squares, resolve
@@ -34,6 +35,12 @@ from cinelens.focus.options import FocusOptions
 from cinelens.focus.psf_bank import build_psf_bank
 from cinelens.focus.raster import raster_positions, subpixel_filmback
 from cinelens.threads import torch_threads
+
+#: Working memory per pixel of the (sub-pixel) raster: the five accumulation planes per channel, the
+#: impulse images of the offsets, the composite's planes, and their temporaries (an upper estimate), bytes.
+RASTER_BYTES_PER_PX: int = 320
+#: Working memory per sample in the accumulation (its lattice position, table, weights, sort keys), bytes.
+SAMPLE_BYTES: int = 64
 
 
 @dataclass
@@ -119,6 +126,11 @@ class FocusProcessor:
             samples, fb, subpixel=s, magnification=m, with_motion=shutter_cam[1] > shutter_cam[0]
         )
         fb_s = subpixel_filmback(fb, s)
+        check_memory(
+            f"raster {W}x{H} at subpixel {s}",
+            f"the accumulation of {format_number(len(samples))} samples on {W * s}x{H * s} px",
+            RASTER_BYTES_PER_PX * (H * s) * (W * s) + SAMPLE_BYTES * len(samples),
+        )
         depths = [samples.depth, samples.depth_open, samples.depth_close]
         _check_depths(samples, depths, lens.focal_length_mm)
         dmin = float(min(float(d.min()) for d in depths))
