@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip
 TORCH_PIN ?= torch==2.13.0
 
 .DEFAULT_GOAL := help
-.PHONY: help demo test lint bench figures golden clean venv venv-dev
+.PHONY: help demo test lint bench fuzz figures golden clean venv venv-dev
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 12
@@ -46,6 +46,10 @@ lint: $(VENV)/.installed-dev  ## ruff check and format check
 
 bench: $(VENV)/.installed-dev  ## run the benchmarks; results go to docs/benchmarks.md
 	$(BIN)/python -m bench $(ARGS)
+
+MINUTES ?= 10
+fuzz: $(VENV)/.installed-dev  ## fuzz every command for MINUTES (default 10) in limited subprocesses; report: docs/fuzz.md
+	$(BIN)/python -m tests.fuzz --minutes $(MINUTES) $(ARGS)
 
 figures: $(VENV)/.installed-dev  ## the paper's Figures 11-13 and the validation against ray tracing (docs/)
 	$(PY) docs/figures.py && $(PY) docs/validation.py

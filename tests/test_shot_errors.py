@@ -1,4 +1,7 @@
-"""Bad shots: one-line errors naming file (line:col), prim, attribute and frame; exit code 2; fuzzing."""
+"""Bad shots: one-line errors naming file (line:col), prim, attribute and frame; exit code 2.
+
+The shot fuzzing is in tests/fuzz/test_fuzz_shots.py (bounded, each case in a limited child).
+"""
 
 from __future__ import annotations
 
@@ -6,12 +9,10 @@ import re
 import warnings
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from cinelens.cli.app import app
-from cinelens.errors import CinelensError, ShotError
+from cinelens.errors import ShotError
 from cinelens.shot import read_shot
 from tests._shot_util import SHOTS, write_text
 
@@ -268,157 +269,7 @@ def test_frames_option_errors(tmp_path):
     assert "--frames: invalid value 'ten'" in line
 
 
-# --------------------------------------------------------------------------------------- fuzz
-_VALID = (
-    shot_text(
-        "    float fStop.timeSamples = { 1: 2.8, 10: 8 }\n    float focusDistance = 100\n"
-        "    double shutter:open = -0.25\n    double shutter:close = 0.25\n"
-        "    custom float cinelens:fade:amount = 0.5\n    rel cinelens:focusTarget = </Ball>"
-    )
-    + """
-def Mesh "Tri"
-{
-    uniform token subdivisionScheme = "none"
-    point3f[] points = [(0, 0, -40), (1, 0, -40), (0, 1, -40)]
-    int[] faceVertexCounts = [3]
-    int[] faceVertexIndices = [0, 1, 2]
-    normal3f[] normals = [(0, 0, 1)] (interpolation = "constant")
-}
-def SphereLight "Key"
-{
-    float inputs:radius = 0
-    float inputs:intensity = 2
-}
-"""
-)
-
-_TOKENS = [
-    "-1",
-    "0",
-    "1e30",
-    "nan",
-    "inf",
-    "-inf",
-    '"x"',
-    "(",
-    ")",
-    "{",
-    "}",
-    "[",
-    "]",
-    "<",
-    ">",
-    "=",
-    ",",
-    "</Nope>",
-    "@./missing.usda@",
-    "@./gone.png@",
-    "def",
-    "over",
-    "Camera",
-    "float",
-    "double[]",
-    "\n",
-    "2:",
-    "9999999999",
-    "-0.5",
-    "Mesh",
-    "Sphere",
-    "timeSamples",
-]
-
-
-@st.composite
-def broken_shots(draw):
-    text = _VALID
-    for _ in range(draw(st.integers(1, 4))):
-        pos = draw(st.integers(0, len(text)))
-        op = draw(st.sampled_from(["insert", "delete", "replace_number", "truncate"]))
-        if op == "insert":
-            text = text[:pos] + draw(st.sampled_from(_TOKENS)) + text[pos:]
-        elif op == "delete":
-            text = text[:pos] + text[pos + draw(st.integers(1, 12)) :]
-        elif op == "truncate":
-            text = text[: max(pos, 12)]
-        else:
-            nums = list(re.finditer(r"-?\d+(\.\d+)?", text))
-            if nums:
-                m = nums[draw(st.integers(0, len(nums) - 1))]
-                text = (
-                    text[: m.start()]
-                    + draw(st.sampled_from(_TOKENS[:6] + ["-2", "0.0", "3"]))
-                    + text[m.end() :]
-                )
-    return text
-
-
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(text=broken_shots())
-def test_fuzz_reader_never_leaks_a_traceback(tmp_path, text):
-    p = write_text(tmp_path / "fuzz.usda", text)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            shot = read_shot(p)
-            for f in shot.frames()[:3]:
-                shot.frame(f)
-            problems = shot.validate(shot.frames()[:3])
-        assert all("\n" not in q for q in problems)
-    except CinelensError as e:
-        assert "\n" not in str(e) and str(e).strip()
-    res = _cli(["shot", "validate", str(p), "--frames", "1-3"])
-    assert res.exit_code in (0, 2), res.output
-    assert "Traceback" not in res.output + res.stderr
-    res = _cli(["shot", "info", str(p), "--frames", "1"])
-    assert res.exit_code in (0, 2) and "Traceback" not in res.output + res.stderr
-
-
-_SCENE = (SHOTS / "scene" / "potmesil_scene.usda").read_text()
-
-
-@st.composite
-def broken_scenes(draw):
-    text = _SCENE
-    for _ in range(draw(st.integers(1, 3))):
-        pos = draw(st.integers(0, len(text)))
-        op = draw(st.sampled_from(["insert", "delete", "replace_number"]))
-        if op == "insert":
-            text = text[:pos] + draw(st.sampled_from(_TOKENS)) + text[pos:]
-        elif op == "delete":
-            text = text[:pos] + text[pos + draw(st.integers(1, 20)) :]
-        else:
-            nums = list(re.finditer(r"-?\d+(\.\d+)?", text))
-            m = nums[draw(st.integers(0, len(nums) - 1))]
-            text = (
-                text[: m.start()]
-                + draw(st.sampled_from(_TOKENS[:6] + ["-2", "0.0", "3", "7"]))
-                + text[m.end() :]
-            )
-    return text
-
-
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(text=broken_scenes())
-def test_fuzz_the_paper_scene_layer(tmp_path, text):
-    """Mutations of the shared scene layer (meshes, materials, textures, lights) behind a real shot."""
-    import shutil
-
-    if not (tmp_path / "textures").exists():
-        shutil.copytree(SHOTS / "textures", tmp_path / "textures")
-        (tmp_path / "scene").mkdir()
-        shutil.copy(SHOTS / "focus_pull.usda", tmp_path / "shot.usda")
-    write_text(tmp_path / "scene" / "potmesil_scene.usda", text)
-    write_text(tmp_path / "shot.usda", (tmp_path / "shot.usda").read_text())
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            shot = read_shot(tmp_path / "shot.usda")
-            problems = shot.validate([1, 24])
-        assert all("\n" not in q and "cannot evaluate" not in q for q in problems), problems
-    except CinelensError as e:
-        assert "\n" not in str(e) and "cannot evaluate" not in str(e), str(e)
-
-
+# --------------------------------------------------------------------------------------- textures, units
 def test_validate_opens_textures_and_warns_on_unit_mismatch(tmp_path):
     import shutil
 
