@@ -72,6 +72,9 @@ class Case:
         files = sorted(self.files)
         return f"Case({self.command_line()!r}, files={files}, links={self.links}, note={self.note!r})"
 
+    def _repr_pretty_(self, p, cycle) -> None:  # what Hypothesis prints for a failing example
+        p.text(repr(self))
+
     def args(self, folder: Path) -> list[str]:
         return [_fill(a, folder) for a in self.argv]
 
