@@ -26,6 +26,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+import OpenImageIO as oiio
 from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 
@@ -299,9 +301,6 @@ def shot_cases(draw, commands: tuple[str, ...] = SHOT_COMMANDS) -> Case:
 def exr_bytes(width: int = 24, height: int = 16, channels: str = "R,G,B,Z", fill: str = "normal",
               half: bool = False) -> bytes:  # fmt: skip
     """A real EXR written by OpenImageIO: a dim image with one hot pixel, a near / far depth split."""
-    import numpy as np
-    import OpenImageIO as oiio
-
     names = channels.split(",")
     px = np.full((height, width, len(names)), 0.02, np.float32)
     for i, n in enumerate(names):
@@ -388,8 +387,13 @@ EXR_COMMANDS = {
 }  # fmt: skip
 
 
+def exr_cases() -> st.SearchStrategy[Case]:
+    exr_bytes()  # OpenImageIO's first write outside a draw
+    return _exr_cases()
+
+
 @st.composite
-def exr_cases(draw) -> Case:
+def _exr_cases(draw) -> Case:
     files, links, note = draw(exr_files())
     command = draw(st.sampled_from(sorted(EXR_COMMANDS)))
     return Case(command, list(EXR_COMMANDS[command]), files=files, links=links, note=note)
@@ -520,14 +524,20 @@ def _value(draw, kind: str, long: str) -> str:
     return draw(st.sampled_from(SHAPED.get(long, []) + pool))
 
 
-@st.composite
-def option_cases(draw, commands: tuple[str, ...] | None = None) -> Case:
+def option_cases(commands: tuple[str, ...] | None = None) -> st.SearchStrategy[Case]:
     """One command's valid base line with one to three options given hostile values."""
-    names = sorted(c for c in _tree() if c in BASES and (commands is None or c in commands))
+    tree = _tree()  # read the CLI now, not inside a draw (its imports would touch global state)
+    exr_bytes(), exr_bytes(8, 6, "R,G,B")
+    names = sorted(c for c in tree if c in BASES and (commands is None or c in commands))
+    return _option_cases(tree, names)
+
+
+@st.composite
+def _option_cases(draw, tree, names: list[str]) -> Case:
     command = draw(st.sampled_from(names))
     argv, files_of = BASES[command]
     argv = list(argv)
-    opts = _tree()[command]
+    opts = tree[command]
     chosen = draw(st.lists(st.sampled_from(opts), min_size=1, max_size=3, unique_by=lambda o: o[0]))
     extra: list[str] = []
     for long, is_flag, kind, flags in chosen:

@@ -250,8 +250,9 @@ def test_non_finite_pixels_print_no_python_warnings(case_dir, command, fill):
     assert "Warning" not in r.stderr.replace("cinelens: warning:", ""), r.stderr
 
 
-def test_nan_transform_prints_no_runtime_warning(case_dir):
-    text = gen.SMALL_SHOT.replace("(0, 0, -50)", "(nan, 0, -50)")
+@pytest.mark.parametrize("position", ["(nan, 0, -50)", "(1e308, 1e308, -50)"])
+def test_non_finite_transform_prints_no_runtime_warning(case_dir, position):
+    text = gen.SMALL_SHOT.replace("(0, 0, -50)", position)
     for command in ("shot info", "shot validate"):
         r = _run(_shot(text, command=command), case_dir, fresh=True, timeout=30)
         assert "RuntimeWarning" not in r.stderr, r.stderr
