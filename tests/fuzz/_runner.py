@@ -232,11 +232,12 @@ def _vm_size() -> int:
     return 0
 
 
-def spawn_and_wait(child, folder: Path, timeout: float) -> dict:
+def spawn_and_wait(child, folder: Path, timeout: float, *, finalize: bool = False) -> dict:
     """Fork; in the child set up the folder, files and session and call ``child()``; wait.
 
     Returns rc / signal / timed_out / seconds / max_rss_mb. On timeout the child's whole
-    process group is killed.
+    process group is killed. A ``SystemExit`` in the child ends it at once with its code, or
+    with ``finalize`` propagates (only the fork server, whose frames hold nothing else, wants that).
     """
     out_fd = os.open(folder / STDOUT, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     err_fd = os.open(folder / STDERR, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -255,8 +256,12 @@ def spawn_and_wait(child, folder: Path, timeout: float) -> dict:
                 os.close(fd)
             os.chdir(folder)
             child()
-        except SystemExit:
-            raise
+        except SystemExit as e:
+            if finalize:
+                raise  # up through the caller's frames to a normal interpreter exit (the fork server)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(e.code if isinstance(e.code, int) else 0 if e.code is None else 1)
         except BaseException:  # noqa: BLE001 - anything before the command ran
             import traceback
 

@@ -73,6 +73,7 @@ def main() -> None:
             _cli_child(req["argv"], req["budget"], req.get("fsize"), req.get("finalize", True)),
             Path(req["folder"]),
             req["timeout"],
+            finalize=True,
         )
         print(json.dumps(st), flush=True)
 

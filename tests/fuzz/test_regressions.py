@@ -244,9 +244,10 @@ def test_full_disk_leaves_no_broken_preview_and_names_the_failed_frames(case_dir
     ],
 )
 def test_non_finite_pixels_print_no_python_warnings(case_dir, command, fill):
-    """A fresh interpreter (its warnings registry untouched): stderr holds only cinelens lines."""
+    """The child finalises its interpreter (the fork server imports but computes nothing, so the
+    warnings registry is a fresh one's): stderr holds only cinelens lines."""
     case = Case(command, gen.EXR_COMMANDS[command], files={"in.exr": gen.exr_bytes(fill=fill)})
-    r = _run(case, case_dir, fresh=True, timeout=30)
+    r = _run(case, case_dir, finalize=True, timeout=30)
     assert "Warning" not in r.stderr.replace("cinelens: warning:", ""), r.stderr
 
 
@@ -254,7 +255,7 @@ def test_non_finite_pixels_print_no_python_warnings(case_dir, command, fill):
 def test_non_finite_transform_prints_no_runtime_warning(case_dir, position):
     text = gen.SMALL_SHOT.replace("(0, 0, -50)", position)
     for command in ("shot info", "shot validate"):
-        r = _run(_shot(text, command=command), case_dir, fresh=True, timeout=30)
+        r = _run(_shot(text, command=command), case_dir, finalize=True, timeout=30)
         assert "RuntimeWarning" not in r.stderr, r.stderr
 
 
@@ -268,7 +269,7 @@ def test_shot_warnings_in_render_are_cinelens_warning_lines(case_dir):
         files=files,
         links={"textures": "{root}/shots/textures"},
     )  # fmt: skip
-    r = _run(case, case_dir, fresh=True, timeout=60)
+    r = _run(case, case_dir, finalize=True, timeout=60)
     warns = [ln for ln in r.stderr.splitlines() if "metersPerUnit" in ln]
     assert warns and all(ln.startswith("cinelens: warning: ") for ln in warns), r.stderr
     assert "ShotWarning" not in r.stderr
@@ -278,7 +279,7 @@ def test_shot_warnings_in_render_are_cinelens_warning_lines(case_dir):
 def test_output_errors_print_no_nanobind_lines(case_dir, command):
     argv = _with(gen.EXR_COMMANDS[command], "-o", "{dir}/afile/out.exr")
     case = Case(command, argv, files={"in.exr": gen.exr_bytes(), "afile": b"a file, not a folder"})
-    _refused(case, case_dir, "out.exr", fresh=True, timeout=30)
+    _refused(case, case_dir, "out.exr", fresh=True, timeout=30)  # exactly what a user runs
 
 
 # ------------------------------------------------------------------------------------------- diffraction
