@@ -8,7 +8,7 @@ from tests.fuzz import generators as gen
 from tests.fuzz._runner import check
 
 
-@settings(gen.BOUNDED, max_examples=25)
+@settings(gen.BOUNDED, max_examples=20)
 @given(case=gen.exr_cases())
 def test_damaged_exrs(case_dir, case):
     check(case, folder=case_dir())

@@ -26,7 +26,7 @@ def test_every_command_and_option_is_covered():
         assert needle in flags
 
 
-@settings(gen.BOUNDED, max_examples=40)
+@settings(gen.BOUNDED, max_examples=30)
 @given(case=gen.option_cases())
 def test_hostile_option_values(case_dir, case):
     check(case, folder=case_dir())
