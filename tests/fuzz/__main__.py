@@ -92,7 +92,8 @@ def _signature(detail: str, r: Result) -> str:
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         text = lines[-1] if lines else detail
     text = re.sub(r"/[^\s:'\"]+", "PATH", text)
-    return re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "N", text)[:160]
+    text = re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "N", text)
+    return text[:160] if "Error" in text.split(":")[0] else text[:64]  # a traceback's exception in full
 
 
 def run(minutes: float, workers: int, timeout: float, budget: int, only: list[str], tally: Tally, root: Path):

@@ -351,7 +351,10 @@ class ForkServer:
             line = self.proc.stdout.readline()
         if not line:
             raise RuntimeError("the fuzz fork server died")
-        return json.loads(line)
+        st = json.loads(line)
+        if st.get("folder") != str(folder):
+            raise RuntimeError(f"the fuzz fork server answered for {st.get('folder')}, not {folder}")
+        return st
 
     def close(self) -> None:
         if self.proc.poll() is None:

@@ -75,6 +75,7 @@ def main() -> None:
             req["timeout"],
             finalize=True,
         )
+        st["folder"] = req["folder"]  # the client checks that answers and requests stay in step
         print(json.dumps(st), flush=True)
 
 
