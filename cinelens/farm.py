@@ -36,8 +36,11 @@ def dask_client(address: str | None, workers: int) -> Iterator[Any]:
         if address:
             try:
                 client = Client(address, timeout="10s")
-            except OSError as e:
+            except (OSError, TimeoutError) as e:
                 raise InputError(f"--scheduler {address}: cannot connect: {e}") from None
+            except (ValueError, TypeError) as e:  # not an address dask can parse
+                detail = " ".join(str(e).split()) or "not an address"
+                raise InputError(f"--scheduler {address}: {detail}: expected tcp://HOST:PORT") from None
         else:
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
