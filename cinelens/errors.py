@@ -2,7 +2,9 @@
 
 Every error a user can cause is a :class:`CinelensError` whose message says what is wrong
 and where (file, prim, attribute, frame, option) and what was expected. Only ``cli/`` turns
-them into exit codes (:attr:`CinelensError.exit_code`).
+them into exit codes (:attr:`CinelensError.exit_code`): 2 for everything a user can cause (bad
+input, a file that cannot be read or written); exit code 1 is left to internal errors (an
+exception that is not a :class:`CinelensError` nor an ``OSError``: a bug).
 """
 
 from __future__ import annotations
@@ -11,9 +13,9 @@ from collections.abc import Iterable
 
 
 class CinelensError(Exception):
-    """Base class of every error cinelens reports to a user."""
+    """Base class of every error cinelens reports to a user. Exit code 2."""
 
-    exit_code: int = 1
+    exit_code: int = 2
 
 
 class InputError(CinelensError, ValueError):
@@ -39,7 +41,19 @@ class ShotError(InputError):
 
 
 class ImageIOError(CinelensError):
-    """An image could not be read or written (missing file, corrupt file, full disk)."""
+    """An image could not be read or written (missing file, corrupt file, full disk). Exit code 2.
+
+    Readers raise :class:`ImageReadError`, writers :class:`ImageWriteError`; catch this class for
+    both.
+    """
+
+
+class ImageReadError(ImageIOError, InputError):
+    """An input image could not be read: missing, empty, truncated, corrupt, or the wrong kind."""
+
+
+class ImageWriteError(ImageIOError):
+    """An image could not be written: the folder is missing or read-only, the disk is full."""
 
 
 class SampleError(InputError):

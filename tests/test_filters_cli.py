@@ -237,12 +237,12 @@ class TestErrors:
 
     def test_missing_input(self, tmp_path):
         res = run("star", tmp_path / "nope.exr", "-o", tmp_path / "o.exr")
-        assert res.exit_code == 1 and "no such file" in res.output and "Traceback" not in res.output
+        assert res.exit_code == 2 and "no such file" in res.output and "Traceback" not in res.output
 
     def test_corrupt_input(self, tmp_path):
         (tmp_path / "bad.exr").write_bytes(b"not an exr")
         res = run("fade", tmp_path / "bad.exr", "-o", tmp_path / "o.exr", "--level", "1")
-        assert res.exit_code == 1 and "cannot read" in res.output
+        assert res.exit_code == 2 and "cannot read" in res.output
 
     def test_missing_required_options(self, scene):
         res = run("fade", scene / "in.exr", "-o", scene / "o.exr")
@@ -257,17 +257,17 @@ class TestErrors:
             write_exr(tmp_path / f"c.{i}.exr", {"R,G,B,A": np.ones((4, 6, 4), np.float32)})
         d = str(tmp_path)
         cases = [
-            ([f"{d}/x.#.exr", f"{d}/a.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 1, "no frames match"),
+            ([f"{d}/x.#.exr", f"{d}/a.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 2, "no frames match"),
             (
                 [f"{d}/a.#.exr", f"{d}/nodir/b.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"],
-                1,
+                2,
                 "does not exist",
             ),
             ([f"{d}/a.#.exr", f"{d}/a.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "3"], 2, "--overlap"),
             ([f"{d}/a.#.exr", f"{d}/a.#.exr", "-o", f"{d}/o.exr", "--overlap", "1"], 2, "frame token"),
             ([f"{d}/a.#.exr", f"{d}/b.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 2, "does not match"),
             ([f"{d}/a.#.exr", f"{d}/c.#.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 2, "does not match"),
-            ([f"{d}/a.#.exr", f"{d}/single.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 1, "no such file"),
+            ([f"{d}/a.#.exr", f"{d}/single.exr", "-o", f"{d}/o.#.exr", "--overlap", "1"], 2, "no such file"),
         ]
         for args, code, msg in cases:
             res = runner.invoke(app, ["filter", "dissolve", *args])

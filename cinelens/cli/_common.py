@@ -1,9 +1,11 @@
-"""Parsing helpers shared by the commands: comma lists, positive numbers, choices, units."""
+"""Parsing helpers shared by the commands: comma lists, positive numbers, choices, units, devices."""
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable
+from pathlib import Path
 
 from cinelens.errors import OptionError
 
@@ -50,6 +52,53 @@ def parse_resolution(text: str, max_px: int) -> tuple[int, int]:
     if not (1 <= w <= max_px and 1 <= h <= max_px):
         raise OptionError("--resolution", text, f"1..{max_px} px per side")
     return w, h
+
+
+#: Image formats ``--plot`` writes (matplotlib's Agg backend), by file extension.
+PLOT_FORMATS = ("png", "svg", "pdf", "eps", "ps")
+
+
+def check_plot_path(path, option: str = "--plot") -> None:
+    """A ``--plot`` file must end in one of :data:`PLOT_FORMATS` (checked before anything is plotted)."""
+    if Path(path).suffix.lower().lstrip(".") not in PLOT_FORMATS:
+        raise OptionError(
+            option, str(path), "a file name ending in " + ", ".join("." + f for f in PLOT_FORMATS)
+        )
+
+
+#: Largest exposure change, stops, either way (2**64 ~ 1.8e19: far past any real exposure).
+MAX_STOPS = 64.0
+
+
+def parse_stops(option: str, text: str | float) -> float:
+    """An exposure in stops: a finite number within +-:data:`MAX_STOPS` (so ``2**stops`` is finite)."""
+    value = parse_number(option, text, positive=False)
+    if abs(value) > MAX_STOPS:
+        raise OptionError(option, text, f"a number of stops between -{MAX_STOPS:g} and {MAX_STOPS:g}")
+    return value
+
+
+def parse_device(text: str, option: str = "--device") -> str:
+    """``--device``: ``cpu``, ``cuda`` or ``cuda:N`` (CUDA only where such a device exists).
+
+    Returns the torch device string, lower-cased; raises :class:`OptionError` naming ``option``
+    for anything else (``tpu``, ``meta``, an empty string, a number, a missing GPU).
+    """
+    value = str(text).strip().lower()
+    m = re.fullmatch(r"cpu|cuda(?::(\d{1,4}))?", value)
+    if m is None:
+        raise OptionError(option, text, "cpu, cuda or cuda:N (N: a GPU index)")
+    if value == "cpu":
+        return value
+    import torch
+
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if count == 0:
+        raise OptionError(option, text, "cpu (no CUDA device is available here)")
+    index = int(m.group(1) or 0)
+    if index >= count:
+        raise OptionError(option, text, f"cpu, cuda or cuda:0..cuda:{count - 1} ({count} GPUs here)")
+    return value
 
 
 def _expected(positive: bool, allow_zero: bool) -> str:

@@ -1,13 +1,29 @@
 """The typer application and its error handling.
 
-Every command module under ``cinelens/cli`` adds itself to :data:`app`. The group class below
-turns every error a user can cause into one line on stderr and an exit code: 2 for bad input
-(options, files, shots), 1 for other failures. No traceback reaches the user.
+Every command module under ``cinelens/cli`` adds itself to :data:`app`. The group class below is
+the one boundary between cinelens and the terminal:
+
+- every error a user can cause (a :class:`~cinelens.errors.CinelensError`, a usage error, an
+  ``OSError`` such as a full disk or a read-only folder) is one ``cinelens: error: <where>: <what>``
+  line on stderr and exit code 2;
+- any other exception is a bug: its traceback goes to a log file (:func:`crash_log_dir`) and the
+  one line printed says where, exit code 1;
+- every Python warning is one ``cinelens: warning: <text>`` line.
+
+No traceback reaches the terminal.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
+import tempfile
+import time
+import traceback
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -22,10 +38,70 @@ except ImportError:  # pragma: no cover
 
 from cinelens.errors import CinelensError
 
+#: Exit code of a failure the user can fix (input, options, files, the disk).
+EXIT_USER = 2
+#: Exit code of an internal error (a bug; its traceback is in the crash log).
+EXIT_INTERNAL = 1
+
 
 def error_line(message: str) -> str:
     """The one line printed for an error: ``cinelens: error: <message>``, newlines folded."""
     return "cinelens: error: " + " ".join(str(message).split())
+
+
+def warning_line(message: object) -> str:
+    """The one line printed for a warning: ``cinelens: warning: <message>``, newlines folded."""
+    return "cinelens: warning: " + " ".join(str(message).split())
+
+
+def os_error_message(e: OSError) -> str:
+    """``<path>: <what>`` for an OSError (``<what>`` alone when it names no file)."""
+    what = e.strerror or str(e) or type(e).__name__
+    names = [str(n) for n in (e.filename, getattr(e, "filename2", None)) if n]
+    return f"{' -> '.join(names)}: {what}" if names else what
+
+
+def crash_log_dir() -> Path:
+    """Where internal-error logs go: ``$XDG_STATE_HOME/cinelens`` (default ``~/.local/state/cinelens``)."""
+    state = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(state) / "cinelens"
+
+
+def write_crash_log(exc: BaseException, argv: list[str]) -> Path | None:
+    """Write ``exc``'s traceback and the command line to a new log file; return its path.
+
+    The file is ``crash-<UTC time>-<pid>.log`` in :func:`crash_log_dir`, or in the temporary
+    directory when that cannot be written; ``None`` when neither can.
+    """
+    from cinelens import __version__
+
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    name = f"crash-{stamp}-{os.getpid()}.log"
+    text = (
+        f"cinelens {__version__}, Python {sys.version.split()[0]}\n"
+        f"command: cinelens {' '.join(argv)}\n\n" + "".join(traceback.format_exception(exc))
+    )
+    for folder in (crash_log_dir(), Path(tempfile.gettempdir()) / "cinelens"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / name
+            path.write_text(text, encoding="utf-8")
+            return path
+        except OSError:
+            continue
+    return None
+
+
+@contextlib.contextmanager
+def warnings_as_lines() -> Iterator[None]:
+    """Show every Python warning raised inside as one ``cinelens: warning:`` line on stderr."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        echo(warning_line(message), err=True)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
 
 
 _NoArgsIsHelp = getattr(click_exceptions, "NoArgsIsHelpError", ())
@@ -42,9 +118,20 @@ class CinelensGroup(TyperGroup):
         standalone_mode: bool = True,
         **extra: Any,
     ) -> Any:
+        argv = list(sys.argv[1:] if args is None else args)
+        with warnings_as_lines():
+            code, line = self._run(argv, prog_name, complete_var, **extra)
+        # Printed and exited outside the handlers: no exception (nor the frames and OpenImageIO
+        # objects its traceback holds) stays alive as the SystemExit's context.
+        if line:
+            echo(line, err=True)
+        sys.exit(code)
+
+    def _run(self, argv: list[str], prog_name: Any, complete_var: Any, **extra: Any) -> tuple[int, str]:
+        """Run the command; return (exit code, the one stderr line or "")."""
         try:
             rv = super().main(
-                args=args,
+                args=argv,
                 prog_name=prog_name or "cinelens",
                 complete_var=complete_var,
                 standalone_mode=False,
@@ -52,29 +139,28 @@ class CinelensGroup(TyperGroup):
             )
         except _NoArgsIsHelp as e:
             echo(e.ctx.get_help() if getattr(e, "ctx", None) else str(e))
-            sys.exit(2)
-        except click_exceptions.ClickException as e:
-            echo(error_line(e.format_message()), err=True)
-            sys.exit(e.exit_code)
+            return EXIT_USER, ""
+        except click_exceptions.ClickException as e:  # usage errors, unreadable option files
+            return EXIT_USER, error_line(e.format_message())
         except typer.Abort:
-            echo(error_line("aborted"), err=True)
-            sys.exit(130)
+            return 130, error_line("aborted")
         except CinelensError as e:
-            echo(error_line(str(e)), err=True)
-            sys.exit(e.exit_code)
+            return e.exit_code, error_line(str(e))
         except KeyboardInterrupt:
-            echo(error_line("interrupted"), err=True)
-            sys.exit(130)
+            return 130, error_line("interrupted")
         except OSError as e:
             # Disk full, permission denied, ... outside the library's own checks.
-            where = f" ({e.filename})" if getattr(e, "filename", None) else ""
-            echo(error_line(f"{e.strerror or e}{where}"), err=True)
-            sys.exit(1)
+            return EXIT_USER, error_line(os_error_message(e))
+        except Exception as e:
+            log = write_crash_log(e, argv)
+            where = f"the traceback is in {log}" if log else "no log could be written"
+            return EXIT_INTERNAL, error_line(
+                f"internal error ({type(e).__name__}: {e}); {where}; please report it"
+            )
         if isinstance(rv, int) and rv != 0:
-            if rv == 130:  # typer turns Ctrl-C into Exit(130) before it reaches the handler above
-                echo(error_line("interrupted"), err=True)
-            sys.exit(rv)
-        sys.exit(0)
+            # typer turns Ctrl-C into Exit(130) before it reaches the handler above
+            return rv, error_line("interrupted") if rv == 130 else ""
+        return 0, ""
 
 
 app = typer.Typer(

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import UNITS_MM, parse_choice, parse_number, parse_number_list
+from cinelens.cli._common import UNITS_MM, check_plot_path, parse_choice, parse_number, parse_number_list
 from cinelens.cli.app import app
-from cinelens.errors import OptionError
+from cinelens.errors import InputError, OptionError
 
 #: Decimals printed per unit (Table 1 is to the millimetre).
 _DECIMALS = {"mm": 0, "cm": 1, "m": 3, "in": 2, "ft": 3}
@@ -66,9 +66,21 @@ def compute_rows(focal_lengths, f_stops, focuses_mm, criterion: str, coc_mm: flo
 
     rows = []
     for F, n, U in itertools.product(focal_lengths, f_stops, focuses_mm):
+        if not math.isfinite(U):
+            raise OptionError("--focus", f"{U:g} mm", "a finite distance")
         if not U > F:
             raise OptionError("--focus", f"{U:g} mm", f"a distance beyond the focal length ({F:g} mm)")
-        near, far, H = depth_of_field(U, F, n, criterion=criterion, coc=coc_mm)
+        try:
+            near, far, H = depth_of_field(U, F, n, criterion=criterion, coc=coc_mm)
+        except (ZeroDivisionError, OverflowError):
+            near = far = H = math.nan
+        if not (math.isfinite(H) and math.isfinite(near) and near > 0):
+            # H = F²/(n c) + F (or 1000 F/n) overflows for a denormal f-stop or CoC.
+            coc_part = f" --coc {coc_mm:g}" if criterion == "coc" else ""
+            raise InputError(
+                f"--focal-length {F:g} --f-stop {n:g}{coc_part}: the hyperfocal distance is not a finite "
+                f"number ({H:g} mm); expected an f-stop and a CoC whose product is not vanishingly small"
+            )
         rows.append(
             DofRow(F, n, U, H, near, far, criterion, acceptable_coc(F, criterion=criterion, coc=coc_mm))
         )
@@ -160,7 +172,7 @@ def plot_rows(rows: list[DofRow], path: Path, units: str) -> Path:
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, format=path.suffix.lower().lstrip(".") or "png")
     plt.close(fig)
     return path
 
@@ -215,8 +227,8 @@ def dof(
         coc_mm = parse_number("--coc", coc)
     else:
         coc_mm = FILM_FORMATS[parse_choice("--format", film_format or DEFAULT_FORMAT, FILM_FORMATS)].coc_mm
-    if plot is not None and not plot.suffix:
-        raise OptionError("--plot", str(plot), "a file name ending in .png, .svg or .pdf")
+    if plot is not None:
+        check_plot_path(plot)
     rows = compute_rows(focal_lengths, f_stops, focuses, criterion, coc_mm)
     if as_json:
         for r in rows:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._common import parse_device, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
 from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
@@ -50,12 +50,10 @@ def check_output(output: Path) -> None:
 
 
 def torch_device(device: str):
+    """``--device`` as a ``torch.device`` (:func:`~cinelens.cli._common.parse_device`)."""
     import torch
 
-    dev = parse_choice("--device", device, ("cpu", "cuda"))
-    if dev == "cuda" and not torch.cuda.is_available():
-        raise OptionError("--device", device, "cpu (CUDA is not available here)")
-    return torch.device(dev)
+    return torch.device(parse_device(device))
 
 
 def to_tensor(pixels, idx, device):
@@ -162,7 +160,7 @@ def star(
     pixel_um: str = typer.Option(None, "--pixel-um", help="Pixel pitch, µm (default: a 36 mm wide gate)."),
     size: int = typer.Option(None, "--size", help="Kernel side, px, odd (default 1.25x the reddest spike)."),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
 ) -> None:
     """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders."""
@@ -243,7 +241,7 @@ def diffraction(
     ),
     size: int = typer.Option(127, "--size", help="Kernel side, px (odd)."),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
 ) -> None:
     """Diffraction of the iris: the band-integrated |FFT(pupil)|² (Airy rings, blade spikes)."""

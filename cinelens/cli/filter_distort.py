@@ -41,7 +41,7 @@ def distort(
     rgb_channels: str = typer.Option(
         "R,G,B", "--rgb-channels", help="Colour channels (with A: --filter; others nearest)."
     ),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
     """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting."""
     import numpy as np

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_number
+from cinelens.cli._common import parse_number, parse_stops
 from cinelens.cli.filter import (
     check_output,
     filter_app,
@@ -18,7 +18,7 @@ from cinelens.cli.filter import (
     torch_device,
     write_output,
 )
-from cinelens.errors import ImageIOError, InputError, OptionError
+from cinelens.errors import ImageReadError, InputError, OptionError
 
 FRAME_TOKEN = re.compile(r"(#+|%0?(\d*)d)")
 
@@ -38,7 +38,7 @@ def fade_cmd(
     color: str = typer.Option("0,0,0", "--color", help="Fade colour R,G,B, scene-linear (default black)."),
     exposure: str = typer.Option("0", "--exposure", help="Exposure change first, stops."),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
     """Exposure (stops) and a fade to/from a colour, in scene-linear light."""
     from cinelens.filters.grade import exposure as apply_exposure
@@ -49,7 +49,7 @@ def fade_cmd(
     col = [parse_number("--color", p, allow_zero=True) for p in parts]
     if len(col) not in (1, 3):
         raise OptionError("--color", color, "one number or three numbers R,G,B >= 0")
-    stops = parse_number("--exposure", exposure, positive=False)
+    stops = parse_stops("--exposure", exposure)
     check_output(output)
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
@@ -77,7 +77,7 @@ def sequence_files(pattern: str, option: str) -> list[tuple[int, Path]]:
     m = list(FRAME_TOKEN.finditer(p.name))
     if not m:
         if not p.is_file():
-            raise ImageIOError(f"{pattern}: no such file ({option})")
+            raise ImageReadError(f"{pattern}: no such file ({option})")
         return [(0, p)]
     tok = m[-1]
     regex = re.compile(
@@ -85,12 +85,12 @@ def sequence_files(pattern: str, option: str) -> list[tuple[int, Path]]:
     )
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
-        raise ImageIOError(f"{pattern}: the directory {folder} does not exist ({option})")
+        raise ImageReadError(f"{pattern}: the directory {folder} does not exist ({option})")
     frames = sorted(
         (int(mm.group(1)), folder / f.name) for f in folder.iterdir() if (mm := regex.match(f.name))
     )
     if not frames:
-        raise ImageIOError(f"{pattern}: no frames match ({option})")
+        raise ImageReadError(f"{pattern}: no frames match ({option})")
     return frames
 
 
@@ -116,7 +116,7 @@ def dissolve(
     start: int = typer.Option(
         None, "--start", help="Number of the first output frame (default: the first's)."
     ),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
     """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames)."""
     import torch

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
+from cinelens.cli._common import UNITS_MM, parse_choice, parse_device, parse_number, parse_stops
 from cinelens.cli.app import app
-from cinelens.errors import OptionError, SampleError
+from cinelens.errors import ImageReadError, OptionError, SampleError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
 
@@ -55,11 +55,10 @@ def _channels(img, names: list[str], option: str, path: str) -> list[int]:
 
 
 def _is_deep(path: str) -> bool:
-    import OpenImageIO as oiio
+    """Whether ``path`` is a deep image; ImageReadError when it cannot be opened at all."""
+    from cinelens.image.io import open_image
 
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        return False
+    _, inp, _ = open_image(path)
     try:
         return bool(inp.spec().deep)
     finally:
@@ -115,12 +114,11 @@ def focus(
     preview: Path = typer.Option(None, "--preview", help="PNG preview path (default: the output with .png)."),
     no_preview: bool = typer.Option(False, "--no-preview", help="Do not write a PNG preview."),
     exposure: str = typer.Option("0", "--exposure", help="Exposure of the PNG preview, stops."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Cache PSF tables here."),
 ) -> None:
     """Defocus an image through a lens (P&C 1981 focus processor, eq. (20)): depth of field, motion blur."""
     import numpy as np
-    import torch
 
     from cinelens.camera import Camera, Filmback, Lens, Shutter
     from cinelens.focus import DEFAULT_MODE, MODES, FocusProcessor, samples_from_image
@@ -132,11 +130,11 @@ def focus(
     units = parse_choice("--depth-units", depth_units, UNITS_MM)
     if subpixel < 1 or subpixel > 8:
         raise OptionError("--subpixel", subpixel, "an integer 1..8")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise OptionError("--device", device, "cpu (no CUDA device is available)")
+    device = parse_device(device)
+    stops = parse_stops("--exposure", exposure)
     path = str(input)
     if not input.is_file():
-        raise SampleError(f"{path}: no such file")
+        raise ImageReadError(f"{path}: no such file")
     deep = _is_deep(path)
     meta_in: dict = {}
     if deep:
@@ -211,7 +209,7 @@ def focus(
     written = [str(output)]
     if not no_preview:
         pv = preview or output.with_suffix(".png")
-        write_png(pv, rgba[..., :3], exposure=parse_number("--exposure", exposure, positive=False))
+        write_png(pv, rgba[..., :3], exposure=stops)
         written.append(str(pv))
     typer.echo(
         f"focus: {width}x{height}, {F_mm:g} mm f/{n:g} focused at {U:g} mm, film {film}, mode {mode}, "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import UNITS_MM, parse_choice, parse_number
+from cinelens.cli._common import UNITS_MM, check_plot_path, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
 from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM, check_wavelength
@@ -167,7 +167,7 @@ def plot_psf(summary: dict, path: Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, format=path.suffix.lower().lstrip(".") or "png")
     plt.close(fig)
     return path
 
@@ -223,8 +223,8 @@ def psf(
         raise OptionError("--focus", focus, f"a distance beyond the focal length ({F:g} mm)")
     if not z > F:
         raise OptionError("--depth", depth, f"a distance beyond the focal length ({F:g} mm)")
-    if plot is not None and not plot.suffix:
-        raise OptionError("--plot", str(plot), "a file name ending in .png, .svg or .pdf")
+    if plot is not None:
+        check_plot_path(plot)
     lens = Lens(F, n, U)
     filmback = Filmback.from_format(parse_choice("--format", film_format, FILM_FORMATS), int(w))
     s = psf_summary(lens, filmback, z, model=model, film=film, wavelength_nm=wl)

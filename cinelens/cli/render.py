@@ -20,7 +20,7 @@ from rich.progress import (
 from rich.table import Table
 
 from cinelens import farm
-from cinelens.cli._common import parse_choice, parse_number, parse_resolution
+from cinelens.cli._common import parse_choice, parse_device, parse_number, parse_resolution
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, OptionError
 from cinelens.optics.thin_lens import FILMS
@@ -41,7 +41,7 @@ def render(
     frames: str | None = typer.Option(None, "--frames", "-f", help="Frames: 12, 1-48, 1-48x2 or 1,5,9-12."),
     resolution: str | None = typer.Option(None, "--resolution", "-r", help="WIDTHxHEIGHT, e.g. 512x512."),
     scale: str | None = typer.Option(None, "--scale", help="Scale of the shot's resolution, e.g. 0.5."),
-    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
     camera: str | None = typer.Option(None, "--camera", help="Render camera prim path (overrides the shot)."),
     samples_out: bool = typer.Option(
         False, "--samples-out", help="Also write each frame's samples (deep EXR)."
@@ -68,8 +68,6 @@ def render(
     --resume skips frames already complete for the same shot and settings.
     """
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
-    import torch
-
     from cinelens.focus import MODES
     from cinelens.render import (
         FrameResult,
@@ -84,10 +82,7 @@ def render(
 
     if resume and overwrite:
         raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
-    device = parse_choice("--device", device, ("cpu", "cuda"))
-    if device == "cuda":
-        if not torch.cuda.is_available():
-            raise OptionError("--device", "cuda", "cpu (no CUDA device is available here)")
+    device = parse_device(device)
     res = parse_resolution(resolution, MAX_RESOLUTION) if resolution else None
     sc = parse_number("--scale", scale) if scale is not None else None
     if sc is not None and not 0 < sc <= 16:

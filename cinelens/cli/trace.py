@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._common import parse_device, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
 
@@ -36,22 +36,20 @@ def trace(
     scale: str = typer.Option(
         "1", "--scale", help="Resolution scale (0.25: a quarter-size proxy, same gate)."
     ),
-    device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="Torch device: cpu, cuda or cuda:N."),
 ) -> None:
     """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
 
     Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR). Prints the sample count and the time taken.
     """  # noqa: E501
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
-    import torch
-
     from cinelens.shot import parse_frames, read_shot
     from cinelens.trace import Tracer, scale_frame
     from cinelens.trace.output import write_trace_outputs
 
     thr = parse_number("--threshold", threshold, allow_zero=True)
     margin = parse_number("--overscan", overscan, allow_zero=True)
-    dev = parse_choice("--device", device, ("cpu", "cuda"))
+    dev = parse_device(device)
     k = parse_number("--scale", scale)
     if k > 8:
         raise OptionError("--scale", scale, "a factor > 0 and <= 8")
@@ -59,8 +57,6 @@ def trace(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
         raise OptionError("--max-depth", max_depth, "an integer 0..16")
-    if dev == "cuda" and not torch.cuda.is_available():
-        raise OptionError("--device", device, "cpu (no CUDA device is available here)")
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

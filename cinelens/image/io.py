@@ -1,14 +1,17 @@
 """EXR and PNG through OpenImageIO: multi-channel scene-linear EXRs with metadata, PNG previews.
 
-OpenImageIO never raises: every call here checks its result and raises
-:class:`~cinelens.errors.ImageIOError` with OIIO's message and the path.
+OpenImageIO never raises: every call here checks its result and raises an
+:class:`~cinelens.errors.ImageIOError` with OIIO's message and the path (readers raise
+:class:`~cinelens.errors.ImageReadError`, an input error).
 Arrays are numpy ``(H, W, C)`` float32; torch users convert with ``.cpu().numpy()``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,11 +19,14 @@ from typing import Any
 import numpy as np
 import OpenImageIO as oiio
 
-from cinelens.errors import ImageIOError
+from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import atomic_path
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
+
+#: What a reader says of header text (names, attributes, OIIO's message about them) that is not UTF-8.
+_NOT_UTF8 = "the file's header is corrupt (its text is not UTF-8)"
 
 
 @dataclass
@@ -40,9 +46,9 @@ class ExrImage:
         return int(self.pixels.shape[1])
 
     def channel(self, name: str) -> np.ndarray:
-        """One channel by name, (H, W); raise ImageIOError listing the channels present."""
+        """One channel by name, (H, W); raise ImageReadError listing the channels present."""
         if name not in self.channels:
-            raise ImageIOError(f"channel {name!r} not found; the image has: {', '.join(self.channels)}")
+            raise ImageReadError(f"channel {name!r} not found; the image has: {', '.join(self.channels)}")
         return self.pixels[..., self.channels.index(name)]
 
     def layer(self, *names: str) -> np.ndarray:
@@ -118,8 +124,22 @@ def write_exr(
     return Path(path)
 
 
+def oiio_error(source=None) -> str:
+    """OIIO's pending error message (of ``source``, an ImageInput/ImageOutput, else the global one).
+
+    OIIO quotes what it read from a damaged header in its messages; bytes that are not UTF-8 make
+    the Python binding raise ``UnicodeDecodeError`` while converting the message. That case gets a
+    plain message instead, and newlines are folded so the text fits on one line.
+    """
+    try:
+        text = source.geterror() if source is not None else oiio.geterror()
+    except UnicodeDecodeError:
+        return _NOT_UTF8
+    return " ".join(str(text).split()) or "unknown error"
+
+
 def open_image(path: str | os.PathLike, label: str = ""):
-    """Open an image for reading through OIIO, or raise :class:`ImageIOError` saying why.
+    """Open an image for reading through OIIO, or raise :class:`ImageReadError` saying why.
 
     Returns ``(oiio, inp, p)``: the module, an open ``ImageInput`` (the caller closes it) and the
     path as a string. ``label`` prefixes the messages (``"texture"`` -> ``texture x.png: ...``).
@@ -127,28 +147,42 @@ def open_image(path: str | os.PathLike, label: str = ""):
     p = str(path)
     where = f"{label} {p}" if label else p
     if not Path(p).is_file():
-        raise ImageIOError(f"{where}: no such file")
+        raise ImageReadError(f"{where}: no such file")
+    if Path(p).stat().st_size == 0:
+        raise ImageReadError(f"{where}: cannot read: the file is empty")
     inp = oiio.ImageInput.open(p)
     if inp is None:
-        raise ImageIOError(f"{where}: cannot read: {oiio.geterror()}")
+        raise ImageReadError(f"{where}: cannot read: {oiio_error()}")
     return oiio, inp, p
+
+
+@contextlib.contextmanager
+def reading(where: str) -> Iterator[None]:
+    """Turn a ``UnicodeDecodeError`` raised by OIIO's binding (header text that is not UTF-8:
+    channel names, attributes, messages) into one :class:`ImageReadError` naming ``where``."""
+    try:
+        yield
+    except UnicodeDecodeError:
+        raise ImageReadError(f"{where}: cannot read: {_NOT_UTF8}") from None
 
 
 def read_exr(path: str | os.PathLike) -> ExrImage:
     """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
     oiio, inp, p = open_image(path)
     try:
-        spec = inp.spec()
-        if spec.deep:
-            raise ImageIOError(f"{p}: is a deep image; read it with cinelens.samples")
-        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        if data is None:
-            raise ImageIOError(f"{p}: cannot read pixels: {inp.geterror()}")
-        meta = _get_metadata(spec)
-        names = tuple(spec.channelnames)
+        with reading(p):
+            spec = inp.spec()
+            if spec.deep:
+                raise ImageReadError(f"{p}: is a deep image; read it with cinelens.samples")
+            data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+            if data is None:
+                raise ImageReadError(f"{p}: cannot read pixels: {oiio_error(inp)}")
+            meta = _get_metadata(spec)
+            names = tuple(spec.channelnames)
+            height, width, nchannels = spec.height, spec.width, spec.nchannels
     finally:
         inp.close()
-    data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    data = np.asarray(data, dtype=np.float32).reshape(height, width, nchannels)
     return ExrImage(data, names, meta)
 
 
@@ -208,14 +242,16 @@ def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarr
     """
     oiio, inp, p = open_image(path, "texture")
     try:
-        spec = inp.spec()
-        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        if data is None:
-            raise ImageIOError(f"texture {p}: cannot read pixels: {inp.geterror()}")
-        is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+        with reading(f"texture {p}"):
+            spec = inp.spec()
+            data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+            if data is None:
+                raise ImageReadError(f"texture {p}: cannot read pixels: {oiio_error(inp)}")
+            is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+            height, width, nchannels = spec.height, spec.width, spec.nchannels
     finally:
         inp.close()
-    a = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    a = np.asarray(data, dtype=np.float32).reshape(height, width, nchannels)
     cs = color_space.lower()
     if cs == "srgb" or (cs == "auto" and not is_float):
         rgb = min(a.shape[-1], 3)

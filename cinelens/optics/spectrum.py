@@ -12,8 +12,10 @@ CIE 015:2018, *Colorimetry*, 4th ed. (the CIE 1931 2° standard observer), throu
 
 from __future__ import annotations
 
+import atexit
 import functools
 import math
+import sys
 import warnings
 
 import numpy as np
@@ -83,6 +85,24 @@ def spectral_weights(wavelengths_nm) -> np.ndarray:
     return _spectral_weights_cached(wl).copy()
 
 
+@functools.cache
+def _release_colour_oiio_at_exit() -> None:
+    """Drop colour-science's module-level OpenImageIO objects when the interpreter exits.
+
+    ``colour.io.image`` keeps OpenImageIO's ``ImageSpec`` and pixel types as globals; with torch
+    loaded they outlive OpenImageIO's nanobind module at exit, which then prints "nanobind: leaked
+    ..." lines on stderr. Released first, they go with the module.
+    """
+
+    def release() -> None:
+        image = sys.modules.get("colour.io.image")
+        if image is not None:
+            for name in ("ImageSpec", "DOUBLE", "FLOAT", "HALF", "UINT8", "UINT16", "MAPPING_BIT_DEPTH"):
+                image.__dict__.pop(name, None)
+
+    atexit.register(release)
+
+
 @functools.lru_cache(maxsize=8)
 def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
     with warnings.catch_warnings():
@@ -91,6 +111,7 @@ def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
         # imported here rather than with cinelens.optics.
         import colour
 
+        _release_colour_oiio_at_exit()
         with colour.utilities.suppress_warnings(colour_runtime_warnings=True, colour_usage_warnings=True):
             cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
             xyz = np.asarray(cmfs[np.asarray(wavelengths, dtype=np.float64)], dtype=np.float64).reshape(-1, 3)

@@ -44,9 +44,9 @@ import numpy as np
 import OpenImageIO as oiio
 import torch
 
-from cinelens.errors import ImageIOError, SampleError
+from cinelens.errors import ImageIOError, ImageReadError, SampleError
 from cinelens.image.atomic import atomic_path
-from cinelens.image.io import open_image
+from cinelens.image.io import oiio_error, open_image, reading
 from cinelens.samples.buffer import SampleBuffer
 
 #: Deep channel names, in file order.
@@ -193,27 +193,31 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
 
     Raises
     ------
-    ImageIOError
-        Missing or unreadable file, or not a deep image.
+    ImageReadError
+        Missing, empty, truncated or corrupt file, or not a deep image.
     SampleError
         A deep image without the cinelens channels (the message lists what it has).
     """
     oiio, inp, p = open_image(path)
     try:
-        spec = inp.spec()
-        if not spec.deep:
-            raise ImageIOError(f"{p}: not a deep image (a flat EXR: read it with cinelens.image.read_exr)")
-        names = tuple(spec.channelnames)
-        missing = [c for c in DEEP_CHANNELS if c not in names]
-        if missing:
-            raise SampleError(
-                f"{p}: deep image lacks the channels {', '.join(missing)}; it has {', '.join(names)}"
-            )
-        dd = inp.read_native_deep_image()
-        if dd is None:
-            raise ImageIOError(f"{p}: cannot read deep pixels: {inp.geterror()}")
-        attrs = {a.name: a.value for a in spec.extra_attribs}
-        x0, y0, width, height = spec.x, spec.y, spec.width, spec.height
+        with reading(p):
+            spec = inp.spec()
+            if not spec.deep:
+                raise ImageReadError(
+                    f"{p}: not a deep image (a flat EXR: read it with cinelens.image.read_exr)"
+                )
+            names = tuple(spec.channelnames)
+            missing = [c for c in DEEP_CHANNELS if c not in names]
+            if missing:
+                raise SampleError(
+                    f"{p}: deep image lacks the channels {', '.join(missing)}; it has {', '.join(names)}"
+                )
+            dd = inp.read_native_deep_image()
+            if dd is None:
+                raise ImageReadError(f"{p}: cannot read deep pixels: {oiio_error(inp)}")
+            attrs = {a.name: a.value for a in spec.extra_attribs}
+            x0, y0, width, height = spec.x, spec.y, spec.width, spec.height
+            full_width, full_height = spec.full_width, spec.full_height
     finally:
         inp.close()
     try:
@@ -251,8 +255,8 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
         rgb=t(np.stack([col["R"], col["G"], col["B"]], -1)),
         depth=t(col["Z"]),
         surface_id=t(col["id"]),
-        width_px=int(info.get("width_px", spec.full_width)),
-        height_px=int(info.get("height_px", spec.full_height)),
+        width_px=int(info.get("width_px", full_width)),
+        height_px=int(info.get("height_px", full_height)),
         motion=t(np.stack([col["motion.x"], col["motion.y"]], -1)),
         depth_open=t(col["depth.open"]),
         depth_close=t(col["depth.close"]),

@@ -13,6 +13,7 @@ from pxr import Usd, UsdGeom
 
 from cinelens.camera import Shutter
 from cinelens.errors import ShotError
+from cinelens.image.io import oiio_error
 from cinelens.shot.problems import ProblemCollector, ShotProblem, frame_list_text, short_path
 
 
@@ -98,7 +99,7 @@ def _unreadable_textures(paths: list[str]) -> list[str]:
     for p in paths:
         inp = oiio.ImageInput.open(p)
         if inp is None:
-            out.append(f"{short_path(p)}: texture cannot be read: {' '.join(oiio.geterror().split())}")
+            out.append(f"{short_path(p)}: texture cannot be read: {oiio_error()}")
         else:
             inp.close()
     return out
