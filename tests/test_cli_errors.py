@@ -388,3 +388,72 @@ def test_no_nanobind_leak_messages_at_the_end_of_pytest(tmp_path):
     )
     assert p.returncode == 0, p.stdout + p.stderr
     assert "nanobind:" not in p.stdout + p.stderr
+
+
+# ------------------------------------------------------------------------------------- numpy warnings
+
+
+def _shot_with_camera_at(tmp_path: Path, x: str) -> Path:
+    text = (ROOT / "shots" / "focus_pull.usda").read_text()
+    text = text.replace("./scene/potmesil_scene.usda", str(ROOT / "shots" / "scene" / "potmesil_scene.usda"))
+    text = text.replace(
+        "float fStop = 5.6",
+        f"float fStop = 5.6\n        double3 xformOp:translate = ({x}, 0, 0)\n"
+        '        uniform token[] xformOpOrder = ["xformOp:translate"]',
+    )
+    path = tmp_path / f"cam_{x}.usda"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("x", ["inf", "1e308"])
+def test_an_infinite_transform_is_a_located_error_not_a_numpy_warning(tmp_path, x):
+    shot = _shot_with_camera_at(tmp_path, x)
+    p = subprocess.run(
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "cinelens", "shot", "info", str(shot)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
+    line = one_error_line_p(p)
+    assert "</World/Camera>" in line and "transform holds NaN or infinite values" in line
+    assert "RuntimeWarning" not in p.stderr
+
+
+def test_previews_of_non_finite_pixels_raise_no_numpy_warning():
+    import warnings
+
+    from cinelens.image.io import to_display
+
+    rgb = np.array([[[np.nan, np.inf, -np.inf], [3e38, 1.0, 0.0]]], np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        out = to_display(rgb, exposure=60)
+    assert out.tolist() == [[[0, 255, 0], [255, 255, 0]]]
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("command", ["star", "diffraction"])
+def test_convolution_filters_refuse_non_finite_pixels(tmp_path, command, value):
+    rgb = np.full((H, W, 3), 0.25, np.float32)
+    rgb[3, 5, 1] = value
+    src = write_exr(tmp_path / "in.exr", {"R,G,B": rgb})
+    out = tmp_path / "o.exr"
+    line = one_error_line(invoke("filter", command, src, "-o", out))
+    assert line == (
+        f"cinelens: error: {src}: 1 of {H * W} pixels have NaN or infinite colour values "
+        "(--rgb-channels; first at x=5, y=3); the filter would spread them over the frame"
+    )
+    assert not out.exists()
+
+
+def test_focus_refuses_a_result_that_overflows_float32(tmp_path):
+    rgb = np.full((H, W, 3), 0.25, np.float32)
+    rgb[4:6, 4:6] = 3e38
+    z = np.full((H, W), 3000.0, np.float32)
+    z[:, : W // 2] = 800.0
+    src = write_exr(tmp_path / "in.exr", {"R,G,B": rgb, "Z": z})
+    line = one_error_line(invoke("focus", src, *LENS, "-o", tmp_path / "o.exr"))
+    assert "overflows float32" in line and "3e+38" in line
+    assert list(tmp_path.iterdir()) == [src]

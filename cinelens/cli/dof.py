@@ -74,12 +74,15 @@ def compute_rows(focal_lengths, f_stops, focuses_mm, criterion: str, coc_mm: flo
             near, far, H = depth_of_field(U, F, n, criterion=criterion, coc=coc_mm)
         except (ZeroDivisionError, OverflowError):
             near = far = H = math.nan
-        if not (math.isfinite(H) and math.isfinite(near) and near > 0):
-            # H = F²/(n c) + F (or 1000 F/n) overflows for a denormal f-stop or CoC.
-            coc_part = f" --coc {coc_mm:g}" if criterion == "coc" else ""
+        if not (math.isfinite(H) and math.isfinite(near)):
+            # A denormal f-stop or CoC: n·c underflows to 0 or F²/(n·c) overflows.
+            if criterion == "coc":
+                where, formula = f"--f-stop {n:g} --coc {coc_mm:g}", f"F²/(n·c) with F = {F:g} mm"
+            else:
+                where, formula = f"--f-stop {n:g}", f"1000·F/n with F = {F:g} mm"
             raise InputError(
-                f"--focal-length {F:g} --f-stop {n:g}{coc_part}: the hyperfocal distance is not a finite "
-                f"number ({H:g} mm); expected an f-stop and a CoC whose product is not vanishingly small"
+                f"{where}: the hyperfocal distance {formula} overflows; expected a larger f-stop"
+                + (" or CoC" if criterion == "coc" else "")
             )
         rows.append(
             DofRow(F, n, U, H, near, far, criterion, acceptable_coc(F, criterion=criterion, coc=coc_mm))

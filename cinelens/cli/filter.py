@@ -42,6 +42,19 @@ def read_input(path: Path, rgb_channels: str):
     return img, [img.channels.index(n) for n in names]
 
 
+def check_finite(path: Path, img, idx) -> None:
+    """A convolution spreads NaN / inf over the whole frame: refuse them, naming the first pixel."""
+    import numpy as np
+
+    bad = ~np.isfinite(img.pixels[..., idx]).all(axis=-1)
+    if bad.any():
+        y, x = (int(v) for v in np.argwhere(bad)[0])
+        raise InputError(
+            f"{path}: {int(bad.sum())} of {bad.size} pixels have NaN or infinite colour values "
+            f"(--rgb-channels; first at x={x}, y={y}); the filter would spread them over the frame"
+        )
+
+
 def check_output(output: Path) -> None:
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
@@ -177,6 +190,7 @@ def star(
     check_output(output)
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
+    check_finite(input, img, idx)
     length_px = parse_number("--length", length) if length is not None else 0.04 * img.width
     spacing_px = parse_number("--spacing", spacing) if spacing is not None else length_px / 25.0
     fo = parse_number("--falloff", falloff, allow_zero=True)
@@ -254,6 +268,7 @@ def diffraction(
     check_output(output)
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
+    check_finite(input, img, idx)
     sc = _scale(scale, f_stop, pixel_um, img.width)
     out = diffraction_filter(
         to_tensor(img.pixels, idx, dev),

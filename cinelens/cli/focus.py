@@ -204,6 +204,12 @@ def focus(
     )
     res = proc(buf, cam)
     rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
+    if not np.isfinite(rgba).all():  # finite input whose sums overflow float32: refuse, write nothing
+        peak = float(buf.rgb.abs().max()) if len(buf) else 0.0
+        raise SampleError(
+            f"{path}: the result overflows float32 (the brightest colour value is {peak:g}); "
+            "expected colour values below about 1e30"
+        )
     meta = dict(res.metadata, source=path)
     write_exr(output, {"R,G,B,A": rgba}, meta)
     written = [str(output)]

@@ -200,7 +200,9 @@ def decode_srgb(encoded: np.ndarray) -> np.ndarray:
 
 def to_display(linear_rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Scene-linear RGB (H, W, 3) -> 8-bit sRGB preview (H, W, 3) uint8, exposure in stops."""
-    enc = encode_srgb(np.asarray(linear_rgb)[..., :3] * 2.0**exposure)
+    with np.errstate(over="ignore", invalid="ignore"):  # inf clips to white, NaN is shown black
+        lin = np.nan_to_num(np.asarray(linear_rgb, dtype=np.float64)[..., :3] * 2.0**exposure, nan=0.0)
+    enc = encode_srgb(lin)
     return np.clip(np.round(enc * 255.0), 0, 255).astype(np.uint8)
 
 

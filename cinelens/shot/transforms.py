@@ -15,7 +15,8 @@ def mm_matrix(gf_matrix, mm_per_unit: float) -> np.ndarray:
     """USD row-vector local-to-world matrix -> column-vector, world millimetres, (4, 4) float64."""
     m = np.array(gf_matrix, dtype=np.float64).T
     k = np.diag([mm_per_unit, mm_per_unit, mm_per_unit, 1.0])
-    return k @ m
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite results: world_mm rejects them
+        return k @ m
 
 
 def world_mm(cache, prim, mm_per_unit: float) -> np.ndarray:
