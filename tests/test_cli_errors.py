@@ -457,3 +457,12 @@ def test_focus_refuses_a_result_that_overflows_float32(tmp_path):
     line = one_error_line(invoke("focus", src, *LENS, "-o", tmp_path / "o.exr"))
     assert "overflows float32" in line and "3e+38" in line
     assert list(tmp_path.iterdir()) == [src]
+
+
+def test_a_very_short_star_falloff_raises_no_numpy_warning(tmp_path, beauty):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        res = invoke("filter", "star", beauty, "-o", tmp_path / "o.exr", "--falloff", "1e-300")
+    assert res.exit_code == 0, res.output

@@ -247,8 +247,11 @@ def star_order_weights(
     d = float(line_fraction)
     if falloff_orders and falloff_orders > 0:
         mm = np.arange(1, int(min(2_000_000, 60.0 * falloff_orders + 10.0 / d)) + 1, dtype=np.float64)
-        norm = 2.0 * float(np.sum(np.sinc(mm * d) ** 2 * np.exp(-mm / falloff_orders)))
-        w = diffracted * np.sinc(m * d) ** 2 * np.exp(-np.abs(m) / falloff_orders) / norm
+        # exp(-(|m| - 1) / f): the common factor exp(-1 / f) cancels, and the first order's term
+        # stays 1, so a very short falloff cannot underflow the normalisation to 0.
+        norm = 2.0 * float(np.sum(np.sinc(mm * d) ** 2 * np.exp(-(mm - 1.0) / falloff_orders)))
+        fade = np.exp(-np.maximum(np.abs(m) - 1.0, 0.0) / falloff_orders)
+        w = diffracted * np.sinc(m * d) ** 2 * fade / norm
     else:
         w = diffracted * np.sinc(m * d) ** 2 / (1.0 / d - 1.0)
     return np.where(m == 0, 1.0 - diffracted, w)
