@@ -153,6 +153,13 @@ def test_an_output_folder_that_is_a_file_is_one_line(tmp_path, beauty):
     assert str(blocker) in line
 
 
+def test_a_filter_output_folder_that_is_a_file_is_one_line(tmp_path, beauty):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    line = one_error_line(invoke("filter", "star", beauty, "-o", blocker / "o.exr"))
+    assert line == f"cinelens: error: {blocker}/o.exr: the output directory {blocker} is not a directory"
+
+
 def test_a_full_disk_is_one_line_with_the_path(tmp_path, beauty, monkeypatch):
     import cinelens.image
 

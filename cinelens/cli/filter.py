@@ -58,8 +58,9 @@ def check_finite(path: Path, img, idx) -> None:
 def check_output(output: Path) -> None:
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
-    if not output.parent.exists():
-        raise InputError(f"{output}: the output directory {output.parent} does not exist")
+    if not output.parent.is_dir():
+        what = "is not a directory" if output.parent.exists() else "does not exist"
+        raise InputError(f"{output}: the output directory {output.parent} {what}")
 
 
 def torch_device(device: str):
