@@ -373,6 +373,12 @@ def test_no_nanobind_leak_messages_after_output_errors(tmp_path, beauty):
         assert p.returncode == 2 and "nanobind:" not in p.stderr, (args, p.stderr)
 
 
+def test_no_nanobind_leak_messages_after_a_star_filter(tmp_path, beauty):
+    # The star kernel's spectral weights load colour-science, which holds OpenImageIO objects.
+    p = python_m("filter", "star", beauty, "-o", tmp_path / "o.exr")
+    assert p.returncode == 0 and "nanobind:" not in p.stderr, p.stderr
+
+
 def test_no_nanobind_leak_messages_at_the_end_of_pytest(tmp_path):
     test = tmp_path / "test_images.py"
     test.write_text(
