@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import parse_choice, parse_number
+from cinelens.cli._common import parse_device, parse_number
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
@@ -46,20 +46,32 @@ def read_input(path: Path, rgb_channels: str):
     return img, [img.channels.index(n) for n in names]
 
 
+def check_finite(path: Path, img, idx) -> None:
+    """A convolution spreads NaN / inf over the whole frame: refuse them, naming the first pixel."""
+    import numpy as np
+
+    bad = ~np.isfinite(img.pixels[..., idx]).all(axis=-1)
+    if bad.any():
+        y, x = (int(v) for v in np.argwhere(bad)[0])
+        raise InputError(
+            f"{path}: {int(bad.sum())} of {bad.size} pixels have NaN or infinite colour values "
+            f"(--rgb-channels; first at x={x}, y={y}); the filter would spread them over the frame"
+        )
+
+
 def check_output(output: Path) -> None:
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
-    if not output.parent.exists():
-        raise InputError(f"{output}: the output directory {output.parent} does not exist")
+    if not output.parent.is_dir():
+        what = "is not a directory" if output.parent.exists() else "does not exist"
+        raise InputError(f"{output}: the output directory {output.parent} {what}")
 
 
 def torch_device(device: str):
+    """``--device`` as a ``torch.device`` (:func:`~cinelens.cli._common.parse_device`)."""
     import torch
 
-    dev = parse_choice("--device", device, ("cpu", "cuda"))
-    if dev == "cuda" and not torch.cuda.is_available():
-        raise OptionError("--device", device, "cpu (CUDA is not available here)")
-    return torch.device(dev)
+    return torch.device(parse_device(device))
 
 
 def to_tensor(pixels, idx, device):
@@ -218,7 +230,7 @@ def star(
         help="Kernel side, px, odd (default 1.25x the reddest spike, at most twice the image's diagonal).",
     ),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     max_memory: str = max_memory_option(),
 ) -> None:
@@ -236,6 +248,7 @@ def star(
     check_output(output)
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
+    check_finite(input, img, idx)
     length_px = parse_number("--length", length) if length is not None else 0.04 * img.width
     spacing_px = parse_number("--spacing", spacing) if spacing is not None else length_px / 25.0
     fo = parse_number("--falloff", falloff, allow_zero=True)
@@ -314,7 +327,7 @@ def diffraction(
     ),
     size: int = typer.Option(127, "--size", help="Kernel side, px (odd)."),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
-    device: str = typer.Option("cpu", "--device", help="torch device: cpu or cuda."),
+    device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     quiet: bool = typer.Option(
         False, "--quiet", "-q", help="No progress bar (it shows on a terminal after 1 s)."
@@ -331,6 +344,7 @@ def diffraction(
     check_output(output)
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
+    check_finite(input, img, idx)
     sc = _scale(scale, f_stop, pixel_um, img.width)
     pattern_flag = (
         f"--scale {scale}"

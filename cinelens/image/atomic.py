@@ -113,10 +113,10 @@ def oiio_write(
     """
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
-        raise write_error(path, oiio_error_text(oiio.geterror) or "no writer for this file type")
+        raise write_error(path, oiio_error(default="no writer for this file type"))
 
     def check(ok: bool, step: str) -> None:
-        message = oiio_error_text(out.geterror).replace(str(tmp), Path(path).name)
+        message = oiio_error(out, default="").replace(str(tmp), Path(path).name)
         if not ok or message:
             raise write_error(path, _full_disk(tmp) + f"{step} failed" + (f": {message}" if message else ""))
 
@@ -143,12 +143,22 @@ def _full_disk(tmp: Path) -> str:
     return f"{os.strerror(errno.ENOSPC)}: " if full else ""
 
 
-def oiio_error_text(geterror: Callable[[], str] = oiio.geterror) -> str:
-    """OIIO's pending error text, one line; never raises (OIIO can hand back undecodable bytes)."""
+#: What :func:`oiio_error` says when OIIO's message is not text (a damaged header quoted back).
+NOT_UTF8 = "the file's header is corrupt (its text is not UTF-8)"
+
+
+def oiio_error(source=None, default: str = "unknown error") -> str:
+    """OIIO's pending error message, on one line (``default`` when there is none).
+
+    ``source`` is an ``ImageInput`` / ``ImageOutput`` (else the global error). OIIO quotes what it
+    read from a damaged header; bytes that are not UTF-8 make the binding raise
+    ``UnicodeDecodeError`` while converting the message, which becomes :data:`NOT_UTF8` instead.
+    """
     try:
-        return " ".join(str(geterror()).split())
-    except Exception:  # noqa: BLE001 - the message is a nicety, the failure is reported anyway
-        return "unreadable error message from OpenImageIO"
+        text = source.geterror() if source is not None else oiio.geterror()
+    except UnicodeDecodeError:
+        return NOT_UTF8
+    return " ".join(str(text).split()) or default
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
