@@ -147,7 +147,7 @@ def _check_failed_render(stderr: str, out: Path, n_frames: int) -> None:
     lines = stderr.strip().splitlines()
     assert "Traceback" not in stderr
     assert any(
-        re.match(rf"cinelens: error: {re.escape(str(out))}/focus_pull\.\d{{4}}\.exr \(frame \d+\): ", ln)
+        re.match(rf"cinelens: failed: {re.escape(str(out))}/focus_pull\.\d{{4}}\.exr \(frame \d+\): ", ln)
         for ln in lines
     ), stderr
     last = lines[-1]

@@ -138,7 +138,7 @@ def test_a_failing_frame_is_reported_and_the_others_render(tmp_path):
     assert frame_paths(out, "broken_pull", 3)["exr"].is_file()
     assert not frame_paths(out, "broken_pull", 2)["exr"].exists()
     assert "1 of 3 frames failed: 2" in r.stderr
-    assert f"cinelens: error: {out / 'broken_pull.0002.exr'} (frame 2): " in r.stderr
+    assert f"cinelens: failed: {out / 'broken_pull.0002.exr'} (frame 2): " in r.stderr
     again = r.stderr.strip().splitlines()[-1].split("to render them again: ")[1]
     assert again == f"cinelens shot render {shot} -o {out} --frames 2 --resolution {RES} --resume"
 

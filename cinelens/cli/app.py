@@ -49,6 +49,12 @@ def error_line(message: str) -> str:
     return "cinelens: error: " + " ".join(str(message).split())
 
 
+def failure_line(message: str) -> str:
+    """A part of the work that failed while the command went on (a frame of a shot):
+    ``cinelens: failed: <message>``. The command's own ``cinelens: error:`` line comes last."""
+    return "cinelens: failed: " + " ".join(str(message).split())
+
+
 def warning_line(message: object) -> str:
     """The one line printed for a warning: ``cinelens: warning: <message>``, newlines folded."""
     return "cinelens: warning: " + " ".join(str(message).split())

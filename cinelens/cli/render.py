@@ -24,7 +24,7 @@ from rich.table import Table
 from cinelens import farm
 from cinelens.cli._common import parse_choice, parse_device, parse_number, parse_resolution
 from cinelens.cli._memory import max_memory_option
-from cinelens.cli.app import error_line
+from cinelens.cli.app import failure_line
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, InputError, OptionError
 from cinelens.optics.thin_lens import FILMS
@@ -142,7 +142,7 @@ def render(
         if r.status == "failed":
             where = r.paths.get("exr") or f"frame {r.frame:g}"
             what = r.error.removeprefix(f"{where}: ")  # a failed write of the EXR names it already
-            typer.echo(error_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
+            typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
     if quiet or as_json or not sys.stderr.isatty():
         farm.run_frames(
@@ -156,13 +156,14 @@ def render(
     elif not quiet:
         _print_summary(summary, skipped)
     for line in summary.errors:
-        typer.echo(error_line(line), err=True)
+        typer.echo(failure_line(line), err=True)
     if summary.failed:
         failed = [r.frame for r in summary.failed]
         again = _resume_command(ctx, shot, out_dir, failed)
+        where = f" (the others are in {out_dir})" if len(failed) < len(summary.frames) else ""
         raise FramesFailed(
-            f"{len(failed)} of {len(summary.frames)} frames failed: {format_frames(failed)} "
-            f"(the others are in {out_dir}); to render them again: {again}",
+            f"{len(failed)} of {len(summary.frames)} frames failed: {format_frames(failed)}{where}; "
+            f"to render them again: {again}",
             internal=any(r.internal for r in summary.failed),
         )
     if summary.errors:

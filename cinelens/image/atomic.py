@@ -132,6 +132,32 @@ def oiio_write(
     check(out.close(), "closing the file")  # buffered data reaches the disk here
     if tmp.stat().st_size == 0:
         raise write_error(path, _full_disk(tmp) + "OpenImageIO wrote no data")
+    _check_last_rows(path, tmp)
+
+
+def _check_last_rows(path: str | os.PathLike, tmp: Path) -> None:
+    """Read the last rows of ``tmp`` back: the file is complete only if they are there.
+
+    OpenEXR flushes its last chunks from a destructor that swallows write errors, so on a full disk
+    (or past a file-size limit) ``close`` can succeed on a file whose tail is missing. Its chunk
+    offset table then points past the end, and reading the last scanline fails.
+    """
+    inp = oiio.ImageInput.open(str(tmp))
+    if inp is None:
+        raise write_error(path, _full_disk(tmp) + "the file written does not read back: " + oiio_error())
+    try:
+        spec = inp.spec()
+        y = spec.y + spec.height - 1
+        if spec.deep:
+            ok = inp.read_native_deep_scanlines(0, 0, y, y + 1, 0, 0, spec.nchannels) is not None
+        else:
+            ok = inp.read_scanline(y, 0, "float") is not None
+        message = oiio_error(inp, default="")
+    finally:
+        inp.close()
+    if not ok or message:
+        detail = f": {message}" if message else ""
+        raise write_error(path, _full_disk(tmp) + "the file written is incomplete" + detail)
 
 
 def _full_disk(tmp: Path) -> str:

@@ -5,8 +5,9 @@ A :class:`Case` is plain data: the files to write into a fresh folder and the co
 :func:`problems` lists what broke the invariant every case must hold:
 
 * the process ends within its time limit, with exit code 0 or 2 (never 1, never a signal);
-* stderr is empty or holds ``cinelens: warning:`` lines and, when the command failed, ends with
-  exactly one ``cinelens: error:`` line; no ``Traceback`` and no ``nanobind`` line anywhere;
+* stderr is empty or holds ``cinelens: warning:`` lines (and, for ``shot render``, one
+  ``cinelens: failed:`` line per failed frame) and, when the command failed, ends with exactly one
+  ``cinelens: error:`` line; no ``Traceback`` and no ``nanobind`` line anywhere;
 * every image the command left under a final name (not a dot-named temporary) opens and reads
   with OpenImageIO.
 
@@ -169,8 +170,8 @@ def _stderr_problem(r: Result, case: Case | None) -> str:
     for ln in body:
         if ln.startswith(("cinelens: warning: ", "cinelens: error: ")):
             continue
-        if command == "shot render" and ln.startswith("cinelens: frame "):
-            continue
+        if command == "shot render" and ln.startswith(("cinelens: frame ", "cinelens: failed: ")):
+            continue  # a frame's own failure; the render's one error line comes last
         return f"stray stderr line {ln[:200]!r}"
     if r.rc == 0 and errors:
         return f"exit code 0 with an error line {errors[0][:200]!r}"

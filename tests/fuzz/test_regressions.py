@@ -163,12 +163,16 @@ def test_focus_exposure_1e308_is_refused_before_anything_is_written(case_dir):
     )
 
 
-@pytest.mark.parametrize(
-    "option,value",
-    [("--f-stop", "1e-30"), ("--f-stop", "4131654"), ("--gate", "176454789386")],
-)
+@pytest.mark.parametrize("option,value", [("--f-stop", "1e-30"), ("--f-stop", "4131654")])
 def test_focus_extreme_lens_values_are_refused_within_budget(case_dir, option, value):
     _refused(_focus(option, value), case_dir, option, timeout=20)
+
+
+def test_focus_a_huge_gate_renders_within_budget(case_dir):
+    """``--gate 176454789386`` asked for 111 TiB; its patterns are far inside a pixel, so the frame
+    is legal: it renders, quickly, and its output reads back (the runner re-opens it)."""
+    r = _run(_focus("--gate", "176454789386"), case_dir, timeout=20)
+    assert r.rc == 0, r.stderr
 
 
 @pytest.mark.parametrize(
@@ -221,10 +225,14 @@ def test_filter_star_on_a_missing_file_exits_2_like_focus(case_dir):
 
 # ------------------------------------------------------------------------------------------- disk full
 def test_full_disk_leaves_no_broken_preview_and_names_the_failed_frames(case_dir):
-    """Writes past 4 KiB fail (RLIMIT_FSIZE) as on a full disk: no PNG or EXR half-written."""
+    """Writes past 4 KiB fail (RLIMIT_FSIZE) as on a full disk: no PNG or EXR half-written.
+
+    A fresh process, as a user runs it: in a fork of the server, OpenEXR's writer threads (started
+    before the fork) are gone, and its failed writes are not reported the way they are in a process
+    of their own."""
     argv = ["--frames", "1-3", "--resolution", "64x48", "-o", "{dir}/render", "--aa-levels", "0", "--quiet"]
-    case = _shot(gen.SMALL_SHOT, *argv, command="shot render", fsize=4096, timeout=60)
-    r = run_case(case, folder=case_dir())
+    case = _shot(gen.SMALL_SHOT, *argv, command="shot render", fsize=4096, timeout=90)
+    r = run_case(case, folder=case_dir(), fresh=True)
     bad = [p for p in problems(r, case) if not p.startswith("exit-code")]
     assert not bad and r.rc != 0, explain(case, r)
     last = r.stderr.strip().splitlines()[-1]
