@@ -7,7 +7,7 @@ import re
 from collections.abc import Iterable
 from pathlib import Path
 
-from cinelens.errors import OptionError
+from cinelens.errors import InputError, OptionError
 
 #: Length units accepted by ``--units`` and their size in millimetres.
 UNITS_MM: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4, "ft": 304.8}
@@ -105,3 +105,12 @@ def _expected(positive: bool, allow_zero: bool) -> str:
     if not positive:
         return "a number"
     return "a number >= 0" if allow_zero else "a number > 0"
+
+
+def check_output(output: Path) -> None:
+    """An output EXR given to ``-o``: a file name ending in .exr, in a folder that exists."""
+    if output.suffix.lower() != ".exr":
+        raise OptionError("-o/--output", str(output), "a path ending in .exr")
+    if not output.parent.is_dir():
+        what = "is not a directory" if output.parent.exists() else "does not exist"
+        raise InputError(f"{output}: the output directory {output.parent} {what}")

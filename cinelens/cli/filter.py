@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import parse_device, parse_number
+from cinelens.cli._common import check_output, parse_device, parse_number
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
@@ -57,14 +57,6 @@ def check_finite(path: Path, img, idx) -> None:
             f"{path}: {int(bad.sum())} of {bad.size} pixels have NaN or infinite colour values "
             f"(--rgb-channels; first at x={x}, y={y}); the filter would spread them over the frame"
         )
-
-
-def check_output(output: Path) -> None:
-    if output.suffix.lower() != ".exr":
-        raise OptionError("-o/--output", str(output), "a path ending in .exr")
-    if not output.parent.is_dir():
-        what = "is not a directory" if output.parent.exists() else "does not exist"
-        raise InputError(f"{output}: the output directory {output.parent} {what}")
 
 
 def torch_device(device: str):

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import UNITS_MM, parse_choice, parse_device, parse_number, parse_stops
+from cinelens.cli._common import UNITS_MM, check_output, parse_choice, parse_device, parse_number, parse_stops
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import ImageReadError, OptionError, SampleError
@@ -135,6 +135,7 @@ def focus(
         raise OptionError("--subpixel", subpixel, "an integer 1..8")
     device = parse_device(device)
     stops = parse_stops("--exposure", exposure)
+    check_output(output)
     path = str(input)
     if not input.is_file():
         raise ImageReadError(f"{path}: no such file")

@@ -299,3 +299,14 @@ def test_diffraction_at_its_defaults_on_a_480x270_frame_is_fast(case_dir):
     )
     r = _run(case, case_dir, timeout=15)
     assert r.rc == 0 and (r.folder / "out.exr").is_file(), explain(case, r)
+
+
+# ---------------------------------------------------------------------------------- found by make fuzz
+@pytest.mark.parametrize("output", [".", "/dev/null", "{dir}"])
+def test_focus_output_that_is_no_exr_file_is_refused(case_dir, output):
+    _refused(_focus("-o", output), case_dir, "-o/--output")
+
+
+def test_shot_render_scheduler_that_is_no_address_is_refused(case_dir):
+    case = _shot(gen.SMALL_SHOT, "--scheduler", "nope", "-o", "{dir}/render", command="shot render")
+    _refused(case, case_dir, "--scheduler")
