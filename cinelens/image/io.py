@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import OpenImageIO as oiio
 
+from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
 
@@ -150,6 +151,7 @@ def read_exr(path: str | os.PathLike) -> ExrImage:
             spec = inp.spec()
             if spec.deep:
                 raise ImageReadError(f"{p}: is a deep image; read it with cinelens.samples")
+            _check_size(p, spec)
             data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if data is None:
                 raise ImageReadError(f"{p}: cannot read pixels: {oiio_error(inp)}")
@@ -215,6 +217,7 @@ def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarr
     try:
         with reading(f"texture {p}"):
             spec = inp.spec()
+            _check_size(p, spec)
             data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if data is None:
                 raise ImageReadError(f"texture {p}: cannot read pixels: {oiio_error(inp)}")
@@ -228,6 +231,16 @@ def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarr
         rgb = min(a.shape[-1], 3)
         a[..., :rgb] = decode_srgb(a[..., :rgb])
     return a
+
+
+def _check_size(path: str, spec) -> None:
+    """Refuse, before reading, an image whose header claims more pixels than can be held.
+
+    A damaged or hostile header can claim any size; the float32 pixels plus the copies made from
+    them (about three) are checked against the work budget.
+    """
+    check_extent(path, "the image", max(spec.width, spec.height))
+    check_memory(path, "its pixels", 3.0 * 4 * spec.width * spec.height * max(spec.nchannels, 1))
 
 
 def _set_metadata(spec, metadata: dict[str, Any]) -> None:

@@ -18,6 +18,10 @@ from cinelens.shot.meshes import read_mesh, read_patch
 from cinelens.shot.transforms import world_mm
 from cinelens.shot.values import AttributeReader
 
+#: Largest shape dimension (radius, size, height, width, length) in world mm: 1e15 mm, a million
+#: kilometres (the tracer squares it in float32, whose range ends at 3.4e38).
+MAX_SHAPE_MM = 1e15
+
 
 class SceneReader:
     """Evaluates the renderable prims of a stage at given times (owned by a :class:`~cinelens.shot.Shot`).
@@ -102,6 +106,17 @@ class SceneReader:
             raise self.values.problem(
                 f"invalid axis {params['axis']!r}: expected X, Y or Z", prim, None, frame, "axis"
             )
+        for name, v in params.items():
+            size_mm = abs(v) * self.mm_per_unit if isinstance(v, float) else 0.0
+            if size_mm > MAX_SHAPE_MM:
+                raise self.values.problem(
+                    f"{name} {v:g} is {size_mm:g} mm: at most {MAX_SHAPE_MM:g} mm is supported "
+                    "(the tracer intersects in float32, where its square would overflow)",
+                    prim,
+                    None,
+                    frame,
+                    "range",
+                )
         return Primitive(
             surface_id=r.surface_id,
             path=r.path,

@@ -310,3 +310,23 @@ def test_focus_output_that_is_no_exr_file_is_refused(case_dir, output):
 def test_shot_render_scheduler_that_is_no_address_is_refused(case_dir):
     case = _shot(gen.SMALL_SHOT, "--scheduler", "nope", "-o", "{dir}/render", command="shot render")
     _refused(case, case_dir, "--scheduler")
+
+
+def test_an_image_larger_than_the_budget_is_refused_before_its_pixels_are_read(case_dir):
+    """The header's size is checked against the work budget before any pixel is read."""
+    case = Case(
+        "filter star",
+        [*gen.EXR_COMMANDS["filter star"], "--max-memory", "1K"],
+        files={"in.exr": gen.exr_bytes()},
+    )
+    r = _refused(case, case_dir, "in.exr")
+    assert "its pixels would need" in r.stderr
+
+
+def test_a_shape_too_large_for_the_tracer_is_a_located_problem(case_dir):
+    """A sphere of radius 1e200: its square overflows the tracer's float32 (an internal error before)."""
+    text = re.sub(r"double radius = [0-9.]+", "double radius = 1e200", gen.SMALL_SHOT, count=1)
+    r = _run(_shot(text, command="shot validate"), case_dir, timeout=30)
+    assert r.rc == 2 and "radius 1e+200" in r.stdout and "at most 1e+15 mm" in r.stdout, r.stdout
+    r = _run(_shot(text, "-o", "{dir}/out", command="trace"), case_dir, timeout=60)
+    assert r.rc == 2, r.stderr
