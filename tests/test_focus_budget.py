@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 from cinelens.budget import BudgetError, memory_limit, set_max_memory
 from cinelens.camera import Filmback, Lens
 from cinelens.cli.app import app
-from cinelens.focus.psf_bank import build_psf_bank, estimate_psf_bank
+from cinelens.focus.psf_bank import build_psf_bank
+from cinelens.focus.psf_budget import estimate_psf_bank
 from cinelens.image import write_exr
 
 runner = CliRunner()
@@ -78,11 +79,12 @@ def test_a_gate_kilometres_wide_is_quick(tmp_path):
 
 
 def test_a_small_budget_refuses_an_ordinary_frame_and_none_lifts_it(tmp_path):
-    res, _ = _focus(tmp_path, "--max-memory", "1K", psf="disk")
+    # 64 KiB holds the 24x16 image's pixels (about 18 KiB read) but not its accumulation (about 120 KiB)
+    res, _ = _focus(tmp_path, "--max-memory", "64K", psf="disk")
     assert res.exit_code == 2, res.output
     assert (
         "beauty.exr: the accumulation of 384 samples on 24x16 px would need" in res.output
-        and "the memory budget is 1 KiB (--max-memory)" in res.output
+        and "the memory budget is 64 KiB (--max-memory)" in res.output
     )
     res, _ = _focus(tmp_path, "--max-memory", "none", psf="disk")
     assert res.exit_code == 0, res.output

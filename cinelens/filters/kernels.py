@@ -22,12 +22,7 @@ keyed by every parameter that shapes them.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
-from collections import OrderedDict
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -35,7 +30,7 @@ import torch
 from cinelens.budget import BudgetError, check_count, check_extent, check_memory, format_number
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
-from cinelens.image.atomic import atomic_path
+from cinelens.filters.kernel_cache import KERNEL_CACHE, KernelCache, shared_tensor
 from cinelens.optics.aperture import MAX_FFT_SIZE, MIN_PUPIL_SAMPLES, fraunhofer_psf
 from cinelens.optics.lommel import AIRY_FIRST_ZERO
 from cinelens.optics.spectrum import (
@@ -55,95 +50,6 @@ AIRY_PER_SCALE: float = AIRY_FIRST_ZERO / (2.0 * math.pi)
 #: Sub-pixel fast path of the diffraction kernel: the energy the pattern may put beyond the part of the
 #: kernel that is computed (it is folded back in by the FFT's periodicity and the normalisation).
 SUBPIXEL_TAIL_ENERGY: float = 0.005
-
-
-# --------------------------------------------------------------------------- cache
-
-
-class KernelCache:
-    """Memory LRU of built kernels, optionally backed by ``.npy`` files in a directory.
-
-    Parameters
-    ----------
-    maxsize : int
-        Kernels kept in memory.
-    directory : path-like, optional
-        Where to keep kernels on disk; default ``$CINELENS_CACHE_DIR`` when set, else memory only.
-    """
-
-    def __init__(self, maxsize: int = 16, directory: str | os.PathLike | None = None):
-        self.maxsize = maxsize
-        self._directory = directory
-        self._mem: OrderedDict[str, np.ndarray] = OrderedDict()
-        self.hits = 0
-        self.misses = 0
-
-    @property
-    def directory(self) -> Path | None:
-        d = self._directory if self._directory is not None else os.environ.get("CINELENS_CACHE_DIR")
-        return Path(d) if d else None
-
-    @staticmethod
-    def key(kind: str, params: dict) -> str:
-        text = json.dumps({"kind": kind, **params}, sort_keys=True, default=str)
-        return kind + "-" + hashlib.sha1(text.encode()).hexdigest()[:20]
-
-    def get(self, key: str) -> np.ndarray | None:
-        if key in self._mem:
-            self._mem.move_to_end(key)
-            self.hits += 1
-            return self._mem[key]
-        d = self.directory
-        if d is not None and (d / f"{key}.npy").is_file():
-            try:
-                arr = np.load(d / f"{key}.npy")
-            except (OSError, ValueError):
-                arr = None
-            if arr is not None:
-                self.hits += 1
-                self._remember(key, arr)
-                return arr
-        self.misses += 1
-        return None
-
-    def put(self, key: str, arr: np.ndarray) -> None:
-        """Keep ``arr`` in memory and, with a directory, write ``<key>.npy`` there atomically.
-
-        A failed disk write raises (the kernel stays cached in memory) and leaves no partial file.
-        """
-        self._remember(key, arr)
-        d = self.directory
-        if d is not None:
-            with atomic_path(d / f"{key}.npy") as tmp:
-                np.save(tmp, arr)
-
-    def _remember(self, key: str, arr: np.ndarray) -> None:
-        self._mem[key] = arr
-        self._mem.move_to_end(key)
-        while len(self._mem) > self.maxsize:
-            self._mem.popitem(last=False)
-
-    def clear(self) -> None:
-        self._mem.clear()
-
-
-#: The process-wide kernel cache.
-KERNEL_CACHE = KernelCache()
-
-_TENSORS: OrderedDict[tuple[str, str], torch.Tensor] = OrderedDict()
-
-
-def _tensor(key: str, arr: np.ndarray, device) -> torch.Tensor:
-    """The same tensor object for the same kernel and device, so FFT spectra of it can be reused."""
-    dkey = (key, str(torch.device(device) if device is not None else torch.device("cpu")))
-    t = _TENSORS.get(dkey)
-    if t is None or t.shape != arr.shape:
-        t = torch.as_tensor(arr, device=device)
-        _TENSORS[dkey] = t
-        while len(_TENSORS) > 16:
-            _TENSORS.popitem(last=False)
-    _TENSORS.move_to_end(dkey)
-    return t
 
 
 def _aperture_params(aperture: ApertureShape | int | None) -> dict:
@@ -238,7 +144,7 @@ def diffraction_kernel(
             arr = _build_diffraction(aperture, size, scale_px, band_nm, device, progress)
         if cache is not None:
             cache.put(key, arr)
-    return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
+    return shared_tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
 
 
 def subpixel_extent(size: int, scale_px: float, band_nm=VISIBLE_BAND_NM) -> int:
@@ -481,7 +387,7 @@ def star_kernel(
             arr = _build_star(params, aperture, device).cpu().numpy()
         if cache is not None:
             cache.put(key, arr)
-    return _tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
+    return shared_tensor(key, arr, device) if cache is not None else torch.as_tensor(arr, device=device)
 
 
 def check_star_kernel(

@@ -14,10 +14,11 @@ One module per job:
 * :mod:`.processor` — :class:`FocusProcessor`, which composes them.
 """
 
+from cinelens.focus.depth_spacing import depth_nodes
 from cinelens.focus.image_input import samples_from_image
 from cinelens.focus.options import DEFAULT_MODE, MODES, FocusOptions
 from cinelens.focus.processor import FocusProcessor, FocusResult
-from cinelens.focus.psf_bank import PsfBank, build_psf_bank, default_cache_dir, depth_nodes, psf_table
+from cinelens.focus.psf_bank import PsfBank, build_psf_bank, default_cache_dir, psf_table
 from cinelens.focus.psf_models import PSF_MODELS, PsfModel, PsfSpec, register_psf_model
 
 __all__ = [

@@ -4,7 +4,8 @@ For each depth of a bank, and each sub-pixel offset of a point sample, a table h
 sample's PSF puts into each pixel around it — the integral of eq. (21) (the tables of one model,
 :mod:`cinelens.focus.psf_models`). Tables are normalised to sum to 1; the paper's 1/z^2 attenuation
 (eq. (20)) is kept out of them (:meth:`PsfBank.attenuation`). The depths are spaced so that neighbouring
-tables' CoC radii stay close (:func:`depth_nodes`), and a built bank is kept in a disk cache keyed by
+tables' CoC radii stay close (:mod:`cinelens.focus.depth_spacing`), its cost is known before it is built
+(:mod:`cinelens.focus.psf_budget`), and a built bank is kept in a disk cache keyed by
 every parameter of the build.
 """
 
@@ -14,16 +15,16 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from cinelens.budget import MAX_EXTENT_PX, check_count, check_extent, check_memory, format_number
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import ImageIOError, InputError, OptionError, check_choice
+from cinelens.focus.depth_spacing import SPACINGS
+from cinelens.focus.psf_budget import estimate_psf_bank
 from cinelens.focus.psf_models import PSF_MODELS, PsfSpec
 from cinelens.image.atomic import atomic_path
 from cinelens.optics.diffraction import chromatic_channels, defocus
@@ -38,9 +39,6 @@ DEFAULT_ENERGY_TOL = 1e-4
 DEFAULT_MAX_RADIUS_PX = 256.0
 #: Default width of the annuli over which the radial PSF is shared among pixels, px.
 DEFAULT_RADIAL_STEP_PX = 1.0 / 32.0
-SPACINGS = ("error-bounded", "uniform")
-#: Most tables a bank may hold (a bank that needs more is refused before its depths are listed).
-MAX_TABLES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -122,152 +120,6 @@ class PsfBank:
 def _pad_to(t: torch.Tensor, s: int) -> torch.Tensor:
     p = (s - t.shape[-1]) // 2
     return torch.nn.functional.pad(t, (p, p, p, p)) if p else t
-
-
-def depth_nodes(
-    lens: Lens,
-    depth_min_mm: float,
-    depth_max_mm: float,
-    radius_px: Callable,
-    *,
-    spacing: str,
-    max_step_px: float,
-    uniform_step_mm: float,
-) -> np.ndarray:
-    """The depths a bank is built at, ascending.
-
-    ``"error-bounded"``: the CoC radius is linear in 1/z on each side of the focus distance, so
-    nodes uniform in 1/z on each side with at most ``max_step_px`` between neighbours' radii
-    (the focus distance itself is a node when inside the range). ``"uniform"``: the paper's
-    equal depth steps of at most ``uniform_step_mm`` (its 10 mm).
-    """
-    zmin, zmax = float(depth_min_mm), float(depth_max_mm)
-    if spacing == "uniform":
-        n = max(2, int(math.ceil((zmax - zmin) / uniform_step_mm - 1e-9)) + 1)
-        z = np.linspace(zmin, zmax, n)
-    else:
-        U = lens.focus_distance_mm
-        cuts = [1.0 / zmax, 1.0 / zmin]
-        if zmin < U < zmax:
-            cuts.insert(1, 1.0 / U)
-        w = [cuts[0]]
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-            dr = abs(float(radius_px(1.0 / b)) - float(radius_px(1.0 / a)))
-            n = max(1, int(math.ceil(dr / max_step_px - 1e-9)))
-            w.extend(np.linspace(a, b, n + 1)[1:].tolist())
-        z = np.sort(1.0 / np.asarray(w))
-        z[0], z[-1] = zmin, zmax
-    z = np.unique(z)
-    if z.size < 2:  # a single depth: a second node a hair behind, so k0 + 1 always exists
-        z = np.array([zmin, zmin + max(1e-3, 1e-6 * zmin)])
-    return z
-
-
-@dataclass(frozen=True)
-class BankEstimate:
-    """What a bank will cost, known before it is built (:func:`estimate_psf_bank`)."""
-
-    depths_mm: np.ndarray
-    table_sides_px: np.ndarray
-    bytes: int
-
-
-def _node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm) -> float:
-    """How many depths :func:`depth_nodes` would list (an upper bound), without listing them."""
-    if spacing == "uniform":
-        return (zmax - zmin) / uniform_step_mm + 2.0
-    U = lens.focus_distance_mm
-    ends = [zmin, U, zmax] if zmin < U < zmax else [zmin, zmax]
-    r = [float(radius_px(z)) for z in ends]
-    return sum(abs(b - a) / max_step_px + 1.0 for a, b in zip(r[:-1], r[1:], strict=True)) + 2.0
-
-
-def estimate_psf_bank(
-    lens: Lens,
-    filmback: Filmback,
-    depth_min_mm: float,
-    depth_max_mm: float,
-    *,
-    model: str,
-    film: Film,
-    wavelengths: np.ndarray,
-    channels: int,
-    offsets: int,
-    spacing: str,
-    max_step_px: float,
-    uniform_step_mm: float,
-    energy_tol: float,
-    max_radius_px: float,
-    where: str = "psf bank",
-) -> BankEstimate:
-    """The depths, table sides and build memory of a bank; :class:`~cinelens.budget.BudgetError` first
-    when a CoC, an Airy pattern or a table would be over :data:`~cinelens.budget.MAX_EXTENT_PX` across,
-    or the bank would hold more than :data:`MAX_TABLES` tables.
-
-    The memory is the build's peak (per entry of every table the float64 model tables, one per
-    wavelength, the float64 channel mix when there is one, and the float32 bank) plus the
-    accumulation's FFTs of the largest table over one output tile. Nothing large is allocated here.
-    """
-    zmin, zmax = float(depth_min_mm), float(depth_max_mm)
-    g = int(offsets)
-    wl = np.asarray(wavelengths, dtype=np.float64)
-
-    def radius_px(z):
-        return lens.coc_radius_px(z, filmback, film)
-
-    with np.errstate(all="ignore"):
-        ends = np.array([zmin, zmax])
-        if not lens.is_pinhole:
-            coc = np.asarray(radius_px(ends), dtype=np.float64)
-            k = int(np.argmax(np.where(np.isfinite(coc), coc, np.inf)))
-            check_extent(f"{where} (depth {zmin:g}..{zmax:g} mm)", "the CoC", 2.0 * float(coc[k]))
-            airy = _airy_px(lens, filmback, ends, wl, film)
-            check_extent(where, "the Airy pattern", 2.0 * float(np.max(airy)))
-        count = _node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
-        check_count(where, "the PSF tables", count, MAX_TABLES)
-        depths = depth_nodes(
-            lens,
-            zmin,
-            zmax,
-            radius_px,
-            spacing=spacing,
-            max_step_px=max_step_px,
-            uniform_step_mm=uniform_step_mm,
-        )
-        if lens.is_pinhole:
-            sides = np.ones(depths.shape)
-        else:
-            r = np.asarray(radius_px(depths), dtype=np.float64)
-            a = _airy_px(lens, filmback, depths, wl, film)
-            bound = PSF_MODELS[model].table_radius_bound_px(
-                r, a, energy_tol=energy_tol, max_radius_px=max_radius_px
-            )
-            sides = 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
-        check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)
-        mixed = len(wl) > 1 or int(channels) > 1  # one wavelength into one channel is not copied
-        per_entry = 8 * len(wl) + (8 * int(channels) if mixed else 0) + 4 * int(channels)
-        nbytes = float(np.sum(sides * sides)) * g * g * per_entry
-        # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
-        # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
-        s_max = float(np.max(sides))
-        tile_h, tile_w = min(1024, int(filmback.height_px)), min(1024, int(filmback.width_px))
-        planes = 2 * int(channels) * g * g + 12 * int(channels)
-        nbytes += 8.0 * (s_max + tile_h) * (s_max + tile_w) * planes
-    check_memory(where, f"the {format_number(len(depths))} PSF tables and their FFTs", nbytes)
-    return BankEstimate(depths, sides.astype(np.int64), int(nbytes))
-
-
-def _airy_px(lens, filmback, depths, wavelengths, film) -> np.ndarray:
-    """Airy first-zero radius, px, at each depth for the longest wavelength."""
-    p = defocus(
-        np.asarray(depths, dtype=np.float64),
-        lens.focus_distance_mm,
-        lens.focal_length_mm,
-        lens.f_number,
-        wavelength_nm=float(np.max(wavelengths)),
-        film=film,
-    )
-    return np.asarray(p["airy_radius_mm"], dtype=np.float64) / filmback.pixel_pitch_mm
 
 
 def default_cache_dir() -> Path:

@@ -115,7 +115,8 @@ class PsfModel:
     def table_radius_bound_px(self, coc_px, airy_px, *, energy_tol: float, max_radius_px: float):
         """An upper bound on the radius of the tables :meth:`tables` builds, px (arrays broadcast).
 
-        Used to estimate a bank's size before building it (:func:`cinelens.focus.psf_bank.estimate_psf_bank`).
+        Used to estimate a bank's size before building it
+        (:func:`cinelens.focus.psf_budget.estimate_psf_bank`).
         ``coc_px`` and ``airy_px`` are the geometric CoC radius and the Airy first-zero radius in pixels. The
         default is the radial models' cap (the CoC plus 12 Airy radii and 2 px, at least ``max_radius_px``).
         """

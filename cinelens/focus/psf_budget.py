@@ -1,0 +1,118 @@
+"""What a PSF bank will cost, known before it is built: its depths, table sides and build memory.
+
+Every extent is checked against :data:`cinelens.budget.MAX_EXTENT_PX` and the memory against the work
+budget before anything large is allocated (:func:`estimate_psf_bank`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cinelens.budget import MAX_EXTENT_PX, check_count, check_extent, check_memory, format_number
+from cinelens.camera import Filmback, Lens
+from cinelens.focus.depth_spacing import depth_nodes, node_count
+from cinelens.focus.psf_models import PSF_MODELS
+from cinelens.optics.diffraction import defocus
+from cinelens.optics.thin_lens import Film
+
+#: Most tables a bank may hold (a bank that needs more is refused before its depths are listed).
+MAX_TABLES = 1_000_000
+
+
+@dataclass(frozen=True)
+class BankEstimate:
+    """What a bank will cost, known before it is built (:func:`estimate_psf_bank`)."""
+
+    depths_mm: np.ndarray
+    table_sides_px: np.ndarray
+    bytes: int
+
+
+def estimate_psf_bank(
+    lens: Lens,
+    filmback: Filmback,
+    depth_min_mm: float,
+    depth_max_mm: float,
+    *,
+    model: str,
+    film: Film,
+    wavelengths: np.ndarray,
+    channels: int,
+    offsets: int,
+    spacing: str,
+    max_step_px: float,
+    uniform_step_mm: float,
+    energy_tol: float,
+    max_radius_px: float,
+    where: str = "psf bank",
+) -> BankEstimate:
+    """The depths, table sides and build memory of a bank; :class:`~cinelens.budget.BudgetError` first
+    when a CoC, an Airy pattern or a table would be over :data:`~cinelens.budget.MAX_EXTENT_PX` across,
+    or the bank would hold more than :data:`MAX_TABLES` tables.
+
+    The memory is the build's peak (per entry of every table the float64 model tables, one per
+    wavelength, the float64 channel mix when there is one, and the float32 bank) plus the
+    accumulation's FFTs of the largest table over one output tile. Nothing large is allocated here.
+    """
+    zmin, zmax = float(depth_min_mm), float(depth_max_mm)
+    g = int(offsets)
+    wl = np.asarray(wavelengths, dtype=np.float64)
+
+    def radius_px(z):
+        return lens.coc_radius_px(z, filmback, film)
+
+    with np.errstate(all="ignore"):
+        ends = np.array([zmin, zmax])
+        if not lens.is_pinhole:
+            coc = np.asarray(radius_px(ends), dtype=np.float64)
+            k = int(np.argmax(np.where(np.isfinite(coc), coc, np.inf)))
+            check_extent(f"{where} (depth {zmin:g}..{zmax:g} mm)", "the CoC", 2.0 * float(coc[k]))
+            airy = _airy_px(lens, filmback, ends, wl, film)
+            check_extent(where, "the Airy pattern", 2.0 * float(np.max(airy)))
+        count = node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
+        check_count(where, "the PSF tables", count, MAX_TABLES)
+        depths = depth_nodes(
+            lens,
+            zmin,
+            zmax,
+            radius_px,
+            spacing=spacing,
+            max_step_px=max_step_px,
+            uniform_step_mm=uniform_step_mm,
+        )
+        if lens.is_pinhole:
+            sides = np.ones(depths.shape)
+        else:
+            r = np.asarray(radius_px(depths), dtype=np.float64)
+            a = _airy_px(lens, filmback, depths, wl, film)
+            bound = PSF_MODELS[model].table_radius_bound_px(
+                r, a, energy_tol=energy_tol, max_radius_px=max_radius_px
+            )
+            sides = 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
+        check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)
+        mixed = len(wl) > 1 or int(channels) > 1  # one wavelength into one channel is not copied
+        per_entry = 8 * len(wl) + (8 * int(channels) if mixed else 0) + 4 * int(channels)
+        nbytes = float(np.sum(sides * sides)) * g * g * per_entry
+        # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
+        # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
+        s_max = float(np.max(sides))
+        tile_h, tile_w = min(1024, int(filmback.height_px)), min(1024, int(filmback.width_px))
+        planes = 2 * int(channels) * g * g + 12 * int(channels)
+        nbytes += 8.0 * (s_max + tile_h) * (s_max + tile_w) * planes
+    check_memory(where, f"the {format_number(len(depths))} PSF tables and their FFTs", nbytes)
+    return BankEstimate(depths, sides.astype(np.int64), int(nbytes))
+
+
+def _airy_px(lens, filmback, depths, wavelengths, film) -> np.ndarray:
+    """Airy first-zero radius, px, at each depth for the longest wavelength."""
+    p = defocus(
+        np.asarray(depths, dtype=np.float64),
+        lens.focus_distance_mm,
+        lens.focal_length_mm,
+        lens.f_number,
+        wavelength_nm=float(np.max(wavelengths)),
+        film=film,
+    )
+    return np.asarray(p["airy_radius_mm"], dtype=np.float64) / filmback.pixel_pitch_mm
