@@ -6,7 +6,7 @@ the one boundary between cinelens and the terminal:
 - every error a user can cause (a :class:`~cinelens.errors.CinelensError`, a usage error, an
   ``OSError`` such as a full disk or a read-only folder) is one ``cinelens: error: <where>: <what>``
   line on stderr and exit code 2;
-- any other exception is a bug: its traceback goes to a log file (:func:`crash_log_dir`) and the
+- any other exception is a bug: its traceback goes to a log file (:mod:`cinelens.crashlog`) and the
   one line printed says where, exit code 1;
 - every Python warning is one ``cinelens: warning: <text>`` line.
 
@@ -16,14 +16,9 @@ No traceback reaches the terminal.
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
-import tempfile
-import time
-import traceback
 import warnings
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import typer
@@ -36,6 +31,7 @@ except ImportError:  # pragma: no cover
     from click import echo
     from click import exceptions as click_exceptions
 
+from cinelens.crashlog import write_crash_log
 from cinelens.errors import CinelensError
 
 #: Exit code of a failure the user can fix (input, options, files, the disk).
@@ -65,37 +61,6 @@ def os_error_message(e: OSError) -> str:
     what = e.strerror or str(e) or type(e).__name__
     names = [str(n) for n in (e.filename, getattr(e, "filename2", None)) if n]
     return f"{' -> '.join(names)}: {what}" if names else what
-
-
-def crash_log_dir() -> Path:
-    """Where internal-error logs go: ``$XDG_STATE_HOME/cinelens`` (default ``~/.local/state/cinelens``)."""
-    state = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
-    return Path(state) / "cinelens"
-
-
-def write_crash_log(exc: BaseException, argv: list[str]) -> Path | None:
-    """Write ``exc``'s traceback and the command line to a new log file; return its path.
-
-    The file is ``crash-<UTC time>-<pid>.log`` in :func:`crash_log_dir`, or in the temporary
-    directory when that cannot be written; ``None`` when neither can.
-    """
-    from cinelens import __version__
-
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    name = f"crash-{stamp}-{os.getpid()}.log"
-    text = (
-        f"cinelens {__version__}, Python {sys.version.split()[0]}\n"
-        f"command: cinelens {' '.join(argv)}\n\n" + "".join(traceback.format_exception(exc))
-    )
-    for folder in (crash_log_dir(), Path(tempfile.gettempdir()) / "cinelens"):
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            path = folder / name
-            path.write_text(text, encoding="utf-8")
-            return path
-        except OSError:
-            continue
-    return None
 
 
 @contextlib.contextmanager

@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy import special
 
+from cinelens.budget import check_memory, format_number
 from cinelens.errors import OptionError
 from cinelens.optics._array import from_numpy, to_numpy
 
@@ -339,12 +340,20 @@ def annulus_energy(u, v0, v1, dv_max: float = 1.0, nodes: int = 5, *, wide: tupl
     if wide is not None:
         is_wide = width > wide[0]
         groups = [(~is_wide, dv_max, nodes), (is_wide, wide[0], wide[1])]
-    us, ss, ws, owners = [], [], [], []
+    counts = []
     for sel, dv, nn in groups:
         idx = np.flatnonzero(sel)
+        with np.errstate(all="ignore"):
+            n_sub = np.maximum(1.0, np.ceil(width[idx] / dv))
+        counts.append((idx, n_sub, nn))
+    points = float(sum(np.sum(n) * nn for _, n, nn in counts))
+    # about six float64 arrays per quadrature point: refuse before allocating what cannot be held
+    check_memory("the diffraction PSF", f"its {format_number(points)} integration points", 48.0 * points)
+    us, ss, ws, owners = [], [], [], []
+    for idx, n_sub, nn in counts:
         if not idx.size:
             continue
-        n_sub = np.maximum(1, np.ceil(width[idx] / dv)).astype(np.int64)
+        n_sub = n_sub.astype(np.int64)
         owner = np.repeat(idx, n_sub)
         first = np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
         k = np.arange(owner.size) - first

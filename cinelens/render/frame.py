@@ -9,6 +9,7 @@ margin that light from outside the frame blurs in from.
 from __future__ import annotations
 
 import os
+import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 
 from cinelens import image
+from cinelens.crashlog import write_crash_log
 from cinelens.errors import CinelensError
 from cinelens.filters.frame import apply_frame_filters
 from cinelens.focus.processor import FocusOptions, FocusProcessor
@@ -225,10 +227,13 @@ def render_frame(
         where = f"{e.filename}: " if e.filename else ""
         result.status, result.error = "failed", f"{where}{e.strerror or e}"
         result.paths = {**failed_exr, **result.paths}
-    except Exception as e:  # a bug: keep going with the other frames, say where
+    except Exception as e:  # a bug: keep going with the other frames, say where its traceback is
         tb = traceback.extract_tb(e.__traceback__)[-1]
+        log = write_crash_log(e, sys.argv[1:], where=f"{shot_path}, frame {frame_time:g}")
         result.status, result.internal = "failed", True
-        result.error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})"
+        result.error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})" + (
+            f"; the traceback is in {log}" if log else ""
+        )
         result.paths = {**failed_exr, **result.paths}
     finally:
         if torch.cuda.is_available():

@@ -330,3 +330,19 @@ def test_a_shape_too_large_for_the_tracer_is_a_located_problem(case_dir):
     assert r.rc == 2 and "radius 1e+200" in r.stdout and "at most 1e+15 mm" in r.stdout, r.stdout
     r = _run(_shot(text, "-o", "{dir}/out", command="trace"), case_dir, timeout=60)
     assert r.rc == 2, r.stderr
+
+
+def test_psf_integration_too_fine_for_memory_is_refused_before_it_allocates():
+    """A 55 km lens (a shot with metersPerUnit = 1e6 over a centimetre scene layer, found by make
+    fuzz) put 2.3e12 quadrature points into one annulus integration: a 1.85 TiB allocation and an
+    internal MemoryError. The points are counted first and checked against the budget."""
+    import numpy as np
+
+    from cinelens.budget import BudgetError
+    from cinelens.optics.lommel import annulus_energy
+
+    with pytest.raises(BudgetError, match="integration points would need"):
+        annulus_energy(np.array([1e12]), np.array([0.0]), np.array([1e13]), 1.5, 5, wide=(6.0, 9))
+    assert annulus_energy(np.array([10.0]), np.array([0.0]), np.array([1e4]), 1.5, 5)[0] == pytest.approx(
+        1, abs=1e-3
+    )
