@@ -22,7 +22,7 @@ LAYERS: dict[str, int] = {
     "threads": 0,
     "crashlog": 0,
     "_heap": 0,
-    "__init__": 0,
+    "__init__": -1,  # the package root: __version__ only, importable from every layer
     "budget": 1,
     "optics": 2,
     "camera": 3,
