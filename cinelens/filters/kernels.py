@@ -31,7 +31,7 @@ from cinelens.budget import BudgetError, check_count, check_extent, check_memory
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.filters.kernel_cache import KERNEL_CACHE, KernelCache, shared_tensor
-from cinelens.optics.aperture import MAX_FFT_SIZE, MIN_PUPIL_SAMPLES, fraunhofer_psf
+from cinelens.optics.aperture import MAX_FFT_SIZE, MAX_OVERSAMPLE, MIN_PUPIL_SAMPLES, fraunhofer_psf
 from cinelens.optics.lommel import AIRY_FIRST_ZERO
 from cinelens.optics.spectrum import (
     DEFAULT_WAVELENGTH_NM,
@@ -165,6 +165,8 @@ def subpixel_extent(size: int, scale_px: float, band_nm=VISIBLE_BAND_NM) -> int:
 
 def _fraunhofer_fft_side(size: int, scale_px: float) -> int:
     """The FFT side :func:`~cinelens.optics.aperture.fraunhofer_psf` uses (its own rule, for estimates)."""
+    if not scale_px * MAX_OVERSAMPLE >= 2.5:  # finer than the sub-sampling: a one-pixel kernel, no FFT
+        return 1
     o = max(1, math.ceil(2.5 / scale_px))
     o += 1 - o % 2
     n = min(size * o, MAX_FFT_SIZE)

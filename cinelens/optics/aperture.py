@@ -298,6 +298,8 @@ def pattern_scale_px(wavelength_nm: float, f_number: float, pixel_pitch_mm: floa
 
 
 def _oversample(scale_px: float) -> int:
+    if not scale_px * MAX_OVERSAMPLE >= MIN_PUPIL_GRID:  # finer than any sub-sampling (no 1/scale: it
+        return MAX_OVERSAMPLE + 2  # overflows for a denormal scale)
     o = max(1, math.ceil(MIN_PUPIL_GRID / scale_px))
     return o if o % 2 == 1 else o + 1
 

@@ -346,3 +346,14 @@ def test_psf_integration_too_fine_for_memory_is_refused_before_it_allocates():
     assert annulus_energy(np.array([10.0]), np.array([0.0]), np.array([1e4]), 1.5, 5)[0] == pytest.approx(
         1, abs=1e-3
     )
+
+
+def test_a_denormal_diffraction_scale_gives_the_one_pixel_kernel(case_dir):
+    """``--scale 4.9e-324`` overflowed 1/scale (found by make fuzz): so fine a pattern is one pixel."""
+    case = Case(
+        "filter diffraction",
+        _with(gen.EXR_COMMANDS["filter diffraction"], "--scale", "4.9e-324"),
+        files={"in.exr": gen.exr_bytes()},
+    )
+    r = _run(case, case_dir, timeout=30)
+    assert r.rc == 0, r.stderr
