@@ -19,7 +19,7 @@ diagonal, so ``r = 1`` at the corners. ``k1 < 0`` is barrel distortion, ``k1 > 0
   preimage and come out black).
 
 Filtering: bicubic (Keys, a = -0.75, torch ``grid_sample``; each sample clamped to the range of
-its neighbourhood so HDR edges do not ring) or bilinear, with supersampling where the map
+the 2 x 2 pixels around it, so HDR edges do not ring) or bilinear, with supersampling where the map
 minifies: ``supersample="auto"`` takes the largest local compression of the map (the largest singular
 value of its Jacobian, in source pixels per output pixel); above 1.25 it rounds it up (2 to 4) and averages
 that many samples per output pixel side (up to 1.25 the bicubic filter alone is kept: mild distortion).
@@ -273,22 +273,31 @@ def remap(
 
 
 def _clamp_to_neighbourhood(out: torch.Tensor, image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """Clamp bicubic samples to the range of the pixels around each source position.
+    """Clamp bicubic samples to the range of the 2 x 2 pixels around each source position.
 
     The Keys cubic has negative lobes: across an HDR edge (a 1000-unit lamp beside black) it
     undershoots below zero and overshoots above the highlight, and the rings survive into the
-    frame as dark halos. Clamping each sample between the bilinear interpolations of the 3 x 3
-    minimum and maximum images bounds it by pixels of its own 4 x 4 neighbourhood, so the output
-    is never below the input's local minimum (>= 0 for a non-negative image) nor above its local
-    maximum; where the image is smooth the bounds are slack and the cubic is unchanged.
+    frame as dark halos. Each sample is clamped between the smallest and the largest of the four
+    pixels bilinear interpolation would use (the anti-ringing of production resamplers), so the
+    output never leaves the input's local range (>= 0 for a non-negative image); where the image
+    is smooth the bounds are slack and the cubic is unchanged.
 
     Shapes: ``out`` (B, C, H', W'), ``image`` (B, C, H, W), ``grid`` (B, H', W', 2).
     """
-    lo = -F.max_pool2d(-image, 3, stride=1, padding=1)
-    hi = F.max_pool2d(image, 3, stride=1, padding=1)
-    lo = F.grid_sample(lo, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    hi = F.grid_sample(hi, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    return torch.maximum(torch.minimum(out, hi), lo)
+    b, c, h, w = image.shape
+    # min / max over every 2 x 2 block of the image padded with the black it reads as outside the
+    # frame: block (i, j) covers pixels (i - 1 .. i, j - 1 .. j)
+    padded = F.pad(image, (1, 1, 1, 1))
+    lo = -F.max_pool2d(-padded, 2, stride=1)
+    hi = F.max_pool2d(padded, 2, stride=1)
+    # the block of the four pixels bilinear interpolation reads at each source position (x, y) px
+    bj = torch.floor((grid[..., 0] + 1.0) * (w / 2.0) - 0.5).clamp_(-1, w - 1).add_(1)
+    bi = torch.floor((grid[..., 1] + 1.0) * (h / 2.0) - 0.5).clamp_(-1, h - 1).add_(1)
+    index = (bi.mul_(w + 1).add_(bj)).long().reshape(b, 1, -1).expand(-1, c, -1)
+    shape = (b, c, *grid.shape[1:3])
+    lo = lo.reshape(b, c, -1).gather(2, index).reshape(shape)
+    hi = hi.reshape(b, c, -1).gather(2, index).reshape(shape)
+    return torch.maximum(torch.minimum(out, hi, out=hi), lo, out=lo)
 
 
 #: ``supersample="auto"`` leaves minification up to this factor to the bicubic filter alone.
