@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     "errors": 0,
     "threads": 0,
     "crashlog": 0,
+    "native_stderr": 0,
     "_heap": 0,
     "__init__": -1,  # the package root: __version__ only, importable from every layer
     "budget": 1,

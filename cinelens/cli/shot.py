@@ -29,8 +29,9 @@ _CAMERA_HELP = "Camera prim path to use instead of the RenderSettings camera, e.
 def _open(shot: str, camera: str | None):
     """read_shot with its warnings collected (printed by the caller, once)."""
     from cinelens.shot import read_shot
+    from cinelens.shot._usd import quiet_stderr
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), quiet_stderr():  # USD's Tf warnings: problems are cinelens lines
         warnings.simplefilter("ignore")
         return read_shot(shot, camera=camera)
 

@@ -22,6 +22,7 @@ import OpenImageIO as oiio
 from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
+from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
@@ -218,7 +219,8 @@ def read_texture(path: str | os.PathLike, color_space: str = "auto") -> np.ndarr
         with reading(f"texture {p}"):
             spec = inp.spec()
             _check_size(p, spec)
-            data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+            with quiet_stderr():  # libpng prints its own message for a damaged file: ours follows
+                data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if data is None:
                 raise ImageReadError(f"texture {p}: cannot read pixels: {oiio_error(inp)}")
             is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)

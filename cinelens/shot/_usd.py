@@ -10,46 +10,18 @@ references); and silence (missing textures). This module turns the first two int
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import stat
-import sys
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 from pxr import Sdf, Tf, Usd
 
 from cinelens.errors import CinelensError, ShotError
+from cinelens.native_stderr import quiet_stderr
 
 _PART = re.compile(r"Error in '[^']*' at line \d+ in file [^:]+ : '(.*?)'\s*(?=Error in '|$)", re.S)
 _LOCATED = re.compile(r"^(?P<file>/?[^:\n]+):(?P<line>\d+):(?P<col>\d+): (?P<msg>.*)$", re.S)
-
-
-@contextlib.contextmanager
-def quiet_stderr() -> Iterator[list[str]]:
-    """Capture what C++ writes to file descriptor 2 (Tf warnings) for the duration.
-
-    Yields a list that receives the captured text (one string) on exit. Falls back to doing
-    nothing where fd 2 cannot be duplicated.
-    """
-    captured: list[str] = []
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError, AttributeError):
-        yield captured
-        return
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        try:
-            os.dup2(tmp.fileno(), 2)
-            yield captured
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            captured.append(tmp.read().decode("utf-8", "replace"))
 
 
 def usd_error_text(exc: BaseException) -> tuple[str, str | None]:
