@@ -287,9 +287,10 @@ def _clamp_to_neighbourhood(out: torch.Tensor, image: torch.Tensor, grid: torch.
     b, c, h, w = image.shape
     # min / max over every 2 x 2 block of the image padded with the black it reads as outside the
     # frame: block (i, j) covers pixels (i - 1 .. i, j - 1 .. j)
-    padded = F.pad(image, (1, 1, 1, 1))
-    lo = -F.max_pool2d(-padded, 2, stride=1)
-    hi = F.max_pool2d(padded, 2, stride=1)
+    p = F.pad(image, (1, 1, 1, 1))
+    tl, tr, bl, br = p[..., :-1, :-1], p[..., :-1, 1:], p[..., 1:, :-1], p[..., 1:, 1:]
+    lo = torch.minimum(torch.minimum(tl, tr), torch.minimum(bl, br)).contiguous()
+    hi = torch.maximum(torch.maximum(tl, tr), torch.maximum(bl, br)).contiguous()
     # the block of the four pixels bilinear interpolation reads at each source position (x, y) px
     bj = torch.floor((grid[..., 0] + 1.0) * (w / 2.0) - 0.5).clamp_(-1, w - 1).add_(1)
     bi = torch.floor((grid[..., 1] + 1.0) * (h / 2.0) - 0.5).clamp_(-1, h - 1).add_(1)
