@@ -153,8 +153,20 @@ def test_paper_film_breathes_about_the_axis():
     )
     res = _proc(film="paper")(buf, _camera(focus=300.0))
     m = 300.0 / 245.0  # V_U / F
-    x_new = 20 + m * (30.5 - 20)  # 32.86 px: on the 1/2 px lattice, the corner of pixel 33
-    assert float(res.alpha[0, 0, 16, round(x_new)]) == pytest.approx(1.0)
+    x_new = 20 + m * (30.5 - 20)  # 32.86 px
+    y_new = H / 2 + m * (16.5 - H / 2)
+    # In focus, the pixel's film area is magnified by m about the axis: the square of side m about
+    # (x_new, y_new), split over the pixels it overlaps.
+    idx = torch.arange(W, dtype=torch.float64)
+    ox = (
+        torch.minimum(idx + 1, torch.tensor(x_new + m / 2)) - torch.maximum(idx, torch.tensor(x_new - m / 2))
+    ).clamp(min=0)
+    idy = torch.arange(H, dtype=torch.float64)
+    oy = (
+        torch.minimum(idy + 1, torch.tensor(y_new + m / 2)) - torch.maximum(idy, torch.tensor(y_new - m / 2))
+    ).clamp(min=0)
+    expect = (oy[:, None] * ox[None, :]).clamp(max=1.0)
+    torch.testing.assert_close(res.alpha[0, 0].double(), expect, rtol=1e-5, atol=1e-6)
     res2 = _proc(film="paper", breathing=False)(buf, _camera(focus=300.0))
     assert float(res2.alpha[0, 0, 16, 30]) == pytest.approx(1.0)
 
@@ -253,6 +265,7 @@ def _moving(motion, depth_close=None, n=1):
         depth_open=d.clone(),
         depth_close=d.clone() if depth_close is None else torch.full((n,), depth_close),
         shutter=(-0.25, 0.25),
+        footprint=torch.zeros(n, 4),  # a point: the paths alone
     )
 
 
@@ -415,7 +428,8 @@ def test_output_is_a_weighted_mean_of_the_input_colours(seed, mode, chromatic):
         reached = alpha > 0
         assert (img[:, ~reached] == 0).all()
         lo, hi = rgb.min(0).values, rgb.max(0).values
+        straight = img / torch.where(reached, alpha, torch.ones_like(alpha))
         for c in range(3):
-            v = img[c][reached]
+            v = straight[c][reached]
             floor = 0.0 if chromatic else float(lo[c]) * (1 - 1e-5)
             assert float(v.min()) >= floor and float(v.max()) <= float(hi[c]) * (1 + 1e-5), (film, c)

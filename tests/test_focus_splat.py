@@ -98,11 +98,11 @@ def test_fast_matches_reference_property(seed, n, method):
 @pytest.mark.parametrize("method", ["direct", "fft"])
 @pytest.mark.parametrize("phase", [(0, 0), (1, 1), (0, 1), (1, 0)])
 def test_point_sample_gives_its_table(method, phase):
-    """One sample at a table's depth and at a lattice point: the denominator is exactly that table."""
+    """A point sample (no footprint) at a table's depth and a cell centre: the denominator is that table."""
     h = w = 41
     iy, ix = phase
-    x = torch.tensor([20.0 + ix / 2])
-    y = torch.tensor([20.0 + iy / 2])
+    x = torch.tensor([20.0 + (ix + 0.5) / 2])
+    y = torch.tensor([20.0 + (iy + 0.5) / 2])
     acc = splat(
         x,
         y,
@@ -112,6 +112,7 @@ def test_point_sample_gives_its_table(method, phase):
         BANK,
         h,
         w,
+        footprint=torch.zeros(1, 4),
         attenuation=False,
         method=method,
     )
@@ -130,14 +131,15 @@ def test_point_sample_gives_its_table(method, phase):
 def test_linear_interpolation_between_tables():
     """A sample a third of the way from table 1 to table 2 splats (2/3) T1 + (1/3) T2 (the paper's lookup)."""
     acc = splat(
-        torch.tensor([20.5]),
-        torch.tensor([20.5]),
+        torch.tensor([20.75]),
+        torch.tensor([20.75]),
         torch.ones(1, 3),
         torch.tensor([200.0 + 50.0 / 3]),
         torch.ones(1),
         BANK,
         41,
         41,
+        footprint=torch.zeros(1, 4),
         attenuation=False,
     )
     t1, t2 = BANK.tables[1][0, 1, 1], BANK.tables[2][0, 1, 1]
@@ -240,9 +242,14 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
     rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
     wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.1
     wt[-2:] = 0.0
-    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
+    points = torch.zeros(n, 4)  # point samples: the strips' samples land on exact table phases
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=points)
     for chunk in (7, 1 << 20):
-        fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method, tile_px=16, chunk=chunk).double().numpy()
+        fast = (
+            splat(x, y, rgb, z, wt, BANK, h, w, footprint=points, method=method, tile_px=16, chunk=chunk)
+            .double()
+            .numpy()
+        )
         _compare(fast, ref)
         _compare(_ratio(fast), _ratio(ref))
         assert (fast[:, :, 38:, 46:] == 0).all() and (ref[:, :, 38:, 46:] == 0).all()
@@ -251,10 +258,11 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
 def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
     """A chromatic bank's channels have different supports; where one channel's PSF reaches and another's
     does not, the other channel must be an exact 0 (not FFT noise: eq. (20) divides channel by channel)."""
-    bank3 = disk_bank([110.0, 491.0], [12.0, 12.0], grid=1, channels=3)
+    bank3 = disk_bank([110.0, 491.0], [3.0, 5.0], grid=1, channels=3)
     x, y, rgb, z, wt = _random_set(17, 26, 35, 37, 105.0, 496.0)
-    ref = reference_splat(x, y, rgb, z, wt, bank3, 35, 37)
-    fast = splat(x, y, rgb, z, wt, bank3, 35, 37, method="fft").double().numpy()
+    points = torch.zeros(len(z), 4)
+    ref = reference_splat(x, y, rgb, z, wt, bank3, 35, 37, footprint=points)
+    fast = splat(x, y, rgb, z, wt, bank3, 35, 37, footprint=points, method="fft").double().numpy()
     _compare(fast, ref)
     assert (ref == 0).any() and (fast[ref == 0] == 0).all()
 

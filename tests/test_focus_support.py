@@ -23,7 +23,7 @@ def disk_table(radius_px: float, grid: int = 2, channels: int = 1, supersample: 
     out = np.zeros((grid, grid, S, S))
     for iy in range(grid):
         for ix in range(grid):
-            cy, cx = iy / grid, ix / grid
+            cy, cx = (iy + 0.5) / grid, (ix + 0.5) / grid  # cell centres
             X, Y = np.meshgrid(u - cx, u - cy)
             inside = (X**2 + Y**2 <= radius_px**2).astype(np.float64)
             tab = inside.reshape(S, supersample, S, supersample).sum(axis=(1, 3))
@@ -64,7 +64,7 @@ def disk_bank(depths_mm, radii_px, grid: int = 2, channels: int = 1) -> FakeBank
     return FakeBank(
         torch.tensor(depths_mm, dtype=torch.float64),
         torch.tensor(radii_px, dtype=torch.float64),
-        torch.arange(grid, dtype=torch.float64) / grid,
+        (torch.arange(grid, dtype=torch.float64) + 0.5) / grid,
         tables,
     )
 

@@ -75,7 +75,7 @@ class FocusOptions:
 
     mode: str = DEFAULT_MODE
     film: Film = DEFAULT_FILM
-    depth_attenuation: bool = True
+    depth_attenuation: bool = False
     normalise: bool = True
     subpixel: int = 1
     psf: str = "lommel"

@@ -10,15 +10,18 @@
    convention and depth range;
 4. the tables are accumulated with eq. (20) (:mod:`.splat`), at ``subpixel`` x the output resolution when
    asked (the paper's 2 x 2 evaluation of eq. (20) per pixel, averaged);
-5. the accumulation is resolved (:mod:`.composite`): ``mode="paper"`` divides eq. (20)'s numerators by its
-   denominator over all samples; ``mode="layered"`` resolves depth slabs separately and composites them
-   front to back with their coverage.
+5. the accumulation is resolved (:mod:`.composite`): ``mode="paper"`` divides eq. (20)'s numerators (and
+   the opacities) by its denominator over all samples; ``mode="layered"`` resolves depth layers separately
+   and composites them front to back with their coverage.
 
-Outputs: scene-linear RGB and an alpha (coverage) channel; pixels no sample reaches are exact zeros.
+Every sample's light is spread over its film footprint (:mod:`.splat`), so the coverage of samples that
+tile the film is exactly 1. Outputs: premultiplied scene-linear RGB and a true alpha (1 wherever opaque
+surfaces cover the film, 0 where the film sees nothing); pixels no sample reaches are exact zeros.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -29,7 +32,7 @@ from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, SampleError
-from cinelens.focus.composite import average_squares, resolve
+from cinelens.focus.composite import Points, average_squares, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
 from cinelens.focus.psf_bank import build_psf_bank
@@ -49,7 +52,7 @@ class FocusResult:
 
     Attributes
     ----------
-    rgb : torch.Tensor, (1, 3, H, W) float32, scene-linear (not premultiplied when normalised)
+    rgb : torch.Tensor, (1, 3, H, W) float32, scene-linear, premultiplied by ``alpha``
     alpha : torch.Tensor, (1, 1, H, W) float32, coverage in [0, 1]
     metadata : dict
         Lens, film, mode and PSF values (JSON-serialisable), for the EXR header.
@@ -139,7 +142,7 @@ class FocusProcessor:
         if bank is None:
             bank = self.bank_builder(lens, fb_s, dmin, max(dmax, dmin * (1 + 1e-9)), opts, samples.device)
         radius_fn = _radius_fn(bank)
-        px, py, rgb, z, w, _ = expand_paths(
+        px, py, rgb, z, w, src = expand_paths(
             x,
             y,
             samples.rgb,
@@ -158,7 +161,21 @@ class FocusProcessor:
         if s * s * area != 1.0:
             w = w * (s * s * area)
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
-        rgb_out, alpha, valid = resolve(px, py, rgb, z, w, bank, H * s, W * s, opts, z_ref)
+        # Footprints scale with the raster (sub-pixels, breathing); a path point keeps its sample's.
+        fp = samples.footprint if src is None else samples.footprint.index_select(0, src)
+        if s * math.sqrt(area) != 1.0:
+            fp = fp * (s * math.sqrt(area))
+        pts = Points(
+            px,
+            py,
+            rgb,
+            z,
+            w,
+            samples.alpha if src is None else samples.alpha.index_select(0, src),
+            fp,
+            samples.surface_id if src is None else samples.surface_id.index_select(0, src),
+        )
+        rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref)
         if s > 1:
             rgb_out, alpha = average_squares(rgb_out, alpha, valid, s)
         meta = {
@@ -178,7 +195,7 @@ class FocusProcessor:
             "breathing": bool(opts.breathing and opts.film == "paper"),
             "gate_mm": [float(fb.width_mm), float(fb.height_mm)],
             "samples": len(samples),
-            "alpha_premultiplied": not opts.normalise,
+            "alpha_premultiplied": True,
         }
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank)
 

@@ -32,7 +32,7 @@ from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
 
 #: Bump when the numbers a bank holds change for the same parameters (invalidates the cache).
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 #: Default energy a table may leave out beyond its support.
 DEFAULT_ENERGY_TOL = 1e-4
 #: Default cap on a table's radius, px (the Lommel tail is wide; see build_psf_bank).
@@ -49,7 +49,7 @@ class PsfBank:
     ----------
     depths_mm : (K,) float64 tensor, strictly ascending
     coc_radius_px : (K,) float64 tensor: geometric CoC radius (eq. (8) / 2) at each depth, px
-    offsets : (G,) float64 tensor: sub-pixel offsets per axis, ``offsets[g] = g / G``
+    offsets : (G,) float64 tensor: sub-pixel offsets per axis, ``offsets[g] = (g + 1/2) / G`` (cell centres)
     tables : list of K float32 tensors (C, G, G, S_k, S_k), S_k odd; ``tables[k][c, iy, ix]`` is
         the PSF for a sample at ``(j + offsets[ix], i + offsets[iy])`` in pixel (i, j); entry
         ``(S_k // 2, S_k // 2)`` is that pixel. Each sums to 1.
@@ -173,7 +173,7 @@ def build_psf_bank(
         (CIE-weighted 400-700 nm) or three wavelengths; see
         :func:`cinelens.optics.diffraction.chromatic_channels`.
     offsets : int
-        G, sub-pixel offsets per axis (``g / G``); 2 gives the paper's four.
+        G, sub-pixel offsets per axis (``(g + 1/2) / G``, cell centres); 2 gives the paper's four tables.
     spacing : {"error-bounded", "uniform"}
         Depth spacing (:func:`depth_nodes`).
     max_step_px, uniform_step_mm : float
@@ -279,7 +279,7 @@ def build_psf_bank(
                 return _bank_from(data, params, device)
             except Exception:  # noqa: BLE001 - a corrupt cache entry is rebuilt, not fatal
                 pass
-    offs = np.arange(offsets, dtype=np.float64) / offsets
+    offs = (np.arange(offsets, dtype=np.float64) + 0.5) / offsets  # cell centres (see cinelens.focus.splat)
     r_px = np.asarray(radius_px(depths), dtype=np.float64)
     tables = [
         torch.from_numpy(t.astype(np.float32))

@@ -19,9 +19,17 @@ the intensity) each convolved with PSF channel ``c`` of ``C`` (1 for a mono bank
 Eq. (20) is then ``acc[c, c] / acc[3, c]`` (``acc[c, 0] / acc[3, 0]`` for a mono bank) and ``acc[4]`` is
 the coverage: the film area the samples cover at each pixel, 1 where the samples tile the film.
 
-Sub-pixel offsets: a sample at raster ``(x, y)`` is put on the nearest point of the lattice of spacing
-``1/G`` px (``G = len(bank.offsets)``, the paper's four tables for ``G = 2``): ``gx = floor(G x + 1/2)``,
-pixel column ``j = gx // G`` and offset index ``ix = gx - G j``; likewise in y.
+Coverage that tiles. Every sample stands for a film area, its ``footprint`` (one to four squares about its
+position, :class:`cinelens.samples.SampleBuffer`), and carries its ``weight`` spread uniformly over it. The
+sub-pixel lattice divides each pixel into ``G x G`` cells of side ``1/G`` px (``G = len(bank.offsets)``);
+table phase ``iy G + ix`` is the PSF of a point at the centre of cell ``(iy, ix)``: ``offsets[g] = (g +
+1/2) / G``. :func:`footprint_cells` splits each footprint exactly over the cells it overlaps, and each piece
+is splatted with its cell's table. Where the footprints tile the film every cell holds exactly its own area
+``1/G^2`` and every table sums to 1, so the coverage ``acc[4]`` is exactly 1 whatever the sample pattern
+(the tracer's adaptive corners, a flat image's pixel centres, motion paths, overscan); and as a cell never
+straddles a pixel boundary, an in-focus table keeps each cell's light in its own pixel. The paper's four
+tables (G = 2) sit at a pixel's corner, centre and edge midpoints; here they sit at the centres of its
+quarters, so that the cells tile the pixel (docs/focus.md).
 """
 
 from __future__ import annotations
@@ -85,25 +93,226 @@ def prepare_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
     return out
 
 
-def lattice(x_px: torch.Tensor, y_px: torch.Tensor, grid: int):
-    """Snap raster positions to the sub-pixel lattice of spacing ``1/grid`` px.
+#: Footprint squares smaller than this (px) are treated as points (they fall in one cell).
+POINT_SIDE = 1e-9
+
+
+def _box_cells(u0: torch.Tensor, u1: torch.Tensor):
+    """Cells of unit side overlapped by the intervals ``[u0, u1]`` (lattice units), (N,) float64 each.
+
+    Returns ``(first, overlaps)``: the first cell index (N,) int64 and the overlap of each interval with
+    cells ``first + t``, (N, T) float64 (``T`` the most cells any interval spans; 0 past an interval's end).
+    A zero-length interval (a point) overlaps its own cell by 1.
+    """
+    first = torch.floor(u0)
+    point = (u1 - u0) <= POINT_SIDE
+    last = torch.where(point, first, torch.ceil(u1) - 1)
+    last = torch.maximum(last, first)
+    T = int((last - first).max()) + 1 if u0.numel() else 1
+    t = torch.arange(T, dtype=torch.float64, device=u0.device)
+    lo = first[:, None] + t
+    ov = (torch.minimum(u1[:, None], lo + 1) - torch.maximum(u0[:, None], lo)).clamp_min_(0.0)
+    ov = torch.where(point[:, None], (t == 0).to(ov.dtype).expand_as(ov), ov)
+    return first.long(), ov
+
+
+def footprint_cells(x_px, y_px, footprint, grid: int):
+    """Split each sample's footprint exactly over the lattice cells (side ``1/grid`` px) it overlaps.
+
+    Parameters
+    ----------
+    x_px, y_px : (N,) raster position, px.
+    footprint : (N, 4) the sides of the four quadrant squares, px, ordered (x-, y-), (x+, y-), (x-, y+),
+        (x+, y+) (:class:`cinelens.samples.SampleBuffer`); a sample whose four sides are equal is one
+        centred box.
+    grid : int
+        ``G``, cells per pixel side.
 
     Returns
     -------
-    i, j : torch.LongTensor, (N,)
-        Pixel row and column.
-    iy, ix : torch.LongTensor, (N,)
-        Offset indices in ``0 .. grid-1`` (the sample sits at ``(j + ix/grid, i + iy/grid)``).
+    src : (M,) int64, the sample each piece belongs to (pieces of a sample are not contiguous).
+    i, j : (M,) int64, pixel row and column of the piece's cell.
+    phase : (M,) int64, ``iy * G + ix``: the cell within its pixel (the table phase).
+    frac : (M,) float64, the share of the sample's footprint area in that cell (a sample's shares sum to
+        1; a footprint of zero area is a point, all in its own cell).
     """
+    G = int(grid)
+    x = torch.as_tensor(x_px).double()
+    y = torch.as_tensor(y_px).double()
+    q = torch.as_tensor(footprint, device=x.device).double()
+    n = x.shape[0]
+    dev = x.device
+    box = (q == q[:, :1]).all(dim=1)  # one centred box (the common case)
+    parts = []  # (samples, x0, x1, y0, y1): boxes in px
+    b = torch.nonzero(box).squeeze(1)
+    if b.numel():
+        h = q[b, 0]
+        parts.append((b, x[b] - h, x[b] + h, y[b] - h, y[b] + h))
+    o = torch.nonzero(~box).squeeze(1)
+    if o.numel():
+        for k, (sx, sy) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1))):
+            side = q[o, k]
+            keep = side > 0
+            ok, side = o[keep], side[keep]
+            xs, ys = x[ok], y[ok]
+            x0, x1 = (xs - side, xs) if sx < 0 else (xs, xs + side)
+            y0, y1 = (ys - side, ys) if sy < 0 else (ys, ys + side)
+            parts.append((ok, x0, x1, y0, y1))
+    src, cx, cy, area = [], [], [], []
+    for s_idx, x0, x1, y0, y1 in parts:
+        if s_idx.numel() == 0:
+            continue
+        fx, ox = _box_cells(x0 * G, x1 * G)
+        fy, oy = _box_cells(y0 * G, y1 * G)
+        ov = oy[:, :, None] * ox[:, None, :]  # (n, Ty, Tx), lattice units^2
+        keep = ov > 0
+        nz = keep.nonzero(as_tuple=True)
+        src.append(s_idx[nz[0]])
+        cy.append(fy[nz[0]] + nz[1])
+        cx.append(fx[nz[0]] + nz[2])
+        area.append(ov[keep])
+    if not src:
+        e = torch.zeros(0, dtype=torch.int64, device=dev)
+        return e, e, e, e, torch.zeros(0, dtype=torch.float64, device=dev)
+    src, cx, cy, area = torch.cat(src), torch.cat(cx), torch.cat(cy), torch.cat(area)
+    total = torch.zeros(n, dtype=torch.float64, device=dev).index_add_(0, src, area)
+    frac = area / total[src]
+    j = torch.div(cx, G, rounding_mode="floor")
+    i = torch.div(cy, G, rounding_mode="floor")
+    phase = (cy - i * G) * G + (cx - j * G)
+    return src, i, j, phase, frac
 
-    def axis(v):
-        g = (v.double() * grid).add_(0.5).floor_().long()  # floor(grid v + 1/2), in float64
-        cell = torch.div(g, grid, rounding_mode="floor")
-        return cell, g.sub_(cell * grid)
 
-    j, ix = axis(x_px)
-    i, iy = axis(y_px)
-    return i, j, iy, ix
+#: Box footprints with tables of their own ("box phases"), as sides in lattice cells, each centred on a
+#: corner of the cell lattice: a flat image's pixels (2 cells about the pixel's centre, G = 2), the tracer's
+#: corner samples (2 cells about a pixel corner), the paper's half-pixel sample grid (1 cell about a cell
+#: corner). Such a sample is one impulse of its box table instead of up to 4 pieces of cell tables; the
+#: box tables are the exact combinations of the cell tables its pieces would use (the same result).
+BOX_CELLS = (1, 2)
+
+_PHASED: dict = {}
+
+
+def phase_count(grid: int) -> int:
+    """Table phases for ``grid``: ``G^2`` cell phases, then ``G^2`` box phases per :data:`BOX_CELLS` size."""
+    return grid * grid * (1 + len(BOX_CELLS))
+
+
+def _box_weights(m: int) -> list[tuple[int, float]]:
+    """``(t, weight)``: the share of a box of ``m`` cells centred on lattice corner ``c`` in cell
+    ``c + t``."""
+    h = m / 2.0
+    out = []
+    for t in range(-math.ceil(h), math.ceil(h)):
+        ov = min(h, t + 1.0) - max(-h, float(t))
+        if ov > 0:
+            out.append((t, ov / m))
+    return out
+
+
+def phase_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
+    """Every table with all its phases, (C, phase_count(G), S + 2, S + 2) float32, centred on the
+    impulse's pixel: the cell phases of :func:`prepare_tables` (padded by one pixel), then the box phases
+    (:data:`BOX_CELLS`; box ``b``, corner ``(cy, cx)`` is phase ``G^2 (1 + b) + cy G + cx``, the corner at
+    ``(j + cx / G, i + cy / G)`` of pixel ``(i, j)``). Cached per bank (the last few)."""
+    key = (id(bank), float(floor))
+    hit = _PHASED.get(key)
+    if hit is not None and hit[0] is bank:
+        return hit[1]
+    out = []
+    for t in prepare_tables(bank, floor):
+        C, G, _, S, _ = t.shape
+        P = G * G
+        t64 = t.double()
+        full = torch.zeros(C, phase_count(G), S + 2, S + 2, dtype=torch.float64, device=t.device)
+        full[:, :P, 1 : S + 1, 1 : S + 1] = t64.reshape(C, P, S, S)
+        for b, m in enumerate(BOX_CELLS):
+            wts = _box_weights(m)
+            for cy in range(G):
+                for cx in range(G):
+                    ph = P * (1 + b) + cy * G + cx
+                    for ty, wy in wts:
+                        sy, py = divmod(cy + ty, G)  # pixel shift (-1, 0) and cell row of the piece
+                        for tx, wx in wts:
+                            sx, px = divmod(cx + tx, G)
+                            full[:, ph, 1 + sy : 1 + sy + S, 1 + sx : 1 + sx + S] += wy * wx * t64[:, py, px]
+        out.append(full.to(torch.float32))
+    if len(_PHASED) > 8:
+        _PHASED.clear()
+    _PHASED[key] = (bank, out)
+    return out
+
+
+def _cropped(kern: torch.Tensor) -> torch.Tensor:
+    """``kern`` (C, U, S, S) cropped to the smallest centred odd square holding its non-zero entries."""
+    S = kern.shape[-1]
+    nz = torch.nonzero(kern.abs().sum(dim=(0, 1)) > 0)
+    r = int((nz - S // 2).abs().max()) if len(nz) else 0
+    c = S // 2
+    return kern[..., c - r : c + r + 1, c - r : c + r + 1].contiguous()
+
+
+def box_impulses(x_px, y_px, footprint, grid: int):
+    """Which samples are one impulse of a box phase (:func:`phase_tables`), and that impulse.
+
+    A centred box of 1 or 2 cells (:data:`BOX_CELLS`) on a corner of the cell lattice is; any other
+    footprint is split over the cells it overlaps (:func:`footprint_cells`). Returns ``(boxed (N,) bool,
+    i (N,), j (N,), phase (N,))`` int64 (``i, j`` the pixel of the sample's position, ``phase`` -1 where not
+    boxed).
+    """
+    G = int(grid)
+    x = torch.as_tensor(x_px)
+    y = torch.as_tensor(y_px)
+    q = torch.as_tensor(footprint, device=x.device)
+    xg, yg = x * G, y * G  # exact: G is small and positions are far below 2^24 px
+    fx, fy = torch.floor(xg), torch.floor(yg)
+    q0 = q[:, 0]
+    boxed = (q[:, 1] == q0) & (q[:, 2] == q0) & (q[:, 3] == q0) & (xg == fx) & (yg == fy)
+    m = q0 * (2 * G)
+    kind = torch.full(m.shape, -1, dtype=torch.int64, device=x.device)
+    for b, cells in enumerate(BOX_CELLS):
+        kind.masked_fill_(boxed & (m == cells), b)
+    boxed = kind >= 0
+    j = torch.floor(x).long()
+    i = torch.floor(y).long()
+    phase = (kind + 1).mul_(G * G).add_((fy.long() - i * G) * G).add_(fx.long() - j * G)
+    return boxed, i, j, phase.masked_fill_(~boxed, -1)
+
+
+def footprint_pieces(x_px, y_px, footprint, grid: int):
+    """Each sample as impulses of the table phases: ``(src, i, j, phase, frac)`` as in
+    :func:`footprint_cells` (``frac`` None when every sample is one boxed impulse, ``src`` then 0..N-1):
+    boxed samples (:func:`box_impulses`) first, then the cell pieces of the others."""
+    boxed, i, j, phase = box_impulses(x_px, y_px, footprint, grid)
+    if bool(boxed.all()):
+        return torch.arange(i.shape[0], device=i.device), i, j, phase, None
+    sel = torch.nonzero(boxed).squeeze(1)
+    rest = torch.nonzero(~boxed).squeeze(1)
+    q = torch.as_tensor(footprint, device=i.device)
+    s2, i2, j2, p2, f2 = footprint_cells(
+        torch.as_tensor(x_px)[rest], torch.as_tensor(y_px)[rest], q[rest], grid
+    )
+    return (
+        torch.cat([sel, rest[s2]]),
+        torch.cat([i[sel], i2]),
+        torch.cat([j[sel], j2]),
+        torch.cat([phase[sel], p2]),
+        torch.cat([torch.ones(sel.shape[0], dtype=torch.float64, device=i.device), f2]),
+    )
+
+
+def footprint_reach(x_px, y_px, footprint):
+    """The pixel rows and columns a set of footprints can touch: ``(imin, imax, jmin, jmax)`` ints."""
+    q = torch.as_tensor(footprint)
+    x = torch.as_tensor(x_px).double()
+    y = torch.as_tensor(y_px).double()
+    left = torch.maximum(q[:, 0], q[:, 2]).double()
+    right = torch.maximum(q[:, 1], q[:, 3]).double()
+    top = torch.maximum(q[:, 0], q[:, 1]).double()
+    bottom = torch.maximum(q[:, 2], q[:, 3]).double()
+    jmin, jmax = int(torch.floor((x - left).min())), int(torch.floor((x + right).max()))
+    imin, imax = int(torch.floor((y - top).min())), int(torch.floor((y + bottom).max()))
+    return imin, imax, jmin, jmax
 
 
 def interpolation(bank, depth_mm: torch.Tensor):
@@ -116,20 +325,30 @@ def interpolation(bank, depth_mm: torch.Tensor):
     return k0, k1, 1.0 - t, t
 
 
+#: What the fifth base channel accumulates: ``"coverage"`` the opaque film area ``w alpha`` (the layered
+#: composite's coverage), ``"denominator"`` every sample's ``w a`` (eq. (20)'s denominator over all samples,
+#: transparent ones included: the paper mode divides colour and alpha by it).
+LAST_CHANNELS = ("coverage", "denominator")
+
+
 def base_values(
     rgb: torch.Tensor,
     depth_mm: torch.Tensor,
     weight: torch.Tensor,
+    alpha: torch.Tensor | None = None,
     *,
     attenuation: bool,
     z_ref_mm: float,
     dtype: torch.dtype = torch.float64,
+    last: str = "coverage",
 ) -> torch.Tensor:
-    """Per-sample base channels ``[w a r, w a g, w a b, w a, w]``, (5, N) in ``dtype``.
+    """Per-sample base channels ``[w a R, w a G, w a B, w a alpha, last]``, (5, N) in ``dtype``.
 
-    ``a = (z_ref / z)^2`` is the paper's 1/z^2 factor (eq. (20)) scaled by the constant ``z_ref^2`` so it
-    stays near 1 in float32 (the scale cancels in the normalised eq. (20)); ``a = 1`` without attenuation.
-    ``a`` is computed in float64 whatever ``dtype`` (the reference uses float64, the fast path float32).
+    ``R, G, B`` are premultiplied by the opacity ``alpha`` (1 without one); ``last`` is ``w alpha`` or
+    ``w a`` (:data:`LAST_CHANNELS`). ``a = (z_ref / z)^2`` is the paper's 1/z^2 factor (eq. (20)) scaled by
+    the constant ``z_ref^2`` so it stays near 1 in float32 (the scale cancels in the normalised eq. (20));
+    ``a = 1`` without attenuation. ``a`` is computed in float64 whatever ``dtype`` (the reference uses
+    float64, the fast path float32).
     """
     w = weight.to(dtype)
     wa = (
@@ -137,8 +356,16 @@ def base_values(
     )  # P&C 1981, eq. (20): 1/z^2
     vals = torch.empty(N_BASE, w.shape[0], dtype=dtype, device=w.device)
     torch.mul(rgb.to(dtype).T, wa, out=vals[:3])
-    vals[3] = wa
-    vals[4] = w
+    if alpha is None:
+        vals[3] = wa
+        vals[4] = w if last == "coverage" else wa
+    else:
+        a = alpha.to(dtype)
+        torch.mul(wa, a, out=vals[3])
+        if last == "coverage":
+            torch.mul(w, a, out=vals[4])
+        else:
+            vals[4] = wa
     return vals
 
 
@@ -210,7 +437,10 @@ def splat(
     height: int,
     width: int,
     *,
-    attenuation: bool = True,
+    alpha=None,
+    footprint=None,
+    last: str = "coverage",
+    attenuation: bool = False,
     z_ref_mm: float = 1.0,
     method: str = "auto",
     tile_px: int = 1024,
@@ -223,11 +453,16 @@ def splat(
     Parameters
     ----------
     x_px, y_px : (N,) raster position, px.
-    rgb : (N, 3) scene-linear intensity.
+    rgb : (N, 3) scene-linear intensity, premultiplied by ``alpha``.
     depth_mm : (N,) depth, mm.
     weight : (N,) film area each sample stands for, px^2.
     bank : PsfBank
     height, width : output raster, px.
+    alpha : (N,) opacity in [0, 1], optional (1).
+    footprint : (N, 4) the film area's quadrant squares, px (:func:`footprint_cells`), optional: a box of
+        area ``weight`` centred on each sample.
+    last : {"coverage", "denominator"}
+        What the fifth base channel accumulates (:data:`LAST_CHANNELS`).
     attenuation : bool
         Multiply each weight by the 1/z^2 of eq. (20).
     z_ref_mm : float
@@ -249,13 +484,13 @@ def splat(
     -------
     torch.Tensor, (5, C, height, width) float32, on the device of ``x_px``
 
-    Memory: 23 bytes per sample (15 for its lattice position, table and interpolation weight, 8 for the sort),
-    the temporaries of ``chunk`` samples, one impulse image of 5 x P float32 values per pixel of the largest
-    table's region, and one tile's FFTs.
+    Memory: 7 bytes per sample (its table and interpolation weight) and 8 for the sort, the temporaries of
+    ``chunk`` samples and their footprint pieces (about 4 per sample), one impulse image of 5 x P float32
+    values per pixel of the largest table's region, and one tile's FFTs.
     """
     check_choice("method", method, METHODS)
+    check_choice("last", last, LAST_CHANNELS)
     grid, C = check_raster(bank, height, width)
-    P = grid * grid
     H, W = int(height), int(width)
     dev = torch.as_tensor(x_px).device
     x = torch.as_tensor(x_px, device=dev)
@@ -263,26 +498,36 @@ def splat(
     z = torch.as_tensor(depth_mm, device=dev)
     rgb = torch.as_tensor(rgb, device=dev)
     w = torch.as_tensor(weight, device=dev)
+    a_op = None if alpha is None else torch.as_tensor(alpha, device=dev)
+    if footprint is None:
+        fp = w.to(torch.float32).clamp_min(0).sqrt().mul_(0.5)[:, None].expand(-1, 4)
+    else:
+        fp = torch.as_tensor(footprint, device=dev)
     acc = torch.zeros(N_BASE, C, H, W, dtype=torch.float32, device=dev)
     n = int(z.shape[0])
     if n == 0:
         return acc
-    tables = prepare_tables(bank, floor)
+    tables = phase_tables(bank, floor)
     K = len(tables)
+    P_all = phase_count(grid)
     chunk = max(1, int(chunk))
-    # Pass 1, chunk by chunk: each sample's lattice position, nearer table k0 and interpolation weight t.
+    # Pass 1, chunk by chunk: each sample's nearer table k0, interpolation weight t, and its impulse: pixel
+    # and box phase, or phase -1 for a footprint split over cells (found again per table).
     key_dtype = torch.int16 if K < 2**15 else torch.int32
-    i_all = torch.empty(n, dtype=torch.int32, device=dev)
-    j_all = torch.empty(n, dtype=torch.int32, device=dev)
-    ph_all = torch.empty(n, dtype=torch.uint8, device=dev)
     t_all = torch.empty(n, dtype=torch.float32, device=dev)
     key = torch.empty(n, dtype=key_dtype, device=dev)
+    i_all = torch.empty(n, dtype=torch.int32, device=dev)
+    j_all = torch.empty(n, dtype=torch.int32, device=dev)
+    ph_all = torch.empty(n, dtype=torch.int16, device=dev)
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
-        i, j, iy, ix = lattice(x[a:b], y[a:b], grid)
         k0, _, _, t = interpolation(bank, z[a:b])
-        i_all[a:b], j_all[a:b], t_all[a:b], key[a:b] = i, j, t, k0
-        ph_all[a:b] = iy.mul_(grid).add_(ix)
+        t_all[a:b], key[a:b] = t, k0
+        _, i, j, ph = box_impulses(x[a:b], y[a:b], fp[a:b], grid)
+        i_all[a:b], j_all[a:b], ph_all[a:b] = i, j, ph
+    general = ph_all < 0
+    # How far a split footprint reaches beyond its sample's pixel, px.
+    reach = int(math.ceil(float(fp[general].max()))) + 1 if bool(general.any()) else 1
     # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
     # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0 (one
     # stable sort of small integer keys), table k's contributions are two runs: k0 == k and k0 == k - 1.
@@ -303,49 +548,84 @@ def splat(
         if not runs:
             continue
         S = int(tables[k].shape[-1])
-        r = S // 2
+        r = S // 2  # (the padded table's: an impulse's light reaches at most r px from its pixel)
         idx = torch.cat([order[a:b] for a, b, _ in runs]) if len(runs) > 1 else order[runs[0][0] : runs[0][1]]
         ti, tj = i_all.index_select(0, idx), j_all.index_select(0, idx)
         imin, imax = (int(v) for v in torch.aminmax(ti))
         jmin, jmax = (int(v) for v in torch.aminmax(tj))
+        imin, imax, jmin, jmax = imin - reach, imax + reach, jmin - reach, jmax + reach
         R0, R1 = max(imin, -r), min(imax, H - 1 + r)  # the region that can reach the frame
         C0, C1 = max(jmin, -r), min(jmax, W - 1 + r)
         if R0 > R1 or C0 > C1:
             continue
         h, wd = R1 - R0 + 1, C1 - C0 + 1
-        need = N_BASE * P * h * wd
-        if work is None or work.numel() < need:
-            work = None
-            work = torch.empty(need, dtype=torch.float32, device=dev)
-        imp = work[:need].view(N_BASE, P * h * wd).zero_()
+        clipped = not (R0 <= imin and imax <= R1 and C0 <= jmin and jmax <= C1)
+        # The table's impulses: one per boxed sample, the cell pieces of the others, each with its share of
+        # the sample's base values.
+        pieces = []
         pos = 0
         for a, b, up in runs:
             for c0 in range(a, b, chunk):
                 c1 = min(c0 + chunk, b)
-                sl = slice(pos + c0 - a, pos + c1 - a)
-                cidx, i, j = idx[sl], ti[sl], tj[sl]
-                inside = (i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)
-                if not bool(inside.all()):
-                    sel = torch.nonzero(inside).squeeze(1)
-                    cidx, i, j = cidx.index_select(0, sel), i.index_select(0, sel), j.index_select(0, sel)
+                cidx = idx[pos + c0 - a : pos + c1 - a]
                 t = t_all.index_select(0, cidx)
                 wt = w.index_select(0, cidx).to(torch.float32) * (t if up else 1.0 - t)
                 vals = base_values(
                     rgb.index_select(0, cidx),
                     z.index_select(0, cidx),
                     wt,
+                    None if a_op is None else a_op.index_select(0, cidx),
                     attenuation=attenuation,
                     z_ref_mm=z_ref_mm,
                     dtype=torch.float32,
+                    last=last,
                 )
-                lin = ph_all.index_select(0, cidx).long().mul_(h).add_(i - R0).mul_(wd).add_(j - C0)
-                imp.index_add_(1, lin, vals)
+                ph = ph_all.index_select(0, cidx).long()
+                i = ti[pos + c0 - a : pos + c1 - a].long()
+                j = tj[pos + c0 - a : pos + c1 - a].long()
+                split = ph < 0
+                if bool(split.any()):
+                    rest = torch.nonzero(split).squeeze(1)
+                    keep = torch.nonzero(~split).squeeze(1)
+                    s2, i2, j2, p2, f2 = footprint_cells(
+                        x.index_select(0, cidx[rest]),
+                        y.index_select(0, cidx[rest]),
+                        fp.index_select(0, cidx[rest]),
+                        grid,
+                    )
+                    pv2 = vals.index_select(1, rest[s2]).mul_(f2.to(torch.float32))
+                    vals, i, j, ph = vals.index_select(1, keep), i[keep], j[keep], ph[keep]
+                    vals, i, j, ph = (
+                        torch.cat([vals, pv2], 1),
+                        torch.cat([i, i2]),
+                        torch.cat([j, j2]),
+                        torch.cat([ph, p2]),
+                    )
+                if clipped:
+                    inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
+                    vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
+                pieces.append((ph, (i - R0).mul_(wd).add_(j - C0), vals))
             pos += b - a
         del idx, ti, tj
+        # Only the phases that hold impulses are convolved.
+        hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
+        used = torch.nonzero(hold).squeeze(1)
+        U = int(used.numel())
+        compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
+        compact[used] = torch.arange(U, device=dev)
+        need = N_BASE * U * h * wd
+        if work is None or work.numel() < need:
+            work = None
+            work = torch.empty(need, dtype=torch.float32, device=dev)
+        imp = work[:need].view(N_BASE, U * h * wd).zero_()
+        for ph, cell, pv in pieces:
+            imp.index_add_(1, compact[ph].mul_(h * wd).add_(cell), pv)
+        del pieces
+        kern = _cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         _convolve_table(
             acc,
-            tables[k].to(device=dev).reshape(C, P, S, S),
-            imp.view(N_BASE, P, h, wd),
+            kern,
+            imp.view(N_BASE, U, h, wd),
             R0,
             C0,
             method=method,
@@ -375,7 +655,8 @@ def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dt
     if oy0 >= oy1 or ox0 >= ox1:  # nothing of it reaches the frame
         return
     if S == 1:  # an in-focus table: each sample adds to its own pixel only
-        acc[:, :, R0 : R1 + 1, C0 : C1 + 1] += torch.einsum("bphw,cp->bchw", imp, kern[:, :, 0, 0].float())
+        part = imp[:, :, oy0 - R0 : oy1 - R0, ox0 - C0 : ox1 - C0]
+        acc[:, :, oy0:oy1, ox0:ox1] += torch.einsum("bphw,cp->bchw", part, kern[:, :, 0, 0].float())
         return
     kflip = None
     spectra: dict = {}  # the table's FFTs per FFT size

@@ -21,13 +21,26 @@ from cinelens.errors import SampleError
 #: Per-sample fields: name -> (dtype, trailing shape, unit, meaning).
 CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
     "film_xy": (torch.float32, (2,), "px", "raster position at the frame time, origin top-left, +y down"),
-    "rgb": (torch.float32, (3,), "linear", "scene-linear RGB (Rec.709 primaries)"),
+    "rgb": (torch.float32, (3,), "linear", "scene-linear RGB (Rec.709 primaries), premultiplied by alpha"),
     "depth": (torch.float32, (), "mm", "axial distance in front of the lens at the frame time"),
     "surface_id": (torch.int32, (), "", "stable surface id (-1: the ray hit nothing)"),
     "motion": (torch.float32, (2,), "px", "film displacement from shutter open to shutter close"),
     "depth_open": (torch.float32, (), "mm", "depth at shutter open"),
     "depth_close": (torch.float32, (), "mm", "depth at shutter close"),
     "weight": (torch.float32, (), "px^2", "film area the sample stands for (adaptive sampling)"),
+    "alpha": (
+        torch.float32,
+        (),
+        "",
+        "opacity in [0, 1]: 1 a surface, 0 a ray that hit nothing (transparent)",
+    ),
+    "footprint": (
+        torch.float32,
+        (4,),
+        "px",
+        "sides of the four squares the film area is made of, one per quadrant about film_xy: "
+        "(x-, y-), (x+, y-), (x-, y+), (x+, y+)",
+    ),
 }
 
 
@@ -44,6 +57,15 @@ class SampleBuffer:
     motion : torch.Tensor, (N, 2) float32, px (zeros when static)
     depth_open, depth_close : torch.Tensor, (N,) float32, mm (``depth`` when static)
     weight : torch.Tensor, (N,) float32, px^2 (ones by default)
+        The film area the sample stands for: its light, spread uniformly over ``footprint``, carries this
+        much area in total.
+    alpha : torch.Tensor, (N,) float32 in [0, 1] (ones by default)
+        Opacity; ``rgb`` is premultiplied by it (as in OpenEXR deep images).
+    footprint : torch.Tensor, (N, 4) float32, px (``sqrt(weight) / 2`` by default: a centred box)
+        The sample's film area as four squares, one per quadrant about ``film_xy`` (+y down), in the order
+        (x-, y-), (x+, y-), (x-, y+), (x+, y+); a side may be 0. The tracer's corner samples stand for a
+        quarter of every leaf square they are a corner of; a flat image's pixel-centre sample for its pixel
+        (0.5 on every side).
     width_px, height_px : int
         The frame's raster; samples may lie outside it (overscan).
     overscan_px : float
@@ -66,6 +88,8 @@ class SampleBuffer:
     depth_open: torch.Tensor | None = None
     depth_close: torch.Tensor | None = None
     weight: torch.Tensor | None = None
+    alpha: torch.Tensor | None = None
+    footprint: torch.Tensor | None = None
     overscan_px: float = 0.0
     shutter: tuple[float, float] = (0.0, 0.0)
     id_to_path: dict[int, str] = field(default_factory=dict)
@@ -82,6 +106,11 @@ class SampleBuffer:
             self.depth_close = self.depth.clone()
         if self.weight is None:
             self.weight = torch.ones(n, dtype=torch.float32, device=dev)
+        if self.alpha is None:
+            self.alpha = torch.ones(n, dtype=torch.float32, device=dev)
+        if self.footprint is None:
+            w = torch.as_tensor(self.weight, dtype=torch.float32, device=dev)
+            self.footprint = w.clamp_min(0).sqrt().mul_(0.5)[:, None].expand(n, 4).contiguous()
         for name, (dtype, trailing, _, _) in CHANNELS.items():
             t = getattr(self, name)
             if not isinstance(t, torch.Tensor):
@@ -114,7 +143,17 @@ class SampleBuffer:
 
         The message says how many samples are bad and where the first one is.
         """
-        for name in ("film_xy", "rgb", "depth", "motion", "depth_open", "depth_close", "weight"):
+        for name in (
+            "film_xy",
+            "rgb",
+            "depth",
+            "motion",
+            "depth_open",
+            "depth_close",
+            "weight",
+            "alpha",
+            "footprint",
+        ):
             t = getattr(self, name)
             if t.is_floating_point() and bool(torch.isfinite(t.sum())):
                 continue  # a finite sum: no NaN, no inf (an overflowing one falls through to the exact test)
@@ -132,6 +171,10 @@ class SampleBuffer:
                 self._raise(source, name, "non-positive depths", bad)
         if len(self.weight) and float(self.weight.min()) < 0:
             self._raise(source, "weight", "negative weights", self.weight < 0)
+        if len(self.alpha) and not (float(self.alpha.min()) >= 0 and float(self.alpha.max()) <= 1):
+            self._raise(source, "alpha", "opacities outside [0, 1]", (self.alpha < 0) | (self.alpha > 1))
+        if len(self.footprint) and float(self.footprint.min()) < 0:
+            self._raise(source, "footprint", "negative footprint sides", (self.footprint < 0).any(dim=-1))
 
     def _raise(self, source: str, name: str, what: str, bad: torch.Tensor) -> None:
         idx = torch.nonzero(bad).flatten()

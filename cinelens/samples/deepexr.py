@@ -10,15 +10,19 @@ corner samples on the frame's right and bottom edges. Channels
 ====================  ======  =====================================================
 channel               type    meaning
 ====================  ======  =====================================================
-R, G, B               float   scene-linear colour (A = 1: samples are opaque)
-A                     float   1
+R, G, B               float   scene-linear colour, premultiplied by A
+A                     float   opacity (1: a surface; 0: a ray that hit nothing, transparent)
 Z                     float   depth, mm (axial)
 id                    uint    surface id, stored as its 32-bit pattern (-1 = 0xFFFFFFFF)
 subpixel.x/y          float   film position minus the pixel's corner, px
 motion.x/y            float   film displacement from shutter open to close, px
 depth.open/close      float   depth at shutter open / close, mm
 weight                float   film area the sample stands for, px^2
+footprint.0 .. .3     float   the film area's four quadrant squares, px (SampleBuffer.footprint)
 ====================  ======  =====================================================
+
+Files without the ``footprint`` channels (older cinelens versions) read with the default footprint (a
+box of the sample's weight centred on it).
 
 Metadata (string attributes holding JSON): ``cinelens:buffer`` (raster, overscan, shutter),
 ``cinelens:id_to_path`` (the surface id table), ``cinelens:metadata`` (the buffer's metadata:
@@ -64,7 +68,14 @@ DEEP_CHANNELS = (
     "depth.open",
     "depth.close",
     "weight",
+    "footprint.0",
+    "footprint.1",
+    "footprint.2",
+    "footprint.3",
 )
+
+#: Channels a file may lack (they were added later; reading falls back to the defaults).
+OPTIONAL_CHANNELS = ("footprint.0", "footprint.1", "footprint.2", "footprint.3")
 
 
 def _layout(buf: SampleBuffer, fx: np.ndarray) -> tuple[int, int, int, int]:
@@ -154,7 +165,7 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         "R": b.rgb[:, 0].numpy(),
         "G": b.rgb[:, 1].numpy(),
         "B": b.rgb[:, 2].numpy(),
-        "A": np.ones(n, np.float32),
+        "A": b.alpha.numpy(),
         "Z": b.depth.numpy(),
         "subpixel.x": sub[:, 0],
         "subpixel.y": sub[:, 1],
@@ -163,6 +174,7 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         "depth.open": b.depth_open.numpy(),
         "depth.close": b.depth_close.numpy(),
         "weight": b.weight.numpy(),
+        **{f"footprint.{q}": b.footprint[:, q].numpy() for q in range(4)},
     }
     pl, sl = pix.tolist(), sidx.tolist()
     for c, name in enumerate(DEEP_CHANNELS):
@@ -201,7 +213,7 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
                     f"{p}: not a deep image (a flat EXR: read it with cinelens.image.read_exr)"
                 )
             names = tuple(spec.channelnames)
-            missing = [c for c in DEEP_CHANNELS if c not in names]
+            missing = [c for c in DEEP_CHANNELS if c not in names and c not in OPTIONAL_CHANNELS]
             if missing:
                 raise SampleError(
                     f"{p}: deep image lacks the channels {', '.join(missing)}; it has {', '.join(names)}"
@@ -229,6 +241,8 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
     pl, sl = pix.tolist(), sidx.tolist()
     col = {}
     for name in DEEP_CHANNELS:
+        if name not in names:
+            continue
         c = names.index(name)
         if name == "id":
             v = np.fromiter(map(dd.deep_value_uint, pl, repeat(c), sl), dtype=np.uint32, count=n)
@@ -255,6 +269,10 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
         depth_open=t(col["depth.open"]),
         depth_close=t(col["depth.close"]),
         weight=t(col["weight"]),
+        alpha=t(np.clip(col["A"], 0.0, 1.0)),
+        footprint=t(np.stack([col[f"footprint.{q}"] for q in range(4)], -1))
+        if "footprint.0" in col
+        else None,
         overscan_px=float(info.get("overscan_px", 0.0)),
         shutter=tuple(float(v) for v in info.get("shutter", (0.0, 0.0))),
         id_to_path=id_to_path,

@@ -82,6 +82,25 @@ class AdaptiveResult:
                 w.index_add_(0, idx, area)
         return w.to(torch.float32)
 
+    def footprints(self) -> torch.Tensor:
+        """Each sample's film area as four quadrant squares, px, (N, 4) (``SampleBuffer.footprint``).
+
+        A sample stands for the quarter of every leaf square it is a corner of: the square of half the
+        leaf's side between it and the leaf's centre. Quadrants are ordered (x-, y-), (x+, y-), (x-, y+),
+        (x+, y+) (+y down); a quadrant with no leaf (the traced area's border, the coarse side of a
+        subdivided edge) is 0. The squares of all samples tile the traced area, and their areas sum to
+        :meth:`weights`.
+        """
+        q = torch.zeros(self.keys.numel(), 4, dtype=torch.float32, device=self.keys.device)
+        half = (self.leaf_size.to(torch.float64) / (2 * self.scale)).to(torch.float32)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                idx = self.lookup(self.leaf_x + dx * self.leaf_size, self.leaf_y + dy * self.leaf_size)
+                # The leaf lies to the right of its left corners (x+) and below its top corners (y+).
+                quadrant = (1 - dx) + 2 * (1 - dy)
+                q[idx, quadrant] = half
+        return q
+
 
 def _corner_values(
     res_keys: torch.Tensor, stride: int, disp: torch.Tensor, x: torch.Tensor, y: torch.Tensor, s: torch.Tensor

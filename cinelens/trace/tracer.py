@@ -138,6 +138,7 @@ class Tracer:
         motion, d_open, d_close = motion_vectors(self.scene, self.frame, hits, o, d, depth, self.miss_depth)
         return {
             "rgb": rgb,
+            "alpha": (~miss).to(torch.float32),  # a ray that hits nothing sees transparent film
             "depth": depth,
             "surface_id": sid,
             "motion": motion,
@@ -194,6 +195,8 @@ class Tracer:
             depth_open=v["depth_open"][order],
             depth_close=v["depth_close"][order],
             weight=weight[order],
+            alpha=v["alpha"][order],
+            footprint=res.footprints()[order],
             overscan_px=float(margin),
             shutter=(float(self.camera.shutter.open), float(self.camera.shutter.close)),
             id_to_path=dict(self.frame.scene.id_to_path) or {p.surface_id: p.path for p in self.scene.prims},

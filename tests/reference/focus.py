@@ -4,7 +4,8 @@ Each computes what a fast path of :mod:`cinelens.focus` computes, the plain way:
 integrates a model's density over pixel squares by brute-force quadrature (eq. (21)),
 :func:`reference_splat` is the paper's per-sample algorithm (§3.2, last paragraph: for each sample, pick
 the two nearest depth tables, interpolate them linearly into a temporary table, displace its centre to the
-sample's pixel and add the four values of eq. (20) of every pixel it overlaps), and
+sample's pixel and add the four values of eq. (20) of every pixel it overlaps; here for each lattice cell
+its footprint overlaps, with the cell's share of the footprint's area), and
 :func:`reference_paths` expands motion paths one sample at a time in Python floats.
 """
 
@@ -23,7 +24,6 @@ from cinelens.focus.splat import (
     base_values,
     check_raster,
     interpolation,
-    lattice,
     prepare_tables,
 )
 
@@ -58,6 +58,37 @@ def reference_table(
     return out
 
 
+def reference_cells(x: float, y: float, footprint, grid: int) -> list[tuple[int, int, int, int, float]]:
+    """The lattice cells a footprint overlaps, one sample in plain Python: ``(i, j, iy, ix, share)``.
+
+    ``footprint`` holds the sides of the four quadrant squares (x-, y-), (x+, y-), (x-, y+), (x+, y+);
+    cells have side ``1/grid`` px; shares are overlap areas over the footprint's area (a footprint of zero
+    area is a point: all of it in its cell).
+    """
+    G = grid
+    boxes = []
+    for (sx, sy), side in zip(((-1, -1), (1, -1), (-1, 1), (1, 1)), footprint, strict=True):
+        side = float(side)
+        if side > 0:
+            x0, x1 = (x - side, x) if sx < 0 else (x, x + side)
+            y0, y1 = (y - side, y) if sy < 0 else (y, y + side)
+            boxes.append((x0, x1, y0, y1))
+    if not boxes:
+        gx, gy = math.floor(x * G), math.floor(y * G)
+        return [(gy // G, gx // G, gy % G, gx % G, 1.0)]
+    shares: dict[tuple[int, int], float] = {}
+    total = 0.0
+    for x0, x1, y0, y1 in boxes:
+        for gy in range(math.floor(y0 * G), math.ceil(y1 * G)):
+            oy = min(y1 * G, gy + 1) - max(y0 * G, gy)
+            for gx in range(math.floor(x0 * G), math.ceil(x1 * G)):
+                ox = min(x1 * G, gx + 1) - max(x0 * G, gx)
+                if ox > 0 and oy > 0:
+                    shares[(gy, gx)] = shares.get((gy, gx), 0.0) + ox * oy
+                    total += ox * oy
+    return [(gy // G, gx // G, gy % G, gx % G, v / total) for (gy, gx), v in shares.items()]
+
+
 def reference_splat(
     x_px,
     y_px,
@@ -68,7 +99,10 @@ def reference_splat(
     height: int,
     width: int,
     *,
-    attenuation: bool = True,
+    alpha=None,
+    footprint=None,
+    last: str = "coverage",
+    attenuation: bool = False,
     z_ref_mm: float = 1.0,
     floor: float = PSF_FLOOR,
 ) -> np.ndarray:
@@ -77,11 +111,12 @@ def reference_splat(
     Parameters
     ----------
     x_px, y_px : (N,) raster position, px.
-    rgb : (N, 3) scene-linear intensity.
+    rgb : (N, 3) scene-linear intensity, premultiplied by ``alpha``.
     depth_mm : (N,) depth, mm.
     weight : (N,) film area each sample stands for, px^2.
     bank : PsfBank
     height, width : output raster, px.
+    alpha, footprint, last : as in :func:`cinelens.focus.splat.splat`.
     attenuation : bool
         Multiply each weight by the 1/z^2 of eq. (20).
     z_ref_mm : float
@@ -97,32 +132,40 @@ def reference_splat(
     x = torch.as_tensor(x_px).double().cpu()
     y = torch.as_tensor(y_px).double().cpu()
     z = torch.as_tensor(depth_mm).double().cpu()
+    w = torch.as_tensor(weight).cpu()
     vals = base_values(
         torch.as_tensor(rgb).cpu(),
         z,
-        torch.as_tensor(weight).cpu(),
+        w,
+        None if alpha is None else torch.as_tensor(alpha).cpu(),
         attenuation=attenuation,
         z_ref_mm=z_ref_mm,
+        last=last,
     ).T.numpy()  # (N, 5)
-    i_all, j_all, iy_all, ix_all = (v.numpy() for v in lattice(x, y, grid))
+    if footprint is None:
+        fp = np.repeat(np.sqrt(np.maximum(w.double().numpy(), 0.0))[:, None] / 2, 4, axis=1)
+    else:
+        fp = torch.as_tensor(footprint).double().cpu().numpy()
     k0s, k1s, w0s, w1s = (v.cpu().numpy() for v in interpolation(bank, z))
     tables = [t.detach().double().cpu().numpy() for t in prepare_tables(bank, floor)]
     acc = np.zeros((N_BASE, C, height, width))
     for n in range(len(z)):
-        i, j, iy, ix = int(i_all[n]), int(j_all[n]), int(iy_all[n]), int(ix_all[n])
-        ta, tb = tables[k0s[n]][:, iy, ix], tables[k1s[n]][:, iy, ix]
-        s = max(ta.shape[-1], tb.shape[-1])
-        temp = np.zeros((C, s, s))  # the paper's "temporary table of coefficients"
-        for tab, wt in ((ta, w0s[n]), (tb, w1s[n])):
-            o = (s - tab.shape[-1]) // 2
-            temp[:, o : o + tab.shape[-1], o : o + tab.shape[-1]] += wt * tab  # linear interpolation in depth
-        r = s // 2
-        y0, y1 = max(i - r, 0), min(i + r + 1, height)
-        x0, x1 = max(j - r, 0), min(j + r + 1, width)
-        if y0 >= y1 or x0 >= x1:
-            continue
-        patch = temp[:, y0 - (i - r) : y1 - (i - r), x0 - (j - r) : x1 - (j - r)]
-        acc[:, :, y0:y1, x0:x1] += vals[n][:, None, None, None] * patch[None]
+        for i, j, iy, ix, share in reference_cells(float(x[n]), float(y[n]), fp[n], grid):
+            ta, tb = tables[k0s[n]][:, iy, ix], tables[k1s[n]][:, iy, ix]
+            s = max(ta.shape[-1], tb.shape[-1])
+            temp = np.zeros((C, s, s))  # the paper's "temporary table of coefficients"
+            for tab, wt in ((ta, w0s[n]), (tb, w1s[n])):
+                o = (s - tab.shape[-1]) // 2
+                temp[:, o : o + tab.shape[-1], o : o + tab.shape[-1]] += (
+                    wt * tab
+                )  # linear interpolation in depth
+            r = s // 2
+            y0, y1 = max(i - r, 0), min(i + r + 1, height)
+            x0, x1 = max(j - r, 0), min(j + r + 1, width)
+            if y0 >= y1 or x0 >= x1:
+                continue
+            patch = temp[:, y0 - (i - r) : y1 - (i - r), x0 - (j - r) : x1 - (j - r)]
+            acc[:, :, y0:y1, x0:x1] += share * vals[n][:, None, None, None] * patch[None]
     return acc
 
 
