@@ -203,15 +203,18 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
 def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int) -> Points | None:
     """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front`` (H, W).
 
-    One sample per pixel within ``reach_px`` of the layer's own samples, with the film area the nearer
-    layers cover there and the layer's own samples do not, opaque, its colour and depth pushed and pulled
+    One sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers cover
+    any of the pixel, with the film area the layer's own samples leave there, opaque, its colour and depth pushed and pulled
     in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H, W)). Returns ``(points, area (H,
     W))``, or None where there is nothing to continue.
     """
     H, W = front.shape
     cov = own[3]
     near = dilate(cov > 0, reach_px)
-    area = torch.minimum(front, 1.0 - cov).clamp_(min=0.0) * near
+    # Wherever a nearer layer covers any of a pixel, the layer is taken to continue under all of it that
+    # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
+    # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
+    area = (1.0 - cov).clamp_(min=0.0) * (near & (front > 0))
     where = area > MIN_CONTINUATION
     if not bool(where.any()):
         return None
