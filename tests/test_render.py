@@ -293,7 +293,7 @@ def test_an_output_folder_that_cannot_be_made_is_one_line_before_any_frame(tmp_p
 def test_a_frame_that_fails_on_an_internal_error_exits_1(tmp_path, monkeypatch):
     import cinelens.render.frame as frame_module
 
-    def broken(rgb, frame):
+    def broken(*args):
         raise ZeroDivisionError("a bug")
 
     monkeypatch.setattr(frame_module, "_apply_filters", broken)

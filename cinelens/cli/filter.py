@@ -1,5 +1,10 @@
 """``cinelens filter``: star, diffraction, distortion, fade and cross-dissolve on any scene-linear EXR.
 
+Colour is premultiplied by alpha in and out: an input's ``A`` channel is taken as premultiplied (the
+OpenEXR convention; a header that says ``cinelens:alpha_premultiplied = 0`` is premultiplied on reading),
+an input without one is opaque, every output keeps every input channel (``A`` included) and says
+``cinelens:alpha_premultiplied = 1``.
+
 This module holds the ``filter`` command group, the EXR in / out helpers every filter command shares and
 the two optical filters (``star``, ``diffraction``); the geometric one is in
 :mod:`cinelens.cli.filter_distort`, the grade (``fade``, ``dissolve``) in :mod:`cinelens.cli.filter_grade`.
@@ -31,7 +36,10 @@ app.add_typer(filter_app, name="filter")
 
 
 def read_input(path: Path, rgb_channels: str):
-    """(ExrImage, rgb index list) with a one-line error when the file or a channel is missing."""
+    """(ExrImage, rgb index list) with a one-line error when the file or a channel is missing.
+
+    The colour channels come back premultiplied by the image's alpha (:meth:`ExrImage.premultiplied`).
+    """
     from cinelens.image import read_exr
 
     img = read_exr(path)
@@ -43,7 +51,8 @@ def read_input(path: Path, rgb_channels: str):
         raise InputError(
             f"{path}: no channel {missing[0]!r} (--rgb-channels); the image has: {', '.join(img.channels)}"
         )
-    return img, [img.channels.index(n) for n in names]
+    idx = [img.channels.index(n) for n in names]
+    return img.premultiplied(idx), idx
 
 
 def check_finite(path: Path, img, idx) -> None:
@@ -72,12 +81,22 @@ def to_tensor(pixels, idx, device):
     return torch.as_tensor(pixels[..., idx].copy()).permute(2, 0, 1)[None].to(device)
 
 
+def alpha_tensor(img, device):
+    """The image's alpha as (1, 1, H, W) on ``device``, or None for an image without one (opaque)."""
+    k = img.alpha_index
+    return None if k is None else to_tensor(img.pixels, [k], device)
+
+
 def write_output(output: Path, img, pixels, meta: dict) -> None:
+    """Every channel of ``img`` (``pixels``, (H, W, C)) with its metadata, ``meta`` and
+    ``alpha_premultiplied = True`` (the colour written is premultiplied by A, or A is 1)."""
     from cinelens.image import write_exr
+    from cinelens.image.io import PREMULTIPLIED
 
     layers = {",".join(img.channels): pixels}
     metadata = dict(img.metadata)
     metadata.update(meta)
+    metadata[PREMULTIPLIED] = True
     write_exr(output, layers, metadata)
 
 
@@ -186,7 +205,7 @@ def star(
         ..., help="Scene-linear EXR (any channels; the filter acts on --rgb-channels)."
     ),
     output: Path = typer.Option(
-        ..., "-o", "--output", help="Output EXR (every input channel, RGB filtered)."
+        ..., "-o", "--output", help="Output EXR (every input channel; premultiplied RGB filtered, A kept)."
     ),
     points: int = typer.Option(6, "--points", help="Spikes: 4, 6 or 8 (2, 3 or 4 crossed gratings)."),
     rotation: str = typer.Option(
@@ -226,7 +245,10 @@ def star(
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     max_memory: str = max_memory_option(),
 ) -> None:
-    """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders."""
+    """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders.
+
+    Premultiplied RGB is convolved and A kept: the spikes are light the filter glass adds, not coverage.
+    """
     from cinelens.filters.kernels import STAR_POINTS
     from cinelens.filters.star import star_filter
 
@@ -301,7 +323,7 @@ def star(
 def diffraction(
     input: Path = typer.Argument(..., help="Scene-linear EXR."),
     output: Path = typer.Option(
-        ..., "-o", "--output", help="Output EXR (every input channel, RGB filtered)."
+        ..., "-o", "--output", help="Output EXR (every input channel; premultiplied RGB filtered, A kept)."
     ),
     blades: int = typer.Option(6, "--blades", help="Iris blades (0: circle, the Airy pattern)."),
     blade_rotation: str = typer.Option("0", "--blade-rotation", help="Iris rotation, degrees CCW from +x."),
@@ -326,7 +348,10 @@ def diffraction(
     ),
     max_memory: str = max_memory_option(),
 ) -> None:
-    """Diffraction of the iris: the band-integrated |FFT(pupil)|² (Airy rings, blade spikes)."""
+    """Diffraction of the iris: the band-integrated |FFT(pupil)|² (Airy rings, blade spikes).
+
+    Premultiplied RGB is convolved and A kept: the rings are light spread by the iris, not coverage.
+    """
     from cinelens.filters.star import diffraction_filter
 
     s = parse_fraction("--strength", strength)

@@ -39,11 +39,17 @@ def distort(
     focal_length: str = typer.Option("50", "--focal-length", help="Focal length, mm (for --vignette)."),
     gate_width: str = typer.Option("36", "--gate-width", help="Film gate width, mm (for --vignette)."),
     rgb_channels: str = typer.Option(
-        "R,G,B", "--rgb-channels", help="Colour channels (with A: --filter; others nearest)."
+        "R,G,B",
+        "--rgb-channels",
+        help="Colour channels, premultiplied (they and A: --filter; the others nearest).",
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
-    """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting."""
+    """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting.
+
+    Premultiplied RGB and A are warped together (one map, one filter, one anti-ringing clamp), so the
+    coverage moves with the image and stays in [0, 1]; depth, ids and motion are sampled nearest.
+    """
     import numpy as np
 
     from cinelens.filters.distortion import (
@@ -84,17 +90,21 @@ def distort(
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
     direction = "undistort" if undistort else "distort"
-    rgb = to_tensor(img.pixels, idx, dev)
+    # premultiplied colour and its alpha move together: one map, one filter, one anti-ringing clamp
+    alpha = [i for i in (img.alpha_index,) if i is not None and i not in idx]
     out = img.pixels.copy()
     kw = {"focal_px": fpx, "centre_px": cpx}
-    warped = warp_image(rgb, model, direction, filter=flt, supersample=ss, **kw)
-    if vignette:
-        warped = apply_vignette(warped, focal_length_mm=fl, filmback_width_mm=gw, centre_px=cpx)
-    out[..., idx] = warped[0].permute(1, 2, 0).cpu().numpy()
-    alpha = [i for i, n in enumerate(img.channels) if n in ("A", "alpha") and i not in idx]
-    if alpha:  # coverage is filtered like colour
-        a = warp_image(to_tensor(img.pixels, alpha, dev), model, direction, filter=flt, supersample=ss, **kw)
-        out[..., alpha] = a[0].permute(1, 2, 0).cpu().numpy()
+    warped = warp_image(
+        to_tensor(img.pixels, idx + alpha, dev), model, direction, filter=flt, supersample=ss, **kw
+    )
+    if alpha:  # coverage stays in [0, 1] (bilinear weights may sum to 1 + 1 ulp)
+        warped[:, 3].clamp_(0.0, 1.0)
+    rgb = warped[:, :3]
+    if vignette:  # light falls off towards the corners; coverage does not
+        rgb = apply_vignette(rgb, focal_length_mm=fl, filmback_width_mm=gw, centre_px=cpx)
+    out[..., idx] = rgb[0].permute(1, 2, 0).cpu().numpy()
+    if alpha:
+        out[..., alpha] = warped[0, 3:].permute(1, 2, 0).cpu().numpy()
     rest = [i for i in range(len(img.channels)) if i not in idx and i not in alpha]
     if rest:  # depth, ids, motion...: nearest, so no value is invented between two surfaces
         other = to_tensor(img.pixels, rest, dev)

@@ -1,4 +1,9 @@
-"""``cinelens filter fade`` and ``cinelens filter dissolve``: the grade, in scene-linear light."""
+"""``cinelens filter fade`` and ``cinelens filter dissolve``: the grade, in scene-linear light.
+
+On premultiplied RGBA (:mod:`cinelens.filters.grade`): the fade scales the premultiplied colour and
+premultiplies the fade colour by A (the straight colour faded, then premultiplied again), keeping A;
+the dissolve mixes every channel, RGBA alike.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import typer
 
 from cinelens.cli._common import parse_number, parse_stops
 from cinelens.cli.filter import (
+    alpha_tensor,
     check_output,
     filter_app,
     parse_fraction,
@@ -30,7 +36,7 @@ FRAME_TOKEN = re.compile(r"(#+|%0?(\d*)d)")
 def fade_cmd(
     input: Path = typer.Argument(..., help="Scene-linear EXR."),
     output: Path = typer.Option(
-        ..., "-o", "--output", help="Output EXR (RGB faded, other channels as they are)."
+        ..., "-o", "--output", help="Output EXR (premultiplied RGB faded; A and the other channels kept)."
     ),
     level: str = typer.Option(
         ..., "--level", help="Picture level: 1 the image unchanged, 0 only the fade colour."
@@ -40,7 +46,11 @@ def fade_cmd(
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
-    """Exposure (stops) and a fade to/from a colour, in scene-linear light."""
+    """Exposure (stops) and a fade to/from a colour, in scene-linear light.
+
+    On premultiplied RGBA: the straight colour is faded and premultiplied again (the fade colour covers
+    what the picture covers) and A is kept, so a fade to black of an opaque frame stays opaque.
+    """
     from cinelens.filters.grade import exposure as apply_exposure
     from cinelens.filters.grade import fade
 
@@ -56,7 +66,7 @@ def fade_cmd(
     rgb = to_tensor(img.pixels, idx, dev)
     if stops:
         rgb = apply_exposure(rgb, stops)
-    out = fade(rgb, a, col if len(col) == 3 else col * 3)
+    out = fade(rgb, a, col if len(col) == 3 else col * 3, alpha=alpha_tensor(img, dev))
     write_output(
         output,
         img,
@@ -105,6 +115,11 @@ def frame_path(pattern: str, number: int) -> Path:
     return p.with_name(p.name[: tok.start()] + f"{number:0{width}d}" + p.name[tok.end() :])
 
 
+def _premultiplied(img):
+    """``img`` with R, G, B premultiplied by A where its header says they are straight."""
+    return img.premultiplied([img.channels.index(n) for n in ("R", "G", "B") if n in img.channels])
+
+
 @filter_app.command("dissolve")
 def dissolve(
     first: str = typer.Argument(..., help="First sequence: a pattern like a.####.exr (or a.%04d.exr)."),
@@ -118,7 +133,10 @@ def dissolve(
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
 ) -> None:
-    """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames)."""
+    """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames).
+
+    Every channel is mixed: premultiplied RGB and A alike (the linear mix of RGBA).
+    """
     import torch
 
     from cinelens.filters.grade import cross_dissolve, dissolve_plan
@@ -135,8 +153,8 @@ def dissolve(
     n0 = a[0][0] if start is None else int(start)
     ref = None
     for k, (ia, ib, t) in enumerate(plan):
-        ea = read_exr(a[ia][1]) if ia is not None else None
-        eb = read_exr(b[ib][1]) if ib is not None else None
+        ea = _premultiplied(read_exr(a[ia][1])) if ia is not None else None
+        eb = _premultiplied(read_exr(b[ib][1])) if ib is not None else None
         for e, path in (
             (ea, a[ia][1] if ia is not None else None),
             (eb, b[ib][1] if ib is not None else None),

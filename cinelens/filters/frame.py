@@ -72,7 +72,11 @@ def apply_frame_filters(
     Parameters
     ----------
     image : torch.Tensor, (B, C, H, W)
-        Scene-linear; C = 3 (RGB) or 4 (RGBA: the optical filters act on RGB, the geometric ones on all).
+        Scene-linear; C = 3 (RGB, opaque) or 4 (RGBA, colour premultiplied by A). Exposure, the star and
+        diffraction filters, vignetting and the fade act on the premultiplied RGB and leave A as it is (glare
+        and vignetting add or take light, not coverage; the fade colour is premultiplied by A); distortion
+        warps RGB and A together with one map and the same anti-ringing clamp, so the coverage moves with
+        the image (A stays in [0, 1]).
     settings : ShotSettings or mapping
         ``Frame.settings``, or a plain mapping of the same keys (with or without the ``cinelens:`` prefix,
         see :meth:`ShotSettings.from_mapping`): ``fade_amount`` (0 the picture
@@ -99,7 +103,7 @@ def apply_frame_filters(
 
     stops = getattr(camera, "exposure", None) if camera is not None else _exposure_key(settings)
     if stops:
-        out = exposure(out, float(stops))
+        out = _put(out, rgb, exposure(out[:, rgb], float(stops)))
 
     aperture = _aperture(s, camera)
     points = int(s.star_points or 0)
@@ -143,6 +147,8 @@ def apply_frame_filters(
     )
     if not model.is_identity:
         out = distort_image(out, model, focal_px=_focal_px(camera))
+        if c == 4:  # coverage: bilinear weights may sum to 1 + 1 ulp
+            out[:, 3].clamp_(0.0, 1.0)
 
     if bool(s.vignetting):
         lens, fb = getattr(camera, "lens", None), getattr(camera, "filmback", None)
@@ -162,7 +168,9 @@ def apply_frame_filters(
         colour = (0.0, 0.0, 0.0) if colour is None else tuple(float(v) for v in colour)
         # The shot's fade_amount is how far towards the colour (0 the picture, 1 the colour);
         # fade() takes the picture's share, 1 - fade_amount (both end points stay exact).
-        out = _put(out, rgb, fade(out[:, rgb], 1.0 - shot_fade, colour[: len(range(*rgb.indices(c)))]))
+        alpha = out[:, 3:4] if c == 4 else None
+        faded = fade(out[:, rgb], 1.0 - shot_fade, colour[: len(range(*rgb.indices(c)))], alpha=alpha)
+        out = _put(out, rgb, faded)
     return out if out is not image else image.clone()
 
 

@@ -3,11 +3,23 @@
 All three are linear in the light, applied to scene-linear (B, C, H, W) tensors; a per-frame parameter may
 be a float or a (B,) tensor (one value per image of the batch).
 
-* exposure: ``I · 2^stops``.
-* fade: ``a · I + (1 - a) · colour`` with ``a`` the fade amount (1 = the picture, 0 = the fade colour,
-  black by default). The end points are exact: ``a = 1`` returns the image bit for bit, ``a = 0`` the colour
-  exactly (``0.0`` for black), whatever the image holds (even inf / NaN).
-* cross-dissolve: ``(1 - t) · A + t · B``; ``t = 0`` is exactly A, ``t = 1`` exactly B.
+Colour is premultiplied by alpha (the OpenEXR convention: R, G, B are the light a pixel sends, A its
+coverage). Exposure and fades act on premultiplied R, G, B and leave A as it is (Porter & Duff 1984,
+"Compositing Digital Images", the unary *darken* operator ``(φr, φg, φb, α)``); a cross-dissolve mixes R, G,
+B and A alike (their *dissolve* ``(δr, δg, δb, δα)`` of each frame, summed with *plus*).
+
+* exposure: ``I · 2^stops`` (of premultiplied colour: exposure is linear, so this is the straight
+  colour's exposure, premultiplied).
+* fade: ``a · I + (1 - a) · α · colour`` with ``a`` the fade amount (1 = the picture, 0 = the fade colour,
+  black by default) and ``α`` the image's alpha (1 without one). Where ``α > 0`` this is exactly
+  un-premultiplying, fading the straight colour ``I / α`` and premultiplying again; the fade colour covers
+  what the picture covers, so transparent film stays transparent and an opaque frame stays opaque; light
+  with no coverage (additive glare over ``α = 0``) is scaled by ``a`` like the rest of the picture, so a
+  full fade to black is black everywhere. The end points are exact: ``a = 1`` returns the image bit for
+  bit, ``a = 0`` the colour times alpha exactly (``0.0`` for black), whatever the image holds (even
+  inf / NaN).
+* cross-dissolve: ``(1 - t) · A + t · B`` of every channel (RGBA: premultiplied colour and alpha mixed
+  alike); ``t = 0`` is exactly A, ``t = 1`` exactly B.
 """
 
 from __future__ import annotations
@@ -56,25 +68,41 @@ def _colour(colour, image: torch.Tensor) -> torch.Tensor:
     return c.reshape(1, -1, 1, 1).to(device=image.device, dtype=image.dtype).expand(1, image.shape[1], 1, 1)
 
 
-def fade(image: torch.Tensor, amount, colour: float | Sequence[float] | None = None) -> torch.Tensor:
-    """Fade to (or from) a colour: ``amount · I + (1 - amount) · colour`` in scene-linear light.
+def fade(
+    image: torch.Tensor,
+    amount,
+    colour: float | Sequence[float] | None = None,
+    *,
+    alpha: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Fade to (or from) a colour: ``amount · I + (1 - amount) · alpha · colour`` in scene-linear light.
 
     Parameters
     ----------
     image : torch.Tensor, (B, C, H, W)
+        Colour premultiplied by ``alpha``.
     amount : float or (B,) tensor
         1 = the picture unchanged (exactly), 0 = the fade colour (exactly); in [0, 1].
     colour : float or sequence of C floats, optional
-        The colour faded to, scene-linear; black by default.
+        The colour faded to, scene-linear, straight (it covers what the picture covers); black by default.
+    alpha : torch.Tensor, (B, 1, H, W), optional
+        The image's alpha (coverage), left as it is; none is alpha 1 (an opaque image).
 
     Returns
     -------
     torch.Tensor, (B, C, H, W)
+        Premultiplied by ``alpha``: where ``alpha > 0`` the straight colour ``I / alpha`` faded and
+        premultiplied again (module notes).
     """
     check_image(image)
     a = _per_image("fade", amount, image, 0.0, 1.0)
     c = _colour(colour, image)
     a = a.expand(image.shape[0], 1, 1, 1)
+    if alpha is not None:
+        b, _, h, w = image.shape
+        if alpha.ndim != 4 or alpha.shape[0] not in (1, b) or alpha.shape[1:] != (1, h, w):
+            raise InputError(f"fade: alpha is {tuple(alpha.shape)}; expected ({b}, 1, {h}, {w})")
+        c = c * alpha.to(image.device, image.dtype)
     mixed = image * a + c * (1.0 - a)
     out = torch.where(a == 1.0, image, mixed)
     return torch.where(a == 0.0, c.expand_as(image), out)
@@ -103,6 +131,8 @@ def fade_amount(
 def cross_dissolve(a: torch.Tensor, b: torch.Tensor, t) -> torch.Tensor:
     """Mix two images: ``(1 - t) · a + t · b``; exactly ``a`` at ``t = 0`` and exactly ``b`` at ``t = 1``.
 
+    Every channel is mixed: premultiplied R, G, B and A alike (a dissolve of RGBA frames is the linear
+    mix of RGBA, what a compositor's dissolve does).
     Shape: ``a`` and ``b`` (B, C, H, W), equal; ``t`` a float or (B,) in [0, 1].
     """
     check_image(a, "first image")

@@ -1,5 +1,12 @@
 """EXR and PNG through OpenImageIO: multi-channel scene-linear EXRs with metadata, PNG previews.
 
+Alpha: R, G, B of every image cinelens writes with an ``A`` channel are premultiplied by it (the
+OpenEXR convention), and the header says so (``cinelens:alpha_premultiplied = 1``, which
+:func:`write_exr` adds whenever it writes an ``A`` channel and the metadata does not say otherwise).
+An input with an ``A`` channel is taken as premultiplied unless its header says
+``cinelens:alpha_premultiplied = 0`` (straight colour, as cinelens wrote it before); an input without
+``A`` has alpha 1, where premultiplied and straight colour are the same.
+
 OpenImageIO never raises: every call here checks its result and raises an
 :class:`~cinelens.errors.ImageIOError` with OIIO's message and the path (readers raise
 :class:`~cinelens.errors.ImageReadError`, an input error).
@@ -27,7 +34,18 @@ from cinelens.native_stderr import quiet_stderr
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
 
-#: What a reader says of header text (names, attributes, OIIO's message about them) that is not UTF-8.
+#: The metadata key (``cinelens:alpha_premultiplied``) saying whether R, G, B are premultiplied by A.
+PREMULTIPLIED = "alpha_premultiplied"
+#: Names of the alpha channel, in the order they are looked for (OpenEXR's is ``A``).
+ALPHA_NAMES = ("A", "alpha")
+
+
+def alpha_index(channels: tuple[str, ...] | list[str]) -> int | None:
+    """Index of the alpha channel among ``channels`` (:data:`ALPHA_NAMES`), or None without one."""
+    for name in ALPHA_NAMES:
+        if name in channels:
+            return list(channels).index(name)
+    return None
 
 
 @dataclass
@@ -56,6 +74,44 @@ class ExrImage:
         """Several channels by name stacked, (H, W, len(names))."""
         return np.stack([self.channel(n) for n in names], axis=-1)
 
+    @property
+    def alpha_index(self) -> int | None:
+        """Index of the alpha channel (``A``, or ``alpha``), or None when the image has none."""
+        return alpha_index(self.channels)
+
+    def alpha(self) -> np.ndarray:
+        """The alpha channel, (H, W) float32; ones for an image without one (opaque)."""
+        k = self.alpha_index
+        if k is None:
+            return np.ones(self.pixels.shape[:2], np.float32)
+        return self.pixels[..., k]
+
+    @property
+    def is_straight(self) -> bool:
+        """True when the image has alpha and its header says its colour is not premultiplied by it
+        (``cinelens:alpha_premultiplied = 0``, or, without that attribute, the focus processor's record
+        in ``cinelens:focus`` says so, as in frames rendered before); otherwise colour is premultiplied
+        (OpenEXR)."""
+        flag = self.metadata.get(PREMULTIPLIED)
+        focus = self.metadata.get("focus")
+        if flag is None and isinstance(focus, dict):  # a shot render frame's focus processor record
+            flag = focus.get(PREMULTIPLIED)
+        return self.alpha_index is not None and flag is not None and not bool(flag)
+
+    def premultiplied(self, colour: list[int] | tuple[int, ...]) -> ExrImage:
+        """This image with the ``colour`` channels (indices) premultiplied by alpha.
+
+        An image that :attr:`is_straight` gets a copy with those channels multiplied by A and its
+        metadata saying ``alpha_premultiplied = True``; any other image is returned as it is (its
+        colour is premultiplied already, or it has no alpha).
+        """
+        if not self.is_straight:
+            return self
+        pixels = self.pixels.copy()
+        idx = [i for i in colour if i != self.alpha_index]
+        pixels[..., idx] *= self.alpha()[..., None]
+        return ExrImage(pixels, self.channels, {**self.metadata, PREMULTIPLIED: True})
+
 
 def write_exr(
     path: str | os.PathLike,
@@ -76,7 +132,8 @@ def write_exr(
         names given as ``"name:R,G,B"`` keys, e.g. ``{"R,G,B,A": rgba, "Z": depth}``: a key with
         commas names the channels of a (H, W, C) array.
     metadata : dict
-        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON).
+        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON). With an
+        ``A`` channel, ``alpha_premultiplied`` defaults to True (R, G, B premultiplied by A).
     compression : str
         A lossless EXR compression (zip, zips, piz, none).
     half : tuple[str, ...]
@@ -105,12 +162,14 @@ def write_exr(
     spec = oiio.ImageSpec(w, h, len(names), oiio.FLOAT)
     spec.channelnames = tuple(names)
     spec.channelformats = tuple(oiio.HALF if n in half else oiio.FLOAT for n in names)
+    meta = dict(metadata or {})
     if "A" in names:
         spec.alpha_channel = names.index("A")
+        meta.setdefault(PREMULTIPLIED, True)
     if "Z" in names:
         spec.z_channel = names.index("Z")
     spec.attribute("compression", compression)
-    _set_metadata(spec, metadata or {})
+    _set_metadata(spec, meta)
     with atomic_path(path) as tmp:
         oiio_write(path, tmp, spec, lambda out: out.write_image(data), "writing the pixels")
     return Path(path)

@@ -98,9 +98,29 @@ def _focus_options(frame, options: RenderOptions):
     return FocusOptions(**kwargs)
 
 
-def _apply_filters(rgb, frame):
-    """The shot's per-frame filters (exposure, star / diffraction, distortion, vignetting, fade)."""
-    return apply_frame_filters(rgb, frame.settings, camera=frame.camera)
+def _apply_filters(rgb, alpha, frame):
+    """The shot's per-frame filters (exposure, star / diffraction, distortion, vignetting, fade) on
+    premultiplied RGBA: ``rgb`` (1, 3, H, W) premultiplied by ``alpha`` (1, 1, H, W).
+
+    Returns ``(rgb, alpha)``: the glare, vignetting and fade change the light and keep the coverage;
+    distortion moves both (:func:`~cinelens.filters.frame.apply_frame_filters`).
+    """
+    out = apply_frame_filters(
+        torch.cat([rgb, alpha.to(rgb.dtype)], dim=1), frame.settings, camera=frame.camera
+    )
+    return out[:, :3], out[:, 3:4]
+
+
+def _premultiplied(focused):
+    """The focus result's RGB premultiplied by its alpha, (1, 3, H, W).
+
+    The focus processor returns premultiplied RGB and says so (``alpha_premultiplied`` in its
+    metadata); a result that says its RGB is straight (eq. (20)'s normalised colour) is multiplied here,
+    once.
+    """
+    if focused.metadata.get("alpha_premultiplied", False):
+        return focused.rgb
+    return focused.rgb * focused.alpha.to(focused.rgb.dtype)
 
 
 def _lens_metadata(frame) -> dict:
@@ -180,10 +200,10 @@ def render_frame(
         stage("focus")
         focused = FocusProcessor(fopts)(samples, frame.camera)
         stage("filters")
-        rgb = _apply_filters(focused.rgb, frame)
+        rgb, alpha = _apply_filters(_premultiplied(focused), focused.alpha, frame)
         stage("write")
-        beauty = rgb[0].permute(1, 2, 0).detach().cpu().numpy()
-        alpha = focused.alpha[0, 0].detach().cpu().numpy()
+        beauty = rgb[0].permute(1, 2, 0).detach().cpu().numpy()  # premultiplied: the PNG shows it over black
+        alpha = alpha[0, 0].detach().cpu().numpy()
         meta = _lens_metadata(frame)
         meta.update(
             {
@@ -193,6 +213,7 @@ def render_frame(
                 "overscan_px": margin,
                 "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
                 "focus": focused.metadata,
+                "alpha_premultiplied": True,  # R, G, B premultiplied by A
                 "complete": 1,
             }
         )

@@ -13,12 +13,40 @@ from cinelens.samples.deepexr import write_deep_exr
 from cinelens.trace.tracer import TraceResult
 
 
+def pinhole_alpha(result: TraceResult) -> np.ndarray:
+    """The pin-hole image's coverage, (H, W) float32 in [0, 1].
+
+    1 where the pin-hole rays hit something (or the shot's background colour, which is opaque), 0
+    where the tracer marks a miss transparent (samples of alpha 0). The tracer's own pin-hole alpha
+    when it gives one; else the samples' alpha, area-weighted over each pixel (``weight`` px^2); else 1.
+    """
+    h, w = result.rgb.shape[:2]
+    own = getattr(result, "alpha", None)
+    if own is not None:
+        return np.asarray(own.detach().cpu().numpy(), np.float32).reshape(h, w)
+    samples = result.samples
+    a = getattr(samples, "alpha", None)
+    if a is None or len(samples) == 0 or bool((a == 1).all()):
+        return np.ones((h, w), np.float32)
+    xy = samples.film_xy.detach().double().cpu()
+    px, py = np.floor(xy[:, 0].numpy()).astype(np.int64), np.floor(xy[:, 1].numpy()).astype(np.int64)
+    inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+    k = (py * w + px)[inside]
+    wt = samples.weight.detach().double().cpu().numpy()[inside]
+    cover = np.bincount(k, wt * a.detach().double().cpu().numpy()[inside], h * w)
+    area = np.bincount(k, wt, h * w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(area > 0, cover / area, 1.0)
+    return np.clip(out, 0.0, 1.0).astype(np.float32).reshape(h, w)
+
+
 def pinhole_layers(result: TraceResult) -> dict[str, np.ndarray]:
-    """The pin-hole image and its AOVs as frame EXR layers (:mod:`cinelens.image.layers`), alpha 1."""
+    """The pin-hole image and its AOVs as frame EXR layers (:mod:`cinelens.image.layers`); R, G, B
+    premultiplied by A (:func:`pinhole_alpha`)."""
     rgb = result.rgb.detach().cpu().numpy()
     return frame_layers(
         beauty=rgb,
-        alpha=np.ones(rgb.shape[:2], np.float32),
+        alpha=pinhole_alpha(result),
         depth=result.depth.detach().cpu().numpy(),
         surface_id=result.surface_id.detach().cpu().numpy(),
         motion=result.motion.detach().cpu().numpy(),
@@ -30,6 +58,7 @@ def pinhole_metadata(result: TraceResult) -> dict:
     meta = dict(result.samples.metadata)
     meta["id_to_path"] = {str(k): v for k, v in sorted(result.samples.id_to_path.items())}
     meta["samples"] = len(result.samples)
+    meta["alpha_premultiplied"] = True
     return meta
 
 
