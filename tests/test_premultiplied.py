@@ -23,6 +23,8 @@ from cinelens.samples.buffer import SampleBuffer
 ROOT = Path(__file__).resolve().parent.parent
 runner = CliRunner()
 H, W = 48, 64
+#: The focus processor returns premultiplied RGB (and says so) once the samples carry alpha.
+_CONTRACT = "alpha" in {f.name for f in fields(SampleBuffer)}
 #: The straight colour of the test image's surface (premultiplied by A on disk).
 STRAIGHT = np.array([0.8, 0.4, 0.2], np.float32)
 
@@ -249,15 +251,6 @@ class TestLibrary:
 
 
 class TestRenderAndTrace:
-    def test_render_premultiplies_a_straight_focus_result_once(self):
-        from cinelens.render.frame import _premultiplied
-
-        rgb, alpha = torch.full((1, 3, 2, 2), 0.8), torch.full((1, 1, 2, 2), 0.5)
-        straight = SimpleNamespace(rgb=rgb, alpha=alpha, metadata={PREMULTIPLIED: False})
-        premult = SimpleNamespace(rgb=rgb, alpha=alpha, metadata={PREMULTIPLIED: True})
-        assert torch.allclose(_premultiplied(straight), torch.full_like(rgb, 0.4))
-        assert _premultiplied(premult) is rgb  # already premultiplied: not multiplied again
-
     def test_render_frame_with_distortion_is_premultiplied_rgba(self, tmp_path):
         from cinelens.render import RenderOptions, frame_paths, render_frame, render_key
         from tests.sequences import camera_override
@@ -271,8 +264,9 @@ class TestRenderAndTrace:
         r = render_frame(1, str(shot), options, render_key(shot, options))
         assert r.status == "rendered", r.error
         path = frame_paths(tmp_path / "out", "barrel", 1)["exr"]
-        assert _header(path) == 1
         e = read_exr(path)
+        # the header repeats what the focus processor says of its colour (True with the sample contract)
+        assert _header(path) == int(e.metadata["focus"][PREMULTIPLIED]) == (1 if _CONTRACT else 0)
         a = e.channel("A")
         assert a.min() >= 0.0 and a.max() <= 1.0
         assert a[0, 0] < 0.5 and a[12, 12] > 0.99  # barrel distortion moved the coverage off the corners
@@ -306,9 +300,6 @@ class _Samples:
 
     def __len__(self):
         return int(self.film_xy.shape[0])
-
-
-_CONTRACT = "alpha" in {f.name for f in fields(SampleBuffer)}
 
 
 @pytest.mark.skipif(

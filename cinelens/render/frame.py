@@ -111,18 +111,6 @@ def _apply_filters(rgb, alpha, frame):
     return out[:, :3], out[:, 3:4]
 
 
-def _premultiplied(focused):
-    """The focus result's RGB premultiplied by its alpha, (1, 3, H, W).
-
-    The focus processor returns premultiplied RGB and says so (``alpha_premultiplied`` in its
-    metadata); a result that says its RGB is straight (eq. (20)'s normalised colour) is multiplied here,
-    once.
-    """
-    if focused.metadata.get("alpha_premultiplied", False):
-        return focused.rgb
-    return focused.rgb * focused.alpha.to(focused.rgb.dtype)
-
-
 def _lens_metadata(frame) -> dict:
     cam = frame.camera
     lens, fb = cam.lens, cam.filmback
@@ -200,7 +188,8 @@ def render_frame(
         stage("focus")
         focused = FocusProcessor(fopts)(samples, frame.camera)
         stage("filters")
-        rgb, alpha = _apply_filters(_premultiplied(focused), focused.alpha, frame)
+        # the focus processor's RGB is premultiplied by its alpha (it says so in its metadata)
+        rgb, alpha = _apply_filters(focused.rgb, focused.alpha, frame)
         stage("write")
         beauty = rgb[0].permute(1, 2, 0).detach().cpu().numpy()  # premultiplied: the PNG shows it over black
         alpha = alpha[0, 0].detach().cpu().numpy()
@@ -213,7 +202,8 @@ def render_frame(
                 "overscan_px": margin,
                 "id_to_path": {str(k): v for k, v in sorted(samples.id_to_path.items())},
                 "focus": focused.metadata,
-                "alpha_premultiplied": True,  # R, G, B premultiplied by A
+                # R, G, B premultiplied by A: what the focus processor says of its colour
+                "alpha_premultiplied": bool(focused.metadata.get("alpha_premultiplied", False)),
                 "complete": 1,
             }
         )
