@@ -47,8 +47,7 @@ def distort(
 ) -> None:
     """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting.
 
-    Premultiplied RGB and A are warped together (one map, one filter, one anti-ringing clamp), so the
-    coverage moves with the image and stays in [0, 1]; depth, ids and motion are sampled nearest.
+    Premultiplied RGB and A are warped together (one map, filter and clamp): A moves with the image.
     """
     import numpy as np
 

@@ -48,8 +48,7 @@ def fade_cmd(
 ) -> None:
     """Exposure (stops) and a fade to/from a colour, in scene-linear light.
 
-    On premultiplied RGBA: the straight colour is faded and premultiplied again (the fade colour covers
-    what the picture covers) and A is kept, so a fade to black of an opaque frame stays opaque.
+    Premultiplied RGBA: the straight colour is faded and premultiplied again; A is kept (opaque stays opaque).
     """
     from cinelens.filters.grade import exposure as apply_exposure
     from cinelens.filters.grade import fade

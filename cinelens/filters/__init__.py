@@ -1,6 +1,9 @@
 """Image-space effects on scene-linear ``(B, C, H, W)`` tensors (P&C 1981 §1, §5: "fade in, fade out, ...
 lens distortions and filtering").
 
+Colour is premultiplied by alpha (RGBA images): glare, exposure, vignetting and fades change the light and
+keep A, distortion moves A with the picture, dissolves mix RGBA (docs/filters.md §0).
+
 Kernel builders (:mod:`cinelens.filters.kernels`) are kept apart from the code that applies them
 (:mod:`cinelens.filters.convolve`, :mod:`cinelens.filters.star`).
 """
