@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
-from collections.abc import Iterable
+import time
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
+
+import typer
 
 from cinelens.errors import InputError, OptionError
 
@@ -108,9 +113,201 @@ def _expected(positive: bool, allow_zero: bool) -> str:
 
 
 def check_output(output: Path) -> None:
-    """An output EXR given to ``-o``: a file name ending in .exr, in a folder that exists."""
+    """An output EXR given to ``-o``: a file name ending in .exr; its folder is created if missing.
+
+    Raises :class:`OptionError` for another suffix and :class:`InputError` naming the path when the
+    folder cannot be made (a file in the way, no permission).
+    """
+    output = Path(output)
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
-    if not output.parent.is_dir():
-        what = "is not a directory" if output.parent.exists() else "does not exist"
-        raise InputError(f"{output}: the output directory {output.parent} {what}")
+    ensure_folder(output.parent, f"{output}: the output directory")
+
+
+def ensure_folder(folder: Path, where: str) -> Path:
+    """Create ``folder`` (and its parents) if missing, as every command does for its outputs.
+
+    ``where`` starts the one-line error, e.g. ``"out/a.exr: the output directory"``: the error says
+    ``<where> <folder> is not a directory`` when a file is in the way, or why it cannot be created.
+    """
+    folder = Path(folder) if str(folder) else Path(".")
+    if folder.is_dir():
+        return folder
+    if folder.exists():
+        raise InputError(f"{where} {folder} is not a directory")
+    blocker = next((p for p in folder.parents if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise InputError(f"{where} {folder} cannot be created: {blocker} is not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError) as e:
+        raise InputError(f"{where} {folder} cannot be created: {getattr(e, 'strerror', None) or e}") from None
+    return folder
+
+
+def default_output_folder(command: str, shot: str | Path) -> Path:
+    """Where a command that writes a shot's frames puts them without ``-o``: ``<command>/<shot>``.
+
+    ``shot render`` writes ``render/<shot>/``, ``trace`` writes ``trace/<shot>/`` (``<shot>`` is the
+    shot file's name without its suffix), relative to the current directory.
+    """
+    return Path(command) / Path(shot).stem
+
+
+# ------------------------------------------------------------------------------ --json
+
+_COMMAND_STARTED = [time.perf_counter()]
+
+
+def start_command_clock() -> None:
+    """Note when the command began (the group calls it before parsing the arguments)."""
+    _COMMAND_STARTED[0] = time.perf_counter()
+
+
+def command_seconds() -> float:
+    """Wall-clock seconds since the command began: parsing, imports, the work and the writes."""
+    return time.perf_counter() - _COMMAND_STARTED[0]
+
+
+def json_option(what: str = "the files written, the key values and the time taken"):
+    """The ``--json`` flag of a command that produces a result."""
+    return typer.Option(False, "--json", help=f"Print one JSON object on stdout: {what}.")
+
+
+def print_result(as_json: bool, text: str, result: Mapping[str, Any]) -> None:
+    """The command's result: ``text`` (the human line, the default) or, with ``--json``, ``result``
+    as one JSON object on one line, with ``seconds`` (:func:`command_seconds`) added.
+
+    ``result`` should name what was written under ``outputs`` (``{kind: path}``); paths and other
+    values JSON does not know are written as strings, infinities as ``null``.
+    """
+    if not as_json:
+        typer.echo(text)
+        return
+    data = {**result, "seconds": round(command_seconds(), 4)}
+    typer.echo(json.dumps(_plain(data), default=str))
+
+
+def _plain(v: Any) -> Any:
+    """``v`` with tuples as lists, paths as strings and non-finite floats as None (strict JSON)."""
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, Path):
+        return str(v)
+    return v
+
+
+# ------------------------------------------------------------------------------ --help metavars
+
+#: The value each option takes, as ``--help`` shows it, by long flag. typer labels an option by
+#: its Python annotation (``<str>``, ``<bool>``): cinelens declares numbers as ``str`` so that its
+#: own parsers (:func:`parse_number`, ...) name the flag in a one-line error, which made every
+#: number read ``<str>``. :func:`typed_metavar` gives each option the word below instead; options
+#: not listed get the word of their annotation (:data:`TYPE_METAVARS`), flags get none.
+OPTION_METAVARS: dict[str, str] = {
+    # numbers cinelens parses itself
+    **{
+        flag: "FLOAT"
+        for flag in (
+            "--focal-length",
+            "--f-stop",
+            "--focus",
+            "--depth",
+            "--coc",
+            "--wavelength",
+            "--threshold",
+            "--overscan",
+            "--scale",
+            "--rotation",
+            "--strength",
+            "--length",
+            "--spacing",
+            "--falloff",
+            "--blade-rotation",
+            "--curvature",
+            "--pixel-um",
+            "--k1",
+            "--k2",
+            "--k3",
+            "--p1",
+            "--p2",
+            "--focal-px",
+            "--gate-width",
+            "--level",
+            "--exposure",
+            "--motion-scale",
+        )
+    },
+    "--width-px": "INT",
+    # lists and structured values
+    "--centre": "X,Y",
+    "--color": "R,G,B",
+    "--rgb-channels": "CH,CH,CH",
+    "--motion-channels": "CH,CH",
+    "--depth-channel": "CH",
+    "--resolution": "WIDTHxHEIGHT",
+    "--gate": "WxH|W|PRESET",
+    "--frame": "FRAME",
+    "--frames": "FRAMES",
+    "--camera": "PRIM",
+    "--subject": "PRIM",
+    "--max-memory": "SIZE",
+    "--scheduler": "tcp://HOST:PORT",
+    "--output": "PATH",
+    # choices (tests/test_cli_metavars.py checks each list against the domain's constants)
+    "--device": "[cpu|cuda|cuda:N]",
+    "--criterion": "[coc|paper]",
+    "--units": "[mm|cm|m|in|ft]",
+    "--depth-units": "[mm|cm|m|in|ft]",
+    "--film": "[fixed-fov|paper]",
+    "--mode": "[layered|paper]",
+    "--compositing": "[layered|paper]",
+    "--psf": "[lommel|disk|gaussian|polygon|...]",
+    "--model": "[lommel|disk|gaussian|polygon|...]",
+    "--format": "PRESET",
+    "--filter": "[bicubic|bilinear|nearest]",
+    "--supersample": "[auto|1-8]",
+}
+
+#: Where one command's option takes something else than :data:`OPTION_METAVARS` says, by
+#: (command path, long flag); arguments by (command path, name).
+COMMAND_METAVARS: dict[tuple[str, str], str] = {
+    ("dof", "--focal-length"): "FLOAT[,FLOAT...]",
+    ("dof", "--f-stop"): "FLOAT[,FLOAT...]",
+    ("dof", "--focus"): "FLOAT[,FLOAT...]",
+    ("filter dissolve", "--output"): "PATTERN",
+    ("filter dissolve", "first"): "PATTERN",
+    ("filter dissolve", "second"): "PATTERN",
+    ("focus", "--output"): "PATH",
+}
+
+#: The word of an annotation (click's names for its types).
+TYPE_METAVARS: dict[str, str] = {"str": "TEXT", "int": "INT", "float": "FLOAT", "Path": "PATH"}
+
+#: Arguments that name files although declared ``str`` (a shot path is kept as the user typed it).
+ARGUMENT_METAVARS: dict[str, str] = {"shot": "PATH", "input": "PATH"}
+
+
+def typed_metavar(command: str, name: str, flags: Iterable[str], annotation: object, is_flag: bool) -> str:
+    """The word ``--help`` shows for one option or argument of ``command`` (e.g. ``"filter star"``).
+
+    ``""`` for a flag; else the first of :data:`COMMAND_METAVARS`, :data:`OPTION_METAVARS` (by
+    the longest flag), :data:`ARGUMENT_METAVARS` (by name) and the annotation's word that applies.
+    """
+    if is_flag:
+        return ""
+    flags = list(flags)
+    long_flag = max(flags, key=len) if flags else ""
+    for key in ((command, long_flag), (command, name)):
+        if key in COMMAND_METAVARS:
+            return COMMAND_METAVARS[key]
+    if long_flag.startswith("--") and long_flag in OPTION_METAVARS:
+        return OPTION_METAVARS[long_flag]
+    if not long_flag.startswith("-") and name in ARGUMENT_METAVARS:
+        return ARGUMENT_METAVARS[name]
+    type_name = getattr(annotation, "__name__", str(annotation))
+    return TYPE_METAVARS.get(type_name, "TEXT")

@@ -25,10 +25,10 @@ import typer
 from typer.core import TyperGroup
 
 try:  # typer >= 0.24 vendors click as typer._click; older typer uses click itself
-    from typer._click import echo
+    from typer._click import Context, echo
     from typer._click import exceptions as click_exceptions
 except ImportError:  # pragma: no cover
-    from click import echo
+    from click import Context, echo
     from click import exceptions as click_exceptions
 
 from cinelens.crashlog import write_crash_log
@@ -78,6 +78,41 @@ def warnings_as_lines() -> Iterator[None]:
 _NoArgsIsHelp = getattr(click_exceptions, "NoArgsIsHelpError", ())
 
 
+def type_help(command: Any, help_names: list[str], path: str = "") -> None:
+    """Give every option and argument under ``command`` its typed word in ``--help``.
+
+    typer labels each option by its Python annotation, so cinelens's numbers (declared ``str`` for
+    its own located parse errors) read ``<str>`` and flags ``<bool>``; this sets each option's
+    metavar from :func:`cinelens.cli._common.typed_metavar` (``FLOAT``, ``INT``, ``PATH``, a choice
+    list, nothing for a flag) and shows an argument's in its type column. ``help_names``: the help
+    option's names, whose own ``<bool>`` is dropped too.
+    """
+    from cinelens.cli._common import typed_metavar
+
+    for name, sub in getattr(command, "commands", {}).items():
+        type_help(sub, help_names, f"{path} {name}".strip())
+    if getattr(command, "commands", None) is not None:
+        return
+    for p in command.params:
+        desc = getattr(p, "type_descriptor", None)
+        word = typed_metavar(
+            path,
+            p.name or "",
+            p.opts,
+            getattr(desc, "annotation", None),
+            bool(getattr(p, "is_flag", False)),
+        )
+        if p.param_type_name == "option":
+            if p.metavar is None:
+                p.metavar = word
+        elif hasattr(p, "display_type_rich"):  # typer's argument: its name stays, its type column
+            p.display_type_rich = lambda ctx=None, _w=word: _w
+    with contextlib.suppress(Exception):  # the help option is made lazily, per command: make it now
+        opt = command.get_help_option(Context(command, info_name=path, help_option_names=help_names))
+        if opt is not None:
+            opt.metavar = ""
+
+
 class CinelensGroup(TyperGroup):
     """A click group whose ``main`` maps every error to one line and an exit code."""
 
@@ -89,7 +124,11 @@ class CinelensGroup(TyperGroup):
         standalone_mode: bool = True,
         **extra: Any,
     ) -> Any:
+        from cinelens.cli._common import start_command_clock
+
+        start_command_clock()
         argv = list(sys.argv[1:] if args is None else args)
+        type_help(self, list(self.context_settings.get("help_option_names", ["--help"])))
         with warnings_as_lines():
             code, line = self._run(argv, prog_name, complete_var, **extra)
         # Printed and exited outside the handlers: no exception (nor the frames and OpenImageIO

@@ -180,6 +180,39 @@ def plot_rows(rows: list[DofRow], path: Path, units: str) -> Path:
     return path
 
 
+#: ``--help`` of ``--criterion`` (``dof`` and ``shot info --plot``).
+CRITERION_HELP = "coc: a fixed CoC on the film (default); paper: the eye resolves U/1000."
+#: ``--help`` of ``--coc``.
+COC_HELP = "Acceptable CoC diameter on the film in mm (criterion coc; default: the --format's)."
+
+
+def parse_criterion(text: str) -> str:
+    """``--criterion``: one of :data:`cinelens.optics.CRITERIA` (``coc``, ``paper``)."""
+    from cinelens.optics import CRITERIA
+
+    return parse_choice("--criterion", text, CRITERIA)
+
+
+def parse_coc(criterion: str, coc: str | None, film_format: str | None) -> float:
+    """The acceptable CoC diameter on the film, mm, from ``--coc`` / ``--format`` (0 for ``paper``).
+
+    ``coc``: the given diameter; else the film format's (default: full frame, c = 0.03 mm). The
+    ``paper`` criterion takes neither (its CoC is F/1000).
+    """
+    from cinelens.camera import DEFAULT_FORMAT, FILM_FORMATS
+
+    if criterion == "paper":
+        for opt, given in (("--coc", coc), ("--format", film_format)):
+            if given is not None:
+                raise OptionError(
+                    opt, given, "no value with --criterion paper (it applies to --criterion coc)"
+                )
+        return 0.0
+    if coc is not None:
+        return parse_number("--coc", coc)
+    return FILM_FORMATS[parse_choice("--format", film_format or DEFAULT_FORMAT, FILM_FORMATS)].coc_mm
+
+
 @app.command("dof")
 def dof(
     focal_length: str = typer.Option(
@@ -189,12 +222,8 @@ def dof(
     focus: str = typer.Option(
         ..., "--focus", "-U", help="Focused distance(s) in --units, e.g. 2000,980,550,290."
     ),
-    criterion: str = typer.Option(
-        "coc", "--criterion", help="coc: a fixed CoC on the film (default); paper: the eye resolves U/1000."
-    ),
-    coc: str | None = typer.Option(
-        None, "--coc", help="Acceptable CoC diameter on the film in mm (criterion coc)."
-    ),
+    criterion: str = typer.Option("coc", "--criterion", help=CRITERION_HELP),
+    coc: str | None = typer.Option(None, "--coc", help=COC_HELP),
     film_format: str | None = typer.Option(
         None,
         "--format",
@@ -212,24 +241,12 @@ def dof(
     the printed lengths are in --units. With --criterion paper,
     `cinelens dof -F 55 --f-stop 5.6,11,22 --focus 2000,980,550,290` reproduces the paper's Table 1.
     """
-    from cinelens.camera import DEFAULT_FORMAT, FILM_FORMATS
-
-    criterion = parse_choice("--criterion", criterion, ("coc", "paper"))
+    criterion = parse_criterion(criterion)
     units = parse_choice("--units", units, UNITS_MM)
     focal_lengths = parse_number_list("--focal-length", focal_length)
     f_stops = parse_number_list("--f-stop", f_stop)
     focuses = [u * UNITS_MM[units] for u in parse_number_list("--focus", focus)]
-    if criterion == "paper":
-        for opt, given in (("--coc", coc), ("--format", film_format)):
-            if given is not None:
-                raise OptionError(
-                    opt, given, "no value with --criterion paper (it applies to --criterion coc)"
-                )
-        coc_mm = 0.0
-    elif coc is not None:
-        coc_mm = parse_number("--coc", coc)
-    else:
-        coc_mm = FILM_FORMATS[parse_choice("--format", film_format or DEFAULT_FORMAT, FILM_FORMATS)].coc_mm
+    coc_mm = parse_coc(criterion, coc, film_format)
     if plot is not None:
         check_plot_path(plot)
     rows = compute_rows(focal_lengths, f_stops, focuses, criterion, coc_mm)

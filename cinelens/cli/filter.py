@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import check_output, parse_device, parse_number
+from cinelens.cli._common import check_output, json_option, parse_device, parse_number, print_result
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
@@ -225,6 +225,7 @@ def star(
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     max_memory: str = max_memory_option(),
+    as_json: bool = json_option(),
 ) -> None:
     """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders."""
     from cinelens.filters.kernels import STAR_POINTS
@@ -291,7 +292,10 @@ def star(
         },
     }
     write_output(output, img, put_rgb(img, idx, out), meta)
-    typer.echo(f"{output}: {points}-point star, strength {s:g}, length {length_px:g} px")
+    text = f"{output}: {points}-point star, strength {s:g}, length {length_px:g} px"
+    print_result(
+        as_json, text, {"command": "filter star", "input": input, "outputs": {"image": output}, **meta}
+    )
 
 
 # ------------------------------------------------------------------------------------------- diffraction
@@ -325,6 +329,7 @@ def diffraction(
         False, "--quiet", "-q", help="No progress bar (it shows on a terminal after 1 s)."
     ),
     max_memory: str = max_memory_option(),
+    as_json: bool = json_option(),
 ) -> None:
     """Diffraction of the iris: the band-integrated |FFT(pupil)|² (Airy rings, blade spikes)."""
     from cinelens.filters.star import diffraction_filter
@@ -372,7 +377,9 @@ def diffraction(
         },
     }
     write_output(output, img, put_rgb(img, idx, out), meta)
-    typer.echo(
+    text = (
         f"{output}: diffraction of a {'circular' if ap.is_circular else f'{ap.blades}-blade'} iris, "
         f"Airy radius {0.6098 * sc:.3g} px"
     )
+    result = {"command": "filter diffraction", "input": input, "outputs": {"image": output}, **meta}
+    print_result(as_json, text, result)

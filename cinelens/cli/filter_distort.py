@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_choice, parse_number, parse_number_list
+from cinelens.cli._common import json_option, parse_choice, parse_number, parse_number_list, print_result
 from cinelens.cli.filter import check_output, filter_app, read_input, to_tensor, torch_device, write_output
 from cinelens.errors import OptionError
 
@@ -42,6 +42,7 @@ def distort(
         "R,G,B", "--rgb-channels", help="Colour channels (with A: --filter; others nearest)."
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
+    as_json: bool = json_option(),
 ) -> None:
     """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting."""
     import numpy as np
@@ -129,4 +130,5 @@ def distort(
             st_map_path, {"R,G": st, "B": zeros}, {"st_map": {"direction": direction, **meta["distortion"]}}
         )
         msg += f"; ST map {st_map_path}"
-    typer.echo(msg)
+    outputs = {"image": output, **({"st_map": st_map_path} if st_map_path is not None else {})}
+    print_result(as_json, msg, {"command": "filter distort", "input": input, "outputs": outputs, **meta})

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_number, parse_stops
+from cinelens.cli._common import json_option, parse_number, parse_stops, print_result
 from cinelens.cli.filter import (
     check_output,
     filter_app,
@@ -39,6 +39,7 @@ def fade_cmd(
     exposure: str = typer.Option("0", "--exposure", help="Exposure change first, stops."),
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
+    as_json: bool = json_option(),
 ) -> None:
     """Exposure (stops) and a fade to/from a colour, in scene-linear light."""
     from cinelens.filters.grade import exposure as apply_exposure
@@ -57,14 +58,13 @@ def fade_cmd(
     if stops:
         rgb = apply_exposure(rgb, stops)
     out = fade(rgb, a, col if len(col) == 3 else col * 3)
-    write_output(
-        output,
-        img,
-        put_rgb(img, idx, out),
-        {"filter": "fade", "fade": {"level": a, "color": col, "exposure": stops}},
-    )
-    typer.echo(
+    meta = {"filter": "fade", "fade": {"level": a, "color": col, "exposure": stops}}
+    write_output(output, img, put_rgb(img, idx, out), meta)
+    text = (
         f"{output}: picture level {a:g} over ({', '.join(f'{c:g}' for c in col)}), exposure {stops:+g} stops"
+    )
+    print_result(
+        as_json, text, {"command": "filter fade", "input": input, "outputs": {"image": output}, **meta}
     )
 
 
@@ -117,6 +117,7 @@ def dissolve(
         None, "--start", help="Number of the first output frame (default: the first's)."
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
+    as_json: bool = json_option("the frames written (in order), the mix of each and the time taken"),
 ) -> None:
     """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames)."""
     import torch
@@ -159,7 +160,13 @@ def dissolve(
             src = ea if ea is not None else eb
             pix = src.pixels
         write_output(frame_path(output, n0 + k), src, pix, {"filter": "dissolve", "dissolve": {"mix": t}})
-    typer.echo(
+    text = (
         f"{frame_path(output, n0)} .. {frame_path(output, n0 + len(plan) - 1)}: {len(plan)} frames, "
         f"{overlap}-frame dissolve"
+    )
+    frames = [
+        {"frame": n0 + k, "image": frame_path(output, n0 + k), "mix": t} for k, (_, _, t) in enumerate(plan)
+    ]
+    print_result(
+        as_json, text, {"command": "filter dissolve", "outputs": {"frames": frames}, "overlap": overlap}
     )

@@ -8,7 +8,16 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import UNITS_MM, check_output, parse_choice, parse_device, parse_number, parse_stops
+from cinelens.cli._common import (
+    UNITS_MM,
+    check_output,
+    json_option,
+    parse_choice,
+    parse_device,
+    parse_number,
+    parse_stops,
+    print_result,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import ImageReadError, OptionError, SampleError
@@ -119,6 +128,7 @@ def focus(
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Cache PSF tables here."),
     max_memory: str = max_memory_option(),
+    as_json: bool = json_option(),
 ) -> None:
     """Defocus an image through a lens (P&C 1981 focus processor, eq. (20)): depth of field, motion blur."""
     import numpy as np
@@ -241,7 +251,17 @@ def focus(
         pv = preview or output.with_suffix(".png")
         write_png(pv, rgba[..., :3], exposure=stops)
         written.append(str(pv))
-    typer.echo(
+    text = (
         f"focus: {width}x{height}, {F_mm:g} mm f/{n:g} focused at {U:g} mm, film {film}, mode {mode}, "
         f"{len(res.bank.tables)} PSF tables, {time.perf_counter() - t0:.2f} s -> {', '.join(written)}"
     )
+    lens_json = {"focal_length_mm": F_mm, "f_stop": n, "focus_distance_mm": U, "gate_mm": [gw, gh]}
+    outputs = dict(zip(("image", "preview"), written, strict=False))
+    result = {
+        "command": "focus",
+        "input": path,
+        "outputs": outputs,
+        "resolution": [width, height],
+        **lens_json,
+    }
+    print_result(as_json, text, {**result, "film": film, "mode": mode, "psf_tables": len(res.bank.tables)})

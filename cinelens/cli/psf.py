@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import UNITS_MM, check_plot_path, parse_choice, parse_number
+from cinelens.cli._common import UNITS_MM, check_plot_path, command_seconds, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
 from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM, check_wavelength
@@ -194,7 +194,11 @@ def psf(
     ),
     width_px: str = typer.Option("512", "--width-px", help="Raster width in pixels (height from the gate)."),
     units: str = typer.Option("mm", "--units", help="Units of --focus and --depth: mm, cm, m, ft, in."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (lengths in mm)."),
+    as_json: bool = typer.Option(
+        False,
+        "--json",
+        help="Print one JSON object: the values (lengths in mm), the plot written, the time taken.",
+    ),
     plot: Path | None = typer.Option(
         None, "--plot", help="Write the radial profile and pixel table to this image."
     ),
@@ -228,8 +232,11 @@ def psf(
     lens = Lens(F, n, U)
     filmback = Filmback.from_format(parse_choice("--format", film_format, FILM_FORMATS), int(w))
     s = psf_summary(lens, filmback, z, model=model, film=film, wavelength_nm=wl)
+    written = plot_psf(s, plot) if plot is not None else None
     if as_json:
-        typer.echo(json.dumps({k: v for k, v in s.items() if not k.startswith("_")}))
+        outputs = {"plot": str(written)} if written is not None else {}
+        values = {k: v for k, v in s.items() if not k.startswith("_")}
+        typer.echo(json.dumps({**values, "outputs": outputs, "seconds": round(command_seconds(), 4)}))
     else:
         lines = [
             ("lens", f"F = {F:g} mm, f/{n:g}, focused at {U:g} mm; depth {z:g} mm; {wl:g} nm"),
@@ -253,7 +260,5 @@ def psf(
         ]
         for k, v in lines:
             typer.echo(f"{k + ':':<15} {v}")
-    if plot is not None:
-        written = plot_psf(s, plot)
-        if not as_json:
+        if written is not None:
             typer.echo(f"plot written to {written}")

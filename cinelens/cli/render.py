@@ -22,7 +22,13 @@ from rich.progress import (
 from rich.table import Table
 
 from cinelens import farm
-from cinelens.cli._common import parse_choice, parse_device, parse_number, parse_resolution
+from cinelens.cli._common import (
+    default_output_folder,
+    parse_choice,
+    parse_device,
+    parse_number,
+    parse_resolution,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import failure_line
 from cinelens.cli.shot import shot_app
@@ -49,7 +55,7 @@ def render(
     ctx: typer.Context,
     shot: str = typer.Argument(..., help="The shot (.usda)."),
     output: Path | None = typer.Option(
-        None, "--output", "-o", help="Output folder (default: render/<shot>)."
+        None, "--output", "-o", help="Output folder, created if missing (default: render/<shot>)."
     ),
     frames: str | None = typer.Option(None, "--frames", "-f", help="Frames: 12, 1-48, 1-48x2 or 1,5,9-12."),
     resolution: str | None = typer.Option(None, "--resolution", "-r", help="WIDTHxHEIGHT, e.g. 512x512."),
@@ -110,7 +116,7 @@ def render(
         compositing = parse_choice("--compositing", compositing, MODES)
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
-    out_dir = output or Path("render") / Path(shot).stem
+    out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),
         resolution=res,

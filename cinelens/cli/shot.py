@@ -8,10 +8,13 @@ from __future__ import annotations
 import json
 import sys
 import warnings
+from pathlib import Path
 
 import typer
 
+from cinelens.cli._common import check_plot_path
 from cinelens.cli.app import app
+from cinelens.cli.dof import COC_HELP, CRITERION_HELP, parse_coc, parse_criterion
 
 shot_app = typer.Typer(
     name="shot",
@@ -66,7 +69,7 @@ def _checked_text(checked: int, listed: int, verb: str = "checked") -> str:
 def _console():
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=False, width=None if sys.stdout.isatty() else 140)
+    return Console(highlight=False, emoji=False, soft_wrap=False, width=None if sys.stdout.isatty() else 140)
 
 
 @shot_app.command("info")
@@ -79,23 +82,63 @@ def info(
         show_default=False,
     ),
     camera: str | None = typer.Option(None, "--camera", help=_CAMERA_HELP, show_default=False),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+    plot: Path | None = typer.Option(
+        None,
+        "--plot",
+        help="Draw the focus chart to this image (.png, .svg, .pdf, ...): per frame the focus distance, "
+        "the near and far limits of the depth of field and the depth of each subject.",
+        show_default=False,
+    ),
+    criterion: str = typer.Option("coc", "--criterion", help="Depth-of-field criterion. " + CRITERION_HELP),
+    coc: str | None = typer.Option(None, "--coc", help=COC_HELP, show_default=False),
+    subjects: list[str] | None = typer.Option(
+        None,
+        "--subject",
+        help="Prim whose depth the chart shows (repeatable; default: the focus target, then the "
+        "shot's prims, 8 in all).",
+        show_default=False,
+    ),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print one JSON object instead of tables (with the focus chart's data)."
+    ),
 ) -> None:
     """Show a shot: frame range, fps, resolution, camera, prims, lights and the lens per frame.
 
     Prints the prims and lights with their surface ids, and per frame the focal length, f-stop,
-    focus distance (and where it came from: the attribute or the focus target), shutter, exposure
-    and fade.
+    focus distance (and where it came from: the attribute or the focus target), the near and far
+    limits of the depth of field (--criterion, as cinelens dof), shutter, exposure, fade and the
+    camera's cinelens: settings. --plot draws the focus chart; --json prints all of it, the chart's
+    data under focus_chart.
     """
     from cinelens.shot._usd import quiet_stderr
-    from cinelens.shot.frames import frame_text
+    from cinelens.shot.focus_chart import CHART_FRAME_LIMIT, focus_chart
+    from cinelens.shot.frames import TABLE_FRAME_LIMIT, frame_text
 
+    criterion = parse_criterion(criterion)
+    coc_mm = parse_coc(criterion, coc, None)
+    if plot is not None:
+        check_plot_path(plot)
     s = _open(shot, camera)
     fs = _frames(s, frames)
     with quiet_stderr():  # USD's own Tf warnings: every problem is reported as a cinelens line
         d = s.describe(fs)
+        chart = focus_chart(
+            s,
+            fs,
+            criterion=criterion,
+            coc_mm=coc_mm,
+            subjects=subjects or None,
+            limit=CHART_FRAME_LIMIT if plot is not None else TABLE_FRAME_LIMIT,
+        ).as_json()
     _warn(s.warnings)
+    written = None
+    if plot is not None:
+        from cinelens.cli._plot import plot_focus_chart
+
+        written = plot_focus_chart(chart, plot, title=Path(shot).name)
     if as_json:
+        d["focus_chart"] = chart
+        d["outputs"] = {"plot": str(written)} if written is not None else {}
         typer.echo(json.dumps(d, indent=2))
         return
     from rich.table import Table
@@ -126,23 +169,69 @@ def info(
     if shown != d["frames_listed"]:
         title += ", " + _checked_text(shown, d["frames_listed"], "shown")
     t = Table(title=title, title_justify="left")
-    for c in ("frame", "focal mm", "f-stop", "focus mm", "focus from", "shutter", "exposure", "fade"):
+    columns = ("frame", "focal mm", "f-stop", "focus mm", "focus from", "near mm", "far mm")
+    for c in (*columns, "shutter", "exposure", "fade"):
         t.add_column(c, justify="left" if c == "focus from" else "right")
+    limits = {r["frame"]: r for r in chart["frames"]}
     for r in d["frames"]:
         fade = f"{r['fade_amount']:.3g}"
         if r["fade_amount"] > 0:
             fade += " to (" + ", ".join(f"{c:g}" for c in r["fade_color"]) + ")"
+        lim = limits.get(r["frame"], {})
         t.add_row(
             f"{r['frame']:g}",
             f"{r['focal_length_mm']:.4g}",
             "pinhole" if r["f_stop"] == 0 else f"{r['f_stop']:.3g}",
             f"{r['focus_distance_mm']:.5g}",
             r["focus_source"],
+            _limit(lim, "near_mm"),
+            _limit(lim, "far_mm"),
             f"{r['shutter_open']:g}..{r['shutter_close']:g} ({r['shutter_angle_deg']:g}°)",
             f"{r['exposure']:+.3g}",
             fade,
         )
     con.print(t)
+    crit = "the eye resolves U/1000" if criterion == "paper" else f"CoC {coc_mm:g} mm on the film"
+    con.print(f"depth of field: criterion {criterion} ({crit})")
+    if d["settings"]:
+        t = Table(title="cinelens: settings per frame", title_justify="left")
+        t.add_column("frames", justify="right")
+        for name in d["settings"]:
+            t.add_column(name.removeprefix("cinelens:"), justify="right")
+        for first, last, values in _runs(d["frames"]):
+            span = f"{first:g}" if first == last else f"{first:g}-{last:g}"
+            t.add_row(span, *(_setting_text(values[n]) for n in d["settings"]))
+        con.print(t)
+    else:
+        con.print("cinelens: settings: none authored (every setting at its default)")
+    if written is not None:
+        con.print(f"focus chart: {written}")
+
+
+def _limit(row: dict, key: str) -> str:
+    """A depth-of-field limit for the table: mm, ``∞`` beyond infinity, blank where not charted."""
+    if key not in row:
+        return ""
+    return "∞" if row[key] is None else f"{row[key]:.5g}"
+
+
+def _setting_text(v) -> str:
+    if isinstance(v, list):
+        return "(" + ", ".join(f"{c:g}" for c in v) + ")"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _runs(rows: list[dict]):
+    """(first frame, last frame, settings) for each run of rows whose settings are the same."""
+    runs: list[list] = []
+    for r in rows:
+        if runs and runs[-1][2] == r["settings"]:
+            runs[-1][1] = r["frame"]
+        else:
+            runs.append([r["frame"], r["frame"], r["settings"]])
+    return runs
 
 
 @shot_app.command("validate")

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import time
 import warnings
 from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import parse_device, parse_number
+from cinelens.cli._common import default_output_folder, ensure_folder, parse_device, parse_number
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
@@ -20,7 +21,9 @@ def trace(
     frame: str | None = typer.Option(
         None, "--frame", "-f", help="Frame to trace (default: the shot's first frame).", show_default=False
     ),
-    output: str = typer.Option("out", "--output", "-o", help="Output folder."),
+    output: str | None = typer.Option(
+        None, "--output", "-o", help="Output folder (default: trace/<shot>).", show_default=False
+    ),
     camera: str | None = typer.Option(
         None, "--camera", help="Camera prim path instead of the RenderSettings camera.", show_default=False
     ),
@@ -39,10 +42,13 @@ def trace(
     ),
     device: str = typer.Option("cpu", "--device", help="Torch device: cpu, cuda or cuda:N."),
     max_memory: str | None = max_memory_option(),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print one JSON object: the files written, sample counts, timings."
+    ),
 ) -> None:
     """Trace one frame of a shot with the pin-hole camera (P&C 1981, §3.1).
 
-    Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR). Prints the sample count and the time taken.
+    Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR); OUTPUT defaults to trace/<shot> (as shot render writes render/<shot>) and is created if missing. Prints the sample count and the time taken.
     """  # noqa: E501
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
     from cinelens.shot import parse_frames, read_shot
@@ -59,6 +65,10 @@ def trace(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
         raise OptionError("--max-depth", max_depth, "an integer 0..16")
+    out_dir = ensure_folder(
+        default_output_folder("trace", shot) if output is None else output,
+        "--output" if output is not None else "the output folder",
+    )
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -87,10 +97,28 @@ def trace(
     ).run()
     label = f"{int(t):04d}" if float(t).is_integer() else f"{t:g}"
     stem = f"{Path(shot).stem}.{label}"
-    paths = write_trace_outputs(result, output, stem, samples=samples)
+    paths = write_trace_outputs(result, out_dir, stem, samples=samples)
     total = time.perf_counter() - t0
     n = len(result.samples)
     fb = fr.camera.filmback
+    if as_json:
+        typer.echo(
+            json.dumps(
+                {
+                    "shot": shot,
+                    "frame": t,
+                    "output_dir": str(out_dir),
+                    "outputs": {kind: str(p) for kind, p in paths.items()},
+                    "resolution": [fb.width_px, fb.height_px],
+                    "samples": n,
+                    "samples_per_pixel": n / (fb.width_px * fb.height_px),
+                    "samples_per_level": list(result.counts),
+                    "trace_seconds": result.seconds,
+                    "seconds": total,
+                }
+            )
+        )
+        return
     typer.echo(
         f"frame {t:g}: {n} samples ({n / (fb.width_px * fb.height_px):.2f} per pixel, levels "
         f"{'/'.join(str(c) for c in result.counts)}), traced in {result.seconds:.2f} s, "

@@ -2,7 +2,23 @@
 
 from __future__ import annotations
 
+from cinelens.scene.settings import SETTINGS
 from cinelens.shot.frames import TABLE_FRAME_LIMIT
+
+
+def authored_settings(shot) -> list:
+    """The :data:`~cinelens.scene.settings.SETTINGS` rows the shot's camera authors, in table order."""
+    prim = shot.camera_eval.prim
+    rows = []
+    for s in SETTINGS:
+        attr = prim.GetAttribute(s.usd_name)
+        if attr and attr.HasAuthoredValue():
+            rows.append(s)
+    return rows
+
+
+def _json_value(v):
+    return list(v) if isinstance(v, tuple) else v
 
 
 def describe_shot(shot, frames=None) -> dict:
@@ -18,8 +34,11 @@ def describe_shot(shot, frames=None) -> dict:
         ``pixel_aspect``, ``camera``, ``render_settings``, ``meters_per_unit``, ``gate_mm``,
         ``prims``, ``lights``, ``warnings``, ``frame_count`` (frames in the shot), ``frames_listed``
         (frames asked for) and ``frames`` (one row per tabulated frame: focal length, f-stop, focus
-        distance and its source, shutter, exposure, fade).
+        distance and its source, shutter, exposure, fade, and ``settings``: the ``cinelens:``
+        attributes the camera authors, ``{usd name: value at that frame}``); ``settings`` lists
+        those attributes' names.
     """
+    authored = authored_settings(shot)
     frames = shot.frames() if frames is None else frames
     listed = len(frames)
     frames = shot.checked_frames(frames, TABLE_FRAME_LIMIT)
@@ -40,6 +59,7 @@ def describe_shot(shot, frames=None) -> dict:
                 "exposure": round(cs.camera.exposure, 6),
                 "fade_amount": round(cs.settings.fade_amount, 6),
                 "fade_color": list(cs.settings.fade_color),
+                "settings": {a.usd_name: _json_value(cs.settings[a.key]) for a in authored},
             }
         )
     cam = shot.camera_at(frames[0] if frames else shot.start).camera
@@ -60,5 +80,6 @@ def describe_shot(shot, frames=None) -> dict:
         "prims": [{"path": p, "kind": k, "surface_id": i} for p, k, i in shot.primitives],
         "lights": [{"path": p, "type": k, "surface_id": i} for p, k, i in shot.lights],
         "warnings": list(shot.warnings),
+        "settings": [a.usd_name for a in authored],
         "frames": rows,
     }
