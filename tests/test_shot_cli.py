@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 
@@ -130,3 +131,95 @@ def test_info_prints_unsupported_prims_once_as_a_warning(tmp_path):
     assert json.loads(res.stdout)["warnings"] and [p["path"] for p in json.loads(res.stdout)["prims"]] == [
         "/World/Ball"
     ]
+
+
+# ------------------------------------------------------------------------ settings and focus chart
+
+
+def _png_size(path) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk."""
+    import struct
+
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_info_lists_the_cinelens_settings_per_frame():
+    shot = str(SHOTS / "highlights.usda")
+    d = json.loads(CliRunner().invoke(app, ["shot", "info", shot, "--json", "--frames", "1-3"]).stdout)
+    assert "cinelens:filter:star:points" in d["settings"]
+    for row in d["frames"]:
+        assert row["settings"]["cinelens:filter:star:points"] == 6
+        assert row["settings"]["cinelens:filter:star:strength"] == pytest.approx(0.2)
+        assert row["settings"]["cinelens:aperture:blades"] == 6
+    text = CliRunner(env={"COLUMNS": "240"}).invoke(app, ["shot", "info", shot, "--frames", "1-3"]).stdout
+    assert "cinelens: settings per frame" in text and "filter:star:points" in text  # not an emoji
+    assert re.search(r"│\s+1-3 │\s+6 │", text)  # one row for the three frames with the same values
+    plain = json.loads(
+        CliRunner().invoke(app, ["shot", "info", str(SHOTS / "focus_pull.usda"), "--json"]).stdout
+    )
+    assert plain["settings"] == [] and plain["frames"][0]["settings"] == {}
+
+
+def test_info_plot_draws_the_focus_chart(tmp_path):
+    chart = tmp_path / "chart.png"
+    res = CliRunner().invoke(
+        app, ["shot", "info", str(SHOTS / "focus_pull.usda"), "--plot", str(chart), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    assert d["outputs"] == {"plot": str(chart)}
+    w, h = _png_size(chart)
+    assert 600 <= w <= 2000 and 400 <= h <= 1500 and chart.stat().st_size > 20_000
+    c = d["focus_chart"]
+    assert c["criterion"] == "coc" and c["coc_mm"] == 0.03 and len(c["frames"]) == 48
+    for f in c["frames"]:
+        assert f["near_mm"] <= f["focus_mm"] <= (f["far_mm"] if f["far_mm"] is not None else math.inf)
+    assert c["frames"][0]["focus_mm"] == 290 and c["frames"][-1]["focus_mm"] == 980
+    depths = c["frames"][0]["subjects_mm"]
+    assert depths["/World/Geo/BrownSphere"] == pytest.approx(290, abs=0.5)  # the paper's distances
+    assert depths["/World/Geo/Cube"] == pytest.approx(550, abs=0.5)
+    assert depths["/World/Geo/Background"] is None  # a sphere around the camera has no one depth
+    # the same limits as the depth-of-field calculator
+    dof = CliRunner().invoke(app, ["dof", "-F", "55", "-n", "5.6", "-U", "290", "--json"])
+    row = json.loads(dof.stdout)
+    assert c["frames"][0]["near_mm"] == pytest.approx(row["near_mm"], rel=1e-6)
+    assert c["frames"][0]["far_mm"] == pytest.approx(row["far_mm"], rel=1e-6)
+
+
+def test_info_criterion_subjects_and_pinhole():
+    shot = str(SHOTS / "potmesil1981.usda")
+
+    def chart(*args):
+        res = CliRunner().invoke(app, ["shot", "info", shot, "--json", "--frames", "1,2", *args])
+        assert res.exit_code == 0, res.output
+        return json.loads(res.stdout)["focus_chart"]
+
+    coc, paper = chart(), chart("--criterion", "paper")
+    pin, lens = coc["frames"]
+    assert pin["f_stop"] == 0 and pin["near_mm"] == 0 and pin["far_mm"] is None  # everything sharp
+    # frame 2: f/5.6 at 2000 mm; the paper's Table 1: U- 1662, U+ 2511 mm
+    assert paper["frames"][1]["near_mm"] == pytest.approx(1662, abs=1)
+    assert paper["frames"][1]["far_mm"] == pytest.approx(2511, abs=1)
+    assert coc["frames"][1]["near_mm"] != paper["frames"][1]["near_mm"]
+    picked = chart("--subject", "/World/Geo/Cube")
+    assert picked["subjects"] == ["/World/Geo/Cube"] and list(lens["subjects_mm"]) != ["/World/Geo/Cube"]
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--subject", "/World/Nope"], "'/World/Nope' is not a prim"),
+        (["--criterion", "eye"], "--criterion"),
+        (["--plot", "chart.tif"], "--plot"),
+        (["--criterion", "paper", "--coc", "0.02"], "--coc"),
+    ],
+)
+def test_info_chart_errors_are_one_line(tmp_path, args, message):
+    args = [a.replace("chart.tif", str(tmp_path / "chart.tif")) for a in args]
+    res = CliRunner().invoke(app, ["shot", "info", str(SHOTS / "focus_pull.usda"), *args])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("cinelens: error: ") and message in lines[0], lines
+    assert not (tmp_path / "chart.tif").exists()

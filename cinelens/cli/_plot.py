@@ -62,7 +62,8 @@ def plot_focus_chart(chart: dict, path: Path, *, title: str) -> Path:
     ax.plot(t, far, color="tab:blue", lw=0.9, ls=":", label=far_label)
     ax.plot(t, focus, color="k", lw=1.8, label="focus distance")
     for k, (p, depth) in enumerate(subjects.items()):
-        ax.plot(t, depth, lw=1.2, marker="." if len(t) <= 60 else None, color=f"C{(k + 1) % 10}", label=p)
+        label = p if np.isfinite(depth).any() else f"{p} (no one depth: around the camera or hidden)"
+        ax.plot(t, depth, lw=1.2, marker="." if len(t) <= 60 else None, color=f"C{(k + 1) % 10}", label=label)
     ax.set_ylim(0, top)
     ax.set_ylabel("distance from the camera [m]")
     crit = chart["criterion"]
