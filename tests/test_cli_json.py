@@ -105,8 +105,7 @@ def test_dissolve_into_a_missing_folder(tmp_path):
 
 
 def test_psf_json_names_the_plot(tmp_path):
-    plot = tmp_path / "plots" / "psf.png"
-    plot.parent.mkdir()
+    plot = tmp_path / "plots" / "psf.png"  # a folder made as needed
     args = ["psf", "-F", "55", "-n", "5.6", "-U", "290", "-z", "980", "--width-px", "64"]
     d = one_object(run(*args, "--json", "--plot", plot))
     assert d["outputs"] == {"plot": str(plot)} and plot.stat().st_size > 1000

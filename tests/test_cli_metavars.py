@@ -22,12 +22,9 @@ WIDE = {"COLUMNS": "240", "TERM": "dumb"}
 def _commands() -> list[list[str]]:
     out = []
 
-    def walk(cmd, path):
-        subs = getattr(cmd, "commands", None)
-        if subs is None:
-            out.append(path)
-            return
-        for name, sub in subs.items():
+    def walk(cmd, path):  # every command and group, the root ([]) included
+        out.append(path)
+        for name, sub in (getattr(cmd, "commands", None) or {}).items():
             walk(sub, [*path, name])
 
     walk(typer.main.get_command(app), [])
@@ -55,10 +52,21 @@ def _option_rows(text: str) -> dict[str, str]:
 
 def test_every_command_is_covered():
     names = {" ".join(p) for p in COMMANDS}
-    assert {"dof", "psf", "focus", "trace", "shot info", "shot render", "filter dissolve"} <= names
+    assert {
+        "",
+        "filter",
+        "shot",
+        "dof",
+        "psf",
+        "focus",
+        "trace",
+        "shot info",
+        "shot render",
+        "filter dissolve",
+    } <= names
 
 
-@pytest.mark.parametrize("path", COMMANDS, ids=[" ".join(p) for p in COMMANDS])
+@pytest.mark.parametrize("path", COMMANDS, ids=[" ".join(p) or "cinelens" for p in COMMANDS])
 def test_no_command_shows_untyped_placeholders(path):
     text = _help(path)
     for placeholder in ("<str>", "<bool>", "<int>", "<float>", "<path>"):

@@ -60,6 +60,7 @@ def test_the_snippet_runs_and_its_shot_renders(tmp_path, monkeypatch):
     summary = json.loads(res.stdout)
     assert summary["rendered"] == 1 and summary["output_dir"] == str(Path("render") / "my_shot")
     exr = Path(summary["frames"][0]["paths"]["exr"])
+    assert summary["outputs"]["frames"] == [str(exr)] and Path(summary["outputs"]["contact_sheet"]).is_file()
     img = read_exr(exr)
     assert exr.parent == Path("render") / "my_shot" and img.pixels.shape[:2] == (32, 48)
     r = img.pixels[..., img.channels.index("R")]

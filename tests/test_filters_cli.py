@@ -227,7 +227,7 @@ class TestErrors:
             (["star", "{in}", "-o", "{out}", "--rgb-channels", "R,G"], "--rgb-channels"),
             (["star", "{in}", "-o", "{out}", "--rgb-channels", "X,Y,W"], "no channel 'X'"),
             (["star", "{in}", "-o", "{dir}/out.png"], "ending in .exr"),
-            (["star", "{in}", "-o", "{dir}/nowhere/out.exr"], "does not exist"),
+            (["star", "{in}", "-o", "{in}/out.exr"], "is not a directory"),
             (["star", "{in}", "-o", "{out}", "--device", "tpu"], "--device"),
             (["diffraction", "{in}", "-o", "{out}", "--f-stop", "0"], "--f-stop"),
             (["diffraction", "{in}", "-o", "{out}", "--scale", "-2"], "--scale"),

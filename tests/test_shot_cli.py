@@ -163,7 +163,7 @@ def test_info_lists_the_cinelens_settings_per_frame():
 
 
 def test_info_plot_draws_the_focus_chart(tmp_path):
-    chart = tmp_path / "chart.png"
+    chart = tmp_path / "charts" / "chart.png"  # a folder made as needed
     res = CliRunner().invoke(
         app, ["shot", "info", str(SHOTS / "focus_pull.usda"), "--plot", str(chart), "--json"]
     )

@@ -64,11 +64,13 @@ PLOT_FORMATS = ("png", "svg", "pdf", "eps", "ps")
 
 
 def check_plot_path(path, option: str = "--plot") -> None:
-    """A ``--plot`` file must end in one of :data:`PLOT_FORMATS` (checked before anything is plotted)."""
+    """A ``--plot`` file must end in one of :data:`PLOT_FORMATS` (checked before anything is plotted);
+    its folder is created if missing."""
     if Path(path).suffix.lower().lstrip(".") not in PLOT_FORMATS:
         raise OptionError(
             option, str(path), "a file name ending in " + ", ".join("." + f for f in PLOT_FORMATS)
         )
+    ensure_folder(Path(path).parent, f"{path}: the plot's folder")
 
 
 #: Largest exposure change, stops, either way (2**64 ~ 1.8e19: far past any real exposure).

@@ -89,10 +89,8 @@ def type_help(command: Any, help_names: list[str], path: str = "") -> None:
     """
     from cinelens.cli._common import typed_metavar
 
-    for name, sub in getattr(command, "commands", {}).items():
+    for name, sub in (getattr(command, "commands", None) or {}).items():
         type_help(sub, help_names, f"{path} {name}".strip())
-    if getattr(command, "commands", None) is not None:
-        return
     for p in command.params:
         desc = getattr(p, "type_descriptor", None)
         word = typed_metavar(

@@ -79,7 +79,9 @@ def render(
     aa_levels: int = typer.Option(2, "--aa-levels", help="Adaptive antialiasing depth of the tracer (0-8)."),
     max_memory: str | None = max_memory_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print the summary as one JSON object: the files written, timings per stage."
+    ),
 ) -> None:
     """Render a shot: for each frame trace -> focus (depth of field, motion blur) -> filters -> write.
 
@@ -158,7 +160,14 @@ def render(
         _with_progress(render_frame, todo, shot, options, key, address, workers, report)
     summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
     if as_json:
-        typer.echo(json.dumps(summary.as_json()))
+        data = summary.as_json()
+        written = [r for r in summary.frames if r.status == "rendered"]
+        data["outputs"] = {  # what this run wrote, by kind (every command's --json names its outputs)
+            "frames": [r.paths.get("exr") for r in written],
+            "previews": [r.paths.get("png") for r in written],
+            **{k: data[k] for k in ("contact_sheet", "preview") if data[k]},
+        }
+        typer.echo(json.dumps(data))
     elif not quiet:
         _print_summary(summary, skipped)
     for line in summary.errors:
