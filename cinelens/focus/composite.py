@@ -205,8 +205,8 @@ def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px
 
     One sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers cover
     any of the pixel, with the film area the layer's own samples leave there, opaque, its colour and
-    depth pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H, W)). Returns ``(points, area (H,
-    W))``, or None where there is nothing to continue.
+    depth pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H, W)).
+    Returns ``(points, area (H, W))``, or None where there is nothing to continue.
     """
     H, W = front.shape
     cov = own[3]
