@@ -321,6 +321,8 @@ def test_focus_command_writes_premultiplied_rgba(tmp_path):
             "8",
             "--focus",
             "1000",
+            "--gate",
+            "36",
             "--no-preview",
         ],
     )
