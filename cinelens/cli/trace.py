@@ -87,7 +87,9 @@ def trace(
     ).run()
     label = f"{int(t):04d}" if float(t).is_integer() else f"{t:g}"
     stem = f"{Path(shot).stem}.{label}"
-    paths = write_trace_outputs(result, output, stem, samples=samples)
+    paths = write_trace_outputs(
+        result, output, stem, samples=samples, camera=fr.camera, mm_per_unit=s.mm_per_unit, fps=s.fps
+    )
     total = time.perf_counter() - t0
     n = len(result.samples)
     fb = fr.camera.filmback

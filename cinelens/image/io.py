@@ -22,6 +22,7 @@ import OpenImageIO as oiio
 from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
+from cinelens.image.exr_header import ExrAttribute
 from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
@@ -248,7 +249,9 @@ def _check_size(path: str, spec) -> None:
 def _set_metadata(spec, metadata: dict[str, Any]) -> None:
     for key, value in metadata.items():
         name = key if ":" in key else META_PREFIX + key
-        if isinstance(value, bool):
+        if isinstance(value, ExrAttribute):  # a standard attribute: its own name and type
+            spec.attribute(key, oiio.TypeDesc(value.type), value.value)
+        elif isinstance(value, bool):
             spec.attribute(name, int(value))
         elif isinstance(value, int):
             spec.attribute(name, int(value))

@@ -26,7 +26,7 @@ from cinelens.errors import CinelensError
 from cinelens.filters.frame import apply_frame_filters
 from cinelens.focus.processor import FocusOptions, FocusProcessor
 from cinelens.image.layers import frame_layers
-from cinelens.render.outputs import frame_paths, shot_name
+from cinelens.render.outputs import exr_conventions, frame_paths, shot_name
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.samples.deepexr import write_deep_exr
 from cinelens.shot import read_shot
@@ -196,6 +196,8 @@ def render_frame(
                 "complete": 1,
             }
         )
+        conventions, header = exr_conventions(shot, frame, samples)  # Z units, forward.u/v, Cryptomatte
+        meta.update(header)
         layers = frame_layers(
             beauty=beauty,
             alpha=alpha,
@@ -203,6 +205,7 @@ def render_frame(
             surface_id=traced.surface_id.detach().cpu().numpy(),
             motion=traced.motion.detach().cpu().numpy(),
             pinhole=traced.rgb.detach().cpu().numpy(),
+            **conventions,
         )
         if options.samples_out:
             write_deep_exr(paths["samples"], samples)

@@ -19,6 +19,7 @@ from PIL import Image
 from cinelens import __version__
 from cinelens.errors import CinelensError
 from cinelens.image import read_exr
+from cinelens.image.layers import conventions
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.shot.digest import shot_digest
 
@@ -94,3 +95,12 @@ def _exr_path(r: FrameResult) -> Path:
     if "exr" in r.paths:
         return Path(r.paths["exr"])
     raise KeyError(r.frame)
+
+
+def exr_conventions(shot, frame, samples) -> tuple[dict, dict]:
+    """:func:`cinelens.image.layers.conventions` for a frame of a shot: ``Z`` in the shot's scene
+    units, ``forward.u/v``, the samples' Cryptomatte, the standard attributes from the frame's
+    camera and the shot's frame rate. Returns ``(frame_layers keyword arguments, metadata)``."""
+    return conventions(
+        samples, frame.camera, mm_per_unit=float(shot.mm_per_unit), fps=float(shot.fps) or None
+    )

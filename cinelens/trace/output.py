@@ -8,13 +8,16 @@ from pathlib import Path
 import numpy as np
 
 from cinelens.image import write_exr, write_png
-from cinelens.image.layers import frame_layers
+from cinelens.image.layers import conventions, frame_layers
 from cinelens.samples.deepexr import write_deep_exr
 from cinelens.trace.tracer import TraceResult
 
 
-def pinhole_layers(result: TraceResult) -> dict[str, np.ndarray]:
-    """The pin-hole image and its AOVs as frame EXR layers (:mod:`cinelens.image.layers`), alpha 1."""
+def pinhole_layers(result: TraceResult, **options) -> dict[str, np.ndarray]:
+    """The pin-hole image and its AOVs as frame EXR layers (:mod:`cinelens.image.layers`), alpha 1.
+
+    ``options``: :func:`~cinelens.image.layers.frame_layers`'s ``mm_per_unit``, ``shutter``, ``crypto``.
+    """
     rgb = result.rgb.detach().cpu().numpy()
     return frame_layers(
         beauty=rgb,
@@ -22,6 +25,7 @@ def pinhole_layers(result: TraceResult) -> dict[str, np.ndarray]:
         depth=result.depth.detach().cpu().numpy(),
         surface_id=result.surface_id.detach().cpu().numpy(),
         motion=result.motion.detach().cpu().numpy(),
+        **options,
     )
 
 
@@ -40,13 +44,22 @@ def write_trace_outputs(
     *,
     samples: bool = True,
     exposure: float = 0.0,
+    camera=None,
+    mm_per_unit: float = 1.0,
+    fps: float | None = None,
 ) -> dict[str, Path]:
     """Write ``<stem>.exr`` (pin-hole image + AOVs), ``<stem>.png`` (sRGB preview) and, with
-    ``samples``, ``<stem>.samples.exr`` (deep samples) into ``directory``; returns their paths."""
+    ``samples``, ``<stem>.samples.exr`` (deep samples) into ``directory``; returns their paths.
+
+    ``camera`` (the frame's), ``mm_per_unit`` and ``fps`` (the shot's) give ``Z`` in scene units
+    and the standard EXR attributes (:func:`cinelens.image.layers.conventions`)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
+    options, header = conventions(result.samples, camera, mm_per_unit=mm_per_unit, fps=fps)
     paths = {
-        "image": write_exr(d / f"{stem}.exr", pinhole_layers(result), pinhole_metadata(result)),
+        "image": write_exr(
+            d / f"{stem}.exr", pinhole_layers(result, **options), {**pinhole_metadata(result), **header}
+        ),
         "preview": write_png(d / f"{stem}.png", result.rgb.detach().cpu().numpy(), exposure=exposure),
     }
     if samples:
