@@ -80,10 +80,31 @@ def contact_sheet(
     return out
 
 
+#: The shortest GIF frame delay that players honour, 1/100 s: browsers play 0 and 1 as 10.
+MIN_GIF_DELAY_CS = 2
+
+
+def gif_delays(n: int, fps: float) -> list[int]:
+    """Frame delays in 1/100 s (GIF89a's unit) that play ``n`` frames at ``fps`` on average.
+
+    Frame k is shown at ``floor(100 k / fps + 1/2)`` centiseconds, the nearest whole
+    centisecond to its true time, so each delay is the difference of two such times: 24 fps
+    gives 4, 4, 5, 4, 4, 4 (repeating: 100 cs per 24 frames, exact once a second and never more
+    than 0.5 cs off; no single delay can be exact, 100 / 24 = 4.17), 25 fps 4 throughout and
+    30 fps 3, 4, 3. A single delay of ``round(100 / fps)`` would play 24 fps at 25. Delays
+    never drop below :data:`MIN_GIF_DELAY_CS` (so above 50 fps the preview plays slower than
+    the shot).
+    """
+    if not (fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps must be > 0, got {fps}")
+    times = [math.floor(100.0 * k / fps + 0.5) for k in range(n + 1)]
+    return [max(MIN_GIF_DELAY_CS, b - a) for a, b in zip(times, times[1:], strict=False)]
+
+
 def animated_preview(
     paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, fps: float = 24.0, max_width: int = 512
 ) -> Path:
-    """Write the frames as a looping animated GIF at ``fps`` (atomically)."""
+    """Write the frames as a looping animated GIF at ``fps`` (atomically); delays: :func:`gif_delays`."""
     images = _open_all(paths)
     w0, h0 = images[0].size
     if w0 > max_width:
@@ -100,7 +121,8 @@ def animated_preview(
             save_all=True,
             append_images=frames[1:],
             loop=0,
-            duration=max(20, round(1000.0 / fps)),
+            # Pillow takes ms and stores int(ms / 10) cs: whole centiseconds pass through exactly.
+            duration=[10 * d for d in gif_delays(len(frames), fps)],
             disposal=1,
         )
     return out
