@@ -84,13 +84,18 @@ def murmurhash3_32(data: bytes | str, seed: int = 0) -> int:
     return h
 
 
-def id_bits(name: str) -> int:
-    """The float32 bit pattern of ``name``'s Cryptomatte id (the hash with the exponent fix-up)."""
-    h = murmurhash3_32(name)
-    exponent = (h >> 23) & 0xFF
-    if exponent in (0, 255):  # denormal or inf / NaN: flip the lowest exponent bit (-> 1 / 254)
+def float_bits(h: int) -> int:
+    """A 32-bit hash as float32 bits ("uint32_to_float32"): an exponent of 0 (denormal) or 255
+    (inf / NaN) has its lowest bit flipped, to 1 or 254; sign and mantissa stay."""
+    h = int(h) & 0xFFFFFFFF
+    if ((h >> 23) & 0xFF) in (0, 255):
         h ^= 1 << 23
     return h
+
+
+def id_bits(name: str) -> int:
+    """The float32 bit pattern of ``name``'s Cryptomatte id: :func:`float_bits` of its MurmurHash3."""
+    return float_bits(murmurhash3_32(name))
 
 
 def name_to_id(name: str) -> np.float32:
