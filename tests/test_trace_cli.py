@@ -52,7 +52,7 @@ def test_cli_writes_image_aovs_and_samples(tmp_path):
     assert res.exit_code == 0, res.output
     assert "samples" in res.output and "traced in" in res.output
     img = read_exr(tmp_path / "potmesil1981.0012.exr")
-    assert img.pixels.shape == (64, 64, 8)
+    assert img.pixels.shape == (64, 64, 23)  # + depth.mm, forward.u/v, CryptoObject00-02
     for c in ("R", "G", "B", "A", "Z", "id", "motion.x", "motion.y"):
         assert c in img.channels
     assert img.metadata["lens"]["focal_length_mm"] == pytest.approx(55.0)
