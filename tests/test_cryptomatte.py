@@ -115,6 +115,54 @@ def test_ranks_sort_by_coverage_and_drop_the_smallest():
     ]
 
 
+def _reference_encode(xy, w, sid, width, height, id_to_path, ranks):
+    """The plainly correct twin: every sample's square footprint, pixel by pixel, in Python."""
+    weight = {}
+    total = {}
+    for (x, y), a, s in zip(xy.tolist(), w.tolist(), sid.tolist(), strict=True):
+        half = math.sqrt(a) / 2
+        for i in range(height):
+            for j in range(width):
+                ov = max(0.0, min(x + half, j + 1) - max(x - half, j)) * max(
+                    0.0, min(y + half, i + 1) - max(y - half, i)
+                )
+                if ov > 0:
+                    total[i, j] = total.get((i, j), 0.0) + ov
+                    if s >= 0:
+                        weight[i, j, s] = weight.get((i, j, s), 0.0) + ov
+    ids = np.zeros((height, width, ranks), np.uint32)
+    cov = np.zeros((height, width, ranks), np.float32)
+    for i in range(height):
+        for j in range(width):
+            here = [
+                (weight[i, j, s] / total[i, j], id_bits(id_to_path[s]))
+                for (a, b, s) in weight
+                if (a, b) == (i, j)
+            ]
+            here.sort(key=lambda t: (-t[0], t[1]))
+            for r, (c, b) in enumerate(here[:ranks]):
+                ids[i, j, r], cov[i, j, r] = b, c
+    return ids, cov
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_the_encoder_matches_its_plain_twin(monkeypatch, dense):
+    import cinelens.image.cryptomatte as cm
+
+    if not dense:
+        monkeypatch.setattr(cm, "DENSE_LIMIT", 0)  # the sparse (pixel, id) pair path
+    rng = np.random.default_rng(11)
+    n, width, height = 300, 6, 5
+    xy = np.stack([rng.uniform(-1, width + 1, n), rng.uniform(-1, height + 1, n)], -1).astype(np.float32)
+    w = rng.uniform(0.01, 1.7, n).astype(np.float32)  # squares up to 1.3 px: three columns
+    sid = rng.choice([-1, 3, 8, 21, 40, 77], n)
+    names = {k: f"/World/S{k}" for k in (3, 8, 21, 40, 77)}
+    c = encode(xy, w, sid, width, height, names, ranks=3)
+    ids, cov = _reference_encode(xy, w, sid, width, height, names, 3)
+    np.testing.assert_allclose(c.coverage, cov, atol=2e-6)
+    assert np.array_equal(c.ids.view(np.uint32)[cov > 1e-5], ids[cov > 1e-5])
+
+
 def test_decode_refuses_another_hash(tmp_path):
     xy, w, sid = _lattice(2, 2, lambda x, y: 1)
     c = encode(xy, w, sid, 2, 2, {1: "/A"})

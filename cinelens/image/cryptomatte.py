@@ -53,6 +53,8 @@ LAYER_NAME = "CryptoObject"
 DEFAULT_RANKS = 6
 HASH_NAME = "MurmurHash3_32"
 CONVERSION = "uint32_to_float32"
+#: The encoder ranks a dense (pixels x surfaces) table up to this many cells, else sparse pairs.
+DENSE_LIMIT = 64_000_000
 
 
 def murmurhash3_32(data: bytes | str, seed: int = 0) -> int:
@@ -210,55 +212,92 @@ def encode(
     if ranks < 1:
         raise ValueError(f"ranks must be >= 1, got {ranks}")
     w_px, h_px = int(width), int(height)
-    xy = np.asarray(film_xy, np.float64).reshape(-1, 2)
-    wt = np.asarray(weight, np.float64).reshape(-1)
-    sid = np.asarray(surface_id, np.int64).reshape(-1)
-    # Ids as indices into the table of distinct surfaces; -1 (miss) -> index 0, "nothing".
-    uniq, inv = np.unique(sid, return_inverse=True)
+    xy = np.asarray(film_xy, np.float32).reshape(-1, 2)
+    wt = np.asarray(weight, np.float32).reshape(-1)
+    sid = np.asarray(surface_id).reshape(-1)
+    # Ids as codes 1..n, in the order of their bits (ties in coverage rank the smaller bits
+    # first); -1 (a miss) is code 0, "nothing". A lookup table when the ids span little.
+    lo_id = int(sid.min()) if len(sid) else 0
+    extent = int(sid.max()) - lo_id + 1 if len(sid) else 1
+    if extent <= max(4 * len(sid), 1 << 20):
+        present = np.zeros(extent, bool)
+        present[sid - lo_id] = True
+        uniq = np.nonzero(present)[0] + lo_id
+        lut, offset = np.zeros(extent, np.int32), lo_id
+    else:
+        uniq, inv = np.unique(sid, return_inverse=True)
+        lut, offset = None, 0
     names = {int(s): id_to_path.get(int(s), f"id:{int(s)}") for s in uniq if s >= 0}
-    bits = np.array([0] + [id_bits(names[int(s)]) if s >= 0 else 0 for s in uniq], np.uint32)
-    code = (inv + 1).astype(np.int64)
-    code[sid < 0] = 0
+    surf = sorted(names, key=lambda s: id_bits(names[s]))
+    codes = {s_: c for c, s_ in enumerate(surf, start=1)}
+    code_of = np.array([codes.get(int(s_), 0) for s_ in uniq], np.int32)
+    if lut is not None:
+        lut[uniq - offset] = code_of
+        code = lut[sid - offset]
+    else:
+        code = code_of[inv]
+    bits = np.array([0] + [id_bits(names[s_]) for s_ in surf], np.uint32)
+    n_codes = len(bits)
+    n_pix = w_px * h_px
+    itype = np.int32 if n_pix * n_codes < 2**31 else np.int64
 
-    # Each sample's footprint: the square of its area centred on it, split over the pixels it overlaps.
+    # Each sample's footprint: the square of its area centred on it, split over the pixels it
+    # overlaps (span x span candidates each; off-frame parts and empty overlaps weigh 0).
     side = np.sqrt(np.clip(wt, 0.0, None))
     lo = xy - side[:, None] / 2
-    hi = xy + side[:, None] / 2
-    first = np.floor(lo).astype(np.int64)
+    first = np.floor(lo).astype(itype)
     span = int(np.ceil(side.max())) + 1 if len(side) else 1
-    pix_parts, code_parts, w_parts = [], [], []
-    for dy in range(span):
-        row = first[:, 1] + dy
-        oy = np.minimum(hi[:, 1], row + 1) - np.maximum(lo[:, 1], row)
-        for dx in range(span):
-            col = first[:, 0] + dx
-            ox = np.minimum(hi[:, 0], col + 1) - np.maximum(lo[:, 0], col)
-            a = np.clip(ox, 0, None) * np.clip(oy, 0, None)
-            keep = (a > 0) & (col >= 0) & (col < w_px) & (row >= 0) & (row < h_px)
-            pix_parts.append(row[keep] * w_px + col[keep])
-            code_parts.append(code[keep])
-            w_parts.append(a[keep])
-    pix = np.concatenate(pix_parts)
-    cod = np.concatenate(code_parts)
-    area = np.concatenate(w_parts)
-
-    total = np.bincount(pix, weights=area, minlength=w_px * h_px)
-    hit = cod > 0
-    n_codes = len(bits)
-    pair, pair_inv = np.unique(pix[hit] * n_codes + cod[hit], return_inverse=True)
-    pair_w = np.bincount(pair_inv, weights=area[hit], minlength=len(pair))
-    pair_pix, pair_code = pair // n_codes, pair % n_codes
-    cov = pair_w / np.maximum(total[pair_pix], 1e-300)
-    # Rank within each pixel: coverage descending (ties: the smaller id bits first, deterministic).
-    order = np.lexsort((bits[pair_code], -cov, pair_pix))
-    pair_pix, pair_code, cov = pair_pix[order], pair_code[order], cov[order]
-    starts = np.searchsorted(pair_pix, pair_pix, side="left")
-    rank = np.arange(len(pair_pix)) - starts
-    sel = rank < ranks
-    ids = np.zeros((w_px * h_px, ranks), np.uint32)
-    coverage = np.zeros((w_px * h_px, ranks), np.float32)
-    ids[pair_pix[sel], rank[sel]] = bits[pair_code[sel]]
-    coverage[pair_pix[sel], rank[sel]] = cov[sel]
+    steps = np.arange(span, dtype=itype)
+    col = first[:, 0:1] + steps[None, :]  # (N, span)
+    row = first[:, 1:2] + steps[None, :]
+    cf, rf = col.astype(np.float32), row.astype(np.float32)
+    ox = np.clip(np.minimum(lo[:, 0:1] + side[:, None], cf + 1) - np.maximum(lo[:, 0:1], cf), 0, None)
+    oy = np.clip(np.minimum(lo[:, 1:2] + side[:, None], rf + 1) - np.maximum(lo[:, 1:2], rf), 0, None)
+    del cf, rf
+    ox[(col < 0) | (col >= w_px)] = 0
+    oy[(row < 0) | (row >= h_px)] = 0
+    np.clip(col, 0, w_px - 1, out=col)
+    np.clip(row, 0, h_px - 1, out=row)
+    row *= n_codes * w_px
+    col *= n_codes
+    col += code.astype(itype)[:, None]
+    key = (row[:, :, None] + col[:, None, :]).ravel()  # (pixel, code) of every overlap
+    area = (oy[:, :, None] * ox[:, None, :]).astype(np.float32).ravel()
+    del row, col, ox, oy, first, lo
+    ids = np.zeros((n_pix, ranks), np.uint32)
+    coverage = np.zeros((n_pix, ranks), np.float32)
+    if n_pix * n_codes <= DENSE_LIMIT:
+        # Few surfaces: a (pixels, codes) table of weights, ranked by sorting each row.
+        table = np.bincount(key, weights=area, minlength=n_pix * n_codes).reshape(n_pix, n_codes)
+        total = table.sum(axis=1)
+        cov = table[:, 1:] / np.maximum(total, 1e-300)[:, None]
+        # Most pixels hold one surface: its argmax is rank 0; only shared pixels are sorted.
+        best = np.argmax(cov, axis=1)
+        top = np.take_along_axis(cov, best[:, None], axis=1)[:, 0]
+        ids[:, 0] = np.where(top > 0, bits[best + 1], 0)
+        coverage[:, 0] = top
+        shared = np.nonzero(np.count_nonzero(cov, axis=1) > 1)[0]
+        k = min(ranks, n_codes - 1)
+        if len(shared) and k > 1:
+            sub = cov[shared]
+            order = np.argsort(-sub, axis=1, kind="stable")[:, :k]
+            top_k = np.take_along_axis(sub, order, axis=1)
+            ids[shared, :k] = np.where(top_k > 0, bits[order + 1], 0)
+            coverage[shared, :k] = top_k
+    else:
+        # Many surfaces: only the (pixel, code) pairs that occur, sorted once.
+        total = np.bincount(key // n_codes, weights=area, minlength=n_pix)
+        hit = (key % n_codes > 0) & (area > 0)
+        pair, pair_inv = np.unique(key[hit], return_inverse=True)
+        pair_w = np.bincount(pair_inv, weights=area[hit], minlength=len(pair))
+        pair_pix, pair_code = pair // n_codes, pair % n_codes
+        cov = pair_w / np.maximum(total[pair_pix], 1e-300)
+        order = np.lexsort((pair_code, -cov, pair_pix))
+        pair_pix, pair_code, cov = pair_pix[order], pair_code[order], cov[order]
+        rank = np.arange(len(pair_pix)) - np.searchsorted(pair_pix, pair_pix, side="left")
+        sel = rank < ranks
+        ids[pair_pix[sel], rank[sel]] = bits[pair_code[sel]]
+        coverage[pair_pix[sel], rank[sel]] = cov[sel]
     # Every named surface, seen in this frame or not: the manifest stays the same over a shot.
     named = {**{int(k): str(v) for k, v in id_to_path.items()}, **names}
     manifest = {n: id_hex(id_bits(n)) for n in sorted(named.values())}
