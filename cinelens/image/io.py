@@ -77,7 +77,9 @@ def write_exr(
         names given as ``"name:R,G,B"`` keys, e.g. ``{"R,G,B,A": rgba, "Z": depth}``: a key with
         commas names the channels of a (H, W, C) array.
     metadata : dict
-        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON).
+        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON); an
+        :class:`~cinelens.image.exr_header.ExrAttribute` value is stored under its key as given,
+        with its type (the standard OpenEXR and Cryptomatte attributes).
     compression : str
         A lossless EXR compression (zip, zips, piz, none).
     half : tuple[str, ...]
