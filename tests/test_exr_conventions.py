@@ -227,3 +227,19 @@ def test_preview_gif_plays_24_frames_in_one_second(tmp_path):
             durations.append(im.info["duration"])
     assert len(durations) == 24 and sum(durations) == 1000
     assert set(durations) == {40, 50}
+
+
+def test_a_filtered_frame_keeps_the_cryptomatte_and_the_camera(rendered, tmp_path):
+    from cinelens.image.cryptomatte import decode
+
+    out = tmp_path / "star.exr"
+    r = runner.invoke(
+        app, ["filter", "star", str(rendered), "-o", str(out), "--points", "4", "--length", "6"]
+    )
+    assert r.exit_code == 0, r.output
+    before, after = decode(rendered), decode(out)
+    assert after.manifest == before.manifest
+    assert np.array_equal(after.ids.view(np.uint32), before.ids.view(np.uint32))
+    h = _exr_header(out)
+    assert h["worldToNDC"] == _exr_header(rendered)["worldToNDC"]
+    assert h["framesPerSecond"][0] == "rational" and h["chromaticities"][0] == "chromaticities"

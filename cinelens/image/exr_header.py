@@ -144,6 +144,19 @@ def standard_attributes(camera: Camera, *, mm_per_unit: float = 1.0, fps: float 
     return out
 
 
+#: Attributes a file's reader keeps (as :class:`ExrAttribute`) so that a tool writing the image
+#: again (``cinelens filter``) keeps them: the camera's and the Cryptomatte header.
+CARRIED = ("worldToCamera", "worldToNDC", "framesPerSecond", "chromaticities")
+CARRIED_PREFIX = "cryptomatte/"
+
+
+def carried_attribute(name: str, type_name: str, value: Any) -> ExrAttribute | None:
+    """The :class:`ExrAttribute` of a header attribute read back, if it is one to carry."""
+    if name in CARRIED or (name.startswith(CARRIED_PREFIX) and type_name == "string"):
+        return ExrAttribute(type_name, value)
+    return None
+
+
 def string_attributes(values: dict[str, str]) -> dict[str, ExrAttribute]:
     """Plain string attributes under their own names (the Cryptomatte header, for one)."""
     return {k: ExrAttribute("string", str(v)) for k, v in values.items()}

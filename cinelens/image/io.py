@@ -22,7 +22,7 @@ import OpenImageIO as oiio
 from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
-from cinelens.image.exr_header import ExrAttribute
+from cinelens.image.exr_header import ExrAttribute, carried_attribute
 from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
@@ -148,7 +148,9 @@ def reading(where: str) -> Iterator[None]:
 
 
 def read_exr(path: str | os.PathLike) -> ExrImage:
-    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata (and, as
+    :class:`~cinelens.image.exr_header.ExrAttribute` values, the camera and Cryptomatte attributes
+    that :func:`write_exr` writes back)."""
     oiio, inp, p = open_image(path)
     try:
         with reading(p):
@@ -277,6 +279,9 @@ def _get_metadata(spec) -> dict[str, Any]:
     meta: dict[str, Any] = {}
     for attr in spec.extra_attribs:
         if not attr.name.startswith(META_PREFIX):
+            carried = carried_attribute(attr.name, str(attr.type), attr.value)  # written back as read
+            if carried is not None:
+                meta[attr.name] = carried
             continue
         value = attr.value
         if isinstance(value, str) and value[:1] in "{[":
