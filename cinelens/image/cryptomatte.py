@@ -1,14 +1,15 @@
 """Cryptomatte ID mattes for surface ids: the encoder the frame writers use and a decoder.
 
 The format is Psyop's public Cryptomatte specification (Friedman & Jones, *Cryptomatte
-Specification*, v1.2; the reference implementation is the Nuke plug-in's
-``cryptomatte_utilities.py``):
+Specification*, the text of the Psyop/Cryptomatte repository, and its reference implementation,
+the Nuke plug-in's ``cryptomatte_utilities.py``, whose ``mm3hash_float`` this matches on the
+plug-in's own test names):
 
 * **ids.** A name (here the USD prim path of a surface) is hashed with MurmurHash3_x86_32
   (Appleby, seed 0) over its UTF-8 bytes; the 32 hash bits are stored as the *bits* of a
   float32 ("uint32_to_float32"), except that an exponent of 0 (denormals) or 255 (inf / NaN)
-  has its lowest bit flipped (to 1 / 254: the specification's clamp of the exponent to
-  [1, 254]). A pixel with nothing in it has id 0.
+  has its lowest bit flipped (to 1 / 254: the reference implementation's fix-up, the same as the
+  specification text's clamp of the exponent to [1, 254]). A pixel with nothing in it has id 0.
 * **layers.** ``CryptoObject00``, ``CryptoObject01``, ... each hold two ranks:
   ``.R`` = id of rank 2k, ``.G`` = its coverage, ``.B`` = id of rank 2k+1, ``.A`` = its coverage.
   Ranks are the ids of the pixel sorted by coverage, largest first; the default of 6 ranks
