@@ -163,6 +163,22 @@ def test_the_encoder_matches_its_plain_twin(monkeypatch, dense):
     assert np.array_equal(c.ids.view(np.uint32)[cov > 1e-5], ids[cov > 1e-5])
 
 
+def test_a_frame_of_misses_or_no_samples_has_empty_ranks():
+    xy, w, sid = _lattice(3, 2, lambda x, y: -1)
+    for args in ((xy, w, sid), (xy[:0], w[:0], sid[:0])):
+        c = encode(*args, 3, 2, {5: "/World/Unseen"})
+        assert c.ids.shape == (2, 3, 6) and not c.ids.view(np.uint32).any() and not c.coverage.any()
+        assert c.manifest == {"/World/Unseen": id_hex(id_bits("/World/Unseen"))}
+
+
+def test_the_memory_budget_is_checked_before_encoding():
+    from cinelens.budget import BudgetError, memory_limit
+
+    xy, w, sid = _lattice(64, 64, lambda x, y: 1)
+    with memory_limit(1 << 16), pytest.raises(BudgetError, match=r"frame 7: the Cryptomatte would need"):
+        encode(xy, w, sid, 64, 64, {1: "/A"}, where="frame 7")
+
+
 def test_decode_refuses_another_hash(tmp_path):
     xy, w, sid = _lattice(2, 2, lambda x, y: 1)
     c = encode(xy, w, sid, 2, 2, {1: "/A"})

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from cinelens.budget import check_memory
 from cinelens.errors import ImageReadError
 from cinelens.image.io import open_image, reading
 
@@ -55,7 +56,7 @@ DEFAULT_RANKS = 6
 HASH_NAME = "MurmurHash3_32"
 CONVERSION = "uint32_to_float32"
 #: The encoder ranks a dense (pixels x surfaces) table up to this many cells, else sparse pairs.
-DENSE_LIMIT = 64_000_000
+DENSE_LIMIT = 32_000_000
 
 
 def murmurhash3_32(data: bytes | str, seed: int = 0) -> int:
@@ -187,6 +188,7 @@ def encode(
     *,
     ranks: int = DEFAULT_RANKS,
     layer: str = LAYER_NAME,
+    where: str = "cryptomatte",
 ) -> Cryptomatte:
     """Encode point samples as a Cryptomatte of their surfaces' prim paths.
 
@@ -205,6 +207,9 @@ def encode(
         number (``"id:7"``).
     ranks : int
         How many ids each pixel keeps (the rest, the smallest coverages, are dropped).
+    where : str
+        What a :class:`~cinelens.errors.BudgetError` names when the work would not fit the
+        memory budget (checked before anything is allocated).
 
     Returns
     -------
@@ -241,13 +246,19 @@ def encode(
     n_codes = len(bits)
     n_pix = w_px * h_px
     itype = np.int32 if n_pix * n_codes < 2**31 else np.int64
+    side = np.sqrt(np.clip(wt, 0.0, None))  # each sample's square footprint, px
+    span = int(np.ceil(float(side.max()))) + 1 if len(side) else 1
+    overlaps = len(xy) * span * span
+    dense = n_pix * n_codes <= DENSE_LIMIT
+    # The overlaps' key, area and temporaries; the dense table (twice) or the sorted pairs.
+    check_memory(
+        where, "the Cryptomatte", 48.0 * overlaps + (16.0 * n_pix * n_codes if dense else 40.0 * overlaps)
+    )
 
     # Each sample's footprint: the square of its area centred on it, split over the pixels it
     # overlaps (span x span candidates each; off-frame parts and empty overlaps weigh 0).
-    side = np.sqrt(np.clip(wt, 0.0, None))
     lo = xy - side[:, None] / 2
     first = np.floor(lo).astype(itype)
-    span = int(np.ceil(side.max())) + 1 if len(side) else 1
     steps = np.arange(span, dtype=itype)
     col = first[:, 0:1] + steps[None, :]  # (N, span)
     row = first[:, 1:2] + steps[None, :]
@@ -267,11 +278,13 @@ def encode(
     del row, col, ox, oy, first, lo
     ids = np.zeros((n_pix, ranks), np.uint32)
     coverage = np.zeros((n_pix, ranks), np.float32)
-    if n_pix * n_codes <= DENSE_LIMIT:
+    if n_codes == 1:
+        pass  # nothing but misses: every rank is empty
+    elif dense:
         # Few surfaces: a (pixels, codes) table of weights, ranked by sorting each row.
         table = np.bincount(key, weights=area, minlength=n_pix * n_codes).reshape(n_pix, n_codes)
-        total = table.sum(axis=1)
-        cov = table[:, 1:] / np.maximum(total, 1e-300)[:, None]
+        table /= np.maximum(table.sum(axis=1), 1e-300)[:, None]
+        cov = table[:, 1:]
         # Most pixels hold one surface: its argmax is rank 0; only shared pixels are sorted.
         best = np.argmax(cov, axis=1)
         top = np.take_along_axis(cov, best[:, None], axis=1)[:, 0]
