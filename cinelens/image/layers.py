@@ -24,9 +24,11 @@ Z, id and motion come from the sample nearest each pixel centre (the tracer's AO
 from all the samples in the pixel.
 
 ``forward`` is ``motion`` over the shutter's length: ``forward.u = motion.x / (close - open)``,
-``forward.v = -motion.y / (close - open)`` (the tracer's motion is linear over the shutter, so
-this is the displacement to the next frame; Nuke's "forward" vectors point from this frame to
-the next). With the shutter closed (open = close) there is no motion data and forward is 0.
+``forward.v = -motion.y / (close - open)``. The tracer's motion is linear over the shutter, so
+this is the displacement to the next frame, which is what Nuke's ``forward`` layer holds (The
+Foundry's Ocula / VectorGenerator docs: forward vectors map a pixel of this frame to the next
+one; the NDK Developer Guide, "Coordinate System": pixel coordinates with 0,0 the lower left,
+hence +v up). With the shutter closed (open = close) there is no motion data and forward is 0.
 """
 
 from __future__ import annotations
