@@ -25,14 +25,17 @@ gives each sample the square of that area centred on it and splits its weight be
 pixels the square overlaps, by overlap area; a pixel's coverage of an id is the weight of that
 id's samples in the pixel over the weight of all samples in it. For the tracer's lattice this is
 the pin-hole image's own filter (an unsplit pixel is the mean of its four corners; a split
-pixel weighs its sub-squares' corners by area), so the mattes line up with ``pinhole.RGB``.
+pixel weighs its sub-squares' corners by area), so the mattes line up with ``pinhole.R, .G, .B``.
 Samples that hit nothing (id -1) carry no id: they count in the pixel's weight but not in any
 rank, so the ranks' coverage sums to the fraction of the pixel covered by surfaces (1 on an
 opaque frame). The ids are the pin-hole ids also when the beauty is defocused: Cryptomatte of a
 depth-of-field frame keys the unblurred surfaces, as renderers that add defocus in compositing
 do.
 
-Everything here is numpy; the rank selection sorts all (pixel, id) pairs once.
+Everything here is numpy. With few surfaces the ranks come from a (pixels x surfaces) table of
+weights (rank 0 by argmax, only pixels shared by several surfaces sorted); with many, from the
+(pixel, surface) pairs that occur, sorted once. The work is checked against the memory budget
+(:mod:`cinelens.budget`) before it is allocated.
 """
 
 from __future__ import annotations
