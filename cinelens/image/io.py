@@ -29,6 +29,7 @@ import OpenImageIO as oiio
 from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
+from cinelens.image.exr_header import ExrAttribute, carried_attribute
 from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
@@ -132,8 +133,10 @@ def write_exr(
         names given as ``"name:R,G,B"`` keys, e.g. ``{"R,G,B,A": rgba, "Z": depth}``: a key with
         commas names the channels of a (H, W, C) array.
     metadata : dict
-        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON). With an
-        ``A`` channel, ``alpha_premultiplied`` defaults to True (R, G, B premultiplied by A).
+        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON); an
+        :class:`~cinelens.image.exr_header.ExrAttribute` value is stored under its key as given,
+        with its type (the standard OpenEXR and Cryptomatte attributes). With an ``A`` channel,
+        ``alpha_premultiplied`` defaults to True (R, G, B premultiplied by A).
     compression : str
         A lossless EXR compression (zip, zips, piz, none).
     half : tuple[str, ...]
@@ -204,7 +207,9 @@ def reading(where: str) -> Iterator[None]:
 
 
 def read_exr(path: str | os.PathLike) -> ExrImage:
-    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata (and, as
+    :class:`~cinelens.image.exr_header.ExrAttribute` values, the camera and Cryptomatte attributes
+    that :func:`write_exr` writes back)."""
     oiio, inp, p = open_image(path)
     try:
         with reading(p):
@@ -307,7 +312,9 @@ def _check_size(path: str, spec) -> None:
 def _set_metadata(spec, metadata: dict[str, Any]) -> None:
     for key, value in metadata.items():
         name = key if ":" in key else META_PREFIX + key
-        if isinstance(value, bool):
+        if isinstance(value, ExrAttribute):  # a standard attribute: its own name and type
+            spec.attribute(key, oiio.TypeDesc(value.type), value.value)
+        elif isinstance(value, bool):
             spec.attribute(name, int(value))
         elif isinstance(value, int):
             spec.attribute(name, int(value))
@@ -331,6 +338,9 @@ def _get_metadata(spec) -> dict[str, Any]:
     meta: dict[str, Any] = {}
     for attr in spec.extra_attribs:
         if not attr.name.startswith(META_PREFIX):
+            carried = carried_attribute(attr.name, str(attr.type), attr.value)  # written back as read
+            if carried is not None:
+                meta[attr.name] = carried
             continue
         value = attr.value
         if isinstance(value, str) and value[:1] in "{[":
