@@ -403,7 +403,7 @@ FW, FH = 64, 48
 
 def _in_focus_shot(path: Path, f_stop: float) -> Path:
     """A sphere half over a wall and half over empty sky (sharp edges: adaptive antialiasing splits them),
-    depths 440..905 mm, focus 600 mm; at f/64 with a 50 mm lens every CoC is below 0.06 px."""
+    depths 440..895 mm, focus 600 mm; at f/64 with a 50 mm lens every CoC is below 0.06 px."""
     stage = new_stage(path, MPU, 1, 1)
     UsdGeom.Xform.Define(stage, "/World")
     add_camera(stage, mm_focal=50.0, mm_gate=(36.0, 27.0), f_stop=f_stop, focus_units=_units(600.0))
@@ -449,7 +449,7 @@ def test_in_focus_output_is_the_pinhole_image(in_focus, f_stop, margin, mode):
     samples, lens, fb = traced.samples, frame.camera.lens, frame.camera.filmback
     assert traced.counts[1] > 0 and traced.counts[2] > 0  # adaptive antialiasing really split pixels
     if f_stop:
-        d = samples.depth[samples.alpha > 0].double()
+        d = samples.depth.double()  # the sky's samples too (at the far clipping depth)
         assert max(float(lens.coc_radius_px(float(z), fb, "fixed-fov")) for z in (d.min(), d.max())) < 0.1
     # the footprints tile the traced area, and their box filter is the tracer's pin-hole image
     span = (FW + 2 * margin) * (FH + 2 * margin)
