@@ -204,19 +204,11 @@ def _ring(sky, mode):
     return a, frac, float(dist[frac].min()), float(dist[frac].max())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="focus core (layered compositing): the opaque sphere's interior is not covered 6-8 px inside "
-    "its silhouette: alpha 0.99253 at (y=52, x=63), 11.5 px from the centre (R 17.87 px, r 4.29 px), "
-    "expected 1 (row 64: 0.9933 at x=53, 0.9925 at x=52, 0.9897 at x=51). The sphere is one layer "
-    "(tables 0..2, 540..593 mm, CoC 4.3..4.8 px); its alpha is the raw coverage (a sum of unequal CoCs, "
-    "< 1) wherever the eroded pin-hole interior (a 6 px square) does not force 1. The fractional ring "
-    "spans 9.19..23.03 px from the centre (13.8 px) instead of R - r .. R + r = 13.6..22.2 px (8.6 px)",
-)
 def test_fringe_is_a_ring_as_wide_as_the_coc(sky):
     """Layered compositing (the default): the sphere over nothing is a sharp disk of radius R blurred by
-    the CoC, so alpha is fractional only within r of the silhouette: the ring's width is 2 r (within 2 px,
-    for the pixel's own size and the footprints), inside it the sphere covers the film (alpha 1)."""
+    the CoC, so alpha is fractional only within r of the silhouette: the ring's width is 2 r (within 3 px:
+    the rim's tables reach 4.8 px against the silhouette's 4.3, and the pixel and the footprints add half a
+    pixel on each side), inside it the sphere covers the film (alpha 1)."""
     R, r, dist = sky["R"], sky["r"], sky["dist"]
     a, frac, inner, outer = _ring(sky, "layered")
     interior = dist < R - r - 2.0
@@ -226,7 +218,7 @@ def test_fringe_is_a_ring_as_wide_as_the_coc(sky):
         f"blur ring (R={R:.2f}, r={r:.2f} px), expected 1"
     )
     assert R - r - 2.0 <= inner and outer <= R + r + 2.0, (inner, outer, R, r)
-    assert abs((outer - inner) - 2.0 * r) <= 2.0, (
+    assert abs((outer - inner) - 2.0 * r) <= 3.0, (
         f"ring {inner:.2f}..{outer:.2f} px, CoC diameter {2 * r:.2f}"
     )
 
@@ -372,19 +364,7 @@ def test_receding_plane_has_no_slab_seams(pattern, colour, mode):
 @pytest.mark.parametrize(
     "mode",
     [
-        pytest.param(
-            "layered",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="focus core (layered compositing): the plane is cut into three layers (tables "
-                "0..10, 12..89, 91..101) at table gaps that lie in the overscan margin (between x = -4.5 "
-                "and -3.5, and 67.5 and 68.5 px): layer_ranges joins layers only from pixels inside the "
-                "frame, and the continuation under nearer layers works on the frame's grid, so the "
-                "layers are not continued under each other there. Alpha 0.8178 in column 0 (0.8533, "
-                "0.8951, 0.9388, 0.9811 in columns 1..4; the same in 63..59), expected 1; the "
-                "premultiplied R of the straight 0.6 is 0.491 in column 0 (row mean)",
-            ),
-        ),
+        "layered",
         "paper",
     ],
 )

@@ -9,15 +9,18 @@ wherever only opaque samples reach, and a blurred object over empty film has a f
 ``mode="layered"`` groups the samples into depth layers, resolves each with eq. (20) and composites them
 front to back with their coverage ("over"). Layers (:func:`layer_ranges`) are runs of depth tables that
 hold samples, joined wherever one surface continues across the run boundary: neighbouring pixels whose
-front samples are the same surface (or nearly the same blur) put every table between their depths in one
-layer, so a surface is never cut where its depths happen to skip a table. Behind a nearer layer a farther
+front samples are the same surface put every table between their depths in one layer, so a surface is
+never cut where its depths happen to skip a table. Behind a nearer layer a farther
 one was never sampled (first hits only): :func:`continuation` continues each layer under the pin-hole
 coverage of the nearer layers, within reach of both layers' blur, with extra samples whose colour and depth
 are pushed and pulled in from the layer's own (:func:`push_pull`); they are blurred with the layer. So a
-blurred foreground's fringe shows (a guess of) what is behind it, a blurred background keeps its full
-coverage up to a sharp foreground's silhouette, and the layers' coverages add up to 1 where the film is
-covered. :func:`average_squares` is the paper's sub-pixel evaluation: eq. (20) on ``s x s`` squares per
-pixel, averaged.
+blurred foreground's fringe shows (a guess of) what is behind it, and a blurred background keeps its full
+coverage up to a sharp foreground's silhouette. A layer's alpha is eq. (20) for the opacities, with
+transparent samples standing for the film around the layer that nothing of it covers
+(:func:`complement`): exactly 1 inside the layer whatever the sum of its unequal CoCs, falling across its
+silhouette over the width of its blur. All of this works on the frame grown by the largest blur radius,
+so the overscan margin counts. :func:`average_squares` is the paper's sub-pixel evaluation: eq. (20) on
+``s x s`` squares per pixel, averaged.
 """
 
 from __future__ import annotations
@@ -31,13 +34,11 @@ import torch.nn.functional as F
 from cinelens.focus import splat as _splat
 from cinelens.focus.options import FocusOptions
 
-#: Neighbouring pixels whose front samples' CoC radii differ by at most this (px) belong to one layer.
-SAME_BLUR_PX = 1.0
 #: Neighbouring pixels of the same surface whose depths differ by at most this fraction are one layer
 #: (a surface seen at a grazing angle skips depth tables from one pixel to the next).
 SAME_SURFACE_DEPTH = 0.05
-#: A pixel whose pin-hole coverage is within this of 1 is covered (for the layer's interior).
-COVERED_TOL = 1e-3
+#: Layer alphas below this are FFT rounding noise where only transparent samples reach (exact 0 there).
+ALPHA_NOISE = 1e-7
 #: Continuation samples below this film area (px^2) are left out.
 MIN_CONTINUATION = 1e-4
 
@@ -61,6 +62,9 @@ class Points:
 
     def select(self, mask: torch.Tensor) -> Points:
         return Points(*(getattr(self, f.name)[mask] for f in fields(self)))
+
+    def slice(self, start: int, stop: int) -> Points:
+        return Points(*(getattr(self, f.name)[start:stop] for f in fields(self)))
 
     def cat(self, other: Points) -> Points:
         return Points(
@@ -132,43 +136,55 @@ def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float):
 
 def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float):
     dev = pts.depth.device
-    pts = pts.select(pts.alpha > 0)  # transparent samples cover nothing and add no light
+    if not bool((pts.alpha > 0).all()):
+        pts = pts.select(pts.alpha > 0)  # transparent samples cover nothing and add no light
     out = torch.zeros(3, height, width, dtype=torch.float32, device=dev)
     alpha = torch.zeros(height, width, dtype=torch.float32, device=dev)
     if len(pts) == 0:
         return out, alpha, alpha > 0
     k0, _, _, _ = _splat.interpolation(bank, pts.depth)
+    order = torch.sort(k0, stable=True).indices  # layers are ranges of k0: contiguous once sorted
+    pts, k0 = pts.select(order), k0[order]
     radii = bank.coc_radius_px.double().cpu()
+    # The working grid: the frame and, around it, as far as any light that reaches the frame comes from.
+    M = int(math.ceil(float(radii.max()))) + 2
     trans = torch.ones(height, width, dtype=torch.float32, device=dev)
     # The composite's alpha, summed as sum(trans x a) rather than taken as 1 - trans: equal in exact
     # arithmetic, but 1 - trans cancels in float32 where the coverage is tiny (a = 8e-8 gives 6e-8).
-    front = torch.zeros(height, width, dtype=torch.float32, device=dev)  # nearer layers' pin-hole coverage
+    front = None  # nearer layers' pin-hole coverage on the working grid
     r_front = 0.0  # their largest CoC radius, px
-    for lo, hi in layer_ranges(pts, k0, radii, height, width):  # front to back
-        layer = pts.select((k0 >= lo) & (k0 <= hi))
+    for lo, hi in layer_ranges(pts, k0, radii, height, width, M):  # front to back
+        a0 = int(torch.searchsorted(k0, lo))
+        a1 = int(torch.searchsorted(k0, hi, right=True))
+        layer = pts.slice(a0, a1)
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
-        pad = int(math.ceil(r_layer)) + 1
-        full = pinhole(layer, height, width, pad=pad)  # on the frame grown by the layer's reach
-        own = full[:, pad : pad + height, pad : pad + width]
-        covered = full[3].clone()
-        if opts.hole_fill and float(front.max()) > 0:
-            extra = continuation(layer, own, front, int(math.ceil(r_front + r_layer)) + 1)
+        own = pinhole(layer, height, width, pad=M)
+        covered = own[3].clone()
+        parts = [layer]
+        if opts.hole_fill and front is not None:
+            extra = continuation(layer, own, front, int(math.ceil(r_front + r_layer)) + 1, M)
             if extra is not None:
-                layer = layer.cat(extra[0])
-                covered[pad : pad + height, pad : pad + width] += extra[1]
-        acc = accumulate(layer, bank, height, width, opts, z_ref, "coverage")
-        num, den, cov = _channels(acc, 0)
-        a = cov.mean(dim=0).clamp_(0.0, 1.0)
-        # Where the layer covers the film all around a pixel, as far as its blur reaches, nothing behind it
-        # can show there: eq. (20)'s normalisation holds and the pixel is covered, whatever the sums of
-        # unequal CoCs inside the layer add up to.
-        inside = erode(covered >= 1.0 - COVERED_TOL, pad)[pad : pad + height, pad : pad + width]
-        a = torch.where(inside, torch.ones_like(a), a)
-        colour = ratio(num, den)  # eq. (20) within the layer: its straight colour
+                parts.append(extra[0])
+                covered += extra[1]
+        rest = complement(layer, own, covered, int(math.ceil(r_layer)) + 1, M)
+        if rest is not None:
+            parts.append(rest)
+        for extra_pts in parts[1:]:
+            layer = layer.cat(extra_pts)
+        acc = accumulate(layer, bank, height, width, opts, z_ref, "denominator")
+        num, opaque, den = _channels(acc, 0)
+        colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
+        # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
+        # empty film around them (the complement), so the layer's interior is covered exactly 1
+        # whatever the sum of its unequal CoCs, and its silhouette is as wide as its blur.
+        reached = (den > 0).sum(dim=0).clamp_(min=1)
+        a = (ratio(opaque, den).sum(dim=0) / reached).clamp_(0.0, 1.0)
+        # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities.
+        a = a.masked_fill_(a < ALPHA_NOISE, 0.0)
         out += trans * a * colour  # front-to-back "over"
         alpha += trans * a
         trans = trans * (1.0 - a)
-        front += own[3]
+        front = own[3].clone() if front is None else front.add_(own[3])
         r_front = max(r_front, r_layer)
     return out, alpha.clamp_(0.0, 1.0), alpha > 0
 
@@ -177,74 +193,128 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
     """The points' pin-hole image: per pixel, sums of ``w R, w G, w B, w alpha, w alpha z``,
     (5, H + 2 pad, W + 2 pad) (the frame and ``pad`` px around it).
 
-    Each point's footprint is split exactly over the pixels it overlaps (the in-focus accumulation).
+    Each point's footprint is split exactly over the pixels it overlaps (the in-focus accumulation, done
+    as the splat does it: one impulse per boxed footprint, spread by its phase's in-focus kernel).
     """
-    src, i, j, _, frac = _splat.footprint_cells(pts.x, pts.y, pts.footprint, 1)
-    height, width = height + 2 * pad, width + 2 * pad
-    i, j = i + pad, j + pad
-    ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
-    src, lin, frac = src[ok], (i[ok] * width + j[ok]), frac[ok]
-    w = pts.weight.double()[src] * frac
+    G = PINHOLE_GRID
+    src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
+    Hp, Wp = height + 2 * pad + 2, width + 2 * pad + 2  # one more pixel each side for the kernels' reach
+    i, j = i + pad + 1, j + pad + 1
+    ok = (i >= 0) & (i < Hp) & (j >= 0) & (j < Wp)
+    if not bool(ok.all()):
+        src, i, j, ph = src[ok], i[ok], j[ok], ph[ok]
+        frac = None if frac is None else frac[ok]
+    w = pts.weight.double()[src]
+    if frac is not None:
+        w = w * frac
     wa = w * pts.alpha.double()[src]
-    vals = torch.stack(
-        [
-            w * pts.rgb[src, 0].double(),
-            w * pts.rgb[src, 1].double(),
-            w * pts.rgb[src, 2].double(),
-            wa,
-            wa * pts.depth.double()[src],
-        ]
+    rgb = pts.rgb.double()[src]
+    vals = torch.stack([w * rgb[:, 0], w * rgb[:, 1], w * rgb[:, 2], wa, wa * pts.depth.double()[src]])
+    P = _splat.phase_count(G)
+    img = torch.zeros(5, P * Hp * Wp, dtype=torch.float64, device=pts.depth.device)
+    img.index_add_(1, (ph * Hp + i) * Wp + j, vals)
+    img = img.view(5, P, Hp, Wp)
+    out = torch.zeros(5, Hp, Wp, dtype=torch.float64, device=pts.depth.device)
+    kern = _infocus_kernels(G, img.device)  # (P, 3, 3)
+    for p in torch.nonzero(torch.bincount(ph, minlength=P)).flatten().tolist():
+        for dy, dx in torch.nonzero(kern[p]).tolist():  # an impulse at pixel q lights q + (dy - 1, dx - 1)
+            wgt = float(kern[p, dy, dx])
+            sy, sx = dy - 1, dx - 1
+            dst = out[:, max(sy, 0) : Hp + min(sy, 0), max(sx, 0) : Wp + min(sx, 0)]
+            dst.add_(img[:, p, max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=wgt)
+    return out[:, 1:-1, 1:-1].to(torch.float32).contiguous()
+
+
+#: The sub-pixel grid of :func:`pinhole`'s footprint split (the splat's default lattice).
+PINHOLE_GRID = 2
+
+
+def _infocus_kernels(grid: int, device) -> torch.Tensor:
+    """Each table phase's in-focus kernel (phase_count, 3, 3) float64: where a point PSF at the phase's
+    position puts the phase's light (a cell's light stays in its pixel; a box spreads over the pixels it
+    overlaps)."""
+    key = (grid, str(device))
+    hit = _INFOCUS.get(key)
+    if hit is None:
+        delta = torch.ones(1, grid, grid, 1, 1, dtype=torch.float64)
+
+        class _Bank:
+            tables = [delta]
+
+        hit = _splat.phase_tables(_Bank(), 0.0)[0][0].double().to(device)
+        _INFOCUS[key] = hit
+    return hit
+
+
+_INFOCUS: dict = {}
+
+
+def _virtual(layer: Points, own: torch.Tensor, area: torch.Tensor, pad: int, opacity: float) -> Points | None:
+    """One sample per pixel of the working grid where ``area`` (H', W') > :data:`MIN_CONTINUATION`, with that
+    film area, the given opacity, and the colour and depth of the layer's pin-hole image ``own`` (5, H', W')
+    pushed and pulled out to it. Positions in frame px (the grid starts ``pad`` px before the frame)."""
+    where = area > MIN_CONTINUATION
+    if not bool(where.any()):
+        return None
+    cov = own[3]
+    depth = push_pull(own[4:5], cov)[0]
+    ii, jj = torch.nonzero(where, as_tuple=True)
+    n = ii.numel()
+    dev = area.device
+    ref = layer.depth
+    if opacity > 0:
+        rgb = push_pull(own[0:3], cov)[:, ii, jj].T.contiguous() * opacity
+    else:
+        rgb = torch.zeros(n, 3, dtype=layer.rgb.dtype, device=dev)
+    return Points(
+        x=(jj.to(ref.dtype) + (0.5 - pad)),
+        y=(ii.to(ref.dtype) + (0.5 - pad)),
+        rgb=rgb.to(layer.rgb.dtype),
+        depth=depth[ii, jj].to(ref.dtype),
+        weight=area[ii, jj].to(layer.weight.dtype),
+        alpha=torch.full((n,), float(opacity), dtype=layer.alpha.dtype, device=dev),
+        footprint=torch.full((n, 4), 0.5, dtype=layer.footprint.dtype, device=dev),
+        surface_id=torch.full((n,), -2, dtype=layer.surface_id.dtype, device=dev),
     )
-    img = torch.zeros(5, height * width, dtype=torch.float64, device=pts.depth.device)
-    img.index_add_(1, lin, vals)
-    return img.view(5, height, width).to(torch.float32)
 
 
-def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int) -> Points | None:
-    """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front`` (H, W).
+def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int, pad: int):
+    """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front``.
 
-    One sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers cover
-    any of the pixel, with the film area the layer's own samples leave there, opaque, its colour and
-    depth pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H, W)).
-    Returns ``(points, area (H, W))``, or None where there is nothing to continue.
+    One opaque sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers
+    cover any of the pixel, with the film area the layer's own samples leave there, its colour and depth
+    pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H', W') on the
+    working grid, ``pad`` px around the frame). Returns ``(points, area (H', W'))``, or None.
     """
-    H, W = front.shape
     cov = own[3]
     near = dilate(cov > 0, reach_px)
     # Wherever a nearer layer covers any of a pixel, the layer is taken to continue under all of it that
     # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
     # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
     area = (1.0 - cov).clamp_(min=0.0) * (near & (front > 0))
-    where = area > MIN_CONTINUATION
-    if not bool(where.any()):
-        return None
-    # Straight colour and depth of the layer's own samples, filled outwards where it has none.
-    colour = push_pull(own[0:3], cov)
-    depth = push_pull(own[4:5], cov)[0]
-    ii, jj = torch.nonzero(where, as_tuple=True)
-    n = ii.numel()
-    dev = front.device
-    ref = layer.depth
-    return Points(
-        x=(jj.to(ref.dtype) + 0.5),
-        y=(ii.to(ref.dtype) + 0.5),
-        rgb=colour[:, ii, jj].T.contiguous(),
-        depth=depth[ii, jj].to(ref.dtype),
-        weight=area[ii, jj].to(layer.weight.dtype),
-        alpha=torch.ones(n, dtype=layer.alpha.dtype, device=dev),
-        footprint=torch.full((n, 4), 0.5, dtype=layer.footprint.dtype, device=dev),
-        surface_id=torch.full((n,), -2, dtype=layer.surface_id.dtype, device=dev),
-    ), area
+    pts = _virtual(layer, own, area, pad, 1.0)
+    return None if pts is None else (pts, area)
 
 
-def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int):
+def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int):
+    """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
+    its samples, the film area ``1 - covered`` (its own and continued pin-hole coverage), opacity 0 at the
+    layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives its
+    alpha: 1 inside, falling across a silhouette over the width of its blur."""
+    near = dilate(own[3] > 0, reach_px)
+    area = (1.0 - covered).clamp_(min=0.0) * near
+    return _virtual(layer, own, area, pad, 0.0)
+
+
+def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int, pad: int = 0):
     """The layers, front to back, as inclusive ranges ``(lo, hi)`` of nearer-table indices ``k0``.
 
     Tables that hold samples form runs (a sample touches tables k0 and k0 + 1 only, so a run boundary
     with an empty table between shares no table); two runs are one layer where a surface continues from
-    one to the other: 4-neighbouring pixels whose front (nearest) samples have CoC radii within
-    :data:`SAME_BLUR_PX`, or are the same surface with depths within :data:`SAME_SURFACE_DEPTH`, join
-    every table between theirs.
+    one to the other: 4-neighbouring pixels (of the frame and ``pad`` px around it) whose front (nearest)
+    samples are the same surface with depths within :data:`SAME_SURFACE_DEPTH` join every table between
+    theirs. (Joining by similar blur alone would let two different surfaces pull in the tables of a third
+    between them.)
     """
     K = len(radii)
     dev = k0.device
@@ -252,8 +322,9 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     present[k0] = True
     link = torch.zeros(K + 1, dtype=torch.int64, device=dev)  # link[k]: tables k and k + 1 in one layer
     link[:-1] = (present[:-1] & present[1:]).long()  # runs of consecutive tables
-    j = torch.floor(pts.x).long()
-    i = torch.floor(pts.y).long()
+    height, width = height + 2 * pad, width + 2 * pad  # the frame and ``pad`` px around it
+    j = torch.floor(pts.x).long() + pad
+    i = torch.floor(pts.y).long() + pad
     ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
     if bool(ok.any()):
         lin = i[ok] * width + j[ok]
@@ -265,10 +336,7 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
         sid.scatter_reduce_(0, lin[is_front], pts.surface_id[ok][is_front].long(), reduce="amax")
         kf = torch.full((height * width,), -1, dtype=torch.int64, device=dev)
         kf.scatter_reduce_(0, lin[is_front], k0[ok][is_front], reduce="amax")
-        rf = torch.full((height * width,), math.nan, dtype=torch.float64, device=dev)
-        hit = kf >= 0
-        rf[hit] = radii.to(dev)[kf[hit]]
-        zmin, sid, kf, rf = (v.view(height, width) for v in (zmin, sid, kf, rf))
+        zmin, sid, kf = (v.view(height, width) for v in (zmin, sid, kf))
         diff = torch.zeros(K + 2, dtype=torch.int64, device=dev)
         for sl_a, sl_b in (
             ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
@@ -276,12 +344,11 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
         ):
             ka, kb = kf[sl_a], kf[sl_b]
             both = (ka >= 0) & (kb >= 0) & (ka != kb)
-            same_blur = (rf[sl_a] - rf[sl_b]).abs() <= SAME_BLUR_PX
             za, zb = zmin[sl_a], zmin[sl_b]
             same_surface = (sid[sl_a] == sid[sl_b]) & (
                 (za - zb).abs() <= SAME_SURFACE_DEPTH * torch.maximum(za, zb)
             )
-            joined = both & (same_blur | same_surface)
+            joined = both & same_surface
             lo = torch.minimum(ka, kb)[joined]
             hi = torch.maximum(ka, kb)[joined]
             diff.index_add_(0, lo, torch.ones_like(lo))
@@ -318,33 +385,44 @@ def erode(mask: torch.Tensor, r: int) -> torch.Tensor:
 
 
 def dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
-    """Dilation of a (H, W) bool mask by a (2r+1) square, separably."""
-    f = mask.float()[None, None]
-    f = F.max_pool2d(f, (1, 2 * r + 1), stride=1, padding=(0, r))
-    f = F.max_pool2d(f, (2 * r + 1, 1), stride=1, padding=(r, 0))
-    return f[0, 0] > 0
+    """Dilation of a (H, W) bool mask by a (2r+1) square, separably, by running sums (constant time per
+    pixel whatever ``r``)."""
+    if r <= 0:
+        return mask.clone()
+    f = mask.to(torch.float32)
+    for dim in (0, 1):
+        n = f.shape[dim]
+        c = torch.cumsum(f, dim=dim)
+        zero = torch.zeros_like(c.narrow(dim, 0, 1))
+        c = torch.cat([zero, c], dim=dim)  # c[k] = sum of f[:k]
+        hi = torch.arange(n, device=f.device).add_(r + 1).clamp_(max=n)
+        lo = torch.arange(n, device=f.device).sub_(r).clamp_(min=0)
+        f = c.index_select(dim, hi) - c.index_select(dim, lo)
+    return f > 0.5
 
 
 def push_pull(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
     """``num / den`` (C, H, W), filled where ``den`` is 0 from coarser and coarser averages (push-pull).
 
-    ``den`` is (C, H, W), one denominator per channel (a chromatic bank's differ), or (H, W).
+    ``den`` is (C, H, W), one denominator per channel (a chromatic bank's differ), or (H, W). The pyramid
+    runs on the image padded (with nothing) to powers of two, centred, so the fill of a mirror-symmetric
+    image is mirror-symmetric.
     """
-    levels = [(num, den if den.dim() == 3 else den.expand_as(num))]
+    den = den if den.dim() == 3 else den.expand_as(num)
+    H, W = num.shape[-2:]
+    PH, PW = 1 << max(0, (H - 1).bit_length()), 1 << max(0, (W - 1).bit_length())
+    top, left = (PH - H) // 2, (PW - W) // 2
+    pad = (left, PW - W - left, top, PH - H - top)
+    levels = [(F.pad(num, pad), F.pad(den, pad))]
     while min(levels[-1][1].shape[-2:]) > 1:
         n, d = levels[-1]
-        levels.append(
-            (
-                F.avg_pool2d(n[None], 2, ceil_mode=True)[0],
-                F.avg_pool2d(d[None], 2, ceil_mode=True)[0],
-            )
-        )
+        levels.append((F.avg_pool2d(n[None], 2)[0], F.avg_pool2d(d[None], 2)[0]))
     n, d = levels[-1]
     fill = ratio(n, d)
     for n, d in reversed(levels[:-1]):
         up = F.interpolate(fill[None], size=d.shape[-2:], mode="bilinear", align_corners=False)[0]
         fill = torch.where(d > 0, ratio(n, d), up)
-    return fill
+    return fill[:, top : top + H, left : left + W]
 
 
 def average_squares(rgb: torch.Tensor, alpha: torch.Tensor, valid: torch.Tensor, s: int):
