@@ -1,4 +1,10 @@
-"""``cinelens focus``: the focus processor on a samples deep EXR or on any renderer's beauty + depth EXR."""
+"""``cinelens focus``: the focus processor on a samples deep EXR or on any renderer's EXR (one or a sequence).
+
+A thin layer over :mod:`cinelens.focus.sequence`: parse the flags, build one
+:class:`~cinelens.focus.sequence.FocusJob`, then refocus one file (:func:`focus_file`) or every frame
+of a pattern (:func:`focus_frame` through :func:`cinelens.farm.run_frames`, with ``shot render``'s
+progress bar, ``--resume`` and ``--workers``).
+"""
 
 from __future__ import annotations
 
@@ -7,94 +13,83 @@ from pathlib import Path
 
 import typer
 
-from cinelens.budget import BudgetError
 from cinelens.cli._common import UNITS_MM, check_output, parse_choice, parse_device, parse_number, parse_stops
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
-from cinelens.errors import ImageReadError, OptionError, SampleError
+from cinelens.errors import InputError, OptionError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
 
 def parse_gate(text: str, width_px: int, height_px: int) -> tuple[float, float]:
     """``36x24`` (mm), ``36`` (width; height from the image's aspect) or a film-format preset name."""
-    from cinelens.camera import FILM_FORMATS
+    from cinelens.focus.sequence import parse_gate as parse
 
-    t = str(text).strip().lower()
-    if t in FILM_FORMATS:
-        f = FILM_FORMATS[t]
-        w_mm, h_mm = f.width_mm, f.height_mm
-    else:
-        parts = t.split("x")
-        if len(parts) not in (1, 2) or any(p.strip() == "" for p in parts):
-            raise OptionError(
-                "--gate",
-                text,
-                "WIDTHxHEIGHT in mm (e.g. 36x24), a width, or a preset: " + ", ".join(FILM_FORMATS),
-            )
-        w_mm = parse_number("--gate", parts[0])
-        h_mm = parse_number("--gate", parts[1]) if len(parts) == 2 else w_mm * height_px / width_px
-        if len(parts) == 1:
-            return w_mm, h_mm
-    if abs((w_mm / h_mm) / (width_px / height_px) - 1) > 0.01:
-        raise OptionError(
-            "--gate",
-            text,
-            f"a gate with the image's aspect ratio {width_px}x{height_px} "
-            f"({width_px / height_px:.4g}); give only the width (e.g. --gate {w_mm:g}) to fit it",
-        )
-    return w_mm, h_mm
+    return parse(text, width_px, height_px)
 
 
-def _channels(img, names: list[str], option: str, path: str) -> list[int]:
-    idx = []
-    for n in names:
-        if n not in img.channels:
-            raise SampleError(
-                f"{path}: no channel {n!r} ({option}); the image has: {', '.join(img.channels)}"
-            )
-        idx.append(img.channels.index(n))
-    return idx
-
-
-def _is_deep(path: str) -> bool:
-    """Whether ``path`` is a deep image; ImageReadError when it cannot be opened at all."""
-    from cinelens.image.io import open_image
-
-    _, inp, _ = open_image(path)
-    try:
-        return bool(inp.spec().deep)
-    finally:
-        inp.close()
-
-
-def _load_deep(path: str, device: str):
-    from cinelens.samples.deepexr import read_deep_exr
-
-    return read_deep_exr(path, device=device)
+def _names(option: str, text: str | None, count: int, example: str) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    names = tuple(n.strip() for n in str(text).split(","))
+    if len(names) != count or not all(names):
+        raise OptionError(option, text, f"{count} channel names, e.g. {example}")
+    return names
 
 
 @app.command("focus")
 def focus(
+    ctx: typer.Context,
     input: Path = typer.Argument(
-        ..., help="A samples deep EXR (cinelens trace) or a flat EXR with RGB + depth."
+        ...,
+        help="A samples deep EXR (cinelens trace), a flat EXR with RGB + depth (any part of a "
+        "multi-part file), or a sequence: beauty.####.exr or beauty.%04d.exr.",
     ),
-    output: Path = typer.Option(..., "-o", "--output", help="Output EXR (R, G, B, A + lens metadata)."),
+    output: Path = typer.Option(
+        ...,
+        "-o",
+        "--output",
+        help="Output EXR (R, G, B, A + lens metadata); a pattern (out/beauty.####.exr) for a sequence.",
+    ),
     focal_length: str = typer.Option(
-        None, "--focal-length", help="Focal length, mm (a samples EXR: from it)."
+        None, "--focal-length", help="Focal length, mm (default: the camera's, else the file's header)."
     ),
-    f_stop: str = typer.Option(None, "--f-stop", help="f-number; 0 is a pinhole (a samples EXR: from it)."),
-    focus_mm: str = typer.Option(None, "--focus", help="Focus distance, mm (a samples EXR: from it)."),
+    f_stop: str = typer.Option(
+        None, "--f-stop", help="f-number; 0 is a pinhole (default: the camera's, else the file's header)."
+    ),
+    focus_mm: str = typer.Option(
+        None, "--focus", help="Focus distance, mm (default: the camera's, else the file's header)."
+    ),
     gate: str = typer.Option(
         None,
         "--gate",
-        help="Film gate WIDTHxHEIGHT mm, a width, or a preset name "
-        "(default: a samples EXR's own gate, else 36x24).",
+        help="Film gate WIDTHxHEIGHT mm, a width (height from the image's aspect), or a preset name "
+        "(default: the camera's, else the file's, else 36 mm wide).",
     ),
-    depth_channel: str = typer.Option("Z", "--depth-channel", help="Depth channel of a flat EXR."),
+    camera: str = typer.Option(
+        None,
+        "--camera",
+        help="A USD camera for the lens, focus and f-stop at each frame: shot.usda[:/path/to/Camera].",
+    ),
+    frames: str = typer.Option(
+        None,
+        "--frames",
+        "-f",
+        help="Frames of a sequence: 12, 1-48, 1-48x2 or 1,5,9-12 (default: all on disk).",
+    ),
+    depth_channel: str = typer.Option(
+        None,
+        "--depth-channel",
+        help="Depth channel of a flat EXR (default: detected, e.g. Z, ViewLayer.Depth.Z).",
+    ),
     depth_units: str = typer.Option(
-        "mm", "--depth-units", help="Units of the depth channel: mm, cm, m, in, ft."
+        None,
+        "--depth-units",
+        help="Units of the depth channel: mm, cm, m, in, ft (default: the file's, else the camera's "
+        "scene units, else mm).",
     ),
-    rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="Colour channels of a flat EXR."),
+    rgb_channels: str = typer.Option(
+        None, "--rgb-channels", help="Colour channels of a flat EXR (default: detected, e.g. R,G,B)."
+    ),
     motion_channels: str = typer.Option(
         None, "--motion-channels", help="Two channels: film displacement over the shutter, px, +y down."
     ),
@@ -113,135 +108,108 @@ def focus(
     subpixel: int = typer.Option(
         1, "--subpixel", help="Evaluate eq. (20) on NxN squares per pixel (paper: 2)."
     ),
-    preview: Path = typer.Option(None, "--preview", help="PNG preview path (default: the output with .png)."),
-    no_preview: bool = typer.Option(False, "--no-preview", help="Do not write a PNG preview."),
+    preview: Path = typer.Option(
+        None, "--preview", help="PNG preview path of one frame (default: the output with .png)."
+    ),
+    no_preview: bool = typer.Option(False, "--no-preview", help="Do not write PNG previews."),
     exposure: str = typer.Option("0", "--exposure", help="Exposure of the PNG preview, stops."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Cache PSF tables here."),
+    resume: bool = typer.Option(
+        False, "--resume", help="A sequence: skip frames already done with these settings."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="A sequence: process over existing output frames."
+    ),
+    workers: int = typer.Option(
+        0, "--workers", help="A sequence: start a local dask cluster of N processes."
+    ),
+    scheduler: str = typer.Option(
+        None, "--scheduler", help="A sequence: dask scheduler tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     max_memory: str = max_memory_option(),
 ) -> None:
-    """Defocus an image through a lens (P&C 1981 focus processor, eq. (20)): depth of field, motion blur."""
-    import numpy as np
+    """Defocus an image or a sequence through a lens (P&C 1981 focus processor, eq. (20)).
 
-    from cinelens.camera import Camera, Filmback, Lens, Shutter
-    from cinelens.focus import DEFAULT_MODE, MODES, FocusProcessor, samples_from_image
-    from cinelens.image import read_exr, write_exr, write_png
+    Depth of field and motion blur for any renderer's EXRs: colour and depth are found across
+    every part of the file (Blender, Arnold, RenderMan, Karma, Nuke names), the depth unit from
+    the file or the camera; the lens from the options, a USD camera (--camera, animated: its time
+    samples per frame) or cinelens's own EXR header.
+    """
+    from cinelens.focus import DEFAULT_MODE, MODES
+    from cinelens.focus.sequence import FocusJob, FramePattern, focus_file, split_camera
 
     t0 = time.perf_counter()
-    film = parse_choice("--film", film, FILMS)
-    mode = parse_choice("--mode", mode, MODES) if mode else DEFAULT_MODE
-    units = parse_choice("--depth-units", depth_units, UNITS_MM)
     if subpixel < 1 or subpixel > 8:
         raise OptionError("--subpixel", subpixel, "an integer 1..8")
-    device = parse_device(device)
-    stops = parse_stops("--exposure", exposure)
-    check_output(output)
-    path = str(input)
-    if not input.is_file():
-        raise ImageReadError(f"{path}: no such file")
-    deep = _is_deep(path)
-    meta_in: dict = {}
-    if deep:
-        buf = _load_deep(path, device)
-        meta_in = dict(buf.metadata)
-        width, height = buf.width_px, buf.height_px
-    else:
-        img = read_exr(path)
-        height, width = img.height, img.width
-        rgb = img.pixels[..., _channels(img, rgb_channels.split(","), "--rgb-channels", path)]
-        if len(rgb_channels.split(",")) != 3:
-            raise OptionError("--rgb-channels", rgb_channels, "three channel names, e.g. R,G,B")
-        z = img.pixels[..., _channels(img, [depth_channel], "--depth-channel", path)[0]].astype(np.float64)
-        mv = None
-        if motion_channels:
-            names = motion_channels.split(",")
-            if len(names) != 2:
-                raise OptionError("--motion-channels", motion_channels, "two channel names, e.g. MX,MY")
-            mv = img.pixels[..., _channels(img, names, "--motion-channels", path)] * parse_number(
-                "--motion-scale", motion_scale, positive=False
-            )
-    lens_meta = meta_in.get("lens", {}) if isinstance(meta_in.get("lens"), dict) else {}
-
-    def value(opt_text, option, key, positive_zero=False):
-        if opt_text is not None:
-            return parse_number(option, opt_text, allow_zero=positive_zero)
-        for k in (key, f"{key}_mm"):
-            if k in lens_meta:
-                return float(lens_meta[k])
-            if k in meta_in:
-                return float(meta_in[k])
-        raise OptionError(option, None, "a value (required for a flat EXR)")
-
-    F_mm = value(focal_length, "--focal-length", "focal_length")
-    n = value(f_stop, "--f-stop", "f_number", positive_zero=True)
-    U = value(focus_mm, "--focus", "focus_distance")
-    lens = Lens(F_mm, n, U)
-    if not deep:
-        buf = samples_from_image(
-            rgb,
-            z * UNITS_MM[units],
-            motion_px=mv,
-            source=path,
-            depth_channel=depth_channel,
-            focal_length_mm=F_mm,
-            device=device,
-        )
-    cam_meta = meta_in.get("camera", {}) if isinstance(meta_in.get("camera"), dict) else {}
-    if gate is None and "filmback_mm" in cam_meta:
-        gw, gh = (float(v) for v in cam_meta["filmback_mm"])
-    else:
-        gw, gh = parse_gate(gate or "36x24", width, height)
-    if "shutter" in cam_meta:
-        shutter = Shutter(*(float(v) for v in cam_meta["shutter"]))
-    else:
-        shutter = Shutter(*buf.shutter) if buf.shutter[1] > buf.shutter[0] else Shutter()
-    off = [float(v) for v in cam_meta.get("offset_mm", (0.0, 0.0))] if gate is None else [0.0, 0.0]
-    cam = Camera(lens, Filmback(gw, gh, width, height, off[0], off[1]), shutter)
-    proc = FocusProcessor(
-        mode=mode,
-        film=film,
+    cam_file, cam_prim = split_camera(camera) if camera else (None, None)
+    if cam_file is not None and not Path(cam_file).is_file():
+        raise InputError(f"--camera {camera}: no such file {cam_file}")
+    job = FocusJob(
+        focal_length_mm=parse_number("--focal-length", focal_length) if focal_length is not None else None,
+        f_number=parse_number("--f-stop", f_stop, allow_zero=True) if f_stop is not None else None,
+        focus_distance_mm=parse_number("--focus", focus_mm) if focus_mm is not None else None,
+        gate=gate,
+        rgb_channels=_names("--rgb-channels", rgb_channels, 3, "R,G,B"),
+        depth_channel=depth_channel,
+        depth_units=parse_choice("--depth-units", depth_units, UNITS_MM) if depth_units is not None else None,
+        motion_channels=_names("--motion-channels", motion_channels, 2, "MX,MY"),
+        motion_scale=parse_number("--motion-scale", motion_scale, positive=False),
+        camera=cam_file,
+        camera_prim=cam_prim,
+        mode=parse_choice("--mode", mode, MODES) if mode else DEFAULT_MODE,
+        film=parse_choice("--film", film, FILMS),
         psf=psf,
         depth_attenuation=depth_attenuation,
         normalise=normalise,
         subpixel=subpixel,
         cache_dir=str(cache_dir) if cache_dir else None,
+        device=parse_device(device),
+        preview=not no_preview,
+        exposure=parse_stops("--exposure", exposure),
     )
-    try:
-        res = proc(buf, cam)
-    except BudgetError as err:  # the PSF bank's estimate: name the flags that shaped it
-        given = [
-            f"{flag} {text}"
-            for flag, text in (
-                ("--f-stop", f_stop),
-                ("--focal-length", focal_length),
-                ("--focus", focus_mm),
-                ("--gate", gate),
+    in_pattern, out_pattern = FramePattern.parse(str(input)), FramePattern.parse(str(output))
+    if in_pattern is not None or out_pattern is not None:
+        from cinelens.cli.focus_sequence import run_sequence
+
+        if in_pattern is None:
+            raise OptionError(
+                "-o/--output", str(output), "a file name (the input is one file, not a pattern)"
             )
-            if text is not None
-        ]
-        if err.where.startswith("raster "):
-            raise err.at(f"--subpixel {subpixel}" if subpixel > 1 else path) from None
-        if err.where == "motion paths":
-            moving = f"--motion-channels {motion_channels}" if motion_channels else f"{path} (its motion)"
-            raise err.at(
-                moving + (f" with --motion-scale {motion_scale}" if motion_scale != "1" else "")
-            ) from None
-        raise err.at(", ".join(given) or f"{path} (its lens and depths)") from None
-    rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
-    if not np.isfinite(rgba).all():  # finite input whose sums overflow float32: refuse, write nothing
-        peak = float(buf.rgb.abs().max()) if len(buf) else 0.0
-        raise SampleError(
-            f"{path}: the result overflows float32 (the brightest colour value is {peak:g}); "
-            "expected colour values below about 1e30"
+        if out_pattern is None:
+            raise OptionError(
+                "-o/--output", str(output), "a pattern such as out/beauty.####.exr for a sequence"
+            )
+        if preview is not None:
+            raise OptionError(
+                "--preview", str(preview), "no --preview for a sequence (each frame's is <output>.png)"
+            )
+        check_output(Path(out_pattern.path(0).name))  # the extension only: the folder is created
+        run_sequence(ctx, in_pattern, out_pattern, job, frames, resume, overwrite, workers, scheduler, quiet)
+        return
+    check_output(output)
+    if resume or workers:
+        raise OptionError(
+            "--resume" if resume else "--workers", "with one file", "an input pattern (beauty.####.exr)"
         )
-    meta = dict(res.metadata, source=path)
-    write_exr(output, {"R,G,B,A": rgba}, meta)
-    written = [str(output)]
-    if not no_preview:
-        pv = preview or output.with_suffix(".png")
-        write_png(pv, rgba[..., :3], exposure=stops)
-        written.append(str(pv))
-    typer.echo(
-        f"focus: {width}x{height}, {F_mm:g} mm f/{n:g} focused at {U:g} mm, film {film}, mode {mode}, "
-        f"{len(res.bank.tables)} PSF tables, {time.perf_counter() - t0:.2f} s -> {', '.join(written)}"
-    )
+    frame = None
+    if frames is not None:  # one file: the camera's time
+        from cinelens.shot.frames import parse_frames
+
+        listed = parse_frames(frames)
+        if len(listed) != 1 or job.camera is None:
+            raise OptionError(
+                "--frames", frames, "an input pattern, or one frame (the camera's time) with --camera"
+            )
+        frame = listed[0]
+    out = focus_file(input, output, job, frame=frame, preview_path=preview)
+    if out.line and not quiet:
+        typer.echo(f"cinelens: {out.line}", err=True)
+    if not quiet:
+        s = out.summary
+        typer.echo(
+            f"focus: {s['width']}x{s['height']}, {s['focal_length_mm']:g} mm f/{s['f_number']:g} focused at "
+            f"{s['focus_distance_mm']:g} mm, film {job.film}, mode {job.mode}, {s['psf_tables']} PSF tables, "
+            f"{time.perf_counter() - t0:.2f} s -> {', '.join(out.paths.values())}"
+        )

@@ -281,3 +281,71 @@ def _get_metadata(spec) -> dict[str, Any]:
                 pass
         meta[attr.name[len(META_PREFIX) :]] = value
     return meta
+
+
+@dataclass
+class ExrPart:
+    """One part (OIIO subimage) of a multi-part EXR: its index, its name (``""`` if unnamed) and pixels."""
+
+    index: int
+    name: str
+    image: ExrImage
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return self.image.channels
+
+
+def read_exr_parts(path: str | os.PathLike) -> list[ExrPart]:
+    """Every part of a (multi-part) image, in file order: ``ImageInput.seek_subimage`` over the parts.
+
+    A single-part file gives one part. Each part's pixels are (H, W, C) float32 with that part's
+    channel names and ``cinelens:`` metadata. Every part must have the same width and height as
+    the first (Blender's, Nuke's and Karma's multi-part files do); another size is an
+    :class:`ImageReadError` naming the part.
+    """
+    oiio, inp, p = open_image(path)
+    parts: list[ExrPart] = []
+    try:
+        with reading(p):
+            k = 0
+            while inp.seek_subimage(k, 0):
+                spec = inp.spec()
+                name = str(spec.getattribute("oiio:subimagename") or "")
+                label = f"{p} (part {k}{' ' + repr(name) if name else ''})"
+                if spec.deep:
+                    raise ImageReadError(f"{label}: is a deep image; read it with cinelens.samples")
+                if parts and (spec.width, spec.height) != (parts[0].image.width, parts[0].image.height):
+                    first = parts[0].image
+                    raise ImageReadError(
+                        f"{label}: is {spec.width}x{spec.height} px, "
+                        f"part 0 is {first.width}x{first.height} px"
+                    )
+                _check_size(p, spec)
+                data = inp.read_image(k, 0, 0, spec.nchannels, oiio.FLOAT)
+                if data is None:
+                    raise ImageReadError(f"{label}: cannot read pixels: {oiio_error(inp)}")
+                pixels = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+                meta = _get_metadata(spec)
+                meta.update(_header_hints(spec))
+                parts.append(ExrPart(k, name, ExrImage(pixels, tuple(spec.channelnames), meta)))
+                k += 1
+    finally:
+        inp.close()
+    if not parts:
+        raise ImageReadError(f"{p}: cannot read: no image in the file")
+    return parts
+
+
+#: Header attributes (not ``cinelens:``) that say which program wrote a file; kept under ``header:``.
+_HINT_ATTRIBUTES = ("Software", "BlenderMultiChannel", "HostComputer", "renderer", "nuke/version")
+
+
+def _header_hints(spec) -> dict[str, Any]:
+    """The few standard header attributes that name the writing program: ``{"header:Software": ...}``."""
+    out = {}
+    for name in _HINT_ATTRIBUTES:
+        value = spec.getattribute(name)
+        if isinstance(value, str) and value:
+            out[f"header:{name}"] = value
+    return out

@@ -1,0 +1,140 @@
+"""``cinelens focus 'beauty.####.exr' -o 'out/beauty.####.exr'``: a whole sequence in one process.
+
+The frames are planned (:func:`~cinelens.focus.sequence.plan_sequence`: ``--frames`` or every file on
+disk, ``--resume`` skipping frames done with the same settings), run through
+:func:`cinelens.farm.run_frames` (in process, or ``--workers`` / ``--scheduler`` on dask) with
+``shot render``'s progress bar, and summed up: the steady-state time per frame beside the first.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+
+import typer
+
+from cinelens import farm
+from cinelens.cli.app import failure_line
+from cinelens.cli.render import FramesFailed, _check_output_folder, _with_progress
+from cinelens.errors import OptionError
+
+
+def _frame_numbers(text: str) -> list[int]:
+    from cinelens.shot.frames import parse_frames
+
+    listed = parse_frames(text)
+    if not all(float(f).is_integer() for f in listed):
+        raise OptionError("--frames", text, "whole frame numbers (the numbers in the file names)")
+    return [int(f) for f in listed]
+
+
+def run_sequence(
+    ctx, in_pattern, out_pattern, job, frames_text, resume, overwrite, workers, scheduler, quiet
+):
+    """Plan, run and sum up a sequence; :class:`FramesFailed` (exit 2, 1 for a bug) if frames failed."""
+    from pathlib import Path
+
+    from cinelens.focus.sequence import focus_frame, plan_sequence
+    from cinelens.shot.frames import format_frames
+
+    if resume and overwrite:
+        raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
+    if workers < 0:
+        raise OptionError("--workers", workers, "a number of worker processes >= 0")
+    frames = _frame_numbers(frames_text) if frames_text is not None else None
+    out_dir = Path(out_pattern.head).parent
+    _check_output_folder(out_dir, "-o/--output")
+    plan = plan_sequence(in_pattern, out_pattern, job, frames, resume=resume, overwrite=overwrite)
+    address = farm.scheduler_address(scheduler)
+    patterns = (in_pattern.text, out_pattern.text)
+    results = []
+    lines: list[str] = []
+
+    def report(r) -> None:
+        results.append(r)
+        if r.line and r.line not in lines:
+            lines.append(r.line)
+        if r.status == "failed":
+            where = r.paths.get("exr") or f"frame {r.frame:g}"
+            what = r.error.removeprefix(f"{where}: ")
+            typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
+
+    t0 = time.perf_counter()
+    if quiet or not sys.stderr.isatty():
+        farm.run_frames(
+            focus_frame,
+            plan.todo,
+            patterns,
+            job,
+            plan.key,
+            scheduler=address,
+            workers=workers,
+            on_result=report,
+        )
+    else:
+        _with_progress(focus_frame, plan.todo, patterns, job, plan.key, address, workers, report)
+    seconds = time.perf_counter() - t0
+    done = sorted((r for r in results if r.status == "done"), key=lambda r: r.frame)
+    failed = sorted(r.frame for r in results if r.status == "failed")
+    if not quiet:
+        for line in lines:
+            typer.echo(f"cinelens: {line}", err=True)
+        typer.echo(_summary(in_pattern.text, out_pattern.text, done, plan.skipped, failed, seconds, workers))
+    if failed:
+        again = shlex.join(
+            [
+                *_command(ctx),
+                in_pattern.text,
+                "-o",
+                out_pattern.text,
+                "--frames",
+                format_frames(failed),
+                "--resume",
+            ]
+        )
+        raise FramesFailed(
+            f"{len(failed)} of {len(plan.todo) + len(plan.skipped)} frames failed: {format_frames(failed)}; "
+            f"to process them again: {again}",
+            internal=any(r.internal for r in results if r.status == "failed"),
+        )
+
+
+def _summary(src, dst, done, skipped, failed, seconds, workers) -> str:
+    """``focus: 10 frames of a.####.exr (10 done, 0 skipped, 0 failed) in 4.1 s; ... -> out``."""
+    text = (
+        f"focus: {len(done) + len(skipped) + len(failed)} frames of {src} ({len(done)} done, "
+        f"{len(skipped)} skipped, {len(failed)} failed) in {seconds:.2f} s"
+    )
+    if done:
+        per = [r.summary["seconds"] for r in done]
+        text += f"; per frame: first {per[0]:.2f} s"
+        if len(per) > 1:
+            steady = sum(per[1:]) / (len(per) - 1)
+            text += f", then {steady:.2f} s"
+        if workers == 0:
+            reused = sum(bool(r.summary.get("bank_reused")) for r in done)
+            text += f"; PSF banks reused for {reused} of {len(done)} frames"
+    return text + f" -> {dst}"
+
+
+def _command(ctx) -> list[str]:
+    """``cinelens focus`` and the options given on the command line (not the input, output, frames)."""
+    args = ["cinelens", "focus"]
+    skip = {"input", "output", "frames", "resume", "overwrite", "quiet"}
+    for p in ctx.command.params:
+        if p.name in skip or not p.opts:
+            continue
+        source = ctx.get_parameter_source(p.name)
+        if source is None or source.name not in ("COMMANDLINE", "ENVIRONMENT"):
+            continue
+        value = ctx.params.get(p.name)
+        flag = max(p.opts, key=len)
+        if getattr(p, "is_flag", False) and not getattr(p, "secondary_opts", None):
+            if value:
+                args.append(flag)
+        elif getattr(p, "secondary_opts", None):
+            args.append(p.opts[0] if value else p.secondary_opts[0])
+        elif value is not None:
+            args += [flag, str(value)]
+    return args

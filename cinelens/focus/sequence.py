@@ -1,0 +1,711 @@
+"""``cinelens focus`` on files as renderers write them: one frame, or a whole sequence in one process.
+
+One frame (:func:`focus_file`): the input is a samples deep EXR (``cinelens trace``) or a flat EXR of
+any renderer, single- or multi-part; the colour and depth channels are found across the parts
+(:mod:`cinelens.image.exr_channels`), the depth unit comes from the file or the camera; the lens
+comes, value by value, from the options, else a USD camera at the frame's time, else the file's own
+cinelens header (``shot render`` and ``trace`` frames carry it). Every missing lens value is named in
+one error.
+
+A sequence (:func:`focus_frame`, once per frame, through :func:`cinelens.farm.run_frames`): the input
+and output are patterns (``beauty.####.exr``, ``beauty.%04d.exr``, :class:`FramePattern`); a frame
+number is the USD time code its lens is read at (as ``shot render`` names its frames). PSF banks are
+kept in process (:func:`cached_bank_builder`), so frames whose lens, raster and depth range are the
+same build their tables once; the disk cache (:mod:`.psf_bank`) serves the next process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import sys
+import time
+import traceback
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cinelens import __version__
+from cinelens.budget import BudgetError
+from cinelens.camera import FILM_FORMATS, Camera, Filmback, Lens, Shutter
+from cinelens.crashlog import write_crash_log
+from cinelens.errors import CinelensError, ImageReadError, InputError, OptionError, SampleError
+from cinelens.focus.image_input import samples_from_image
+from cinelens.focus.options import DEFAULT_MODE
+from cinelens.focus.processor import FocusProcessor, _build_bank
+from cinelens.image.exr_channels import DEPTH_UNITS_MM, ChannelChoice, depth_unit, detect_channels
+from cinelens.image.io import ExrPart, open_image, read_exr, read_exr_parts, write_exr, write_png
+
+#: The default gate width, mm (full-frame 35 mm still); the height follows the image's aspect.
+DEFAULT_GATE_WIDTH_MM = 36.0
+#: PSF banks kept in one process (:func:`cached_bank_builder`).
+BANK_CACHE_SIZE = 4
+
+# ----------------------------------------------------------------------------------------------
+# Sequence patterns
+
+_HASHES = re.compile(r"#+")
+_PRINTF = re.compile(r"%(0?)(\d*)d")
+
+
+@dataclass(frozen=True)
+class FramePattern:
+    """A frame-numbered path: ``beauty.####.exr`` or ``beauty.%04d.exr`` (``#`` / width = zero padding).
+
+    Attributes
+    ----------
+    text : str
+        The pattern as given.
+    head, tail : str
+        The path before and after the frame number.
+    width : int
+        Zero-padded width of the number (numbers with more digits are written as they are).
+    """
+
+    text: str
+    head: str
+    tail: str
+    width: int
+
+    @staticmethod
+    def parse(text: str) -> FramePattern | None:
+        """The pattern in ``text`` (the last ``#`` run or ``%0Nd`` in the file name), or None."""
+        s = str(text)
+        name_at = len(s) - len(Path(s).name)
+        found = [m for m in _HASHES.finditer(s) if m.start() >= name_at]
+        found += [m for m in _PRINTF.finditer(s) if m.start() >= name_at]
+        if not found:
+            return None
+        m = max(found, key=lambda m: m.start())
+        width = len(m.group(0)) if m.group(0).startswith("#") else int(m.group(2) or 1)
+        return FramePattern(s, s[: m.start()], s[m.end() :], width)
+
+    def path(self, frame: int) -> Path:
+        """The file of ``frame``: ``beauty.0012.exr``."""
+        sign = "-" if frame < 0 else ""
+        return Path(f"{self.head}{sign}{abs(int(frame)):0{self.width}d}{self.tail}")
+
+    def existing(self) -> list[int]:
+        """The frame numbers of the files on disk that match, in order."""
+        folder = Path(self.head).parent
+        head = Path(self.head).name
+        rx = re.compile(re.escape(head) + r"(-?\d+)" + re.escape(self.tail) + r"\Z")
+        if not folder.is_dir():
+            return []
+        frames = []
+        for p in folder.iterdir():
+            m = rx.match(p.name)
+            if m and len(m.group(1).lstrip("-")) >= self.width and p.is_file():
+                frames.append(int(m.group(1)))
+        return sorted(set(frames))
+
+    def with_suffix(self, suffix: str) -> FramePattern:
+        """The same pattern with another extension (previews: ``.png``)."""
+        return FramePattern(
+            self.text, self.head, str(Path("x" + self.tail).with_suffix(suffix))[1:], self.width
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# What to do
+
+
+@dataclass(frozen=True)
+class FocusJob:
+    """Everything ``cinelens focus`` was asked, parsed; the same for every frame (picklable).
+
+    Lens values given here (mm, f-number) override the camera's and the file's; ``None`` is "not
+    given". ``camera`` is a USD file and ``camera_prim`` its camera (None: the shot's render
+    camera). ``gate`` is the ``--gate`` text (parsed per frame against the image size).
+    """
+
+    focal_length_mm: float | None = None
+    f_number: float | None = None
+    focus_distance_mm: float | None = None
+    gate: str | None = None
+    rgb_channels: tuple[str, str, str] | None = None
+    depth_channel: str | None = None
+    depth_units: str | None = None
+    motion_channels: tuple[str, str] | None = None
+    motion_scale: float = 1.0
+    camera: str | None = None
+    camera_prim: str | None = None
+    mode: str = DEFAULT_MODE
+    film: str = "fixed-fov"
+    psf: str = "lommel"
+    depth_attenuation: bool = True
+    normalise: bool = True
+    subpixel: int = 1
+    cache_dir: str | None = None
+    device: str = "cpu"
+    preview: bool = True
+    exposure: float = 0.0
+
+    def pixel_key(self) -> dict:
+        """Every field that changes the output's pixels (``--resume``'s key)."""
+        d = {
+            k: v for k, v in self.__dict__.items() if k not in ("cache_dir", "device", "preview", "exposure")
+        }
+        d["preview"] = (self.preview, self.exposure)
+        return d
+
+    def processor(self) -> FocusProcessor:
+        return FocusProcessor(
+            mode=self.mode,
+            film=self.film,
+            psf=self.psf,
+            depth_attenuation=self.depth_attenuation,
+            normalise=self.normalise,
+            subpixel=self.subpixel,
+            cache_dir=self.cache_dir,
+            bank_builder=cached_bank_builder,
+        )
+
+
+@dataclass
+class FrameOutcome:
+    """One frame's result: ``status`` "done", "skipped" or "failed" (with a one-line ``error``).
+
+    ``seconds`` per stage (read, focus, write), ``summary`` the lens used and the PSF tables.
+    """
+
+    frame: float
+    status: str
+    paths: dict[str, str] = field(default_factory=dict)
+    error: str = ""
+    internal: bool = False
+    seconds: dict[str, float] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+    line: str = ""
+
+
+# ----------------------------------------------------------------------------------------------
+# PSF banks kept in process
+
+_BANKS: OrderedDict[str, Any] = OrderedDict()
+BANK_STATS = {"built": 0, "reused": 0}
+
+
+def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
+    """:class:`FocusProcessor`'s bank builder, with the last :data:`BANK_CACHE_SIZE` banks kept in process.
+
+    Keyed by every parameter the bank is built from (the lens, the sub-pixel filmback, the depth
+    range, the PSF model, film, offsets, model options, device): a frame with the same key gets the
+    very tables the first one built, so its pixels are the same as if it were rendered alone.
+    """
+    key = json.dumps(
+        [repr(lens), repr(filmback), float(dmin), float(dmax), opts.psf, opts.film, int(opts.offsets)]
+        + [sorted(dict(opts.psf_options).items()), str(device)],
+        default=str,
+    )
+    bank = _BANKS.get(key)
+    if bank is not None:
+        _BANKS.move_to_end(key)
+        BANK_STATS["reused"] += 1
+        return bank
+    bank = _build_bank(lens, filmback, dmin, dmax, opts, device)
+    BANK_STATS["built"] += 1
+    _BANKS[key] = bank
+    while len(_BANKS) > BANK_CACHE_SIZE:
+        _BANKS.popitem(last=False)
+    return bank
+
+
+# ----------------------------------------------------------------------------------------------
+# The camera of a USD shot, once per process
+
+_SHOTS: dict[tuple, Any] = {}
+
+
+def usd_camera(path: str, prim: str | None):
+    """The shot (read once per process) whose render camera (or ``prim``) gives the lens."""
+    from cinelens.shot import read_shot
+
+    st = Path(path).stat()
+    key = (str(path), prim, st.st_size, st.st_mtime_ns)  # an edited file is read again
+    if key not in _SHOTS:
+        if len(_SHOTS) >= 4:
+            _SHOTS.pop(next(iter(_SHOTS)))
+        _SHOTS[key] = read_shot(path, prim)
+    return _SHOTS[key]
+
+
+def split_camera(text: str) -> tuple[str, str | None]:
+    """``shot.usda:/World/Camera`` -> ``("shot.usda", "/World/Camera")``; ``shot.usda`` -> ``(…, None)``."""
+    s = str(text)
+    at = s.rfind(":/")
+    if at > 0 and not Path(s).is_file():
+        return s[:at], s[at + 1 :]
+    return s, None
+
+
+# ----------------------------------------------------------------------------------------------
+# One frame
+
+
+def parse_gate(text: str, width_px: int, height_px: int) -> tuple[float, float]:
+    """``36x24`` (mm), ``36`` (width; height from the image's aspect) or a film-format preset name."""
+    t = str(text).strip().lower()
+    if t in FILM_FORMATS:
+        f = FILM_FORMATS[t]
+        w_mm, h_mm = f.width_mm, f.height_mm
+    else:
+        parts = t.split("x")
+        if len(parts) not in (1, 2) or any(p.strip() == "" for p in parts):
+            raise OptionError(
+                "--gate",
+                text,
+                "WIDTHxHEIGHT in mm (e.g. 36x24), a width, or a preset: " + ", ".join(FILM_FORMATS),
+            )
+        w_mm = _number("--gate", parts[0])
+        if len(parts) == 1:
+            return w_mm, w_mm * height_px / width_px
+        h_mm = _number("--gate", parts[1])
+    if abs((w_mm / h_mm) / (width_px / height_px) - 1) > 0.01:
+        raise OptionError(
+            "--gate",
+            text,
+            f"a gate with the image's aspect ratio {width_px}x{height_px} "
+            f"({width_px / height_px:.4g}); give only the width (e.g. --gate {w_mm:g}) to fit it",
+        )
+    return w_mm, h_mm
+
+
+def _number(option: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise OptionError(option, text, "a number > 0") from None
+    if not (math.isfinite(v) and v > 0):
+        raise OptionError(option, text, "a number > 0")
+    return v
+
+
+@dataclass
+class _Flat:
+    """A flat image's planes, as read: colour (H, W, 3), depth in mm (H, W), motion px (H, W, 2)."""
+
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+    motion_px: np.ndarray | None
+    metadata: dict
+    choice: ChannelChoice
+    unit_text: str
+
+
+def _is_deep(path: str) -> bool:
+    _, inp, _ = open_image(path)
+    try:
+        return bool(inp.spec().deep)
+    finally:
+        inp.close()
+
+
+def _lens_from(job: FocusJob, meta: dict, camera, source: str) -> tuple[Lens, dict]:
+    """The lens: each value from the job, else the USD camera, else the file; every missing one at once."""
+    lens_meta = meta.get("lens") if isinstance(meta.get("lens"), dict) else {}
+    given = {
+        "focal_length_mm": job.focal_length_mm,
+        "f_number": job.f_number,
+        "focus_distance_mm": job.focus_distance_mm,
+    }
+    flags = {"focal_length_mm": "--focal-length", "f_number": "--f-stop", "focus_distance_mm": "--focus"}
+    values, sources, missing = {}, {}, []
+    for k, v in given.items():
+        if v is not None:
+            values[k], sources[k] = float(v), "option"
+        elif camera is not None:
+            values[k], sources[k] = float(getattr(camera.lens, k)), "camera"
+        elif isinstance(lens_meta.get(k, meta.get(k)), int | float):
+            values[k], sources[k] = float(lens_meta.get(k, meta.get(k))), "file"
+        else:
+            missing.append(flags[k])
+    if missing:
+        raise InputError(
+            f"{source}: no lens values in the file's header for {', '.join(missing)}: give "
+            f"{'them' if len(missing) > 1 else 'it'}, or --camera SHOT.usda[:/path/to/Camera]"
+        )
+    F, n, U = values["focal_length_mm"], values["f_number"], values["focus_distance_mm"]
+    lens = Lens(F, n, U, camera.lens.aperture) if camera is not None else Lens(F, n, U)
+    return lens, sources
+
+
+def _gate_from(job: FocusJob, meta: dict, camera, width: int, height: int):
+    """(gate width, height, offsets mm, where it came from): --gate, the camera, the file, else 36 mm wide.
+
+    The camera's gate is used whole where its aspect is the image's (within 1%), else its width
+    with the height from the image's aspect; the file's (a cinelens frame's) only where it fits.
+    """
+    if job.gate is not None:
+        gw, gh = parse_gate(job.gate, width, height)
+        return gw, gh, (0.0, 0.0), "option"
+    if camera is not None:
+        fb = camera.filmback
+        gw = float(fb.width_mm)
+        fits = abs((fb.width_mm / fb.height_mm) / (width / height) - 1) <= 0.01
+        return gw, float(fb.height_mm) if fits else gw * height / width, (0.0, 0.0), "camera"
+    cam_meta = meta.get("camera") if isinstance(meta.get("camera"), dict) else {}
+    for gate, off in ((cam_meta.get("filmback_mm"), cam_meta.get("offset_mm")), (meta.get("gate_mm"), None)):
+        if isinstance(gate, list) and len(gate) == 2:
+            gw, gh = (float(v) for v in gate)
+            if gw > 0 and gh > 0 and abs((gw / gh) / (width / height) - 1) <= 0.01:
+                return gw, gh, tuple(float(v) for v in (off or (0.0, 0.0))), "file"
+    return DEFAULT_GATE_WIDTH_MM, DEFAULT_GATE_WIDTH_MM * height / width, (0.0, 0.0), "default"
+
+
+def _unit_from(job: FocusJob, parts: list[ExrPart], choice: ChannelChoice, shot) -> tuple[float, str]:
+    """(mm per depth unit, how it reads in the line): --depth-units, the file, the camera's stage, else mm."""
+    if job.depth_units is not None:
+        return DEPTH_UNITS_MM[job.depth_units], job.depth_units
+    said = depth_unit(parts, choice.depth)
+    if said is not None:
+        return said[0], f"{said[1]} ({said[2]})"
+    if shot is not None:
+        k = float(shot.mm_per_unit)
+        names = [n for n, v in DEPTH_UNITS_MM.items() if abs(v / k - 1) < 1e-9]
+        return k, f"{names[0] if names else f'{k:g} mm units'} (the camera's scene units)"
+    return 1.0, "mm (assumed: neither the file nor a camera says; --depth-units to set it)"
+
+
+def _read_flat(path: str, job: FocusJob, shot) -> _Flat:
+    """Every part of a flat file; the colour, depth (to mm) and motion planes the job asks for."""
+    parts = read_exr_parts(path)
+    choice = detect_channels(
+        parts,
+        rgb=job.rgb_channels,
+        depth=job.depth_channel,
+        motion=job.motion_channels,
+        source=path,
+        names=("--rgb-channels", "--depth-channel", "--motion-channels"),
+    )
+    k_mm, unit_text = _unit_from(job, parts, choice, shot)
+
+    def plane(ref):
+        img = parts[ref.part].image
+        return img.pixels[..., img.channels.index(ref.name)]
+
+    rgb = np.stack([plane(r) for r in choice.rgb], axis=-1)
+    z_mm = plane(choice.depth).astype(np.float64) * k_mm
+    mv = None
+    if choice.motion is not None:
+        mv = np.stack([plane(r) for r in choice.motion], axis=-1) * np.float32(job.motion_scale)
+    return _Flat(rgb, z_mm, mv, dict(parts[0].image.metadata), choice, unit_text)
+
+
+def _flat_samples(flat: _Flat, path: str, job: FocusJob, lens: Lens):
+    """The flat image as samples: the one place :func:`samples_from_image` is called."""
+    # >>> samples_from_image: a flat image (RGB, depth mm, motion px) -> one sample per pixel.
+    return samples_from_image(
+        flat.rgb,
+        flat.depth_mm,
+        motion_px=flat.motion_px,
+        source=path,
+        depth_channel=flat.choice.depth.name,
+        focal_length_mm=lens.focal_length_mm,
+        device=job.device,
+    )
+    # <<< samples_from_image
+
+
+def focus_file(
+    input_path: str | Path,
+    output_path: str | Path,
+    job: FocusJob,
+    *,
+    frame: float | None = None,
+    extra_metadata: dict | None = None,
+    preview_path: str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> FrameOutcome:
+    """Refocus one file and write ``output_path`` (EXR: R, G, B, A + metadata) and its PNG preview.
+
+    Parameters
+    ----------
+    input_path, output_path : path
+    job : FocusJob
+    frame : float, optional
+        The USD time code of the camera's lens (a sequence's frame number); default the file's
+        ``cinelens:frame``, else the shot's first frame.
+    extra_metadata : dict, optional
+        Added to the output's metadata (the sequence's resume key).
+    preview_path : path, optional
+        The PNG preview (default: the output with ``.png``), when ``job.preview``.
+    progress : callable, optional
+        ``progress(stage)`` as each stage (read, focus, write) starts.
+
+    Returns
+    -------
+    FrameOutcome
+        ``status`` "done"; ``line`` the one-line description of the channels chosen (empty for a
+        samples file).
+
+    Raises
+    ------
+    CinelensError
+        One line naming the file and what is wrong (every missing lens value at once).
+    """
+    t0 = time.perf_counter()
+    clock = {"t": t0, "stage": ""}
+    out = FrameOutcome(float(frame) if frame is not None else 0.0, "done")
+
+    def stage(name: str) -> None:
+        now = time.perf_counter()
+        if clock["stage"]:
+            out.seconds[clock["stage"]] = round(now - clock["t"], 4)
+        clock.update(t=now, stage=name)
+        if progress and name:
+            progress(name)
+
+    path = str(input_path)
+    if not Path(path).is_file():
+        raise ImageReadError(f"{path}: no such file")
+    stage("read")
+    shot = usd_camera(job.camera, job.camera_prim) if job.camera else None
+    flat, deep_buf = None, None
+    if _is_deep(path):
+        from cinelens.samples.deepexr import read_deep_exr
+
+        deep_buf = read_deep_exr(path, device=job.device)
+        meta_in, width, height = dict(deep_buf.metadata), deep_buf.width_px, deep_buf.height_px
+    else:
+        flat = _read_flat(path, job, shot)
+        meta_in, (height, width) = flat.metadata, flat.rgb.shape[:2]
+    camera = None
+    if shot is not None:
+        t = frame if frame is not None else meta_in.get("frame", shot.start)
+        camera = shot.camera_at(float(t)).camera
+        out.frame = float(t)
+    elif frame is None and isinstance(meta_in.get("frame"), int | float):
+        out.frame = float(meta_in["frame"])
+    lens, lens_sources = _lens_from(job, meta_in, camera, path)
+    gw, gh, off, gate_source = _gate_from(job, meta_in, camera, width, height)
+    buf = deep_buf if flat is None else _flat_samples(flat, path, job, lens)
+    cam_meta = meta_in.get("camera") if isinstance(meta_in.get("camera"), dict) else {}
+    if flat is None and "shutter" in cam_meta:
+        shutter = Shutter(*(float(v) for v in cam_meta["shutter"]))
+    else:
+        shutter = Shutter(*buf.shutter) if buf.shutter[1] > buf.shutter[0] else Shutter()
+    cam = Camera(lens, Filmback(gw, gh, width, height, off[0], off[1]), shutter)
+    stage("focus")
+    reused = BANK_STATS["reused"]
+    try:
+        res = job.processor()(buf, cam)
+    except BudgetError as err:  # the PSF bank's estimate: name what shaped it
+        raise _located(err, job, path, lens_sources) from None
+    rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
+    if not np.isfinite(rgba).all():  # finite input whose sums overflow float32: refuse, write nothing
+        peak = float(buf.rgb.abs().max()) if len(buf) else 0.0
+        raise SampleError(
+            f"{path}: the result overflows float32 (the brightest colour value is {peak:g}); "
+            "expected colour values below about 1e30"
+        )
+    stage("write")
+    meta = dict(res.metadata, source=path)
+    meta["lens_source"] = {**lens_sources, "gate": gate_source}
+    if camera is not None:
+        meta["camera"] = f"{job.camera}:{shot.camera_path}"
+        meta["frame"] = out.frame
+    elif "frame" in meta_in:
+        meta["frame"] = meta_in["frame"]
+    if flat is not None:
+        ch = flat.choice
+        meta["channels"] = {
+            "rgb": [c.name for c in ch.rgb],
+            "depth": ch.depth.name,
+            "depth_part": ch.depth.part,
+            "depth_units": flat.unit_text.split(" ")[0],
+        }
+        out.line = "using " + ch.describe(flat.unit_text)
+    meta.update(extra_metadata or {})
+    output = Path(output_path)
+    write_exr(output, {"R,G,B,A": rgba}, meta)  # atomic: the file appears whole or not at all
+    out.paths["exr"] = str(output)
+    if job.preview:
+        pv = Path(preview_path) if preview_path else output.with_suffix(".png")
+        write_png(pv, rgba[..., :3], exposure=job.exposure)
+        out.paths["png"] = str(pv)
+    stage("")
+    out.summary = {
+        "width": width,
+        "height": height,
+        "focal_length_mm": float(lens.focal_length_mm),
+        "f_number": float(lens.f_number),
+        "focus_distance_mm": float(lens.focus_distance_mm),
+        "psf_tables": len(res.bank.tables),
+        "bank_reused": BANK_STATS["reused"] > reused,
+        "seconds": round(time.perf_counter() - t0, 4),
+    }
+    return out
+
+
+def _located(err: BudgetError, job: FocusJob, path: str, sources: dict) -> BudgetError:
+    if err.where.startswith("raster "):
+        return err.at(f"--subpixel {job.subpixel}" if job.subpixel > 1 else path)
+    if err.where == "motion paths":
+        moving = f"--motion-channels {','.join(job.motion_channels)}" if job.motion_channels else path
+        return err.at(
+            moving + (f" with --motion-scale {job.motion_scale:g}" if job.motion_scale != 1 else "")
+        )
+    given = [
+        f"{flag} {value:g}"
+        for flag, value in (
+            ("--f-stop", job.f_number),
+            ("--focal-length", job.focal_length_mm),
+            ("--focus", job.focus_distance_mm),
+        )
+        if value is not None
+    ]
+    if job.gate is not None:
+        given.append(f"--gate {job.gate}")
+    if "camera" in sources.values():
+        given.append(f"--camera {job.camera}")
+    return err.at(", ".join(given) or f"{path} (its lens and depths)")
+
+
+# ----------------------------------------------------------------------------------------------
+# A sequence
+
+
+def sequence_key(input_pattern: str, job: FocusJob) -> str:
+    """A digest of cinelens's version, every pixel-changing option and the camera's USD layers."""
+    h = hashlib.sha256(__version__.encode())
+    h.update(json.dumps(job.pixel_key(), sort_keys=True, default=str).encode())
+    if job.camera:
+        from cinelens.shot.digest import shot_digest
+
+        h.update(shot_digest(job.camera).encode())
+    return h.hexdigest()[:32]
+
+
+def frame_key(key: str, input_file: Path, frame: int) -> str:
+    """The sequence key with this frame's number and its input file's size and modification time."""
+    st = input_file.stat()
+    return hashlib.sha256(f"{key}|{frame}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:32]
+
+
+def frame_is_done(output: Path, key: str, preview: bool) -> bool:
+    """True when ``output`` reads back whole, finite, with this frame's key (and its PNG exists)."""
+    if not output.is_file() or (preview and not output.with_suffix(".png").is_file()):
+        return False
+    try:
+        img = read_exr(output)
+    except CinelensError:
+        return False
+    return img.metadata.get("focus_key") == key and bool(np.isfinite(img.pixels).all())
+
+
+@dataclass(frozen=True)
+class SequencePlan:
+    """The frames of a sequence: those to process and those ``--resume`` skips (their keys agree)."""
+
+    todo: list[int]
+    skipped: list[int]
+    key: str
+
+
+def plan_sequence(
+    input_pattern: FramePattern,
+    output_pattern: FramePattern,
+    job: FocusJob,
+    frames: list[int] | None,
+    *,
+    resume: bool,
+    overwrite: bool,
+) -> SequencePlan:
+    """Which frames to process: ``frames`` (``--frames``) or every input file on disk.
+
+    Raises
+    ------
+    InputError
+        No input frame; a named frame whose file is missing; output files that exist without
+        ``--resume`` / ``--overwrite``.
+    """
+    if frames is None:
+        frames = input_pattern.existing()
+        if not frames:
+            raise InputError(f"{input_pattern.text}: no file matches the pattern")
+    else:
+        missing = [f for f in frames if not input_pattern.path(f).is_file()]
+        if missing:
+            more = f" and {len(missing) - 1} other frame(s)" if len(missing) > 1 else ""
+            raise ImageReadError(f"{input_pattern.path(missing[0])}: no such file (--frames){more}")
+    if input_pattern.head == output_pattern.head and input_pattern.tail == output_pattern.tail:
+        raise OptionError("-o/--output", output_pattern.text, "a pattern other than the input's")
+    key = sequence_key(input_pattern.text, job)
+    todo, skipped, existing = [], [], []
+    for f in frames:
+        out = output_pattern.path(f)
+        if resume and frame_is_done(out, frame_key(key, input_pattern.path(f), f), job.preview):
+            skipped.append(f)
+            continue
+        if out.exists() and not (resume or overwrite):
+            existing.append(f)
+        todo.append(f)
+    if existing:
+        raise InputError(
+            f"{output_pattern.path(existing[0])} and {len(existing) - 1} other frame file(s) exist: pass "
+            "--resume to keep finished frames or --overwrite to process them again"
+        )
+    return SequencePlan(todo, skipped, key)
+
+
+def focus_frame(
+    frame: int,
+    patterns: tuple[str, str],
+    job: FocusJob,
+    key: str,
+    progress: Callable[[float, str], None] | None = None,
+) -> FrameOutcome:
+    """One frame of a sequence (``farm.run_frames``'s function); never raises for a bad frame.
+
+    Parameters
+    ----------
+    frame : int
+        The frame number: in the file names, and the USD time code of the camera's lens.
+    patterns : (str, str)
+        The input and output patterns.
+    job : FocusJob
+    key : str
+        :func:`sequence_key`; the frame's own key (:func:`frame_key`) goes into its metadata.
+    progress : callable, optional
+        ``progress(frame, stage)`` as each stage starts.
+
+    Returns
+    -------
+    FrameOutcome
+        "done", or "failed" with a one-line error (KeyboardInterrupt still propagates; no partial
+        file is left, the writes being atomic).
+    """
+    src = FramePattern.parse(patterns[0]).path(frame)
+    dst = FramePattern.parse(patterns[1]).path(frame)
+    try:
+        out = focus_file(
+            src,
+            dst,
+            job,
+            frame=frame,
+            extra_metadata={"focus_key": frame_key(key, src, frame), "complete": 1},
+            progress=(lambda s: progress(frame, s)) if progress else None,
+        )
+        out.frame = frame
+        return out
+    except KeyboardInterrupt:
+        raise
+    except CinelensError as e:
+        return FrameOutcome(frame, "failed", {"exr": str(dst)}, " ".join(str(e).split()))
+    except OSError as e:  # disk full, permissions: outside the library's own checks
+        where = f"{e.filename}: " if e.filename else ""
+        return FrameOutcome(frame, "failed", {"exr": str(dst)}, f"{where}{e.strerror or e}")
+    except Exception as e:  # a bug: keep going with the other frames, say where its traceback is
+        tb = traceback.extract_tb(e.__traceback__)[-1]
+        log = write_crash_log(e, sys.argv[1:], where=f"{src}, frame {frame}")
+        error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})" + (
+            f"; the traceback is in {log}" if log else ""
+        )
+        return FrameOutcome(frame, "failed", {"exr": str(dst)}, error, internal=True)
