@@ -203,9 +203,8 @@ def focus(
                 "--frames", frames, "an input pattern, or one frame (the camera's time) with --camera"
             )
         frame = listed[0]
-    out = focus_file(input, output, job, frame=frame, preview_path=preview)
-    if out.line and not quiet:
-        typer.echo(f"cinelens: {out.line}", err=True)
+    say = None if quiet else (lambda line: typer.echo(f"cinelens: {line}", err=True))
+    out = focus_file(input, output, job, frame=frame, preview_path=preview, announce=say)
     if not quiet:
         s = out.summary
         typer.echo(

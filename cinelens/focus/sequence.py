@@ -422,6 +422,7 @@ def focus_file(
     extra_metadata: dict | None = None,
     preview_path: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
+    announce: Callable[[str], None] | None = None,
 ) -> FrameOutcome:
     """Refocus one file and write ``output_path`` (EXR: R, G, B, A + metadata) and its PNG preview.
 
@@ -438,6 +439,9 @@ def focus_file(
         The PNG preview (default: the output with ``.png``), when ``job.preview``.
     progress : callable, optional
         ``progress(stage)`` as each stage (read, focus, write) starts.
+    announce : callable, optional
+        Called with the line that says which channels and depth unit were chosen, as soon as they
+        are (before any error about their values).
 
     Returns
     -------
@@ -476,6 +480,9 @@ def focus_file(
     else:
         flat = _read_flat(path, job, shot)
         meta_in, (height, width) = flat.metadata, flat.rgb.shape[:2]
+        out.line = "using " + flat.choice.describe(flat.unit_text)
+        if announce:
+            announce(out.line)
     camera = None
     if shot is not None:
         t = frame if frame is not None else meta_in.get("frame", shot.start)
@@ -521,7 +528,6 @@ def focus_file(
             "depth_part": ch.depth.part,
             "depth_units": flat.unit_text.split(" ")[0],
         }
-        out.line = "using " + ch.describe(flat.unit_text)
     meta.update(extra_metadata or {})
     output = Path(output_path)
     write_exr(output, {"R,G,B,A": rgba}, meta)  # atomic: the file appears whole or not at all
