@@ -118,8 +118,11 @@ def test_the_command_says_what_it_chose_and_the_flags_still_override(tmp_path):
     path = write_parts(tmp_path / "rm.exr", _layout("renderman"))
     r = runner.invoke(app, ["focus", str(path), *LENS, "-o", str(tmp_path / "o.exr")])
     assert r.exit_code == 2  # 3 mm depths: inside the 50 mm focal length, the unit is not said
-    assert "cinelens: using RGB R,G,B and depth z in mm (assumed" in r.output
-    assert "a depth inside the focal length 50 mm in channel 'z'" in r.output
+    assert r.stdout == ""
+    assert r.stderr.strip().endswith(
+        "have a depth inside the focal length 50 mm in channel 'z' (first at x=0, y=0) (depth read as mm: "
+        "assumed: neither the file nor a camera says; --depth-units to set it)"
+    )
     r = runner.invoke(app, ["focus", str(path), *LENS, "--depth-units", "m", "-o", str(tmp_path / "o.exr")])
     assert r.exit_code == 0, r.output
     assert "cinelens: using RGB R,G,B and depth z in m\n" in r.output

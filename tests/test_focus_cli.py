@@ -71,8 +71,10 @@ def test_bad_depths_are_one_line_errors(tmp_path, z_value, message):
     src = _beauty(tmp_path, depth_m=z)
     r = runner.invoke(app, ["focus", str(src), "--depth-units", "m", *LENS, "-o", str(tmp_path / "o.exr")])
     assert r.exit_code == 2
-    line = r.output.strip()
-    assert "\n" not in line and line.startswith("cinelens: error:") and re.search(message, line), line
+    errors = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and errors[0].startswith("cinelens: error:") and re.search(message, errors[0]), (
+        r.output
+    )
     assert not (tmp_path / "o.exr").exists()
 
 

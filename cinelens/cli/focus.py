@@ -168,6 +168,16 @@ def focus(
         device=parse_device(device),
         preview=not no_preview,
         exposure=parse_stops("--exposure", exposure),
+        given=tuple(
+            (flag, str(text))
+            for flag, text in (
+                ("--f-stop", f_stop),
+                ("--focal-length", focal_length),
+                ("--focus", focus_mm),
+                ("--gate", gate),
+            )
+            if text is not None
+        ),
     )
     in_pattern, out_pattern = FramePattern.parse(str(input)), FramePattern.parse(str(output))
     if in_pattern is not None or out_pattern is not None:
@@ -203,8 +213,9 @@ def focus(
                 "--frames", frames, "an input pattern, or one frame (the camera's time) with --camera"
             )
         frame = listed[0]
-    say = None if quiet else (lambda line: typer.echo(f"cinelens: {line}", err=True))
-    out = focus_file(input, output, job, frame=frame, preview_path=preview, announce=say)
+    out = focus_file(input, output, job, frame=frame, preview_path=preview)
+    if out.line and not quiet:
+        typer.echo(f"cinelens: {out.line}")
     if not quiet:
         s = out.summary
         typer.echo(

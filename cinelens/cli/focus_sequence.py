@@ -79,7 +79,7 @@ def run_sequence(
     failed = sorted(r.frame for r in results if r.status == "failed")
     if not quiet:
         for line in lines:
-            typer.echo(f"cinelens: {line}", err=True)
+            typer.echo(f"cinelens: {line}")
         typer.echo(_summary(in_pattern.text, out_pattern.text, done, plan.skipped, failed, seconds, workers))
     if failed:
         again = shlex.join(

@@ -35,7 +35,7 @@ from cinelens import __version__
 from cinelens.budget import BudgetError
 from cinelens.camera import FILM_FORMATS, Camera, Filmback, Lens, Shutter
 from cinelens.crashlog import write_crash_log
-from cinelens.errors import CinelensError, ImageReadError, InputError, OptionError, SampleError
+from cinelens.errors import CinelensError, ImageReadError, InputError, LensError, OptionError, SampleError
 from cinelens.focus.image_input import samples_from_image
 from cinelens.focus.options import DEFAULT_MODE
 from cinelens.focus.processor import FocusProcessor, _build_bank
@@ -44,6 +44,8 @@ from cinelens.image.io import ExrPart, open_image, read_exr, read_exr_parts, wri
 
 #: The default gate width, mm (full-frame 35 mm still); the height follows the image's aspect.
 DEFAULT_GATE_WIDTH_MM = 36.0
+#: What the channel line and depth errors say when neither the file nor a camera gives the depth unit.
+ASSUMED_UNIT = "assumed: neither the file nor a camera says"
 #: PSF banks kept in one process (:func:`cached_bank_builder`).
 BANK_CACHE_SIZE = 4
 
@@ -146,6 +148,8 @@ class FocusJob:
     device: str = "cpu"
     preview: bool = True
     exposure: float = 0.0
+    #: The lens flags as typed, ``(("--f-stop", "6e-5"), ...)``: named as they were in a budget error.
+    given: tuple[tuple[str, str], ...] = ()
 
     def pixel_key(self) -> dict:
         """Every field that changes the output's pixels (``--resume``'s key)."""
@@ -370,7 +374,7 @@ def _unit_from(job: FocusJob, parts: list[ExrPart], choice: ChannelChoice, shot)
         k = float(shot.mm_per_unit)
         names = [n for n, v in DEPTH_UNITS_MM.items() if abs(v / k - 1) < 1e-9]
         return k, f"{names[0] if names else f'{k:g} mm units'} (the camera's scene units)"
-    return 1.0, "mm (assumed: neither the file nor a camera says; --depth-units to set it)"
+    return 1.0, f"mm ({ASSUMED_UNIT}; --depth-units to set it)"
 
 
 def _read_flat(path: str, job: FocusJob, shot) -> _Flat:
@@ -422,7 +426,6 @@ def focus_file(
     extra_metadata: dict | None = None,
     preview_path: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
-    announce: Callable[[str], None] | None = None,
 ) -> FrameOutcome:
     """Refocus one file and write ``output_path`` (EXR: R, G, B, A + metadata) and its PNG preview.
 
@@ -439,9 +442,6 @@ def focus_file(
         The PNG preview (default: the output with ``.png``), when ``job.preview``.
     progress : callable, optional
         ``progress(stage)`` as each stage (read, focus, write) starts.
-    announce : callable, optional
-        Called with the line that says which channels and depth unit were chosen, as soon as they
-        are (before any error about their values).
 
     Returns
     -------
@@ -481,8 +481,6 @@ def focus_file(
         flat = _read_flat(path, job, shot)
         meta_in, (height, width) = flat.metadata, flat.rgb.shape[:2]
         out.line = "using " + flat.choice.describe(flat.unit_text)
-        if announce:
-            announce(out.line)
     camera = None
     if shot is not None:
         t = frame if frame is not None else meta_in.get("frame", shot.start)
@@ -492,7 +490,14 @@ def focus_file(
         out.frame = float(meta_in["frame"])
     lens, lens_sources = _lens_from(job, meta_in, camera, path)
     gw, gh, off, gate_source = _gate_from(job, meta_in, camera, width, height)
-    buf = deep_buf if flat is None else _flat_samples(flat, path, job, lens)
+    buf = deep_buf
+    if flat is not None:
+        try:
+            buf = _flat_samples(flat, path, job, lens)
+        except (SampleError, LensError) as err:  # depths out of range: say when their unit was assumed
+            if ASSUMED_UNIT not in flat.unit_text:
+                raise
+            raise type(err)(f"{err} (depth read as mm: {ASSUMED_UNIT}; --depth-units to set it)") from None
     cam_meta = meta_in.get("camera") if isinstance(meta_in.get("camera"), dict) else {}
     if flat is None and "shutter" in cam_meta:
         shutter = Shutter(*(float(v) for v in cam_meta["shutter"]))
@@ -554,21 +559,15 @@ def _located(err: BudgetError, job: FocusJob, path: str, sources: dict) -> Budge
     if err.where.startswith("raster "):
         return err.at(f"--subpixel {job.subpixel}" if job.subpixel > 1 else path)
     if err.where == "motion paths":
-        moving = f"--motion-channels {','.join(job.motion_channels)}" if job.motion_channels else path
+        moving = (
+            f"--motion-channels {','.join(job.motion_channels)}"
+            if job.motion_channels
+            else f"{path} (its motion)"
+        )
         return err.at(
             moving + (f" with --motion-scale {job.motion_scale:g}" if job.motion_scale != 1 else "")
         )
-    given = [
-        f"{flag} {value:g}"
-        for flag, value in (
-            ("--f-stop", job.f_number),
-            ("--focal-length", job.focal_length_mm),
-            ("--focus", job.focus_distance_mm),
-        )
-        if value is not None
-    ]
-    if job.gate is not None:
-        given.append(f"--gate {job.gate}")
+    given = [f"{flag} {text}" for flag, text in job.given]
     if "camera" in sources.values():
         given.append(f"--camera {job.camera}")
     return err.at(", ".join(given) or f"{path} (its lens and depths)")
