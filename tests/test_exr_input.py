@@ -72,6 +72,8 @@ def _layout(kind: str):
         vl.update({f"ViewLayer.Combined.{c}": p for c, p in zip("RGBA", (r, g, b, a), strict=True)})
         vl.update({"ViewLayer.Depth.Z": z, "Other.Depth.Z": z * 2})
         return [("", vl)]
+    if kind == "blender-short-names":  # the layer name on the parts only
+        return [("ViewLayer.Combined", {"R": r, "G": g, "B": b, "A": a}), ("ViewLayer.Depth", {"Z": z})]
     if kind == "blender-multipart":
         combined = {f"ViewLayer.Combined.{c}": p for c, p in zip("RGBA", (r, g, b, a), strict=True)}
         return [("ViewLayer.Combined", combined), ("ViewLayer.Depth", {"ViewLayer.Depth.Z": z})]
@@ -85,6 +87,7 @@ def _layout(kind: str):
         ("renderman", ("R", "G", "B"), "A", "z", 0),
         ("karma", ("C.r", "C.g", "C.b"), "C.a", "depth", 0),
         ("nuke", ("R", "G", "B"), "A", "Z", 1),
+        ("blender-short-names", ("R", "G", "B"), "A", "Z", 1),
         (
             "blender-multilayer",
             tuple(f"ViewLayer.Combined.{c}" for c in "RGB"),

@@ -198,3 +198,37 @@ def test_pattern_errors(sequence):
     assert r.exit_code == 2 and "nothing.####.exr: no file matches the pattern" in r.output
     r = _run(d / "beauty.####.exr", "--camera", d / "nope.usda", "-o", d / "x" / "n.####.exr")
     assert r.exit_code == 2 and "--camera" in r.output and "no such file" in r.output
+    (d / "empty.usda").write_text("#usda 1.0\n")
+    r = _run(d / "beauty.####.exr", "--camera", d / "empty.usda", "-o", d / "x" / "n.####.exr")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1 and "empty.usda" in lines[0], r.output
+    assert not list((d / "x").glob("*.exr"))
+
+
+@pytest.mark.parametrize(
+    "text,frame,path",
+    [
+        ("a/beauty.####.exr", 12, "a/beauty.0012.exr"),
+        ("a/beauty.#.exr", 12, "a/beauty.12.exr"),
+        ("a/beauty.%04d.exr", 1001, "a/beauty.1001.exr"),
+        ("a/beauty_%d.exr", 7, "a/beauty_7.exr"),
+        ("a/beauty.####.exr", 12345, "a/beauty.12345.exr"),
+        ("a/beauty.####.exr", -3, "a/beauty.-0003.exr"),
+        ("v#/beauty.##.exr", 5, "v#/beauty.05.exr"),  # only the file name is a pattern
+    ],
+)
+def test_frame_patterns(text, frame, path):
+    from cinelens.focus.sequence import FramePattern
+
+    assert str(FramePattern.parse(text).path(frame)) == path
+
+
+def test_frame_patterns_find_the_files_on_disk(tmp_path):
+    from cinelens.focus.sequence import FramePattern
+
+    for name in ("b.0001.exr", "b.0010.exr", "b.12345.exr", "b.001.exr", "b.0002.exr.tmp", "c.0003.exr"):
+        (tmp_path / name).write_bytes(b"")
+    assert FramePattern.parse(str(tmp_path / "b.####.exr")).existing() == [1, 10, 12345]
+    assert FramePattern.parse(str(tmp_path / "b.%03d.exr")).existing() == [1, 10, 12345]
+    assert FramePattern.parse(str(tmp_path / "nope" / "b.####.exr")).existing() == []
+    assert FramePattern.parse(str(tmp_path / "b.exr")) is None

@@ -629,7 +629,7 @@ def plan_sequence(
     ------
     InputError
         No input frame; a named frame whose file is missing; output files that exist without
-        ``--resume`` / ``--overwrite``.
+        ``--resume`` / ``--overwrite``; a ``--camera`` shot that cannot be read (ShotError).
     """
     if frames is None:
         frames = input_pattern.existing()
@@ -642,6 +642,8 @@ def plan_sequence(
             raise ImageReadError(f"{input_pattern.path(missing[0])}: no such file (--frames){more}")
     if input_pattern.head == output_pattern.head and input_pattern.tail == output_pattern.tail:
         raise OptionError("-o/--output", output_pattern.text, "a pattern other than the input's")
+    if job.camera:  # a shot that cannot be read is one line now, not one failure per frame
+        usd_camera(job.camera, job.camera_prim)
     key = sequence_key(input_pattern.text, job)
     todo, skipped, existing = [], [], []
     for f in frames:

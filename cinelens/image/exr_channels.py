@@ -243,7 +243,8 @@ def depth_unit(parts: Sequence[ExrPart], depth: ChannelRef) -> tuple[float, str,
             return DEPTH_UNITS_MM[unit], unit, "the file's cinelens:depth_units"
     if _is_cinelens_frame(parts) and depth.name == "Z":
         return 1.0, "mm", "a cinelens frame"
-    blender = depth.name.endswith(".Depth.Z") or any(
+    qualified = f"{depth.part_name}.{depth.name}" if depth.part_name and "." not in depth.name else depth.name
+    blender = qualified.endswith(".Depth.Z") or any(
         "blender" in str(m.get("header:Software", "")).lower() or "header:BlenderMultiChannel" in m
         for m in metas
     )
