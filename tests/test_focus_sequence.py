@@ -194,6 +194,14 @@ def test_pattern_errors(sequence):
     d, shot = sequence
     r = _run(d / "beauty.####.exr", "--camera", shot, "-o", d / "single.exr")
     assert r.exit_code == 2 and "-o/--output" in r.output and "pattern" in r.output
+    r = _run(d / "beauty.####.exr", "--camera", shot, "-o", d / "x" / "n.####.png")
+    assert (
+        r.exit_code == 2
+        and "-o/--output: invalid value" in r.output
+        and "a pattern ending in .exr" in r.output
+    )
+    r = _run(d / "beauty.1001.exr", "--camera", shot, "-o", d / "x" / "n.####.exr")
+    assert r.exit_code == 2 and "a file name (the input is one file, not a pattern)" in r.output
     r = _run(d / "nothing.####.exr", "--camera", shot, "-o", d / "x" / "n.####.exr")
     assert r.exit_code == 2 and "nothing.####.exr: no file matches the pattern" in r.output
     r = _run(d / "beauty.####.exr", "--camera", d / "nope.usda", "-o", d / "x" / "n.####.exr")

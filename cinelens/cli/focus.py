@@ -195,7 +195,8 @@ def focus(
             raise OptionError(
                 "--preview", str(preview), "no --preview for a sequence (each frame's is <output>.png)"
             )
-        check_output(Path(out_pattern.path(0).name))  # the extension only: the folder is created
+        if not out_pattern.tail.lower().endswith(".exr"):
+            raise OptionError("-o/--output", str(output), "a pattern ending in .exr")
         run_sequence(ctx, in_pattern, out_pattern, job, frames, resume, overwrite, workers, scheduler, quiet)
         return
     check_output(output)

@@ -483,7 +483,9 @@ def focus_file(
         out.line = "using " + flat.choice.describe(flat.unit_text)
     camera = None
     if shot is not None:
-        t = frame if frame is not None else meta_in.get("frame", shot.start)
+        t = frame
+        if t is None:
+            t = meta_in["frame"] if isinstance(meta_in.get("frame"), int | float) else shot.start
         camera = shot.camera_at(float(t)).camera
         out.frame = float(t)
     elif frame is None and isinstance(meta_in.get("frame"), int | float):
