@@ -13,7 +13,16 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import UNITS_MM, check_output, parse_choice, parse_device, parse_number, parse_stops
+from cinelens.cli._common import (
+    UNITS_MM,
+    check_output,
+    json_option,
+    parse_choice,
+    parse_device,
+    parse_number,
+    parse_stops,
+    print_result,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
@@ -129,6 +138,7 @@ def focus(
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     max_memory: str = max_memory_option(),
+    as_json: bool = json_option(),
 ) -> None:
     """Defocus an image or a sequence through a lens (P&C 1981 focus processor, eq. (20)).
 
@@ -197,7 +207,9 @@ def focus(
             )
         if not out_pattern.tail.lower().endswith(".exr"):
             raise OptionError("-o/--output", str(output), "a pattern ending in .exr")
-        run_sequence(ctx, in_pattern, out_pattern, job, frames, resume, overwrite, workers, scheduler, quiet)
+        run_sequence(
+            ctx, in_pattern, out_pattern, job, frames, resume, overwrite, workers, scheduler, quiet, as_json
+        )
         return
     check_output(output)
     if resume or workers:
@@ -215,12 +227,33 @@ def focus(
             )
         frame = listed[0]
     out = focus_file(input, output, job, frame=frame, preview_path=preview)
-    if out.line and not quiet:
+    s = out.summary
+    text = (
+        f"focus: {s['width']}x{s['height']}, {s['focal_length_mm']:g} mm f/{s['f_number']:g} focused at "
+        f"{s['focus_distance_mm']:g} mm, film {job.film}, mode {job.mode}, {s['psf_tables']} PSF tables, "
+        f"{time.perf_counter() - t0:.2f} s -> {', '.join(out.paths.values())}"
+    )
+    if out.line and not (quiet or as_json):
         typer.echo(f"cinelens: {out.line}")
-    if not quiet:
-        s = out.summary
-        typer.echo(
-            f"focus: {s['width']}x{s['height']}, {s['focal_length_mm']:g} mm f/{s['f_number']:g} focused at "
-            f"{s['focus_distance_mm']:g} mm, film {job.film}, mode {job.mode}, {s['psf_tables']} PSF tables, "
-            f"{time.perf_counter() - t0:.2f} s -> {', '.join(out.paths.values())}"
-        )
+    if quiet and not as_json:
+        return
+    result = {
+        "command": "focus",
+        "input": str(input),
+        "outputs": {
+            "image": out.paths["exr"],
+            **({"preview": out.paths["png"]} if "png" in out.paths else {}),
+        },
+        "resolution": [s["width"], s["height"]],
+        "focal_length_mm": s["focal_length_mm"],
+        "f_stop": s["f_number"],
+        "focus_distance_mm": s["focus_distance_mm"],
+        "gate_mm": s["gate_mm"],
+        "lens_source": s["lens_source"],
+        "channels": s.get("channels"),
+        "chosen": out.line or None,
+        "film": job.film,
+        "mode": job.mode,
+        "psf_tables": s["psf_tables"],
+    }
+    print_result(as_json, text, result)

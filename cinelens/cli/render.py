@@ -22,7 +22,13 @@ from rich.progress import (
 from rich.table import Table
 
 from cinelens import farm
-from cinelens.cli._common import parse_choice, parse_device, parse_number, parse_resolution
+from cinelens.cli._common import (
+    default_output_folder,
+    parse_choice,
+    parse_device,
+    parse_number,
+    parse_resolution,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import failure_line
 from cinelens.cli.shot import shot_app
@@ -49,7 +55,7 @@ def render(
     ctx: typer.Context,
     shot: str = typer.Argument(..., help="The shot (.usda)."),
     output: Path | None = typer.Option(
-        None, "--output", "-o", help="Output folder (default: render/<shot>)."
+        None, "--output", "-o", help="Output folder, created if missing (default: render/<shot>)."
     ),
     frames: str | None = typer.Option(None, "--frames", "-f", help="Frames: 12, 1-48, 1-48x2 or 1,5,9-12."),
     resolution: str | None = typer.Option(None, "--resolution", "-r", help="WIDTHxHEIGHT, e.g. 512x512."),
@@ -73,7 +79,9 @@ def render(
     aa_levels: int = typer.Option(2, "--aa-levels", help="Adaptive antialiasing depth of the tracer (0-8)."),
     max_memory: str | None = max_memory_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print the summary as one JSON object: the files written, timings per stage."
+    ),
 ) -> None:
     """Render a shot: for each frame trace -> focus (depth of field, motion blur) -> filters -> write.
 
@@ -110,7 +118,7 @@ def render(
         compositing = parse_choice("--compositing", compositing, MODES)
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
-    out_dir = output or Path("render") / Path(shot).stem
+    out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),
         resolution=res,
@@ -152,7 +160,14 @@ def render(
         _with_progress(render_frame, todo, shot, options, key, address, workers, report)
     summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
     if as_json:
-        typer.echo(json.dumps(summary.as_json()))
+        data = summary.as_json()
+        written = [r for r in summary.frames if r.status == "rendered"]
+        data["outputs"] = {  # what this run wrote, by kind (every command's --json names its outputs)
+            "frames": [r.paths.get("exr") for r in written],
+            "previews": [r.paths.get("png") for r in written],
+            **{k: data[k] for k in ("contact_sheet", "preview") if data[k]},
+        }
+        typer.echo(json.dumps(data))
     elif not quiet:
         _print_summary(summary, skipped)
     for line in summary.errors:
