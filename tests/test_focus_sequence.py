@@ -240,3 +240,44 @@ def test_frame_patterns_find_the_files_on_disk(tmp_path):
     assert FramePattern.parse(str(tmp_path / "b.%03d.exr")).existing() == [1, 10, 12345]
     assert FramePattern.parse(str(tmp_path / "nope" / "b.####.exr")).existing() == []
     assert FramePattern.parse(str(tmp_path / "b.exr")) is None
+
+
+def test_one_file_of_a_sequence_reads_the_camera_at_the_frame_in_its_name(sequence):
+    from cinelens.focus.sequence import frame_in_name
+
+    assert [frame_in_name(n) for n in ("b.1003.exr", "b_0012.exr", "b-7.exr", "b.exr", "b1003.exr")] == [
+        1003,
+        12,
+        7,
+        None,
+        None,
+    ]
+    d, shot = sequence
+    r = _run(d / "beauty.1004.exr", "--camera", shot, "--psf", "disk", "--no-preview", "-o", d / "one.exr")
+    assert r.exit_code == 0, r.output
+    m = read_exr(d / "one.exr").metadata
+    assert m["frame"] == 1004 and m["focus_distance_mm"] == pytest.approx(8000.0)
+    r = _run(
+        d / "beauty.1004.exr", "--camera", shot, "--frames", "1002", "--psf", "disk", "-o", d / "two.exr"
+    )
+    assert r.exit_code == 0, r.output
+    assert read_exr(d / "two.exr").metadata["focus_distance_mm"] == pytest.approx(3333.333, rel=1e-5)
+
+
+def test_json_names_every_frame(sequence):
+    import json
+
+    d, shot = sequence
+    r = _run(d / "beauty.####.exr", "--camera", shot, "--psf", "disk", "-o", d / "j" / "b.####.exr", "--json")
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1
+    doc = json.loads(lines[0])
+    assert doc["command"] == "focus" and doc["done"] == list(FRAMES) and doc["failed"] == []
+    assert [f["focus_distance_mm"] for f in doc["frames"]] == pytest.approx(
+        [1000, 3333.333, 5666.667, 8000], rel=1e-5
+    )
+    assert doc["frames"][0]["outputs"]["exr"] == str(d / "j" / "b.1001.exr")
+    assert doc["chosen"] == [
+        "using RGB ViewLayer.Combined.R,G,B and depth ViewLayer.Depth.Z (part 1) in m (Blender writes metres)"
+    ]

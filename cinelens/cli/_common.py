@@ -284,7 +284,9 @@ COMMAND_METAVARS: dict[tuple[str, str], str] = {
     ("filter dissolve", "--output"): "PATTERN",
     ("filter dissolve", "first"): "PATTERN",
     ("filter dissolve", "second"): "PATTERN",
-    ("focus", "--output"): "PATH",
+    ("focus", "--output"): "PATH|PATTERN",
+    ("focus", "input"): "PATH|PATTERN",
+    ("focus", "--camera"): "USD[:PRIM]",
 }
 
 #: The word of an annotation (click's names for its types).

@@ -15,6 +15,7 @@ import time
 import typer
 
 from cinelens import farm
+from cinelens.cli._common import print_result
 from cinelens.cli.app import failure_line
 from cinelens.cli.render import FramesFailed, _check_output_folder, _with_progress
 from cinelens.errors import OptionError
@@ -30,7 +31,17 @@ def _frame_numbers(text: str) -> list[int]:
 
 
 def run_sequence(
-    ctx, in_pattern, out_pattern, job, frames_text, resume, overwrite, workers, scheduler, quiet
+    ctx,
+    in_pattern,
+    out_pattern,
+    job,
+    frames_text,
+    resume,
+    overwrite,
+    workers,
+    scheduler,
+    quiet,
+    as_json=False,
 ):
     """Plan, run and sum up a sequence; :class:`FramesFailed` (exit 2, 1 for a bug) if frames failed."""
     from pathlib import Path
@@ -61,7 +72,7 @@ def run_sequence(
             typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
     t0 = time.perf_counter()
-    if quiet or not sys.stderr.isatty():
+    if quiet or as_json or not sys.stderr.isatty():
         farm.run_frames(
             focus_frame,
             plan.todo,
@@ -77,10 +88,14 @@ def run_sequence(
     seconds = time.perf_counter() - t0
     done = sorted((r for r in results if r.status == "done"), key=lambda r: r.frame)
     failed = sorted(r.frame for r in results if r.status == "failed")
-    if not quiet:
+    text = _summary(in_pattern.text, out_pattern.text, done, plan.skipped, failed, seconds, workers)
+    if not (quiet or as_json):
         for line in lines:
             typer.echo(f"cinelens: {line}")
-        typer.echo(_summary(in_pattern.text, out_pattern.text, done, plan.skipped, failed, seconds, workers))
+    if as_json or not quiet:
+        print_result(
+            as_json, text, _result(in_pattern.text, out_pattern.text, done, plan.skipped, failed, lines)
+        )
     if failed:
         again = shlex.join(
             [
@@ -118,10 +133,39 @@ def _summary(src, dst, done, skipped, failed, seconds, workers) -> str:
     return text + f" -> {dst}"
 
 
+def _result(src, dst, done, skipped, failed, lines) -> dict:
+    """What ``--json`` prints for a sequence: the patterns, each frame's outputs, lens and seconds."""
+    per = [r.summary["seconds"] for r in done]
+    return {
+        "command": "focus",
+        "input": src,
+        "outputs": {"frames": dst},
+        "done": [r.frame for r in done],
+        "skipped": list(skipped),
+        "failed": list(failed),
+        "chosen": lines,
+        "first_frame_seconds": per[0] if per else None,
+        "steady_frame_seconds": round(sum(per[1:]) / (len(per) - 1), 4) if len(per) > 1 else None,
+        "frames": [
+            {
+                "frame": r.frame,
+                "outputs": r.paths,
+                "focal_length_mm": r.summary["focal_length_mm"],
+                "f_stop": r.summary["f_number"],
+                "focus_distance_mm": r.summary["focus_distance_mm"],
+                "psf_tables": r.summary["psf_tables"],
+                "bank_reused": r.summary["bank_reused"],
+                "seconds": r.summary["seconds"],
+            }
+            for r in done
+        ],
+    }
+
+
 def _command(ctx) -> list[str]:
     """``cinelens focus`` and the options given on the command line (not the input, output, frames)."""
     args = ["cinelens", "focus"]
-    skip = {"input", "output", "frames", "resume", "overwrite", "quiet"}
+    skip = {"input", "output", "frames", "resume", "overwrite", "quiet", "as_json"}
     for p in ctx.command.params:
         if p.name in skip or not p.opts:
             continue

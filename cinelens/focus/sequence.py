@@ -435,7 +435,8 @@ def focus_file(
     job : FocusJob
     frame : float, optional
         The USD time code of the camera's lens (a sequence's frame number); default the file's
-        ``cinelens:frame``, else the shot's first frame.
+        ``cinelens:frame``, else the number its name ends with (``beauty.1005.exr``), else the
+        shot's first frame.
     extra_metadata : dict, optional
         Added to the output's metadata (the sequence's resume key).
     preview_path : path, optional
@@ -484,8 +485,12 @@ def focus_file(
     camera = None
     if shot is not None:
         t = frame
+        if t is None and isinstance(meta_in.get("frame"), int | float):
+            t = meta_in["frame"]
         if t is None:
-            t = meta_in["frame"] if isinstance(meta_in.get("frame"), int | float) else shot.start
+            t = frame_in_name(path)
+        if t is None:
+            t = shot.start
         camera = shot.camera_at(float(t)).camera
         out.frame = float(t)
     elif frame is None and isinstance(meta_in.get("frame"), int | float):
@@ -550,11 +555,23 @@ def focus_file(
         "focal_length_mm": float(lens.focal_length_mm),
         "f_number": float(lens.f_number),
         "focus_distance_mm": float(lens.focus_distance_mm),
+        "gate_mm": [float(gw), float(gh)],
+        "lens_source": meta["lens_source"],
+        "channels": meta.get("channels"),
         "psf_tables": len(res.bank.tables),
         "bank_reused": BANK_STATS["reused"] > reused,
         "seconds": round(time.perf_counter() - t0, 4),
     }
     return out
+
+
+_NAME_FRAME = re.compile(r"(?:^|[._-])(-?\d+)\.[A-Za-z]+\Z")
+
+
+def frame_in_name(path: str | Path) -> int | None:
+    """The frame number a file name ends with: ``beauty.1005.exr`` -> 1005 (``_1005``, ``-1005`` too)."""
+    m = _NAME_FRAME.search(Path(path).name)
+    return int(m.group(1)) if m else None
 
 
 def _located(err: BudgetError, job: FocusJob, path: str, sources: dict) -> BudgetError:
