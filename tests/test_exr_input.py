@@ -182,11 +182,36 @@ def test_a_cinelens_frame_just_works(tmp_path):
     src = read_exr(frame).metadata
     r = runner.invoke(app, ["focus", str(frame), "-o", str(tmp_path / "f.exr"), "--no-preview"])
     assert r.exit_code == 0, r.output
-    assert "cinelens: using RGB pinhole.R,G,B and depth Z in mm (a cinelens frame)" in r.output
+    # the shot is in cm: its frames' Z is in scene units and the header says so
+    assert "cinelens: using RGB pinhole.R,G,B and depth Z in cm (the file's cinelens:depth_units)" in r.output
+    r = runner.invoke(
+        app, ["focus", str(frame), "--depth-channel", "depth.mm", "-o", str(tmp_path / "g.exr")]
+    )
+    assert r.exit_code == 0 and "depth depth.mm in mm (the channel's name)" in r.output, r.output
+    # the same depths (float32 cm x 10 against float32 mm: rounding only)
+    f, g = read_exr(tmp_path / "f.exr").pixels, read_exr(tmp_path / "g.exr").pixels
+    np.testing.assert_allclose(f, g, rtol=1e-5, atol=1e-6)
     m = read_exr(tmp_path / "f.exr").metadata
     for k in ("focal_length_mm", "f_number", "focus_distance_mm"):
         assert m[k] == pytest.approx(src[k]) and m["lens_source"][k] == "file"
     assert m["frame"] == 1.0
+
+
+def test_an_older_cinelens_frame_has_z_in_mm(tmp_path):
+    rgb, a, z = _planes(3000.0)  # mm: the focus distance of the header's lens, everything sharp
+    meta = {"focal_length_mm": 50.0, "f_number": 2.0, "focus_distance_mm": 3000.0, "gate_mm": [36.0, 27.0]}
+    path = write_exr(tmp_path / "old.exr", {"R,G,B": rgb, "A": a, "Z": z}, meta)
+    r = runner.invoke(app, ["focus", str(path), "--psf", "disk", "-o", str(tmp_path / "o.exr")])
+    assert r.exit_code == 0, r.output
+    assert "depth Z in mm (a cinelens frame)" in r.output
+    m = read_exr(tmp_path / "o.exr").metadata
+    assert m["lens_source"] == {
+        "focal_length_mm": "file",
+        "f_number": "file",
+        "focus_distance_mm": "file",
+        "gate": "file",
+    }
+    np.testing.assert_allclose(read_exr(tmp_path / "o.exr").pixels[..., :3], rgb, rtol=1e-5, atol=1e-6)
 
 
 def test_default_gate_is_36_mm_wide_with_the_image_aspect(tmp_path):

@@ -5,7 +5,8 @@ Renderers name their passes differently and may put them in different parts of a
 * Blender 5 (multi-part, its default): ``ViewLayer.Combined.R,G,B,A`` in part 0,
   ``ViewLayer.Depth.Z`` in part 1, in metres, 1e10 where no geometry is seen; Blender's multilayer
   single-part files use the same names;
-* Arnold, cinelens, the EXR standard: ``R,G,B,A`` and ``Z`` (cinelens: mm; Arnold: scene units);
+* Arnold, cinelens, the EXR standard: ``R,G,B,A`` and ``Z`` (scene units; cinelens says which in
+  ``cinelens:depth_units`` and adds ``depth.mm``);
 * RenderMan: ``R,G,B,A`` and ``z`` (scene units);
 * Karma (husk): ``R,G,B,A`` or ``C.r,g,b``; ``depth`` or ``Pz`` (scene units);
 * Nuke: ``R,G,B`` or ``rgba.*`` and ``depth.Z``.
@@ -13,13 +14,15 @@ Renderers name their passes differently and may put them in different parts of a
 A channel is found by its full name in any part, or by ``<part name>.<channel>`` where a writer keeps
 the layer name only on the part. cinelens's own frame EXRs (``shot render``) hold the beauty *through
 the lens* in ``R,G,B`` and the pin-hole image in ``pinhole.R,G,B``: the pin-hole image is the one to
-refocus, and is chosen. The depth unit comes from the file where it says (cinelens's own ``Z`` is mm,
-a ``cinelens:depth_units`` attribute, Blender's metres); :func:`depth_unit` returns ``None`` where the
-file does not say (the caller then uses a camera's scene units or its own default).
+refocus, and is chosen. The depth unit comes from the file where it says (a ``cinelens:depth_units``
+attribute, as cinelens writes its ``Z`` in the shot's scene units; ``depth.mm``; Blender's metres);
+:func:`depth_unit` returns ``None`` where the file does not say (the caller then uses a camera's scene
+units or its own default).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -229,21 +232,43 @@ def _auto_depth(parts, colour_layer, source, present, option):
     )
 
 
+def _unit_mm(text: object) -> tuple[float, str] | None:
+    """``"cm"`` -> (10, "cm"); ``"2.5 mm"`` (a unit without a name) -> (2.5, "2.5 mm"); else None."""
+    if not isinstance(text, str):
+        return None
+    t = text.strip()
+    if t in DEPTH_UNITS_MM:
+        return DEPTH_UNITS_MM[t], t
+    if t.endswith(" mm"):
+        try:
+            v = float(t[:-3])
+        except ValueError:
+            return None
+        if math.isfinite(v) and v > 0:
+            return v, t
+    return None
+
+
 def depth_unit(parts: Sequence[ExrPart], depth: ChannelRef) -> tuple[float, str, str] | None:
     """What the file says of its depth unit: ``(mm per unit, unit name, why)``, or None.
 
-    A ``cinelens:depth_units`` attribute (mm, cm, m, in, ft) on the depth's part or part 0;
-    cinelens's own frames (``Z`` in mm); Blender's files (``*.Depth.Z``, or a ``Software`` /
-    ``BlenderMultiChannel`` header naming Blender), whose depth is in metres.
+    In this order: a channel named ``*.mm`` (cinelens's ``depth.mm``) is millimetres; ``Z`` with a
+    ``cinelens:depth_units`` attribute (``mm``, ``cm``, ``m``, ``in``, ``ft`` or ``"<n> mm"``, as
+    cinelens writes the shot's scene unit) on its part or part 0 is in that unit; the ``Z`` of
+    cinelens frames written before that attribute is mm; Blender's files (``*.Depth.Z``, or a
+    ``Software`` / ``BlenderMultiChannel`` header naming Blender) are in metres.
     """
+    qualified = f"{depth.part_name}.{depth.name}" if depth.part_name and "." not in depth.name else depth.name
+    if qualified.endswith(".mm"):
+        return 1.0, "mm", "the channel's name"
     metas = [parts[depth.part].image.metadata, parts[0].image.metadata]
-    for meta in metas:
-        unit = meta.get("depth_units")
-        if isinstance(unit, str) and unit in DEPTH_UNITS_MM:
-            return DEPTH_UNITS_MM[unit], unit, "the file's cinelens:depth_units"
+    if depth.name in ("Z", "z", "depth", "Depth") or qualified.endswith(".Z"):
+        for meta in metas:
+            said = _unit_mm(meta.get("depth_units"))
+            if said is not None:
+                return said[0], said[1], "the file's cinelens:depth_units"
     if _is_cinelens_frame(parts) and depth.name == "Z":
         return 1.0, "mm", "a cinelens frame"
-    qualified = f"{depth.part_name}.{depth.name}" if depth.part_name and "." not in depth.name else depth.name
     blender = qualified.endswith(".Depth.Z") or any(
         "blender" in str(m.get("header:Software", "")).lower() or "header:BlenderMultiChannel" in m
         for m in metas
