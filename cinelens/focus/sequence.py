@@ -293,7 +293,8 @@ def _number(option: str, text: str) -> float:
 
 @dataclass
 class _Flat:
-    """A flat image's planes, as read: colour (H, W, 3), depth in mm (H, W), motion px (H, W, 2)."""
+    """A flat image's planes, as read: colour (H, W, 3), depth in mm (H, W), motion px (H, W, 2) and
+    the colour layer's own alpha (H, W) where it has one (``choice.alpha``; not yet given to the samples)."""
 
     rgb: np.ndarray
     depth_mm: np.ndarray
@@ -301,6 +302,7 @@ class _Flat:
     metadata: dict
     choice: ChannelChoice
     unit_text: str
+    alpha: np.ndarray | None = None
 
 
 def _is_deep(path: str) -> bool:
@@ -399,7 +401,8 @@ def _read_flat(path: str, job: FocusJob, shot) -> _Flat:
     mv = None
     if choice.motion is not None:
         mv = np.stack([plane(r) for r in choice.motion], axis=-1) * np.float32(job.motion_scale)
-    return _Flat(rgb, z_mm, mv, dict(parts[0].image.metadata), choice, unit_text)
+    alpha = plane(choice.alpha) if choice.alpha is not None else None
+    return _Flat(rgb, z_mm, mv, dict(parts[0].image.metadata), choice, unit_text, alpha)
 
 
 def _flat_samples(flat: _Flat, path: str, job: FocusJob, lens: Lens):
