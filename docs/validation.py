@@ -5,12 +5,22 @@ Ground truth: a small brute-force thin-lens ray tracer of an analytic scene (thi
 jittered position inside the pixel; the surfaces are unlit (their colour is their radiance, the same from
 every point of the lens), so the only difference from a pinhole image is the lens. The focus processor
 gets pinhole samples of the same scene (4 x 4 per pixel plus an overscan margin as wide as the largest
-CoC) from the same intersection code, and each compositing mode and film convention is scored by PSNR.
+CoC) from the same intersection code, and each compositing mode and film convention is scored by PSNR over
+the whole frame and over the edge band (:func:`edge_band`: the pixels within the setting's largest CoC
+radius of a depth discontinuity of the pin-hole depth map), where the modes differ.
+
+The focus processor's output is scored premultiplied by its alpha (what a compositor sees; this scene is
+opaque, so the truth has alpha 1 everywhere) and, for comparison, straight (colour divided by alpha). The
+script only uses options and result fields that every version of the processor has, so the same file
+scores older checkouts too (``--out``/``--no-sheets`` keep their results apart); ``--gt-cache`` keeps the
+ground truth on disk between such runs, and ``--tables BEFORE AFTER`` prints the comparison tables of two
+results files.
 
 Optional cross-check of the ground truth with Mitsuba 3 (``thinlens`` sensor, emissive shapes), when a
 Python with ``mitsuba`` is given: ``--mitsuba-python /path/to/python`` (never a dependency of cinelens).
 
-Usage: ``python docs/validation.py [--res 192] [--spp 256] [--out docs/validation]``
+Usage: ``python docs/validation.py [--res 192] [--spp 256] [--out docs/validation] [--gt-cache FILE.npz]
+[--no-sheets]``; ``python docs/validation.py --tables BEFORE.json AFTER.json``
 """
 
 from __future__ import annotations
@@ -18,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -38,12 +49,19 @@ SPHERES = [  # centre, radius, colour A, colour B (stripes)
 PLANE_Z = 1500.0
 PLANE_COLOURS = ((0.1, 0.2, 0.6), (0.8, 0.85, 0.95))
 FOCUS_MM = (350.0, 600.0, 1500.0)
+#: Surface ids of the pin-hole samples: the plane, then the spheres in the order of SPHERES.
+PLANE_ID = 0
+#: Neighbouring pixels of the pin-hole depth map whose depths differ by more than this fraction of the
+#: larger are a depth discontinuity (an edge of the edge band, :func:`edge_band`).
+EDGE_DEPTH_STEP = 0.02
 
 
-def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True):
-    """First hit of rays (N, 3) with the scene: colour (N, 3) and depth z (N,), float64."""
+def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True, with_id: bool = False):
+    """First hit of rays (N, 3) with the scene: colour (N, 3) and depth z (N,), float64; with ``with_id``
+    also the surface id (N,) int32 (:data:`PLANE_ID` for the plane, ``1 + k`` for ``SPHERES[k]``)."""
     n = o.shape[0]
     t_best = torch.full((n,), math.inf, dtype=torch.float64)
+    sid = torch.full((n,), PLANE_ID, dtype=torch.int32)
     colour = torch.zeros(n, 3, dtype=torch.float64)
     tp = (PLANE_Z - o[:, 2]) / d[:, 2]
     hit = tp > 0
@@ -52,7 +70,7 @@ def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True):
     chk = ((torch.floor(p[:, 0] / 60.0) + torch.floor(p[:, 1] / 60.0)) % 2) if textured else torch.zeros(n)
     ca, cb = (torch.tensor(c, dtype=torch.float64) for c in PLANE_COLOURS)
     colour = torch.where(hit[:, None], ca + (cb - ca) * chk[:, None].double(), colour)
-    for c, r, col_a, col_b in SPHERES:
+    for k, (c, r, col_a, col_b) in enumerate(SPHERES):
         c = torch.tensor(c, dtype=torch.float64)
         oc = o - c
         b = (oc * d).sum(-1)
@@ -61,6 +79,7 @@ def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True):
         t = -b - torch.sqrt(disc.clamp(min=0))
         ok &= (t > 0) & (t < t_best)
         t_best = torch.where(ok, t, t_best)
+        sid = torch.where(ok, torch.tensor(1 + k, dtype=torch.int32), sid)
         q = o + t[:, None] * d - c
         stripe = (
             ((torch.floor((q[:, 1] + r) / (r / 4))) % 2) if textured else torch.zeros(n, dtype=torch.float64)
@@ -68,7 +87,7 @@ def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True):
         ca, cb = torch.tensor(col_a, dtype=torch.float64), torch.tensor(col_b, dtype=torch.float64)
         colour = torch.where(ok[:, None], ca + (cb - ca) * stripe[:, None], colour)
     depth = o[:, 2] + t_best * d[:, 2]
-    return colour, depth
+    return (colour, depth, sid) if with_id else (colour, depth)
 
 
 def film_to_dir(x_px, y_px, res, proj_mm):
@@ -117,29 +136,120 @@ def pinhole_samples(res: int, margin_px: int, textured=True, per_px: int = 4):
     X, Y = X.flatten(), Y.flatten()
     d = film_to_dir(X, Y, res, F_MM)
     d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
-    c, z = shade_and_depth(torch.zeros_like(d), d, textured)
+    c, z, sid = shade_and_depth(torch.zeros_like(d), d, textured, with_id=True)
     return SampleBuffer(
         torch.stack([X, Y], 1).float(),
         c.float(),
         z.float(),
-        torch.zeros(len(X), dtype=torch.int32),
+        sid,
         res,
         res,
         weight=torch.full((len(X),), step * step),
     )
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = float(np.mean((np.clip(a, 0, 1) - np.clip(b, 0, 1)) ** 2))
+def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """PSNR (dB, peak 1) of images (H, W, 3) clipped to [0, 1], over the pixels of ``mask`` (H, W) bool
+    (all when None)."""
+    err = (np.clip(a, 0, 1) - np.clip(b, 0, 1)) ** 2
+    mse = float(np.mean(err if mask is None else err[mask]))
     return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
-VARIANTS = {  # name -> FocusOptions fields
+def pinhole_depth(res: int, proj_mm: float) -> np.ndarray:
+    """Depth z (mm) of the pin-hole ray through every pixel centre, film at ``proj_mm``: (res, res)."""
+    s = torch.arange(res, dtype=torch.float64) + 0.5
+    Y, X = torch.meshgrid(s, s, indexing="ij")
+    d = film_to_dir(X.flatten(), Y.flatten(), res, proj_mm)
+    d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
+    _, z = shade_and_depth(torch.zeros_like(d), d, textured=False)
+    return z.reshape(res, res).numpy()
+
+
+def edge_band(depth: np.ndarray, radius_px: float) -> np.ndarray:
+    """The edge band (H, W) bool of a depth map (H, W), mm.
+
+    Both pixels of every 4-neighbour pair whose depths differ by more than :data:`EDGE_DEPTH_STEP` of the
+    larger are edge pixels; the band is every pixel whose centre lies within ``radius_px`` (Euclidean, px)
+    of an edge pixel's centre.
+    """
+    z = torch.as_tensor(depth, dtype=torch.float64)
+    edge = torch.zeros_like(z, dtype=torch.bool)
+    for za, zb, ea, eb in (
+        (z[:, :-1], z[:, 1:], edge[:, :-1], edge[:, 1:]),
+        (z[:-1, :], z[1:, :], edge[:-1, :], edge[1:, :]),
+    ):
+        step = (za - zb).abs() > EDGE_DEPTH_STEP * torch.maximum(za, zb)
+        ea |= step  # views into edge
+        eb |= step
+    r = int(math.floor(radius_px))
+    off = torch.arange(-r, r + 1, dtype=torch.float64)
+    disk = ((off[:, None] ** 2 + off[None, :] ** 2) <= radius_px**2).double()
+    hit = torch.nn.functional.conv2d(edge.double()[None, None], disk[None, None], padding=r)[0, 0]
+    return (hit > 0.5).numpy()
+
+
+def premultiplied_and_straight(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A FocusResult as (premultiplied RGB, straight RGB, alpha): (H, W, 3), (H, W, 3), (H, W) float64.
+
+    Its ``alpha_premultiplied`` metadata says which the processor returned (earlier versions returned
+    normalised modes straight); straight colour is premultiplied / alpha where alpha > 0, else 0.
+    """
+    rgb = result.rgb[0].permute(1, 2, 0).numpy().astype(np.float64)
+    alpha = result.alpha[0, 0].numpy().astype(np.float64)
+    if result.metadata.get("alpha_premultiplied", False):
+        pre = rgb
+        straight = np.where(alpha[..., None] > 0, rgb / np.maximum(alpha, 1e-30)[..., None], 0.0)
+    else:
+        pre, straight = rgb * alpha[..., None], rgb
+    return pre, straight, alpha
+
+
+#: Mode columns: name -> FocusOptions fields, all given explicitly (versions differ in their defaults).
+VARIANTS = {
     "paper, 1/z²": dict(mode="paper", depth_attenuation=True),
     "paper, no 1/z²": dict(mode="paper", depth_attenuation=False),
     "paper, unnormalised": dict(mode="paper", depth_attenuation=False, normalise=False),
-    "layered": dict(mode="layered"),
+    "layered, 1/z²": dict(mode="layered", depth_attenuation=True),
+    "layered, no 1/z²": dict(mode="layered", depth_attenuation=False),
 }
+#: The columns of the figures (the layered column is the version's default, see :func:`default_columns`).
+SHEET_VARIANTS = ("paper, 1/z²", "paper, no 1/z²", "paper, unnormalised", "layered")
+
+
+def default_columns() -> dict[str, str]:
+    """Which column is each mode's default in the processor being run: {"paper": name, "layered": name}."""
+    from cinelens.focus import FocusOptions
+
+    att = "1/z²" if FocusOptions().depth_attenuation else "no 1/z²"
+    return {"paper": f"paper, {att}", "layered": f"layered, {att}"}
+
+
+def _scene_key(res: int, spp: int) -> str:
+    """What the ground truth depends on (the cache is reused only for the same key)."""
+    return json.dumps([res, spp, F_MM, N_STOP, GATE_MM, SPHERES, PLANE_Z, PLANE_COLOURS, FOCUS_MM])
+
+
+def cached_ground_truth(path: Path | None, res: int, spp: int) -> dict[str, np.ndarray]:
+    """The ground-truth images {"film focus": (res, res, 3)} of every setting, from ``path`` (.npz) when it
+    holds the same scene, resolution and spp, else rendered (and written to ``path``, atomically)."""
+    key = _scene_key(res, spp)
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            if str(z["key"]) == key:
+                print(f"ground truth from {path}", flush=True)
+                return {k: z[k] for k in z.files if k != "key"}
+    gts, t0 = {}, time.time()
+    for film in ("fixed-fov", "paper"):
+        for U in FOCUS_MM:
+            gts[f"{film} {U:g}"] = ground_truth(res, U, film, spp)
+            print(f"ground truth {film} {U:g} mm: {time.time() - t0:.1f} s", flush=True)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, key=np.array(key), **gts)
+        os.replace(tmp, path)
+    return gts
 
 
 def mitsuba_render(python: str, res: int, focus_mm: float, spp: int, out: Path) -> np.ndarray | None:
@@ -178,8 +288,9 @@ np.save({str(out)!r}, img)
     return img
 
 
-def _sheets(images: dict, out: Path) -> None:
-    """One labelled sheet per film convention: rows = focus distances, columns = truth and variants."""
+def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
+    """One labelled sheet per film convention: rows = focus distances, columns = truth, its edge band and
+    the variants (premultiplied), each titled with its frame / edge-band PSNR."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,25 +298,98 @@ def _sheets(images: dict, out: Path) -> None:
 
     from cinelens.image import to_display
 
-    cols = ["ground truth", *VARIANTS]
+    cols = ["ground truth", "edge band", *SHEET_VARIANTS]
     for film in ("fixed-fov", "paper"):
         fig, axes = plt.subplots(len(FOCUS_MM), len(cols), figsize=(2.6 * len(cols), 2.75 * len(FOCUS_MM)))
         for r, U in enumerate(FOCUS_MM):
             gt = images[(film, U, "ground truth")]
+            band = bands[(film, U)]
             for c, name in enumerate(cols):
-                img = images[(film, U, name)]
                 ax = axes[r, c]
-                ax.imshow(to_display(img))
-                label = name if name == "ground truth" else f"{name}: {psnr(img, gt):.1f} dB"
+                if name == "ground truth":
+                    ax.imshow(to_display(gt))
+                    label = name
+                elif name == "edge band":
+                    shown = to_display(gt).astype(np.float64)
+                    shown[band] = 0.45 * shown[band] + 0.55 * np.array([255.0, 0.0, 255.0])
+                    ax.imshow(shown.astype(np.uint8))
+                    label = f"edge band ({100 * band.mean():.0f} % of the frame)"
+                else:
+                    key = defaults["layered"] if name == "layered" else name
+                    img = images[(film, U, key)]
+                    ax.imshow(to_display(img))
+                    label = f"{key}: {psnr(img, gt):.1f} / {psnr(img, gt, band):.1f} dB"
                 ax.set_title(f"{label}\nfocus {U:g} mm", fontsize=8)
                 ax.set_xticks([])
                 ax.set_yticks([])
         fig.suptitle(
-            f"film {film}: distribution ray tracing vs the focus processor (f/{N_STOP:g}, {F_MM:g} mm)",
+            f"film {film}: distribution ray tracing vs the focus processor (f/{N_STOP:g}, {F_MM:g} mm); "
+            "PSNR frame / edge band",
             fontsize=10,
         )
         fig.savefig(out / f"validation_{film}.png", dpi=90, bbox_inches="tight")
         plt.close(fig)
+
+
+def _commit() -> str | None:
+    """The checkout's commit (short hash, "+" when the working tree differs), or None outside git."""
+    try:
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True)
+        dirty = subprocess.run(
+            ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"], capture_output=True
+        )
+    except OSError:
+        return None
+    if rev.returncode != 0:
+        return None
+    return rev.stdout.decode().strip() + ("+" if dirty.stdout.strip() else "")
+
+
+def tables(before: dict, after: dict) -> str:
+    """Markdown tables (frame PSNR, edge-band PSNR: "before → after" per mode) of two results files."""
+    names = ["pin-hole", *VARIANTS]
+    lines = []
+    tags = {n: [] for n in names}
+    for which, r in (("before", before), ("after", after)):
+        for n in r.get("defaults", {}).values():
+            tags[n].append(which)
+    for metric, title in (("frame", "whole frame"), ("edge", "edge band")):
+        lines += [f"PSNR over the {title}, dB, before → after:", ""]
+        head = [n + (f" (default {' and '.join(tags[n])})" if tags[n] else "") for n in names]
+        lines += ["| film | focus (mm) | " + " | ".join(head) + " |", "|" + " --- |" * (2 + len(names))]
+        sums = {n: [[], []] for n in names}
+        for rb, ra in zip(before["rows"], after["rows"], strict=True):
+            assert (rb["film"], rb["focus_mm"]) == (ra["film"], ra["focus_mm"])
+            cells = []
+            for n in names:
+                vb = rb["pinhole"] if n == "pin-hole" else rb["variants"][n]
+                va = ra["pinhole"] if n == "pin-hole" else ra["variants"][n]
+                if vb is None:
+                    cells.append("—")
+                    continue
+                sums[n][0].append(vb[metric])
+                sums[n][1].append(va[metric])
+                cells.append(f"{vb[metric]:.1f} → {va[metric]:.1f}")
+            lines.append(f"| {ra['film']} | {ra['focus_mm']:g} | " + " | ".join(cells) + " |")
+        mean = [
+            f"{np.mean(b):.1f} → {np.mean(a):.1f}" if len(b) == len(before["rows"]) else ""
+            for b, a in sums.values()
+        ]
+        lines += ["| **mean** | | " + " | ".join(mean) + " |", ""]
+    lines += ["Before, straight (as it came) vs premultiplied by its alpha, frame / edge band, dB:", ""]
+    lines += ["| film | focus (mm) | " + " | ".join(VARIANTS) + " |", "|" + " --- |" * (2 + len(VARIANTS))]
+    for rb in before["rows"]:
+        cells = [
+            f"{v['frame_straight']:.1f} / {v['edge_straight']:.1f} → {v['frame']:.1f} / {v['edge']:.1f}"
+            for v in (rb["variants"][n] for n in VARIANTS)
+        ]
+        lines.append(f"| {rb['film']} | {rb['focus_mm']:g} | " + " | ".join(cells) + " |")
+    alpha = {
+        r: min(v["alpha_min"] for row in r_["rows"] for v in row["variants"].values())
+        for r, r_ in (("before", before), ("after", after))
+    }
+    lines += ["", f"Smallest alpha in the frame: before {alpha['before']:.4f}, after {alpha['after']:.4f}."]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -213,8 +397,18 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=192)
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--out", default=str(ROOT / "docs" / "validation"))
+    ap.add_argument("--gt-cache", default=None, help="an .npz file to keep the ground truth in between runs")
+    ap.add_argument("--no-sheets", action="store_true", help="do not write the figures")
     ap.add_argument("--mitsuba-python", default=None)
+    ap.add_argument("--tables", nargs=2, metavar=("BEFORE", "AFTER"), help="print the tables of two results")
     args = ap.parse_args()
+    if args.tables:
+        before, after = (json.loads(Path(f).read_text()) for f in args.tables)
+        print(tables(before, after))
+        return
+    # One thread, as the processor's own default: on a busy machine torch's intra-op threads wait on each
+    # other (the tracer below took 7 x longer with 2 threads on a loaded 2-core machine).
+    torch.set_num_threads(1)
     from cinelens.camera import Camera, Filmback, Lens
     from cinelens.focus import FocusProcessor
     from cinelens.image import write_png
@@ -225,40 +419,69 @@ def main() -> None:
     res = args.res
     pitch = GATE_MM / res
     rows = []
-    images = {}
+    images, bands = {}, {}
+    defaults = default_columns()
     t_all = time.time()
+    gts = cached_ground_truth(Path(args.gt_cache) if args.gt_cache else None, res, args.spp)
+    t_gt = time.time() - t_all
     for film in ("fixed-fov", "paper"):
         for U in FOCUS_MM:
-            t0 = time.time()
-            gt = ground_truth(res, U, film, args.spp)
-            t_gt = time.time() - t0
-            m = (F_MM * U / (U - F_MM)) / F_MM if film == "paper" else 1.0
+            gt = gts[f"{film} {U:g}"]
+            V = F_MM * U / (U - F_MM)  # P&C 1981, eq. (1)
+            m = V / F_MM if film == "paper" else 1.0
             cmax = max(coc_diameter(z, U, F_MM, N_STOP, film=film) for z in (300.0, PLANE_Z)) / pitch
             margin = int(math.ceil(cmax / 2 + 2))
+            depth = pinhole_depth(res, V if film == "paper" else F_MM)  # the frame this film records
+            r_band = max(coc_diameter(z, U, F_MM, N_STOP, film=film) for z in (depth.min(), depth.max()))
+            r_band = r_band / pitch / 2
+            band = edge_band(depth, r_band)
+            bands[(film, U)] = band
             buf = pinhole_samples(res, margin)
             cam = Camera(Lens(F_MM, N_STOP, U), Filmback(GATE_MM, GATE_MM, res, res))
-            pin = pinhole_samples(res, 0)
-            pin_img = (
-                pin.rgb.reshape(4 * res, 4 * res, 3).numpy().reshape(res, 4, res, 4, 3).mean(axis=(1, 3))
-            )
             row = {
                 "film": film,
                 "focus_mm": U,
-                "pinhole": psnr(pin_img, gt) if m == 1 else None,
-                "gt_seconds": t_gt,
+                "band_radius_px": r_band,
+                "band_fraction": float(band.mean()),
+                "pinhole": None,
+                "variants": {},
             }
+            if m == 1:
+                pin = pinhole_samples(res, 0)
+                pin_img = (
+                    pin.rgb.reshape(4 * res, 4 * res, 3).numpy().reshape(res, 4, res, 4, 3).mean(axis=(1, 3))
+                )
+                row["pinhole"] = {"frame": psnr(pin_img, gt), "edge": psnr(pin_img, gt, band)}
             images[(film, U, "ground truth")] = gt
             for name, kw in VARIANTS.items():
                 t1 = time.time()
-                res_img = FocusProcessor(film=film, **kw)(buf, cam)
-                img = res_img.rgb[0].permute(1, 2, 0).numpy().astype(np.float64)
-                row[name] = psnr(img, gt)
-                row[name + " s"] = time.time() - t1
-                images[(film, U, name)] = img
+                result = FocusProcessor(film=film, **kw)(buf, cam)
+                seconds = time.time() - t1
+                pre, straight, alpha = premultiplied_and_straight(result)
+                row["variants"][name] = {
+                    "frame": psnr(pre, gt),
+                    "edge": psnr(pre, gt, band),
+                    "frame_straight": psnr(straight, gt),
+                    "edge_straight": psnr(straight, gt, band),
+                    "alpha_min": float(alpha.min()),
+                    "seconds": seconds,
+                }
+                images[(film, U, name)] = pre
             rows.append(row)
             print(json.dumps(row), flush=True)
-    _sheets(images, out)
-    result = {"res": res, "spp": args.spp, "rows": rows, "seconds": time.time() - t_all}
+    if not args.no_sheets:
+        _sheets(images, bands, defaults, out)
+    result = {
+        "res": res,
+        "spp": args.spp,
+        "commit": _commit(),
+        "defaults": defaults,
+        "edge_depth_step": EDGE_DEPTH_STEP,
+        "scored": "premultiplied (frame, edge); straight (frame_straight, edge_straight)",
+        "rows": rows,
+        "ground_truth_seconds": t_gt,
+        "seconds": time.time() - t_all,
+    }
     if args.mitsuba_python:
         mts = {}
         for U in FOCUS_MM:
@@ -282,7 +505,9 @@ def main() -> None:
         old = json.loads((out / "results.json").read_text())
         if "mitsuba" in old:
             result["mitsuba"] = old["mitsuba"]
-    (out / "results.json").write_text(json.dumps(result, indent=1))
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, out / "results.json")
 
 
 if __name__ == "__main__":
