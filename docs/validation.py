@@ -212,6 +212,8 @@ VARIANTS = {
     "paper, unnormalised": dict(mode="paper", depth_attenuation=False, normalise=False),
     "layered, 1/z²": dict(mode="layered", depth_attenuation=True),
     "layered, no 1/z²": dict(mode="layered", depth_attenuation=False),
+    # What the layered mode's fill behind nearer layers (hole_fill, continuation) is worth.
+    "layered, no fill": dict(mode="layered", depth_attenuation=False, hole_fill=False),
 }
 #: The columns of the figures (the layered column is the version's default, see :func:`default_columns`).
 SHEET_VARIANTS = ("paper, 1/z²", "paper, no 1/z²", "paper, unnormalised", "layered")
@@ -369,14 +371,19 @@ def tables(before: dict, after: dict) -> str:
                     continue
                 sums[n][0].append(vb[metric])
                 sums[n][1].append(va[metric])
-                cells.append(f"{vb[metric]:.1f} → {va[metric]:.1f}")
+                same = n == "pin-hole"  # no focus processor: the same in every version
+                cells.append(f"{va[metric]:.1f}" if same else f"{vb[metric]:.1f} → {va[metric]:.1f}")
             lines.append(f"| {ra['film']} | {ra['focus_mm']:g} | " + " | ".join(cells) + " |")
         mean = [
             f"{np.mean(b):.1f} → {np.mean(a):.1f}" if len(b) == len(before["rows"]) else ""
             for b, a in sums.values()
-        ]
+        ]  # the pin-hole column, fixed-fov only, has no mean
         lines += ["| **mean** | | " + " | ".join(mean) + " |", ""]
-    lines += ["Before, straight (as it came) vs premultiplied by its alpha, frame / edge band, dB:", ""]
+    lines += [
+        "Before: straight (colour / alpha) → premultiplied (colour × alpha), frame / edge band, dB; it came "
+        "straight from the normalised modes, premultiplied from the unnormalised one:",
+        "",
+    ]
     lines += ["| film | focus (mm) | " + " | ".join(VARIANTS) + " |", "|" + " --- |" * (2 + len(VARIANTS))]
     for rb in before["rows"]:
         cells = [
@@ -384,11 +391,10 @@ def tables(before: dict, after: dict) -> str:
             for v in (rb["variants"][n] for n in VARIANTS)
         ]
         lines.append(f"| {rb['film']} | {rb['focus_mm']:g} | " + " | ".join(cells) + " |")
-    alpha = {
-        r: min(v["alpha_min"] for row in r_["rows"] for v in row["variants"].values())
-        for r, r_ in (("before", before), ("after", after))
-    }
-    lines += ["", f"Smallest alpha in the frame: before {alpha['before']:.4f}, after {alpha['after']:.4f}."]
+    lines += ["", "Smallest alpha in the frame over the settings, before → after:", ""]
+    for n in VARIANTS:
+        lo = [min(row["variants"][n]["alpha_min"] for row in r["rows"]) for r in (before, after)]
+        lines.append(f"* {n}: {lo[0]:.3f} → {lo[1]:.3f}")
     return "\n".join(lines)
 
 
