@@ -160,13 +160,14 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
         own = pinhole(layer, height, width, pad=M)
         covered = own[3].clone()
+        fill = layer_fill(own)
         parts = [layer]
         if opts.hole_fill and front is not None:
-            extra = continuation(layer, own, front, int(math.ceil(r_front + r_layer)) + 1, M)
+            extra = continuation(layer, own, front, int(math.ceil(r_front + r_layer)) + 1, M, fill)
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
-        rest = complement(layer, own, covered, int(math.ceil(r_layer)) + 1, M)
+        rest = complement(layer, own, covered, int(math.ceil(r_layer)) + 1, M, fill)
         if rest is not None:
             parts.append(rest)
         for extra_pts in parts[1:]:
@@ -211,17 +212,21 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
     rgb = pts.rgb.double()[src]
     vals = torch.stack([w * rgb[:, 0], w * rgb[:, 1], w * rgb[:, 2], wa, wa * pts.depth.double()[src]])
     P = _splat.phase_count(G)
-    img = torch.zeros(5, P * Hp * Wp, dtype=torch.float64, device=pts.depth.device)
-    img.index_add_(1, (ph * Hp + i) * Wp + j, vals)
-    img = img.view(5, P, Hp, Wp)
+    used = torch.nonzero(torch.bincount(ph, minlength=P)).flatten()
+    compact = torch.full((P,), -1, dtype=torch.int64, device=ph.device)
+    compact[used] = torch.arange(used.numel(), device=ph.device)
+    U = int(used.numel())
+    img = torch.zeros(5, U * Hp * Wp, dtype=torch.float64, device=pts.depth.device)
+    img.index_add_(1, (compact[ph] * Hp + i) * Wp + j, vals)
+    img = img.view(5, U, Hp, Wp)
     out = torch.zeros(5, Hp, Wp, dtype=torch.float64, device=pts.depth.device)
     kern = _infocus_kernels(G, img.device)  # (P, 3, 3)
-    for p in torch.nonzero(torch.bincount(ph, minlength=P)).flatten().tolist():
+    for u, p in enumerate(used.tolist()):
         for dy, dx in torch.nonzero(kern[p]).tolist():  # an impulse at pixel q lights q + (dy - 1, dx - 1)
             wgt = float(kern[p, dy, dx])
             sy, sx = dy - 1, dx - 1
             dst = out[:, max(sy, 0) : Hp + min(sy, 0), max(sx, 0) : Wp + min(sx, 0)]
-            dst.add_(img[:, p, max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=wgt)
+            dst.add_(img[:, u, max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=wgt)
     return out[:, 1:-1, 1:-1].to(torch.float32).contiguous()
 
 
@@ -249,21 +254,28 @@ def _infocus_kernels(grid: int, device) -> torch.Tensor:
 _INFOCUS: dict = {}
 
 
-def _virtual(layer: Points, own: torch.Tensor, area: torch.Tensor, pad: int, opacity: float) -> Points | None:
+def layer_fill(own: torch.Tensor) -> torch.Tensor:
+    """The layer's straight colour and depth (4, H', W') from its pin-hole image ``own``, pushed and
+    pulled out to where it has no samples (:func:`push_pull`)."""
+    return push_pull(torch.cat([own[0:3], own[4:5]]), own[3])
+
+
+def _virtual(
+    layer: Points, fill: torch.Tensor, area: torch.Tensor, pad: int, opacity: float
+) -> Points | None:
     """One sample per pixel of the working grid where ``area`` (H', W') > :data:`MIN_CONTINUATION`, with that
     film area, the given opacity, and the colour and depth of the layer's pin-hole image ``own`` (5, H', W')
     pushed and pulled out to it. Positions in frame px (the grid starts ``pad`` px before the frame)."""
     where = area > MIN_CONTINUATION
     if not bool(where.any()):
         return None
-    cov = own[3]
-    depth = push_pull(own[4:5], cov)[0]
+    depth = fill[3]
     ii, jj = torch.nonzero(where, as_tuple=True)
     n = ii.numel()
     dev = area.device
     ref = layer.depth
     if opacity > 0:
-        rgb = push_pull(own[0:3], cov)[:, ii, jj].T.contiguous() * opacity
+        rgb = fill[0:3, ii, jj].T.contiguous() * opacity
     else:
         rgb = torch.zeros(n, 3, dtype=layer.rgb.dtype, device=dev)
     return Points(
@@ -278,7 +290,7 @@ def _virtual(layer: Points, own: torch.Tensor, area: torch.Tensor, pad: int, opa
     )
 
 
-def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int, pad: int):
+def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int, pad: int, fill=None):
     """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front``.
 
     One opaque sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers
@@ -292,18 +304,18 @@ def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px
     # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
     # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
     area = (1.0 - cov).clamp_(min=0.0) * (near & (front > 0))
-    pts = _virtual(layer, own, area, pad, 1.0)
+    pts = _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 1.0)
     return None if pts is None else (pts, area)
 
 
-def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int):
+def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int, fill=None):
     """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
     its samples, the film area ``1 - covered`` (its own and continued pin-hole coverage), opacity 0 at the
     layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives its
     alpha: 1 inside, falling across a silhouette over the width of its blur."""
     near = dilate(own[3] > 0, reach_px)
     area = (1.0 - covered).clamp_(min=0.0) * near
-    return _virtual(layer, own, area, pad, 0.0)
+    return _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 0.0)
 
 
 def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int, pad: int = 0):
