@@ -1,42 +1,140 @@
-"""Any renderer's flat image as focus-processor input: one sample at the centre of each pixel."""
+"""Any renderer's flat image (RGB(A) + Z) as focus-processor input.
+
+Every pixel becomes a sample at its centre standing for the pixel (weight 1 px^2, footprint 0.5 px on
+every side), with three corrections that a flat image needs to blur like a render through a lens:
+
+* **Beyond the border** the image is extended by edge replication (as compositors extend an image) by the
+  largest CoC radius + half the longest motion path + :data:`BORDER_MARGIN_PX`, so that the blurred frame's
+  edges are covered as its middle is: an opaque image stays opaque to its edges. The extra samples lie
+  outside the frame; the focus processor clips them.
+* **Mixed pixels** on depth discontinuities are split into their two surfaces or given the other
+  surface's depth (:mod:`cinelens.focus.edge_pixels`).
+* **Far background.** Depths at or beyond :func:`far_depth_mm` (``inf``, Blender's no-hit 1e10, any very
+  large value) are put at that depth: a finite depth whose CoC equals infinity's within
+  :data:`FAR_TOLERANCE_PX`.
+
+An A channel means premultiplied RGB (OpenEXR's convention); it becomes the samples' alpha with their
+premultiplied RGB, and where A is 0 the sample is transparent (alpha 0, RGB 0).
+"""
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 import torch
 
+from cinelens.budget import check_memory, format_number
 from cinelens.errors import LensError, SampleError
+from cinelens.focus.edge_pixels import EDGE_COC_PX, split_edge_pixels
+from cinelens.optics.thin_lens import DEFAULT_FILM
 from cinelens.samples.buffer import SampleBuffer
+
+#: A depth's CoC radius is within this of infinity's beyond :func:`far_depth_mm`, px.
+FAR_TOLERANCE_PX: float = 0.01
+#: Border extension beyond the largest CoC radius (and half the longest motion path), px.
+BORDER_MARGIN_PX: int = 2
+#: A values this far outside [0, 1] are file rounding (clipped); farther is an error.
+ALPHA_TOLERANCE: float = 1e-3
+#: Working memory per pixel of the extended image (its arrays and the samples made from it), bytes.
+PIXEL_BYTES: int = 160
+
+
+def far_depth_mm(camera, film: str = DEFAULT_FILM, tolerance_px: float = FAR_TOLERANCE_PX) -> float:
+    """The far-background depth: beyond it the CoC radius equals infinity's within ``tolerance_px``.
+
+    The CoC radius on a film at distance V behind a lens of diameter A focused at U is
+    ``r(z) = (A/2) V |1/U - 1/z|`` (eq. (8) / 2), in px divided by the pixel pitch p. So
+    ``|r(z) - r(inf)| <= K / z`` with ``K = A V / (2 p)``, and ``z_far = K / tolerance_px``. It is at least
+    100 times the focus distance and the focal length, so that no surface in front of it is moved (a
+    pinhole, K = 0: every depth has the same, zero, CoC). Returns mm.
+    """
+    lens, fb = camera.lens, camera.filmback
+    k_px = lens.aperture_diameter_mm / 2.0 * lens.film_distance_mm(film) / fb.pixel_pitch_mm
+    return float(max(k_px / tolerance_px, 100.0 * lens.focus_distance_mm, 100.0 * lens.focal_length_mm))
+
+
+def defocus_px(depth_mm, camera, film: str = DEFAULT_FILM) -> np.ndarray:
+    """Signed CoC radius ``(A/2) V (1/U - 1/z) / p``, px (eq. (8) / 2 without the absolute value).
+
+    Negative in front of the focus distance, positive behind; increasing with depth. ``depth_mm`` any shape.
+    """
+    lens, fb = camera.lens, camera.filmback
+    k_px = lens.aperture_diameter_mm / 2.0 * lens.film_distance_mm(film) / fb.pixel_pitch_mm
+    z = np.asarray(depth_mm, dtype=np.float64)
+    return k_px * (1.0 / lens.focus_distance_mm - 1.0 / z)
+
+
+def border_px(depth_mm, camera, film: str = DEFAULT_FILM, motion_px=None) -> int:
+    """How far the image is extended beyond its border: the largest CoC radius, half the longest motion path
+    (paths are centred on their pixel) and :data:`BORDER_MARGIN_PX`, px (an integer)."""
+    d = defocus_px(np.array([np.min(depth_mm), np.max(depth_mm)]), camera, film)
+    r = float(np.abs(d).max())
+    if camera.lens.is_pinhole:
+        r = 0.0
+    if motion_px is not None and np.size(motion_px):
+        m = np.asarray(motion_px, dtype=np.float64).reshape(-1, 2)
+        r += 0.5 * float(np.sqrt((m * m).sum(axis=1)).max())
+    return int(math.ceil(r)) + BORDER_MARGIN_PX
 
 
 def samples_from_image(
     rgb,
     depth_mm,
     *,
+    alpha=None,
     motion_px=None,
+    camera=None,
+    film: str = DEFAULT_FILM,
+    extend: bool = True,
+    split_edges: bool = True,
+    edge_threshold_px: float = EDGE_COC_PX,
     source: str = "image",
     depth_channel: str = "Z",
+    alpha_channel: str = "A",
     focal_length_mm: float | None = None,
     device="cpu",
 ):
-    """A SampleBuffer from a flat image: one sample at the centre of each pixel (any renderer's beauty + Z).
+    """A SampleBuffer from a flat image (any renderer's beauty + Z, with or without A).
 
     Parameters
     ----------
-    rgb : array, (H, W, 3) scene-linear
-    depth_mm : array, (H, W), mm (already converted from the file's units)
+    rgb : array, (H, W, 3) scene-linear; premultiplied by ``alpha`` when it is given
+    depth_mm : array, (H, W), mm (already converted from the file's units); ``inf`` and very large values
+        are the far background (:func:`far_depth_mm`)
+    alpha : array, (H, W), optional
+        The file's A channel, in [0, 1]. None: opaque.
     motion_px : array, (H, W, 2), optional
         Film displacement over the shutter interval, px, +y down; the path is centred on the pixel
         (buffer shutter (-0.5, 0.5) frames), as renderers' vector passes are.
-    source, depth_channel : str
-        Named in error messages (file name, channel).
+    camera : Camera, optional
+        The lens and filmback the image will be focused through: they set the far depth, the border
+        extension and which depth steps are discontinuities. Without it: one sample per pixel, no
+        extension, no split, and infinite depths are an error.
+    film : {"fixed-fov", "paper"}
+        The film convention of the focus processor (the CoC's scale).
+    extend, split_edges : bool
+        The border extension and the mixed-pixel split (module notes); both need ``camera``.
+    edge_threshold_px : float
+        CoC-radius difference that makes a depth step a discontinuity, px.
+    source, depth_channel, alpha_channel : str
+        Named in error messages (file name, channels).
     focal_length_mm : float, optional
-        Depths inside it are an error.
+        Depths inside it are an error (default: the camera's focal length).
+
+    Returns
+    -------
+    SampleBuffer
+        ``H W`` samples (pixel ``(x, y)`` at ``(x + 0.5, y + 0.5)``), then the extension's samples, then the
+        far parts of split pixels. ``metadata``: ``source``, ``border_px``, ``far_depth_mm``,
+        ``split_pixels``, ``reassigned_pixels``.
 
     Raises
     ------
     SampleError
-        NaN/inf or non-positive depths, NaN/inf colours or motion: how many pixels and the first one.
+        NaN, negative or zero depths, NaN/inf colours or motion, A outside [0, 1] or NaN: how many pixels
+        and the first one.
     LensError
         Depths inside the focal length.
     """
@@ -51,11 +149,12 @@ def samples_from_image(
             f"y={int(ys[0])})"
         )
 
-    bad = ~np.isfinite(z)
-    if bad.any():
-        where(bad, f"NaN or infinite depth in channel {depth_channel!r}")
+    if np.isnan(z).any():
+        where(np.isnan(z), f"NaN depth in channel {depth_channel!r}")
     if (z <= 0).any():
         where(z <= 0, f"negative or zero depth in channel {depth_channel!r}")
+    if focal_length_mm is None and camera is not None:
+        focal_length_mm = camera.lens.focal_length_mm
     if focal_length_mm is not None and (z <= focal_length_mm).any():
         where(
             z <= focal_length_mm,
@@ -64,23 +163,110 @@ def samples_from_image(
         )
     if not np.isfinite(rgb).all():
         where(~np.isfinite(rgb).all(axis=-1), "NaN or infinite colour values")
-    ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
-    xy = torch.tensor(np.stack([xs.ravel(), ys.ravel()], 1), dtype=torch.float32, device=device)
-    mv = None
+    if alpha is None:
+        a = np.ones((h, w), np.float32)
+    else:
+        a = np.asarray(alpha, dtype=np.float32)
+        bad = ~((a >= -ALPHA_TOLERANCE) & (a <= 1 + ALPHA_TOLERANCE))  # NaN included
+        if bad.any():
+            where(bad, f"NaN or values outside [0, 1] in channel {alpha_channel!r}")
+        a = np.clip(a, 0.0, 1.0)
+    m = None
     if motion_px is not None:
-        m = np.asarray(motion_px, dtype=np.float32).reshape(-1, 2)
+        m = np.asarray(motion_px, dtype=np.float32).reshape(h, w, 2)
         if not np.isfinite(m).all():
-            where(~np.isfinite(m).all(axis=-1).reshape(h, w), "NaN or infinite motion vectors")
-        mv = torch.tensor(m, device=device)
-    n = h * w
-    return SampleBuffer(
-        film_xy=xy,
-        rgb=torch.tensor(rgb.reshape(-1, 3), device=device),
-        depth=torch.tensor(z.ravel(), dtype=torch.float32, device=device),
-        surface_id=torch.zeros(n, dtype=torch.int32, device=device),
+            where(~np.isfinite(m).all(axis=-1), "NaN or infinite motion vectors")
+    meta = {"source": source}
+    if camera is not None:
+        z_far = far_depth_mm(camera, film)
+        z = np.minimum(z, z_far)
+        meta["far_depth_mm"] = z_far
+    elif not np.isfinite(z).all():
+        where(~np.isfinite(z), f"infinite depth in channel {depth_channel!r} (no camera to place it)")
+    rgba = np.concatenate([rgb, a[..., None]], axis=-1)
+    rgba[a <= 0] = 0.0  # transparent: no light
+    pad = border_px(z, camera, film, m) if (camera is not None and extend) else 0
+    if pad:
+        check_memory(
+            source,
+            f"the border extension by {pad} px ({format_number((h + 2 * pad) * (w + 2 * pad))} samples)",
+            PIXEL_BYTES * (h + 2 * pad) * (w + 2 * pad),
+        )
+    H, W = h + 2 * pad, w + 2 * pad
+
+    ring = np.ones((H, W), bool)
+    ring[pad : pad + h, pad : pad + w] = False
+
+    def padded(arr):
+        return np.pad(arr, ((pad, pad), (pad, pad)) + ((0, 0),) * (arr.ndim - 2), mode="edge") if pad else arr
+
+    def ext(arr):
+        """Per-sample values of an extended-image array: the frame's pixels row by row, then the rest."""
+        inside = arr[pad : pad + h, pad : pad + w].reshape(h * w, *arr.shape[2:])
+        return np.concatenate([inside, arr[ring]]) if pad else inside
+
+    ys, xs = np.meshgrid(np.arange(H) - pad + 0.5, np.arange(W) - pad + 0.5, indexing="ij")
+    z, rgba = padded(z), padded(rgba)
+    m = padded(m) if m is not None else None
+    xy = ext(np.stack([xs, ys], -1).astype(np.float32))
+    col = ext(rgba)
+    depth = ext(z)
+    mv = ext(m) if m is not None else None
+    weight = np.ones(len(depth), np.float32)
+    n_split = n_moved = 0
+    if camera is not None and split_edges and not camera.lens.is_pinhole:
+        es = split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px)
+        order = ext(np.arange(H * W).reshape(H, W))  # sample of each extended-image pixel
+        where_sample = np.empty(H * W, np.int64)
+        where_sample[order] = np.arange(H * W)
+        k = where_sample[es.index]
+        two = es.split
+        near = two | (es.coverage >= 0.5)  # one sample: the side the whole pixel is on
+        # The near part (or the one surface) in the pixel's own sample ...
+        col[k] = np.where(near[:, None], es.near_rgba, es.far_rgba)
+        depth[k] = np.where(near, es.near_depth_mm, es.far_depth_mm)
+        weight[k] = np.where(two, es.coverage, 1.0)
+        # ... and the far part of a split pixel as a second sample with the same footprint.
+        kk = k[two]
+        xy = np.concatenate([xy, xy[kk]])
+        col = np.concatenate([col, es.far_rgba[two]])
+        depth = np.concatenate([depth, es.far_depth_mm[two]])
+        weight = np.concatenate([weight, 1.0 - es.coverage[two]])
+        if mv is not None:
+            mv = np.concatenate([mv, mv[kk]])
+        n_split = int(two.sum())
+        n_moved = int((~two).sum())
+    meta.update(border_px=pad, split_pixels=n_split, reassigned_pixels=n_moved)
+    n = len(depth)
+    tensor = lambda v, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(v), dtype=dt, device=device)  # noqa: E731
+    alpha_s = col[:, 3]
+    return _buffer(
+        film_xy=tensor(xy),
+        rgb=tensor(col[:, :3]),
+        depth=tensor(depth),
+        surface_id=tensor(np.where(alpha_s > 0, 0, -1), torch.int32),
         width_px=w,
         height_px=h,
-        motion=mv,
+        motion=tensor(mv) if mv is not None else None,
+        weight=tensor(weight),
+        alpha=tensor(alpha_s),
+        footprint=torch.full((n, 4), 0.5, dtype=torch.float32, device=device),
+        overscan_px=float(pad),
         shutter=(-0.5, 0.5) if mv is not None else (0.0, 0.0),
-        metadata={"source": source},
+        metadata=meta,
     )
+
+
+def _buffer(**fields) -> SampleBuffer:
+    """A SampleBuffer of premultiplied samples with their alpha and footprint.
+
+    A SampleBuffer without those fields (before the premultiplied-sample contract) gets the same light and
+    coverage as opaque samples: weight x alpha, straight colour.
+    """
+    names = {f.name for f in dataclasses.fields(SampleBuffer)}
+    if "alpha" not in names:
+        a = fields.pop("alpha")
+        fields.pop("footprint")
+        fields["weight"] = fields["weight"] * a
+        fields["rgb"] = fields["rgb"] / torch.where(a > 0, a, torch.ones_like(a))[:, None]
+    return SampleBuffer(**fields)

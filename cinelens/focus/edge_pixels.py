@@ -1,0 +1,251 @@
+"""Mixed antialiased pixels on depth discontinuities, split into the two surfaces they show.
+
+A flat image's pixel on a silhouette holds a colour between the two surfaces (the renderer's pixel filter
+averaged both) but only one depth: the nearer surface's (a min filter), one sample's (Cycles' Z pass takes
+a single sample per pixel, so it is either side's) or a coverage-weighted mean (a filtered Z). Given to the
+focus processor as one sample, such a pixel blurs with one CoC: a bead of mixed colour around a defocused
+object, or a sliver of the object inside a blurred background. Each such pixel is instead split into its
+two surfaces — a sample of the nearer surface with the fraction ``c`` of the pixel's area and one of the
+farther with ``1 - c``, each with its own colour and depth — so that each part blurs with its own CoC, as
+a renderer with a lens would have blurred it.
+
+Method (vectorised over the pixels):
+
+1. **Discontinuities.** On the signed defocus ``d = K (1/U - 1/z)`` px (the CoC radius with the sign of the
+   side of focus, :func:`cinelens.focus.image_input.defocus_px`), an edge between two neighbouring pixels
+   is a discontinuity when its jump exceeds ``threshold_px`` and twice the slope on either side of it in
+   the same direction (``d`` is affine in screen position on any plane, so a receding plane has equal
+   jumps and is not cut). Both pixels of such an edge are candidates.
+2. **The two surfaces.** In each candidate's 5 x 5 neighbourhood the pixels nearer than the midpoint of
+   its 3 x 3 defocus range are the near cluster, the others the far cluster; each cluster's colour
+   (premultiplied RGBA) and inverse depth are the inverse-square-distance weighted means of its pure
+   pixels (pixels that are not candidates; all of its pixels when it has no pure one).
+3. **Coverage.** The pixel's RGBA is modelled as ``c f + (1 - c) b`` (the pixel filter is linear: OpenEXR
+   premultiplied colour and alpha composite this way); ``c`` is its least-squares solution over R, G, B, A,
+   clamped to [0, 1] — the A channel makes the solution exact for an object over transparency, where
+   ``b = 0``. Where the two colours do not differ (``|f - b|^2 <= CONTRAST (|f|^2 + |b|^2)``) the colour
+   says nothing and ``c`` comes from the depth's position between the two (right for a filtered Z; a min
+   filter's or a single sample's depth gives 0 or 1, one surface). A pixel the model does not fit (residual
+   above ``FIT`` x ``|f - b|``: a third surface, a texture edge) is left as it is.
+4. **Samples.** ``c`` within ``MIN_FRACTION`` of 0 or 1: one sample of the pixel's colour, at the depth of
+   that side (a reassignment: a Cycles pixel whose single Z sample hit the other surface). Otherwise two
+   samples of the pixel's footprint with weights ``c`` and ``1 - c``, colours ``f + r`` and ``b + r`` (the
+   residual ``r`` of the fit on both, so their sum is the pixel's light exactly). A side keeps the pixel's
+   own depth when that depth is within :data:`KEEP_OWN_DEPTH_PX` of defocus of the side's estimate (a min
+   filter's pixel keeps its depth for the near sample), else the estimate.
+
+Arrays are numpy: images ``(H, W)`` / ``(H, W, C)``, per-pixel results ``(M,)`` / ``(M, C)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Defocus difference (px of CoC radius) above which two neighbours are different surfaces.
+EDGE_COC_PX: float = 1.0
+#: Half-width of the neighbourhood the two surfaces' colours and depths are estimated from, px.
+RADIUS: int = 3
+#: Candidates are the pixels within this many px (a square) of a discontinuity.
+GROW: int = 1
+#: A part keeps the pixel's own depth when it is within this defocus of the part's estimate, px (a filtered
+#: Z's depth is between the two; kept, it would be a surface of its own).
+KEEP_OWN_DEPTH_PX: float = 0.25
+#: Coverage within this of 0 or 1 gives one sample.
+MIN_FRACTION: float = 1e-3
+#: The two surfaces' colours are told apart when ``|f - b|^2 > CONTRAST (|f|^2 + |b|^2)``.
+CONTRAST: float = 1e-3
+#: A fit whose residual exceeds ``FIT |f - b|`` leaves the pixel as it is.
+FIT: float = 0.5
+#: Candidates handled at once (bounds the neighbourhood gathers: ~0.7 kB per candidate).
+CHUNK: int = 1 << 16
+
+
+@dataclass
+class EdgeSplit:
+    """The candidate pixels that were split or reassigned.
+
+    Attributes
+    ----------
+    index : (M,) int64
+        Flat pixel index ``y * W + x``.
+    coverage : (M,) float32
+        Fraction ``c`` of the pixel's area on the near surface: 1 (within :data:`MIN_FRACTION`) is one
+        near sample, 0 one far sample, anything between two samples.
+    near_rgba, far_rgba : (M, 4) float32
+        Premultiplied colour and alpha of the near and far parts (residual of the fit included).
+    near_depth_mm, far_depth_mm : (M,) float64
+    """
+
+    index: np.ndarray
+    coverage: np.ndarray
+    near_rgba: np.ndarray
+    far_rgba: np.ndarray
+    near_depth_mm: np.ndarray
+    far_depth_mm: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+    @property
+    def split(self) -> np.ndarray:
+        """(M,) bool: pixels that become two samples."""
+        return (self.coverage > MIN_FRACTION) & (self.coverage < 1 - MIN_FRACTION)
+
+
+def _edges(d: np.ndarray, axis: int, threshold_px: float) -> np.ndarray:
+    """Discontinuities between pixel i and i + 1 along ``axis``: ``(H, W - 1)`` or ``(H - 1, W)`` bool."""
+    j = np.diff(d, axis=axis)
+    zero = np.zeros_like(np.take(j, [0], axis=axis))
+    before = np.concatenate([zero, np.take(j, np.arange(j.shape[axis] - 1), axis=axis)], axis=axis)
+    after = np.concatenate([np.take(j, np.arange(1, j.shape[axis]), axis=axis), zero], axis=axis)
+    mag = np.abs(j)
+    # The slope continuing the jump's direction on each side (a plane: equal jumps; an edge: none).
+    slope = np.minimum(
+        np.where(np.sign(before) == np.sign(j), np.abs(before), 0),
+        np.where(np.sign(after) == np.sign(j), np.abs(after), 0),
+    )
+    return (mag > threshold_px) & (mag > 2 * slope)
+
+
+def edge_candidates(defocus_px: np.ndarray, threshold_px: float = EDGE_COC_PX) -> np.ndarray:
+    """Pixels on either side of a depth discontinuity, (H, W) bool (step 1 of the module's method).
+
+    ``defocus_px`` (H, W): signed defocus, px (CoC radius, negative in front of focus).
+    """
+    d = np.asarray(defocus_px, dtype=np.float32)
+    cand = np.zeros(d.shape, dtype=bool)
+    if d.shape[1] > 1:
+        e = _edges(d, 1, threshold_px)
+        cand[:, :-1] |= e
+        cand[:, 1:] |= e
+    if d.shape[0] > 1:
+        e = _edges(d, 0, threshold_px)
+        cand[:-1] |= e
+        cand[1:] |= e
+    return cand
+
+
+def _grow(mask: np.ndarray, r: int) -> np.ndarray:
+    """``mask`` (H, W) bool dilated by a (2r + 1) square."""
+    out = mask.copy()
+    for _ in range(r):
+        m = out.copy()
+        m[1:] |= out[:-1]
+        m[:-1] |= out[1:]
+        n = m.copy()
+        n[:, 1:] |= m[:, :-1]
+        n[:, :-1] |= m[:, 1:]
+        out = n
+    return out
+
+
+_DY, _DX = (a.ravel() for a in np.mgrid[-RADIUS : RADIUS + 1, -RADIUS : RADIUS + 1])
+_R2 = (_DY * _DY + _DX * _DX).astype(np.float32)
+_PROXIMITY = np.where(_R2 > 0, 1.0 / np.maximum(_R2, 1), 0.0).astype(
+    np.float32
+)  # inverse square, 0 at centre
+_INNER = (np.abs(_DY) <= 2) & (np.abs(_DX) <= 2)
+
+
+def split_edge_pixels(
+    rgba: np.ndarray,
+    depth_mm: np.ndarray,
+    defocus_px: np.ndarray,
+    threshold_px: float = EDGE_COC_PX,
+) -> EdgeSplit:
+    """The mixed pixels on depth discontinuities, split into their two surfaces (the module's method).
+
+    Parameters
+    ----------
+    rgba : (H, W, 4) float
+        Premultiplied colour and alpha (A = 1 for an image without alpha).
+    depth_mm : (H, W) float, mm, finite and > 0
+    defocus_px : (H, W) float, px
+        Signed defocus of ``depth_mm`` (:func:`cinelens.focus.image_input.defocus_px`): increasing with
+        depth, its differences are CoC-radius differences.
+    threshold_px : float
+        Defocus jump that makes a discontinuity.
+
+    Returns
+    -------
+    EdgeSplit
+        The candidates that were split (two samples) or reassigned (one sample at the other side's depth).
+    """
+    H, W = depth_mm.shape
+    d = np.asarray(defocus_px, dtype=np.float32)
+    cand = _grow(edge_candidates(d, threshold_px), GROW)
+    idx = np.flatnonzero(cand)
+    flat_rgba = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
+    flat_inv = (1.0 / np.asarray(depth_mm, dtype=np.float64)).ravel()
+    flat_d = d.ravel()
+    pure = ~cand.ravel()
+    parts = [_solve(i, H, W, flat_rgba, flat_inv, flat_d, pure, threshold_px) for i in _chunks(idx)]
+    if not parts:
+        empty4 = np.zeros((0, 4), np.float32)
+        return EdgeSplit(np.zeros(0, np.int64), np.zeros(0, np.float32), empty4, empty4, *(np.zeros(0),) * 2)
+    return EdgeSplit(*(np.concatenate(p) for p in zip(*parts, strict=True)))
+
+
+def _chunks(idx: np.ndarray):
+    for s in range(0, len(idx), CHUNK):
+        yield idx[s : s + CHUNK]
+
+
+def _solve(idx, H, W, flat_rgba, flat_inv, flat_d, pure, threshold_px):
+    """Steps 2-4 of the module's method for the candidates ``idx`` (M,): the EdgeSplit fields."""
+    y, x = np.divmod(idx, W)
+    yy = np.clip(y[:, None] + _DY[None], 0, H - 1)  # beyond the image: its edge (replicated)
+    xx = np.clip(x[:, None] + _DX[None], 0, W - 1)
+    nb = yy * W + xx  # (M, 25)
+    dw = flat_d[nb]
+    mid = 0.5 * (dw[:, _INNER].min(axis=1) + dw[:, _INNER].max(axis=1))
+    near = dw < mid[:, None]
+    cols = flat_rgba[nb]  # (M, 25, 4)
+    inv = flat_inv[nb]
+    pw = pure[nb]
+
+    def side(mask):
+        wt = np.where(mask & pw, _PROXIMITY, 0.0).astype(np.float32)
+        s = wt.sum(axis=1)
+        wt = np.where((s > 0)[:, None], wt, np.where(mask, _PROXIMITY, 0.0))  # no pure pixel: any
+        s = wt.sum(axis=1)
+        ok = s > 0
+        s = np.where(ok, s, 1.0)
+        colour = np.einsum("mk,mkc->mc", wt, cols) / s[:, None]
+        inv_z = (wt * inv).sum(axis=1) / s
+        dd = (wt * dw).sum(axis=1) / s
+        return ok, colour, inv_z, dd
+
+    ok_n, f, inv_f, d_f = side(near)
+    ok_b, b, inv_b, d_b = side(~near)
+    p = flat_rgba[idx].astype(np.float64)
+    f = f.astype(np.float64)
+    b = b.astype(np.float64)
+    D = f - b
+    den = (D * D).sum(axis=1)
+    told = den > CONTRAST * ((f * f).sum(axis=1) + (b * b).sum(axis=1))
+    c_colour = ((p - b) * D).sum(axis=1) / np.where(told, den, 1.0)
+    z_p, z_f, z_b = 1.0 / flat_inv[idx], 1.0 / inv_f, 1.0 / inv_b
+    # A filtered Z: the depth is the coverage-weighted mean z_p = c z_f + (1 - c) z_b.
+    c_depth = (z_b - z_p) / np.where(z_b > z_f, z_b - z_f, 1.0)
+    c = np.clip(np.where(told, c_colour, c_depth), 0.0, 1.0)
+    r = p - (c[:, None] * f + (1 - c[:, None]) * b)
+    fits = ~told | ((r * r).sum(axis=1) <= FIT * FIT * den)
+    keep = ok_n & ok_b & fits
+    d_p = flat_d[idx]
+    near_z = np.where(np.abs(d_p - d_f) < KEEP_OWN_DEPTH_PX, z_p, z_f)  # its own depth if it is this side's
+    far_z = np.where(np.abs(d_p - d_b) < KEEP_OWN_DEPTH_PX, z_p, z_b)
+    near_rgba, far_rgba = f + r, b + r
+    for a in (near_rgba, far_rgba):
+        a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
+        a[a[:, 3] <= 0] = 0.0  # a transparent part carries no light
+    return (
+        idx[keep],
+        c[keep].astype(np.float32),
+        near_rgba[keep].astype(np.float32),
+        far_rgba[keep].astype(np.float32),
+        near_z[keep],
+        far_z[keep],
+    )
