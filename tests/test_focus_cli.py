@@ -58,7 +58,7 @@ def test_depth_units_scale_the_depths(tmp_path):
 @pytest.mark.parametrize(
     "z_value,message",
     [
-        (np.nan, r"3 of 1536 pixels have NaN or infinite depth in channel 'Z' \(first at x=5, y=2\)"),
+        (np.nan, r"3 of 1536 pixels have NaN depth in channel 'Z' \(first at x=5, y=2\)"),
         (-1.0, r"3 of 1536 pixels have negative or zero depth in channel 'Z' \(first at x=5, y=2\)"),
         (0.02, r"3 of 1536 pixels have a depth inside the focal length 50 mm .*\(first at x=5, y=2\)"),
     ],
@@ -128,18 +128,16 @@ def test_motion_channels_blur_along_the_vectors(tmp_path):
 
 
 def test_samples_deep_exr(tmp_path):
-    import torch
-
+    from cinelens.camera import Camera, Filmback, Lens
+    from cinelens.focus import samples_from_image
     from cinelens.samples.deepexr import write_deep_exr
-    from tests.test_focus_support import grid_samples
 
-    buf = grid_samples(
-        W,
-        H,
-        per_px=1,
-        rgb_fn=lambda X, Y: torch.stack([(X - 0.5) / W, (Y - 0.5) / H, X * 0 + 0.5], 1),
-        depth_fn=lambda X, Y: torch.where(X < W / 2, 3000.0, 12000.0),
-    )
+    # The samples a flat EXR becomes (border extension and edge split included), written as a samples EXR,
+    # focus as the flat EXR does.
+    z = np.where(np.mgrid[0:H, 0:W][1] < W // 2, 3.0, 12.0).astype(np.float32)
+    beauty = _beauty(tmp_path, depth_m=z)
+    cam = Camera(Lens(50.0, 2.0, 3000.0), Filmback(6.0, 4.0, W, H))
+    buf = samples_from_image(read_exr(beauty).layer("R", "G", "B"), z * 1000.0, camera=cam)
     buf.metadata = {
         "lens": {"focal_length_mm": 50.0, "f_number": 2.0, "focus_distance_mm": 3000.0},
         "camera": {"filmback_mm": [6.0, 4.0], "shutter": [0.0, 0.0]},
@@ -149,10 +147,7 @@ def test_samples_deep_exr(tmp_path):
     r = runner.invoke(app, ["focus", str(src), "--psf", "disk", "-o", str(out)])
     assert r.exit_code == 0, r.output
     flat = tmp_path / "f.exr"
-    z = np.where(np.mgrid[0:H, 0:W][1] < W // 2, 3.0, 12.0).astype(np.float32)
-    r2 = runner.invoke(
-        app, ["focus", str(_beauty(tmp_path, depth_m=z)), "--depth-units", "m", *LENS, "-o", str(flat)]
-    )
+    r2 = runner.invoke(app, ["focus", str(beauty), "--depth-units", "m", *LENS, "-o", str(flat)])
     assert r2.exit_code == 0, r2.output
     np.testing.assert_allclose(read_exr(out).pixels, read_exr(flat).pixels, rtol=1e-5, atol=1e-6)
 

@@ -105,7 +105,9 @@ def focus(
     mode: str = typer.Option(None, "--mode", help="Compositing: layered (default) or paper (eq. 20's sum)."),
     psf: str = typer.Option("lommel", "--psf", help="PSF model of the tables: lommel, disk, gaussian, ..."),
     depth_attenuation: bool = typer.Option(
-        True, "--depth-attenuation/--no-depth-attenuation", help="The 1/z^2 factor of eq. (20)."
+        False,
+        "--depth-attenuation/--no-depth-attenuation",
+        help="The 1/z^2 factor of eq. (20) (off by default).",
     ),
     normalise: bool = typer.Option(
         True, "--normalise/--no-normalise", help="Divide by eq. (20)'s denominator (off: plain energy splat)."
@@ -152,6 +154,10 @@ def focus(
         if len(rgb_channels.split(",")) != 3:
             raise OptionError("--rgb-channels", rgb_channels, "three channel names, e.g. R,G,B")
         z = img.pixels[..., _channels(img, [depth_channel], "--depth-channel", path)[0]].astype(np.float64)
+        # The colour's layer's A (R -> A, beauty.R -> beauty.A): premultiplied RGB with alpha (OpenEXR).
+        layer = rgb_channels.split(",")[0].rpartition(".")[0]
+        alpha_channel = f"{layer}.A" if layer else "A"
+        alpha = img.pixels[..., img.channels.index(alpha_channel)] if alpha_channel in img.channels else None
         mv = None
         if motion_channels:
             names = motion_channels.split(",")
@@ -176,16 +182,6 @@ def focus(
     n = value(f_stop, "--f-stop", "f_number", positive_zero=True)
     U = value(focus_mm, "--focus", "focus_distance")
     lens = Lens(F_mm, n, U)
-    if not deep:
-        buf = samples_from_image(
-            rgb,
-            z * UNITS_MM[units],
-            motion_px=mv,
-            source=path,
-            depth_channel=depth_channel,
-            focal_length_mm=F_mm,
-            device=device,
-        )
     cam_meta = meta_in.get("camera", {}) if isinstance(meta_in.get("camera"), dict) else {}
     if gate is None and "filmback_mm" in cam_meta:
         gw, gh = (float(v) for v in cam_meta["filmback_mm"])
@@ -193,10 +189,25 @@ def focus(
         gw, gh = parse_gate(gate or "36x24", width, height)
     if "shutter" in cam_meta:
         shutter = Shutter(*(float(v) for v in cam_meta["shutter"]))
-    else:
+    elif deep:
         shutter = Shutter(*buf.shutter) if buf.shutter[1] > buf.shutter[0] else Shutter()
+    else:  # a flat image's vectors span the shutter centred on the frame
+        shutter = Shutter(-0.5, 0.5) if mv is not None else Shutter()
     off = [float(v) for v in cam_meta.get("offset_mm", (0.0, 0.0))] if gate is None else [0.0, 0.0]
     cam = Camera(lens, Filmback(gw, gh, width, height, off[0], off[1]), shutter)
+    if not deep:
+        buf = samples_from_image(
+            rgb,
+            z * UNITS_MM[units],
+            alpha=alpha,
+            motion_px=mv,
+            camera=cam,
+            film=film,
+            source=path,
+            depth_channel=depth_channel,
+            alpha_channel=alpha_channel,
+            device=device,
+        )
     proc = FocusProcessor(
         mode=mode,
         film=film,

@@ -52,6 +52,10 @@ GROW: int = 1
 #: A part keeps the pixel's own depth when it is within this defocus of the part's estimate, px (a filtered
 #: Z's depth is between the two; kept, it would be a surface of its own).
 KEEP_OWN_DEPTH_PX: float = 0.25
+#: Estimate each side by a weighted plane fit (colour, 1/z and defocus affine in the pixel offset: exact on
+#: a plane's depth and on colour ramps) rather than a weighted mean; the slopes' ridge, x the weight sum.
+SLOPE: bool = True
+SLOPE_RIDGE: float = 0.1
 #: Coverage within this of 0 or 1 gives one sample.
 MIN_FRACTION: float = 1e-3
 #: The two surfaces' colours are told apart when ``|f - b|^2 > CONTRAST (|f|^2 + |b|^2)``.
@@ -96,17 +100,19 @@ class EdgeSplit:
 
 def _edges(d: np.ndarray, axis: int, threshold_px: float) -> np.ndarray:
     """Discontinuities between pixel i and i + 1 along ``axis``: ``(H, W - 1)`` or ``(H - 1, W)`` bool."""
-    j = np.diff(d, axis=axis)
-    zero = np.zeros_like(np.take(j, [0], axis=axis))
-    before = np.concatenate([zero, np.take(j, np.arange(j.shape[axis] - 1), axis=axis)], axis=axis)
-    after = np.concatenate([np.take(j, np.arange(1, j.shape[axis]), axis=axis), zero], axis=axis)
+    j = np.diff(d, axis=1) if axis == 1 else np.diff(d, axis=0)
+    if axis == 0:
+        j = j.T
+    # The slope continuing the jump's direction on either side (a plane: equal jumps; an edge: none).
+    slope = np.zeros_like(j)
+    same = j[:, 1:] * j[:, :-1] > 0
+    slope[:, 1:] = np.where(same, np.abs(j[:, :-1]), 0)  # the jump before
+    after = np.zeros_like(j)
+    after[:, :-1] = np.where(same, np.abs(j[:, 1:]), 0)  # the jump after
+    np.minimum(slope, after, out=slope)
     mag = np.abs(j)
-    # The slope continuing the jump's direction on each side (a plane: equal jumps; an edge: none).
-    slope = np.minimum(
-        np.where(np.sign(before) == np.sign(j), np.abs(before), 0),
-        np.where(np.sign(after) == np.sign(j), np.abs(after), 0),
-    )
-    return (mag > threshold_px) & (mag > 2 * slope)
+    e = (mag > threshold_px) & (mag > 2 * slope)
+    return e.T if axis == 0 else e
 
 
 def edge_candidates(defocus_px: np.ndarray, threshold_px: float = EDGE_COC_PX) -> np.ndarray:
@@ -146,6 +152,11 @@ _R2 = (_DY * _DY + _DX * _DX).astype(np.float32)
 _PROXIMITY = np.where(_R2 > 0, 1.0 / np.maximum(_R2, 1), 0.0).astype(
     np.float32
 )  # inverse square, 0 at centre
+_X = np.stack([np.ones_like(_R2), _DX.astype(np.float32), _DY.astype(np.float32)], 1).astype(
+    np.float64
+)  # (K, 3)
+_XX = (_X[:, :, None] * _X[:, None, :]).reshape(-1, 9).astype(np.float32)  # (K, 9)
+_DXF, _DYF = _DX.astype(np.float32)[None], _DY.astype(np.float32)[None]
 _INNER = (np.abs(_DY) <= 2) & (np.abs(_DX) <= 2)
 
 
@@ -177,11 +188,14 @@ def split_edge_pixels(
     d = np.asarray(defocus_px, dtype=np.float32)
     cand = _grow(edge_candidates(d, threshold_px), GROW)
     idx = np.flatnonzero(cand)
-    flat_rgba = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
-    flat_inv = (1.0 / np.asarray(depth_mm, dtype=np.float64)).ravel()
-    flat_d = d.ravel()
+    z = np.asarray(depth_mm, dtype=np.float64).ravel()
+    # One table of what the neighbourhoods are read from: premultiplied RGBA, 1/z (1/mm), defocus (px).
+    table = np.empty((H * W, 6), np.float32)
+    table[:, :4] = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
+    table[:, 4] = 1.0 / z
+    table[:, 5] = d.ravel()
     pure = ~cand.ravel()
-    parts = [_solve(i, H, W, flat_rgba, flat_inv, flat_d, pure, threshold_px) for i in _chunks(idx)]
+    parts = [_solve(i, H, W, table, z, pure) for i in _chunks(idx)]
     if not parts:
         empty4 = np.zeros((0, 4), np.float32)
         return EdgeSplit(np.zeros(0, np.int64), np.zeros(0, np.float32), empty4, empty4, *(np.zeros(0),) * 2)
@@ -193,48 +207,65 @@ def _chunks(idx: np.ndarray):
         yield idx[s : s + CHUNK]
 
 
-def _solve(idx, H, W, flat_rgba, flat_inv, flat_d, pure, threshold_px):
+def _solve(idx, H, W, table, z, pure):
     """Steps 2-4 of the module's method for the candidates ``idx`` (M,): the EdgeSplit fields."""
     y, x = np.divmod(idx, W)
-    yy = np.clip(y[:, None] + _DY[None], 0, H - 1)  # beyond the image: its edge (replicated)
-    xx = np.clip(x[:, None] + _DX[None], 0, W - 1)
-    nb = yy * W + xx  # (M, 25)
-    dw = flat_d[nb]
-    mid = 0.5 * (dw[:, _INNER].min(axis=1) + dw[:, _INNER].max(axis=1))
+    nb = idx[:, None] + (_DY * W + _DX)[None]  # (M, K) neighbours' flat indices
+    edge = (y < RADIUS) | (y >= H - RADIUS) | (x < RADIUS) | (x >= W - RADIUS)
+    if edge.any():  # beyond the image: its edge (replicated)
+        yy = np.clip(y[edge, None] + _DY[None], 0, H - 1)
+        nb[edge] = yy * W + np.clip(x[edge, None] + _DX[None], 0, W - 1)
+    win = np.take(table, nb, axis=0)  # (M, K, 6)
+    dw = win[..., 5]
+    inner = dw[:, _INNER]
+    mid = 0.5 * (inner.min(axis=1) + inner.max(axis=1))
     near = dw < mid[:, None]
-    cols = flat_rgba[nb]  # (M, 25, 4)
-    inv = flat_inv[nb]
-    pw = pure[nb]
+    pw = np.take(pure, nb)
 
     def side(mask):
-        wt = np.where(mask & pw, _PROXIMITY, 0.0).astype(np.float32)
+        wt = np.where(mask & pw, _PROXIMITY, np.float32(0))
         s = wt.sum(axis=1)
-        wt = np.where((s > 0)[:, None], wt, np.where(mask, _PROXIMITY, 0.0))  # no pure pixel: any
-        s = wt.sum(axis=1)
+        none = s <= 0
+        if none.any():  # no pure pixel on this side: any of its pixels
+            wt[none] = np.where(mask[none], _PROXIMITY, np.float32(0))
+            s[none] = wt[none].sum(axis=1)
         ok = s > 0
-        s = np.where(ok, s, 1.0)
-        colour = np.einsum("mk,mkc->mc", wt, cols) / s[:, None]
-        inv_z = (wt * inv).sum(axis=1) / s
-        dd = (wt * dw).sum(axis=1) / s
-        return ok, colour, inv_z, dd
+        if not SLOPE:
+            mean = np.matmul(wt[:, None, :], win)[:, 0] / np.where(ok, s, 1)[:, None]  # (M, 6)
+            return ok, mean[:, :4], mean[:, 4].astype(np.float64), mean[:, 5]
+        # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
+        # the slopes: a side seen along one line only gets its mean across it).
+        a = wt @ _XX  # (M, 9): the normal matrix, symmetric
+        a00, a01, a02, a11, a12, a22 = (a[:, i] for i in (0, 1, 2, 4, 5, 8))
+        a00 = a00 + np.where(ok, np.float32(0), np.float32(1))
+        a11 = a11 + np.float32(SLOPE_RIDGE) * s + np.float32(1e-12)
+        a22 = a22 + np.float32(SLOPE_RIDGE) * s + np.float32(1e-12)
+        # v0 is the first row of the inverse (cofactors over the determinant) times the right-hand side.
+        c0, c1, c2 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+        det = a00 * c0 + a01 * c1 + a02 * c2
+        inv_det = 1.0 / det
+        # Each pixel's weight in v0: w_k (r0 + r1 dx_k + r2 dy_k), r the inverse's first row.
+        eff = wt * ((c0 * inv_det)[:, None] + (c1 * inv_det)[:, None] * _DXF + (c2 * inv_det)[:, None] * _DYF)
+        v0 = np.matmul(eff[:, None, :], win)[:, 0].astype(np.float64)  # (M, 6)
+        return ok, v0[:, :4], v0[:, 4], v0[:, 5]
 
     ok_n, f, inv_f, d_f = side(near)
     ok_b, b, inv_b, d_b = side(~near)
-    p = flat_rgba[idx].astype(np.float64)
+    p = table[idx, :4].astype(np.float64)
     f = f.astype(np.float64)
     b = b.astype(np.float64)
     D = f - b
     den = (D * D).sum(axis=1)
     told = den > CONTRAST * ((f * f).sum(axis=1) + (b * b).sum(axis=1))
     c_colour = ((p - b) * D).sum(axis=1) / np.where(told, den, 1.0)
-    z_p, z_f, z_b = 1.0 / flat_inv[idx], 1.0 / inv_f, 1.0 / inv_b
+    z_p, z_f, z_b = z[idx], 1.0 / inv_f, 1.0 / inv_b
     # A filtered Z: the depth is the coverage-weighted mean z_p = c z_f + (1 - c) z_b.
     c_depth = (z_b - z_p) / np.where(z_b > z_f, z_b - z_f, 1.0)
     c = np.clip(np.where(told, c_colour, c_depth), 0.0, 1.0)
     r = p - (c[:, None] * f + (1 - c[:, None]) * b)
     fits = ~told | ((r * r).sum(axis=1) <= FIT * FIT * den)
     keep = ok_n & ok_b & fits
-    d_p = flat_d[idx]
+    d_p = table[idx, 5]
     near_z = np.where(np.abs(d_p - d_f) < KEEP_OWN_DEPTH_PX, z_p, z_f)  # its own depth if it is this side's
     far_z = np.where(np.abs(d_p - d_b) < KEEP_OWN_DEPTH_PX, z_p, z_b)
     near_rgba, far_rgba = f + r, b + r

@@ -126,8 +126,9 @@ def samples_from_image(
     Returns
     -------
     SampleBuffer
-        ``H W`` samples (pixel ``(x, y)`` at ``(x + 0.5, y + 0.5)``), then the extension's samples, then the
-        far parts of split pixels. ``metadata``: ``source``, ``border_px``, ``far_depth_mm``,
+        One sample per pixel of the extended image, row by row (frame pixel ``(x, y)`` at
+        ``(x + 0.5, y + 0.5)``; the extension's ``border_px`` beyond the frame), then the far parts of split
+        pixels. ``metadata``: ``source``, ``border_px``, ``far_depth_mm``,
         ``split_pixels``, ``reassigned_pixels``.
 
     Raises
@@ -193,49 +194,46 @@ def samples_from_image(
             PIXEL_BYTES * (h + 2 * pad) * (w + 2 * pad),
         )
     H, W = h + 2 * pad, w + 2 * pad
-
-    ring = np.ones((H, W), bool)
-    ring[pad : pad + h, pad : pad + w] = False
-
-    def padded(arr):
-        return np.pad(arr, ((pad, pad), (pad, pad)) + ((0, 0),) * (arr.ndim - 2), mode="edge") if pad else arr
-
-    def ext(arr):
-        """Per-sample values of an extended-image array: the frame's pixels row by row, then the rest."""
-        inside = arr[pad : pad + h, pad : pad + w].reshape(h * w, *arr.shape[2:])
-        return np.concatenate([inside, arr[ring]]) if pad else inside
-
-    ys, xs = np.meshgrid(np.arange(H) - pad + 0.5, np.arange(W) - pad + 0.5, indexing="ij")
-    z, rgba = padded(z), padded(rgba)
-    m = padded(m) if m is not None else None
-    xy = ext(np.stack([xs, ys], -1).astype(np.float32))
-    col = ext(rgba)
-    depth = ext(z)
-    mv = ext(m) if m is not None else None
-    weight = np.ones(len(depth), np.float32)
-    n_split = n_moved = 0
+    if pad:
+        z = np.pad(z, pad, mode="edge")
+        rgba = np.pad(rgba, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+        m = np.pad(m, ((pad, pad), (pad, pad), (0, 0)), mode="edge") if m is not None else None
+    es = None
     if camera is not None and split_edges and not camera.lens.is_pinhole:
         es = split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px)
-        order = ext(np.arange(H * W).reshape(H, W))  # sample of each extended-image pixel
-        where_sample = np.empty(H * W, np.int64)
-        where_sample[order] = np.arange(H * W)
-        k = where_sample[es.index]
-        two = es.split
+    k = es.index if es is not None else np.zeros(0, np.int64)
+    two = es.split if es is not None else np.zeros(0, bool)
+    far = k[two]
+    n_px = H * W
+    n = n_px + len(far)
+    # Samples: the extended image's pixels row by row, then the far parts of split pixels.
+    xy = np.empty((n, 2), np.float32)
+    xy[:n_px, 0] = np.tile(np.arange(W, dtype=np.float32) - (pad - 0.5), H)
+    xy[:n_px, 1] = np.repeat(np.arange(H, dtype=np.float32) - (pad - 0.5), W)
+    xy[n_px:] = xy[far]
+    col = np.empty((n, 4), np.float32)
+    col[:n_px] = rgba.reshape(-1, 4)
+    depth = np.empty(n, np.float64)
+    depth[:n_px] = z.ravel()
+    weight = np.ones(n, np.float32)
+    mv = None
+    if m is not None:
+        mv = np.empty((n, 2), np.float32)
+        mv[:n_px] = m.reshape(-1, 2)
+        mv[n_px:] = mv[far]
+    n_split = n_moved = 0
+    if es is not None:
         near = two | (es.coverage >= 0.5)  # one sample: the side the whole pixel is on
         # The near part (or the one surface) in the pixel's own sample ...
         col[k] = np.where(near[:, None], es.near_rgba, es.far_rgba)
         depth[k] = np.where(near, es.near_depth_mm, es.far_depth_mm)
         weight[k] = np.where(two, es.coverage, 1.0)
         # ... and the far part of a split pixel as a second sample with the same footprint.
-        kk = k[two]
-        xy = np.concatenate([xy, xy[kk]])
-        col = np.concatenate([col, es.far_rgba[two]])
-        depth = np.concatenate([depth, es.far_depth_mm[two]])
-        weight = np.concatenate([weight, 1.0 - es.coverage[two]])
-        if mv is not None:
-            mv = np.concatenate([mv, mv[kk]])
+        col[n_px:] = es.far_rgba[two]
+        depth[n_px:] = es.far_depth_mm[two]
+        weight[n_px:] = 1.0 - es.coverage[two]
         n_split = int(two.sum())
-        n_moved = int((~two).sum())
+        n_moved = len(k) - n_split
     meta.update(border_px=pad, split_pixels=n_split, reassigned_pixels=n_moved)
     n = len(depth)
     tensor = lambda v, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(v), dtype=dt, device=device)  # noqa: E731
