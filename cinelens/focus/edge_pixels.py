@@ -46,7 +46,7 @@ import numpy as np
 #: Defocus difference (px of CoC radius) above which two neighbours are different surfaces.
 EDGE_COC_PX: float = 1.0
 #: Half-width of the neighbourhood the two surfaces' colours and depths are estimated from, px.
-RADIUS: int = 3
+RADIUS: int = 4
 #: Candidates are the pixels within this many px (a square) of a discontinuity.
 GROW: int = 1
 #: A part keeps the pixel's own depth when it is within this defocus of the part's estimate, px (a filtered
@@ -55,13 +55,15 @@ KEEP_OWN_DEPTH_PX: float = 0.25
 #: Estimate each side by a weighted plane fit (colour, 1/z and defocus affine in the pixel offset: exact on
 #: a plane's depth and on colour ramps) rather than a weighted mean; the slopes' ridge, x the weight sum.
 SLOPE: bool = True
-SLOPE_RIDGE: float = 0.1
+SLOPE_RIDGE: float = 1e-3
 #: Coverage within this of 0 or 1 gives one sample.
-MIN_FRACTION: float = 1e-3
+MIN_FRACTION: float = 0.01
 #: The two surfaces' colours are told apart when ``|f - b|^2 > CONTRAST (|f|^2 + |b|^2)``.
 CONTRAST: float = 1e-3
 #: A fit whose residual exceeds ``FIT |f - b|`` leaves the pixel as it is.
 FIT: float = 0.5
+#: Weight of the candidate ring's pixels in the two sides' estimates (pure ones: 1).
+RING_WEIGHT: float = 0.0
 #: Candidates handled at once (bounds the neighbourhood gathers: ~0.7 kB per candidate).
 CHUNK: int = 1 << 16
 
@@ -109,6 +111,8 @@ def _edges(d: np.ndarray, axis: int, threshold_px: float) -> np.ndarray:
     slope[:, 1:] = np.where(same, np.abs(j[:, :-1]), 0)  # the jump before
     after = np.zeros_like(j)
     after[:, :-1] = np.where(same, np.abs(j[:, 1:]), 0)  # the jump after
+    if j.shape[1] > 1:  # at the image's border the one side there is
+        slope[:, 0], after[:, -1] = after[:, 0], slope[:, -1]
     np.minimum(slope, after, out=slope)
     mag = np.abs(j)
     e = (mag > threshold_px) & (mag > 2 * slope)
@@ -156,7 +160,7 @@ _X = np.stack([np.ones_like(_R2), _DX.astype(np.float32), _DY.astype(np.float32)
     np.float64
 )  # (K, 3)
 _XX = (_X[:, :, None] * _X[:, None, :]).reshape(-1, 9).astype(np.float32)  # (K, 9)
-_DXF, _DYF = _DX.astype(np.float32)[None], _DY.astype(np.float32)[None]
+_DXF, _DYF = _DX.astype(np.float64)[None], _DY.astype(np.float64)[None]
 _INNER = (np.abs(_DY) <= 2) & (np.abs(_DX) <= 2)
 
 
@@ -186,7 +190,8 @@ def split_edge_pixels(
     """
     H, W = depth_mm.shape
     d = np.asarray(defocus_px, dtype=np.float32)
-    cand = _grow(edge_candidates(d, threshold_px), GROW)
+    edge = edge_candidates(d, threshold_px)
+    cand = _grow(edge, GROW)
     idx = np.flatnonzero(cand)
     z = np.asarray(depth_mm, dtype=np.float64).ravel()
     # One table of what the neighbourhoods are read from: premultiplied RGBA, 1/z (1/mm), defocus (px).
@@ -194,7 +199,9 @@ def split_edge_pixels(
     table[:, :4] = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
     table[:, 4] = 1.0 / z
     table[:, 5] = d.ravel()
-    pure = ~cand.ravel()
+    # How much each pixel counts as a pure sample of its surface: 1 away from the edges, RING_WEIGHT in the
+    # ring GROW adds (mostly pure; a single-sample Z's stray mixed pixels are there), 0 on a discontinuity.
+    pure = np.where(cand, np.where(edge, 0.0, RING_WEIGHT), 1.0).astype(np.float32).ravel()
     parts = [_solve(i, H, W, table, z, pure) for i in _chunks(idx)]
     if not parts:
         empty4 = np.zeros((0, 4), np.float32)
@@ -223,7 +230,7 @@ def _solve(idx, H, W, table, z, pure):
     pw = np.take(pure, nb)
 
     def side(mask):
-        wt = np.where(mask & pw, _PROXIMITY, np.float32(0))
+        wt = np.where(mask, _PROXIMITY * pw, np.float32(0))
         s = wt.sum(axis=1)
         none = s <= 0
         if none.any():  # no pure pixel on this side: any of its pixels
@@ -235,18 +242,20 @@ def _solve(idx, H, W, table, z, pure):
             return ok, mean[:, :4], mean[:, 4].astype(np.float64), mean[:, 5]
         # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
         # the slopes: a side seen along one line only gets its mean across it).
-        a = wt @ _XX  # (M, 9): the normal matrix, symmetric
+        a = (wt @ _XX).astype(np.float64)  # (M, 9): the normal matrix, symmetric
         a00, a01, a02, a11, a12, a22 = (a[:, i] for i in (0, 1, 2, 4, 5, 8))
-        a00 = a00 + np.where(ok, np.float32(0), np.float32(1))
-        a11 = a11 + np.float32(SLOPE_RIDGE) * s + np.float32(1e-12)
-        a22 = a22 + np.float32(SLOPE_RIDGE) * s + np.float32(1e-12)
+        s64 = np.where(ok, s, 1.0).astype(np.float64)
+        a11 = a11 + SLOPE_RIDGE * s64
+        a22 = a22 + SLOPE_RIDGE * s64
         # v0 is the first row of the inverse (cofactors over the determinant) times the right-hand side.
         c0, c1, c2 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
         det = a00 * c0 + a01 * c1 + a02 * c2
-        inv_det = 1.0 / det
+        fit = ok & (det > 1e-9 * s64**3)  # else (too few pixels, or on one line): the weighted mean
+        inv_det = np.where(fit, 1.0 / np.where(fit, det, 1.0), 0.0)
         # Each pixel's weight in v0: w_k (r0 + r1 dx_k + r2 dy_k), r the inverse's first row.
-        eff = wt * ((c0 * inv_det)[:, None] + (c1 * inv_det)[:, None] * _DXF + (c2 * inv_det)[:, None] * _DYF)
-        v0 = np.matmul(eff[:, None, :], win)[:, 0].astype(np.float64)  # (M, 6)
+        r0 = np.where(fit, c0 * inv_det, 1.0 / s64)[:, None]
+        eff = wt * (r0 + (c1 * inv_det)[:, None] * _DXF + (c2 * inv_det)[:, None] * _DYF)
+        v0 = np.matmul(eff.astype(np.float32)[:, None, :], win)[:, 0].astype(np.float64)  # (M, 6)
         return ok, v0[:, :4], v0[:, 4], v0[:, 5]
 
     ok_n, f, inv_f, d_f = side(near)
