@@ -27,7 +27,7 @@ import torch
 
 from cinelens.budget import check_memory, format_number
 from cinelens.errors import LensError, SampleError
-from cinelens.focus.edge_pixels import EDGE_COC_PX, split_edge_pixels
+from cinelens.focus.edge_pixels import EDGE_COC_PX, EdgeSplit, split_edge_pixels
 from cinelens.optics.thin_lens import DEFAULT_FILM
 from cinelens.samples.buffer import SampleBuffer
 
@@ -194,13 +194,14 @@ def samples_from_image(
             PIXEL_BYTES * (h + 2 * pad) * (w + 2 * pad),
         )
     H, W = h + 2 * pad, w + 2 * pad
+    es = None
+    if camera is not None and split_edges and not camera.lens.is_pinhole:
+        # On the frame, then replicated with it (the extension's flat copy of a slope is no edge).
+        es = _replicate(split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px), h, w, pad)
     if pad:
         z = np.pad(z, pad, mode="edge")
         rgba = np.pad(rgba, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
         m = np.pad(m, ((pad, pad), (pad, pad), (0, 0)), mode="edge") if m is not None else None
-    es = None
-    if camera is not None and split_edges and not camera.lens.is_pinhole:
-        es = split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px)
     k = es.index if es is not None else np.zeros(0, np.int64)
     two = es.split if es is not None else np.zeros(0, bool)
     far = k[two]
@@ -252,6 +253,22 @@ def samples_from_image(
         overscan_px=float(pad),
         shutter=(-0.5, 0.5) if mv is not None else (0.0, 0.0),
         metadata=meta,
+    )
+
+
+def _replicate(es: EdgeSplit, h: int, w: int, pad: int) -> EdgeSplit:
+    """``es`` of an (h, w) image on the image extended by ``pad`` px by edge replication."""
+    if not pad or not len(es):
+        return es
+    lut = np.full(h * w, -1, np.int64)
+    lut[es.index] = np.arange(len(es))
+    ys = np.clip(np.arange(h + 2 * pad) - pad, 0, h - 1)
+    xs = np.clip(np.arange(w + 2 * pad) - pad, 0, w - 1)
+    j = lut[(ys[:, None] * w + xs[None, :]).ravel()]
+    k = np.flatnonzero(j >= 0)
+    j = j[k]
+    return EdgeSplit(
+        k, es.coverage[j], es.near_rgba[j], es.far_rgba[j], es.near_depth_mm[j], es.far_depth_mm[j]
     )
 
 
