@@ -116,9 +116,16 @@ def test_over_transparency_the_coverage_is_the_alpha():
     rgba = rgba_of(cov, bg_alpha=0.0)
     z = np.where(cov > 0, NEAR_MM, 1e7)  # the far background behind the object
     es = split(rgba, z)
-    mixed = ((cov > 0) & (cov < 1)).ravel()
+    mixed = ((cov > MIN_FRACTION) & (cov < 1)).ravel()
     c = per_pixel(es, "coverage")
     np.testing.assert_allclose(c[mixed], cov.ravel()[mixed], atol=1e-4)
+    # A faint pixel (coverage within MIN_FRACTION of nothing) is one faint sample of the disc, not of the
+    # nothing behind it.
+    faint = ((cov > 0) & (cov <= MIN_FRACTION)).ravel()
+    assert faint.any() and (c[faint] == 1).all()
+    k = np.flatnonzero(faint[es.index])
+    np.testing.assert_allclose(es.near_rgba[k], rgba.reshape(-1, 4)[es.index[k]], atol=1e-6)
+    np.testing.assert_allclose(es.near_depth_mm[k], NEAR_MM, rtol=1e-4)
     sel = es.split
     assert sel.sum() > 50
     np.testing.assert_allclose(es.far_rgba[sel], 0.0, atol=1e-5)

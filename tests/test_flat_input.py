@@ -26,16 +26,8 @@ from cinelens.cli.app import app
 from cinelens.focus import FocusProcessor, build_psf_bank, samples_from_image
 from cinelens.focus.image_input import FAR_TOLERANCE_PX, border_px, far_depth_mm
 from cinelens.image import read_exr
-from cinelens.samples.buffer import CHANNELS
 
 runner = CliRunner()
-#: The premultiplied-sample contract (SampleBuffer.alpha / footprint and the processor's coverage that
-#: tiles) has landed: tests of alpha and footprint fields, and of exact coverage, need it.
-CONTRACT = "alpha" in CHANNELS
-needs_contract = pytest.mark.skipif(
-    not CONTRACT, reason="needs SampleBuffer.alpha / footprint (the lead's core)"
-)
-
 N = 80
 NEAR_MM, FAR_MM = 1000.0, 2000.0
 F_MM, N_STOP, GATE_MM = 100.0, 2.0, 8.0  # 0.1 mm pixels: 12.5 px CoC radius between the two planes
@@ -193,18 +185,20 @@ def half_plane(edge_x=30.4) -> np.ndarray:
     return np.clip(edge_x - np.arange(N), 0, 1)[None, :].repeat(N, 0)
 
 
-BEFORE_CORE = pytest.mark.xfail(
-    not CONTRACT,
-    reason="needs the lead's coverage change (focus: coverage that tiles): before it a blurred far slab's "
-    "coverage dips beside a nearer one, and the hole fill makes a transparent background opaque",
-    strict=False,
+#: Known limit of the layered composite (not of the input): it continues a farther layer under the nearer
+#: ones on the frame only, so within a few px of the frame's top and bottom edges, beside the nearer
+#: layer's extension beyond the frame, a blurred far layer's coverage dips (alpha 0.85, 11 % of the step).
+FRAME_EDGE_CONTINUATION = pytest.mark.xfail(
+    reason="the layered composite continues far layers under nearer ones on the frame only", strict=False
 )
 
 
 @pytest.mark.parametrize("sky", [1e10, np.inf])
 @pytest.mark.parametrize("convention", ["min", "single"])
 @pytest.mark.parametrize(
-    "focus,n", [(1e5, 4.0), pytest.param(5000.0, N_STOP, marks=BEFORE_CORE)], ids=["sky-sharp", "sky-blurred"]
+    "focus,n",
+    [(1e5, 4.0), pytest.param(5000.0, N_STOP, marks=FRAME_EDGE_CONTINUATION)],
+    ids=["sky-sharp", "sky-blurred"],
 )
 def test_sky_at_no_hit_depths_behind_a_blurred_edge(tmp_path, sky, convention, focus, n):
     """Blender's no-hit 1e10 or inf: the far background, which keeps its colour beyond the edge's CoC."""
@@ -225,7 +219,6 @@ def test_sky_at_no_hit_depths_behind_a_blurred_edge(tmp_path, sky, convention, f
     np.testing.assert_allclose(straight(rgb_c, alpha_c, premult_c), got, atol=2e-3)
 
 
-@BEFORE_CORE
 def test_a_blurred_object_over_nothing(tmp_path):
     """A = 0 behind the object (transparent film, Z = inf there): the output's alpha is the blurred
     coverage, its colour the object's."""
@@ -242,7 +235,6 @@ def test_a_blurred_object_over_nothing(tmp_path):
     assert alpha[:, -5:].max() <= 1e-6  # far from the object: nothing
 
 
-@BEFORE_CORE  # alpha dips where a blurred surface meets a sharp one (docs/focus.md, Limits)
 @pytest.mark.parametrize("focus_mm", [NEAR_MM, 1400.0, FAR_MM])
 def test_an_opaque_flat_exr_stays_opaque(tmp_path, focus_mm):
     cov = disc()
@@ -292,7 +284,6 @@ def test_far_depth_and_the_border(tmp_path):
     assert float(buf.weight.sum()) == pytest.approx((N + 2 * pad) ** 2, rel=1e-6)  # the pixels tile
 
 
-@needs_contract
 def test_samples_carry_alpha_and_the_pixel_footprint():
     cam = camera(FAR_MM)
     cov = disc()

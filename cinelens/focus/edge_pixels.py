@@ -56,6 +56,8 @@ KEEP_OWN_DEPTH_PX: float = 0.25
 #: a plane's depth and on colour ramps) rather than a weighted mean; the slopes' ridge, x the weight sum.
 SLOPE: bool = True
 SLOPE_RIDGE: float = 1e-3
+#: A side (or a part) with an alpha below this is nothing: transparent film.
+CLEAR_ALPHA: float = 1e-3
 #: Coverage within this of 0 or 1 gives one sample.
 MIN_FRACTION: float = 0.01
 #: The two surfaces' colours are told apart when ``|f - b|^2 > CONTRAST (|f|^2 + |b|^2)``.
@@ -278,9 +280,18 @@ def _solve(idx, H, W, table, z, pure):
     near_z = np.where(np.abs(d_p - d_f) < KEEP_OWN_DEPTH_PX, z_p, z_f)  # its own depth if it is this side's
     far_z = np.where(np.abs(d_p - d_b) < KEEP_OWN_DEPTH_PX, z_p, z_b)
     near_rgba, far_rgba = f + r, b + r
+    # A transparent side (nothing there: A = 0) has no depth and carries no light: the pixel's light is the
+    # other side's (p / its fraction), and a pixel wholly on it is the other side's faint sample.
+    clear_far = (b[:, 3] < CLEAR_ALPHA) & (f[:, 3] >= CLEAR_ALPHA)
+    clear_near = (f[:, 3] < CLEAR_ALPHA) & (b[:, 3] >= CLEAR_ALPHA)
+    c = np.where(clear_far & (c <= MIN_FRACTION), 1.0, np.where(clear_near & (c >= 1 - MIN_FRACTION), 0.0, c))
+    near_rgba = np.where(clear_far[:, None], p / np.maximum(c, MIN_FRACTION)[:, None], near_rgba)
+    far_rgba = np.where(clear_near[:, None], p / np.maximum(1 - c, MIN_FRACTION)[:, None], far_rgba)
+    near_rgba[clear_near] = 0.0
+    far_rgba[clear_far] = 0.0
     for a in (near_rgba, far_rgba):
         a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
-        a[a[:, 3] <= 0] = 0.0  # a transparent part carries no light
+        a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
     return (
         idx[keep],
         c[keep].astype(np.float32),

@@ -19,7 +19,6 @@ premultiplied RGB, and where A is 0 the sample is transparent (alpha 0, RGB 0).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -239,7 +238,7 @@ def samples_from_image(
     n = len(depth)
     tensor = lambda v, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(v), dtype=dt, device=device)  # noqa: E731
     alpha_s = col[:, 3]
-    return _buffer(
+    return SampleBuffer(
         film_xy=tensor(xy),
         rgb=tensor(col[:, :3]),
         depth=tensor(depth),
@@ -270,18 +269,3 @@ def _replicate(es: EdgeSplit, h: int, w: int, pad: int) -> EdgeSplit:
     return EdgeSplit(
         k, es.coverage[j], es.near_rgba[j], es.far_rgba[j], es.near_depth_mm[j], es.far_depth_mm[j]
     )
-
-
-def _buffer(**fields) -> SampleBuffer:
-    """A SampleBuffer of premultiplied samples with their alpha and footprint.
-
-    A SampleBuffer without those fields (before the premultiplied-sample contract) gets the same light and
-    coverage as opaque samples: weight x alpha, straight colour.
-    """
-    names = {f.name for f in dataclasses.fields(SampleBuffer)}
-    if "alpha" not in names:
-        a = fields.pop("alpha")
-        fields.pop("footprint")
-        fields["weight"] = fields["weight"] * a
-        fields["rgb"] = fields["rgb"] / torch.where(a > 0, a, torch.ones_like(a))[:, None]
-    return SampleBuffer(**fields)
