@@ -345,3 +345,21 @@ def test_bad_depth_or_alpha_is_a_one_line_error(tmp_path, channel, value, messag
     line = r.output.strip()
     assert "\n" not in line and line.startswith("cinelens: error:") and re.search(message, line), line
     assert not out.exists()
+
+
+@pytest.mark.parametrize("convention", ["min", "single", "filtered"])
+def test_a_textured_plane_behind_the_edge(tmp_path, convention):
+    """Stripes (period 6 px, +-10 %) on the plane: where the plane shows (outside the disc) the result stays
+    near the closed form; a texture is not mistaken for coverage."""
+    cov = disc()
+    x = np.arange(N)[None, :, None]
+    plane = BG * (0.9 + 0.1 * np.sin(2 * np.pi * (x + 0.5) / 6.0))
+    rgb = cov[..., None] * FG + (1 - cov[..., None]) * plane
+    z = depth_of(cov, convention)
+    src = write_flat_exr(tmp_path / "t.exr", {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2], "Z": z})
+    cam = camera(FAR_MM)
+    got, alpha, premult, bank = focus_library(src, cam)
+    b = np.moveaxis(blurred(cov, bank, NEAR_MM), 0, -1)[..., :1]
+    want = b * FG + (1 - b) * plane
+    err = (np.abs(straight(got, alpha, premult) - want) / np.abs(FG - BG)).max(axis=-1)
+    assert err[cov == 0].max() <= 0.08, err[cov == 0].max()

@@ -56,6 +56,11 @@ KEEP_OWN_DEPTH_PX: float = 0.25
 #: a plane's depth and on colour ramps) rather than a weighted mean; the slopes' ridge, x the weight sum.
 SLOPE: bool = True
 SLOPE_RIDGE: float = 1e-3
+#: The colours are trusted for the coverage only where the two sides differ by more than this many times
+#: their textures' variance about their fits (c's error is about the texture's deviation over |f - b|).
+TEXTURE: float = 50.0
+#: How far outside the colours its surface shows nearby a part's colour may be, x the step |f - b|.
+SPAN_MARGIN: float = 0.1
 #: A side (or a part) with an alpha below this is nothing: transparent film.
 CLEAR_ALPHA: float = 1e-3
 #: Coverage within this of 0 or 1 gives one sample.
@@ -162,7 +167,7 @@ _X = np.stack([np.ones_like(_R2), _DX.astype(np.float32), _DY.astype(np.float32)
     np.float64
 )  # (K, 3)
 _XX = (_X[:, :, None] * _X[:, None, :]).reshape(-1, 9).astype(np.float32)  # (K, 9)
-_DXF, _DYF = _DX.astype(np.float64)[None], _DY.astype(np.float64)[None]
+_X32 = _X.astype(np.float32)
 _INNER = (np.abs(_DY) <= 2) & (np.abs(_DX) <= 2)
 
 
@@ -231,6 +236,13 @@ def _solve(idx, H, W, table, z, pure):
     near = dw < mid[:, None]
     pw = np.take(pure, nb)
 
+    def span(wt):
+        """Per channel, the lowest and highest colour of the side's pixels: (M, 4) each."""
+        used = (wt > 0)[..., None]
+        return np.where(used, win[..., :4], np.inf).min(axis=1), np.where(used, win[..., :4], -np.inf).max(
+            axis=1
+        )
+
     def side(mask):
         wt = np.where(mask, _PROXIMITY * pw, np.float32(0))
         s = wt.sum(axis=1)
@@ -239,59 +251,88 @@ def _solve(idx, H, W, table, z, pure):
             wt[none] = np.where(mask[none], _PROXIMITY, np.float32(0))
             s[none] = wt[none].sum(axis=1)
         ok = s > 0
+        s64 = np.where(ok, s, 1.0).astype(np.float64)
+        sq = (wt * np.square(win[..., :4]).sum(axis=2)).sum(axis=1).astype(np.float64)  # sum w |rgba|^2
         if not SLOPE:
-            mean = np.matmul(wt[:, None, :], win)[:, 0] / np.where(ok, s, 1)[:, None]  # (M, 6)
-            return ok, mean[:, :4], mean[:, 4].astype(np.float64), mean[:, 5]
+            mean = np.matmul(wt[:, None, :], win)[:, 0].astype(np.float64) / s64[:, None]  # (M, 6)
+            var = np.maximum(sq / s64 - np.square(mean[:, :4]).sum(axis=1), 0.0)
+            return ok, mean[:, :4], mean[:, 4], mean[:, 5], var, span(wt)
         # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
         # the slopes: a side seen along one line only gets its mean across it).
         a = (wt @ _XX).astype(np.float64)  # (M, 9): the normal matrix, symmetric
         a00, a01, a02, a11, a12, a22 = (a[:, i] for i in (0, 1, 2, 4, 5, 8))
-        s64 = np.where(ok, s, 1.0).astype(np.float64)
         a11 = a11 + SLOPE_RIDGE * s64
         a22 = a22 + SLOPE_RIDGE * s64
-        # v0 is the first row of the inverse (cofactors over the determinant) times the right-hand side.
-        c0, c1, c2 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
-        det = a00 * c0 + a01 * c1 + a02 * c2
+        # Its inverse: the cofactors over the determinant.
+        c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+        c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
         fit = ok & (det > 1e-9 * s64**3)  # else (too few pixels, or on one line): the weighted mean
-        inv_det = np.where(fit, 1.0 / np.where(fit, det, 1.0), 0.0)
-        # Each pixel's weight in v0: w_k (r0 + r1 dx_k + r2 dy_k), r the inverse's first row.
-        r0 = np.where(fit, c0 * inv_det, 1.0 / s64)[:, None]
-        eff = wt * (r0 + (c1 * inv_det)[:, None] * _DXF + (c2 * inv_det)[:, None] * _DYF)
-        v0 = np.matmul(eff.astype(np.float32)[:, None, :], win)[:, 0].astype(np.float64)  # (M, 6)
-        return ok, v0[:, :4], v0[:, 4], v0[:, 5]
+        inv = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1).reshape(-1, 3, 3)
+        inv = inv / np.where(fit, det, 1.0)[:, None, None]
+        inv[~fit] = np.diag([1.0, 0.0, 0.0])[None] / s64[~fit, None, None]
+        rhs = np.matmul((wt[:, :, None] * _X32[None]).transpose(0, 2, 1), win).astype(np.float64)  # (M, 3, 6)
+        beta = np.matmul(inv, rhs)  # (M, 3, 6): value at the pixel, x and y slopes
+        # The side's texture about its fit: the weighted mean square residual over R, G, B, A.
+        var = np.maximum(sq - (beta[..., :4] * rhs[..., :4]).sum(axis=(1, 2)), 0.0) / s64
+        v0 = beta[:, 0]
+        return ok, v0[:, :4], v0[:, 4], v0[:, 5], var, span(wt)
 
-    ok_n, f, inv_f, d_f = side(near)
-    ok_b, b, inv_b, d_b = side(~near)
+    ok_n, f, inv_f, d_f, var_f, span_f = side(near)
+    ok_b, b, inv_b, d_b, var_b, span_b = side(~near)
     p = table[idx, :4].astype(np.float64)
     f = f.astype(np.float64)
     b = b.astype(np.float64)
     D = f - b
     den = (D * D).sum(axis=1)
-    told = den > CONTRAST * ((f * f).sum(axis=1) + (b * b).sum(axis=1))
+    told = (den > CONTRAST * ((f * f).sum(axis=1) + (b * b).sum(axis=1))) & (den > TEXTURE * (var_f + var_b))
     c_colour = ((p - b) * D).sum(axis=1) / np.where(told, den, 1.0)
     z_p, z_f, z_b = z[idx], 1.0 / inv_f, 1.0 / inv_b
     # A filtered Z: the depth is the coverage-weighted mean z_p = c z_f + (1 - c) z_b.
     c_depth = (z_b - z_p) / np.where(z_b > z_f, z_b - z_f, 1.0)
-    c = np.clip(np.where(told, c_colour, c_depth), 0.0, 1.0)
-    r = p - (c[:, None] * f + (1 - c[:, None]) * b)
-    fits = ~told | ((r * r).sum(axis=1) <= FIT * FIT * den)
-    keep = ok_n & ok_b & fits
     d_p = table[idx, 5]
     near_z = np.where(np.abs(d_p - d_f) < KEEP_OWN_DEPTH_PX, z_p, z_f)  # its own depth if it is this side's
     far_z = np.where(np.abs(d_p - d_b) < KEEP_OWN_DEPTH_PX, z_p, z_b)
-    near_rgba, far_rgba = f + r, b + r
     # A transparent side (nothing there: A = 0) has no depth and carries no light: the pixel's light is the
     # other side's (p / its fraction), and a pixel wholly on it is the other side's faint sample.
     clear_far = (b[:, 3] < CLEAR_ALPHA) & (f[:, 3] >= CLEAR_ALPHA)
     clear_near = (f[:, 3] < CLEAR_ALPHA) & (b[:, 3] >= CLEAR_ALPHA)
-    c = np.where(clear_far & (c <= MIN_FRACTION), 1.0, np.where(clear_near & (c >= 1 - MIN_FRACTION), 0.0, c))
-    near_rgba = np.where(clear_far[:, None], p / np.maximum(c, MIN_FRACTION)[:, None], near_rgba)
-    far_rgba = np.where(clear_near[:, None], p / np.maximum(1 - c, MIN_FRACTION)[:, None], far_rgba)
-    near_rgba[clear_near] = 0.0
-    far_rgba[clear_far] = 0.0
-    for a in (near_rgba, far_rgba):
-        a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
-        a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
+    margin = SPAN_MARGIN * np.abs(D).max(axis=1, keepdims=True) + 1e-6
+
+    def parts(c):
+        """(c, near RGBA, far RGBA, the fit holds) for coverages ``c`` (M,)."""
+        r = p - (c[:, None] * f + (1 - c[:, None]) * b)
+        fits = (r * r).sum(axis=1) <= FIT * FIT * den
+        c = np.where(
+            clear_far & (c <= MIN_FRACTION), 1.0, np.where(clear_near & (c >= 1 - MIN_FRACTION), 0.0, c)
+        )
+        near_rgba = np.where(clear_far[:, None], p / np.maximum(c, MIN_FRACTION)[:, None], f + r)
+        far_rgba = np.where(clear_near[:, None], p / np.maximum(1 - c, MIN_FRACTION)[:, None], b + r)
+        near_rgba[clear_near] = 0.0
+        far_rgba[clear_far] = 0.0
+        for a in (near_rgba, far_rgba):
+            a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
+            a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
+        # Each part's colour is one its surface shows nearby (within SPAN_MARGIN of the step): a fit that
+        # needs another (a texture the plane fits mispredict) is not the pixel's.
+        for part, (lo, hi), used in (
+            (near_rgba, span_f, c > MIN_FRACTION),
+            (far_rgba, span_b, c < 1 - MIN_FRACTION),
+        ):
+            fits &= ((part >= lo - margin) & (part <= hi + margin)).all(axis=1) | ~used
+        return c, near_rgba, far_rgba, fits | clear_far | clear_near  # over nothing: the pixel's own light
+
+    by_colour = parts(np.clip(c_colour, 0.0, 1.0))
+    by_depth = parts(np.clip(c_depth, 0.0, 1.0))
+    # The colour's coverage where it is trusted and holds; else the depth's position: for a filtered Z (a
+    # depth between the sides') or colours that say nothing; else the pixel is left as it is.
+    colour_ok = told & by_colour[3]
+    between = (np.abs(d_p - d_f) >= KEEP_OWN_DEPTH_PX) & (np.abs(d_p - d_b) >= KEEP_OWN_DEPTH_PX)
+    keep = ok_n & ok_b & (colour_ok | ~told | between)
+    c, near_rgba, far_rgba = (
+        np.where(colour_ok if v.ndim == 1 else colour_ok[:, None], u, v)
+        for u, v in zip(by_colour[:3], by_depth[:3], strict=True)
+    )
     return (
         idx[keep],
         c[keep].astype(np.float32),
