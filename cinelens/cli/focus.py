@@ -109,7 +109,9 @@ def focus(
     mode: str = typer.Option(None, "--mode", help="Compositing: layered (default) or paper (eq. 20's sum)."),
     psf: str = typer.Option("lommel", "--psf", help="PSF model of the tables: lommel, disk, gaussian, ..."),
     depth_attenuation: bool = typer.Option(
-        True, "--depth-attenuation/--no-depth-attenuation", help="The 1/z^2 factor of eq. (20)."
+        False,
+        "--depth-attenuation/--no-depth-attenuation",
+        help="The paper's 1/z^2 factor of eq. (20) (off by default: it lets a far background vanish).",
     ),
     normalise: bool = typer.Option(
         True, "--normalise/--no-normalise", help="Divide by eq. (20)'s denominator (off: plain energy splat)."

@@ -141,7 +141,7 @@ class FocusJob:
     mode: str = DEFAULT_MODE
     film: str = "fixed-fov"
     psf: str = "lommel"
-    depth_attenuation: bool = True
+    depth_attenuation: bool = False
     normalise: bool = True
     subpixel: int = 1
     cache_dir: str | None = None
@@ -294,7 +294,7 @@ def _number(option: str, text: str) -> float:
 @dataclass
 class _Flat:
     """A flat image's planes, as read: colour (H, W, 3), depth in mm (H, W), motion px (H, W, 2) and
-    the colour layer's own alpha (H, W) where it has one (``choice.alpha``; not yet given to the samples)."""
+    the colour layer's own alpha (H, W) where it has one (``choice.alpha``: RGB is premultiplied by it)."""
 
     rgb: np.ndarray
     depth_mm: np.ndarray
@@ -405,15 +405,20 @@ def _read_flat(path: str, job: FocusJob, shot) -> _Flat:
     return _Flat(rgb, z_mm, mv, dict(parts[0].image.metadata), choice, unit_text, alpha)
 
 
-def _flat_samples(flat: _Flat, path: str, job: FocusJob, lens: Lens):
+def _flat_samples(flat: _Flat, path: str, job: FocusJob, lens: Lens, filmback: Filmback):
     """The flat image as samples: the one place :func:`samples_from_image` is called."""
-    # >>> samples_from_image: a flat image (RGB, depth mm, motion px) -> one sample per pixel.
+    # >>> samples_from_image: a flat image (RGB(A), depth mm, motion px) -> samples: one per pixel, two for
+    # a mixed silhouette pixel, extended beyond the border by the largest CoC (the lens and gate).
     return samples_from_image(
         flat.rgb,
         flat.depth_mm,
+        alpha=flat.alpha,
         motion_px=flat.motion_px,
+        camera=Camera(lens, filmback),
+        film=job.film,
         source=path,
         depth_channel=flat.choice.depth.name,
+        alpha_channel=flat.choice.alpha.name if flat.choice.alpha is not None else "A",
         focal_length_mm=lens.focal_length_mm,
         device=job.device,
     )
@@ -503,7 +508,7 @@ def focus_file(
     buf = deep_buf
     if flat is not None:
         try:
-            buf = _flat_samples(flat, path, job, lens)
+            buf = _flat_samples(flat, path, job, lens, Filmback(gw, gh, width, height, off[0], off[1]))
         except (SampleError, LensError) as err:  # depths out of range: say when their unit was assumed
             if ASSUMED_UNIT not in flat.unit_text:
                 raise
