@@ -160,10 +160,11 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
         own = pinhole(layer, height, width, pad=M)
         covered = own[3].clone()
-        fill = layer_fill(own)
+        reach = int(math.ceil(r_front + r_layer)) + 1
+        fill = layer_fill(own, reach)
         parts = [layer]
         if opts.hole_fill and front is not None:
-            extra = continuation(layer, own, front, int(math.ceil(r_front + r_layer)) + 1, M, fill)
+            extra = continuation(layer, own, front, reach, M, fill)
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
@@ -178,10 +179,14 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
         # empty film around them (the complement), so the layer's interior is covered exactly 1
         # whatever the sum of its unequal CoCs, and its silhouette is as wide as its blur.
+        # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities (and
+        # the colour, their quotient, is noise): 0 there, channel by channel.
+        a_c = ratio(opaque, den)
+        noise = a_c < ALPHA_NOISE
+        a_c = a_c.masked_fill_(noise, 0.0)
+        colour = colour.masked_fill_(noise, 0.0)
         reached = (den > 0).sum(dim=0).clamp_(min=1)
-        a = (ratio(opaque, den).sum(dim=0) / reached).clamp_(0.0, 1.0)
-        # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities.
-        a = a.masked_fill_(a < ALPHA_NOISE, 0.0)
+        a = (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
         out += trans * a * colour  # front-to-back "over"
         alpha += trans * a
         trans = trans * (1.0 - a)
@@ -254,10 +259,10 @@ def _infocus_kernels(grid: int, device) -> torch.Tensor:
 _INFOCUS: dict = {}
 
 
-def layer_fill(own: torch.Tensor) -> torch.Tensor:
+def layer_fill(own: torch.Tensor, reach_px: int | None = None) -> torch.Tensor:
     """The layer's straight colour and depth (4, H', W') from its pin-hole image ``own``, pushed and
-    pulled out to where it has no samples (:func:`push_pull`)."""
-    return push_pull(torch.cat([own[0:3], own[4:5]]), own[3])
+    pulled out to where it has no samples, as far as ``reach_px`` (:func:`push_pull`)."""
+    return push_pull(torch.cat([own[0:3], own[4:5]]), own[3], reach_px)
 
 
 def _virtual(
@@ -413,28 +418,46 @@ def dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     return f > 0.5
 
 
-def push_pull(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
+def push_pull(num: torch.Tensor, den: torch.Tensor, reach_px: int | None = None) -> torch.Tensor:
     """``num / den`` (C, H, W), filled where ``den`` is 0 from coarser and coarser averages (push-pull).
 
-    ``den`` is (C, H, W), one denominator per channel (a chromatic bank's differ), or (H, W). The pyramid
-    runs on the image padded (with nothing) to powers of two, centred, so the fill of a mirror-symmetric
-    image is mirror-symmetric.
+    ``den`` is (C, H, W), one denominator per channel (a chromatic bank's differ), or (H, W). With
+    ``reach_px`` the pyramid stops at blocks of at least ``2 reach_px`` px (farther than that from every
+    sample the fill is 0); without it, it runs to one pixel. The image is padded (with nothing), centred,
+    to a multiple of the coarsest block, so the fill of a mirror-symmetric image of even size is
+    mirror-symmetric.
     """
     den = den if den.dim() == 3 else den.expand_as(num)
     H, W = num.shape[-2:]
-    PH, PW = 1 << max(0, (H - 1).bit_length()), 1 << max(0, (W - 1).bit_length())
+    if reach_px is None:
+        levels_n = max(1, (max(H, W) - 1).bit_length())
+    else:
+        levels_n = max(1, int(math.ceil(math.log2(2 * max(int(reach_px), 1) + 2))))
+    block = 1 << levels_n
+
+    def padded(n: int) -> int:
+        m = -(-n // block) * block
+        return m + block if (m - n) % 2 and n % 2 == 0 else m
+
+    PH, PW = padded(H), padded(W)
     top, left = (PH - H) // 2, (PW - W) // 2
     pad = (left, PW - W - left, top, PH - H - top)
     levels = [(F.pad(num, pad), F.pad(den, pad))]
-    while min(levels[-1][1].shape[-2:]) > 1:
+    for _ in range(levels_n):
         n, d = levels[-1]
+        if min(n.shape[-2:]) < 2:
+            break
         levels.append((F.avg_pool2d(n[None], 2)[0], F.avg_pool2d(d[None], 2)[0]))
-    n, d = levels[-1]
-    fill = ratio(n, d)
+    # Pull: coarse averages interpolated back up as (numerator, denominator) pairs, so cells without
+    # data weigh nothing instead of diluting their neighbours.
+    fn, fd = levels[-1]
     for n, d in reversed(levels[:-1]):
-        up = F.interpolate(fill[None], size=d.shape[-2:], mode="bilinear", align_corners=False)[0]
-        fill = torch.where(d > 0, ratio(n, d), up)
-    return fill[:, top : top + H, left : left + W]
+        size = d.shape[-2:]
+        un = F.interpolate(fn[None], size=size, mode="bilinear", align_corners=False)[0]
+        ud = F.interpolate(fd[None], size=size, mode="bilinear", align_corners=False)[0]
+        have = d > 0
+        fn, fd = torch.where(have, n, un), torch.where(have, d, ud)
+    return ratio(fn, fd)[:, top : top + H, left : left + W]
 
 
 def average_squares(rgb: torch.Tensor, alpha: torch.Tensor, valid: torch.Tensor, s: int):
