@@ -315,10 +315,10 @@ def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px
 
 def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int, fill=None):
     """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
-    its samples, the film area ``1 - covered`` (its own and continued pin-hole coverage), opacity 0 at the
+    its own and continued samples, the film area ``1 - covered`` (its own and continued pin-hole coverage), opacity 0 at the
     layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives its
     alpha: 1 inside, falling across a silhouette over the width of its blur."""
-    near = dilate(own[3] > 0, reach_px)
+    near = dilate(covered > 0, reach_px)  # around the continued samples too, as far as the layer blurs
     area = (1.0 - covered).clamp_(min=0.0) * near
     return _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 0.0)
 
