@@ -186,6 +186,9 @@ def samples_from_image(
     rgba = np.concatenate([rgb, a[..., None]], axis=-1)
     rgba[a <= 0] = 0.0  # transparent: no light
     pad = border_px(z, camera, film, m) if (camera is not None and extend) else 0
+    # A blur wider than the frame gains nothing from more than a frame of replicated border (and an
+    # impossible lens is refused by the PSF bank's budget, naming its option).
+    pad = min(pad, max(h, w) + BORDER_MARGIN_PX)
     if pad:
         check_memory(
             source,
