@@ -168,7 +168,8 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
-        rest = complement(layer, own, covered, int(math.ceil(r_layer)) + 1, M, fill)
+        # (the empty film must reach as far as the layer's own light does, and then its blur again)
+        rest = complement(layer, own, covered, 2 * int(math.ceil(r_layer)) + 1, M, fill)
         if rest is not None:
             parts.append(rest)
         for extra_pts in parts[1:]:
@@ -210,21 +211,29 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
     if not bool(ok.all()):
         src, i, j, ph = src[ok], i[ok], j[ok], ph[ok]
         frac = None if frac is None else frac[ok]
-    w = pts.weight.double()[src]
+    every = frac is None and src.shape[0] == len(pts)  # one impulse per point, in order
+    f32 = torch.float32
+
+    def take(t):
+        return t.to(f32) if every else t.to(f32)[src]
+
+    w = take(pts.weight)
     if frac is not None:
-        w = w * frac
-    wa = w * pts.alpha.double()[src]
-    rgb = pts.rgb.double()[src]
-    vals = torch.stack([w * rgb[:, 0], w * rgb[:, 1], w * rgb[:, 2], wa, wa * pts.depth.double()[src]])
+        w = w * frac.to(f32)
+    wa = w * take(pts.alpha)
+    vals = torch.empty(5, w.shape[0], dtype=f32, device=w.device)
+    torch.mul(take(pts.rgb).T, w, out=vals[0:3])
+    vals[3] = wa
+    torch.mul(wa, take(pts.depth), out=vals[4])
     P = _splat.phase_count(G)
     used = torch.nonzero(torch.bincount(ph, minlength=P)).flatten()
     compact = torch.full((P,), -1, dtype=torch.int64, device=ph.device)
     compact[used] = torch.arange(used.numel(), device=ph.device)
     U = int(used.numel())
-    img = torch.zeros(5, U * Hp * Wp, dtype=torch.float64, device=pts.depth.device)
+    img = torch.zeros(5, U * Hp * Wp, dtype=f32, device=pts.depth.device)
     img.index_add_(1, (compact[ph] * Hp + i) * Wp + j, vals)
     img = img.view(5, U, Hp, Wp)
-    out = torch.zeros(5, Hp, Wp, dtype=torch.float64, device=pts.depth.device)
+    out = torch.zeros(5, Hp, Wp, dtype=f32, device=pts.depth.device)
     kern = _infocus_kernels(G, img.device)  # (P, 3, 3)
     for u, p in enumerate(used.tolist()):
         for dy, dx in torch.nonzero(kern[p]).tolist():  # an impulse at pixel q lights q + (dy - 1, dx - 1)
@@ -315,9 +324,9 @@ def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px
 
 def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int, fill=None):
     """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
-    its own and continued samples, the film area ``1 - covered`` (its own and continued pin-hole coverage), opacity 0 at the
-    layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives its
-    alpha: 1 inside, falling across a silhouette over the width of its blur."""
+    its own and continued samples, the film area ``1 - covered`` (their pin-hole coverage), opacity 0, at
+    the layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives
+    its alpha: 1 inside, falling across a silhouette over the width of its blur."""
     near = dilate(covered > 0, reach_px)  # around the continued samples too, as far as the layer blurs
     area = (1.0 - covered).clamp_(min=0.0) * near
     return _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 0.0)
