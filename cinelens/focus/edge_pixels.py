@@ -59,7 +59,9 @@ SLOPE_RIDGE: float = 1e-3
 #: The colours are trusted for the coverage only where the two sides differ by more than this many times
 #: their textures' variance about their fits (c's error is about the texture's deviation over |f - b|).
 TEXTURE: float = 50.0
-#: How far outside the colours its surface shows nearby a part's colour may be, x the step |f - b|.
+#: A part's colour may differ from its side's fit by SPREAD standard deviations of the side's texture plus
+#: SPAN_MARGIN x the step |f - b|.
+SPREAD: float = 3.0
 SPAN_MARGIN: float = 0.1
 #: A side (or a part) with an alpha below this is nothing: transparent film.
 CLEAR_ALPHA: float = 1e-3
@@ -71,8 +73,8 @@ CONTRAST: float = 1e-3
 FIT: float = 0.5
 #: Weight of the candidate ring's pixels in the two sides' estimates (pure ones: 1).
 RING_WEIGHT: float = 0.0
-#: Candidates handled at once (bounds the neighbourhood gathers: ~0.7 kB per candidate).
-CHUNK: int = 1 << 16
+#: Candidates handled at once (bounds the neighbourhood gathers: ~5 kB per candidate).
+CHUNK: int = 1 << 14
 
 
 @dataclass
@@ -167,7 +169,7 @@ _X = np.stack([np.ones_like(_R2), _DX.astype(np.float32), _DY.astype(np.float32)
     np.float64
 )  # (K, 3)
 _XX = (_X[:, :, None] * _X[:, None, :]).reshape(-1, 9).astype(np.float32)  # (K, 9)
-_X32 = _X.astype(np.float32)
+_DX32, _DY32 = _DX.astype(np.float32)[None], _DY.astype(np.float32)[None]
 _INNER = (np.abs(_DY) <= 2) & (np.abs(_DX) <= 2)
 
 
@@ -202,10 +204,11 @@ def split_edge_pixels(
     idx = np.flatnonzero(cand)
     z = np.asarray(depth_mm, dtype=np.float64).ravel()
     # One table of what the neighbourhoods are read from: premultiplied RGBA, 1/z (1/mm), defocus (px).
-    table = np.empty((H * W, 6), np.float32)
+    table = np.empty((H * W, 7), np.float32)
     table[:, :4] = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
     table[:, 4] = 1.0 / z
     table[:, 5] = d.ravel()
+    table[:, 6] = np.square(table[:, :4]).sum(axis=1)  # |RGBA|^2, for the textures' variances
     # How much each pixel counts as a pure sample of its surface: 1 away from the edges, RING_WEIGHT in the
     # ring GROW adds (mostly pure; a single-sample Z's stray mixed pixels are there), 0 on a discontinuity.
     pure = np.where(cand, np.where(edge, 0.0, RING_WEIGHT), 1.0).astype(np.float32).ravel()
@@ -229,19 +232,13 @@ def _solve(idx, H, W, table, z, pure):
     if edge.any():  # beyond the image: its edge (replicated)
         yy = np.clip(y[edge, None] + _DY[None], 0, H - 1)
         nb[edge] = yy * W + np.clip(x[edge, None] + _DX[None], 0, W - 1)
-    win = np.take(table, nb, axis=0)  # (M, K, 6)
-    dw = win[..., 5]
+    win = np.take(table, nb, axis=0)  # (M, K, 7)
+    wcol = np.ascontiguousarray(win.transpose(0, 2, 1))  # (M, 7, K): reductions over the neighbours are fast
+    dw = wcol[:, 5]
     inner = dw[:, _INNER]
     mid = 0.5 * (inner.min(axis=1) + inner.max(axis=1))
     near = dw < mid[:, None]
     pw = np.take(pure, nb)
-
-    def span(wt):
-        """Per channel, the lowest and highest colour of the side's pixels: (M, 4) each."""
-        used = (wt > 0)[..., None]
-        return np.where(used, win[..., :4], np.inf).min(axis=1), np.where(used, win[..., :4], -np.inf).max(
-            axis=1
-        )
 
     def side(mask):
         wt = np.where(mask, _PROXIMITY * pw, np.float32(0))
@@ -252,11 +249,11 @@ def _solve(idx, H, W, table, z, pure):
             s[none] = wt[none].sum(axis=1)
         ok = s > 0
         s64 = np.where(ok, s, 1.0).astype(np.float64)
-        sq = (wt * np.square(win[..., :4]).sum(axis=2)).sum(axis=1).astype(np.float64)  # sum w |rgba|^2
+        sq = (wt * wcol[:, 6]).sum(axis=1).astype(np.float64)  # sum w |rgba|^2
         if not SLOPE:
-            mean = np.matmul(wt[:, None, :], win)[:, 0].astype(np.float64) / s64[:, None]  # (M, 6)
+            mean = np.matmul(wcol[:, :6], wt[:, :, None])[..., 0].astype(np.float64) / s64[:, None]  # (M, 6)
             var = np.maximum(sq / s64 - np.square(mean[:, :4]).sum(axis=1), 0.0)
-            return ok, mean[:, :4], mean[:, 4], mean[:, 5], var, span(wt)
+            return ok, mean[:, :4], mean[:, 4], mean[:, 5], var
         # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
         # the slopes: a side seen along one line only gets its mean across it).
         a = (wt @ _XX).astype(np.float64)  # (M, 9): the normal matrix, symmetric
@@ -271,15 +268,26 @@ def _solve(idx, H, W, table, z, pure):
         inv = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1).reshape(-1, 3, 3)
         inv = inv / np.where(fit, det, 1.0)[:, None, None]
         inv[~fit] = np.diag([1.0, 0.0, 0.0])[None] / s64[~fit, None, None]
-        rhs = np.matmul((wt[:, :, None] * _X32[None]).transpose(0, 2, 1), win).astype(np.float64)  # (M, 3, 6)
+        wx = np.stack([wt, wt * _DX32, wt * _DY32], 2)  # (M, K, 3)
+        rhs = (
+            np.matmul(wcol[:, :6], wx).astype(np.float64).transpose(0, 2, 1)
+        )  # (M, 3, 6): sum w (1, dx, dy) v
         beta = np.matmul(inv, rhs)  # (M, 3, 6): value at the pixel, x and y slopes
         # The side's texture about its fit: the weighted mean square residual over R, G, B, A.
         var = np.maximum(sq - (beta[..., :4] * rhs[..., :4]).sum(axis=(1, 2)), 0.0) / s64
         v0 = beta[:, 0]
-        return ok, v0[:, :4], v0[:, 4], v0[:, 5], var, span(wt)
+        # The depth is the side's: its fit kept within the side's own 1/z and defocus (an extrapolated plane
+        # must not leave them, or reach a depth behind the camera).
+        used = wt > 0
+        for ch in (4, 5):
+            v = wcol[:, ch]
+            lo = np.where(used, v, np.inf).min(axis=1)
+            hi = np.where(used, v, -np.inf).max(axis=1)
+            v0[:, ch] = np.clip(v0[:, ch], np.where(ok, lo, -np.inf), np.where(ok, hi, np.inf))
+        return ok, v0[:, :4], v0[:, 4], v0[:, 5], var
 
-    ok_n, f, inv_f, d_f, var_f, span_f = side(near)
-    ok_b, b, inv_b, d_b, var_b, span_b = side(~near)
+    ok_n, f, inv_f, d_f, var_f = side(near)
+    ok_b, b, inv_b, d_b, var_b = side(~near)
     p = table[idx, :4].astype(np.float64)
     f = f.astype(np.float64)
     b = b.astype(np.float64)
@@ -297,7 +305,7 @@ def _solve(idx, H, W, table, z, pure):
     # other side's (p / its fraction), and a pixel wholly on it is the other side's faint sample.
     clear_far = (b[:, 3] < CLEAR_ALPHA) & (f[:, 3] >= CLEAR_ALPHA)
     clear_near = (f[:, 3] < CLEAR_ALPHA) & (b[:, 3] >= CLEAR_ALPHA)
-    margin = SPAN_MARGIN * np.abs(D).max(axis=1, keepdims=True) + 1e-6
+    margin2 = SPAN_MARGIN * SPAN_MARGIN * den + 1e-12
 
     def parts(c):
         """(c, near RGBA, far RGBA, the fit holds) for coverages ``c`` (M,)."""
@@ -313,13 +321,14 @@ def _solve(idx, H, W, table, z, pure):
         for a in (near_rgba, far_rgba):
             a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
             a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
-        # Each part's colour is one its surface shows nearby (within SPAN_MARGIN of the step): a fit that
-        # needs another (a texture the plane fits mispredict) is not the pixel's.
-        for part, (lo, hi), used in (
-            (near_rgba, span_f, c > MIN_FRACTION),
-            (far_rgba, span_b, c < 1 - MIN_FRACTION),
+        # Each part's colour is one its surface shows nearby (within SPREAD deviations of its texture about
+        # the fit, and SPAN_MARGIN of the step): a fit that needs another (a texture the plane fits
+        # mispredict) is not the pixel's.
+        for part, side_rgba, var, used in (
+            (near_rgba, f, var_f, c > MIN_FRACTION),
+            (far_rgba, b, var_b, c < 1 - MIN_FRACTION),
         ):
-            fits &= ((part >= lo - margin) & (part <= hi + margin)).all(axis=1) | ~used
+            fits &= (np.square(part - side_rgba).sum(axis=1) <= SPREAD * SPREAD * var + margin2) | ~used
         return c, near_rgba, far_rgba, fits | clear_far | clear_near  # over nothing: the pixel's own light
 
     by_colour = parts(np.clip(c_colour, 0.0, 1.0))
