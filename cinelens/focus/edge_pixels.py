@@ -15,24 +15,30 @@ Method (vectorised over the pixels):
    side of focus, :func:`cinelens.focus.image_input.defocus_px`), an edge between two neighbouring pixels
    is a discontinuity when its jump exceeds ``threshold_px`` and twice the slope on either side of it in
    the same direction (``d`` is affine in screen position on any plane, so a receding plane has equal
-   jumps and is not cut). Both pixels of such an edge are candidates.
-2. **The two surfaces.** In each candidate's 5 x 5 neighbourhood the pixels nearer than the midpoint of
-   its 3 x 3 defocus range are the near cluster, the others the far cluster; each cluster's colour
-   (premultiplied RGBA) and inverse depth are the inverse-square-distance weighted means of its pure
-   pixels (pixels that are not candidates; all of its pixels when it has no pure one).
+   jumps and is not cut). The pixels on both sides of one are edge pixels; candidates are the pixels
+   within :data:`GROW` px of an edge pixel (a single-sample Z's mixed pixel may sit beside the step).
+2. **The two surfaces.** In each candidate's 9 x 9 neighbourhood the pixels nearer than the midpoint of
+   its 5 x 5 defocus range are the near cluster, the others the far cluster; each cluster's premultiplied
+   RGBA, 1/z and defocus at the pixel are a weighted plane fit (``v0 + gx dx + gy dy``, inverse-square
+   distance weights, a small ridge on the slopes) over its pure pixels (not candidates; all of its pixels
+   when it has none): exact on colour ramps and on a plane's depth. The fit's depth is kept within the
+   neighbourhood's; its residual variance is the side's texture.
 3. **Coverage.** The pixel's RGBA is modelled as ``c f + (1 - c) b`` (the pixel filter is linear: OpenEXR
    premultiplied colour and alpha composite this way); ``c`` is its least-squares solution over R, G, B, A,
    clamped to [0, 1] — the A channel makes the solution exact for an object over transparency, where
-   ``b = 0``. Where the two colours do not differ (``|f - b|^2 <= CONTRAST (|f|^2 + |b|^2)``) the colour
-   says nothing and ``c`` comes from the depth's position between the two (right for a filtered Z; a min
-   filter's or a single sample's depth gives 0 or 1, one surface). A pixel the model does not fit (residual
-   above ``FIT`` x ``|f - b|``: a third surface, a texture edge) is left as it is.
-4. **Samples.** ``c`` within ``MIN_FRACTION`` of 0 or 1: one sample of the pixel's colour, at the depth of
-   that side (a reassignment: a Cycles pixel whose single Z sample hit the other surface). Otherwise two
+   ``b = 0``. The colour is trusted where the sides differ (``|f - b|^2`` above :data:`CONTRAST` of their
+   size and :data:`TEXTURE` x their textures' variance) and each part's colour is one its side shows
+   (within :data:`SPREAD` deviations of its texture + :data:`SPAN_MARGIN` of the step). Otherwise ``c``
+   is the depth's position between the two sides (right for a filtered Z; a min filter's or a single
+   sample's depth gives 0 or 1) where the colour says nothing or the pixel's depth lies between the sides,
+   and else the pixel is left as it is.
+4. **Samples.** ``c`` within :data:`MIN_FRACTION` of 0 or 1: one sample of the pixel's colour, at the depth
+   of that side (a reassignment: a Cycles pixel whose single Z sample hit the other surface). Otherwise two
    samples of the pixel's footprint with weights ``c`` and ``1 - c``, colours ``f + r`` and ``b + r`` (the
-   residual ``r`` of the fit on both, so their sum is the pixel's light exactly). A side keeps the pixel's
-   own depth when that depth is within :data:`KEEP_OWN_DEPTH_PX` of defocus of the side's estimate (a min
-   filter's pixel keeps its depth for the near sample), else the estimate.
+   residual ``r`` of the fit on both, so their sum is the pixel's light). A part keeps the pixel's own
+   depth when it is within :data:`KEEP_OWN_DEPTH_PX` of defocus of the part's estimate (a min filter's
+   pixel keeps its depth for the near sample), else the estimate. A side with A = 0 is nothing: it carries
+   no light and no depth, and a faint pixel over it is a faint sample of the other side.
 
 Arrays are numpy: images ``(H, W)`` / ``(H, W, C)``, per-pixel results ``(M,)`` / ``(M, C)``.
 """
@@ -208,7 +214,8 @@ def split_edge_pixels(
     table[:, :4] = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
     table[:, 4] = 1.0 / z
     table[:, 5] = d.ravel()
-    table[:, 6] = np.square(table[:, :4]).sum(axis=1)  # |RGBA|^2, for the textures' variances
+    # |RGBA|^2, for the textures' variances (in float64: colours near float32's largest would overflow)
+    table[:, 6] = np.minimum(np.square(table[:, :4], dtype=np.float64).sum(axis=1), np.finfo(np.float32).max)
     # How much each pixel counts as a pure sample of its surface: 1 away from the edges, RING_WEIGHT in the
     # ring GROW adds (mostly pure; a single-sample Z's stray mixed pixels are there), 0 on a discontinuity.
     pure = np.where(cand, np.where(edge, 0.0, RING_WEIGHT), 1.0).astype(np.float32).ravel()
@@ -234,6 +241,7 @@ def _solve(idx, H, W, table, z, pure):
         nb[edge] = yy * W + np.clip(x[edge, None] + _DX[None], 0, W - 1)
     win = np.take(table, nb, axis=0)  # (M, K, 7)
     wcol = np.ascontiguousarray(win.transpose(0, 2, 1))  # (M, 7, K): reductions over the neighbours are fast
+    lo46, hi46 = wcol[:, 4:6].min(axis=2), wcol[:, 4:6].max(axis=2)
     dw = wcol[:, 5]
     inner = dw[:, _INNER]
     mid = 0.5 * (inner.min(axis=1) + inner.max(axis=1))
@@ -276,14 +284,9 @@ def _solve(idx, H, W, table, z, pure):
         # The side's texture about its fit: the weighted mean square residual over R, G, B, A.
         var = np.maximum(sq - (beta[..., :4] * rhs[..., :4]).sum(axis=(1, 2)), 0.0) / s64
         v0 = beta[:, 0]
-        # The depth is the side's: its fit kept within the side's own 1/z and defocus (an extrapolated plane
-        # must not leave them, or reach a depth behind the camera).
-        used = wt > 0
-        for ch in (4, 5):
-            v = wcol[:, ch]
-            lo = np.where(used, v, np.inf).min(axis=1)
-            hi = np.where(used, v, -np.inf).max(axis=1)
-            v0[:, ch] = np.clip(v0[:, ch], np.where(ok, lo, -np.inf), np.where(ok, hi, np.inf))
+        # The fit's depth kept within the neighbourhood's 1/z and defocus (an extrapolated plane must not
+        # leave them, or reach a depth behind the camera).
+        v0[:, 4:6] = np.clip(v0[:, 4:6], lo46, hi46)
         return ok, v0[:, :4], v0[:, 4], v0[:, 5], var
 
     ok_n, f, inv_f, d_f, var_f = side(near)

@@ -4,8 +4,9 @@ Every pixel becomes a sample at its centre standing for the pixel (weight 1 px^2
 every side), with three corrections that a flat image needs to blur like a render through a lens:
 
 * **Beyond the border** the image is extended by edge replication (as compositors extend an image) by the
-  largest CoC radius + half the longest motion path + :data:`BORDER_MARGIN_PX`, so that the blurred frame's
-  edges are covered as its middle is: an opaque image stays opaque to its edges. The extra samples lie
+  largest CoC radius + half the longest motion path + :data:`BORDER_MARGIN_PX` (at most the image's larger
+  side), so that the blurred frame's edges are covered as its middle is: an opaque image stays opaque to
+  its edges. The extra samples lie
   outside the frame; the focus processor clips them.
 * **Mixed pixels** on depth discontinuities are split into their two surfaces or given the other
   surface's depth (:mod:`cinelens.focus.edge_pixels`).
@@ -24,7 +25,6 @@ import math
 import numpy as np
 import torch
 
-from cinelens.budget import check_memory, format_number
 from cinelens.errors import LensError, SampleError
 from cinelens.focus.edge_pixels import EDGE_COC_PX, EdgeSplit, split_edge_pixels
 from cinelens.optics.thin_lens import DEFAULT_FILM
@@ -36,8 +36,6 @@ FAR_TOLERANCE_PX: float = 0.01
 BORDER_MARGIN_PX: int = 2
 #: A values this far outside [0, 1] are file rounding (clipped); farther is an error.
 ALPHA_TOLERANCE: float = 1e-3
-#: Working memory per pixel of the extended image (its arrays and the samples made from it), bytes.
-PIXEL_BYTES: int = 160
 
 
 def far_depth_mm(camera, film: str = DEFAULT_FILM, tolerance_px: float = FAR_TOLERANCE_PX) -> float:
@@ -186,12 +184,10 @@ def samples_from_image(
     rgba = np.concatenate([rgb, a[..., None]], axis=-1)
     rgba[a <= 0] = 0.0  # transparent: no light
     pad = border_px(z, camera, film, m) if (camera is not None and extend) else 0
-    if pad:
-        check_memory(
-            source,
-            f"the border extension by {pad} px ({format_number((h + 2 * pad) * (w + 2 * pad))} samples)",
-            PIXEL_BYTES * (h + 2 * pad) * (w + 2 * pad),
-        )
+    # At most the image's larger side (at most 9 x its pixels): a blur wider than the image gets the
+    # image's own extent of replication, and one too wide to render is the processor's to refuse (it
+    # estimates the PSF bank and its memory before building anything).
+    pad = min(pad, max(h, w))
     H, W = h + 2 * pad, w + 2 * pad
     es = None
     if camera is not None and split_edges and not camera.lens.is_pinhole:
