@@ -185,19 +185,11 @@ def half_plane(edge_x=30.4) -> np.ndarray:
     return np.clip(edge_x - np.arange(N), 0, 1)[None, :].repeat(N, 0)
 
 
-#: Known limit of the layered composite (not of the input): it continues a farther layer under the nearer
-#: ones on the frame only, so within a few px of the frame's top and bottom edges, beside the nearer
-#: layer's extension beyond the frame, a blurred far layer's coverage dips (alpha 0.85, 11 % of the step).
-FRAME_EDGE_CONTINUATION = pytest.mark.xfail(
-    reason="the layered composite continues far layers under nearer ones on the frame only", strict=False
-)
-
-
 @pytest.mark.parametrize("sky", [1e10, np.inf])
 @pytest.mark.parametrize("convention", ["min", "single"])
 @pytest.mark.parametrize(
     "focus,n",
-    [(1e5, 4.0), pytest.param(5000.0, N_STOP, marks=FRAME_EDGE_CONTINUATION)],
+    [(1e5, 4.0), (5000.0, N_STOP)],
     ids=["sky-sharp", "sky-blurred"],
 )
 def test_sky_at_no_hit_depths_behind_a_blurred_edge(tmp_path, sky, convention, focus, n):
@@ -213,7 +205,8 @@ def test_sky_at_no_hit_depths_behind_a_blurred_edge(tmp_path, sky, convention, f
     assert err.max() <= 0.05, err.max()
     r_front = float(cam.lens.coc_radius_px(NEAR_MM, cam.filmback, "fixed-fov"))
     beyond = np.arange(N) > 30.4 + r_front + 2
-    np.testing.assert_allclose(got[:, beyond], np.broadcast_to(BG, got[:, beyond].shape), atol=1e-4)
+    # (the Lommel pattern's rings reach a little beyond the geometric CoC: 1e-3 of the colour)
+    np.testing.assert_allclose(got[:, beyond], np.broadcast_to(BG, got[:, beyond].shape), atol=1e-3)
     # Through the command line: the same image.
     rgb_c, alpha_c, premult_c, _ = focus_cli(src, tmp_path, focus, "--f-stop", str(n))
     np.testing.assert_allclose(straight(rgb_c, alpha_c, premult_c), got, atol=2e-3)

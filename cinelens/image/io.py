@@ -1,5 +1,12 @@
 """EXR and PNG through OpenImageIO: multi-channel scene-linear EXRs with metadata, PNG previews.
 
+Alpha: R, G, B of every image cinelens writes with an ``A`` channel are premultiplied by it (the
+OpenEXR convention), and the header says so (``cinelens:alpha_premultiplied = 1``, which
+:func:`write_exr` adds whenever it writes an ``A`` channel and the metadata does not say otherwise).
+An input with an ``A`` channel is taken as premultiplied unless its header says
+``cinelens:alpha_premultiplied = 0`` (straight colour, as cinelens wrote it before); an input without
+``A`` has alpha 1, where premultiplied and straight colour are the same.
+
 OpenImageIO never raises: every call here checks its result and raises an
 :class:`~cinelens.errors.ImageIOError` with OIIO's message and the path (readers raise
 :class:`~cinelens.errors.ImageReadError`, an input error).
@@ -22,12 +29,24 @@ import OpenImageIO as oiio
 from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
+from cinelens.image.exr_header import ExrAttribute, carried_attribute
 from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
 META_PREFIX = "cinelens:"
 
-#: What a reader says of header text (names, attributes, OIIO's message about them) that is not UTF-8.
+#: The metadata key (``cinelens:alpha_premultiplied``) saying whether R, G, B are premultiplied by A.
+PREMULTIPLIED = "alpha_premultiplied"
+#: Names of the alpha channel, in the order they are looked for (OpenEXR's is ``A``).
+ALPHA_NAMES = ("A", "alpha")
+
+
+def alpha_index(channels: tuple[str, ...] | list[str]) -> int | None:
+    """Index of the alpha channel among ``channels`` (:data:`ALPHA_NAMES`), or None without one."""
+    for name in ALPHA_NAMES:
+        if name in channels:
+            return list(channels).index(name)
+    return None
 
 
 @dataclass
@@ -56,6 +75,44 @@ class ExrImage:
         """Several channels by name stacked, (H, W, len(names))."""
         return np.stack([self.channel(n) for n in names], axis=-1)
 
+    @property
+    def alpha_index(self) -> int | None:
+        """Index of the alpha channel (``A``, or ``alpha``), or None when the image has none."""
+        return alpha_index(self.channels)
+
+    def alpha(self) -> np.ndarray:
+        """The alpha channel, (H, W) float32; ones for an image without one (opaque)."""
+        k = self.alpha_index
+        if k is None:
+            return np.ones(self.pixels.shape[:2], np.float32)
+        return self.pixels[..., k]
+
+    @property
+    def is_straight(self) -> bool:
+        """True when the image has alpha and its header says its colour is not premultiplied by it
+        (``cinelens:alpha_premultiplied = 0``, or, without that attribute, the focus processor's record
+        in ``cinelens:focus`` says so, as in frames rendered before); otherwise colour is premultiplied
+        (OpenEXR)."""
+        flag = self.metadata.get(PREMULTIPLIED)
+        focus = self.metadata.get("focus")
+        if flag is None and isinstance(focus, dict):  # a shot render frame's focus processor record
+            flag = focus.get(PREMULTIPLIED)
+        return self.alpha_index is not None and flag is not None and not bool(flag)
+
+    def premultiplied(self, colour: list[int] | tuple[int, ...]) -> ExrImage:
+        """This image with the ``colour`` channels (indices) premultiplied by alpha.
+
+        An image that :attr:`is_straight` gets a copy with those channels multiplied by A and its
+        metadata saying ``alpha_premultiplied = True``; any other image is returned as it is (its
+        colour is premultiplied already, or it has no alpha).
+        """
+        if not self.is_straight:
+            return self
+        pixels = self.pixels.copy()
+        idx = [i for i in colour if i != self.alpha_index]
+        pixels[..., idx] *= self.alpha()[..., None]
+        return ExrImage(pixels, self.channels, {**self.metadata, PREMULTIPLIED: True})
+
 
 def write_exr(
     path: str | os.PathLike,
@@ -76,7 +133,10 @@ def write_exr(
         names given as ``"name:R,G,B"`` keys, e.g. ``{"R,G,B,A": rgba, "Z": depth}``: a key with
         commas names the channels of a (H, W, C) array.
     metadata : dict
-        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON).
+        Stored as ``cinelens:<key>`` attributes (numbers as floats/ints, others as JSON); an
+        :class:`~cinelens.image.exr_header.ExrAttribute` value is stored under its key as given,
+        with its type (the standard OpenEXR and Cryptomatte attributes). With an ``A`` channel,
+        ``alpha_premultiplied`` defaults to True (R, G, B premultiplied by A).
     compression : str
         A lossless EXR compression (zip, zips, piz, none).
     half : tuple[str, ...]
@@ -105,12 +165,14 @@ def write_exr(
     spec = oiio.ImageSpec(w, h, len(names), oiio.FLOAT)
     spec.channelnames = tuple(names)
     spec.channelformats = tuple(oiio.HALF if n in half else oiio.FLOAT for n in names)
+    meta = dict(metadata or {})
     if "A" in names:
         spec.alpha_channel = names.index("A")
+        meta.setdefault(PREMULTIPLIED, True)
     if "Z" in names:
         spec.z_channel = names.index("Z")
     spec.attribute("compression", compression)
-    _set_metadata(spec, metadata or {})
+    _set_metadata(spec, meta)
     with atomic_path(path) as tmp:
         oiio_write(path, tmp, spec, lambda out: out.write_image(data), "writing the pixels")
     return Path(path)
@@ -145,7 +207,9 @@ def reading(where: str) -> Iterator[None]:
 
 
 def read_exr(path: str | os.PathLike) -> ExrImage:
-    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata."""
+    """Read any image OIIO can (EXR, PNG, TIFF ...) as float32 with its cinelens metadata (and, as
+    :class:`~cinelens.image.exr_header.ExrAttribute` values, the camera and Cryptomatte attributes
+    that :func:`write_exr` writes back)."""
     oiio, inp, p = open_image(path)
     try:
         with reading(p):
@@ -248,7 +312,9 @@ def _check_size(path: str, spec) -> None:
 def _set_metadata(spec, metadata: dict[str, Any]) -> None:
     for key, value in metadata.items():
         name = key if ":" in key else META_PREFIX + key
-        if isinstance(value, bool):
+        if isinstance(value, ExrAttribute):  # a standard attribute: its own name and type
+            spec.attribute(key, oiio.TypeDesc(value.type), value.value)
+        elif isinstance(value, bool):
             spec.attribute(name, int(value))
         elif isinstance(value, int):
             spec.attribute(name, int(value))
@@ -272,6 +338,9 @@ def _get_metadata(spec) -> dict[str, Any]:
     meta: dict[str, Any] = {}
     for attr in spec.extra_attribs:
         if not attr.name.startswith(META_PREFIX):
+            carried = carried_attribute(attr.name, str(attr.type), attr.value)  # written back as read
+            if carried is not None:
+                meta[attr.name] = carried
             continue
         value = attr.value
         if isinstance(value, str) and value[:1] in "{[":
@@ -281,3 +350,71 @@ def _get_metadata(spec) -> dict[str, Any]:
                 pass
         meta[attr.name[len(META_PREFIX) :]] = value
     return meta
+
+
+@dataclass
+class ExrPart:
+    """One part (OIIO subimage) of a multi-part EXR: its index, its name (``""`` if unnamed) and pixels."""
+
+    index: int
+    name: str
+    image: ExrImage
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return self.image.channels
+
+
+def read_exr_parts(path: str | os.PathLike) -> list[ExrPart]:
+    """Every part of a (multi-part) image, in file order: ``ImageInput.seek_subimage`` over the parts.
+
+    A single-part file gives one part. Each part's pixels are (H, W, C) float32 with that part's
+    channel names and ``cinelens:`` metadata. Every part must have the same width and height as
+    the first (Blender's, Nuke's and Karma's multi-part files do); another size is an
+    :class:`ImageReadError` naming the part.
+    """
+    oiio, inp, p = open_image(path)
+    parts: list[ExrPart] = []
+    try:
+        with reading(p):
+            k = 0
+            while inp.seek_subimage(k, 0):
+                spec = inp.spec()
+                name = str(spec.getattribute("oiio:subimagename") or "")
+                label = f"{p} (part {k}{' ' + repr(name) if name else ''})"
+                if spec.deep:
+                    raise ImageReadError(f"{label}: is a deep image; read it with cinelens.samples")
+                if parts and (spec.width, spec.height) != (parts[0].image.width, parts[0].image.height):
+                    first = parts[0].image
+                    raise ImageReadError(
+                        f"{label}: is {spec.width}x{spec.height} px, "
+                        f"part 0 is {first.width}x{first.height} px"
+                    )
+                _check_size(p, spec)
+                data = inp.read_image(k, 0, 0, spec.nchannels, oiio.FLOAT)
+                if data is None:
+                    raise ImageReadError(f"{label}: cannot read pixels: {oiio_error(inp)}")
+                pixels = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+                meta = _get_metadata(spec)
+                meta.update(_header_hints(spec))
+                parts.append(ExrPart(k, name, ExrImage(pixels, tuple(spec.channelnames), meta)))
+                k += 1
+    finally:
+        inp.close()
+    if not parts:
+        raise ImageReadError(f"{p}: cannot read: no image in the file")
+    return parts
+
+
+#: Header attributes (not ``cinelens:``) that say which program wrote a file; kept under ``header:``.
+_HINT_ATTRIBUTES = ("Software", "BlenderMultiChannel", "HostComputer", "renderer", "nuke/version")
+
+
+def _header_hints(spec) -> dict[str, Any]:
+    """The few standard header attributes that name the writing program: ``{"header:Software": ...}``."""
+    out = {}
+    for name in _HINT_ATTRIBUTES:
+        value = spec.getattribute(name)
+        if isinstance(value, str) and value:
+            out[f"header:{name}"] = value
+    return out
