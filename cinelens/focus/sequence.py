@@ -36,11 +36,11 @@ from cinelens.budget import BudgetError
 from cinelens.camera import FILM_FORMATS, Camera, Filmback, Lens, Shutter
 from cinelens.crashlog import write_crash_log
 from cinelens.errors import CinelensError, ImageReadError, InputError, LensError, OptionError, SampleError
-from cinelens.focus.image_input import samples_from_image
+from cinelens.focus.image_input import border_px, far_depth_mm, samples_from_image
 from cinelens.focus.options import DEFAULT_MODE
 from cinelens.focus.processor import FocusProcessor, _build_bank
 from cinelens.image.exr_channels import DEPTH_UNITS_MM, ChannelChoice, depth_unit, detect_channels
-from cinelens.image.io import ExrPart, open_image, read_exr, read_exr_parts, write_exr, write_png
+from cinelens.image.io import ExrPart, open_image, read_exr, read_exr_parts, reading, write_exr, write_png
 
 #: The default gate width, mm (full-frame 35 mm still); the height follows the image's aspect.
 DEFAULT_GATE_WIDTH_MM = 36.0
@@ -305,12 +305,40 @@ class _Flat:
     alpha: np.ndarray | None = None
 
 
-def _is_deep(path: str) -> bool:
-    _, inp, _ = open_image(path)
+def _deep_kind(path: str) -> str | None:
+    """``"samples"`` (cinelens's samples deep EXR), ``"standard"`` (a renderer's deep EXR) or None (flat)."""
+    from cinelens.samples.deep_input import is_samples_file
+
+    _, inp, p = open_image(path)
     try:
-        return bool(inp.spec().deep)
+        with reading(p):
+            spec = inp.spec()
+            if not spec.deep:
+                return None
+            return "samples" if is_samples_file(spec) else "standard"
     finally:
         inp.close()
+
+
+def _deep_samples(deep, k_mm: float, unit_text: str, path: str, job: FocusJob, camera: Camera):
+    """A standard deep image as samples, depths to mm, the far background as the flat path puts it, extended
+    beyond its border by the largest CoC as a flat image is (:mod:`cinelens.samples.deep_input`)."""
+    from cinelens.samples.deep_input import deep_samples, point_depth
+
+    z_far = far_depth_mm(camera, job.film)
+    z_mm = np.minimum(point_depth(deep.z, deep.zback, deep.alpha) * k_mm, z_far)
+    try:
+        pad = border_px(z_mm, camera, job.film) if len(z_mm) else 0
+        buf = deep_samples(
+            deep, mm_per_unit=k_mm, far_mm=z_far, border_px=pad, device=job.device, source=path
+        )
+        buf.validate(path)
+    except (SampleError, LensError) as err:  # depths out of range: say when their unit was assumed
+        if ASSUMED_UNIT not in unit_text:
+            raise
+        raise type(err)(f"{err} (depth read as mm: {ASSUMED_UNIT}; --depth-units to set it)") from None
+    buf.metadata["far_depth_mm"] = z_far
+    return buf
 
 
 def _lens_from(job: FocusJob, meta: dict, camera, source: str) -> tuple[Lens, dict]:
@@ -480,12 +508,20 @@ def focus_file(
         raise ImageReadError(f"{path}: no such file")
     stage("read")
     shot = usd_camera(job.camera, job.camera_prim) if job.camera else None
-    flat, deep_buf = None, None
-    if _is_deep(path):
+    flat, deep_buf, deep = None, None, None
+    kind = _deep_kind(path)
+    if kind == "samples":
         from cinelens.samples.deepexr import read_deep_exr
 
         deep_buf = read_deep_exr(path, device=job.device)
         meta_in, width, height = dict(deep_buf.metadata), deep_buf.width_px, deep_buf.height_px
+    elif kind == "standard":  # any renderer's deep EXR
+        from cinelens.samples.deep_input import read_deep_image
+
+        deep = read_deep_image(path, rgb=job.rgb_channels, depth=job.depth_channel)
+        meta_in, width, height = dict(deep.metadata), deep.width, deep.height
+        k_mm, deep_unit = _unit_from(job, deep.parts, deep.choice, shot)
+        out.line = "using deep " + deep.choice.describe(deep_unit)
     else:
         flat = _read_flat(path, job, shot)
         meta_in, (height, width) = flat.metadata, flat.rgb.shape[:2]
@@ -506,6 +542,10 @@ def focus_file(
     lens, lens_sources = _lens_from(job, meta_in, camera, path)
     gw, gh, off, gate_source = _gate_from(job, meta_in, camera, width, height)
     buf = deep_buf
+    if deep is not None:
+        buf = _deep_samples(
+            deep, k_mm, deep_unit, path, job, Camera(lens, Filmback(gw, gh, width, height, *off))
+        )
     if flat is not None:
         try:
             buf = _flat_samples(flat, path, job, lens, Filmback(gw, gh, width, height, off[0], off[1]))
@@ -548,6 +588,9 @@ def focus_file(
             "depth_part": ch.depth.part,
             "depth_units": flat.unit_text.split(" ")[0],
         }
+    if deep is not None:
+        meta["channels"] = dict(buf.metadata["deep_input"]["channels"], depth_units=deep_unit.split(" ")[0])
+        meta["deep_input"] = {k: v for k, v in buf.metadata["deep_input"].items() if k != "channels"}
     meta.update(extra_metadata or {})
     output = Path(output_path)
     write_exr(output, {"R,G,B,A": rgba}, meta)  # atomic: the file appears whole or not at all

@@ -41,6 +41,7 @@ CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
         "sides of the four squares the film area is made of, one per quadrant about film_xy: "
         "(x-, y-), (x+, y-), (x-, y+), (x+, y+)",
     ),
+    "layer": (torch.int32, (), "", "0: the first hit; 1, 2, ...: hidden surfaces behind it"),
 }
 
 
@@ -90,6 +91,7 @@ class SampleBuffer:
     weight: torch.Tensor | None = None
     alpha: torch.Tensor | None = None
     footprint: torch.Tensor | None = None
+    layer: torch.Tensor | None = None
     overscan_px: float = 0.0
     shutter: tuple[float, float] = (0.0, 0.0)
     id_to_path: dict[int, str] = field(default_factory=dict)
@@ -111,6 +113,8 @@ class SampleBuffer:
         if self.footprint is None:
             w = torch.as_tensor(self.weight, dtype=torch.float32, device=dev)
             self.footprint = w.clamp_min(0).sqrt().mul_(0.5)[:, None].expand(n, 4).contiguous()
+        if self.layer is None:
+            self.layer = torch.zeros(n, dtype=torch.int32, device=dev)
         for name, (dtype, trailing, _, _) in CHANNELS.items():
             t = getattr(self, name)
             if not isinstance(t, torch.Tensor):
