@@ -50,7 +50,8 @@ def focus(
     ctx: typer.Context,
     input: Path = typer.Argument(
         ...,
-        help="A samples deep EXR (cinelens trace), a flat EXR with RGB + depth (any part of a "
+        help="A samples deep EXR (cinelens trace), any renderer's deep EXR (R, G, B, A, Z, ZBack), "
+        "a flat EXR with RGB + depth (any part of a "
         "multi-part file), or a sequence: beauty.####.exr or beauty.%04d.exr.",
     ),
     output: Path = typer.Option(

@@ -1,6 +1,7 @@
 """``cinelens focus`` on files as renderers write them: one frame, or a whole sequence in one process.
 
-One frame (:func:`focus_file`): the input is a samples deep EXR (``cinelens trace``) or a flat EXR of
+One frame (:func:`focus_file`): the input is a samples deep EXR (``cinelens trace``), a deep EXR of any
+renderer (:mod:`cinelens.samples.deep_input`: its depth unit found as a flat file's is), or a flat EXR of
 any renderer, single- or multi-part; the colour and depth channels are found across the parts
 (:mod:`cinelens.image.exr_channels`), the depth unit comes from the file or the camera; the lens
 comes, value by value, from the options, else a USD camera at the frame's time, else the file's own
@@ -521,7 +522,8 @@ def focus_file(
         deep = read_deep_image(path, rgb=job.rgb_channels, depth=job.depth_channel)
         meta_in, width, height = dict(deep.metadata), deep.width, deep.height
         k_mm, deep_unit = _unit_from(job, deep.parts, deep.choice, shot)
-        out.line = "using deep " + deep.choice.describe(deep_unit)
+        back = f" and back {deep.zback_channel}" if deep.zback_channel else ""
+        out.line = "using deep " + deep.choice.describe(deep_unit) + back
     else:
         flat = _read_flat(path, job, shot)
         meta_in, (height, width) = flat.metadata, flat.rgb.shape[:2]
