@@ -22,7 +22,8 @@ from typer.testing import CliRunner
 
 from cinelens.camera import Camera, Filmback, Lens
 from cinelens.cli.app import app
-from cinelens.focus import build_psf_bank
+from cinelens.focus import FocusProcessor, build_psf_bank
+from cinelens.focus.image_input import border_px, far_depth_mm
 from cinelens.focus.splat import splat
 from cinelens.image import read_exr
 from cinelens.samples import SampleBuffer
@@ -366,3 +367,49 @@ def test_bad_deep_input_is_one_line_exit_2(tmp_path, case, pixels, channels, wor
     src = write_deep(tmp_path / "bad.exr", pixels, channels=channels, width=2, height=2)
     _one_line_exit_2(focus_cli(src, tmp_path / "o.exr"), str(src), *words)
     assert not (tmp_path / "o.exr").exists()
+
+
+@pytest.mark.parametrize("mode", ["layered", "paper"])
+def test_semi_transparent_edge_over_nothing_is_the_blurred_disc(tmp_path, mode):
+    """The disc alone (no plane: the film around it open, its edge pixels' A their coverage), out of focus:
+    the output is its blurred coverage ``cov conv K`` as alpha and ``FG`` times it as premultiplied colour,
+    in either mode (its open film is the transparent samples that eq. (20) needs)."""
+    cov = disc()
+    pixels = {k: [s for s in v if s[4] == NEAR_MM] for k, v in scene_pixels(cov, texture()).items()}
+    cam = Camera(Lens(F_MM, N_STOP, FAR_MM), Filmback(GATE_MM, GATE_MM, N, N))
+    px = read_deep_image(write_deep(tmp_path / "disc.exr", pixels))
+    z_far = far_depth_mm(cam)
+    pad = border_px(np.array([NEAR_MM, z_far]), cam)
+    res = FocusProcessor(mode=mode)(deep_samples(px, far_mm=z_far, border_px=pad), cam)
+    b = blurred(cov, res.bank, NEAR_MM)
+    alpha = res.alpha[0, 0].double().numpy()
+    rgb = res.rgb[0].permute(1, 2, 0).double().numpy()
+    on = cov > 0
+    assert np.abs(alpha - b)[on].max() <= 1e-3, np.abs(alpha - b)[on].max()
+    assert np.abs(rgb - b[..., None] * FG)[on].max() <= 1e-3
+    assert np.abs(alpha - b).max() <= 0.03  # the outer fringe: COMPLEMENT_REACH in the layered mode
+
+
+def test_data_window_beyond_the_frame_is_overscan(tmp_path):
+    """A data window wider than the display window (a renderer's overscan): samples keep their film
+    position, outside the frame where the data window is."""
+    spec = oiio.ImageSpec(6, 5, 5, oiio.FLOAT)
+    spec.channelnames = ("R", "G", "B", "A", "Z")
+    spec.x, spec.y = -1, -2
+    spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, 4, 2
+    spec.deep = True
+    dd = oiio.DeepData()
+    dd.init(spec)
+    for p in range(30):
+        dd.set_samples(p, 1)
+        for c, v in enumerate((0.1 * p, 0.0, 0.0, 1.0, 100.0 + p)):
+            dd.set_deep_value(p, c, 0, v)
+    out = oiio.ImageOutput.create(str(tmp_path / "os.exr"))
+    assert out.open(str(tmp_path / "os.exr"), spec) and out.write_deep_image(dd)
+    out.close()
+    buf = deep_samples(read_deep_image(tmp_path / "os.exr"))
+    assert (buf.width_px, buf.height_px) == (4, 2)
+    first = buf.film_xy[torch.argmin(buf.depth)].tolist()
+    assert first == [-0.5, -1.5]  # data-window pixel (0, 0) is frame pixel (-1, -2)
+    assert buf.overscan_px == 2.0  # the widest margin: 2 rows above the frame
+    assert np.isclose(float(buf.rgb[torch.argmax(buf.depth), 0]), 2.9)

@@ -24,8 +24,8 @@ parts: the part seen, ``T_i a_i`` (``layer`` 0: the first hit there), and the pa
 samples, ``(1 - T_i) a_i`` (``layer`` ``i``, its rank in the pixel: hidden). Both stand for the pixel
 (footprint 0.5 px on every side, at the pixel's centre) with the sample's straight colour
 (``RGB / a_i``) and depth; the film the samples leave open, ``T_n``, is one transparent sample (alpha 0,
-no light) at the far depth. So the first hits tile each pixel and flatten to exactly OpenEXR's
-flattened pixel; a pixel whose front sample is opaque still carries the samples behind it as hidden
+no light) at the depth of the pixel's farthest sample (the far depth in a pixel without samples). So the
+first hits tile each pixel and flatten to exactly OpenEXR's flattened pixel; a pixel whose front sample is opaque still carries the samples behind it as hidden
 layers, which a blurred foreground's fringe uncovers in the layered composite (where samples of one
 pixel land in different layers, the composite's front-to-back over is OpenEXR's; samples of one pixel
 within one layer add their areas there); and a semi-transparent sample (``0 < a < 1``) covers that
@@ -351,8 +351,13 @@ def deep_samples(
         (pix, trans * a, straight, 1.0, depth, np.zeros(n, np.int64), 0),  # seen: the first hit there
         (pix, (1.0 - trans) * a, straight, 1.0, depth, rank, 0),  # behind nearer samples: hidden
     ]
+    # The open film: seen past the pixel's samples, at its farthest one's depth (so it blurs with them), or
+    # where a pixel has none, at the far depth (as a flat image's rays that hit nothing).
     empty = np.flatnonzero(left > 0)
-    parts.append((empty, left[empty], np.zeros((empty.size, 3)), 0.0, np.full(empty.size, far), 0, -1))
+    z_open = np.full(dw * dh, far)
+    if n:
+        z_open[counts > 0] = depth[last]
+    parts.append((empty, left[empty], np.zeros((empty.size, 3)), 0.0, z_open[empty], 0, -1))
     cols = [[], [], [], [], [], [], []]
     for q, w, c, al, d, lay, s in parts:
         keep = w > 0
