@@ -15,24 +15,24 @@ are merged, with that document's formulas, as OpenImageIO's ``DeepData.split`` /
 opacity ``1 - (1 - a)^x`` and colour scaled by the ratio of the opacities). Only the pixels that need
 it are tidied; the others are sorted.
 
-**Samples** (:func:`deep_samples`). OpenEXR's opacities are composited front to back ("over"): a pixel
-whose tidy samples have opacities ``a_0, a_1, ...`` shows sample ``i`` through the transmittance
-``T_i = prod_{j<i} (1 - a_j)`` of the samples in front of it. cinelens's samples carry film coverage
-instead (a sample stands for a film area ``weight``; its layer's coverage is the area its opaque samples
-cover), so each deep sample of opacity ``a_i`` becomes opaque film of area ``a_i`` in its pixel, in two
-parts: the part seen, ``T_i a_i`` (``layer`` 0: the first hit there), and the part behind the nearer
-samples, ``(1 - T_i) a_i`` (``layer`` ``i``, its rank in the pixel: hidden). Both stand for the pixel
-(footprint 0.5 px on every side, at the pixel's centre) with the sample's straight colour
-(``RGB / a_i``) and depth; the film the samples leave open, ``T_n``, is one transparent sample (alpha 0,
-no light) at the depth of the pixel's farthest sample (the far depth in a pixel without samples). So the
-first hits tile each pixel and flatten to exactly OpenEXR's flattened pixel; a pixel whose front sample is opaque still carries the samples behind it as hidden
-layers, which a blurred foreground's fringe uncovers in the layered composite (where samples of one
-pixel land in different layers, the composite's front-to-back over is OpenEXR's; samples of one pixel
-within one layer add their areas there); and a semi-transparent sample (``0 < a < 1``) covers that
-fraction of its layer, as an antialiased edge pixel's surface does. A sample with ``a = 0`` covers
-nothing and adds no light (as transparent samples in the layered composite). A volumetric sample
-becomes a point at the depth where half of its opacity is reached, ``Z + x (ZBack - Z)`` with
-``1 - (1 - a)^x = a / 2`` (the midpoint as ``a -> 0``, its front as ``a -> 1``).
+**Samples** (:func:`deep_samples`). OpenEXR's opacities are composited front to back ("over"): a pixel whose
+tidy samples have opacities ``a_0, a_1, ...`` shows sample ``i`` through the transmittance ``T_i =
+prod_{j<i} (1 - a_j)`` of the samples in front of it. cinelens's samples carry film coverage instead (a
+sample stands for a film area ``weight``; its layer's coverage is the area its opaque samples cover), so
+each deep sample of opacity ``a_i`` becomes opaque film of area ``a_i`` in its pixel, in two parts: the part
+seen, ``T_i a_i`` (``layer`` 0: the first hit there), and the part behind the nearer samples, ``(1 - T_i)
+a_i`` (``layer`` ``i``, its rank in the pixel: hidden). Both stand for the pixel (footprint 0.5 px on every
+side, at the pixel's centre) with the sample's straight colour (``RGB / a_i``) and depth; the film the
+samples leave open, ``T_n``, is one transparent sample (alpha 0, no light) at the depth of the pixel's
+farthest sample (the far depth in a pixel without samples). So the first hits tile each pixel and flatten to
+exactly OpenEXR's flattened pixel; a pixel whose front sample is opaque still carries the samples behind it
+as hidden layers, which a blurred foreground's fringe uncovers in the layered composite (where samples of
+one pixel land in different layers, the composite's front-to-back over is OpenEXR's; samples of one pixel
+within one layer add their areas there); and a semi-transparent sample (``0 < a < 1``) covers that fraction
+of its layer, as an antialiased edge pixel's surface does. A sample with ``a = 0`` covers nothing and adds
+no light (as transparent samples in the layered composite). A volumetric sample becomes a point at the depth
+where half of its opacity is reached, ``Z + x (ZBack - Z)`` with ``1 - (1 - a)^x = a / 2`` (the midpoint as
+``a -> 0``, its front as ``a -> 1``).
 Depths are converted to mm by the caller's unit; depths at or beyond ``far_mm`` (``inf`` too) are put
 at ``far_mm``. The image can be extended beyond its data window by replicating its edge pixels'
 samples (``border_px``), as the flat path extends a flat image, so the blurred frame is covered to
