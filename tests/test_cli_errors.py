@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from cinelens.cli.app import app
 from cinelens.image import write_exr
+from cinelens.image.io import read_exr
 
 ROOT = Path(__file__).resolve().parent.parent
 LENS = ["--focal-length", "50", "--f-stop", "2", "--focus", "3000", "--gate", "6x4", "--psf", "disk"]
@@ -461,15 +462,18 @@ def test_convolution_filters_refuse_non_finite_pixels(tmp_path, command, value):
     assert not out.exists()
 
 
-def test_focus_refuses_a_result_that_overflows_float32(tmp_path):
+def test_focus_keeps_a_near_float32_max_highlight_finite(tmp_path):
     rgb = np.full((H, W, 3), 0.25, np.float32)
     rgb[4:6, 4:6] = 3e38
     z = np.full((H, W), 3000.0, np.float32)
     z[:, : W // 2] = 800.0
     src = write_exr(tmp_path / "in.exr", {"R,G,B": rgb, "Z": z})
-    line = one_error_line(invoke("focus", src, *LENS, "-o", tmp_path / "o.exr"))
-    assert "overflows float32" in line and "3e+38" in line
-    assert list(tmp_path.iterdir()) == [src]
+    # Premultiplied eq. (20) is a weighted mean within each layer and the composite a convex mix, so a
+    # highlight at 3e38 spreads without overflowing (the processor refuses non-finite sums if any appear).
+    res = invoke("focus", src, *LENS, "-o", tmp_path / "o.exr")
+    assert res.exit_code == 0, res.output
+    out = read_exr(tmp_path / "o.exr").layer("R", "G", "B")
+    assert np.isfinite(out).all() and float(out.max()) <= 3e38 * (1 + 1e-5)
 
 
 def test_a_very_short_star_falloff_raises_no_numpy_warning(tmp_path, beauty):

@@ -47,7 +47,7 @@ def test_bank_follows_the_contract(lommel_bank):
     assert torch.all(b.depths_mm[1:] > b.depths_mm[:-1])
     assert b.depths_mm[0] == 270.0 and b.depths_mm[-1] == 1000.0
     assert b.coc_radius_px.shape == (k,) and len(b.tables) == k
-    assert torch.equal(b.offsets, torch.tensor([0.0, 0.5], dtype=torch.float64))
+    assert torch.equal(b.offsets, torch.tensor([0.25, 0.75], dtype=torch.float64))  # the quarters' centres
     assert b.model == "lommel" and b.film == "fixed-fov" and b.params["cache_key"]
     for t in b.tables:
         assert t.dtype == torch.float32 and t.ndim == 5 and t.shape[:3] == (1, 2, 2)
@@ -103,9 +103,14 @@ def test_tables_sum_to_one_are_symmetric_for_a_centred_sample_and_grow(model):
     assert sizes == sorted(sizes)  # behind the focus: more blur with depth
     second = []
     for t in b.tables:
-        c = t[0, 1, 1].double()  # offset (0.5, 0.5): the pixel centre
+        q = t[0].double()  # (2, 2, S, S): the centres of the pixel's four quarters
+        # the four quarters mirror each other about the pixel centre
+        torch.testing.assert_close(q[0, 1], q[0, 0].flip(1), atol=1e-7, rtol=0)
+        torch.testing.assert_close(q[1, 0], q[0, 0].flip(0), atol=1e-7, rtol=0)
+        torch.testing.assert_close(q[1, 1], q[0, 0].flip(0).flip(1), atol=1e-7, rtol=0)
+        torch.testing.assert_close(q[0, 0], q[0, 0].T, atol=1e-7, rtol=0)
+        c = q.mean(dim=(0, 1))  # a sample spread over its pixel: symmetric about the pixel centre
         torch.testing.assert_close(c, c.flip(0), atol=1e-7, rtol=0)
-        torch.testing.assert_close(c, c.flip(1), atol=1e-7, rtol=0)
         torch.testing.assert_close(c, c.T, atol=1e-7, rtol=0)
         s = c.shape[-1]
         y, x = torch.meshgrid(torch.arange(s) - s // 2, torch.arange(s) - s // 2, indexing="ij")
@@ -115,12 +120,10 @@ def test_tables_sum_to_one_are_symmetric_for_a_centred_sample_and_grow(model):
         assert second[0] > 0.5 > second[-1]
     else:
         assert all(a <= b + 1e-9 for a, b in zip(second[:-1], second[1:], strict=True))
-    # the corner offset (0, 0) of the pinhole-like in-focus table: shared by four pixels
-    t0 = b.tables[0][0, 0, 0].double()
+    # the in-focus table keeps each quarter's light in its own pixel
+    t0 = b.tables[0][0].double()
     s = t0.shape[-1] // 2
-    if t0.shape[-1] > 1:
-        quad = t0[s - 1 : s + 1, s - 1 : s + 1]
-        torch.testing.assert_close(quad, quad.flip(0).flip(1), atol=1e-7, rtol=0)
+    torch.testing.assert_close(t0[:, :, s, s], torch.ones(2, 2, dtype=torch.float64), atol=0.05, rtol=0)
 
 
 def _spec(u, v_per_px):
@@ -226,7 +229,7 @@ def test_chromatic_rgb_tables():
 
 def test_offsets_grid(lommel_bank):
     b = _bank(offsets=4, zmin=600.0, zmax=610.0, model="disk")
-    assert b.offsets.tolist() == [0.0, 0.25, 0.5, 0.75]
+    assert b.offsets.tolist() == [0.125, 0.375, 0.625, 0.875]
     t = b.tables[0][0]
     # moving the sample by a quarter pixel right moves mass right
     s = t.shape[-1]
@@ -335,9 +338,9 @@ def test_max_radius_caps_the_support():
 def test_psf_table_at_any_offset(lommel_bank):
     k = len(lommel_bank.tables) - 2
     z = float(lommel_bank.depths_mm[k])
-    centre = psf_table(LENS, FILM, z, offset=(0.5, 0.5))
+    centre = psf_table(LENS, FILM, z, offset=(0.75, 0.75))
     np.testing.assert_allclose(centre, lommel_bank.tables[k][:, 1, 1].double().numpy(), atol=1e-6)
-    corner = psf_table(LENS, FILM, z, offset=(0.0, 0.0), model="disk")
+    corner = psf_table(LENS, FILM, z, offset=(0.25, 0.25), model="disk")
     bank = _bank(model="disk", zmin=z, zmax=z + 1.0)
     np.testing.assert_allclose(corner, bank.tables[0][:, 0, 0].double().numpy(), atol=1e-6)
     odd = psf_table(LENS, FILM, z, offset=(0.1, 0.7), model="disk")

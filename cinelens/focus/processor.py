@@ -119,6 +119,10 @@ class FocusProcessor:
     def _process(self, samples, camera: Camera, lens: Lens | None) -> FocusResult:
         opts = self.options
         samples.validate("samples")
+        if opts.mode == "paper" and len(samples) and bool((samples.layer > 0).any()):
+            # Eq. (20) has no occlusion: only the first surface along each ray (hidden layers are for
+            # the layered composite).
+            samples = samples.select(samples.layer == 0)
         lens = lens or camera.lens
         fb = camera.filmback
         H, W = int(fb.height_px), int(fb.width_px)
