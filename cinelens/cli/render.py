@@ -77,6 +77,13 @@ def render(
     ),
     psf: str | None = typer.Option(None, "--psf", help="PSF model: lommel, disk, gaussian, polygon."),
     aa_levels: int = typer.Option(2, "--aa-levels", help="Adaptive antialiasing depth of the tracer (0-8)."),
+    layers: int | None = typer.Option(
+        None,
+        "--layers",
+        help="Surfaces the tracer keeps per primary ray: 1 first hits only, N also up to N-1 hidden "
+        "surfaces behind them where the lens can uncover them (1-16; default: the tracer's).",
+        show_default=False,
+    ),
     max_memory: str | None = max_memory_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     as_json: bool = typer.Option(
@@ -118,6 +125,8 @@ def render(
         compositing = parse_choice("--compositing", compositing, MODES)
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
+    if layers is not None and not 1 <= layers <= 16:
+        raise OptionError("--layers", layers, "an integer 1..16")
     out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),
@@ -127,6 +136,7 @@ def render(
         camera=camera,
         samples_out=samples_out,
         aa_levels=aa_levels,
+        layers=layers,
         film=film,
         compositing=compositing,
         psf=psf,

@@ -9,10 +9,17 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import default_output_folder, ensure_folder, parse_device, parse_number
+from cinelens.cli._common import (
+    default_output_folder,
+    ensure_folder,
+    parse_choice,
+    parse_device,
+    parse_number,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
+from cinelens.optics.thin_lens import FILMS
 
 
 @app.command("trace")
@@ -36,6 +43,17 @@ def trace(
     overscan: str = typer.Option("0", "--overscan", help="Margin traced around the frame, px."),
     max_depth: int = typer.Option(1, "--max-depth", help="Reflection / refraction bounces."),
     shadows: bool = typer.Option(True, "--shadows/--no-shadows", help="Trace shadow rays."),
+    layers: int | None = typer.Option(
+        None,
+        "--layers",
+        help="Surfaces kept per primary ray: 1 first hits only; N also up to N-1 hidden surfaces behind "
+        "them where the lens (its CoC at the frame, on --film) can uncover them (1-16; default: the "
+        "tracer's).",
+        show_default=False,
+    ),
+    film: str = typer.Option(
+        "fixed-fov", "--film", help="fixed-fov or paper: the film the CoC for --layers is measured on."
+    ),
     samples: bool = typer.Option(True, "--samples/--no-samples", help="Also write the deep samples file."),
     scale: str = typer.Option(
         "1", "--scale", help="Resolution scale (0.25: a quarter-size proxy, same gate)."
@@ -65,6 +83,9 @@ def trace(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
         raise OptionError("--max-depth", max_depth, "an integer 0..16")
+    if layers is not None and not 1 <= layers <= 16:
+        raise OptionError("--layers", layers, "an integer 1..16")
+    film = parse_choice("--film", film, FILMS)
     out_dir = ensure_folder(
         default_output_folder("trace", shot) if output is None else output,
         "--output" if output is not None else "the output folder",
@@ -93,7 +114,9 @@ def trace(
         overscan_px=margin,
         max_depth=max_depth,
         shadows=shadows,
+        film=film,
         device=dev,
+        **({} if layers is None else {"layers": layers}),
     ).run()
     label = f"{int(t):04d}" if float(t).is_integer() else f"{t:g}"
     stem = f"{Path(shot).stem}.{label}"
@@ -115,6 +138,7 @@ def trace(
                     "samples": n,
                     "samples_per_pixel": n / (fb.width_px * fb.height_px),
                     "samples_per_level": list(result.counts),
+                    "hidden_samples": result.samples.metadata.get("hidden_samples", []),
                     "trace_seconds": result.seconds,
                     "seconds": total,
                 }

@@ -182,7 +182,15 @@ def render_frame(
         fopts = _focus_options(frame, options)
         stage("trace")
         margin = overscan_px(frame, fopts.film, options.device)
-        traced = Tracer(frame, aa_levels=options.aa_levels, overscan_px=margin, device=options.device).run()
+        layers = {} if options.layers is None else {"layers": options.layers}
+        traced = Tracer(
+            frame,
+            aa_levels=options.aa_levels,
+            overscan_px=margin,
+            device=options.device,
+            film=fopts.film,
+            **layers,
+        ).run()
         samples = traced.samples
         result.samples = len(samples)
         stage("focus")

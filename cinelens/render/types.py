@@ -27,6 +27,8 @@ class RenderOptions:
         Also write each frame's samples as a deep EXR (``<shot>.<frame>.samples.exr``).
     aa_levels : int
         The tracer's adaptive subdivision depth.
+    layers : int or None
+        Surfaces the tracer keeps per primary ray (``TraceSettings.layers``; None: its default).
     film, compositing, psf : str or None
         Override the shot's ``cinelens:film``, ``cinelens:compositing`` and ``cinelens:psf:model``.
     """
@@ -38,6 +40,7 @@ class RenderOptions:
     camera: str | None = None
     samples_out: bool = False
     aa_levels: int = 2
+    layers: int | None = None
     film: str | None = None
     compositing: str | None = None
     psf: str | None = None
@@ -47,6 +50,8 @@ class RenderOptions:
         d = dataclasses.asdict(self)
         for k in ("output_dir", "device", "samples_out"):
             d.pop(k)
+        if d["layers"] is None:  # the tracer's default: keys of renders made before the option stay valid
+            d.pop("layers")
         return d
 
 

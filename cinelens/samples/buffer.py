@@ -41,6 +41,12 @@ CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
         "sides of the four squares the film area is made of, one per quadrant about film_xy: "
         "(x-, y-), (x+, y-), (x-, y+), (x+, y+)",
     ),
+    "layer": (
+        torch.int32,
+        (),
+        "",
+        "0 the first surface along the sample's primary ray, k >= 1 the k-th surface hidden behind it",
+    ),
 }
 
 
@@ -66,6 +72,10 @@ class SampleBuffer:
         (x-, y-), (x+, y-), (x-, y+), (x+, y+); a side may be 0. The tracer's corner samples stand for a
         quarter of every leaf square they are a corner of; a flat image's pixel-centre sample for its pixel
         (0.5 on every side).
+    layer : torch.Tensor, (N,) int32 (zeros by default)
+        Which surface along the sample's primary ray it is: 0 the first hit (what a pin-hole sees), k >= 1
+        the k-th surface behind it (a hidden sample: same film position, weight and footprint as the
+        first hit of its ray; the tracer's ``layers`` setting).
     width_px, height_px : int
         The frame's raster; samples may lie outside it (overscan).
     overscan_px : float
@@ -90,6 +100,7 @@ class SampleBuffer:
     weight: torch.Tensor | None = None
     alpha: torch.Tensor | None = None
     footprint: torch.Tensor | None = None
+    layer: torch.Tensor | None = None
     overscan_px: float = 0.0
     shutter: tuple[float, float] = (0.0, 0.0)
     id_to_path: dict[int, str] = field(default_factory=dict)
@@ -111,6 +122,8 @@ class SampleBuffer:
         if self.footprint is None:
             w = torch.as_tensor(self.weight, dtype=torch.float32, device=dev)
             self.footprint = w.clamp_min(0).sqrt().mul_(0.5)[:, None].expand(n, 4).contiguous()
+        if self.layer is None:
+            self.layer = torch.zeros(n, dtype=torch.int32, device=dev)
         for name, (dtype, trailing, _, _) in CHANNELS.items():
             t = getattr(self, name)
             if not isinstance(t, torch.Tensor):

@@ -13,16 +13,24 @@ channel               type    meaning
 R, G, B               float   scene-linear colour, premultiplied by A
 A                     float   opacity (1: a surface; 0: a ray that hit nothing, transparent)
 Z                     float   depth, mm (axial)
+ZBack                 float   = Z (every sample is an opaque point: OpenEXR's "hard surface" sample)
 id                    uint    surface id, stored as its 32-bit pattern (-1 = 0xFFFFFFFF)
 subpixel.x/y          float   film position minus the pixel's corner, px
 motion.x/y            float   film displacement from shutter open to close, px
 depth.open/close      float   depth at shutter open / close, mm
 weight                float   film area the sample stands for, px^2
 footprint.0 .. .3     float   the film area's four quadrant squares, px (SampleBuffer.footprint)
+layer                 uint    0 a first hit, k >= 1 the k-th surface hidden behind it (SampleBuffer.layer)
 ====================  ======  =====================================================
 
 Files without the ``footprint`` channels (older cinelens versions) read with the default footprint (a
-box of the sample's weight centred on it).
+box of the sample's weight centred on it); files without ``layer`` read as first hits only (layer 0);
+``ZBack`` is not read back (it is ``Z``).
+
+A buffer with hidden samples (any ``layer`` > 0) is written with each pixel's samples sorted front to
+back by ``Z`` (stably), as OpenEXR's deep compositing rules want; the tracer's layered buffers are already
+in that order. Samples at the same film point then run first hit, hidden surfaces behind it, by depth.
+A buffer of first hits only keeps its own order within a pixel (the tracer's lattice order).
 
 Metadata (string attributes holding JSON): ``cinelens:buffer`` (raster, overscan, shutter),
 ``cinelens:id_to_path`` (the surface id table), ``cinelens:metadata`` (the buffer's metadata:
@@ -60,6 +68,7 @@ DEEP_CHANNELS = (
     "B",
     "A",
     "Z",
+    "ZBack",
     "id",
     "subpixel.x",
     "subpixel.y",
@@ -72,10 +81,14 @@ DEEP_CHANNELS = (
     "footprint.1",
     "footprint.2",
     "footprint.3",
+    "layer",
 )
 
 #: Channels a file may lack (they were added later; reading falls back to the defaults).
-OPTIONAL_CHANNELS = ("footprint.0", "footprint.1", "footprint.2", "footprint.3")
+OPTIONAL_CHANNELS = ("ZBack", "footprint.0", "footprint.1", "footprint.2", "footprint.3", "layer")
+
+#: Channels stored as 32-bit unsigned integers.
+UINT_CHANNELS = ("id", "layer")
 
 
 def _layout(buf: SampleBuffer, fx: np.ndarray) -> tuple[int, int, int, int]:
@@ -123,7 +136,12 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         if n
         else np.zeros(0, int)
     )
-    order = np.argsort(pix, kind="stable")
+    layered = bool(n) and bool((b.layer != 0).any())
+    if layered:  # front to back within each pixel (stable: ties keep the buffer's order)
+        order = np.argsort(b.depth.numpy(), kind="stable")
+        order = order[np.argsort(pix[order], kind="stable")]
+    else:
+        order = np.argsort(pix, kind="stable")
     pix = pix[order]
     counts = np.bincount(pix, minlength=width * height)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -133,7 +151,7 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
     spec.x, spec.y = x0, y0
     spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, b.width_px, b.height_px
     spec.channelnames = DEEP_CHANNELS
-    spec.channelformats = tuple(oiio.UINT if c == "id" else oiio.FLOAT for c in DEEP_CHANNELS)
+    spec.channelformats = tuple(oiio.UINT if c in UINT_CHANNELS else oiio.FLOAT for c in DEEP_CHANNELS)
     spec.alpha_channel = 3
     spec.z_channel = 4
     spec.deep = True
@@ -167,6 +185,7 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         "B": b.rgb[:, 2].numpy(),
         "A": b.alpha.numpy(),
         "Z": b.depth.numpy(),
+        "ZBack": b.depth.numpy(),
         "subpixel.x": sub[:, 0],
         "subpixel.y": sub[:, 1],
         "motion.x": b.motion[:, 0].numpy(),
@@ -178,8 +197,9 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
     }
     pl, sl = pix.tolist(), sidx.tolist()
     for c, name in enumerate(DEEP_CHANNELS):
-        if name == "id":
-            ids = b.surface_id.numpy().astype(np.int32).view(np.uint32)[order]
+        if name in UINT_CHANNELS:
+            src = b.surface_id if name == "id" else b.layer
+            ids = src.numpy().astype(np.int32).view(np.uint32)[order]
             deque(map(dd.set_deep_value_uint, pl, repeat(c), sl, ids.tolist()), maxlen=0)
         else:
             vals = np.asarray(cols[name], np.float32)[order]
@@ -241,10 +261,10 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
     pl, sl = pix.tolist(), sidx.tolist()
     col = {}
     for name in DEEP_CHANNELS:
-        if name not in names:
+        if name not in names or name == "ZBack":
             continue
         c = names.index(name)
-        if name == "id":
+        if name in UINT_CHANNELS:
             v = np.fromiter(map(dd.deep_value_uint, pl, repeat(c), sl), dtype=np.uint32, count=n)
             col[name] = v.view(np.int32)
         else:
@@ -273,6 +293,7 @@ def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -
         footprint=t(np.stack([col[f"footprint.{q}"] for q in range(4)], -1))
         if "footprint.0" in col
         else None,
+        layer=t(col["layer"]) if "layer" in col else None,
         overscan_px=float(info.get("overscan_px", 0.0)),
         shutter=tuple(float(v) for v in info.get("shutter", (0.0, 0.0))),
         id_to_path=id_to_path,

@@ -6,6 +6,12 @@ import math
 from dataclasses import dataclass
 
 from cinelens.errors import OptionError
+from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
+
+#: Default of :attr:`TraceSettings.layers` (chosen from measurements: docs/trace.md, "Hidden layers").
+DEFAULT_LAYERS: int = 1
+#: Largest :attr:`TraceSettings.layers`.
+MAX_LAYERS: int = 16
 
 
 @dataclass
@@ -47,6 +53,16 @@ class TraceSettings:
         Torch CPU threads while tracing (restored afterwards); None leaves torch's setting. The
         default is 1: the tracer's element-wise passes gain little from intra-op threads, and on a
         busy machine they lose badly.
+    layers : int
+        Surfaces kept along each primary ray: 1 the first hit only (the paper's samples); N > 1 also
+        up to N - 1 hidden surfaces behind it (``SampleBuffer.layer`` 1, 2, ...), each where a lens
+        could uncover it (see ``layer_coc_px``).
+    layer_coc_px : float
+        Keep a hidden hit only where the largest CoC radius (px) of it and the nearer surfaces of its
+        ray is at least this: below it neither the nearer surface's fringe nor the hidden surface's own
+        blur reaches past the nearer surface's silhouette by a visible amount.
+    film : str
+        Where the film sits for that CoC (:data:`cinelens.optics.thin_lens.FILMS`).
     """
 
     aa_levels: int = 2
@@ -63,6 +79,9 @@ class TraceSettings:
     chunk_rays: int = 1 << 19
     device: str | None = None
     threads: int | None = 1
+    layers: int = DEFAULT_LAYERS
+    layer_coc_px: float = 0.5
+    film: str = DEFAULT_FILM
 
     def __post_init__(self) -> None:
         if not (isinstance(self.aa_levels, int) and 0 <= self.aa_levels <= 8):
@@ -77,5 +96,15 @@ class TraceSettings:
             raise OptionError("light_falloff", self.light_falloff, "'none' or 'inverse_square'")
         if self.threads is not None and int(self.threads) < 1:
             raise OptionError("threads", self.threads, "an integer >= 1 (or None)")
+        if not (
+            isinstance(self.layers, int)
+            and not isinstance(self.layers, bool)
+            and 1 <= self.layers <= MAX_LAYERS
+        ):
+            raise OptionError("layers", self.layers, f"an integer 1..{MAX_LAYERS}")
+        if not (math.isfinite(self.layer_coc_px) and self.layer_coc_px >= 0):
+            raise OptionError("layer_coc_px", self.layer_coc_px, "a radius >= 0 px")
+        if self.film not in FILMS:
+            raise OptionError("film", self.film, " or ".join(repr(f) for f in FILMS))
         if self.light_samples < 1:
             raise OptionError("light_samples", self.light_samples, "an integer >= 1")

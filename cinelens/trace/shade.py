@@ -156,22 +156,33 @@ def direct_light(
 
 
 def shade(
-    scene: SceneTables, settings: TraceSettings, o: torch.Tensor, d: torch.Tensor, pixel_angle: float
+    scene: SceneTables,
+    settings: TraceSettings,
+    o: torch.Tensor,
+    d: torch.Tensor,
+    pixel_angle: float,
+    first: Hits | None = None,
+    path0: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, Hits]:
-    """Whitted radiance along world rays, (N, 3), and the primary hits."""
+    """Whitted radiance along world rays, (N, 3), and the primary hits.
+
+    ``first``: the rays' nearest hits when already known (not intersected again). ``path0``: (N,) mm
+    already travelled from the eye to ``o`` (0 by default; a ray continued past a nearer surface starts
+    there), for the texture filter's footprint.
+    """
     n = o.shape[0]
     dev = o.device
     rgb = torch.zeros(n, 3, device=dev)
     bg = torch.as_tensor(scene.background, dtype=torch.float32, device=dev)
     owner = torch.arange(n, device=dev)
     weight = torch.ones(n, 3, device=dev)
-    path = torch.zeros(n, device=dev)
+    path = torch.zeros(n, device=dev) if path0 is None else path0.to(dev, torch.float32)
     primary = None
     eps = settings.ray_epsilon_mm
     for bounce in range(settings.max_depth + 1):
         if o.shape[0] == 0:
             break
-        hits = intersect(scene, o, d)
+        hits = first if (bounce == 0 and first is not None) else intersect(scene, o, d)
         if primary is None:
             primary = hits
         miss = hits.prim < 0

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 
 from cinelens.budget import check_extent, check_memory, format_number
 from cinelens.errors import OptionError
@@ -33,6 +34,17 @@ from cinelens.trace.motion import motion_vectors
 from cinelens.trace.sampler import AdaptiveResult, adaptive_sample, pixel_image
 from cinelens.trace.settings import TraceSettings
 from cinelens.trace.shade import shade
+
+#: Exits of closed objects a continued ray passes through per hidden layer before it gives up.
+MAX_EXITS: int = 4
+
+#: Film distance (px) added to the silhouette band in which hidden surfaces are kept: the pin-hole
+#: silhouettes are found on the pixel-corner lattice (half a pixel off at worst), and the splat of a
+#: sample reaches half a pixel (its footprint) past its CoC.
+EDGE_SLACK_PX: float = 2.0
+#: Neighbouring pixel corners of one surface whose depths differ by more than this fraction are a
+#: silhouette (a surface that occludes itself).
+EDGE_DEPTH_JUMP: float = 0.05
 
 #: Memory per point of the tracer's first pass (the ray, hit, shading and sample tensors of one lattice
 #: point), bytes: the estimate :func:`check_trace` holds against the memory budget.
@@ -136,7 +148,7 @@ class Tracer:
             self.scene.surface_ids[hits.prim.clamp_min(0)].to(torch.int64),
         ).to(torch.int32)
         motion, d_open, d_close = motion_vectors(self.scene, self.frame, hits, o, d, depth, self.miss_depth)
-        return {
+        out = {
             "rgb": rgb,
             "alpha": (~miss).to(torch.float32),  # a ray that hits nothing sees transparent film
             "depth": depth,
@@ -145,6 +157,164 @@ class Tracer:
             "depth_open": d_open,
             "depth_close": d_close,
         }
+        return out
+
+    def coc_px(self, depth_mm: torch.Tensor) -> torch.Tensor:
+        """CoC radius (px, float64) of depths (mm) at the frame's lens, on the frame's raster: the radius
+        the focus processor blurs them by (on the paper film the frame is magnified by ``V_U / F``)."""
+        lens, fb, film = self.camera.lens, self.camera.filmback, self.settings.film
+        z = depth_mm.to(torch.float64)
+        if lens.is_pinhole:
+            return torch.zeros_like(z)
+        c = lens.coc_radius_px(z.clamp_min(lens.focal_length_mm * 1.0001), fb, film)
+        return torch.as_tensor(c, dtype=torch.float64, device=z.device).abs() * lens.film_magnification(film)
+
+    def _next_surfaces(
+        self, o: torch.Tensor, d: torch.Tensor, travelled: torch.Tensor, entered: list[torch.Tensor]
+    ) -> tuple[Hits, torch.Tensor, torch.Tensor]:
+        """The next surface along rays continued from ``o`` (just past a hit), skipping exits.
+
+        A back-facing hit on a primitive the ray entered earlier (a front-facing hit in ``entered``,
+        one (N,) prim tensor per surface so far) is the far side of a closed object: no lens point sees
+        it, so the ray goes on through it (up to :data:`MAX_EXITS` times). Returns the hits, the ray
+        origins they are relative to, and the distance from the eye to those origins, mm, (N,) each.
+        """
+        eps = self.settings.ray_epsilon_mm
+        n = o.shape[0]
+        pending = torch.arange(n, device=o.device)
+        done_i: list[torch.Tensor] = []
+        done_h: list[Hits] = []
+        done_o: list[torch.Tensor] = []
+        done_t: list[torch.Tensor] = []
+        cur_o, cur_t = o, travelled
+        for attempt in range(MAX_EXITS + 1):
+            h = intersect(self.scene, cur_o, d[pending])
+            back = (h.prim >= 0) & ((d[pending] * h.ng).sum(-1) > 0)
+            inside = torch.zeros_like(back)
+            for e in entered:
+                inside |= e[pending] == h.prim
+            skip = back & inside
+            if attempt == MAX_EXITS:
+                h.prim = torch.where(skip, torch.full_like(h.prim, -1), h.prim)
+                skip = torch.zeros_like(skip)
+            keep = ~skip
+            done_i.append(pending[keep])
+            done_h.append(Hits(*(getattr(h, f.name)[keep] for f in fields(Hits))))
+            done_o.append(cur_o[keep])
+            done_t.append(cur_t[keep])
+            if not bool(skip.any()):
+                break
+            cur_o = h.p[skip] + eps * d[pending[skip]]
+            cur_t = cur_t[skip] + h.t[skip] + eps
+            pending = pending[skip]
+        idx = torch.cat(done_i)
+        order = torch.empty_like(idx)
+        order[idx] = torch.arange(idx.numel(), device=idx.device)
+        hits = Hits(*(torch.cat([getattr(x, f.name) for x in done_h])[order] for f in fields(Hits)))
+        return hits, torch.cat(done_o)[order], torch.cat(done_t)[order]
+
+    def hidden_points(
+        self, x_px: torch.Tensor, y_px: torch.Tensor, edge_px: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """The hidden surfaces behind the first hits of pin-hole rays through raster positions (N,) px
+        (the rays :meth:`trace_points` traced), ``edge_px`` (N,) their film distance to the nearest
+        silhouette of the pin-hole image, px; per-ray ``h<k>.<field>`` tensors (see :meth:`_hidden`)."""
+        outs: list[dict[str, torch.Tensor]] = []
+        cs = self.settings.chunk_rays
+        for s in range(0, max(int(x_px.shape[0]), 1), cs):
+            cam = self.camera
+            o, d = cam.pinhole_rays(
+                x_px[s : s + cs].to(self.device, torch.float64),
+                y_px[s : s + cs].to(self.device, torch.float64),
+            )
+            o, d = o.to(torch.float32).contiguous(), d.to(torch.float32).contiguous()
+            hits = intersect(self.scene, o, d)
+            _, _, depth = cam.project(hits.p.to(torch.float64))
+            outs.append(
+                self._hidden(o, d, hits, depth.to(torch.float32), edge_px[s : s + cs].to(self.device))
+            )
+        return {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
+
+    def _hidden(
+        self, o: torch.Tensor, d: torch.Tensor, hits: Hits, depth: torch.Tensor, edge_px: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """The surfaces behind each primary ray's first hit that a lens could uncover.
+
+        The ray is continued from just past each hit (``ray_epsilon_mm`` along it) up to
+        ``layers - 1`` surfaces. The k-th surface behind the first hit is kept (``h<k>.ok``) where
+        (a) the largest CoC radius ``r`` of it and the nearer surfaces of its ray is at least
+        ``layer_coc_px``, and (b) the ray's film point is within ``r + c_k +`` :data:`EDGE_SLACK_PX` of
+        a silhouette of the pin-hole image (``edge_px``), ``c_k`` the surface's own CoC: a lens point
+        sees a surface behind a nearer one only through the nearer one's silhouette, displaced on the film
+        by at most the sum of the two CoC radii (the difference of their signed eq. (8) blurs). Kept
+        surfaces are shaded like first hits (same lights, shadow rays and bounces). Returns per-ray
+        tensors ``h<k>.<field>`` for k = 1 .. layers - 1 (zeros where not kept).
+        """
+        st = self.settings
+        n = o.shape[0]
+        dev = o.device
+        eps = st.ray_epsilon_mm
+        edge_px = edge_px.to(torch.float64)
+        miss = hits.prim < 0
+        reach = torch.where(miss, torch.zeros_like(depth, dtype=torch.float64), self.coc_px(depth))
+        alive = ~miss
+        pos, t_eye = hits.p, torch.nan_to_num(hits.t, posinf=0.0)
+        entered = [
+            torch.where(alive & ((d * hits.ng).sum(-1) < 0), hits.prim, torch.full_like(hits.prim, -1))
+        ]
+        out: dict[str, torch.Tensor] = {}
+        for k in range(1, st.layers):
+            f = {
+                "ok": torch.zeros(n, dtype=torch.bool, device=dev),
+                "rgb": torch.zeros(n, 3, device=dev),
+                "depth": torch.zeros(n, device=dev),
+                "surface_id": torch.full((n,), -1, dtype=torch.int32, device=dev),
+                "motion": torch.zeros(n, 2, device=dev),
+                "depth_open": torch.zeros(n, device=dev),
+                "depth_close": torch.zeros(n, device=dev),
+            }
+            idx = torch.nonzero(alive).flatten()
+            if idx.numel():
+                dd = d[idx]
+                h, ho, ht = self._next_surfaces(
+                    pos[idx] + eps * dd, dd, t_eye[idx] + eps, [e[idx] for e in entered]
+                )
+                hit = h.prim >= 0
+                _, _, z = self.camera.project(h.p.to(torch.float64))
+                z = torch.where(hit, z, torch.zeros_like(z))
+                ck = torch.where(hit, self.coc_px(z), torch.zeros_like(z))
+                r = torch.maximum(reach[idx], ck)
+                keep = hit & (r >= st.layer_coc_px) & (edge_px[idx] <= r + ck + EDGE_SLACK_PX)
+                # the next layer continues behind every surface found (kept or not)
+                alive = torch.zeros_like(alive)
+                alive[idx[hit]] = True
+                reach[idx] = r
+                pos = pos.clone()
+                pos[idx[hit]] = h.p[hit]
+                t_eye = t_eye.clone()
+                t_eye[idx[hit]] = ht[hit] + h.t[hit]
+                front = hit & ((dd * h.ng).sum(-1) < 0)
+                e = torch.full_like(hits.prim, -1)
+                e[idx[front]] = h.prim[front]
+                entered.append(e)
+                ks = torch.nonzero(keep).flatten()
+                if ks.numel():
+                    hk = Hits(*(getattr(h, fl.name)[ks] for fl in fields(Hits)))
+                    rgb, _ = shade(self.scene, st, ho[ks], dd[ks], self.pixel_angle, first=hk, path0=ht[ks])
+                    zk = z[ks].to(torch.float32)
+                    mot, zo, zc = motion_vectors(
+                        self.scene, self.frame, hk, ho[ks], dd[ks], zk, self.miss_depth
+                    )
+                    g = idx[ks]
+                    f["ok"][g] = True
+                    f["rgb"][g] = rgb
+                    f["depth"][g] = zk
+                    f["surface_id"][g] = self.scene.surface_ids[hk.prim].to(torch.int32)
+                    f["motion"][g] = mot
+                    f["depth_open"][g] = zo
+                    f["depth_close"][g] = zc
+            out.update({f"h{k}.{name}": v for name, v in f.items()})
+        return out
 
     def run(self) -> TraceResult:
         """Trace the frame: samples plus the pin-hole image and its AOVs."""
@@ -161,6 +331,8 @@ class Tracer:
             W, H, margin, self.settings.aa_levels, self.settings.aa_threshold, self.trace_points, self.device
         )
         v = res.values
+        if self.settings.layers > 1:
+            v = {**v, **self.hidden_points(*res.film_xy().unbind(-1), self._edge_distance(res, v))}
         img = pixel_image(res, v["rgb"], W, H)
         S = res.scale
         # AOVs: the centre sample of a split pixel, else the pixel's top-left corner.
@@ -184,19 +356,26 @@ class Tracer:
         sub = torch.remainder(ky, S) * S + torch.remainder(kx, S)
         order = torch.argsort(pix * S * S + sub)
         weight = res.weights()
+        cols = {
+            "film_xy": fxy,
+            "rgb": v["rgb"],
+            "depth": v["depth"],
+            "surface_id": v["surface_id"],
+            "motion": v["motion"],
+            "depth_open": v["depth_open"],
+            "depth_close": v["depth_close"],
+            "weight": weight,
+            "alpha": v["alpha"],
+            "footprint": res.footprints(),
+        }
+        extra: dict[str, Any] = {}
+        if self.settings.layers > 1:
+            cols, order, hidden = self._layered(cols, v, pix * S * S + sub)
+            extra = {"layers": self.settings.layers, "hidden_samples": hidden}
         samples = SampleBuffer(
-            film_xy=fxy[order],
-            rgb=v["rgb"][order],
-            depth=v["depth"][order],
-            surface_id=v["surface_id"][order],
+            **{name: t[order] for name, t in cols.items()},
             width_px=W,
             height_px=H,
-            motion=v["motion"][order],
-            depth_open=v["depth_open"][order],
-            depth_close=v["depth_close"][order],
-            weight=weight[order],
-            alpha=v["alpha"][order],
-            footprint=res.footprints()[order],
             overscan_px=float(margin),
             shutter=(float(self.camera.shutter.open), float(self.camera.shutter.close)),
             id_to_path=dict(self.frame.scene.id_to_path) or {p.surface_id: p.path for p in self.scene.prims},
@@ -205,7 +384,77 @@ class Tracer:
         secs = time.perf_counter() - t0
         samples.metadata["trace_seconds"] = round(secs, 3)
         samples.metadata["samples_per_level"] = list(res.counts)
+        samples.metadata.update(extra)
         return TraceResult(samples, img, depth_img, sid_img, mot_img, list(res.counts), secs)
+
+    def _edge_distance(self, res: AdaptiveResult, v: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Film distance (px) of every sample to the nearest silhouette of the pin-hole image, (N,) float64.
+
+        Silhouettes are found on the pixel-corner lattice (level 0 of the sampler, every corner traced):
+        a corner is on one where a 4-neighbour sees another surface (or nothing) or a depth more than
+        :data:`EDGE_DEPTH_JUMP` apart; the distance is the exact Euclidean distance transform of that
+        mask (``scipy.ndimage.distance_transform_edt``), read at each sample's nearest corner.
+        """
+        S = res.scale
+        Wc = (res.stride - 1) // S + 1
+        Hc = int(torch.div(res.keys[-1], res.stride, rounding_mode="floor")) // S + 1
+        gy, gx = torch.meshgrid(
+            torch.arange(Hc, device=res.keys.device) * S,
+            torch.arange(Wc, device=res.keys.device) * S,
+            indexing="ij",
+        )
+        ci = res.lookup(gx.flatten(), gy.flatten()).reshape(Hc, Wc)
+        sid = v["surface_id"][ci].cpu().numpy()
+        z = v["depth"][ci].double().cpu().numpy()
+        edge = np.zeros((Hc, Wc), bool)
+        for ax in (0, 1):
+            a = [slice(None)] * 2
+            b = [slice(None)] * 2
+            a[ax], b[ax] = slice(1, None), slice(None, -1)
+            za, zb = z[tuple(a)], z[tuple(b)]
+            jump = (sid[tuple(a)] != sid[tuple(b)]) | (np.abs(za - zb) > EDGE_DEPTH_JUMP * np.minimum(za, zb))
+            edge[tuple(a)] |= jump
+            edge[tuple(b)] |= jump
+        if not edge.any():
+            return torch.full((res.keys.numel(),), math.inf, dtype=torch.float64, device=res.keys.device)
+        dist = torch.as_tensor(distance_transform_edt(~edge), dtype=torch.float64, device=res.keys.device)
+        kx = torch.remainder(res.keys, res.stride)
+        ky = torch.div(res.keys, res.stride, rounding_mode="floor")
+        cx = torch.div(kx + S // 2, S, rounding_mode="floor").clamp_max(Wc - 1)
+        cy = torch.div(ky + S // 2, S, rounding_mode="floor").clamp_max(Hc - 1)
+        return dist[cy, cx]
+
+    def _layered(
+        self, cols: dict[str, torch.Tensor], v: dict[str, torch.Tensor], rank: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor, list[int]]:
+        """The first hits plus every kept hidden hit as one table, and its order.
+
+        A hidden sample stands for the same film area as its ray's first hit (film position, weight and
+        footprint copied; alpha 1). ``rank`` (N,) is the pixel-major lattice order of the rays; the
+        order returned is pixel-major, then front to back (depth), so each deep pixel is sorted front to
+        back. Also returns the hidden samples kept per layer.
+        """
+        parts = {name: [t] for name, t in cols.items()}
+        parts["layer"] = [torch.zeros_like(v["surface_id"])]
+        ranks, hidden = [rank], []
+        for k in range(1, self.settings.layers):
+            sel = torch.nonzero(v[f"h{k}.ok"]).flatten()
+            hidden.append(int(sel.numel()))
+            for name in ("film_xy", "weight", "footprint"):
+                parts[name].append(cols[name][sel])
+            for name in ("rgb", "depth", "surface_id", "motion", "depth_open", "depth_close"):
+                parts[name].append(v[f"h{k}.{name}"][sel])
+            parts["alpha"].append(torch.ones(sel.numel(), device=rank.device))
+            parts["layer"].append(torch.full_like(sel, k, dtype=torch.int32))
+            ranks.append(rank[sel])
+        table = {name: torch.cat(p) for name, p in parts.items()}
+        r = torch.cat(ranks)
+        S2 = (1 << self.settings.aa_levels) ** 2
+        # stable sorts: lattice order, then depth, then pixel (the outermost key last)
+        order = torch.argsort(r, stable=True)
+        order = order[torch.argsort(table["depth"][order], stable=True)]
+        order = order[torch.argsort(torch.div(r[order], S2, rounding_mode="floor"), stable=True)]
+        return table, order, hidden
 
     def trace(self) -> SampleBuffer:
         """Trace the frame into point samples (see :meth:`run` for the image as well)."""
@@ -238,5 +487,10 @@ class Tracer:
                 "max_depth": self.settings.max_depth,
                 "overscan_px": self.settings.overscan_px,
                 "light_falloff": self.settings.light_falloff,
+                **(
+                    {"layers": self.settings.layers, "layer_coc_px": self.settings.layer_coc_px}
+                    if self.settings.layers > 1
+                    else {}
+                ),
             },
         }

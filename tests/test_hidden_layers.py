@@ -1,0 +1,229 @@
+"""Hidden layers: the tracer continues each primary ray past its first hit (``TraceSettings.layers``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cinelens.camera import Camera, Filmback, Lens, Shutter
+from cinelens.cli.app import app
+from cinelens.errors import OptionError
+from cinelens.samples import CHANNELS, SampleBuffer, deepexr
+from cinelens.samples.deepexr import read_deep_exr, write_deep_exr
+from cinelens.scene.types import Frame, Light, Material, Primitive, Scene
+from cinelens.trace import Tracer, paper_frame, resize_frame
+from cinelens.trace.paper import translate
+from cinelens.trace.tracer import EDGE_SLACK_PX
+
+PLANE_ID, DISC_ID = 0, 1
+PLANE_RGB = np.array([0.2, 0.6, 0.4])
+
+
+def _two_planes(f_number=1.4, focus_mm=1000.0, size=24, light=True, shutter=(0.0, 0.0)):
+    """A wide plane facing the camera at 1000 mm and a disc (a thin closed cylinder, radius 30 mm: 8 px
+    on the film at 24 px) in front of it at 500 mm; a point light at the camera, so the disc's shadow
+    on the plane lies exactly behind the disc (as seen from the camera)."""
+    plane = Primitive(
+        PLANE_ID,
+        "/World/Plane",
+        "plane",
+        {"width": 4000.0, "length": 4000.0, "axis": "Z"},
+        translate(0, 0, -1000),
+        Material(diffuse_color=PLANE_RGB),
+    )
+    disc = Primitive(
+        DISC_ID,
+        "/World/Disc",
+        "cylinder",
+        {"radius": 30.0, "height": 2.0, "axis": "Z"},
+        translate(0, 0, -500),
+        Material(diffuse_color=np.array([0.9, 0.1, 0.1])),
+    )
+    lights = [Light("/World/Light", "point", np.ones(3), translate(0, 0, 0))] if light else []
+    cam = Camera(Lens(50.0, f_number, focus_mm), Filmback(9.0, 9.0, size, size), Shutter(*shutter), np.eye(4))
+    scene = Scene([plane, disc], lights, {PLANE_ID: "/World/Plane", DISC_ID: "/World/Disc"})
+    return Frame(1.0, cam, scene)
+
+
+def _canonical(buf: SampleBuffer, mask: torch.Tensor) -> torch.Tensor:
+    """Indices of the masked samples sorted by film position (y, then x)."""
+    idx = torch.nonzero(mask).flatten()
+    xy = buf.film_xy[idx].double()
+    return idx[torch.argsort(xy[:, 1] * 1e6 + xy[:, 0])]
+
+
+def _fields_equal(a: SampleBuffer, ia, b: SampleBuffer, ib, names=tuple(CHANNELS)) -> None:
+    for name in names:
+        assert torch.equal(getattr(a, name)[ia], getattr(b, name)[ib]), name
+
+
+def test_one_layer_is_the_first_hit_trace_bit_for_bit():
+    fr = resize_frame(paper_frame(), 40, 40)
+    plain = Tracer(fr).run()
+    one = Tracer(fr, layers=1).run()
+    n = len(plain.samples)
+    _fields_equal(plain.samples, slice(None), one.samples, slice(None))
+    assert not one.samples.layer.any()
+    assert plain.samples.metadata == {
+        **one.samples.metadata,
+        "trace_seconds": plain.samples.metadata["trace_seconds"],
+    }
+    # with more layers the first hits are the same samples (each pixel now sorted front to back)
+    fr5 = _two_planes(size=16)
+    a, b = Tracer(fr5).run(), Tracer(fr5, layers=3).run()
+    first = b.samples.layer == 0
+    assert int(first.sum()) == len(a.samples) and n > 0
+    _fields_equal(
+        a.samples,
+        _canonical(a.samples, torch.ones(len(a.samples), dtype=torch.bool)),
+        b.samples,
+        _canonical(b.samples, first),
+        [c for c in CHANNELS if c != "layer"],
+    )
+    for name in ("rgb", "depth", "surface_id", "motion"):  # the pin-hole image and AOVs are the first hits'
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_disc_in_front_of_a_plane_gives_one_hidden_plane_sample_per_covered_corner():
+    fr = _two_planes()
+    tr = Tracer(fr, layers=2)
+    # the disc (500 mm) is blurred on a lens focused at 1000 mm, the plane is sharp
+    c_disc = float(tr.coc_px(torch.tensor([500.0])))
+    assert c_disc > 2.0 and float(tr.coc_px(torch.tensor([1000.0]))) < 1e-6
+    buf = tr.trace()
+    disc = (buf.layer == 0) & (buf.surface_id == DISC_ID)
+    hidden = buf.layer == 1
+    assert set(buf.layer.unique().tolist()) == {0, 1}
+    # every hidden sample stands behind a corner of the disc, with that corner's film area
+    ids = torch.nonzero(disc).flatten().tolist()
+    key = {tuple(xy): i for i, xy in zip(ids, buf.film_xy[disc].tolist(), strict=True)}
+    ih = torch.nonzero(hidden).flatten()
+    front = torch.tensor([key[tuple(xy)] for xy in buf.film_xy[ih].tolist()])
+    _fields_equal(buf, ih, buf, front, ("film_xy", "weight", "footprint"))
+    # the plane, not the disc's own back cap: a closed object's far side is skipped
+    assert (buf.surface_id[hidden] == PLANE_ID).all()
+    assert torch.allclose(buf.depth[hidden], torch.full_like(buf.depth[hidden], 1000.0), rtol=1e-5)
+    assert (buf.alpha[hidden] == 1).all()
+    # kept in the band the disc's blur can uncover: within c_disc (+ slack) of its silhouette (8 px
+    # from the film centre), none deep inside it
+    rad = (buf.film_xy - 12.0).norm(dim=-1)
+    has = torch.zeros(len(buf), dtype=torch.bool)
+    has[front] = True
+    assert (has[disc & (rad > 8.0 - c_disc)]).all()
+    assert not (has[disc & (rad < 8.0 - c_disc - EDGE_SLACK_PX - 1.5)]).any()
+    assert bool((disc & (rad < 8.0 - c_disc - EDGE_SLACK_PX - 1.5)).any())
+    assert buf.metadata["hidden_samples"] == [int(hidden.sum())]
+
+
+def test_hidden_samples_are_shaded_with_the_occluders_shadow():
+    fr = _two_planes()
+    shadowed = Tracer(fr, layers=2, max_depth=0).trace()
+    lit = Tracer(fr, layers=2, max_depth=0, shadows=False).trace()
+    h1, h2 = _canonical(shadowed, shadowed.layer == 1), _canonical(lit, lit.layer == 1)
+    ambient = 0.1 * torch.tensor(PLANE_RGB, dtype=torch.float32)
+    # behind the disc the plane lies in the disc's shadow (light at the camera): the ambient term only
+    assert torch.allclose(shadowed.rgb[h1], ambient.expand(h1.numel(), 3), atol=1e-6)
+    # without shadow rays the same samples are lit: ambient + diffuse * N.L (> 0.9 here)
+    assert (lit.rgb[h2] > ambient + 0.8 * torch.tensor(PLANE_RGB, dtype=torch.float32)).all()
+    # a visible plane sample far from the disc is lit too (the shading is the visible samples')
+    vis = (shadowed.layer == 0) & (shadowed.surface_id == PLANE_ID)
+    assert float(shadowed.rgb[vis].max()) > 0.5
+
+
+def test_more_layers_than_surfaces_add_nothing():
+    fr = _two_planes(size=16)
+    two = Tracer(fr, layers=2).trace()
+    many = Tracer(fr, layers=6).trace()
+    _fields_equal(two, slice(None), many, slice(None))
+    assert many.metadata["hidden_samples"][1:] == [0, 0, 0, 0]
+
+
+def test_no_hidden_samples_where_no_lens_can_uncover_them():
+    pinhole = Tracer(_two_planes(f_number=0.0, size=16), layers=3).trace()
+    assert not pinhole.layer.any()
+    # a tiny aperture: every CoC under the threshold
+    tiny = Tracer(_two_planes(f_number=2000.0, size=16), layers=3).trace()
+    assert not tiny.layer.any()
+    # the threshold decides: 0 keeps the surface behind the disc at its silhouette
+    all_ = Tracer(_two_planes(f_number=2000.0, size=16), layers=3, layer_coc_px=0.0).trace()
+    assert int((all_.layer == 1).sum()) > 0
+
+
+def test_hidden_samples_move_with_their_surface():
+    fr = _two_planes(size=16, shutter=(-0.25, 0.25))
+    # move the plane 10 mm in x over the frame: the hidden samples carry the plane's motion
+    plane = fr.scene.primitives[0]
+    plane.world_from_object_open = translate(-5, 0, -1000)
+    plane.world_from_object_close = translate(5, 0, -1000)
+    buf = Tracer(fr, layers=2).trace()
+    h = buf.layer == 1
+    vis = (buf.layer == 0) & (buf.surface_id == PLANE_ID)
+    assert int(h.sum()) > 0
+    expected = float(buf.motion[vis][:, 0].mean())
+    assert abs(expected) > 0.05
+    assert torch.allclose(buf.motion[h][:, 0], torch.full_like(buf.motion[h][:, 0], expected), atol=1e-3)
+
+
+def test_layered_deep_exr_round_trips_and_is_sorted_front_to_back(tmp_path):
+    buf = Tracer(_two_planes(size=16), layers=2).trace()
+    assert buf.layer.any()
+    p = write_deep_exr(tmp_path / "s.samples.exr", buf)
+    back = read_deep_exr(p)
+    _fields_equal(buf, slice(None), back, slice(None))
+    inp = oiio.ImageInput.open(str(p))
+    spec = inp.spec()
+    dd = inp.read_native_deep_image()
+    inp.close()
+    names = list(spec.channelnames)
+    z, zb, a, lay = (names.index(c) for c in ("Z", "ZBack", "A", "layer"))
+    deep_pixels = 0
+    for i in range(spec.width * spec.height):
+        n = dd.samples(i)
+        zs = [dd.deep_value(i, z, s) for s in range(n)]
+        assert zs == sorted(zs)  # front to back
+        assert all(dd.deep_value(i, zb, s) == zs[s] for s in range(n))
+        layers = [dd.deep_value_uint(i, lay, s) for s in range(n)]
+        assert all(dd.deep_value(i, a, s) == 1.0 for s in range(n) if layers[s] > 0)
+        deep_pixels += len(set(layers)) > 1
+    assert deep_pixels > 10  # pixels holding a first hit and a hidden one
+
+
+def test_files_without_the_layer_channel_read_as_first_hits(tmp_path, monkeypatch):
+    buf = Tracer(_two_planes(size=8)).trace()
+    old = tuple(c for c in deepexr.DEEP_CHANNELS if c not in ("layer", "ZBack"))
+    monkeypatch.setattr(deepexr, "DEEP_CHANNELS", old)
+    p = write_deep_exr(tmp_path / "old.samples.exr", buf)
+    monkeypatch.undo()
+    back = read_deep_exr(p)
+    assert not back.layer.any() and back.layer.dtype == torch.int32
+    _fields_equal(buf, slice(None), back, slice(None))
+
+
+def test_layer_settings_are_checked():
+    fr = _two_planes(size=8)
+    for bad in ({"layers": 0}, {"layers": 17}, {"layers": 2.0}, {"layer_coc_px": -1.0}, {"film": "glass"}):
+        with pytest.raises(OptionError):
+            Tracer(fr, **bad)
+    buf = SampleBuffer(torch.zeros(3, 2), torch.zeros(3, 3), torch.ones(3), torch.zeros(3), 4, 4)
+    assert buf.layer.dtype == torch.int32 and not buf.layer.any()
+    assert torch.equal(buf.select(torch.tensor([True, False, True])).layer, torch.zeros(2, dtype=torch.int32))
+
+
+def test_cli_layers_option(tmp_path):
+    shot = "shots/potmesil1981.usda"
+    r = CliRunner().invoke(
+        app,
+        ["trace", shot, "--frame", "5", "--scale", "0.06", "--layers", "2", "--json", "-o", str(tmp_path)],
+    )
+    assert r.exit_code == 0, r.output
+    import json
+
+    out = json.loads(r.output)
+    assert out["hidden_samples"][0] > 0
+    back = read_deep_exr(out["outputs"]["samples"])
+    assert int((back.layer == 1).sum()) == out["hidden_samples"][0]
+    bad = CliRunner().invoke(app, ["trace", shot, "--layers", "0", "-o", str(tmp_path)])
+    assert bad.exit_code == 2 and "--layers" in bad.output
