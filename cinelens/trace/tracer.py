@@ -221,7 +221,7 @@ class Tracer:
         silhouette of the pin-hole image, px; per-ray ``h<k>.<field>`` tensors (see :meth:`_hidden`)."""
         outs: list[dict[str, torch.Tensor]] = []
         cs = self.settings.chunk_rays
-        for s in range(0, max(int(x_px.shape[0]), 1), cs):
+        for s in range(0, max(int(x_px.shape[0]), 1), cs):  # one (empty) chunk for no rays
             cam = self.camera
             o, d = cam.pinhole_rays(
                 x_px[s : s + cs].to(self.device, torch.float64),
@@ -332,7 +332,7 @@ class Tracer:
         )
         v = res.values
         if self.settings.layers > 1:
-            v = {**v, **self.hidden_points(*res.film_xy().unbind(-1), self._edge_distance(res, v))}
+            v = {**v, **self._hidden_pass(res, v)}
         img = pixel_image(res, v["rgb"], W, H)
         S = res.scale
         # AOVs: the centre sample of a split pixel, else the pixel's top-left corner.
@@ -386,6 +386,35 @@ class Tracer:
         samples.metadata["samples_per_level"] = list(res.counts)
         samples.metadata.update(extra)
         return TraceResult(samples, img, depth_img, sid_img, mot_img, list(res.counts), secs)
+
+    def _hidden_pass(self, res: AdaptiveResult, v: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Hidden surfaces behind the traced lattice points (``h<k>.<field>``, N first, see :meth:`_hidden`).
+
+        Only rays that could keep one are continued: a first hit whose CoC ``c_1``, or the largest CoC
+        behind it ``c_b = max(c_1, c(far))`` (eq. (8) grows monotonically away from the focus), reaches
+        ``layer_coc_px``, within ``c_1 + c_b +`` :data:`EDGE_SLACK_PX` of a pin-hole silhouette.
+        """
+        n = res.keys.numel()
+        dev = res.keys.device
+        hit = v["surface_id"] >= 0
+        c1 = torch.where(hit, self.coc_px(v["depth"]), torch.zeros(n, dtype=torch.float64, device=dev))
+        far = float(self.coc_px(torch.tensor([self.miss_depth], dtype=torch.float64))[0])
+        cb = c1.clamp_min(far)
+        cand = hit & (cb >= self.settings.layer_coc_px)
+        edge = self._edge_distance(res, v) if bool(cand.any()) else None
+        if edge is not None:
+            cand &= edge <= c1 + cb + EDGE_SLACK_PX
+        idx = torch.nonzero(cand).flatten()
+        xy = res.film_xy()[idx]
+        sub = self.hidden_points(xy[:, 0], xy[:, 1], edge[idx] if edge is not None else c1[idx])
+        out = {}
+        for k, t in sub.items():
+            full = torch.zeros((n, *t.shape[1:]), dtype=t.dtype, device=dev)
+            if k.endswith(".surface_id"):
+                full -= 1
+            full[idx] = t.to(dev)
+            out[k] = full
+        return out
 
     def _edge_distance(self, res: AdaptiveResult, v: dict[str, torch.Tensor]) -> torch.Tensor:
         """Film distance (px) of every sample to the nearest silhouette of the pin-hole image, (N,) float64.
