@@ -157,6 +157,16 @@ class Tracer:
             "depth_open": d_open,
             "depth_close": d_close,
         }
+        if self.settings.layers > 1:  # what continuing the ray past its first hit needs
+            out.update(
+                {
+                    "first.d": d,
+                    "first.p": hits.p,
+                    "first.ng": hits.ng,
+                    "first.t": hits.t,
+                    "first.prim": hits.prim,
+                }
+            )
         return out
 
     def coc_px(self, depth_mm: torch.Tensor) -> torch.Tensor:
@@ -213,32 +223,41 @@ class Tracer:
         hits = Hits(*(torch.cat([getattr(x, f.name) for x in done_h])[order] for f in fields(Hits)))
         return hits, torch.cat(done_o)[order], torch.cat(done_t)[order]
 
-    def hidden_points(
-        self, x_px: torch.Tensor, y_px: torch.Tensor, edge_px: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        """The hidden surfaces behind the first hits of pin-hole rays through raster positions (N,) px
-        (the rays :meth:`trace_points` traced), ``edge_px`` (N,) their film distance to the nearest
-        silhouette of the pin-hole image, px; per-ray ``h<k>.<field>`` tensors (see :meth:`_hidden`)."""
+    def hidden_points(self, first: dict[str, torch.Tensor], edge_px: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The hidden surfaces behind first hits: ``first`` holds the primary rays' directions and hits
+        (``first.d``, ``first.p``, ``first.ng``, ``first.t``, ``first.prim``, N first, as
+        :meth:`trace_points` returns them with ``layers > 1``) and ``depth``; ``edge_px`` (N,) their
+        film distance to the nearest silhouette of the pin-hole image, px. Returns per-ray
+        ``h<k>.<field>`` tensors (see :meth:`_hidden`)."""
         outs: list[dict[str, torch.Tensor]] = []
         cs = self.settings.chunk_rays
-        for s in range(0, max(int(x_px.shape[0]), 1), cs):  # one (empty) chunk for no rays
-            cam = self.camera
-            o, d = cam.pinhole_rays(
-                x_px[s : s + cs].to(self.device, torch.float64),
-                y_px[s : s + cs].to(self.device, torch.float64),
+        n = int(edge_px.shape[0])
+        for s in range(0, max(n, 1), cs):  # one (empty) chunk for no rays
+            f = {k: t[s : s + cs].to(self.device) for k, t in first.items()}
+            m = f["first.t"].shape[0]
+            z3 = torch.zeros(m, 3, device=self.device)
+            z2 = torch.zeros(m, 2, device=self.device)
+            hits = Hits(
+                f["first.t"],
+                f["first.prim"],
+                f["first.p"],
+                f["first.ng"],
+                f["first.ng"],
+                z2,
+                z3,
+                z3,
+                torch.full_like(f["first.prim"], -1),
+                z2,
             )
-            o, d = o.to(torch.float32).contiguous(), d.to(torch.float32).contiguous()
-            hits = intersect(self.scene, o, d)
-            _, _, depth = cam.project(hits.p.to(torch.float64))
-            outs.append(
-                self._hidden(o, d, hits, depth.to(torch.float32), edge_px[s : s + cs].to(self.device))
-            )
+            d = f["first.d"]
+            outs.append(self._hidden(d, hits, f["depth"], edge_px[s : s + cs].to(self.device)))
         return {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
 
     def _hidden(
-        self, o: torch.Tensor, d: torch.Tensor, hits: Hits, depth: torch.Tensor, edge_px: torch.Tensor
+        self, d: torch.Tensor, hits: Hits, depth: torch.Tensor, edge_px: torch.Tensor
     ) -> dict[str, torch.Tensor]:
-        """The surfaces behind each primary ray's first hit that a lens could uncover.
+        """The surfaces behind each primary ray's first hit (``d`` (N, 3) unit directions, ``hits`` and
+        ``depth`` (N,) mm its first hits) that a lens could uncover.
 
         The ray is continued from just past each hit (``ray_epsilon_mm`` along it) up to
         ``layers - 1`` surfaces. The k-th surface behind the first hit is kept (``h<k>.ok``) where
@@ -251,8 +270,8 @@ class Tracer:
         tensors ``h<k>.<field>`` for k = 1 .. layers - 1 (zeros where not kept).
         """
         st = self.settings
-        n = o.shape[0]
-        dev = o.device
+        n = d.shape[0]
+        dev = d.device
         eps = st.ray_epsilon_mm
         edge_px = edge_px.to(torch.float64)
         miss = hits.prim < 0
@@ -405,8 +424,8 @@ class Tracer:
         if edge is not None:
             cand &= edge <= c1 + cb + EDGE_SLACK_PX
         idx = torch.nonzero(cand).flatten()
-        xy = res.film_xy()[idx]
-        sub = self.hidden_points(xy[:, 0], xy[:, 1], edge[idx] if edge is not None else c1[idx])
+        first = {k: v[k][idx] for k in ("first.d", "first.p", "first.ng", "first.t", "first.prim", "depth")}
+        sub = self.hidden_points(first, edge[idx] if edge is not None else c1[idx])
         out = {}
         for k, t in sub.items():
             full = torch.zeros((n, *t.shape[1:]), dtype=t.dtype, device=dev)
