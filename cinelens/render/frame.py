@@ -182,7 +182,8 @@ def render_frame(
         fopts = _focus_options(frame, options)
         stage("trace")
         margin = overscan_px(frame, fopts.film, options.device)
-        layers = {} if options.layers is None else {"layers": options.layers}
+        n_layers = options.layers or frame.settings.layers  # the option, the shot's, else the tracer's
+        layers = {"layers": int(n_layers)} if n_layers else {}
         traced = Tracer(
             frame,
             aa_levels=options.aa_levels,

@@ -192,6 +192,19 @@ SETTINGS: tuple[Setting, ...] = (
         choices=("default", "paper", "layered"),
     ),
     Setting(
+        "cinelens:layers",
+        "layers",
+        "int",
+        0,
+        "",
+        "Surfaces the tracer keeps per primary ray: 1 first hits only, N also up to N - 1 hidden "
+        "surfaces behind them where the lens can uncover them; 0 the renderer's default. "
+        "`shot render --layers` overrides it.",
+        "int cinelens:layers = 1",
+        0,
+        16,
+    ),
+    Setting(
         "cinelens:filter:star:points",
         "star_points",
         "int",
