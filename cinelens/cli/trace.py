@@ -51,8 +51,12 @@ def trace(
         "tracer's).",
         show_default=False,
     ),
-    film: str = typer.Option(
-        "fixed-fov", "--film", help="fixed-fov or paper: the film the CoC for --layers is measured on."
+    film: str | None = typer.Option(
+        None,
+        "--film",
+        help="fixed-fov or paper: the film the CoC for --layers is measured on (default: the shot's "
+        "cinelens:film).",
+        show_default=False,
     ),
     samples: bool = typer.Option(True, "--samples/--no-samples", help="Also write the deep samples file."),
     scale: str = typer.Option(
@@ -85,7 +89,8 @@ def trace(
         raise OptionError("--max-depth", max_depth, "an integer 0..16")
     if layers is not None and not 1 <= layers <= 16:
         raise OptionError("--layers", layers, "an integer 1..16")
-    film = parse_choice("--film", film, FILMS)
+    if film is not None:
+        film = parse_choice("--film", film, FILMS)
     out_dir = ensure_folder(
         default_output_folder("trace", shot) if output is None else output,
         "--output" if output is not None else "the output folder",
@@ -114,7 +119,7 @@ def trace(
         overscan_px=margin,
         max_depth=max_depth,
         shadows=shadows,
-        film=film,
+        film=film or fr.settings.film,
         device=dev,
         **({} if layers is None else {"layers": layers}),
     ).run()

@@ -35,6 +35,11 @@ from cinelens.trace.sampler import AdaptiveResult, adaptive_sample, pixel_image
 from cinelens.trace.settings import TraceSettings
 from cinelens.trace.shade import shade
 
+#: Memory per point kept for the hidden pass (the first hit: direction, point, normal, distance, primitive).
+FIRST_HIT_BYTES_PER_POINT: int = 48
+#: Memory per point and hidden layer (its sample fields, kept or not, before the buffer is assembled).
+LAYER_BYTES_PER_POINT: int = 40
+
 #: Exits of closed objects a continued ray passes through per hidden layer before it gives up.
 MAX_EXITS: int = 4
 
@@ -51,17 +56,19 @@ EDGE_DEPTH_JUMP: float = 0.05
 TRACE_BYTES_PER_POINT: int = 256
 
 
-def check_trace(width_px: int, height_px: int, margin_px: int) -> None:
+def check_trace(width_px: int, height_px: int, margin_px: int, layers: int = 1) -> None:
     """Raise :class:`~cinelens.budget.BudgetError` before tracing a raster (plus its overscan margin) whose
     first pass alone (one point per pixel corner) would be over the extent cap or the memory budget;
-    adaptive refinement adds points only where pixels are split."""
+    adaptive refinement adds points only where pixels are split. With ``layers > 1`` each point also
+    keeps its first hit and its hidden surfaces' fields (:data:`LAYER_BYTES_PER_POINT`)."""
     w, h = int(width_px) + 2 * int(margin_px), int(height_px) + 2 * int(margin_px)
     where = f"resolution {width_px}x{height_px}" + (f" with {margin_px} px overscan" if margin_px else "")
     check_extent(where, "the traced raster", max(w, h))
     points = (w + 1) * (h + 1)
-    check_memory(
-        where, f"the tracer's first pass ({format_number(points)} points)", TRACE_BYTES_PER_POINT * points
-    )
+    per_point = TRACE_BYTES_PER_POINT
+    if layers > 1:
+        per_point += FIRST_HIT_BYTES_PER_POINT + LAYER_BYTES_PER_POINT * (layers - 1)
+    check_memory(where, f"the tracer's first pass ({format_number(points)} points)", per_point * points)
 
 
 @dataclass
@@ -345,7 +352,7 @@ class Tracer:
         fb = self.camera.filmback
         W, H = fb.width_px, fb.height_px
         margin = int(math.ceil(self.settings.overscan_px - 1e-9))
-        check_trace(W, H, margin)
+        check_trace(W, H, margin, self.settings.layers)
         res: AdaptiveResult = adaptive_sample(
             W, H, margin, self.settings.aa_levels, self.settings.aa_threshold, self.trace_points, self.device
         )
