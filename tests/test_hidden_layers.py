@@ -227,3 +227,40 @@ def test_cli_layers_option(tmp_path):
     assert int((back.layer == 1).sum()) == out["hidden_samples"][0]
     bad = CliRunner().invoke(app, ["trace", shot, "--layers", "0", "-o", str(tmp_path)])
     assert bad.exit_code == 2 and "--layers" in bad.output
+
+
+def test_shot_render_layers_option_and_shot_setting(tmp_path):
+    from pxr import Gf, Sdf, UsdGeom
+
+    from cinelens.render import frame_paths
+    from tests._shot_util import simple_shot
+
+    path = tmp_path / "two.usda"
+    stage = simple_shot(path, f_stop=2.0, focus_mm=1000.0, resolution=(32, 24))
+    wall = UsdGeom.Cube.Define(stage, "/World/Wall")  # 4 m wide, its front face 1 m behind the ball
+    wall.CreateSizeAttr(400.0)
+    wall.AddTranslateOp().Set(Gf.Vec3d(0, 0, -350.0))
+    stage.GetRootLayer().Save()
+
+    def render(out, *extra):
+        r = CliRunner().invoke(
+            app, ["shot", "render", str(path), "-o", str(out), "--frames", "1", "--samples-out", "-q", *extra]
+        )
+        assert r.exit_code == 0, r.output
+        return read_deep_exr(frame_paths(out, "two", 1)["samples"])
+
+    first = render(tmp_path / "a")
+    assert not first.layer.any()
+    two = render(tmp_path / "b", "--layers", "2")
+    hidden = two.layer == 1
+    assert int(hidden.sum()) > 0 and set(two.surface_id[hidden].tolist()) == {
+        k for k, v in two.id_to_path.items() if v == "/World/Wall"
+    }
+    # the shot's cinelens:layers, and --layers over it
+    cam = stage.GetPrimAtPath("/World/Cam")
+    cam.CreateAttribute("cinelens:layers", Sdf.ValueTypeNames.Int).Set(2)
+    stage.GetRootLayer().Save()
+    assert int((render(tmp_path / "c").layer == 1).sum()) == int(hidden.sum())
+    assert not render(tmp_path / "d", "--layers", "1").layer.any()
+    bad = CliRunner().invoke(app, ["shot", "render", str(path), "-o", str(tmp_path / "e"), "--layers", "17"])
+    assert bad.exit_code == 2 and "--layers" in bad.output
