@@ -40,6 +40,9 @@ FIRST_HIT_BYTES_PER_POINT: int = 48
 #: Memory per point and hidden layer (its sample fields, kept or not, before the buffer is assembled).
 LAYER_BYTES_PER_POINT: int = 40
 
+#: Analytic shapes that enclose a volume (the cylinder and cone are capped).
+CLOSED_SHAPES: frozenset[str] = frozenset({"sphere", "cube", "cylinder", "cone", "capsule"})
+
 #: Exits of closed objects a continued ray passes through per hidden layer before it gives up.
 MAX_EXITS: int = 4
 
@@ -268,11 +271,13 @@ class Tracer:
 
         The ray is continued from just past each hit (``ray_epsilon_mm`` along it) up to
         ``layers - 1`` surfaces. The k-th surface behind the first hit is kept (``h<k>.ok``) where
-        (a) the largest CoC radius ``r`` of it and the nearer surfaces of its ray is at least
-        ``layer_coc_px``, and (b) the ray's film point is within ``r + c_k +`` :data:`EDGE_SLACK_PX` of
-        a silhouette of the pin-hole image (``edge_px``), ``c_k`` the surface's own CoC: a lens point
-        sees a surface behind a nearer one only through the nearer one's silhouette, displaced on the film
-        by at most the sum of the two CoC radii (the difference of their signed eq. (8) blurs). Kept
+        (a) the largest CoC radius of it and the nearer surfaces of its ray is at least
+        ``layer_coc_px``, and (b) the ray's film point is within ``c_n + c_k +`` :data:`EDGE_SLACK_PX` of
+        a silhouette of the pin-hole image (``edge_px``), ``c_n`` the largest CoC of the nearer surfaces
+        and ``c_k`` the surface's own: the nearer surface's blur uncovers what is behind it up to ``c_n``
+        inside its silhouette, and the hidden surface's light spreads ``c_k`` on the film, so farther
+        in it reaches no film point the nearer one leaves open (equivalently: a lens point sees the two
+        depths displaced by the difference of their signed eq. (8) blurs, at most ``c_n + c_k``). Kept
         surfaces are shaded like first hits (same lights, shadow rays and bounces). Returns per-ray
         tensors ``h<k>.<field>`` for k = 1 .. layers - 1 (zeros where not kept).
         """
@@ -310,7 +315,7 @@ class Tracer:
                 z = torch.where(hit, z, torch.zeros_like(z))
                 ck = torch.where(hit, self.coc_px(z), torch.zeros_like(z))
                 r = torch.maximum(reach[idx], ck)
-                keep = hit & (r >= st.layer_coc_px) & (edge_px[idx] <= r + ck + EDGE_SLACK_PX)
+                keep = hit & (r >= st.layer_coc_px) & (edge_px[idx] <= reach[idx] + ck + EDGE_SLACK_PX)
                 # the next layer continues behind every surface found (kept or not)
                 alive = torch.zeros_like(alive)
                 alive[idx[hit]] = True
@@ -417,16 +422,26 @@ class Tracer:
         """Hidden surfaces behind the traced lattice points (``h<k>.<field>``, N first, see :meth:`_hidden`).
 
         Only rays that could keep one are continued: a first hit whose CoC ``c_1``, or the largest CoC
-        behind it ``c_b = max(c_1, c(far))`` (eq. (8) grows monotonically away from the focus), reaches
-        ``layer_coc_px``, within ``c_1 + c_b +`` :data:`EDGE_SLACK_PX` of a pin-hole silhouette.
+        behind it ``c_b = max(c_1, c(z_max))`` (eq. (8) grows monotonically away from the focus; ``z_max``
+        the farthest first hit of the frame: a surface behind everything the pin-hole sees is taken to
+        be no farther), reaches ``layer_coc_px``, within ``c_1 + c_b +`` :data:`EDGE_SLACK_PX` of a
+        pin-hole silhouette; and not a first hit leaving a closed shape (:data:`CLOSED_SHAPES`: the
+        camera is inside it, as in the paper's background sphere).
         """
         n = res.keys.numel()
         dev = res.keys.device
         hit = v["surface_id"] >= 0
         c1 = torch.where(hit, self.coc_px(v["depth"]), torch.zeros(n, dtype=torch.float64, device=dev))
-        far = float(self.coc_px(torch.tensor([self.miss_depth], dtype=torch.float64))[0])
+        zmax = v["depth"][hit].max() if bool(hit.any()) else torch.tensor(self.miss_depth)
+        far = float(self.coc_px(zmax.reshape(1).to(torch.float64))[0])
         cb = c1.clamp_min(far)
         cand = hit & (cb >= self.settings.layer_coc_px)
+        # a back-facing first hit on a closed shape: the camera is inside it, nothing behind can be seen
+        closed = torch.zeros(len(self.scene.prims) + 1, dtype=torch.bool, device=dev)
+        for i, P in enumerate(self.scene.prims):
+            closed[i] = P.kind in CLOSED_SHAPES
+        leaving = (v["first.d"] * v["first.ng"]).sum(-1) > 0
+        cand &= ~(leaving & closed[v["first.prim"]])
         edge = self._edge_distance(res, v) if bool(cand.any()) else None
         if edge is not None:
             cand &= edge <= c1 + cb + EDGE_SLACK_PX
