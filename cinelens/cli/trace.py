@@ -150,9 +150,12 @@ def trace(
             )
         )
         return
+    hidden = result.samples.metadata.get("hidden_samples", [])
     typer.echo(
         f"frame {t:g}: {n} samples ({n / (fb.width_px * fb.height_px):.2f} per pixel, levels "
-        f"{'/'.join(str(c) for c in result.counts)}), traced in {result.seconds:.2f} s, "
+        f"{'/'.join(str(c) for c in result.counts)}"
+        + (f"; hidden per layer {'/'.join(str(c) for c in hidden)}" if hidden else "")
+        + f"), traced in {result.seconds:.2f} s, "
         f"{total:.2f} s with files"
     )
     for kind, p in paths.items():
