@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from cinelens.errors import OptionError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
-#: Default of :attr:`TraceSettings.layers` (chosen from measurements: docs/trace.md, "Hidden layers").
+#: Default of :attr:`TraceSettings.layers`. The measurements (docs/trace.md, "Hidden layers") pick 2;
+#: it stays 1 until the focus processor reads ``SampleBuffer.layer`` (one that does not would count a
+#: hidden sample's film area twice).
 DEFAULT_LAYERS: int = 1
 #: Largest :attr:`TraceSettings.layers`.
 MAX_LAYERS: int = 16
