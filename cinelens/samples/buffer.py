@@ -41,7 +41,12 @@ CHANNELS: dict[str, tuple[torch.dtype, tuple[int, ...], str, str]] = {
         "sides of the four squares the film area is made of, one per quadrant about film_xy: "
         "(x-, y-), (x+, y-), (x-, y+), (x+, y+)",
     ),
-    "layer": (torch.int32, (), "", "0: the first hit; 1, 2, ...: hidden surfaces behind it"),
+    "layer": (
+        torch.int32,
+        (),
+        "",
+        "0 the first surface along the sample's primary ray, k >= 1 the k-th surface hidden behind it",
+    ),
 }
 
 
@@ -67,6 +72,10 @@ class SampleBuffer:
         (x-, y-), (x+, y-), (x-, y+), (x+, y+); a side may be 0. The tracer's corner samples stand for a
         quarter of every leaf square they are a corner of; a flat image's pixel-centre sample for its pixel
         (0.5 on every side).
+    layer : torch.Tensor, (N,) int32 (zeros by default)
+        Which surface along the sample's primary ray it is: 0 the first hit (what a pin-hole sees), k >= 1
+        the k-th surface behind it (a hidden sample: same film position, weight and footprint as the
+        first hit of its ray; the tracer's ``layers`` setting).
     width_px, height_px : int
         The frame's raster; samples may lie outside it (overscan).
     overscan_px : float
