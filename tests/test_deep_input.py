@@ -153,15 +153,6 @@ def closed_form(cov, back):
     return b * FG + (1 - b) * back, b[..., 0]
 
 
-#: The layered composite's limit (not the input's): it adds the transparent film around a layer (its
-#: alpha's eq. (20) denominator) only within the layer's blur radius + 1 px of it, so in the outer half of a
-#: blurred silhouette's fringe the denominator misses film and the layer's alpha comes out high (by 0.021
-#: here); with that reach doubled the deep input matches the closed form to 6e-4 of the range everywhere.
-COMPLEMENT_REACH = pytest.mark.xfail(
-    reason="the layered composite's complement reaches the blur radius + 1 px only", strict=True
-)
-
-
 def _scene_error(tmp_path):
     cov, back = disc(), texture()
     src = write_deep(tmp_path / "deep.exr", scene_pixels(cov, back), extra=2)
@@ -176,7 +167,7 @@ def test_disc_over_textured_plane_is_the_thin_lens_closed_form(tmp_path):
     # Where the disc's layer is whole (on the disc and its inner fringe) the result is the closed form.
     on = cov > 0
     assert err[on].max() <= 1e-3, (err[on].max(), np.unravel_index(np.where(on, err, 0).argmax(), err.shape))
-    assert err.max() <= 0.03  # and the outer fringe within the composite's limit (COMPLEMENT_REACH)
+    assert err.max() <= 0.03  # and the outer fringe
     assert np.abs(got[..., 3] - 1.0).max() <= 1e-5  # the plane covers the film: opaque everywhere
     assert meta["deep_input"]["max_layers"] == 2
     # The fringe on the disc shows the texture behind it through the open part of the lens: without the
@@ -188,7 +179,6 @@ def test_disc_over_textured_plane_is_the_thin_lens_closed_form(tmp_path):
     assert err2[on].max() > 0.05, err2[on].max()
 
 
-@COMPLEMENT_REACH
 def test_disc_over_textured_plane_everywhere(tmp_path):
     err = _scene_error(tmp_path)[0]
     assert err.max() <= 1e-3, (err.max(), np.unravel_index(err.argmax(), err.shape))
@@ -387,7 +377,7 @@ def test_semi_transparent_edge_over_nothing_is_the_blurred_disc(tmp_path, mode):
     on = cov > 0
     assert np.abs(alpha - b)[on].max() <= 1e-3, np.abs(alpha - b)[on].max()
     assert np.abs(rgb - b[..., None] * FG)[on].max() <= 1e-3
-    assert np.abs(alpha - b).max() <= 0.03  # the outer fringe: COMPLEMENT_REACH in the layered mode
+    assert np.abs(alpha - b).max() <= 0.03  # the outer fringe in the layered mode
 
 
 def test_data_window_beyond_the_frame_is_overscan(tmp_path):
