@@ -259,7 +259,7 @@ def test_intensity_is_between_zero_and_the_focus_peak(u, frac):
     v = frac * (1.5 * u + 50.0)
     i = lommel_intensity(u, v)
     assert 0.0 <= i <= 1.0 + 1e-12
-    assert i <= float(axial_intensity(0.0))
+    assert i <= float(axial_intensity(0.0)) + 1e-12  # (float64 rounding of the series near u = v = 0)
 
 
 def test_chromatic_channels():
