@@ -51,6 +51,22 @@ def _check_kernel(image: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
     return kernel
 
 
+_TRIM_CACHE: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _trimmed(kernel: torch.Tensor) -> torch.Tensor:
+    """:func:`trim_kernel`, the same view object for the same kernel (so its spectrum stays cached)."""
+    key = (id(kernel), kernel._version, tuple(kernel.shape), str(kernel.device))
+    hit = _TRIM_CACHE.get(key)
+    if hit is not None and hit[0] is kernel:
+        return hit[1]
+    out = trim_kernel(kernel)
+    if len(_TRIM_CACHE) >= _FFT_CACHE_MAX:
+        _TRIM_CACHE.pop(next(iter(_TRIM_CACHE)))
+    _TRIM_CACHE[key] = (kernel, out)
+    return out
+
+
 def _kernel_spectrum(kernel: torch.Tensor, fh: int, fw: int, device, dtype) -> torch.Tensor:
     # Keyed by the kernel object itself (the entry holds a reference, so its id cannot be reused while
     # cached) and its version counter (an in-place change invalidates it).
@@ -58,7 +74,10 @@ def _kernel_spectrum(kernel: torch.Tensor, fh: int, fw: int, device, dtype) -> t
     hit = _FFT_CACHE.get(key)
     if hit is not None and hit[0] is kernel:
         return hit[1]
-    spec = torch.fft.rfft2(kernel.to(device=device, dtype=dtype), s=(fh, fw))
+    # rfft2 in two passes so the zero padding costs nothing in the first: along W over the kernel's k
+    # rows only, then along H (zero-padded to fh) over every column.
+    rows = torch.fft.rfft(kernel.to(device=device, dtype=dtype), n=fw, dim=-1)
+    spec = torch.fft.fft(rows, n=fh, dim=-2)
     if len(_FFT_CACHE) >= _FFT_CACHE_MAX:
         _FFT_CACHE.pop(next(iter(_FFT_CACHE)))
     _FFT_CACHE[key] = (kernel, spec)
@@ -66,6 +85,21 @@ def _kernel_spectrum(kernel: torch.Tensor, fh: int, fw: int, device, dtype) -> t
 
 
 BORDERS: tuple[str, ...] = ("zero", "reflect", "replicate")
+
+
+def trim_kernel(kernel: torch.Tensor) -> torch.Tensor:
+    """``kernel`` (C, k, k) without the all-zero ring around it (the same rings on every side, so the
+    centre stays the centre): convolving with either is the same sum, on a smaller FFT."""
+    k = kernel.shape[-1]
+    if kernel.shape[-2] != k or k < 3:
+        return kernel
+    nz = kernel.detach().abs().amax(dim=0) > 0
+    if not bool(nz.any()):
+        return kernel[..., k // 2 : k // 2 + 1, k // 2 : k // 2 + 1]
+    rows = torch.nonzero(nz.any(dim=1)).flatten()
+    cols = torch.nonzero(nz.any(dim=0)).flatten()
+    t = min(int(rows[0]), k - 1 - int(rows[-1]), int(cols[0]), k - 1 - int(cols[-1]))
+    return kernel[..., t : k - t, t : k - t] if t > 0 else kernel
 
 
 def fft_convolve(image: torch.Tensor, kernel: torch.Tensor, border: str = "zero") -> torch.Tensor:
@@ -86,15 +120,17 @@ def fft_convolve(image: torch.Tensor, kernel: torch.Tensor, border: str = "zero"
 
     Notes
     -----
-    Padded to a fast size of at least ``H + k - 1`` by ``W + k - 1`` (linear, not circular), computed
-    in float32 (float64 inputs stay float64). The kernel's spectrum is cached per FFT size and device, so a
-    sequence of frames pays for it once. Cost ``O(HW log HW)`` whatever the kernel size: prefer it to direct
-    convolution for kernels over ~15 px.
+    A zero ring around the kernel is dropped first (:func:`trim_kernel`: the sub-pixel diffraction kernel
+    is mostly zeros). Padded to a fast size of at least ``H + k - 1`` by ``W + k - 1`` (linear, not
+    circular), computed in float32 (float64 inputs stay float64). The kernel's spectrum is cached per
+    FFT size and device, so a sequence of frames pays for it once. Cost ``O(HW log HW)`` whatever the
+    kernel size: prefer it to direct convolution for kernels over ~15 px.
     """
     check_image(image)
     kernel = _check_kernel(image, kernel)
     if border not in BORDERS:
         raise InputError(f"border: invalid value {border!r}: expected one of {', '.join(BORDERS)}")
+    kernel = _trimmed(kernel)
     _, _, h, w = image.shape
     kh, kw = kernel.shape[-2:]
     ph, pw = kh // 2, kw // 2
@@ -111,5 +147,6 @@ def fft_convolve(image: torch.Tensor, kernel: torch.Tensor, border: str = "zero"
         oy, ox = 2 * ph, 2 * pw
     spec = _kernel_spectrum(kernel, fh, fw, image.device, dtype)
     img = torch.fft.rfft2(x, s=(fh, fw))
-    full = torch.fft.irfft2(img * spec, s=(fh, fw))
+    img *= spec
+    full = torch.fft.irfft2(img, s=(fh, fw))
     return full[..., oy : oy + h, ox : ox + w].to(image.dtype)

@@ -31,7 +31,17 @@ from cinelens.budget import BudgetError, check_count, check_extent, check_memory
 from cinelens.camera.lens import ApertureShape
 from cinelens.errors import OptionError
 from cinelens.filters.kernel_cache import KERNEL_CACHE, KernelCache, shared_tensor
-from cinelens.optics.aperture import MAX_FFT_SIZE, MAX_OVERSAMPLE, MIN_PUPIL_SAMPLES, fraunhofer_psf
+from cinelens.optics.aperture import (
+    MAX_FFT_SIZE,
+    MAX_OVERSAMPLE,
+    MIN_PUPIL_SAMPLES,
+    _oversample,
+    _shape,
+    boundary_radius,
+    equal_area_scale,
+    fraunhofer_psf,
+    pupil_mask,
+)
 from cinelens.optics.lommel import AIRY_FIRST_ZERO
 from cinelens.optics.spectrum import (
     DEFAULT_WAVELENGTH_NM,
@@ -193,15 +203,104 @@ def check_diffraction_kernel(size: int, scale_px: float, band_nm=VISIBLE_BAND_NM
     check_memory(f"size {size}", "the diffraction kernel", 80.0 * nfft * nfft + 60.0 * size * size)
 
 
+def _psf_plan(size: int, scale_px: float) -> tuple[int, int, float, int] | None:
+    """``(o, n, grid, nfft)`` of :func:`~cinelens.optics.aperture.fraunhofer_psf` for this kernel.
+
+    Its own sampling rule, restated: ``o`` sub-samples per pixel, ``n = size · o`` frequencies kept,
+    a grid of ``grid = o · scale_px`` pupil units in ``nfft`` samples. ``None`` where it takes one of
+    its special paths (a one-pixel kernel, a truncated centre), which are then left to it.
+    """
+    o = _oversample(scale_px)
+    if o > MAX_OVERSAMPLE or size * o > MAX_FFT_SIZE:
+        return None
+    n = size * o
+    grid = o * scale_px
+    nfft = max(n, min(MAX_FFT_SIZE, int(math.ceil(MIN_PUPIL_SAMPLES * grid / 2.0))))
+    nfft += 1 - nfft % 2 if n % 2 == 1 else nfft % 2
+    return o, n, grid, nfft
+
+
+def _pupil_support(shape: ApertureShape, spacing: float) -> int:
+    """Odd side of the centred square that holds every non-zero sample of the pupil at ``spacing``.
+
+    The pupil's coverage is zero beyond half a sample outside its boundary, whose largest radius is the
+    equal-area scale (the raw shape has circumradius 1, curved blades lie inside it).
+    """
+    half = int(math.ceil(equal_area_scale(shape) / spacing + 0.5)) + 1
+    return 2 * half + 1
+
+
+class _PolarGrids:
+    """The pupil's polar grid per FFT side, shared by every wavelength of one kernel build.
+
+    :func:`~cinelens.optics.aperture.pupil_mask` at spacing ``d`` is ``clamp(0.5 + (r_b(θ) - r) / d)``
+    with ``r = d ρ``, ``ρ`` the distance in samples: the angle ``θ``, hence ``r_b(θ)``, and ``ρ`` do not
+    depend on ``d``, so each wavelength's mask is one fused step on grids built once per side.
+    """
+
+    def __init__(self, shape: ApertureShape, device):
+        self.shape = shape
+        self.device = device
+        self._grids: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def mask(self, side: int, spacing: float) -> torch.Tensor:
+        """The same samples as ``pupil_mask(shape, side, spacing)``, float32 (side, side)."""
+        g = self._grids.get(side)
+        if g is None:
+            c = torch.arange(side, device=self.device, dtype=torch.float64) - side // 2
+            y = (-c)[:, None].expand(side, side)
+            x = c[None, :].expand(side, side)
+            g = (boundary_radius(torch.atan2(y, x), self.shape), torch.hypot(x, y))
+            self._grids[side] = g
+        rb, rho = g
+        return torch.clamp(rb / spacing + 0.5 - rho, 0.0, 1.0).to(torch.float32)
+
+
+def _fraunhofer_fast(grids: _PolarGrids, size: int, scale_px: float) -> torch.Tensor:
+    """:func:`~cinelens.optics.aperture.fraunhofer_psf` (float64, (size, size), sums to 1), computed faster.
+
+    The same sampled pupil and the same frequencies, so the same discrete Fourier transform: by FFT on
+    the full grid (the masks from :class:`_PolarGrids`), or, where the grid is much larger than the
+    pupil's support and the kept frequencies (large patterns: the grid grows with the scale to keep
+    :data:`~cinelens.optics.aperture.MIN_PUPIL_SAMPLES` across the pupil), as the matrix Fourier
+    transform ``E = A P Aᵀ``, ``A[k, p] = exp(-2πi k p / nfft)`` over the support's ``P`` samples and the
+    ``n`` kept frequencies only (R. Soummer et al., "Fast computation of Lyot-style coronagraph
+    propagation", Optics Express 15(24), 2007): ``O(n P (n + P))`` instead of ``O(nfft² log nfft)``.
+    """
+    plan = _psf_plan(size, scale_px)
+    device = grids.device
+    if plan is None:
+        return fraunhofer_psf(grids.shape, size, scale_px, device=device, dtype=torch.float64)
+    o, n, grid, nfft = plan
+    spacing = grid / nfft
+    p_side = _pupil_support(grids.shape, spacing)
+    if p_side < nfft and n * p_side * (n + p_side) < 4.0 * nfft * nfft * math.log2(nfft):
+        pupil = pupil_mask(grids.shape, p_side, spacing, device=device, dtype=torch.float32)
+        k = torch.arange(n, device=device, dtype=torch.float64) - n // 2
+        p = torch.arange(p_side, device=device, dtype=torch.float64) - p_side // 2
+        a = torch.polar(
+            torch.ones(n, p_side, dtype=torch.float64, device=device),
+            (-2.0 * math.pi / nfft) * k[:, None] * p[None, :],
+        )
+        field = a @ pupil.to(torch.complex128) @ a.T
+        inten = field.real**2 + field.imag**2
+    else:
+        field = torch.fft.fft2(grids.mask(nfft, spacing).to(torch.complex64))
+        inten = torch.fft.fftshift(field.real**2 + field.imag**2).to(torch.float64)
+        c0 = nfft // 2 - n // 2
+        inten = inten[c0 : c0 + n, c0 : c0 + n]
+    k2 = inten.reshape(size, o, size, o).sum(dim=(1, 3))
+    return k2 / k2.sum()
+
+
 def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device, progress=None) -> np.ndarray:
     wl = band_wavelengths(band_nm)
     w = spectral_weights(wl)
     inner = subpixel_extent(size, scale_px, band_nm)
+    grids = _PolarGrids(_shape(aperture), device)
     acc = torch.zeros(3, inner, inner, dtype=torch.float64, device=device)
-    for i, lam in enumerate(wl):  # one FFT per wavelength (21 by default), not a per-pixel loop
-        psf = fraunhofer_psf(
-            aperture, inner, scale_px * lam / DEFAULT_WAVELENGTH_NM, device=device, dtype=torch.float64
-        )
+    for i, lam in enumerate(wl):  # one transform per wavelength (21 by default), not a per-pixel loop
+        psf = _fraunhofer_fast(grids, inner, scale_px * lam / DEFAULT_WAVELENGTH_NM)
         acc += torch.as_tensor(w[i], dtype=torch.float64, device=device)[:, None, None] * psf
         if progress is not None:
             progress(i + 1, len(wl))
