@@ -23,7 +23,6 @@ from cinelens.cli._common import check_output, json_option, parse_device, parse_
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
-from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 
 filter_app = typer.Typer(
     help="Special-effect filters on scene-linear EXRs: star, diffraction, distort, fade, dissolve.",
@@ -121,6 +120,7 @@ def _aperture(blades: int, rotation: str, curvature: str):
 def _scale(scale: str | None, f_stop: str, pixel_um: str | None, width: int) -> float:
     """Pixels per unit pupil frequency: --scale, or 2 λ n / p from --f-stop and the pixel pitch."""
     from cinelens.optics.aperture import pattern_scale_px
+    from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 
     if scale is not None:
         return parse_number("--scale", scale)

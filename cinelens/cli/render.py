@@ -10,16 +10,6 @@ import time
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.table import Table
 
 from cinelens import farm
 from cinelens.cli._common import (
@@ -33,7 +23,6 @@ from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import failure_line
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, InputError, OptionError
-from cinelens.optics.thin_lens import FILMS
 
 
 class FramesFailed(CinelensError):
@@ -91,6 +80,7 @@ def render(
     """
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
     from cinelens.focus import MODES
+    from cinelens.optics.thin_lens import FILMS
     from cinelens.render import (
         FrameResult,
         RenderOptions,
@@ -189,6 +179,15 @@ def render(
 
 
 def _with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
     columns = (
         TextColumn("[bold]{task.fields[frame]}"),
         TextColumn("{task.fields[stage]:<8}"),
@@ -216,6 +215,9 @@ def _with_progress(fn, todo, shot, options, key, address, workers, report) -> No
 
 
 def _print_summary(summary, skipped) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
     console = Console(stderr=False)
     rendered = [r for r in summary.frames if r.status == "rendered"]
     console.print(

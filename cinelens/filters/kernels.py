@@ -231,7 +231,7 @@ def _pupil_support(shape: ApertureShape, spacing: float) -> int:
 
 
 class _PolarGrids:
-    """The pupil's polar grid per FFT side, shared by every wavelength of one kernel build.
+    """The pupil's polar grid, shared by every wavelength of one kernel build.
 
     :func:`~cinelens.optics.aperture.pupil_mask` at spacing ``d`` is ``clamp(0.5 + (r_b(θ) - r) / d)``
     with ``r = d ρ``, ``ρ`` the distance in samples: the angle ``θ``, hence ``r_b(θ)``, and ``ρ`` do not
@@ -244,15 +244,21 @@ class _PolarGrids:
         self._grids: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def mask(self, side: int, spacing: float) -> torch.Tensor:
-        """The same samples as ``pupil_mask(shape, side, spacing)``, float32 (side, side)."""
-        g = self._grids.get(side)
-        if g is None:
+        """The same samples as ``pupil_mask(shape, side, spacing)``, float32 (side, side).
+
+        A smaller grid of the same parity is the centre of a larger one (the centre index is
+        ``side // 2`` on both), so one grid, the largest asked for, serves every wavelength.
+        """
+        big = next((s for s in sorted(self._grids) if s >= side and (s - side) % 2 == 0), None)
+        if big is None:
             c = torch.arange(side, device=self.device, dtype=torch.float64) - side // 2
             y = (-c)[:, None].expand(side, side)
             x = c[None, :].expand(side, side)
-            g = (boundary_radius(torch.atan2(y, x), self.shape), torch.hypot(x, y))
-            self._grids[side] = g
-        rb, rho = g
+            self._grids[side] = (boundary_radius(torch.atan2(y, x), self.shape), torch.hypot(x, y))
+            big = side
+        rb, rho = self._grids[big]
+        o = (big - side) // 2
+        rb, rho = rb[o : o + side, o : o + side], rho[o : o + side, o : o + side]
         return torch.clamp(rb / spacing + 0.5 - rho, 0.0, 1.0).to(torch.float32)
 
 
