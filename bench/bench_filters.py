@@ -1,6 +1,7 @@
 """Filter benchmarks: star / diffraction filters and lens distortion on a 1920x1080 frame.
 
-Targets: star filter under 1 s with its kernel cached; distortion under 0.5 s. Timings are the median of
+Targets: star filter under 1 s with its kernel cached; `filter diffraction` under 1 s at 1080p for any
+setting, kernel built; distortion under 0.5 s. Timings are the median of
 several runs, on one torch CPU thread (the kernel builds' own setting; docs/benchmarks.md has the figures).
 """
 
@@ -92,19 +93,36 @@ def run(report) -> None:
         t = _median_time(lambda: diffraction_filter(img, iris, scale_px=4.0, size=127, cache=cache), reps)
         report.add(f"diffraction filter {w}x{h}, 127 px kernel cached", t, "s", note=f"median of {reps}")
 
-        # `cinelens filter diffraction` with its defaults (6 blades, f/8, a 36 mm gate, 127 px kernel): the
-        # kernel is built (not cached) per frame width; at 480 px the Airy pattern is sub-pixel (fast path)
-        for fw, fh in ((480, 270), (1920, 1080)):
+        # `cinelens filter diffraction` (kernel built, not cached: one CLI run) at its defaults (6 blades,
+        # f/8, a 36 mm gate, 127 px kernel) and at the extremes its flags allow on a 1080p frame: f/1 (a
+        # sub-pixel pattern), f/64, and --scale 301 (the Airy ring of 380 nm at the kernel's edge).
+        # Target 1 s at 1080p for any setting (the colour-science import of the spectral weights is paid
+        # once per process, by the star rows above here).
+        cases = [("defaults", 480, 270, ApertureShape(6), pattern_scale_px(550, 8, 36.0 / 480))]
+        cases += [
+            (name, 1920, 1080, ap, sc)
+            for name, ap, sc in (
+                ("defaults", ApertureShape(6), pattern_scale_px(550, 8, 36.0 / 1920)),
+                ("f/1", ApertureShape(6), pattern_scale_px(550, 1, 36.0 / 1920)),
+                ("f/64", ApertureShape(6), pattern_scale_px(550, 64, 36.0 / 1920)),
+                ("--scale 301, 5 curved blades", ApertureShape(5, 10.0, 0.3), 301.0),
+            )
+        ]
+        for name, fw, fh, ap, sc in cases:
             frame = (torch.rand(1, 3, fh, fw, generator=g) * 0.05).to(dev)
             frame[0, :, fh // 2, fw // 2] = 2000.0
-            sc = pattern_scale_px(550, 8, 36.0 / fw)
-            t0 = time.perf_counter()
-            diffraction_filter(frame, ApertureShape(6), scale_px=sc, size=127, cache=None)
+            t = _median_time(
+                lambda frame=frame, ap=ap, sc=sc: diffraction_filter(
+                    frame, ap, scale_px=sc, size=127, cache=None
+                ),
+                reps,
+            )
             report.add(
-                f"filter diffraction defaults {fw}x{fh} (kernel built)",
-                time.perf_counter() - t0,
+                f"filter diffraction {name} {fw}x{fh} (kernel built)",
+                t,
                 "s",
-                note=f"Airy radius {0.6098 * sc:.3g} px; 21 wavelengths"
+                target=1.0 if fw == 1920 else None,
+                note=f"Airy radius {0.6098 * sc:.3g} px; 21 wavelengths, median of {reps}"
                 + ("; sub-pixel fast path" if 0.6098 * sc * 780 / 550 < 0.5 else ""),
             )
 

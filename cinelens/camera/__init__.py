@@ -1,9 +1,31 @@
-"""What a camera is: :class:`Lens`, :class:`Filmback`, :class:`Shutter` and :class:`Camera`."""
+"""What a camera is: :class:`Lens`, :class:`Filmback`, :class:`Shutter` and :class:`Camera`.
 
-from cinelens.camera.camera import Camera
-from cinelens.camera.filmback import DEFAULT_FORMAT, FILM_FORMATS, Filmback, FilmFormat, film_format
-from cinelens.camera.lens import ApertureShape, Lens
-from cinelens.camera.shutter import Shutter
+Names are imported on first use (PEP 562), so the film formats (:mod:`cinelens.camera.filmback`) come
+without torch, which :class:`Lens` and :class:`Camera` need: ``cinelens dof`` starts without it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cinelens.camera.camera import Camera
+    from cinelens.camera.filmback import DEFAULT_FORMAT, FILM_FORMATS, Filmback, FilmFormat, film_format
+    from cinelens.camera.lens import ApertureShape, Lens
+    from cinelens.camera.shutter import Shutter
+
+_WHERE = {
+    "ApertureShape": "lens",
+    "Camera": "camera",
+    "DEFAULT_FORMAT": "filmback",
+    "FILM_FORMATS": "filmback",
+    "FilmFormat": "filmback",
+    "Filmback": "filmback",
+    "Lens": "lens",
+    "Shutter": "shutter",
+    "film_format": "filmback",
+}
 
 __all__ = [
     "ApertureShape",
@@ -16,3 +38,12 @@ __all__ = [
     "Shutter",
     "film_format",
 ]
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"cinelens.camera.{module}"), name)
+    globals()[name] = value
+    return value
