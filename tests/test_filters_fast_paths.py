@@ -98,3 +98,24 @@ def test_trim_keeps_the_convolution():
     for border in ("zero", "reflect", "replicate"):
         got = fft_convolve(img, kernel, border)
         assert torch.allclose(got, direct_convolve_reference(img, kernel, border), atol=1e-9)
+
+
+def test_default_band_weights_are_colour_sciences():
+    from cinelens.optics.spectrum import VISIBLE_BAND_NM, _weights_from_colour
+
+    wl = tuple(float(w) for w in band_wavelengths(VISIBLE_BAND_NM))
+    tabulated = spectral_weights(list(wl))
+    assert tabulated.shape == (21, 3)
+    assert (tabulated == _weights_from_colour(wl)).all()
+
+
+def test_default_kernel_builds_without_colour_science():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from cinelens.filters import diffraction_kernel; "
+        "diffraction_kernel(6, size=15, scale_px=0.5, cache=None); print('colour' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

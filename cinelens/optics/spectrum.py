@@ -103,8 +103,43 @@ def _release_colour_oiio_at_exit() -> None:
     atexit.register(release)
 
 
+#: :func:`spectral_weights` of :data:`VISIBLE_BAND_NM`'s 21 wavelengths (rows 380, 400, ..., 780 nm; R, G, B),
+#: as colour-science 0.4.7 computes them (``_weights_from_colour``; the tests check the two agree): the
+#: default band's filter kernels are built without importing colour-science (seconds per process).
+_VISIBLE_BAND_WEIGHTS: tuple[tuple[float, float, float], ...] = (
+    (0.0001310409238840951, 0.0, 0.0012620355489593835),
+    (0.0013514063746669824, 0.0, 0.013275542312821185),
+    (0.012164776013249003, 0.0, 0.12629132698782433),
+    (0.025161024609957307, 0.0, 0.3411452227687404),
+    (0.0020237124613196136, 0.0, 0.32409159508838875),
+    (0.0, 0.03488335287878161, 0.153267557176202),
+    (0.0, 0.10584030843332982, 0.040666720117063924),
+    (0.0, 0.2201342902886611, 0.0),
+    (0.0, 0.2607861772115563, 0.0),
+    (0.04473775893872815, 0.22303920846601594, 0.0),
+    (0.18471058471309015, 0.12861610854338976, 0.0),
+    (0.27990028635725567, 0.02670055417826549, 0.0),
+    (0.24721638297967147, 0.0, 0.0),
+    (0.13389737612715477, 0.0, 0.0),
+    (0.04989319931818021, 0.0, 0.0),
+    (0.0142034623542068, 0.0, 0.0),
+    (0.0034543059532882686, 0.0, 0.0),
+    (0.000881681595616656, 0.0, 0.0),
+    (0.0002098520112282984, 0.0, 0.0),
+    (5.052614964034553e-05, 0.0, 0.0),
+    (1.2623118862114368e-05, 0.0, 0.0),
+)
+
+
 @functools.lru_cache(maxsize=8)
 def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
+    if wavelengths == tuple(float(w) for w in band_wavelengths(VISIBLE_BAND_NM)):
+        return np.array(_VISIBLE_BAND_WEIGHTS, dtype=np.float64)
+    return _weights_from_colour(wavelengths)
+
+
+def _weights_from_colour(wavelengths: tuple[float, ...]) -> np.ndarray:
+    """The CIE 1931 2° colour-matching functions in linear sRGB, clipped at 0, each channel summing to 1."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Matplotlib.*")
         # colour-science takes about a second to import; only spectral weights need it, so it is
