@@ -599,6 +599,7 @@ def focus_file(
     out.paths["exr"] = str(output)
     if job.preview:
         pv = Path(preview_path) if preview_path else output.with_suffix(".png")
+        pv.parent.mkdir(parents=True, exist_ok=True)  # like every output folder
         write_png(pv, rgba[..., :3], exposure=job.exposure)
         out.paths["png"] = str(pv)
     stage("")
