@@ -215,9 +215,10 @@ def run(report) -> None:
         target=2.0,
         note=_mem_note(pk) + "; best of 3 after a first frame; tables prebuilt",
     )
-    # The reference, on the same input: every sample (or a strided subset in quick mode, scaled up).
+    # The reference, on the same input: a strided subset, its time scaled up (the plain-Python twin walks
+    # every cell each footprint overlaps: four per sample here, ~4 minutes for all of them).
     x, y = buf.film_xy[:, 0].cpu(), buf.film_xy[:, 1].cpu()
-    stride = 16 if quick else 1
+    stride = 16 if quick else 4
     sel = slice(0, None, stride)
     kw = dict(z_ref_mm=cam.lens.focus_distance_mm)
     t0 = time.perf_counter()
