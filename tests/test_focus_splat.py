@@ -322,3 +322,30 @@ def test_a_tall_depth_band_stays_one_tile():
     it at 1024 rows would transform a second tile of 100 rows plus the kernel's border (30% more FFT)."""
     assert _tile_grid(1125, 240, 70, 1024, 4, 1) == (1, 1)
     assert _tile_grid(2048, 2048, 89, 1024, 4, 1) == (2, 2)  # 1024^2 px at most
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_fast_matches_reference_when_box_and_cell_phases_mix(method):
+    """The tracer's pattern: unrefined corners (2-cell boxes on pixel corners: a box phase), pixel-centre
+    boxes (another box phase) and refined samples with unequal quadrants (cell phases) in the same tables:
+    the fast path splits the boxes into their cells there, the reference always does."""
+    g = torch.Generator().manual_seed(5)
+    h, w = 30, 34
+    cy, cx = torch.meshgrid(torch.arange(-2.0, h + 3.0), torch.arange(-2.0, w + 3.0), indexing="ij")
+    corners = torch.stack([cx.flatten(), cy.flatten()], 1)
+    centres = corners[::7] + 0.5
+    refined = torch.rand(60, 2, generator=g, dtype=torch.float64) * torch.tensor([w, h])
+    refined = torch.floor(refined * 4) / 4  # on the 1/4 px lattice of a level-2 refinement
+    xy = torch.cat([corners.double(), centres.double(), refined])
+    n = len(xy)
+    fp = torch.full((n, 4), 0.5, dtype=torch.float64)
+    quads = torch.tensor([0.25, 0.125, 0.25, 0.0], dtype=torch.float64)
+    fp[-60:] = quads[torch.randint(0, 4, (60, 4), generator=g)]
+    fp[-60:, 0] = 0.25  # never all zero
+    wt = (fp**2).sum(1)
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
+    ref = reference_splat(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp)
+    fast = splat(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    _compare(fast, ref)
+    assert abs(ref[4, 0, 4:-4, 4:-4] - 1.0).max() > 0  # not trivially uniform

@@ -301,6 +301,41 @@ def footprint_pieces(x_px, y_px, footprint, grid: int):
     )
 
 
+def _box_to_cells(piece, grid: int, h: int, wd: int):
+    """A table's impulses ``(phase, row, column, values)`` (rows and columns in its region, ``h`` x ``wd``)
+    with every box-phase impulse replaced by the cell impulses its box covers, each with its share."""
+    ph, ii, jj, pv = piece
+    G = grid
+    P = G * G
+    box = ph >= P
+    if not bool(box.any()):
+        yield piece
+        return
+    cell = torch.nonzero(~box).squeeze(1)
+    if cell.numel():
+        yield ph[cell], ii[cell], jj[cell], pv.index_select(1, cell)
+    for b, m in enumerate(BOX_CELLS):
+        sel = torch.nonzero((ph >= P * (1 + b)) & (ph < P * (2 + b))).squeeze(1)
+        if sel.numel() == 0:
+            continue
+        corner = ph[sel] - P * (1 + b)
+        cy, cx = torch.div(corner, G, rounding_mode="floor"), torch.remainder(corner, G)
+        i0, j0, v0 = ii[sel], jj[sel], pv.index_select(1, sel)
+        wts = _box_weights(m)
+        for ty, wy in wts:
+            ly = cy + ty
+            sy = torch.div(ly, G, rounding_mode="floor")
+            for tx, wx in wts:
+                lx = cx + tx
+                sx = torch.div(lx, G, rounding_mode="floor")
+                ni, nj = i0 + sy, j0 + sx
+                ok = torch.nonzero((ni >= 0) & (ni < h) & (nj >= 0) & (nj < wd)).squeeze(1)
+                if ok.numel() == 0:
+                    continue
+                nph = (ly - sy * G) * G + (lx - sx * G)
+                yield nph[ok], ni[ok], nj[ok], v0.index_select(1, ok).mul_(float(wy * wx))
+
+
 def footprint_reach(x_px, y_px, footprint):
     """The pixel rows and columns a set of footprints can touch: ``(imin, imax, jmin, jmax)`` ints."""
     q = torch.as_tensor(footprint)
@@ -604,11 +639,17 @@ def splat(
                 if clipped:
                     inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
                     vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
-                pieces.append((ph, (i - R0).mul_(wd).add_(j - C0), vals))
+                pieces.append((ph, i - R0, j - C0, vals))
             pos += b - a
         del idx, ti, tj
-        # Only the phases that hold impulses are convolved.
+        # Only the phases that hold impulses are convolved. Where box phases come on top of the cell
+        # phases (the tracer's corners beside its refined pixels), the boxes are split into their cells
+        # (the same light: a box table is the sum of those cell tables), so no more than G^2 are.
+        P = grid * grid
         hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
+        if bool((hold[:P] > 0).any()) and int((hold > 0).sum()) > P:
+            pieces = [q for p in pieces for q in _box_to_cells(p, grid, h, wd)]
+            hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
         used = torch.nonzero(hold).squeeze(1)
         U = int(used.numel())
         compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
@@ -618,8 +659,8 @@ def splat(
             work = None
             work = torch.empty(need, dtype=torch.float32, device=dev)
         imp = work[:need].view(N_BASE, U * h * wd).zero_()
-        for ph, cell, pv in pieces:
-            imp.index_add_(1, compact[ph].mul_(h * wd).add_(cell), pv)
+        for ph, ii, jj, pv in pieces:
+            imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
         del pieces
         kern = _cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         _convolve_table(
