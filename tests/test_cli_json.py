@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from cinelens.cli import app
@@ -131,3 +132,27 @@ def test_render_and_trace_share_the_folder_convention():
 
     assert default_output_folder("render", "shots/focus_pull.usda") == Path("render/focus_pull")
     assert default_output_folder("trace", "a/b/c.usdc") == Path("trace/c")
+
+
+def test_a_failed_frames_command_repeats_every_option_given_including_no_flags():
+    """The resume line names the options as given: a ``--no-x`` switch is repeated, not dropped."""
+    from typer.testing import CliRunner
+
+    from cinelens.cli._common import given_options
+
+    app = typer.Typer()
+    seen = {}
+
+    @app.command()
+    def cmd(
+        ctx: typer.Context,
+        inp: str,
+        preview: bool = typer.Option(True, "--preview/--no-preview"),
+        quick: bool = typer.Option(False, "--quick"),
+        size: int = typer.Option(3, "--size"),
+    ):
+        seen["args"] = given_options(ctx, {"inp"})
+
+    res = CliRunner().invoke(app, ["a.exr", "--no-preview", "--size", "5"])
+    assert res.exit_code == 0, res.output
+    assert seen["args"] == ["--no-preview", "--size", "5"]

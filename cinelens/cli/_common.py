@@ -315,3 +315,26 @@ def typed_metavar(command: str, name: str, flags: Iterable[str], annotation: obj
         return ARGUMENT_METAVARS[name]
     type_name = getattr(annotation, "__name__", str(annotation))
     return TYPE_METAVARS.get(type_name, "TEXT")
+
+
+def given_options(ctx, skip) -> list[str]:
+    """The options given on the command line (or the environment) to the command of ``ctx``, as
+    arguments to repeat it (``--flag``, ``--no-flag``, ``--option VALUE``), leaving out the names in
+    ``skip`` (its inputs, outputs, frames...)."""
+    args: list[str] = []
+    for p in ctx.command.params:
+        if p.name in skip or not p.opts:
+            continue
+        source = ctx.get_parameter_source(p.name)
+        if source is None or source.name not in ("COMMANDLINE", "ENVIRONMENT"):
+            continue
+        value = ctx.params.get(p.name)
+        flag = max(p.opts, key=len)
+        if getattr(p, "secondary_opts", None):  # --flag/--no-flag
+            args.append(p.opts[0] if value else p.secondary_opts[0])
+        elif getattr(p, "is_flag", False):
+            if value:
+                args.append(flag)
+        elif value is not None:
+            args += [flag, str(value)]
+    return args

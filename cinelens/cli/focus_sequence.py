@@ -15,7 +15,7 @@ import time
 import typer
 
 from cinelens import farm
-from cinelens.cli._common import print_result
+from cinelens.cli._common import given_options, print_result
 from cinelens.cli.app import failure_line
 from cinelens.cli.render import FramesFailed, _check_output_folder, _with_progress
 from cinelens.errors import OptionError
@@ -164,21 +164,5 @@ def _result(src, dst, done, skipped, failed, lines) -> dict:
 
 def _command(ctx) -> list[str]:
     """``cinelens focus`` and the options given on the command line (not the input, output, frames)."""
-    args = ["cinelens", "focus"]
     skip = {"input", "output", "frames", "resume", "overwrite", "quiet", "as_json"}
-    for p in ctx.command.params:
-        if p.name in skip or not p.opts:
-            continue
-        source = ctx.get_parameter_source(p.name)
-        if source is None or source.name not in ("COMMANDLINE", "ENVIRONMENT"):
-            continue
-        value = ctx.params.get(p.name)
-        flag = max(p.opts, key=len)
-        if getattr(p, "is_flag", False) and not getattr(p, "secondary_opts", None):
-            if value:
-                args.append(flag)
-        elif getattr(p, "secondary_opts", None):
-            args.append(p.opts[0] if value else p.secondary_opts[0])
-        elif value is not None:
-            args += [flag, str(value)]
-    return args
+    return ["cinelens", "focus", *given_options(ctx, skip)]

@@ -14,6 +14,7 @@ import typer
 from cinelens import farm
 from cinelens.cli._common import (
     default_output_folder,
+    given_options,
     parse_choice,
     parse_device,
     parse_number,
@@ -270,17 +271,5 @@ def _resume_command(ctx: typer.Context, shot: str, out_dir: Path, frames: list[f
     from cinelens.shot.frames import format_frames
 
     args = ["cinelens", "shot", "render", shot, "-o", str(out_dir), "--frames", format_frames(frames)]
-    for p in ctx.command.params:
-        if p.name in _NOT_REPEATED or not p.opts:
-            continue
-        source = ctx.get_parameter_source(p.name)
-        if source is None or source.name not in ("COMMANDLINE", "ENVIRONMENT"):
-            continue
-        value = ctx.params.get(p.name)
-        flag = max(p.opts, key=len)
-        if getattr(p, "is_flag", False):
-            if value:
-                args.append(flag)
-        elif value is not None:
-            args += [flag, str(value)]
+    args += given_options(ctx, _NOT_REPEATED)
     return shlex.join([*args, "--resume"])

@@ -405,11 +405,6 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     return out
 
 
-def erode(mask: torch.Tensor, r: int) -> torch.Tensor:
-    """Erosion of a (H, W) bool mask by a (2r+1) square (outside the mask counts as uncovered)."""
-    return ~dilate(~mask, r) if r > 0 else mask.clone()
-
-
 def dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     """Dilation of a (H, W) bool mask by a (2r+1) square, separably, by running sums (constant time per
     pixel whatever ``r``)."""

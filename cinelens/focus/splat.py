@@ -336,20 +336,6 @@ def _box_to_cells(piece, grid: int, h: int, wd: int):
                 yield nph[ok], ni[ok], nj[ok], v0.index_select(1, ok).mul_(float(wy * wx))
 
 
-def footprint_reach(x_px, y_px, footprint):
-    """The pixel rows and columns a set of footprints can touch: ``(imin, imax, jmin, jmax)`` ints."""
-    q = torch.as_tensor(footprint)
-    x = torch.as_tensor(x_px).double()
-    y = torch.as_tensor(y_px).double()
-    left = torch.maximum(q[:, 0], q[:, 2]).double()
-    right = torch.maximum(q[:, 1], q[:, 3]).double()
-    top = torch.maximum(q[:, 0], q[:, 1]).double()
-    bottom = torch.maximum(q[:, 2], q[:, 3]).double()
-    jmin, jmax = int(torch.floor((x - left).min())), int(torch.floor((x + right).max()))
-    imin, imax = int(torch.floor((y - top).min())), int(torch.floor((y + bottom).max()))
-    return imin, imax, jmin, jmax
-
-
 def interpolation(bank, depth_mm: torch.Tensor):
     """The two nearest tables and their weights ``(k0, k1, 1 - t, t)``; ``t`` snapped (:data:`T_SNAP`)."""
     k0, t = bank.lookup(depth_mm.double())
