@@ -116,6 +116,50 @@ def _box_cells(u0: torch.Tensor, u1: torch.Tensor):
     return first.long(), ov
 
 
+def _small_footprint_cells(x, y, q, grid: int):
+    """:func:`footprint_cells` for footprints whose quadrant squares are at most one cell wide (the
+    tracer's corners at any refinement): each lies in the 3 x 3 cells around the sample's, and its shares
+    of them are sums of the four quadrants' separable overlaps (fixed-size arrays, no per-piece search).
+    ``x, y`` (n,) px, ``q`` (n, 4) px; returns ``footprint_cells``'s ``(src, i, j, phase, frac)``."""
+    G = int(grid)
+    n = x.shape[0]
+    u, v = x * G, y * G
+    cu, cv = torch.floor(u), torch.floor(v)
+    du, dv = u - cu, v - cv  # position within the sample's cell, [0, 1)
+    s = q * G  # quadrant sides, cells: (x-, y-), (x+, y-), (x-, y+), (x+, y+)
+
+    def overlaps(d, side, negative):
+        """(3, n): a quadrant's overlap with cells -1, 0, +1 of the axis (cell units)."""
+        if negative:  # [d - side, d] within cells -1 and 0
+            return torch.stack([(side - d).clamp_(min=0.0), torch.minimum(d, side), torch.zeros_like(d)])
+        e = 1.0 - d  # [d, d + side] within cells 0 and +1
+        return torch.stack([torch.zeros_like(d), torch.minimum(e, side), (side - e).clamp_(min=0.0)])
+
+    area = None
+    for k, (sx, sy) in enumerate(((True, True), (False, True), (True, False), (False, False))):
+        ox = overlaps(du, s[:, k], sx)
+        oy = overlaps(dv, s[:, k], sy)
+        part = oy[:, None, :] * ox[None, :, :]  # (3, 3, n): rows dy, columns dx
+        area = part if area is None else area.add_(part)
+    area = area.reshape(9, n)
+    total = area.sum(dim=0)
+    frac = area / torch.where(total > 0, total, torch.ones_like(total))
+    point = total <= 0  # a footprint of zero area: all in its own cell
+    frac[4] = torch.where(point, torch.ones_like(total), frac[4])
+    t = torch.arange(-1, 2, device=x.device, dtype=torch.int64)
+    lu = cu.long()[None, :] + t[:, None]  # (3, n) lattice columns
+    lv = cv.long()[None, :] + t[:, None]
+    pj = torch.div(lu, G, rounding_mode="floor")
+    pi = torch.div(lv, G, rounding_mode="floor")
+    su, sv = lu - pj * G, lv - pi * G
+    i = pi[:, None, :].expand(3, 3, n).reshape(9, n)
+    j = pj[None, :, :].expand(3, 3, n).reshape(9, n)
+    phase = (sv[:, None, :] * G + su[None, :, :]).reshape(9, n)
+    nz = torch.nonzero(frac.view(-1) > 0).squeeze(1)
+    src = torch.remainder(nz, n)
+    return src, i.reshape(-1)[nz], j.reshape(-1)[nz], phase.reshape(-1)[nz], frac.view(-1)[nz]
+
+
 def footprint_cells(x_px, y_px, footprint, grid: int):
     """Split each sample's footprint exactly over the lattice cells (side ``1/grid`` px) it overlaps.
 
@@ -142,6 +186,15 @@ def footprint_cells(x_px, y_px, footprint, grid: int):
     q = torch.as_tensor(footprint, device=x.device).double()
     n = x.shape[0]
     dev = x.device
+    small = (q <= 1.0 / G).all(dim=1)
+    if n and bool(small.all()):
+        return _small_footprint_cells(x, y, q, G)
+    if bool(small.any()):  # the small ones the fast way, the others below
+        a = torch.nonzero(small).squeeze(1)
+        b = torch.nonzero(~small).squeeze(1)
+        one = _small_footprint_cells(x[a], y[a], q[a], G)
+        two = footprint_cells(x[b], y[b], q[b], G)
+        return (torch.cat([a[one[0]], b[two[0]]]),) + tuple(torch.cat([p, r]) for p, r in zip(one[1:], two[1:]))
     box = (q == q[:, :1]).all(dim=1)  # one centred box (the common case)
     parts = []  # (samples, x0, x1, y0, y1): boxes in px
     b = torch.nonzero(box).squeeze(1)
@@ -252,13 +305,22 @@ def _cropped(kern: torch.Tensor) -> torch.Tensor:
     return kern[..., c - r : c + r + 1, c - r : c + r + 1].contiguous()
 
 
-def box_impulses(x_px, y_px, footprint, grid: int):
-    """Which samples are one impulse of a box phase (:func:`phase_tables`), and that impulse.
+#: How a sample becomes table impulses (:func:`footprint_kinds`): split over the cells its footprint
+#: overlaps, one impulse of a box phase, or four bilinear impulses of box (or cell) phases.
+GENERAL, BOXED, BILINEAR = 0, 1, 2
 
-    A centred box of 1 or 2 cells (:data:`BOX_CELLS`) on a corner of the cell lattice is; any other
-    footprint is split over the cells it overlaps (:func:`footprint_cells`). Returns ``(boxed (N,) bool,
-    i (N,), j (N,), phase (N,))`` int64 (``i, j`` the pixel of the sample's position, ``phase`` -1 where not
-    boxed).
+
+def footprint_kinds(x_px, y_px, footprint, grid: int):
+    """How each sample becomes impulses of the table phases (:func:`phase_tables`), and its boxed impulse.
+
+    * ``BOXED``: a centred box of 1 or 2 cells (:data:`BOX_CELLS`) on a corner of the cell lattice is one
+      impulse of its box phase.
+    * ``BILINEAR``: such a box anywhere else (a motion path's points, a magnified pixel) is four impulses
+      (:func:`bilinear_corners`).
+    * ``GENERAL``: any other footprint is split over the cells it overlaps (:func:`footprint_cells`).
+
+    Returns ``(kind (N,), i (N,), j (N,), phase (N,))`` int64: ``i, j`` the pixel of the sample's position,
+    ``phase`` the boxed impulse's (-1 where not boxed).
     """
     G = int(grid)
     x = torch.as_tensor(x_px)
@@ -267,73 +329,152 @@ def box_impulses(x_px, y_px, footprint, grid: int):
     xg, yg = x * G, y * G  # exact: G is small and positions are far below 2^24 px
     fx, fy = torch.floor(xg), torch.floor(yg)
     q0 = q[:, 0]
-    boxed = (q[:, 1] == q0) & (q[:, 2] == q0) & (q[:, 3] == q0) & (xg == fx) & (yg == fy)
+    centred = (q[:, 1] == q0) & (q[:, 2] == q0) & (q[:, 3] == q0)
+    on_corner = (xg == fx) & (yg == fy)
     m = q0 * (2 * G)
-    kind = torch.full(m.shape, -1, dtype=torch.int64, device=x.device)
+    size = torch.full(m.shape, -1, dtype=torch.int64, device=x.device)
     for b, cells in enumerate(BOX_CELLS):
-        kind.masked_fill_(boxed & (m == cells), b)
-    boxed = kind >= 0
+        size.masked_fill_(centred & (m == cells), b)
+    boxed = (size >= 0) & on_corner
+    kind = torch.full(m.shape, GENERAL, dtype=torch.int64, device=x.device)
+    kind.masked_fill_(size >= 0, BILINEAR).masked_fill_(boxed, BOXED)
     j = torch.floor(x).long()
     i = torch.floor(y).long()
-    phase = (kind + 1).mul_(G * G).add_((fy.long() - i * G) * G).add_(fx.long() - j * G)
-    return boxed, i, j, phase.masked_fill_(~boxed, -1)
+    phase = (size + 1).mul_(G * G).add_((fy.long() - i * G) * G).add_(fx.long() - j * G)
+    return kind, i, j, phase.masked_fill_(~boxed, -1)
+
+
+def box_impulses(x_px, y_px, footprint, grid: int):
+    """Which samples are one impulse of a box phase (:func:`footprint_kinds`), and that impulse:
+    ``(boxed (N,) bool, i (N,), j (N,), phase (N,))`` int64 (``phase`` -1 where not boxed)."""
+    kind, i, j, phase = footprint_kinds(x_px, y_px, footprint, grid)
+    return kind == BOXED, i, j, phase
+
+
+def bilinear_corners(x_px, y_px, side_px, grid: int):
+    """Centred boxes of 1 or 2 cells' side anywhere on the film, as the first of their four bilinear
+    impulses (:func:`bilinear_impulses` makes all four).
+
+    A box's share of each cell is piecewise linear in its position, with breaks where its edges cross
+    cell boundaries: at the lattice's corners for a box of 2 cells, at the cells' centres for a box of
+    1 cell. Between two neighbouring break positions the share is therefore the linear interpolation of
+    the shares at the two, and in 2-D the bilinear one: a 2-cell box is the bilinear mix of the 2-cell box
+    phases at the four lattice corners around its centre, a 1-cell box that of the four cells whose centres
+    surround it (the same light as :func:`footprint_cells`'s split, in 4 impulses instead of up to 9).
+
+    Parameters
+    ----------
+    x_px, y_px : (n,) box centres, px.
+    side_px : (n,) box sides, px: ``1 / G`` or ``2 / G``.
+    grid : int, ``G``.
+
+    Returns
+    -------
+    i, j, phase : (n,) int64, pixel row, column and table phase of the corner (or cell) up and left of the
+        box's centre.
+    fy, fx : (n,) float32, the centre's position past it towards the next one, in [0, 1).
+    """
+    G = int(grid)
+    x = torch.as_tensor(x_px).double()
+    y = torch.as_tensor(y_px).double()
+    odd = torch.as_tensor(side_px, device=x.device).double() * G < 1.5  # a 1-cell box
+    half = odd.to(torch.float64) * 0.5
+
+    def axis(p):
+        u = p * G - half  # break positions at the integers of u
+        c = torch.floor(u)
+        lat = c.long()
+        pix = torch.div(lat, G, rounding_mode="floor")
+        return pix, lat - pix * G, (u - c).to(torch.float32)
+
+    j, sx, fx = axis(x)
+    i, sy, fy = axis(y)
+    box2 = G * G * (1 + BOX_CELLS.index(2))
+    phase = (sy * G + sx).add_(box2 * (~odd).long())
+    return i, j, phase, fy, fx
+
+
+def bilinear_impulses(i, j, phase, fy, fx, grid: int):
+    """The four impulses of each box of :func:`bilinear_corners` (its first corner ``i, j, phase`` and
+    fractions ``fy, fx``): ``(i, j, phase, weight)``, each (4, n) (weight float32; some may be 0; a box's
+    four sum to 1), ordered (0, 0), (0, 1), (1, 0), (1, 1) down and right of the first."""
+    G = int(grid)
+    sx = torch.remainder(phase, G)
+    sy = torch.remainder(torch.div(phase, G, rounding_mode="floor"), G)
+    base = phase - sy * G - sx
+    sx1 = sx + 1
+    cx = (sx1 >= G).long()
+    j1, sx1 = j + cx, sx1 - cx * G
+    sy1 = sy + 1
+    cy = (sy1 >= G).long()
+    i1, sy1 = i + cy, sy1 - cy * G
+    wx0, wy0 = 1.0 - fx, 1.0 - fy
+    ii = torch.stack([i, i, i1, i1])
+    jj = torch.stack([j, j1, j, j1])
+    ph = torch.stack([base + sy * G + sx, base + sy * G + sx1, base + sy1 * G + sx, base + sy1 * G + sx1])
+    w = torch.stack([wy0 * wx0, wy0 * fx, fy * wx0, fy * fx])
+    return ii, jj, ph, w
 
 
 def footprint_pieces(x_px, y_px, footprint, grid: int):
     """Each sample as impulses of the table phases: ``(src, i, j, phase, frac)`` as in
     :func:`footprint_cells` (``frac`` None when every sample is one boxed impulse, ``src`` then 0..N-1):
-    boxed samples (:func:`box_impulses`) first, then the cell pieces of the others."""
-    boxed, i, j, phase = box_impulses(x_px, y_px, footprint, grid)
-    if bool(boxed.all()):
+    boxed samples first, then the bilinear impulses of off-lattice boxes, then the cell pieces of the
+    others (:func:`footprint_kinds`)."""
+    kind, i, j, phase = footprint_kinds(x_px, y_px, footprint, grid)
+    if bool((kind == BOXED).all()):
         return torch.arange(i.shape[0], device=i.device), i, j, phase, None
-    sel = torch.nonzero(boxed).squeeze(1)
-    rest = torch.nonzero(~boxed).squeeze(1)
+    x, y = torch.as_tensor(x_px), torch.as_tensor(y_px)
     q = torch.as_tensor(footprint, device=i.device)
-    s2, i2, j2, p2, f2 = footprint_cells(
-        torch.as_tensor(x_px)[rest], torch.as_tensor(y_px)[rest], q[rest], grid
-    )
+    f64 = torch.float64
+    sel = torch.nonzero(kind == BOXED).squeeze(1)
+    src, ii, jj, ph, fr = [sel], [i[sel]], [j[sel]], [phase[sel]], [torch.ones(sel.shape[0], dtype=f64)]
+    bil = torch.nonzero(kind == BILINEAR).squeeze(1)
+    if bil.numel():
+        bi, bj, bp, bw = bilinear_impulses(*bilinear_corners(x[bil], y[bil], q[bil, 0] * 2, grid), grid)
+        nz = bw > 0
+        src.append(bil[None, :].expand_as(bw)[nz])
+        ii.append(bi[nz])
+        jj.append(bj[nz])
+        ph.append(bp[nz])
+        fr.append(bw[nz])
+    rest = torch.nonzero(kind == GENERAL).squeeze(1)
+    if rest.numel():
+        s2, i2, j2, p2, f2 = footprint_cells(x[rest], y[rest], q[rest], grid)
+        src.append(rest[s2])
+        ii.append(i2)
+        jj.append(j2)
+        ph.append(p2)
+        fr.append(f2)
     return (
-        torch.cat([sel, rest[s2]]),
-        torch.cat([i[sel], i2]),
-        torch.cat([j[sel], j2]),
-        torch.cat([phase[sel], p2]),
-        torch.cat([torch.ones(sel.shape[0], dtype=torch.float64, device=i.device), f2]),
+        torch.cat(src),
+        torch.cat(ii),
+        torch.cat(jj),
+        torch.cat(ph),
+        torch.cat([f.to(device=i.device) for f in fr]),
     )
 
 
-def _box_to_cells(piece, grid: int, h: int, wd: int):
-    """A table's impulses ``(phase, row, column, values)`` (rows and columns in its region, ``h`` x ``wd``)
-    with every box-phase impulse replaced by the cell impulses its box covers, each with its share."""
-    ph, ii, jj, pv = piece
-    G = grid
+def box_folds(grid: int) -> dict[int, list[tuple[int, int, int, float]]]:
+    """Each box phase (:func:`phase_tables`) as the cell phases its box covers: ``{phase: [(cell phase,
+    pixel row shift, pixel column shift, share), ...]}`` (an impulse of the box phase at pixel ``(i, j)``
+    is the same light as impulses ``share`` of those cell phases at ``(i + row shift, j + column
+    shift)``)."""
+    G = int(grid)
     P = G * G
-    box = ph >= P
-    if not bool(box.any()):
-        yield piece
-        return
-    cell = torch.nonzero(~box).squeeze(1)
-    if cell.numel():
-        yield ph[cell], ii[cell], jj[cell], pv.index_select(1, cell)
+    out = {}
     for b, m in enumerate(BOX_CELLS):
-        sel = torch.nonzero((ph >= P * (1 + b)) & (ph < P * (2 + b))).squeeze(1)
-        if sel.numel() == 0:
-            continue
-        corner = ph[sel] - P * (1 + b)
-        cy, cx = torch.div(corner, G, rounding_mode="floor"), torch.remainder(corner, G)
-        i0, j0, v0 = ii[sel], jj[sel], pv.index_select(1, sel)
         wts = _box_weights(m)
-        for ty, wy in wts:
-            ly = cy + ty
-            sy = torch.div(ly, G, rounding_mode="floor")
-            for tx, wx in wts:
-                lx = cx + tx
-                sx = torch.div(lx, G, rounding_mode="floor")
-                ni, nj = i0 + sy, j0 + sx
-                ok = torch.nonzero((ni >= 0) & (ni < h) & (nj >= 0) & (nj < wd)).squeeze(1)
-                if ok.numel() == 0:
-                    continue
-                nph = (ly - sy * G) * G + (lx - sx * G)
-                yield nph[ok], ni[ok], nj[ok], v0.index_select(1, ok).mul_(float(wy * wx))
+        for cy in range(G):
+            for cx in range(G):
+                pieces = []
+                for ty, wy in wts:
+                    sy, py = divmod(cy + ty, G)
+                    for tx, wx in wts:
+                        sx, px = divmod(cx + tx, G)
+                        pieces.append((py * G + px, sy, sx, float(wy * wx)))
+                out[P * (1 + b) + cy * G + cx] = pieces
+    return out
 
 
 def interpolation(bank, depth_mm: torch.Tensor):
@@ -533,20 +674,32 @@ def splat(
     P_all = phase_count(grid)
     chunk = max(1, int(chunk))
     # Pass 1, chunk by chunk: each sample's nearer table k0, interpolation weight t, and its impulse: pixel
-    # and box phase, or phase -1 for a footprint split over cells (found again per table).
+    # and box phase (an off-lattice box: its first bilinear corner, the other three made per table), or
+    # phase -1 for a footprint split over cells (found again per table).
     key_dtype = torch.int16 if K < 2**15 else torch.int32
     t_all = torch.empty(n, dtype=torch.float32, device=dev)
     key = torch.empty(n, dtype=key_dtype, device=dev)
     i_all = torch.empty(n, dtype=torch.int32, device=dev)
     j_all = torch.empty(n, dtype=torch.int32, device=dev)
     ph_all = torch.empty(n, dtype=torch.int16, device=dev)
+    fx_all = fy_all = bil_all = None  # off-lattice boxes: their bilinear fractions, and which they are
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
         k0, _, _, t = interpolation(bank, z[a:b])
         t_all[a:b], key[a:b] = t, k0
-        _, i, j, ph = box_impulses(x[a:b], y[a:b], fp[a:b], grid)
+        kind, i, j, ph = footprint_kinds(x[a:b], y[a:b], fp[a:b], grid)
+        bil = torch.nonzero(kind == BILINEAR).squeeze(1)
+        if bil.numel():  # its first corner, and a mark: the other three are made per table
+            if fx_all is None:
+                fx_all = torch.zeros(n, dtype=torch.float32, device=dev)
+                fy_all = torch.zeros(n, dtype=torch.float32, device=dev)
+                bil_all = torch.zeros(n, dtype=torch.bool, device=dev)
+            bi, bj, bp, fy, fx = bilinear_corners(x[a + bil], y[a + bil], fp[a + bil, 0] * 2, grid)
+            i[bil], j[bil], ph[bil] = bi, bj, bp
+            fx_all[a + bil], fy_all[a + bil] = fx, fy
+            bil_all[a + bil] = True
         i_all[a:b], j_all[a:b], ph_all[a:b] = i, j, ph
-    general = ph_all < 0
+    general = ph_all == -1
     # How far a split footprint reaches beyond its sample's pixel, px.
     reach = int(math.ceil(float(fp[general].max()))) + 1 if bool(general.any()) else 1
     # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
@@ -604,49 +757,38 @@ def splat(
                 ph = ph_all.index_select(0, cidx).long()
                 i = ti[pos + c0 - a : pos + c1 - a].long()
                 j = tj[pos + c0 - a : pos + c1 - a].long()
-                split = ph < 0
-                if bool(split.any()):
-                    rest = torch.nonzero(split).squeeze(1)
-                    keep = torch.nonzero(~split).squeeze(1)
-                    s2, i2, j2, p2, f2 = footprint_cells(
-                        x.index_select(0, cidx[rest]),
-                        y.index_select(0, cidx[rest]),
-                        fp.index_select(0, cidx[rest]),
-                        grid,
-                    )
-                    pv2 = vals.index_select(1, rest[s2]).mul_(f2.to(torch.float32))
-                    vals, i, j, ph = vals.index_select(1, keep), i[keep], j[keep], ph[keep]
-                    vals, i, j, ph = (
-                        torch.cat([vals, pv2], 1),
-                        torch.cat([i, i2]),
-                        torch.cat([j, j2]),
-                        torch.cat([ph, p2]),
-                    )
+                bil = None if bil_all is None else bil_all.index_select(0, cidx)
+                if bil is not None and bool(bil.any()):
+                    vals, i, j, ph, cidx = _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid)
+                if bool((ph < 0).any()):
+                    vals, i, j, ph = _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid)
                 if clipped:
                     inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
                     vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
                 pieces.append((ph, i - R0, j - C0, vals))
             pos += b - a
         del idx, ti, tj
-        # Only the phases that hold impulses are convolved. Where box phases come on top of the cell
-        # phases (the tracer's corners beside its refined pixels), the boxes are split into their cells
-        # (the same light: a box table is the sum of those cell tables), so no more than G^2 are.
+        # Only the phases that hold impulses are convolved. Where more phases than the G^2 cell phases hold
+        # impulses (box phases on top of cell phases: the tracer's corners beside its refined pixels, a
+        # moving sample's bilinear boxes), the box phases are folded into the cell phases they cover (the
+        # same light: a box table is the sum of those cell tables), so no more than G^2 are.
         P = grid * grid
         hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
-        if bool((hold[:P] > 0).any()) and int((hold > 0).sum()) > P:
-            pieces = [q for p in pieces for q in _box_to_cells(p, grid, h, wd)]
-            hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
-        used = torch.nonzero(hold).squeeze(1)
+        fold = int((hold > 0).sum()) > P
+        used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
         U = int(used.numel())
         compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
         compact[used] = torch.arange(U, device=dev)
-        need = N_BASE * U * h * wd
+        need = N_BASE * U * h * wd + (N_BASE * h * wd if fold else 0)
         if work is None or work.numel() < need:
             work = None
             work = torch.empty(need, dtype=torch.float32, device=dev)
-        imp = work[:need].view(N_BASE, U * h * wd).zero_()
-        for ph, ii, jj, pv in pieces:
-            imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
+        imp = work[: N_BASE * U * h * wd].view(N_BASE, U * h * wd).zero_()
+        if fold:
+            _fold_boxes(imp.view(N_BASE, U, h, wd), work[N_BASE * U * h * wd : need], pieces, hold, grid)
+        else:
+            for ph, ii, jj, pv in pieces:
+                imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
         del pieces
         kern = _cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         _convolve_table(
@@ -660,6 +802,87 @@ def splat(
             fft_dtype=fft_dtype,
         )
     return acc
+
+
+def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid):
+    """A chunk's impulses with each off-lattice box (``bil`` (n,) bool; ``i, j, ph`` its first corner)
+    replaced by its four bilinear impulses (:func:`bilinear_impulses`; zero shares left out). Returns the
+    impulses' ``(vals, i, j, ph, cidx)`` (``cidx`` the sample of each)."""
+    keep = torch.nonzero(~bil).squeeze(1)
+    sel = torch.nonzero(bil).squeeze(1)
+    src = cidx.index_select(0, sel)
+    bi, bj, bp, bw = bilinear_impulses(
+        i[sel], j[sel], ph[sel], fy_all.index_select(0, src), fx_all.index_select(0, src), grid
+    )
+    nz = torch.nonzero(bw.view(-1) > 0).squeeze(1)
+    cols = torch.remainder(nz, sel.shape[0])
+    bv = vals.index_select(1, sel.index_select(0, cols)).mul_(bw.view(-1)[nz].to(vals.dtype))
+    return (
+        torch.cat([vals.index_select(1, keep), bv], 1),
+        torch.cat([i[keep], bi.view(-1)[nz]]),
+        torch.cat([j[keep], bj.view(-1)[nz]]),
+        torch.cat([ph[keep], bp.view(-1)[nz]]),
+        torch.cat([cidx.index_select(0, keep), src.index_select(0, cols)]),
+    )
+
+
+def _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid):
+    """A chunk's impulses with every sample of phase -1 replaced by the cell pieces of its footprint.
+
+    ``vals`` (5, n) base values, ``i, j, ph`` (n,) pixel and phase (or mark) of the chunk's samples,
+    ``cidx`` (n,) their indices into ``x, y, fp``. Returns the impulses' ``(vals, i, j, ph)``."""
+    out_v, out_i, out_j, out_p = [], [], [], []
+    keep = torch.nonzero(ph >= 0).squeeze(1)
+    if keep.numel():
+        out_v.append(vals.index_select(1, keep))
+        out_i.append(i[keep])
+        out_j.append(j[keep])
+        out_p.append(ph[keep])
+    rest = torch.nonzero(ph == -1).squeeze(1)
+    if rest.numel():
+        src = cidx[rest]
+        s2, i2, j2, p2, f2 = footprint_cells(
+            x.index_select(0, src), y.index_select(0, src), fp.index_select(0, src), grid
+        )
+        out_v.append(vals.index_select(1, rest[s2]).mul_(f2.to(vals.dtype)))
+        out_i.append(i2)
+        out_j.append(j2)
+        out_p.append(p2)
+    return torch.cat(out_v, 1), torch.cat(out_i), torch.cat(out_j), torch.cat(out_p)
+
+
+_FOLDS: dict = {}
+
+
+def _fold_boxes(imp, scratch, pieces, hold, grid: int) -> None:
+    """Add a table's impulses ``pieces`` into the cell-phase impulse image ``imp`` (5, G^2, h, w) (zeroed),
+    each box phase's impulses folded into the cell phases its box covers (:func:`box_folds`): gathered
+    into ``scratch`` (5 h w values) one box phase at a time, then added shifted with each cell's share."""
+    P = grid * grid
+    _, _, h, wd = imp.shape
+    folds = _FOLDS.get(grid)
+    if folds is None:
+        folds = _FOLDS[grid] = box_folds(grid)
+    flat = imp.view(imp.shape[0], -1)
+    box_phases = [p for p in torch.nonzero(hold[P:]).squeeze(1).add(P).tolist()]
+    for ph, ii, jj, pv in pieces:
+        cell = ph < P
+        if bool(cell.all()):
+            flat.index_add_(1, ph.mul(h).add_(ii).mul_(wd).add_(jj), pv)
+        elif bool(cell.any()):
+            c = torch.nonzero(cell).squeeze(1)
+            flat.index_add_(1, ph[c].mul_(h).add_(ii[c]).mul_(wd).add_(jj[c]), pv.index_select(1, c))
+    tmp = scratch.view(imp.shape[0], h, wd)
+    for bp in box_phases:
+        tmp.zero_()
+        tflat = tmp.view(imp.shape[0], -1)
+        for ph, ii, jj, pv in pieces:
+            sel = torch.nonzero(ph == bp).squeeze(1)
+            if sel.numel():
+                tflat.index_add_(1, ii[sel].mul(wd).add_(jj[sel]), pv.index_select(1, sel))
+        for cp, sy, sx, share in folds[bp]:  # the box's light at (i, j) is its cells' at (i + sy, j + sx)
+            dst = imp[:, cp, max(sy, 0) : h + min(sy, 0), max(sx, 0) : wd + min(sx, 0)]
+            dst.add_(tmp[:, max(-sy, 0) : h + min(-sy, 0), max(-sx, 0) : wd + min(-sx, 0)], alpha=share)
 
 
 def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dtype):
