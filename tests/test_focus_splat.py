@@ -349,3 +349,31 @@ def test_fast_matches_reference_when_box_and_cell_phases_mix(method):
     fast = splat(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
     _compare(fast, ref)
     assert abs(ref[4, 0, 4:-4, 4:-4] - 1.0).max() > 0  # not trivially uniform
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+@pytest.mark.parametrize("mix", ["boxes", "boxes+cells"])
+def test_fast_matches_reference_on_off_lattice_boxes(method, mix):
+    """Motion paths' points and magnified pixels: 1- and 2-cell boxes anywhere on the film (the fast path's
+    four bilinear impulses each, folded into cells where cell pieces share the table), beside quadrant
+    footprints narrower than a cell and a few wider boxes (the general split)."""
+    g = torch.Generator().manual_seed(11)
+    h, w = 26, 31
+    n = 700
+    x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 8) - 4
+    y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 8) - 4
+    x[:50] = torch.round(x[:50] * 2) / 2  # some on the lattice in x only (a zero bilinear share)
+    side = torch.tensor([0.25, 0.5], dtype=torch.float64)[torch.randint(0, 2, (n,), generator=g)]
+    fp = side[:, None].expand(n, 4).clone()  # centred boxes of 1 and 2 cells (G = 2)
+    if mix == "boxes+cells":
+        fp[-150:] = torch.tensor([0.25, 0.125, 0.5, 0.0], dtype=torch.float64)[
+            torch.randint(0, 4, (150, 4), generator=g)
+        ]
+        fp[-150:, 1] = 0.125
+        fp[-20:] = 0.9  # wider than a cell
+    wt = (fp**2).sum(1)
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp)
+    fast = splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    _compare(fast, ref)

@@ -774,7 +774,7 @@ def splat(
         # same light: a box table is the sum of those cell tables), so no more than G^2 are.
         P = grid * grid
         hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
-        fold = int((hold > 0).sum()) > P
+        fold = _worth_folding(hold, grid, h, wd, int(tables[k].shape[-1]) // 2)
         used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
         U = int(used.numel())
         compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
@@ -849,6 +849,20 @@ def _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid):
         out_j.append(j2)
         out_p.append(p2)
     return torch.cat(out_v, 1), torch.cat(out_i), torch.cat(out_j), torch.cat(out_p)
+
+
+def _worth_folding(hold, grid: int, h: int, wd: int, r: int) -> bool:
+    """Whether to fold a table's box phases into its cell phases (:func:`_fold_boxes`): when more than the
+    ``G^2`` cell phases hold impulses and the convolutions it saves cost more than the folding (cost model:
+    a folded box phase is ~45 passes over the ``h x wd`` region, a phase's FFT ~6 transforms of the region
+    grown by the table's radius ``r``, ~1e-9 s per element either way)."""
+    P = grid * grid
+    U = int((hold > 0).sum())
+    if U <= P:
+        return False
+    boxes = int((hold[P:] > 0).sum())
+    a = _next_fast(h + 2 * r) * _next_fast(wd + 2 * r)
+    return boxes * 45.0 * h * wd < (U - P) * 6.0 * a * math.log2(max(a, 2))
 
 
 _FOLDS: dict = {}
