@@ -117,8 +117,11 @@ def ratio(num, den):
     return torch.where(den > 0, num / safe, torch.zeros_like(num))
 
 
-def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float):
-    """Accumulate and resolve into (premultiplied rgb (3, H, W), alpha (H, W), reached (H, W) bool)."""
+def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float, layers: list | None = None):
+    """Accumulate and resolve into (premultiplied rgb (3, H, W), alpha (H, W), reached (H, W) bool).
+
+    ``layers``: a list that ``mode="layered"`` appends each layer's own image to, front to back (see
+    :func:`_layered`); None (the default) keeps none."""
     if opts.mode == "paper":
         acc = accumulate(pts, bank, height, width, opts, z_ref, "denominator")
         num, opaque, den = _channels(acc, 0)
@@ -131,10 +134,14 @@ def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float):
             rgb = num
             alpha = opaque.mean(dim=0).clamp(0.0, 1.0)
         return rgb, alpha, den[0] > 0
-    return _layered(pts, bank, height, width, opts, z_ref)
+    return _layered(pts, bank, height, width, opts, z_ref, layers)
 
 
-def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float):
+def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
+    """The layered composite. With a list ``layers``, each layer's own image is appended to it, front to
+    back: ``(rgba (4, H, W) float32, premultiplied by its alpha a, depth (H, W) mm)``, the depth the
+    layer's pin-hole mean ``sum w a z / sum w a`` pushed and pulled out to every pixel (:func:`push_pull`),
+    so that ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
     dev = pts.depth.device
     if not bool((pts.alpha > 0).all()):
         pts = pts.select(pts.alpha > 0)  # transparent samples cover nothing and add no light
@@ -189,6 +196,9 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         reached = (den > 0).sum(dim=0).clamp_(min=1)
         a = (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
         out += trans * a * colour  # front-to-back "over"
+        if layers is not None:  # the layer's own image (a deep output), only when asked
+            z = push_pull(own[4:5], own[3])[0, M : M + height, M : M + width]
+            layers.append((torch.cat([a * colour, a[None]]), z))
         alpha += trans * a
         trans = trans * (1.0 - a)
         front = own[3].clone() if front is None else front.add_(own[3])

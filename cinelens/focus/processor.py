@@ -58,12 +58,17 @@ class FocusResult:
         Lens, film, mode and PSF values (JSON-serialisable), for the EXR header.
     bank : PsfBank
         The tables used.
+    layers : list of (torch.Tensor, torch.Tensor), or None
+        Only when asked (``layers=True``, ``mode="layered"``): per layer, front to back, its premultiplied
+        RGBA (4, H, W) float32 and its depth (H, W) float32 mm, whose front-to-back "over" is ``image``
+        (:mod:`cinelens.focus.deep_layers`); None otherwise.
     """
 
     rgb: torch.Tensor
     alpha: torch.Tensor
     metadata: dict[str, Any]
     bank: Any = None
+    layers: list | None = None
 
     @property
     def image(self) -> torch.Tensor:
@@ -106,17 +111,20 @@ class FocusProcessor:
         self.bank = bank
         self.bank_builder = bank_builder or _build_bank
 
-    def __call__(self, samples, camera: Camera, *, lens: Lens | None = None) -> FocusResult:
-        """Render ``samples`` (a SampleBuffer) through ``camera``'s lens (or ``lens``) onto its filmback."""
+    def __call__(
+        self, samples, camera: Camera, *, lens: Lens | None = None, layers: bool = False
+    ) -> FocusResult:
+        """Render ``samples`` (a SampleBuffer) through ``camera``'s lens (or ``lens``) onto its filmback;
+        with ``layers`` (``mode="layered"``) keep each layer's own image too (:attr:`FocusResult.layers`)."""
         if samples.device.type != "cpu":
-            return self._process(samples, camera, lens)
+            return self._process(samples, camera, lens, layers)
         with torch_threads(self.options.threads):
             if self.options.keep_memory:  # the next frame reuses this one's memory (see cinelens._heap)
                 retain_freed_memory()
             with reuse_freed_memory():  # no page faults for every large temporary
-                return self._process(samples, camera, lens)
+                return self._process(samples, camera, lens, layers)
 
-    def _process(self, samples, camera: Camera, lens: Lens | None) -> FocusResult:
+    def _process(self, samples, camera: Camera, lens: Lens | None, layers: bool = False) -> FocusResult:
         opts = self.options
         samples.validate("samples")
         if opts.mode == "paper" and len(samples) and bool((samples.layer > 0).any()):
@@ -179,9 +187,14 @@ class FocusProcessor:
             fp,
             samples.surface_id if src is None else samples.surface_id.index_select(0, src),
         )
-        rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref)
+        kept = [] if layers and opts.mode == "layered" else None
+        rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
             rgb_out, alpha = average_squares(rgb_out, alpha, valid, s)
+            if kept is not None:  # each layer's part of the squares' average (flattens to the average)
+                from cinelens.focus.deep_layers import visible_layers
+
+                kept = visible_layers(kept, s)
         meta = {
             "focal_length_mm": float(lens.focal_length_mm),
             "f_number": float(lens.f_number),
@@ -201,7 +214,7 @@ class FocusProcessor:
             "samples": len(samples),
             "alpha_premultiplied": True,
         }
-        return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank)
+        return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
 
 
 def _check_depths(samples, depths, focal_length_mm: float) -> None:
