@@ -124,6 +124,12 @@ def focus(
         None, "--preview", help="PNG preview path of one frame (default: the output with .png)."
     ),
     no_preview: bool = typer.Option(False, "--no-preview", help="Do not write PNG previews."),
+    deep_out: Path = typer.Option(
+        None,
+        "--deep-out",
+        help="Also write a deep EXR (R, G, B, A, Z in mm, ZBack): one sample per layer of the layered "
+        "composite per pixel, front to back, flattening to the output. One file, --mode layered.",
+    ),
     exposure: str = typer.Option("0", "--exposure", help="Exposure of the PNG preview, stops."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Cache PSF tables here."),
@@ -193,6 +199,8 @@ def focus(
         ),
     )
     in_pattern, out_pattern = FramePattern.parse(str(input)), FramePattern.parse(str(output))
+    if deep_out is not None:
+        _check_deep_out(deep_out, output, job.mode, in_pattern is not None or out_pattern is not None)
     if in_pattern is not None or out_pattern is not None:
         from cinelens.cli.focus_sequence import run_sequence
 
@@ -229,7 +237,7 @@ def focus(
                 "--frames", frames, "an input pattern, or one frame (the camera's time) with --camera"
             )
         frame = listed[0]
-    out = focus_file(input, output, job, frame=frame, preview_path=preview)
+    out = focus_file(input, output, job, frame=frame, preview_path=preview, deep_path=deep_out)
     s = out.summary
     text = (
         f"focus: {s['width']}x{s['height']}, {s['focal_length_mm']:g} mm f/{s['f_number']:g} focused at "
@@ -245,6 +253,7 @@ def focus(
         "input": str(input),
         "outputs": {
             "image": out.paths["exr"],
+            **({"deep": out.paths["deep"]} if "deep" in out.paths else {}),
             **({"preview": out.paths["png"]} if "png" in out.paths else {}),
         },
         "resolution": [s["width"], s["height"]],
@@ -258,5 +267,28 @@ def focus(
         "film": job.film,
         "mode": job.mode,
         "psf_tables": s["psf_tables"],
+        **({"deep": s["deep"]} if "deep" in s else {}),
     }
     print_result(as_json, text, result)
+
+
+def _check_deep_out(deep_out: Path, output: Path, mode: str, sequence: bool) -> None:
+    """``--deep-out``: a .exr file other than the output, of one frame, in the layered mode; its folder is
+    created if missing (one line naming what is wrong otherwise)."""
+    from cinelens.cli._common import ensure_folder
+
+    if sequence:
+        raise OptionError("--deep-out", str(deep_out), "one input file (--deep-out is single-frame only)")
+    if mode != "layered":
+        raise OptionError(
+            "--deep-out",
+            str(deep_out),
+            "--mode layered (paper mode's eq. (20) sum has no layers to keep apart)",
+        )
+    if deep_out.suffix.lower() != ".exr":
+        raise OptionError("--deep-out", str(deep_out), "a path ending in .exr")
+    if deep_out.resolve() == Path(output).resolve():
+        raise OptionError("--deep-out", str(deep_out), "a file other than -o/--output's")
+    if deep_out.is_dir():
+        raise InputError(f"--deep-out {deep_out}: is a directory")
+    ensure_folder(deep_out.parent, f"--deep-out {deep_out}: the directory")

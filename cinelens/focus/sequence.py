@@ -463,6 +463,7 @@ def focus_file(
     extra_metadata: dict | None = None,
     preview_path: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
+    deep_path: str | Path | None = None,
 ) -> FrameOutcome:
     """Refocus one file and write ``output_path`` (EXR: R, G, B, A + metadata) and its PNG preview.
 
@@ -480,6 +481,9 @@ def focus_file(
         The PNG preview (default: the output with ``.png``), when ``job.preview``.
     progress : callable, optional
         ``progress(stage)`` as each stage (read, focus, write) starts.
+    deep_path : path, optional
+        Also write the layered composite's layers as a deep EXR there (``job.mode`` "layered";
+        :mod:`cinelens.image.deep_out`), before the flat output.
 
     Returns
     -------
@@ -564,7 +568,7 @@ def focus_file(
     stage("focus")
     reused = BANK_STATS["reused"]
     try:
-        res = job.processor()(buf, cam)
+        res = job.processor()(buf, cam, layers=deep_path is not None)
     except BudgetError as err:  # the PSF bank's estimate: name what shaped it
         raise _located(err, job, path, lens_sources) from None
     rgba = res.image[0].permute(1, 2, 0).cpu().numpy()
@@ -595,8 +599,18 @@ def focus_file(
         meta["deep_input"] = {k: v for k, v in buf.metadata["deep_input"].items() if k != "channels"}
     meta.update(extra_metadata or {})
     output = Path(output_path)
+    deep_info = None
+    if deep_path is not None:  # first: a deep file that cannot be written leaves no flat one either
+        from cinelens.focus.deep_layers import deep_layers
+        from cinelens.image.deep_out import write_deep_layers
+
+        layers = deep_layers(res.layers or [], width, height)
+        write_deep_layers(deep_path, layers, meta)
+        deep_info = {"samples": len(layers), "layers": len(res.layers or [])}
     write_exr(output, {"R,G,B,A": rgba}, meta)  # atomic: the file appears whole or not at all
     out.paths["exr"] = str(output)
+    if deep_path is not None:
+        out.paths["deep"] = str(deep_path)
     if job.preview:
         pv = Path(preview_path) if preview_path else output.with_suffix(".png")
         pv.parent.mkdir(parents=True, exist_ok=True)  # like every output folder
@@ -614,6 +628,7 @@ def focus_file(
         "channels": meta.get("channels"),
         "psf_tables": len(res.bank.tables),
         "bank_reused": BANK_STATS["reused"] > reused,
+        **({"deep": deep_info} if deep_info is not None else {}),
         "seconds": round(time.perf_counter() - t0, 4),
     }
     return out
