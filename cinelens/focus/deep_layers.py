@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -74,7 +75,7 @@ def visible_layers(layers: list, s: int) -> list:
 
 @dataclass
 class DeepLayers:
-    """Deep samples of a frame, sorted front to back within each pixel (numpy-ready torch tensors, CPU).
+    """Deep samples of a frame, sorted front to back within each pixel (numpy arrays).
 
     Attributes
     ----------
@@ -92,57 +93,60 @@ class DeepLayers:
 
     width: int
     height: int
-    pixel: torch.Tensor
-    rgba: torch.Tensor
-    depth: torch.Tensor
-    layer: torch.Tensor
+    pixel: np.ndarray
+    rgba: np.ndarray
+    depth: np.ndarray
+    layer: np.ndarray
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
 
     @property
-    def counts(self) -> torch.Tensor:
+    def counts(self) -> np.ndarray:
         """(H * W,) int64 samples per pixel."""
-        return torch.bincount(self.pixel, minlength=self.width * self.height)
+        return np.bincount(self.pixel, minlength=self.width * self.height)
 
-    def flatten(self) -> torch.Tensor:
+    def flatten(self) -> np.ndarray:
         """OpenEXR's flattening, front-to-back "over" of each pixel's samples: (H, W, 4) float64."""
         n = len(self)
         counts = self.counts
-        first = torch.cumsum(counts, 0) - counts
-        rank = torch.arange(n) - first[self.pixel]
-        trans = torch.ones(self.width * self.height, dtype=torch.float64)
-        out = torch.zeros(self.width * self.height, 4, dtype=torch.float64)
-        rgba = self.rgba.double()
+        rank = np.arange(n) - (np.cumsum(counts) - counts)[self.pixel]
+        trans = np.ones(self.width * self.height)
+        out = np.zeros((self.width * self.height, 4))
+        rgba = self.rgba.astype(np.float64)
         for r in range(int(rank.max()) + 1 if n else 0):  # one pass per sample rank, vectorised over pixels
             at = rank == r
-            p = self.pixel[at]
+            p = self.pixel[at]  # one sample per pixel at each rank: no repeated index
             out[p] += trans[p, None] * rgba[at]
-            trans[p] = trans[p] * (1.0 - rgba[at, 3])
-        return out.view(self.height, self.width, 4)
+            trans[p] *= 1.0 - rgba[at, 3]
+        return out.reshape(self.height, self.width, 4)
 
 
 def deep_layers(layers: list, width: int, height: int) -> DeepLayers:
     """Each layer's sample in every pixel it adds anything to (alpha > 0 or any colour), front to back.
 
-    ``layers``: per layer, front to back, ``(rgba (4, H, W), depth (H, W) mm)``
+    ``layers``: per layer, front to back, ``(rgba (4, H, W), depth (H, W) mm)`` tensors
     (:attr:`cinelens.focus.processor.FocusResult.layers`). Within a pixel the samples are sorted by depth
     (the layers are disjoint depth ranges, so this is their order; ties keep it).
     """
     if not layers:
-        e = torch.zeros(0, dtype=torch.int64)
-        return DeepLayers(width, height, e, torch.zeros(0, 4), torch.zeros(0), e)
-    rgba = torch.stack([r.detach().float().cpu() for r, _ in layers])  # (L, 4, H, W)
-    depth = torch.stack([z.detach().float().cpu() for _, z in layers])  # (L, H, W)
+        e = np.zeros(0, np.int64)
+        return DeepLayers(width, height, e, np.zeros((0, 4), np.float32), np.zeros(0, np.float32), e)
+    rgba = torch.stack([r.detach().float() for r, _ in layers]).cpu().numpy()  # (L, 4, H, W)
+    depth = torch.stack([z.detach().float() for _, z in layers]).cpu().numpy()  # (L, H, W)
     if rgba.shape[-2:] != (height, width):
         raise ValueError(f"layers are {tuple(rgba.shape[-2:])}, the frame is {(height, width)}")
-    keep = (rgba[:, 3] > 0) | (rgba[:, 0:3] != 0).any(dim=1)  # (L, H, W)
-    k, i, j = torch.nonzero(keep, as_tuple=True)
+    keep = (rgba[:, 3] > 0) | (rgba[:, 0:3] != 0).any(axis=1)  # (L, H, W)
+    k, i, j = np.nonzero(keep)
     pix = i * width + j
     z = depth[k, i, j]
-    # front to back within each pixel: by depth, ties in layer order (stable sorts, last key first)
-    order = torch.argsort(k, stable=True)
-    order = order[torch.argsort(z[order], stable=True)]
-    order = order[torch.argsort(pix[order], stable=True)]
-    k, i, j, pix, z = k[order], i[order], j[order], pix[order], z[order]
-    return DeepLayers(width, height, pix, rgba[k, :, i, j].contiguous(), z.contiguous(), k)
+    order = np.lexsort((k, z, pix))  # by pixel, then depth, ties in layer order
+    k, i, j = k[order], i[order], j[order]
+    return DeepLayers(
+        width,
+        height,
+        pix[order].astype(np.int64),
+        np.ascontiguousarray(rgba[k, :, i, j], dtype=np.float32),
+        np.ascontiguousarray(z[order], dtype=np.float32),
+        k.astype(np.int64),
+    )

@@ -54,7 +54,7 @@ def write_deep_layers(
     path : path-like
         Target ``.exr``.
     deep : cinelens.focus.deep_layers.DeepLayers
-        The samples, sorted front to back within each pixel (``width``, ``height``, ``pixel`` (N,),
+        The samples, sorted front to back within each pixel (numpy: ``width``, ``height``, ``pixel`` (N,),
         ``rgba`` (N, 4) premultiplied, ``depth`` (N,) mm, ``layer`` (N,), ``counts`` (H * W,)).
     metadata : dict, optional
         Stored as the flat output's are (``cinelens:<key>``; standard attributes as given); the depth unit,
@@ -69,7 +69,7 @@ def write_deep_layers(
         ``path``.
     """
     W, H = int(deep.width), int(deep.height)
-    counts = deep.counts.numpy()
+    counts = deep.counts
     spec = oiio.ImageSpec(W, H, len(DEEP_OUT_CHANNELS), oiio.FLOAT)
     spec.channelnames = DEEP_OUT_CHANNELS
     spec.alpha_channel = 3
@@ -91,12 +91,12 @@ def write_deep_layers(
     dd.init(spec)
     nz = np.flatnonzero(counts)
     deque(map(dd.set_samples, nz.tolist(), counts[nz].tolist()), maxlen=0)
-    pix = deep.pixel.numpy()
+    pix = deep.pixel
     first = np.cumsum(counts) - counts
     sidx = np.arange(len(deep)) - first[pix]
     pl, sl = pix.tolist(), sidx.tolist()
-    rgba = deep.rgba.numpy().astype(np.float32)
-    z = deep.depth.numpy().astype(np.float32)
+    rgba = np.asarray(deep.rgba, np.float32)
+    z = np.asarray(deep.depth, np.float32)
     cols = (rgba[:, 0], rgba[:, 1], rgba[:, 2], rgba[:, 3], z, z)
     for c, vals in enumerate(cols):
         deque(map(dd.set_deep_value, pl, repeat(c), sl, vals.tolist()), maxlen=0)
