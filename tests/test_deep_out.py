@@ -256,3 +256,16 @@ def test_flat_input_deep_output_flattens_to_the_flat_output(tmp_path):
     np.testing.assert_allclose(flatten_oiio(tmp_path / "deep.exr"), flat, atol=1e-5, rtol=0)
     px = read_deep_image(tmp_path / "deep.exr")
     assert set(np.round(px.z[px.alpha > 0.5]).tolist()) == {NEAR_MM, FAR_MM}
+
+
+def test_focus_file_refuses_a_deep_output_in_paper_mode(tmp_path):
+    from cinelens.errors import OptionError
+    from cinelens.focus.sequence import FocusJob, focus_file
+
+    src = write_deep(tmp_path / "in.exr", {(0, 0): [(0.5, 0.5, 0.5, 1.0, FAR_MM)]})
+    job = FocusJob(
+        focal_length_mm=F_MM, f_number=N_STOP, focus_distance_mm=FAR_MM, mode="paper", preview=False
+    )
+    with pytest.raises(OptionError, match="layered"):
+        focus_file(src, tmp_path / "out.exr", job, deep_path=tmp_path / "d.exr")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.exr"]

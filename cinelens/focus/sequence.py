@@ -509,6 +509,8 @@ def focus_file(
             progress(name)
 
     path = str(input_path)
+    if deep_path is not None and job.mode != "layered":
+        raise OptionError("--deep-out", str(deep_path), "--mode layered (paper mode has no layers)")
     if not Path(path).is_file():
         raise ImageReadError(f"{path}: no such file")
     stage("read")
