@@ -194,7 +194,8 @@ def footprint_cells(x_px, y_px, footprint, grid: int):
         b = torch.nonzero(~small).squeeze(1)
         one = _small_footprint_cells(x[a], y[a], q[a], G)
         two = footprint_cells(x[b], y[b], q[b], G)
-        return (torch.cat([a[one[0]], b[two[0]]]),) + tuple(torch.cat([p, r]) for p, r in zip(one[1:], two[1:]))
+        rest = tuple(torch.cat([p, r]) for p, r in zip(one[1:], two[1:], strict=True))
+        return (torch.cat([a[one[0]], b[two[0]]]),) + rest
     box = (q == q[:, :1]).all(dim=1)  # one centred box (the common case)
     parts = []  # (samples, x0, x1, y0, y1): boxes in px
     b = torch.nonzero(box).squeeze(1)
