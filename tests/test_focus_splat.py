@@ -354,17 +354,17 @@ def test_fast_matches_reference_when_box_and_cell_phases_mix(method):
 @pytest.mark.parametrize("method", ["direct", "fft"])
 @pytest.mark.parametrize("mix", ["boxes", "boxes+cells"])
 def test_fast_matches_reference_on_off_lattice_boxes(method, mix):
-    """Motion paths' points and magnified pixels: 1- and 2-cell boxes anywhere on the film (the fast path's
-    four bilinear impulses each, folded into cells where cell pieces share the table), beside quadrant
-    footprints narrower than a cell and a few wider boxes (the general split)."""
+    """Motion paths' points and magnified pixels: 2-cell boxes and boxes of at most a cell anywhere on the
+    film (the fast path's four bilinear impulses each, folded into cells where cell pieces share the
+    table), beside quadrant footprints narrower than a cell and a few wider boxes (the general split)."""
     g = torch.Generator().manual_seed(11)
     h, w = 26, 31
     n = 700
     x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 8) - 4
     y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 8) - 4
     x[:50] = torch.round(x[:50] * 2) / 2  # some on the lattice in x only (a zero bilinear share)
-    side = torch.tensor([0.25, 0.5], dtype=torch.float64)[torch.randint(0, 2, (n,), generator=g)]
-    fp = side[:, None].expand(n, 4).clone()  # centred boxes of 1 and 2 cells (G = 2)
+    side = torch.tensor([0.25, 0.5, 0.1, 0.07], dtype=torch.float64)[torch.randint(0, 4, (n,), generator=g)]
+    fp = side[:, None].expand(n, 4).clone()  # centred boxes of 2, 1 and less than a cell (G = 2)
     if mix == "boxes+cells":
         fp[-150:] = torch.tensor([0.25, 0.125, 0.5, 0.0], dtype=torch.float64)[
             torch.randint(0, 4, (150, 4), generator=g)

@@ -316,8 +316,8 @@ def footprint_kinds(x_px, y_px, footprint, grid: int):
 
     * ``BOXED``: a centred box of 1 or 2 cells (:data:`BOX_CELLS`) on a corner of the cell lattice is one
       impulse of its box phase.
-    * ``BILINEAR``: such a box anywhere else (a motion path's points, a magnified pixel) is four impulses
-      (:func:`bilinear_corners`).
+    * ``BILINEAR``: such a box anywhere else (a motion path's points, a magnified pixel), or a centred box
+      narrower than a cell, is four impulses (:func:`bilinear_corners`).
     * ``GENERAL``: any other footprint is split over the cells it overlaps (:func:`footprint_cells`).
 
     Returns ``(kind (N,), i (N,), j (N,), phase (N,))`` int64: ``i, j`` the pixel of the sample's position,
@@ -338,7 +338,8 @@ def footprint_kinds(x_px, y_px, footprint, grid: int):
         size.masked_fill_(centred & (m == cells), b)
     boxed = (size >= 0) & on_corner
     kind = torch.full(m.shape, GENERAL, dtype=torch.int64, device=x.device)
-    kind.masked_fill_(size >= 0, BILINEAR).masked_fill_(boxed, BOXED)
+    small = centred & (m > 0) & (m <= 1)  # within two cells per axis wherever it lies
+    kind.masked_fill_((size >= 0) | small, BILINEAR).masked_fill_(boxed, BOXED)
     j = torch.floor(x).long()
     i = torch.floor(y).long()
     phase = (size + 1).mul_(G * G).add_((fy.long() - i * G) * G).add_(fx.long() - j * G)
@@ -353,20 +354,21 @@ def box_impulses(x_px, y_px, footprint, grid: int):
 
 
 def bilinear_corners(x_px, y_px, side_px, grid: int):
-    """Centred boxes of 1 or 2 cells' side anywhere on the film, as the first of their four bilinear
-    impulses (:func:`bilinear_impulses` makes all four).
+    """Centred boxes of 2 cells' side, or of at most 1 cell, anywhere on the film, as the first of their
+    four bilinear impulses (:func:`bilinear_impulses` makes all four).
 
     A box's share of each cell is piecewise linear in its position, with breaks where its edges cross
-    cell boundaries: at the lattice's corners for a box of 2 cells, at the cells' centres for a box of
-    1 cell. Between two neighbouring break positions the share is therefore the linear interpolation of
-    the shares at the two, and in 2-D the bilinear one: a 2-cell box is the bilinear mix of the 2-cell box
-    phases at the four lattice corners around its centre, a 1-cell box that of the four cells whose centres
-    surround it (the same light as :func:`footprint_cells`'s split, in 4 impulses instead of up to 9).
+    cell boundaries: at the lattice's corners for a box of 2 cells. Between two neighbouring corners the
+    share is therefore the linear interpolation of the shares at the two, and in 2-D the bilinear one: a
+    2-cell box is the bilinear mix of the 2-cell box phases at the four lattice corners around its centre
+    (the same light as :func:`footprint_cells`'s split, in 4 impulses instead of up to 9). A box of at most
+    one cell lies in at most two cells per axis, ``c`` and ``c + 1``: its shares of them are the weights
+    ``1 - f`` and ``f`` of the four cell phases.
 
     Parameters
     ----------
     x_px, y_px : (n,) box centres, px.
-    side_px : (n,) box sides, px: ``1 / G`` or ``2 / G``.
+    side_px : (n,) box sides, px: ``2 / G``, or in ``(0, 1 / G]``.
     grid : int, ``G``.
 
     Returns
@@ -378,15 +380,20 @@ def bilinear_corners(x_px, y_px, side_px, grid: int):
     G = int(grid)
     x = torch.as_tensor(x_px).double()
     y = torch.as_tensor(y_px).double()
-    odd = torch.as_tensor(side_px, device=x.device).double() * G < 1.5  # a 1-cell box
-    half = odd.to(torch.float64) * 0.5
+    m = torch.as_tensor(side_px, device=x.device).double() * G  # sides, cells
+    odd = m < 1.5  # at most one cell: cell phases
+    half = torch.where(odd, m * 0.5, torch.zeros_like(m))
+    safe = torch.where(odd, m, torch.ones_like(m))
 
     def axis(p):
-        u = p * G - half  # break positions at the integers of u
+        u = p * G - half  # a 2-cell box: its centre; a narrower one: its left (upper) edge
         c = torch.floor(u)
+        f = u - c
+        # the narrower box's share of cell c + 1: what lies past it (m - (1 - f), at least 0), over m
+        f = torch.where(odd, (m - (1.0 - f)).clamp_(min=0.0) / safe, f)
         lat = c.long()
         pix = torch.div(lat, G, rounding_mode="floor")
-        return pix, lat - pix * G, (u - c).to(torch.float32)
+        return pix, lat - pix * G, f.to(torch.float32)
 
     j, sx, fx = axis(x)
     i, sy, fy = axis(y)
