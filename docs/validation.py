@@ -56,38 +56,104 @@ PLANE_ID = 0
 EDGE_DEPTH_STEP = 0.02
 
 
-def shade_and_depth(o: torch.Tensor, d: torch.Tensor, textured: bool = True, with_id: bool = False):
-    """First hit of rays (N, 3) with the scene: colour (N, 3) and depth z (N,), float64; with ``with_id``
-    also the surface id (N,) int32 (:data:`PLANE_ID` for the plane, ``1 + k`` for ``SPHERES[k]``)."""
-    n = o.shape[0]
-    t_best = torch.full((n,), math.inf, dtype=torch.float64)
-    sid = torch.full((n,), PLANE_ID, dtype=torch.int32)
-    colour = torch.zeros(n, 3, dtype=torch.float64)
-    tp = (PLANE_Z - o[:, 2]) / d[:, 2]
-    hit = tp > 0
-    t_best = torch.where(hit, tp, t_best)
-    p = o + tp[:, None] * d
+#: The scenes. ``spheres`` (SPHERES's form), ``plane_z`` and ``plane``: the background's texture ("checker":
+#: PLANE_COLOURS in 60 mm squares; "waves": smooth stripes a fill cannot guess, see :func:`_plane_colour`).
+SCENES = {
+    "spheres": dict(spheres=SPHERES, plane_z=PLANE_Z, plane="checker", focus=FOCUS_MM),
+    # The deep comparison's textured scene: a background of fine smooth stripes (periods 5.8-8.5 px on the
+    # film at 192 px; smooth, so 4 x 4 pin-hole samples resolve it where it is sharp) behind a striped
+    # sphere at 500 mm and a small sphere at 380 mm whose silhouette overlaps the big one's (three surfaces
+    # along some rays: the 4-layer input has up to 2 hidden samples there). Focused on the background
+    # (blurred foreground over the texture) and on the big sphere (the reverse: the texture blurred
+    # behind a sharp silhouette).
+    "textured": dict(
+        spheres=[
+            ((18.0, -6.0, 500.0), 48.0, (0.85, 0.3, 0.15), (0.95, 0.85, 0.3)),
+            ((-22.0, 20.0, 380.0), 16.0, (0.2, 0.35, 0.9), (0.75, 0.9, 1.0)),
+        ],
+        plane_z=PLANE_Z,
+        plane="waves",
+        focus=(500.0, 1500.0),
+    ),
+}
+#: The "waves" background: per channel a sinusoid along x, y or the diagonal, period (mm on the plane).
+WAVE_PERIODS_MM = (22.0, 26.0, 32.0)
+
+
+def _plane_colour(p: torch.Tensor, plane: str, textured: bool) -> torch.Tensor:
+    """The background's colour (N, 3) at its points ``p`` (N, 3), mm."""
+    n = p.shape[0]
+    if plane == "waves":
+        if not textured:
+            return torch.full((n, 3), 0.5, dtype=torch.float64)
+        u = torch.stack([p[:, 0], p[:, 1], (p[:, 0] + p[:, 1]) / math.sqrt(2.0)], -1)
+        per = torch.tensor(WAVE_PERIODS_MM, dtype=torch.float64)
+        return 0.15 + 0.7 * (0.5 + 0.5 * torch.sin(2 * math.pi * u / per))
     chk = ((torch.floor(p[:, 0] / 60.0) + torch.floor(p[:, 1] / 60.0)) % 2) if textured else torch.zeros(n)
     ca, cb = (torch.tensor(c, dtype=torch.float64) for c in PLANE_COLOURS)
-    colour = torch.where(hit[:, None], ca + (cb - ca) * chk[:, None].double(), colour)
-    for k, (c, r, col_a, col_b) in enumerate(SPHERES):
+    return ca + (cb - ca) * chk[:, None].double()
+
+
+def surface_hits(o: torch.Tensor, d: torch.Tensor, textured: bool = True, scene: str = "spheres"):
+    """Every surface of ``SCENES[scene]`` along rays (N, 3) that a lens point can see, front to back:
+    ``(t, colour, sid)``, the ray parameters (S, N) float64 (inf: no hit), colours (S, N, 3) float64 and
+    surface ids (S, N) int32 (:data:`PLANE_ID` for the plane, ``1 + k`` for the k-th sphere), S the number
+    of surfaces, sorted by t along the first axis.
+
+    A sphere is seen at its entry point only (its far side faces away from every lens point outside it,
+    as the tracer's continued rays skip a closed object's exit)."""
+    sc = SCENES[scene]
+    n = o.shape[0]
+    ts, cols, ids = [], [], []
+    tp = (sc["plane_z"] - o[:, 2]) / d[:, 2]
+    ts.append(torch.where(tp > 0, tp, torch.full_like(tp, math.inf)))
+    cols.append(_plane_colour(o + tp[:, None] * d, sc["plane"], textured))
+    ids.append(torch.full((n,), PLANE_ID, dtype=torch.int32))
+    for k, (c, r, col_a, col_b) in enumerate(sc["spheres"]):
         c = torch.tensor(c, dtype=torch.float64)
         oc = o - c
         b = (oc * d).sum(-1)
         disc = b * b - ((oc * oc).sum(-1) - r * r)
-        ok = disc > 0
         t = -b - torch.sqrt(disc.clamp(min=0))
-        ok &= (t > 0) & (t < t_best)
-        t_best = torch.where(ok, t, t_best)
-        sid = torch.where(ok, torch.tensor(1 + k, dtype=torch.int32), sid)
+        ok = (disc > 0) & (t > 0)
+        ts.append(torch.where(ok, t, torch.full_like(t, math.inf)))
         q = o + t[:, None] * d - c
         stripe = (
             ((torch.floor((q[:, 1] + r) / (r / 4))) % 2) if textured else torch.zeros(n, dtype=torch.float64)
         )
         ca, cb = torch.tensor(col_a, dtype=torch.float64), torch.tensor(col_b, dtype=torch.float64)
-        colour = torch.where(ok[:, None], ca + (cb - ca) * stripe[:, None], colour)
-    depth = o[:, 2] + t_best * d[:, 2]
-    return (colour, depth, sid) if with_id else (colour, depth)
+        cols.append(ca + (cb - ca) * stripe[:, None])
+        ids.append(torch.full((n,), 1 + k, dtype=torch.int32))
+    t = torch.stack(ts)  # (S, N)
+    col = torch.stack(cols)  # (S, N, 3)
+    sid = torch.stack(ids)  # (S, N)
+    t, order = torch.sort(t, dim=0, stable=True)
+    col = torch.gather(col, 0, order[..., None].expand(-1, -1, 3))
+    sid = torch.gather(sid, 0, order)
+    return t, col, sid
+
+
+def shade_and_depth(
+    o: torch.Tensor,
+    d: torch.Tensor,
+    textured: bool = True,
+    with_id: bool = False,
+    scene: str = "spheres",
+    layer: int = 0,
+):
+    """The ``layer``-th surface (0: the first hit) along rays (N, 3): colour (N, 3) and depth z (N,),
+    float64 (inf where the ray meets fewer surfaces); with ``with_id`` also the surface id (N,) int32
+    (:data:`PLANE_ID` for the plane, ``1 + k`` for the scene's k-th sphere)."""
+    t, col, sid = surface_hits(o, d, textured, scene)
+    if layer >= t.shape[0]:
+        t_k = torch.full_like(t[0], math.inf)
+        col_k, sid_k = torch.zeros_like(col[0]), torch.full_like(sid[0], -1)
+    else:
+        t_k, col_k, sid_k = t[layer], col[layer], sid[layer]
+    hit = torch.isfinite(t_k)
+    colour = torch.where(hit[:, None], col_k, torch.zeros_like(col_k))
+    depth = o[:, 2] + t_k * d[:, 2]
+    return (colour, depth, sid_k) if with_id else (colour, depth)
 
 
 def film_to_dir(x_px, y_px, res, proj_mm):
@@ -97,7 +163,15 @@ def film_to_dir(x_px, y_px, res, proj_mm):
     return torch.stack([X, Y, torch.full_like(X, proj_mm)], -1)
 
 
-def ground_truth(res: int, focus_mm: float, film: str, spp: int, seed: int = 0, textured=True) -> np.ndarray:
+def ground_truth(
+    res: int,
+    focus_mm: float,
+    film: str,
+    spp: int,
+    seed: int = 0,
+    textured=True,
+    scene: str = "spheres",
+) -> np.ndarray:
     """Thin-lens distribution ray tracing: (res, res, 3) float64, the mean of ``spp`` rays per pixel."""
     g = torch.Generator().manual_seed(seed)
     V = F_MM * focus_mm / (focus_mm - F_MM)  # P&C 1981, eq. (1)
@@ -121,13 +195,22 @@ def ground_truth(res: int, focus_mm: float, film: str, spp: int, seed: int = 0, 
         L = torch.stack([rr * torch.cos(ph), rr * torch.sin(ph), torch.zeros_like(rr)], -1)
         d = P - L
         d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
-        c, _ = shade_and_depth(L, d, textured)
+        c, _ = shade_and_depth(L, d, textured, scene=scene)
         out += c
     return (out / spp).reshape(res, res, 3).numpy()
 
 
-def pinhole_samples(res: int, margin_px: int, textured=True, per_px: int = 4):
-    """``per_px`` x ``per_px`` pinhole samples per pixel over the frame plus a margin, as a SampleBuffer."""
+def pinhole_samples(
+    res: int, margin_px: int, textured=True, per_px: int = 4, scene: str = "spheres", layers: int = 1
+):
+    """``per_px`` x ``per_px`` pinhole samples per pixel over the frame plus a margin, as a SampleBuffer.
+
+    With ``layers`` > 1 also the surfaces behind each sample's first hit, up to ``layers - 1`` of them
+    (``SampleBuffer.layer`` 1, 2, ...), each with the film position, weight and default footprint of its
+    ray's first hit, as the tracer's hidden samples: every one is kept (the tracer keeps only those a lens
+    can uncover; the others lie under an opaque nearer layer and add nothing). The buffer holds the first
+    hits, then layer 1, layer 2, ...
+    """
     from cinelens.samples.buffer import SampleBuffer
 
     step = 1.0 / per_px
@@ -136,15 +219,23 @@ def pinhole_samples(res: int, margin_px: int, textured=True, per_px: int = 4):
     X, Y = X.flatten(), Y.flatten()
     d = film_to_dir(X, Y, res, F_MM)
     d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
-    c, z, sid = shade_and_depth(torch.zeros_like(d), d, textured, with_id=True)
+    o = torch.zeros_like(d)
+    xy = torch.stack([X, Y], 1)
+    parts = []
+    for k in range(layers):
+        c, z, sid = shade_and_depth(o, d, textured, with_id=True, scene=scene, layer=k)
+        keep = torch.isfinite(z) if k else torch.ones_like(z, dtype=torch.bool)
+        parts.append((xy[keep], c[keep], z[keep], sid[keep], torch.full((int(keep.sum()),), k)))
+    xy, c, z, sid, lay = (torch.cat(v) for v in zip(*parts, strict=True))
     return SampleBuffer(
-        torch.stack([X, Y], 1).float(),
+        xy.float(),
         c.float(),
         z.float(),
         sid,
         res,
         res,
-        weight=torch.full((len(X),), step * step),
+        weight=torch.full((len(z),), step * step),
+        layer=lay.to(torch.int32),
     )
 
 
@@ -156,13 +247,13 @@ def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
-def pinhole_depth(res: int, proj_mm: float) -> np.ndarray:
+def pinhole_depth(res: int, proj_mm: float, scene: str = "spheres") -> np.ndarray:
     """Depth z (mm) of the pin-hole ray through every pixel centre, film at ``proj_mm``: (res, res)."""
     s = torch.arange(res, dtype=torch.float64) + 0.5
     Y, X = torch.meshgrid(s, s, indexing="ij")
     d = film_to_dir(X.flatten(), Y.flatten(), res, proj_mm)
     d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
-    _, z = shade_and_depth(torch.zeros_like(d), d, textured=False)
+    _, z = shade_and_depth(torch.zeros_like(d), d, textured=False, scene=scene)
     return z.reshape(res, res).numpy()
 
 
@@ -227,15 +318,29 @@ def default_columns() -> dict[str, str]:
     return {"paper": f"paper, {att}", "layered": f"layered, {att}"}
 
 
-def _scene_key(res: int, spp: int) -> str:
+def _scene_key(res: int, spp: int, scene: str = "spheres") -> str:
     """What the ground truth depends on (the cache is reused only for the same key)."""
-    return json.dumps([res, spp, F_MM, N_STOP, GATE_MM, SPHERES, PLANE_Z, PLANE_COLOURS, FOCUS_MM])
+    if scene == "spheres":  # the key the cache had before there were other scenes
+        return json.dumps([res, spp, F_MM, N_STOP, GATE_MM, SPHERES, PLANE_Z, PLANE_COLOURS, FOCUS_MM])
+    return json.dumps([res, spp, F_MM, N_STOP, GATE_MM, scene, SCENES[scene], WAVE_PERIODS_MM])
 
 
-def cached_ground_truth(path: Path | None, res: int, spp: int) -> dict[str, np.ndarray]:
-    """The ground-truth images {"film focus": (res, res, 3)} of every setting, from ``path`` (.npz) when it
-    holds the same scene, resolution and spp, else rendered (and written to ``path``, atomically)."""
-    key = _scene_key(res, spp)
+def _cache_path(path: Path | None, scene: str, part: str) -> Path | None:
+    """The ground-truth cache of a scene and part: ``path`` for the modes' comparison, ``<stem>-deep-<scene>
+    .npz`` beside it for the deep one (its truth has more rays per pixel)."""
+    if path is None or part == "modes":
+        return path
+    return path.with_name(f"{path.stem}-{part}-{scene}.npz")
+
+
+def cached_ground_truth(
+    path: Path | None, res: int, spp: int, scene: str = "spheres", part: str = "modes"
+) -> dict[str, np.ndarray]:
+    """The ground-truth images {"film focus": (res, res, 3)} of every setting of ``SCENES[scene]``, from
+    ``path`` (.npz; the deep part's beside it, :func:`_cache_path`) when it holds the same scene,
+    resolution and spp, else rendered (and written there, atomically)."""
+    key = _scene_key(res, spp, scene)
+    path = _cache_path(path, scene, part)
     if path is not None and path.is_file():
         with np.load(path) as z:
             if str(z["key"]) == key:
@@ -243,9 +348,9 @@ def cached_ground_truth(path: Path | None, res: int, spp: int) -> dict[str, np.n
                 return {k: z[k] for k in z.files if k != "key"}
     gts, t0 = {}, time.time()
     for film in ("fixed-fov", "paper"):
-        for U in FOCUS_MM:
-            gts[f"{film} {U:g}"] = ground_truth(res, U, film, spp)
-            print(f"ground truth {film} {U:g} mm: {time.time() - t0:.1f} s", flush=True)
+        for U in SCENES[scene]["focus"]:
+            gts[f"{film} {U:g}"] = ground_truth(res, U, film, spp, scene=scene)
+            print(f"ground truth {scene} {film} {U:g} mm: {time.time() - t0:.1f} s", flush=True)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npz")
@@ -333,6 +438,220 @@ def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
         plt.close(fig)
 
 
+#: The deep comparison's inputs (:func:`deep_part`): the pin-hole image as a flat RGBA + Z file, and pin-hole
+#: samples with 1 (first hits), 2 and 4 layers.
+DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4")
+
+
+def write_flat_exr(path: Path, res: int, scene: str, per_px: int = 4) -> None:
+    """The pin-hole image as a compositor gets it from another renderer: a flat EXR of R, G, B (the
+    ``per_px`` x ``per_px`` pin-hole samples of each pixel box-filtered), A = 1 and Z (mm, the depth of
+    the ray through the pixel centre, one sample: depth is not filtered)."""
+    from cinelens.image import write_exr
+
+    buf = pinhole_samples(res, 0, per_px=per_px, scene=scene)
+    n = per_px * res
+    rgb = buf.rgb.reshape(n, n, 3).numpy().reshape(res, per_px, res, per_px, 3).mean(axis=(1, 3))
+    rgba = np.concatenate([rgb, np.ones((res, res, 1), np.float32)], -1)
+    write_exr(path, {"R,G,B,A": rgba, "Z": pinhole_depth(res, F_MM, scene).astype(np.float32)})
+
+
+def focus_flat(src: Path, dst: Path, focus_mm: float, film: str) -> tuple[np.ndarray, float]:
+    """``src`` through ``cinelens focus``'s file path in process (``focus_file``: the flat reader, its
+    border extension and mixed-pixel split, ``mode="layered"``): premultiplied RGB (H, W, 3) float64 and
+    the focus stage's seconds."""
+    from cinelens.focus.sequence import FocusJob, focus_file
+    from cinelens.image import read_exr
+
+    job = FocusJob(
+        focal_length_mm=F_MM,
+        f_number=N_STOP,
+        focus_distance_mm=focus_mm,
+        gate=f"{GATE_MM:g}",
+        depth_units="mm",
+        mode="layered",
+        film=film,
+        depth_attenuation=False,
+        preview=False,
+    )
+    outcome = focus_file(src, dst, job)
+    if outcome.status != "done":
+        raise RuntimeError(f"{src}: {outcome.error}")
+    img = read_exr(dst).pixels.astype(np.float64)
+    return img[..., :3], float(outcome.seconds.get("focus", math.nan))
+
+
+def _deep_sheet(scene: str, rows: list, images: dict, bands: dict, out: Path) -> None:
+    """One sheet per scene: rows = (film, focus), columns = truth, edge band, each input's result (titled
+    frame / edge-band PSNR) and the error of the flat and 4-layer results (x4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cinelens.image import to_display
+
+    cols = ["ground truth", "edge band", *DEEP_INPUTS, "|flat - truth| x4", "|deep 4 - truth| x4"]
+    keys = [(r["film"], r["focus_mm"]) for r in rows]
+    fig, axes = plt.subplots(len(keys), len(cols), figsize=(2.4 * len(cols), 2.6 * len(keys)), squeeze=False)
+    for r, (film, U) in enumerate(keys):
+        gt = images[(scene, film, U, "ground truth")]
+        band = bands[(scene, film, U)]
+        for c, name in enumerate(cols):
+            ax = axes[r, c]
+            if name == "ground truth":
+                ax.imshow(to_display(gt))
+                label = name
+            elif name == "edge band":
+                shown = to_display(gt).astype(np.float64)
+                shown[band] = 0.45 * shown[band] + 0.55 * np.array([255.0, 0.0, 255.0])
+                ax.imshow(shown.astype(np.uint8))
+                label = f"edge band ({100 * band.mean():.0f} %)"
+            elif name.startswith("|"):
+                which = name[1:].split(" -")[0]
+                err = np.abs(np.clip(images[(scene, film, U, which)], 0, 1) - np.clip(gt, 0, 1)).max(-1)
+                ax.imshow(np.clip(4 * err, 0, 1), cmap="magma", vmin=0, vmax=1)
+                label = name
+            else:
+                img = images[(scene, film, U, name)]
+                ax.imshow(to_display(img))
+                label = f"{name}: {psnr(img, gt):.1f} / {psnr(img, gt, band):.1f} dB"
+            ax.set_title(f"{label}\n{film}, focus {U:g} mm", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle(
+        f"scene {scene!r}: flat vs deep input to the layered mode, against distribution ray tracing "
+        f"(f/{N_STOP:g}, {F_MM:g} mm); PSNR frame / edge band",
+        fontsize=10,
+    )
+    fig.savefig(out / f"validation_deep_{scene}.png", dpi=80, bbox_inches="tight")
+    plt.close(fig)
+
+
+def deep_part(args, out: Path) -> dict:
+    """Flat vs deep input to the layered mode, scored against the ground truth (docs/validation.md, "Deep
+    input"): every scene of :data:`SCENES`, both films, each scene's focus distances; writes
+    ``results_deep.json`` (and the sheets) into ``out`` and returns it."""
+    import tempfile
+
+    from cinelens.camera import Camera, Filmback, Lens
+    from cinelens.focus import FocusProcessor
+    from cinelens.optics import coc_diameter
+
+    res, pitch = args.res, GATE_MM / args.res
+    cache = Path(args.gt_cache) if args.gt_cache else None
+    t_all = time.time()
+    rows, images, bands = [], {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for scene in SCENES:
+            gts = cached_ground_truth(cache, res, args.deep_spp, scene, "deep")
+            flat_src = Path(tmp) / f"{scene}.exr"
+            write_flat_exr(flat_src, res, scene, args.deep_per_px)
+            bufs = {}
+            for film in ("fixed-fov", "paper"):
+                for U in SCENES[scene]["focus"]:
+                    gt = gts[f"{film} {U:g}"]
+                    V = F_MM * U / (U - F_MM)  # P&C 1981, eq. (1)
+                    cmax = max(coc_diameter(z, U, F_MM, N_STOP, film=film) for z in (300.0, PLANE_Z)) / pitch
+                    margin = int(math.ceil(cmax / 2 + 2))
+                    depth = pinhole_depth(res, V if film == "paper" else F_MM, scene)
+                    r_band = max(
+                        coc_diameter(z, U, F_MM, N_STOP, film=film) for z in (depth.min(), depth.max())
+                    )
+                    r_band = r_band / pitch / 2
+                    band = edge_band(depth, r_band)
+                    bands[(scene, film, U)] = band
+                    images[(scene, film, U, "ground truth")] = gt
+                    cam = Camera(Lens(F_MM, N_STOP, U), Filmback(GATE_MM, GATE_MM, res, res))
+                    row = {
+                        "scene": scene,
+                        "film": film,
+                        "focus_mm": U,
+                        "band_radius_px": r_band,
+                        "band_fraction": float(band.mean()),
+                        "inputs": {},
+                    }
+                    for name in DEEP_INPUTS:
+                        if name == "flat":
+                            img, seconds = focus_flat(flat_src, Path(tmp) / "out.exr", U, film)
+                            n = res * res
+                            hidden = 0
+                        else:
+                            layers = int(name.split()[1])
+                            if (margin, layers) not in bufs:
+                                bufs[(margin, layers)] = pinhole_samples(
+                                    res, margin, per_px=args.deep_per_px, scene=scene, layers=layers
+                                )
+                            buf = bufs[(margin, layers)]
+                            t1 = time.time()
+                            result = FocusProcessor(film=film, mode="layered", depth_attenuation=False)(
+                                buf, cam
+                            )
+                            seconds = time.time() - t1
+                            img = premultiplied_and_straight(result)[0]
+                            n, hidden = len(buf), int((buf.layer > 0).sum())
+                        images[(scene, film, U, name)] = img
+                        row["inputs"][name] = {
+                            "frame": psnr(img, gt),
+                            "edge": psnr(img, gt, band),
+                            "seconds": seconds,
+                            "samples": n,
+                            "hidden_samples": hidden,
+                        }
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+    if not args.no_sheets:
+        for scene in SCENES:
+            _deep_sheet(scene, [r for r in rows if r["scene"] == scene], images, bands, out)
+    result = {
+        "res": res,
+        "spp": args.deep_spp,
+        "per_px": args.deep_per_px,
+        "commit": _commit(),
+        "mode": "layered, no 1/z²",
+        "hidden_kept": "all",
+        "scored": "premultiplied (frame, edge)",
+        "rows": rows,
+        "seconds": time.time() - t_all,
+    }
+    tmp = out / "results_deep.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, out / "results_deep.json")
+    return result
+
+
+def deep_tables(result: dict) -> str:
+    """Markdown tables of a ``results_deep.json``: PSNR over the whole frame and over the edge band per
+    input, and the focus processor's seconds."""
+    lines = []
+    for metric, title in (("frame", "whole frame"), ("edge", "edge band")):
+        lines += [f"PSNR over the {title}, dB (`layered`, no 1/z²):", ""]
+        head = " | ".join(DEEP_INPUTS)
+        extra = " | deep 4 − flat" if metric == "edge" else ""
+        lines += [
+            f"| scene | film | focus (mm) | {head}{extra} |",
+            "|" + " --- |" * (3 + len(DEEP_INPUTS) + bool(extra)),
+        ]
+        for r in result["rows"]:
+            v = [r["inputs"][n][metric] for n in DEEP_INPUTS]
+            cells = " | ".join(f"{x:.1f}" for x in v)
+            gain = f" | {v[-1] - v[0]:+.1f}" if extra else ""
+            lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells}{gain} |")
+        lines.append("")
+    lines += ["Samples (hidden) and focus seconds per input:", ""]
+    lines += [
+        f"| scene | film | focus (mm) | {' | '.join(DEEP_INPUTS)} |",
+        "|" + " --- |" * (3 + len(DEEP_INPUTS)),
+    ]
+    for r in result["rows"]:
+        cells = " | ".join(
+            f"{v['samples']:,} ({v['hidden_samples']:,}), {v['seconds']:.1f} s"
+            for v in (r["inputs"][n] for n in DEEP_INPUTS)
+        )
+        lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells} |")
+    return "\n".join(lines)
+
+
 def _commit() -> str | None:
     """The checkout's commit (short hash, "+" when the working tree differs), or None outside git."""
     try:
@@ -407,10 +726,27 @@ def main() -> None:
     ap.add_argument("--no-sheets", action="store_true", help="do not write the figures")
     ap.add_argument("--mitsuba-python", default=None)
     ap.add_argument("--tables", nargs=2, metavar=("BEFORE", "AFTER"), help="print the tables of two results")
+    ap.add_argument(
+        "--part",
+        choices=("all", "modes", "deep"),
+        default="all",
+        help="the modes' comparison (results.json), the deep-input one (results_deep.json) or both",
+    )
+    ap.add_argument("--deep-per-px", type=int, default=4, help="pin-hole samples per pixel side, deep part")
+    ap.add_argument(
+        "--deep-spp",
+        type=int,
+        default=1024,
+        help="rays per pixel of the deep part's truth (256 rays leave it noisy at about 45 dB)",
+    )
+    ap.add_argument("--deep-tables", metavar="RESULTS_DEEP", help="print the tables of a results_deep.json")
     args = ap.parse_args()
     if args.tables:
         before, after = (json.loads(Path(f).read_text()) for f in args.tables)
         print(tables(before, after))
+        return
+    if args.deep_tables:
+        print(deep_tables(json.loads(Path(args.deep_tables).read_text())))
         return
     # One thread, as the processor's own default: on a busy machine torch's intra-op threads wait on each
     # other (the tracer below took 7 x longer with 2 threads on a loaded 2-core machine).
@@ -422,6 +758,9 @@ def main() -> None:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.part == "deep":
+        deep_part(args, out)
+        return
     res = args.res
     pitch = GATE_MM / res
     rows = []
@@ -514,6 +853,8 @@ def main() -> None:
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, out / "results.json")
+    if args.part == "all":
+        deep_part(args, out)
 
 
 if __name__ == "__main__":

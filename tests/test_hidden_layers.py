@@ -13,7 +13,7 @@ from cinelens.cli.app import app
 from cinelens.errors import OptionError
 from cinelens.samples import CHANNELS, SampleBuffer, deepexr
 from cinelens.samples.deepexr import read_deep_exr, write_deep_exr
-from cinelens.scene.types import Frame, Light, Material, Primitive, Scene
+from cinelens.scene.types import Frame, Light, Material, Primitive, Scene, Texture
 from cinelens.trace import Tracer, paper_frame, resize_frame
 from cinelens.trace.paper import translate
 from cinelens.trace.tracer import EDGE_SLACK_PX
@@ -264,3 +264,131 @@ def test_shot_render_layers_option_and_shot_setting(tmp_path):
     assert not render(tmp_path / "d", "--layers", "1").layer.any()
     bad = CliRunner().invoke(app, ["shot", "render", str(path), "-o", str(tmp_path / "e"), "--layers", "17"])
     assert bad.exit_code == 2 and "--layers" in bad.output
+
+
+def _disc_over_texture(tmp_path, size=48):
+    """The two-plane scene with a textured plane in focus and a uniform disc out of focus, unlit: the
+    plane's colour is its texture (emissive), the disc's a constant (emissive), so a sample's colour is its
+    surface's radiance, the same towards every point of the lens, as in the thin-lens closed form."""
+    from cinelens.image import write_exr
+
+    n = 256  # texels across the 4000 mm plane (15.6 mm each: 0.78 px on the film at 1000 mm)
+    y, x = np.mgrid[0:n, 0:n].astype(np.float64)
+    tex = np.stack(
+        [0.2 + 0.15 * np.sin(x / 1.3), 0.3 + 0.4 * ((x // 3 + y // 3) % 2), 0.1 + 0.6 * (y % 7) / 7], -1
+    ).astype(np.float32)
+    path = write_exr(tmp_path / "tex.exr", {"R,G,B": tex})
+    fr = _two_planes(f_number=1.4, focus_mm=1000.0, size=size, light=False)
+    plane, disc = fr.scene.primitives
+    plane.material = Material(diffuse_color=np.zeros(3), emissive_color=Texture(str(path), color_space="raw"))
+    disc.material = Material(diffuse_color=np.zeros(3), emissive_color=np.array([0.9, 0.2, 0.1]))
+    return fr
+
+
+def _resolved(buf: SampleBuffer, mask: torch.Tensor, bank, size: int) -> torch.Tensor:
+    """The masked samples splatted alone through ``bank`` (the processor's own tables, at the samples'
+    depths): the accumulators (5, size, size) float64 (weighted premultiplied RGB, opacity, denominator)."""
+    from cinelens.focus.splat import splat
+
+    acc = splat(
+        buf.film_xy[mask, 0],
+        buf.film_xy[mask, 1],
+        buf.rgb[mask],
+        buf.depth[mask],
+        buf.weight[mask],
+        bank,
+        size,
+        size,
+        alpha=buf.alpha[mask],
+        footprint=buf.footprint[mask],
+        last="denominator",
+    )
+    return acc[:, 0].double()
+
+
+@pytest.fixture(scope="module")
+def traced_disc(tmp_path_factory):
+    """The disc over the textured plane traced with one hidden layer and focused by the layered mode, and
+    the thin-lens closed form ``out = FG b + P (1 - b)`` evaluated with the processor's own tables.
+
+    Through a thin lens the plane in focus is seen through the part of the lens the disc leaves open,
+    ``1 - b``, ``b`` the disc's film coverage blurred by its PSF (exact for an opaque plane occluder), and
+    the disc adds its colour times ``b``; ``P`` is the plane's sharp image. The PSF's own discretisation
+    (its tables, their sub-pixel phases, the samples' footprints) is kept out of the comparison by
+    evaluating ``b`` and ``P`` with the tables the processor used: ``b`` is the disc's first hits
+    splatted alone through its bank (eq. (20)'s denominator over them), ``P`` the plane's samples (its
+    first hits and the hidden samples behind the disc) splatted alone at their depth (in focus: each
+    spread over its footprint), normalised."""
+    from cinelens.focus import FocusProcessor
+
+    size = 48
+    fr = _disc_over_texture(tmp_path_factory.mktemp("tex"), size)
+    tr = Tracer(fr, layers=2, max_depth=0, shadows=False, ambient=0.0, overscan_px=8.0)
+    c_disc = float(tr.coc_px(torch.tensor([499.0])))
+    assert c_disc > 4.0  # the disc (its front cap at 499 mm) is blurred by a 4.8 px CoC radius
+    buf = tr.trace()
+    assert int((buf.layer == 1).sum()) > 0
+    res = FocusProcessor(mode="layered", film="fixed-fov")(buf, fr.camera)
+    got = res.rgb[0].permute(1, 2, 0).double()
+    is_disc = buf.surface_id == DISC_ID
+    disc_acc = _resolved(buf, is_disc, res.bank, size)
+    plane_acc = _resolved(buf, buf.surface_id == PLANE_ID, res.bank, size)
+    b = disc_acc[4]
+    fg = buf.rgb[is_disc][0].double()
+    assert torch.equal(buf.rgb[is_disc], buf.rgb[is_disc][:1].expand(int(is_disc.sum()), 3))  # uniform
+    P = plane_acc[:3].permute(1, 2, 0) / plane_acc[4].clamp_min(1e-12)[..., None]
+    want = fg * b[..., None] + P * (1 - b)[..., None]
+    # P is known where the plane's samples cover the pixel; deep inside the disc no hidden sample was kept
+    # (no lens point sees past it), and there b > 1 - 1e-4 (the plane there weighs less than 1e-4).
+    known = (plane_acc[4] > 1 - 1e-4) | (b > 1 - 1e-4)
+    assert known[8:-8, 8:-8].all()  # all but the frame's border, which the overscan's edge leaves partial
+    first = FocusProcessor(mode="layered", film="fixed-fov")(buf.select(buf.layer == 0), fr.camera)
+    r = (
+        (torch.arange(size) + 0.5 - size / 2)[None, :] ** 2
+        + (torch.arange(size) + 0.5 - size / 2)[:, None] ** 2
+    ).sqrt()
+    return dict(
+        got=got,
+        want=want,
+        b=b,
+        fg=fg,
+        P=P,
+        known=known,
+        span=float(want.max() - want.min()),
+        first=first.rgb[0].permute(1, 2, 0).double(),
+        radius_px=r,
+        disc_radius_px=30.0 * 50.0 / 500.0 / (9.0 / size),
+    )
+
+
+def test_traced_disc_over_textured_plane_is_the_thin_lens_closed_form(traced_disc):
+    t = traced_disc
+    got, want, b, fg, P, known, span = (t[k] for k in ("got", "want", "b", "fg", "P", "known", "span"))
+    # Everywhere the result is "over" of the disc's colour on the plane's real texture behind it: one
+    # opacity ``a`` per pixel explains all three channels.
+    d = fg - P
+    a = ((got - P) * d).sum(-1) / (d * d).sum(-1)
+    over = fg * a[..., None] + P * (1 - a[..., None])
+    assert float(((got - over).abs().max(-1).values / span)[known].max()) <= 1e-3
+    # Outside the disc's silhouette (its outer fringe, the open plane) that opacity is the closed form's.
+    err = (got - want).abs().max(-1).values / span
+    outside = known & (t["radius_px"] > t["disc_radius_px"] + 0.5)
+    assert float(err[outside].max()) <= 1e-3, float(err[outside].max())
+    # Inside it (the inner fringe) the disc layer's alpha is eq. (20) over the disc and a transparent
+    # complement placed at pixel centres, which does not tile the film exactly with the tracer's corner
+    # footprints (its denominator reaches 1.0055 here): up to 0.6 % below b.
+    assert float((a - b)[known].abs().max()) <= 6e-3
+    # The fringe on the disc shows the texture behind it: from first hits alone the composite guesses it.
+    err1 = (t["first"] - want).abs().max(-1).values / span
+    assert float(err1[known].max()) > 0.05, float(err1[known].max())
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the layered mode's transparent complement sits at pixel centres: with the tracer's corner "
+    "footprints the disc layer's alpha is up to 0.6 % low in the inner fringe (5e-3 of the range)",
+)
+def test_traced_disc_over_textured_plane_everywhere(traced_disc):
+    t = traced_disc
+    err = (t["got"] - t["want"]).abs().max(-1).values / t["span"]
+    assert float(err[t["known"]].max()) <= 1e-3
