@@ -83,7 +83,7 @@ def run(report) -> None:
         f"({len(flat)} samples); first hits {t['first hits']:.2f} s ({len(first.samples)} samples); "
         f"PSF banks built beforehand; best of {repeat}, interleaved",
     )
-    _shot_layers(report, dev, quick)
+    _shot_layers(report, dev, quick, 1 if quick else 2)
 
 
 def _edge_band(depth, radius_px: float):
@@ -117,7 +117,7 @@ def _psnr(a, b, mask) -> float:
     return 10 * math.log10(1.0 / max(float(err.mean()), 1e-12))
 
 
-def _shot_layers(report, dev, quick: bool) -> None:
+def _shot_layers(report, dev, quick: bool, repeat: int) -> None:
     """What 1, 2 and 4 layers change and cost on two shots at a small size: hidden samples, trace and focus
     time against the first hits, and the layered result in the edge band against the 4-layer one."""
     from pathlib import Path
@@ -141,9 +141,12 @@ def _shot_layers(report, dev, quick: bool) -> None:
         out, tt, tf, hid = {}, {}, {}, {}
         for layers in (1, 2, 4):
             tr = Tracer(frame, device=dev, layers=layers, overscan_px=margin)
-            tt[layers], _, res = _clock(tr.run)
+            tt[layers], _, res = min((_clock(tr.run) for _ in range(repeat)), key=lambda v: v[0])
             proc(res.samples, frame.camera)  # the bank
-            tf[layers], _, r = _clock(lambda p=proc, s=res.samples, c=frame.camera: p(s, c))
+            tf[layers], _, r = min(
+                (_clock(lambda p=proc, s=res.samples, c=frame.camera: p(s, c)) for _ in range(repeat)),
+                key=lambda v: v[0],
+            )
             out[layers] = r.rgb[0].cpu()
             hid[layers] = int((res.samples.layer > 0).sum())
             if layers == 1:
@@ -161,13 +164,13 @@ def _shot_layers(report, dev, quick: bool) -> None:
             f"{name} frame {t:g} at {w} px: trace time, layers 2 / 1 and 4 / 1",
             f"{tt[2] / tt[1]:.2f} / {tt[4] / tt[1]:.2f}",
             "x",
-            note=f"{tt[1]:.2f} s first hits, one run each",
+            note=f"{tt[1]:.2f} s first hits, best of {repeat}",
         )
         report.add(
             f"{name} frame {t:g} at {w} px: focus time, layers 2 / 1 and 4 / 1",
             f"{tf[2] / tf[1]:.2f} / {tf[4] / tf[1]:.2f}",
             "x",
-            note=f"{tf[1]:.2f} s first hits, mode layered, one run each",
+            note=f"{tf[1]:.2f} s first hits, mode layered, best of {repeat}",
         )
         report.add(
             f"{name} frame {t:g} at {w} px: edge band, layers 1 and 2 against 4",

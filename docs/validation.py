@@ -439,8 +439,10 @@ def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
 
 
 #: The deep comparison's inputs (:func:`deep_part`): the pin-hole image as a flat RGBA + Z file, and pin-hole
-#: samples with 1 (first hits), 2 and 4 layers.
-DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4")
+#: samples with 1 (first hits), 2 and 4 layers; "no fill": the 4 layers without the layered mode's
+#: continuation of farther layers under nearer ones (``hole_fill=False``: with every surface behind every
+#: sample at hand there is nothing to guess).
+DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4", "deep 4, no fill")
 
 
 def write_flat_exr(path: Path, res: int, scene: str, per_px: int = 4) -> None:
@@ -524,7 +526,7 @@ def _deep_sheet(scene: str, rows: list, images: dict, bands: dict, out: Path) ->
         f"(f/{N_STOP:g}, {F_MM:g} mm); PSNR frame / edge band",
         fontsize=10,
     )
-    fig.savefig(out / f"validation_deep_{scene}.png", dpi=80, bbox_inches="tight")
+    fig.savefig(out / f"validation_deep_{scene}.png", dpi=64, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -577,16 +579,19 @@ def deep_part(args, out: Path) -> dict:
                             n = res * res
                             hidden = 0
                         else:
-                            layers = int(name.split()[1])
+                            layers = int(name.split()[1].rstrip(","))
                             if (margin, layers) not in bufs:
                                 bufs[(margin, layers)] = pinhole_samples(
                                     res, margin, per_px=args.deep_per_px, scene=scene, layers=layers
                                 )
                             buf = bufs[(margin, layers)]
                             t1 = time.time()
-                            result = FocusProcessor(film=film, mode="layered", depth_attenuation=False)(
-                                buf, cam
-                            )
+                            result = FocusProcessor(
+                                film=film,
+                                mode="layered",
+                                depth_attenuation=False,
+                                hole_fill="no fill" not in name,
+                            )(buf, cam)
                             seconds = time.time() - t1
                             img = premultiplied_and_straight(result)[0]
                             n, hidden = len(buf), int((buf.layer > 0).sum())
@@ -594,6 +599,7 @@ def deep_part(args, out: Path) -> dict:
                         row["inputs"][name] = {
                             "frame": psnr(img, gt),
                             "edge": psnr(img, gt, band),
+                            "interior": psnr(img, gt, ~band),
                             "seconds": seconds,
                             "samples": n,
                             "hidden_samples": hidden,
@@ -624,7 +630,9 @@ def deep_tables(result: dict) -> str:
     """Markdown tables of a ``results_deep.json``: PSNR over the whole frame and over the edge band per
     input, and the focus processor's seconds."""
     lines = []
-    for metric, title in (("frame", "whole frame"), ("edge", "edge band")):
+    for metric, title in (("frame", "whole frame"), ("edge", "edge band"), ("interior", "rest of the frame")):
+        if metric not in result["rows"][0]["inputs"]["flat"]:
+            continue
         lines += [f"PSNR over the {title}, dB (`layered`, no 1/z²):", ""]
         head = " | ".join(DEEP_INPUTS)
         extra = " | deep 4 − flat" if metric == "edge" else ""
@@ -635,7 +643,7 @@ def deep_tables(result: dict) -> str:
         for r in result["rows"]:
             v = [r["inputs"][n][metric] for n in DEEP_INPUTS]
             cells = " | ".join(f"{x:.1f}" for x in v)
-            gain = f" | {v[-1] - v[0]:+.1f}" if extra else ""
+            gain = f" | {v[DEEP_INPUTS.index('deep 4')] - v[0]:+.1f}" if extra else ""
             lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells}{gain} |")
         lines.append("")
     lines += ["Samples (hidden) and focus seconds per input:", ""]
