@@ -71,17 +71,20 @@ def run(report) -> None:
     ) in inputs.values():  # warm-up: each depth range's PSF bank is built once and kept, as the CLI does
         proc(buf, cam)
     t = {k: float("inf") for k in inputs}
+    cpu = dict(t)
     for _ in range(repeat):
         for k, buf in inputs.items():
-            t[k] = min(t[k], _clock(lambda buf=buf: proc(buf, cam))[0])
+            w, c, _ = _clock(lambda buf=buf: proc(buf, cam))
+            t[k], cpu[k] = min(t[k], w), min(cpu[k], c)
     report.add(
         f"paper scene {n}x{n}: focus (layered), deep input (layers={LAYERS}) / flat input",
         t["deep"] / t["flat"],
         "x",
         target=1.5,
         note=f"{t['deep']:.2f} s ({len(inputs['deep'])} samples) vs {t['flat']:.2f} s flat "
-        f"({len(flat)} samples); first hits {t['first hits']:.2f} s ({len(first.samples)} samples); "
-        f"PSF banks built beforehand; best of {repeat}, interleaved",
+        f"({len(flat)} samples), CPU {cpu['deep'] / cpu['flat']:.2f}x; first hits {t['first hits']:.2f} s "
+        f"({len(first.samples)} samples), deep / first hits {t['deep'] / t['first hits']:.2f}x (CPU "
+        f"{cpu['deep'] / cpu['first hits']:.2f}x); PSF banks built beforehand; best of {repeat}, interleaved",
     )
     _shot_layers(report, dev, quick, 1 if quick else 2)
 
