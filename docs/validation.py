@@ -16,11 +16,18 @@ scores older checkouts too (``--out``/``--no-sheets`` keep their results apart);
 ground truth on disk between such runs, and ``--tables BEFORE AFTER`` prints the comparison tables of two
 results files.
 
+The deep part (:func:`deep_part`, ``--part deep``) feeds the layered mode a flat RGBA + Z EXR of the pin-hole
+image (through ``cinelens focus``'s file path) and pin-hole samples with 1, 2 and 4 layers (the surfaces
+behind each first hit, :func:`surface_hits`), on the spheres scene and a textured-background one
+(:data:`SCENES`), against a truth of ``--deep-spp`` rays per pixel; it writes ``results_deep.json``
+(``--deep-tables`` prints its tables) and ``validation_deep_<scene>.png``.
+
 Optional cross-check of the ground truth with Mitsuba 3 (``thinlens`` sensor, emissive shapes), when a
 Python with ``mitsuba`` is given: ``--mitsuba-python /path/to/python`` (never a dependency of cinelens).
 
 Usage: ``python docs/validation.py [--res 192] [--spp 256] [--out docs/validation] [--gt-cache FILE.npz]
-[--no-sheets]``; ``python docs/validation.py --tables BEFORE.json AFTER.json``
+[--no-sheets] [--part all|modes|deep] [--deep-spp 1024] [--deep-per-px 4]``; ``python docs/validation.py
+--tables BEFORE.json AFTER.json``; ``python docs/validation.py --deep-tables RESULTS_DEEP.json``
 """
 
 from __future__ import annotations

@@ -272,7 +272,7 @@ def _disc_over_texture(tmp_path, size=48):
     surface's radiance, the same towards every point of the lens, as in the thin-lens closed form."""
     from cinelens.image import write_exr
 
-    n = 256  # texels across the 4000 mm plane (15.6 mm each: 0.78 px on the film at 1000 mm)
+    n = 256  # texels across the 4000 mm plane (15.6 mm each: 4.2 px on the 48 px film at 1000 mm)
     y, x = np.mgrid[0:n, 0:n].astype(np.float64)
     tex = np.stack(
         [0.2 + 0.15 * np.sin(x / 1.3), 0.3 + 0.4 * ((x // 3 + y // 3) % 2), 0.1 + 0.6 * (y % 7) / 7], -1
