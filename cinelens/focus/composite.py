@@ -48,7 +48,8 @@ class Points:
     """The points the accumulation splats (samples, or the points of their motion paths), N first.
 
     x, y : (N,) raster position, px; rgb : (N, 3) premultiplied; depth : (N,) mm; weight : (N,) px^2;
-    alpha : (N,); footprint : (N, 4) px; surface_id : (N,) int.
+    alpha : (N,); footprint : (N, 4) px; surface_id : (N,) int; hidden : (N,) bool, a sample behind the
+    first hit of its ray or pixel (``SampleBuffer.layer > 0``).
     """
 
     x: torch.Tensor
@@ -59,6 +60,7 @@ class Points:
     alpha: torch.Tensor
     footprint: torch.Tensor
     surface_id: torch.Tensor
+    hidden: torch.Tensor
 
     def select(self, mask: torch.Tensor) -> Points:
         return Points(*(getattr(self, f.name)[mask] for f in fields(self)))
@@ -160,7 +162,9 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     # arithmetic, but 1 - trans cancels in float32 where the coverage is tiny (a = 8e-8 gives 6e-8).
     front = None  # nearer layers' pin-hole coverage on the working grid
     r_front = 0.0  # their largest CoC radius, px
-    for lo, hi in layer_ranges(pts, k0, radii, height, width, M):  # front to back
+    ranges = layer_ranges(pts, k0, radii, height, width, M)
+    seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
+    for n_layer, (lo, hi) in enumerate(ranges):  # front to back
         a0 = int(torch.searchsorted(k0, lo))
         a1 = int(torch.searchsorted(k0, hi, right=True))
         layer = pts.slice(a0, a1)
@@ -171,7 +175,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         fill = layer_fill(own, reach)
         parts = [layer]
         if opts.hole_fill and front is not None:
-            extra = continuation(layer, own, front, reach, M, fill)
+            extra = continuation(layer, own, front, reach, M, fill, None if seen is None else seen[n_layer])
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
@@ -311,16 +315,28 @@ def _virtual(
         alpha=torch.full((n,), float(opacity), dtype=layer.alpha.dtype, device=dev),
         footprint=torch.full((n, 4), 0.5, dtype=layer.footprint.dtype, device=dev),
         surface_id=torch.full((n,), -2, dtype=layer.surface_id.dtype, device=dev),
+        hidden=torch.zeros(n, dtype=torch.bool, device=dev),
     )
 
 
-def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px: int, pad: int, fill=None):
+def continuation(
+    layer: Points,
+    own: torch.Tensor,
+    front: torch.Tensor,
+    reach_px: int,
+    pad: int,
+    fill=None,
+    seen: torch.Tensor | None = None,
+):
     """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front``.
 
     One opaque sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers
     cover any of the pixel, with the film area the layer's own samples leave there, its colour and depth
     pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H', W') on the
-    working grid, ``pad`` px around the frame). Returns ``(points, area (H', W'))``, or None.
+    working grid, ``pad`` px around the frame). ``seen`` (H', W'): the part of each pixel where hidden
+    samples show what lies behind the nearer layers as deep as this layer (:func:`_seen_behind`): the
+    layer is not continued there (what is there was rendered: no guess). Returns ``(points, area (H',
+    W'))``, or None.
     """
     cov = own[3]
     near = dilate(cov > 0, reach_px)
@@ -328,8 +344,32 @@ def continuation(layer: Points, own: torch.Tensor, front: torch.Tensor, reach_px
     # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
     # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
     area = (1.0 - cov).clamp_(min=0.0) * (near & (front > 0))
+    if seen is not None:
+        area = area * (1.0 - seen).clamp_(min=0.0)
     pts = _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 1.0)
     return None if pts is None else (pts, area)
+
+
+def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
+    """Per layer (of ``ranges``, front to back), the pin-hole coverage (H', W') of the hidden samples in
+    it or behind it: where the tracer (or a deep image) looked past the nearer surfaces at least as deep
+    as the layer, so that what it shows there, or its absence, is rendered, not to be guessed. None when
+    the points hold no hidden samples (first hits only: the continuation guesses everywhere)."""
+    if not bool(pts.hidden.any()):
+        return None
+    out = [None] * len(ranges)
+    acc = None
+    for n in range(len(ranges) - 1, -1, -1):  # back to front: what lies in or behind each layer
+        lo, hi = ranges[n]
+        a0 = int(torch.searchsorted(k0, lo))
+        a1 = int(torch.searchsorted(k0, hi, right=True))
+        part = pts.slice(a0, a1)
+        part = part.select(part.hidden)
+        if len(part):
+            cov = pinhole(part, height, width, pad=pad)[3]
+            acc = cov if acc is None else acc.add_(cov)
+        out[n] = None if acc is None else acc.clamp(max=1.0)
+    return out
 
 
 def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int, fill=None):

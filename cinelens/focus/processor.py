@@ -186,6 +186,7 @@ class FocusProcessor:
             samples.alpha if src is None else samples.alpha.index_select(0, src),
             fp,
             samples.surface_id if src is None else samples.surface_id.index_select(0, src),
+            (samples.layer if src is None else samples.layer.index_select(0, src)) > 0,
         )
         kept = [] if layers and opts.mode == "layered" else None
         rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
