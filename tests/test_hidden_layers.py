@@ -383,12 +383,9 @@ def test_traced_disc_over_textured_plane_is_the_thin_lens_closed_form(traced_dis
     assert float(err1[known].max()) > 0.05, float(err1[known].max())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the layered mode's transparent complement sits at pixel centres: with the tracer's corner "
-    "footprints the disc layer's alpha is up to 0.6 % low in the inner fringe (5e-3 of the range)",
-)
 def test_traced_disc_over_textured_plane_everywhere(traced_disc):
+    """Everywhere, fringe included: the layer's complement tiles each cell with the tracer's corner
+    footprints (one transparent sample per sub-pixel cell), so the disc's alpha is the closed form's."""
     t = traced_disc
     err = (t["got"] - t["want"]).abs().max(-1).values / t["span"]
-    assert float(err[t["known"]].max()) <= 1e-3
+    assert float(err[t["known"]].max()) <= 1e-3, float(err[t["known"]].max())

@@ -171,16 +171,20 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
         own = pinhole(layer, height, width, pad=M)
         covered = own[3].clone()
+        cells = pinhole_cells(layer, height, width, pad=M)  # the same coverage, cell by cell
         reach = int(math.ceil(r_front + r_layer)) + 1
         fill = layer_fill(own, reach)
         parts = [layer]
         if opts.hole_fill and front is not None:
-            extra = continuation(layer, own, front, reach, M, fill, None if seen is None else seen[n_layer])
+            extra = continuation(
+                layer, own, front, reach, M, fill, None if seen is None else seen[n_layer], cells
+            )
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
+                cells += extra[2]
         # (the empty film must reach as far as the layer's own light does, and then its blur again)
-        rest = complement(layer, own, covered, 2 * int(math.ceil(r_layer)) + 1, M, fill)
+        rest = complement(layer, own, covered, 2 * int(math.ceil(r_layer)) + 1, M, fill, cells)
         if rest is not None:
             parts.append(rest)
         for extra_pts in parts[1:]:
@@ -289,31 +293,38 @@ def layer_fill(own: torch.Tensor, reach_px: int | None = None) -> torch.Tensor:
 
 
 def _virtual(
-    layer: Points, fill: torch.Tensor, area: torch.Tensor, pad: int, opacity: float
+    layer: Points, fill: torch.Tensor, area: torch.Tensor, pad: int, opacity: float, grid: int = 1
 ) -> Points | None:
-    """One sample per pixel of the working grid where ``area`` (H', W') > :data:`MIN_CONTINUATION`, with that
+    """One sample per pixel of the working grid (per cell, with ``grid`` G > 1: ``area`` is then
+    (G H', G W')) where ``area`` (H', W') > :data:`MIN_CONTINUATION` (its share, per cell), with that
     film area, the given opacity, and the colour and depth of the layer's pin-hole image ``own`` (5, H', W')
     pushed and pulled out to it. Positions in frame px (the grid starts ``pad`` px before the frame)."""
-    where = area > MIN_CONTINUATION
+    G = int(grid)
+    where = area > MIN_CONTINUATION / (G * G)
     if not bool(where.any()):
         return None
     depth = fill[3]
     ii, jj = torch.nonzero(where, as_tuple=True)
+    pi, pj = (
+        (ii, jj)
+        if G == 1
+        else (torch.div(ii, G, rounding_mode="floor"), torch.div(jj, G, rounding_mode="floor"))
+    )
     n = ii.numel()
     dev = area.device
     ref = layer.depth
     if opacity > 0:
-        rgb = fill[0:3, ii, jj].T.contiguous() * opacity
+        rgb = fill[0:3, pi, pj].T.contiguous() * opacity
     else:
         rgb = torch.zeros(n, 3, dtype=layer.rgb.dtype, device=dev)
     return Points(
-        x=(jj.to(ref.dtype) + (0.5 - pad)),
-        y=(ii.to(ref.dtype) + (0.5 - pad)),
+        x=((jj.to(ref.dtype) + 0.5) / G - pad),
+        y=((ii.to(ref.dtype) + 0.5) / G - pad),
         rgb=rgb.to(layer.rgb.dtype),
-        depth=depth[ii, jj].to(ref.dtype),
+        depth=depth[pi, pj].to(ref.dtype),
         weight=area[ii, jj].to(layer.weight.dtype),
         alpha=torch.full((n,), float(opacity), dtype=layer.alpha.dtype, device=dev),
-        footprint=torch.full((n, 4), 0.5, dtype=layer.footprint.dtype, device=dev),
+        footprint=torch.full((n, 4), 0.5 / G, dtype=layer.footprint.dtype, device=dev),
         surface_id=torch.full((n,), -2, dtype=layer.surface_id.dtype, device=dev),
         hidden=torch.zeros(n, dtype=torch.bool, device=dev),
     )
@@ -327,6 +338,7 @@ def continuation(
     pad: int,
     fill=None,
     seen: torch.Tensor | None = None,
+    cells: torch.Tensor | None = None,
 ):
     """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front``.
 
@@ -335,19 +347,28 @@ def continuation(
     pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H', W') on the
     working grid, ``pad`` px around the frame). ``seen`` (H', W'): the part of each pixel where hidden
     samples show what lies behind the nearer layers as deep as this layer (:func:`_seen_behind`): the
-    layer is not continued there (what is there was rendered: no guess). Returns ``(points, area (H',
-    W'))``, or None.
+    layer is not continued there (what is there was rendered: no guess). With ``cells`` (G H', G W'), the
+    layer's coverage on the sub-pixel cells (:func:`pinhole_cells`), one sample per cell, for the area
+    its cell leaves (so the layer, its continuation and its complement tile every cell). Returns
+    ``(points, area (H', W'), area per cell (G H', G W') or None)``, or None.
     """
     cov = own[3]
     near = dilate(cov > 0, reach_px)
     # Wherever a nearer layer covers any of a pixel, the layer is taken to continue under all of it that
     # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
     # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
-    area = (1.0 - cov).clamp_(min=0.0) * (near & (front > 0))
+    where = (near & (front > 0)).to(cov.dtype)
     if seen is not None:
-        area = area * (1.0 - seen).clamp_(min=0.0)
-    pts = _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 1.0)
-    return None if pts is None else (pts, area)
+        where = where * (1.0 - seen).clamp_(min=0.0)
+    fill = layer_fill(own) if fill is None else fill
+    if cells is None:
+        area = (1.0 - cov).clamp_(min=0.0) * where
+        pts = _virtual(layer, fill, area, pad, 1.0)
+        return None if pts is None else (pts, area, None)
+    area = (1.0 - cov).clamp_(min=0.0) * where
+    area_c = _cell_shares(cells, area)
+    pts = _virtual(layer, fill, area_c, pad, 1.0, grid=cells.shape[-1] // cov.shape[-1])
+    return None if pts is None else (pts, area, area_c)
 
 
 def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
@@ -372,14 +393,94 @@ def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int,
     return out
 
 
-def complement(layer: Points, own: torch.Tensor, covered: torch.Tensor, reach_px: int, pad: int, fill=None):
+def complement(
+    layer: Points,
+    own: torch.Tensor,
+    covered: torch.Tensor,
+    reach_px: int,
+    pad: int,
+    fill=None,
+    cells: torch.Tensor | None = None,
+):
     """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
     its own and continued samples, the film area ``1 - covered`` (their pin-hole coverage), opacity 0, at
     the layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives
-    its alpha: 1 inside, falling across a silhouette over the width of its blur."""
+    its alpha: 1 inside, falling across a silhouette over the width of its blur.
+
+    With ``cells`` (G H', G W'), the same coverage on the splat's sub-pixel cells (:func:`pinhole_cells`),
+    there is one transparent sample per cell, for the area its cell leaves: so the layer and its complement
+    tile each cell as they tile the film (a pixel half covered by the tracer's corner footprints is not
+    complemented by a box over the whole pixel, which would put the empty film's share in the wrong half).
+    """
     near = dilate(covered > 0, reach_px)  # around the continued samples too, as far as the layer blurs
+    fill = layer_fill(own) if fill is None else fill
+    if cells is None:
+        area = (1.0 - covered).clamp_(min=0.0) * near
+        return _virtual(layer, fill, area, pad, 0.0)
     area = (1.0 - covered).clamp_(min=0.0) * near
-    return _virtual(layer, layer_fill(own) if fill is None else fill, area, pad, 0.0)
+    return _virtual(
+        layer, fill, _cell_shares(cells, area), pad, 0.0, grid=cells.shape[-1] // covered.shape[-1]
+    )
+
+
+def _cell_shares(cells: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
+    """A per-pixel film area ``area`` (H', W') to be added, spread over each pixel's cells as they are
+    empty: cell ``c`` of a pixel gets ``area x e_c / sum e``, ``e_c = max(0, 1/G^2 - cells_c)`` (evenly
+    where no cell is empty). Where the footprints tile the film (``cells`` at most ``1/G^2``) that is
+    exactly each cell's empty part, so layer and added samples tile every cell; where they overlap (a
+    moving layer's smeared path points) the pixel still gets just ``area``. Returns (G H', G W')."""
+    G = cells.shape[-1] // area.shape[-1]
+    empty = (1.0 / (G * G) - cells).clamp_(min=0.0)
+    total = F.avg_pool2d(empty[None, None], G)[0, 0] * (G * G)
+    share = torch.where(
+        _to_cells(total, G, share=False) > 0,
+        empty / _to_cells(torch.where(total > 0, total, torch.ones_like(total)), G, share=False),
+        torch.full_like(empty, 1.0 / (G * G)),
+    )
+    return share * _to_cells(area, G, share=False)
+
+
+def _to_cells(img: torch.Tensor, grid: int, share: bool = True) -> torch.Tensor:
+    """A per-pixel (H', W') image on the cells (G H', G W'): each pixel's value shared equally among its
+    ``G^2`` cells (``share``), or repeated in each."""
+    out = img.repeat_interleave(grid, dim=-2).repeat_interleave(grid, dim=-1)
+    return out / (grid * grid) if share else out
+
+
+def pinhole_cells(
+    pts: Points, height: int, width: int, pad: int = 0, grid: int | None = None
+) -> torch.Tensor:
+    """The points' opaque film area ``w alpha`` on every cell of the splat's sub-pixel lattice (side 1/G px),
+    (G (H + 2 pad), G (W + 2 pad)): each footprint split exactly over the cells it overlaps
+    (:func:`cinelens.focus.splat.footprint_pieces`, box phases unfolded into their cells)."""
+    G = PINHOLE_GRID if grid is None else int(grid)
+    Hc, Wc = G * (height + 2 * pad), G * (width + 2 * pad)
+    out = torch.zeros(Hc * Wc, dtype=torch.float32, device=pts.depth.device)
+    if len(pts) == 0:
+        return out.view(Hc, Wc)
+    src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
+    wa = (pts.weight.to(torch.float32) * pts.alpha.to(torch.float32)).index_select(0, src)
+    if frac is not None:
+        wa = wa * frac.to(torch.float32)
+    P = G * G
+    folds = _splat.box_folds(G)
+    cy_l, cx_l, w_l = [], [], []
+    cell = ph < P
+    if bool(cell.any()):
+        c = torch.nonzero(cell).squeeze(1)
+        cy_l.append((i[c] + pad) * G + torch.div(ph[c], G, rounding_mode="floor"))
+        cx_l.append((j[c] + pad) * G + torch.remainder(ph[c], G))
+        w_l.append(wa[c])
+    for bp in torch.unique(ph[~cell]).tolist():
+        b = torch.nonzero(ph == bp).squeeze(1)
+        for cp, sy, sx, share in folds[bp]:
+            cy_l.append((i[b] + sy + pad) * G + cp // G)
+            cx_l.append((j[b] + sx + pad) * G + cp % G)
+            w_l.append(wa[b] * share)
+    cy, cx, wv = torch.cat(cy_l), torch.cat(cx_l), torch.cat(w_l)
+    ok = (cy >= 0) & (cy < Hc) & (cx >= 0) & (cx < Wc)
+    out.index_add_(0, (cy * Wc + cx)[ok], wv[ok])
+    return out.view(Hc, Wc)
 
 
 def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int, pad: int = 0):
