@@ -14,12 +14,50 @@ One module per job:
 * :mod:`.processor` — :class:`FocusProcessor`, which composes them.
 """
 
-from cinelens.focus.depth_spacing import depth_nodes
-from cinelens.focus.image_input import samples_from_image
-from cinelens.focus.options import DEFAULT_MODE, MODES, FocusOptions
-from cinelens.focus.processor import FocusProcessor, FocusResult
-from cinelens.focus.psf_bank import PsfBank, build_psf_bank, default_cache_dir, psf_table
-from cinelens.focus.psf_models import PSF_MODELS, PsfModel, PsfSpec, register_psf_model
+import importlib
+from typing import TYPE_CHECKING
+
+#: Where each public name lives. They are imported on first use (PEP 562): ``import cinelens.focus`` or
+#: one light submodule (``options``) does not pay for torch, scipy and the PSF models.
+_NAMES = {
+    "depth_nodes": "depth_spacing",
+    "samples_from_image": "image_input",
+    "DEFAULT_MODE": "options",
+    "MODES": "options",
+    "FocusOptions": "options",
+    "FocusProcessor": "processor",
+    "FocusResult": "processor",
+    "PsfBank": "psf_bank",
+    "build_psf_bank": "psf_bank",
+    "default_cache_dir": "psf_bank",
+    "psf_table": "psf_bank",
+    "PSF_MODELS": "psf_models",
+    "PsfModel": "psf_models",
+    "PsfSpec": "psf_models",
+    "register_psf_model": "psf_models",
+}
+
+if TYPE_CHECKING:
+    from cinelens.focus.depth_spacing import depth_nodes
+    from cinelens.focus.image_input import samples_from_image
+    from cinelens.focus.options import DEFAULT_MODE, MODES, FocusOptions
+    from cinelens.focus.processor import FocusProcessor, FocusResult
+    from cinelens.focus.psf_bank import PsfBank, build_psf_bank, default_cache_dir, psf_table
+    from cinelens.focus.psf_models import PSF_MODELS, PsfModel, PsfSpec, register_psf_model
+
+
+def __getattr__(name: str):
+    module = _NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + list(_NAMES))
+
 
 __all__ = [
     "DEFAULT_MODE",

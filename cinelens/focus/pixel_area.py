@@ -13,7 +13,6 @@ covers [j, j+1) x [i, i+1), +y down).
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
 
 
 def _quadrant_area(x: np.ndarray, y: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -91,4 +90,6 @@ def annulus_weights(edges: np.ndarray, half: int, ox: float, oy: float):
     cols = m[:-1][keep[:-1]]
     vals = d_area[keep[:-1]]
     size = (2 * half + 1) ** 2
+    from scipy import sparse  # here: scipy's start-up only where a table is built
+
     return sparse.csr_matrix((vals, (rows, cols)), shape=(size, m_count))

@@ -34,7 +34,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
-from scipy.special import erf
 
 from cinelens.camera import Lens
 from cinelens.errors import OptionError
@@ -358,6 +357,8 @@ class GaussianModel(PsfModel):
         return np.asarray(coc_px, dtype=np.float64) / 2.0 * math.sqrt(2.0 * math.log(1.0 / energy_tol)) + 1.0
 
     def tables(self, specs, offsets, *, energy_tol, radial_step_px, max_radius_px=math.inf):
+        from scipy.special import erf  # here: scipy's start-up only where a table is built
+
         out = []
         for s in specs:
             sig = self.sigma_px(s)

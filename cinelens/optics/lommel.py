@@ -27,7 +27,6 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from scipy import special
 
 from cinelens.budget import check_memory, format_number
 from cinelens.errors import OptionError
@@ -48,6 +47,14 @@ _CHUNK = 16384  # points per vectorised batch (keeps the working arrays in cache
 # intensities
 
 
+def _special():
+    """scipy.special, imported on first use: its start-up (a few tenths of a second) is paid only by
+    a process that computes a PSF, not by one that loads its tables from the cache."""
+    from scipy import special
+
+    return special
+
+
 def airy_intensity(v):
     """The in-focus (Airy) pattern ``[2 J1(v) / v]^2``, normalised to 1 at v = 0.
 
@@ -65,7 +72,8 @@ def airy_intensity(v):
     ref, (va,) = to_numpy(v)
     va = np.abs(va)
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(va < 1e-6, 1.0 - va * va / 4.0, (2.0 * special.j1(va) / np.where(va == 0, 1, va)) ** 2)
+        j1 = _special().j1(va)
+        out = np.where(va < 1e-6, 1.0 - va * va / 4.0, (2.0 * j1 / np.where(va == 0, 1, va)) ** 2)
     return from_numpy(out, ref, np.ndim(v) == 0 and ref is None)
 
 
@@ -118,7 +126,7 @@ def lommel_intensity(u, v, *, tol: float = 1e-10):
 
     out[tiny_v] = np.sinc(ua[tiny_v] / (4.0 * np.pi)) ** 2  # P&C 1981, eq. (19)
     vz = va[zero_u]
-    out[zero_u] = (2.0 * special.j1(vz) / vz) ** 2  # eq. (12)
+    out[zero_u] = (2.0 * _special().j1(vz) / vz) ** 2  # eq. (12)
     if small.any():
         out[small] = _lommel_quadrature(ua[small], va[small])
     if rest.any():
@@ -132,7 +140,7 @@ def _lommel_quadrature(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     rho = 0.5 * (_GL_X + 1.0)
     w = 0.5 * _GL_W
     arg = u[:, None] * rho[None, :] ** 2 / 2.0
-    j0 = special.j0(v[:, None] * rho[None, :])
+    j0 = _special().j0(v[:, None] * rho[None, :])
     re = 2.0 * np.sum(w * j0 * np.cos(arg) * rho, axis=1)
     im = 2.0 * np.sum(w * j0 * np.sin(arg) * rho, axis=1)
     return re * re + im * im
@@ -211,9 +219,9 @@ def _sums_forward(t, v, m_stop):
     Points are sorted by ``m_stop``; each leaves the working slice once its terms are done.
     """
     n = t.size
-    fa = special.j0(v)  # J_(m-1), m odd
+    fa = _special().j0(v)  # J_(m-1), m odd
     j0 = fa.copy()
-    fb = special.j1(v)  # J_m
+    fb = _special().j1(v)  # J_m
     s1 = t * fb
     e2 = np.zeros(n)
     w = np.ones(n)  # (-1)^k t^(2k)
@@ -296,7 +304,7 @@ def _sums_miller(t, v, m_start):
 def encircled_energy_airy(v):
     """Fraction of the Airy pattern's energy inside radius v: ``1 - J0(v)^2 - J1(v)^2`` (Rayleigh)."""
     ref, (va,) = to_numpy(v)
-    out = 1.0 - special.j0(va) ** 2 - special.j1(va) ** 2
+    out = 1.0 - _special().j0(va) ** 2 - _special().j1(va) ** 2
     return from_numpy(out, ref, np.ndim(v) == 0 and ref is None)
 
 

@@ -17,10 +17,12 @@ import functools
 import math
 import sys
 import warnings
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from cinelens.errors import OptionError
+
+if TYPE_CHECKING:  # numpy is imported where it is used: cinelens.optics stays free of its start-up
+    import numpy as np
 
 #: The default wavelength, nm (the paper's monochromatic case; green). Pattern scales and star
 #: spacings are stated at this wavelength.
@@ -54,6 +56,8 @@ def check_wavelength(name: str, value) -> float:
 
 def band_wavelengths(band_nm: tuple[float, float, float] = VISIBLE_BAND_NM) -> np.ndarray:
     """Wavelengths ``start, start + step, ..., stop`` (inclusive), nm, shape (L,) float64."""
+    import numpy as np
+
     start, stop, step = (float(x) for x in band_nm)
     if not (step > 0 and stop >= start):
         raise OptionError("band", band_nm, "(start, stop, step) with stop >= start and step > 0")
@@ -78,6 +82,8 @@ def spectral_weights(wavelengths_nm) -> np.ndarray:
         ``w[l, c] >= 0``; each column sums to 1, so a white point stays white and every channel's
         kernel keeps unit energy.
     """
+    import numpy as np
+
     wl = tuple(float(w) for w in np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64)))
     lo, hi = CIE_RANGE_NM
     if not wl or min(wl) < lo or max(wl) > hi:
@@ -133,6 +139,8 @@ _VISIBLE_BAND_WEIGHTS: tuple[tuple[float, float, float], ...] = (
 
 @functools.lru_cache(maxsize=8)
 def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
+    import numpy as np
+
     if wavelengths == tuple(float(w) for w in band_wavelengths(VISIBLE_BAND_NM)):
         return np.array(_VISIBLE_BAND_WEIGHTS, dtype=np.float64)
     return _weights_from_colour(wavelengths)
@@ -140,6 +148,8 @@ def _spectral_weights_cached(wavelengths: tuple[float, ...]) -> np.ndarray:
 
 def _weights_from_colour(wavelengths: tuple[float, ...]) -> np.ndarray:
     """The CIE 1931 2° colour-matching functions in linear sRGB, clipped at 0, each channel summing to 1."""
+    import numpy as np
+
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Matplotlib.*")
         # colour-science takes about a second to import; only spectral weights need it, so it is
