@@ -91,17 +91,28 @@ def test_warm_psf_cache_loads_without_scipy(tmp_path):
     assert scipy_warm == "False"
 
 
-def test_entry_point_freezes_objects_before_exit_and_a_caller_keeps_its_collector():
-    """``main()`` (a process of its own) freezes the objects alive at exit out of the final garbage
-    collections; ``main(argv)`` (a test, a server) leaves the collector as it was."""
+def test_entry_point_ends_the_process_after_exit_handlers_and_keeps_the_exit_code():
+    """``main()`` (a process of its own) runs the atexit handlers, flushes, and ends the process with
+    the command's exit code, skipping the interpreter's teardown; ``main(argv)`` raises SystemExit."""
     code = (
-        "import gc, sys; from cinelens.cli import main\n"
-        "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
-        "a = gc.get_freeze_count()\n"
-        "sys.argv = ['cinelens', '--version']\n"
-        "try:\n    main()\nexcept SystemExit:\n    pass\n"
-        "print(a, gc.get_freeze_count() > 0)\n"
+        "import atexit, sys; from cinelens.cli import main\n"
+        "atexit.register(lambda: print('handler ran', flush=True))\n"
+        "try:\n    main(['--version'])\nexcept SystemExit as e:\n    print('raised', e.code)\n"
+        "sys.argv = ['cinelens'] + sys.argv[1:]\n"
+        "main()\n"
+        "print('not reached')\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=60)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.splitlines()[-1] == "0 True"
+    ok = subprocess.run(
+        [sys.executable, "-c", code, "--version"], capture_output=True, text=True, env=_env(), timeout=60
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout.splitlines() == ["cinelens 0.1.0", "raised 0", "cinelens 0.1.0", "handler ran"]
+    bad = subprocess.run(
+        [sys.executable, "-c", code, "dof", "--f-stop", "x"],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "not reached" not in bad.stdout and "handler ran" in bad.stdout
+    assert bad.stderr.strip().splitlines()[-1].startswith("cinelens: error:")

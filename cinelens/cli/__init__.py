@@ -6,7 +6,10 @@ inside its function, so ``cinelens --help`` stays fast.
 
 from __future__ import annotations
 
-import gc
+import atexit
+import contextlib
+import os
+import sys
 
 from cinelens.cli import dof as _dof  # noqa: F401  (registers the command)
 from cinelens.cli import filter as _filter  # noqa: F401  (registers `cinelens filter ...`)
@@ -23,19 +26,31 @@ from cinelens.cli.app import app
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cinelens`` console script and of ``python -m cinelens``.
 
-    With ``argv`` None (a process of its own, reading ``sys.argv``), the objects alive at the end are
-    frozen out of the garbage collector (:func:`gc.freeze`) before the interpreter exits: its final
-    collections would otherwise walk every object torch made at import, about half a second per
-    command. Nothing is left to finalise then: outputs are written and closed, atexit handlers
-    still run. A caller that passes ``argv`` (tests, a server) keeps its collector as it was.
+    With ``argv`` None (a process of its own, reading ``sys.argv``), the process ends as soon as the
+    command has: the atexit handlers run and stdout and stderr are flushed, then :func:`os._exit`
+    skips the interpreter's teardown, which with torch and OpenImageIO loaded takes about half a
+    second of every command (its final garbage collections walk every object torch made). Every
+    output is written and closed by then (atomically, :mod:`cinelens.image.atomic`). A caller that
+    passes ``argv`` (tests, a server) gets the usual :class:`SystemExit`.
     """
     if argv is not None:
         app(args=argv)
         return
     try:
         app()
-    finally:
-        gc.freeze()
+    except SystemExit as e:
+        code = e.code
+    else:  # pragma: no cover - click always exits
+        code = 0
+    if not isinstance(code, int):  # what the interpreter does with a SystemExit("message")
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    atexit._run_exitfuncs()  # what the interpreter runs at exit (logging, temporary folders, ...)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 __all__ = ["app", "main"]
