@@ -7,6 +7,10 @@ sloping ground from 400 mm to 6 m under a background at 8 m, with a sphere at 90
 50 mm at f/2.8 focused at 1.2 m on a 36 mm gate. The PSF cache is pointed (``CINELENS_CACHE_DIR``)
 at an empty folder for the cold runs and left filled for the warm ones.
 
+The focus pull: the PSF banks of shots/focus_pull.usda's 48 frames (55 mm f/5.6, 290 -> 980 mm) at the
+same raster, through the sequence's in-process builder, with each ``reuse`` mode of
+:func:`cinelens.focus.psf_bank.build_psf_bank` (no disk cache).
+
 The breakdown comes from one instrumented process (the same ``cinelens focus`` through
 :func:`cinelens.cli.main`, with the stages timed around it): interpreter, ``import torch`` alone,
 the rest of the imports, reading, the PSF bank (built cold / loaded warm), the accumulation and the
@@ -116,6 +120,32 @@ def probe(args: list[str], env: dict, prepare=None, runs: int = 3) -> dict:
     return {k: statistics.median(r[k] for r in rows) for k in rows[0]}
 
 
+def focus_pull_mm(frame: int) -> float:
+    """shots/focus_pull.usda's focus distance, mm: 1/d = (1 - e)/29 + e/98 cm, e = smoothstep((f - 8)/32)."""
+    x = min(max((frame - 8) / 32.0, 0.0), 1.0)
+    e = x * x * (3.0 - 2.0 * x)
+    return 10.0 / ((1.0 - e) / 29.0 + e / 98.0)
+
+
+def pull_banks(res: int, mode: str, frames=range(1, 49)) -> tuple[float, int, int]:
+    """The PSF banks of the focus pull's frames through the sequence's in-process builder (no disk
+    cache): (seconds, tables reused, tables in all)."""
+    from cinelens.camera import Filmback, Lens
+    from cinelens.focus import FocusOptions
+    from cinelens.focus import sequence as seq
+
+    seq._BANKS.clear()
+    opts = FocusOptions(psf_options={"cache": False, "reuse": mode})
+    fb = Filmback(30.0, 30.0, res, res)
+    t0, reused, total = time.perf_counter(), 0, 0
+    for f in frames:
+        bank = seq.cached_bank_builder(Lens(55.0, 5.6, focus_pull_mm(f)), fb, 290.0, 980.0, opts, "cpu")
+        reused += int(bank.params.get("reused_tables", 0))
+        total += len(bank.tables)
+    seq._BANKS.clear()
+    return time.perf_counter() - t0, reused, total
+
+
 def run(report) -> None:
     runs = 2 if report.quick else 3
     with tempfile.TemporaryDirectory(prefix="cinelens-bench-cli-") as tmp:
@@ -143,8 +173,9 @@ def run(report) -> None:
         report.add("python -c 'import cinelens.cli'", cli_s, "s", target=0.5, note="what --help needs")
         report.add("cinelens --help", help_s, "s", target=0.6)
         report.add("cinelens dof (Table 1 row)", dof_s, "s", target=0.6, note="no torch, no numpy")
-        report.add(f"cinelens focus {RES}^2 flat EXR, cold PSF cache", focus_cold, "s")
-        report.add(f"cinelens focus {RES}^2 flat EXR, warm PSF cache", focus_warm, "s")
+        res = 128 if report.quick else RES
+        report.add(f"cinelens focus {res}^2 flat EXR, cold PSF cache", focus_cold, "s")
+        report.add(f"cinelens focus {res}^2 flat EXR, warm PSF cache", focus_warm, "s")
 
         pc = probe(focus[2:], env, prepare=cold, runs=runs)
         pw = probe(focus[2:], env, runs=runs)
@@ -164,6 +195,15 @@ def run(report) -> None:
                 100.0 * startup / total,
                 "%",
                 note=f"interpreter + imports {startup:.2f} s of {total:.2f} s",
+            )
+        pull_res = 128 if report.quick else RES
+        for mode in ("off", "near", "reindex"):
+            secs, reused, total = pull_banks(pull_res, mode)
+            report.add(
+                f"focus pull {pull_res}^2, 48 frames: PSF banks, reuse={mode}",
+                secs / 48,
+                "s/frame",
+                note=f"{reused} of {total} tables reused (shots/focus_pull.usda's lens, depths 290-980 mm)",
             )
         own = pw["cli"] + pw["focus_imports"]
         report.add(

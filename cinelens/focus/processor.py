@@ -71,7 +71,9 @@ class FocusResult:
         return torch.cat([self.rgb, self.alpha], dim=1)
 
 
-def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device):
+def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
+    """:func:`build_psf_bank` with the options' model, film, offsets and cache (``extra``: its other
+    keywords, e.g. ``sources``)."""
     return build_psf_bank(
         lens,
         filmback,
@@ -83,6 +85,7 @@ def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device):
         device=device,
         cache_dir=opts.cache_dir,
         **dict(opts.psf_options),
+        **extra,
     )
 
 

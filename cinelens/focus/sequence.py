@@ -194,7 +194,7 @@ class FrameOutcome:
 # PSF banks kept in process
 
 _BANKS: OrderedDict[str, Any] = OrderedDict()
-BANK_STATS = {"built": 0, "reused": 0}
+BANK_STATS = {"built": 0, "reused": 0, "tables_reused": 0}
 
 
 def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
@@ -202,7 +202,10 @@ def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
 
     Keyed by every parameter the bank is built from (the lens, the sub-pixel filmback, the depth
     range, the PSF model, film, offsets, model options, device): a frame with the same key gets the
-    very tables the first one built, so its pixels are the same as if it were rendered alone.
+    very tables the first one built, so its pixels are the same as if it were rendered alone. A frame
+    whose lens differs (a focus pull's next frame) reads the kept banks' tables at its own depths and
+    builds only the CoC radii they lack (:func:`cinelens.focus.psf_bank.reindexed_bank`): its pixels
+    agree with a fresh bank's within the bank's own interpolation error (docs/focus.md, "Bank reuse").
     """
     key = json.dumps(
         [repr(lens), repr(filmback), float(dmin), float(dmax), opts.psf, opts.film, int(opts.offsets)]
@@ -214,8 +217,10 @@ def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
         _BANKS.move_to_end(key)
         BANK_STATS["reused"] += 1
         return bank
-    bank = _build_bank(lens, filmback, dmin, dmax, opts, device)
+    sources = [b for k, b in _BANKS.items() if json.loads(k)[-1] == str(device)]  # same device
+    bank = _build_bank(lens, filmback, dmin, dmax, opts, device, sources=sources)
     BANK_STATS["built"] += 1
+    BANK_STATS["tables_reused"] += int(bank.params.get("reused_tables", 0))
     _BANKS[key] = bank
     while len(_BANKS) > BANK_CACHE_SIZE:
         _BANKS.popitem(last=False)
