@@ -206,6 +206,10 @@ def test_disk_cache_reuses_across_processes_through_its_sidecar(tmp_path):
     assert torch.equal(again.depths_mm, b.depths_mm) and all(
         torch.equal(x, y) for x, y in zip(again.tables, b.tables, strict=True)
     )
+    assert again.params["reused_from"] == a.params["cache_key"]  # and it says where they came from
+    # reuse="off" never reads a bank made of another lens's tables: it builds (and caches) its own
+    off = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path, reuse="off")
+    assert "reused_from" not in off.params and off.params["cache_key"] != b.params["cache_key"]
     # a damaged sidecar is no candidate: the bank is built afresh
     for p in tmp_path.glob("psf-*.json"):
         p.write_text("{not json")

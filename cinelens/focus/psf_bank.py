@@ -317,18 +317,22 @@ def build_psf_bank(
     }
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
     params["cache_key"] = key
-    path = None
-    if cache:
-        path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-        path = path / f"psf-{key}.pt"
-        if path.exists():
-            try:
-                data = torch.load(path, map_location="cpu", weights_only=True)
-                return _bank_from(data, params, device)
-            except Exception:  # noqa: BLE001 - a corrupt cache entry is rebuilt, not fatal
-                pass
-    offs = (np.arange(offsets, dtype=np.float64) + 0.5) / offsets  # cell centres (see cinelens.focus.splat)
     params["family"] = _family(params)
+    # A bank made from another lens's tables has its own key (its mode's): reuse="off" only ever
+    # reads freshly built tables, "near" never a re-indexed bank.
+    reused_key = hashlib.sha256(f"{key}:{reuse}".encode()).hexdigest()[:32]
+    path = folder = None
+    if cache:
+        folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        path = folder / f"psf-{key}.pt"
+        for k in (key, reused_key) if reuse != "off" else (key,):
+            if (folder / f"psf-{k}.pt").exists():
+                try:
+                    data = torch.load(folder / f"psf-{k}.pt", map_location="cpu", weights_only=True)
+                    return _bank_from(data, dict(params, cache_key=k), device)
+                except Exception:  # noqa: BLE001 - a corrupt cache entry is rebuilt, not fatal
+                    pass
+    offs = (np.arange(offsets, dtype=np.float64) + 0.5) / offsets  # cell centres (see cinelens.focus.splat)
 
     def tabulate(z: np.ndarray, r: np.ndarray) -> list[torch.Tensor]:
         return [
@@ -352,12 +356,11 @@ def build_psf_bank(
     data = None
     r_px = np.asarray(radius_px(depths), dtype=np.float64)
     if reuse != "off" and not lens.is_pinhole and model in _REUSABLE_MODELS:
-        cache_folder = path.parent if path is not None else None
         if reuse == "near":
-            data = near_bank(lens, filmback, film, depths, r_px, params, list(sources), cache_folder)
+            data = near_bank(lens, filmback, film, depths, r_px, params, list(sources), folder)
         elif spacing == "error-bounded":
             data = reindexed_bank(
-                lens, filmback, film, zmin, zmax, params, list(sources), cache_folder, max_step_px, tabulate
+                lens, filmback, film, zmin, zmax, params, list(sources), folder, max_step_px, tabulate
             )
     if data is None:
         data = {
@@ -368,8 +371,8 @@ def build_psf_bank(
             "airy_px": torch.full((len(depths),), _airy_px(lens, filmback, film, wavelengths)),
         }
     else:
-        params["reused_from"] = data.pop("reused_from")
-        params["reused_tables"] = data.pop("reused_tables")
+        params["cache_key"] = reused_key
+        path = folder / f"psf-{reused_key}.pt" if folder is not None else None
     if path is not None:
         _save_cache(data, path, params)
     return _bank_from(data, params, device)
@@ -804,6 +807,8 @@ def _bank_from(data: dict, params: dict, device) -> PsfBank:
         params = dict(params, airy_px=data["airy_px"].double().tolist())
     if "table_signed_px" in data:  # the tables' own radii (reuse="near": within REUSE_TOL_PX of the nodes')
         params = dict(params, table_signed_px=data["table_signed_px"].double().tolist())
+    if "reused_from" in data:  # where the tables came from, and how many
+        params = dict(params, reused_from=str(data["reused_from"]), reused_tables=int(data["reused_tables"]))
     return PsfBank(
         depths_mm=data["depths_mm"].to(torch.float64).to(device),
         coc_radius_px=data["coc_radius_px"].to(torch.float64).to(device),
