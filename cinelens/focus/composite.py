@@ -163,6 +163,10 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     front = None  # nearer layers' pin-hole coverage on the working grid
     r_front = 0.0  # their largest CoC radius, px
     ranges = layer_ranges(pts, k0, radii, height, width, M)
+    if bool(pts.hidden.any()):
+        keep = _behind_nearer_layers(pts, k0, ranges, height, width, M)
+        if not bool(keep.all()):
+            pts, k0 = pts.select(keep), k0[keep]
     seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
         a0 = int(torch.searchsorted(k0, lo))
@@ -346,8 +350,8 @@ def continuation(
     cover any of the pixel, with the film area the layer's own samples leave there, its colour and depth
     pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H', W') on the
     working grid, ``pad`` px around the frame). ``seen`` (H', W'): the part of each pixel where hidden
-    samples show what lies behind the nearer layers as deep as this layer (:func:`_seen_behind`): the
-    layer is not continued there (what is there was rendered: no guess). With ``cells`` (G H', G W'), the
+    samples behind this layer show a farther surface behind the nearer layers (:func:`_seen_behind`): the
+    layer is not continued there (it is known to be absent: no guess). With ``cells`` (G H', G W'), the
     layer's coverage on the sub-pixel cells (:func:`pinhole_cells`), one sample per cell, for the area
     its cell leaves (so the layer, its continuation and its complement tile every cell). Returns
     ``(points, area (H', W'), area per cell (G H', G W') or None)``, or None.
@@ -358,29 +362,49 @@ def continuation(
     # its own samples leave (with motion, its own and the nearer layers' smeared coverages need not add up
     # to 1: what a moving occluder uncovers over the shutter was hidden at every traced instant).
     where = (near & (front > 0)).to(cov.dtype)
-    if seen is not None:
-        where = where * (1.0 - seen).clamp_(min=0.0)
+    left = 1.0 - cov if seen is None else 1.0 - cov - seen  # what the layer's own and farther samples leave
+    area = left.clamp_(min=0.0) * where
     fill = layer_fill(own) if fill is None else fill
     if cells is None:
-        area = (1.0 - cov).clamp_(min=0.0) * where
         pts = _virtual(layer, fill, area, pad, 1.0)
         return None if pts is None else (pts, area, None)
-    area = (1.0 - cov).clamp_(min=0.0) * where
     area_c = _cell_shares(cells, area)
     pts = _virtual(layer, fill, area_c, pad, 1.0, grid=cells.shape[-1] // cov.shape[-1])
     return None if pts is None else (pts, area, area_c)
 
 
+def _behind_nearer_layers(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
+    """Which points to keep (N,) bool: every first hit, and the hidden samples whose pixel's first hits lie
+    in a nearer layer. A hidden sample behind a first hit of its own layer is dropped: inside a layer
+    eq. (20) has no occlusion (its samples are summed), so the surface behind would show through the
+    one in front of it (a cube over the floor behind it, both in the floor's layer, half transparent);
+    the layer's own blur is eq. (20)'s, as in the paper."""
+    starts = torch.tensor([lo for lo, _ in ranges], dtype=k0.dtype, device=k0.device)
+    lay = torch.bucketize(k0, starts, right=True) - 1  # each point's layer (ranges ascend in k0)
+    W = width + 2 * pad
+    j = torch.floor(pts.x).long() + pad
+    i = torch.floor(pts.y).long() + pad
+    inside = (i >= 0) & (i < height + 2 * pad) & (j >= 0) & (j < W)
+    pix = torch.where(inside, i * W + j, torch.zeros_like(i))
+    n_pix = (height + 2 * pad) * W
+    first = ~pts.hidden & inside
+    front = torch.full((n_pix,), len(ranges), dtype=lay.dtype, device=lay.device)
+    front.scatter_reduce_(0, pix[first], lay[first], reduce="amin")
+    return ~pts.hidden | ~inside | (front.index_select(0, pix) < lay)
+
+
 def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
-    """Per layer (of ``ranges``, front to back), the pin-hole coverage (H', W') of the hidden samples in
-    it or behind it: where the tracer (or a deep image) looked past the nearer surfaces at least as deep
-    as the layer, so that what it shows there, or its absence, is rendered, not to be guessed. None when
-    the points hold no hidden samples (first hits only: the continuation guesses everywhere)."""
+    """Per layer (of ``ranges``, front to back), the pin-hole coverage (H', W') of the hidden samples
+    behind it (None where there are none): where the tracer (or a deep image) looked past the nearer
+    surfaces deeper than the layer and found a farther surface, so the layer is known to be absent there,
+    not to be guessed. (Its own hidden samples are in its own coverage.) None when the points hold no
+    hidden samples (first hits only: the continuation guesses everywhere)."""
     if not bool(pts.hidden.any()):
         return None
     out = [None] * len(ranges)
     acc = None
-    for n in range(len(ranges) - 1, -1, -1):  # back to front: what lies in or behind each layer
+    for n in range(len(ranges) - 1, -1, -1):  # back to front: what lies behind each layer
+        out[n] = None if acc is None else acc.clamp(max=1.0)
         lo, hi = ranges[n]
         a0 = int(torch.searchsorted(k0, lo))
         a1 = int(torch.searchsorted(k0, hi, right=True))
@@ -388,8 +412,7 @@ def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int,
         part = part.select(part.hidden)
         if len(part):
             cov = pinhole(part, height, width, pad=pad)[3]
-            acc = cov if acc is None else acc.add_(cov)
-        out[n] = None if acc is None else acc.clamp(max=1.0)
+            acc = cov if acc is None else acc + cov
     return out
 
 
