@@ -61,19 +61,25 @@ def _fields_equal(a: SampleBuffer, ia, b: SampleBuffer, ib, names=tuple(CHANNELS
 
 
 def test_one_layer_is_the_first_hit_trace_bit_for_bit():
+    """``layers=1`` is the first-hit trace (what every trace was before hidden layers; the default is 2):
+    no hidden sample, and exactly the first hits of a 2-layer trace."""
     fr = resize_frame(paper_frame(), 40, 40)
-    plain = Tracer(fr).run()
     one = Tracer(fr, layers=1).run()
-    n = len(plain.samples)
-    _fields_equal(plain.samples, slice(None), one.samples, slice(None))
-    assert not one.samples.layer.any()
-    assert plain.samples.metadata == {
-        **one.samples.metadata,
-        "trace_seconds": plain.samples.metadata["trace_seconds"],
-    }
+    two = Tracer(fr, layers=2).run()
+    n = len(one.samples)
+    assert not one.samples.layer.any() and two.samples.layer.any()
+    first = two.samples.layer == 0
+    assert int(first.sum()) == n
+    _fields_equal(
+        one.samples,
+        _canonical(one.samples, torch.ones(n, dtype=torch.bool)),
+        two.samples,
+        _canonical(two.samples, first),
+        [c for c in CHANNELS if c != "layer"],
+    )
     # with more layers the first hits are the same samples (each pixel now sorted front to back)
     fr5 = _two_planes(size=16)
-    a, b = Tracer(fr5).run(), Tracer(fr5, layers=3).run()
+    a, b = Tracer(fr5, layers=1).run(), Tracer(fr5, layers=3).run()
     first = b.samples.layer == 0
     assert int(first.sum()) == len(a.samples) and n > 0
     _fields_equal(
@@ -192,7 +198,7 @@ def test_layered_deep_exr_round_trips_and_is_sorted_front_to_back(tmp_path):
 
 
 def test_files_without_the_layer_channel_read_as_first_hits(tmp_path, monkeypatch):
-    buf = Tracer(_two_planes(size=8)).trace()
+    buf = Tracer(_two_planes(size=8), layers=1).trace()  # a first-hit trace, as old files held
     old = tuple(c for c in deepexr.DEEP_CHANNELS if c not in ("layer", "ZBack"))
     monkeypatch.setattr(deepexr, "DEEP_CHANNELS", old)
     p = write_deep_exr(tmp_path / "old.samples.exr", buf)
@@ -249,19 +255,19 @@ def test_shot_render_layers_option_and_shot_setting(tmp_path):
         assert r.exit_code == 0, r.output
         return read_deep_exr(frame_paths(out, "two", 1)["samples"])
 
-    first = render(tmp_path / "a")
+    first = render(tmp_path / "a", "--layers", "1")
     assert not first.layer.any()
-    two = render(tmp_path / "b", "--layers", "2")
+    two = render(tmp_path / "b")  # the default: one hidden layer
     hidden = two.layer == 1
     assert int(hidden.sum()) > 0 and set(two.surface_id[hidden].tolist()) == {
         k for k, v in two.id_to_path.items() if v == "/World/Wall"
     }
     # the shot's cinelens:layers, and --layers over it
     cam = stage.GetPrimAtPath("/World/Cam")
-    cam.CreateAttribute("cinelens:layers", Sdf.ValueTypeNames.Int).Set(2)
+    cam.CreateAttribute("cinelens:layers", Sdf.ValueTypeNames.Int).Set(1)
     stage.GetRootLayer().Save()
-    assert int((render(tmp_path / "c").layer == 1).sum()) == int(hidden.sum())
-    assert not render(tmp_path / "d", "--layers", "1").layer.any()
+    assert not render(tmp_path / "c").layer.any()
+    assert int((render(tmp_path / "d", "--layers", "2").layer == 1).sum()) == int(hidden.sum())
     bad = CliRunner().invoke(app, ["shot", "render", str(path), "-o", str(tmp_path / "e"), "--layers", "17"])
     assert bad.exit_code == 2 and "--layers" in bad.output
 

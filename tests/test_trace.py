@@ -227,7 +227,8 @@ def test_paper_scene_samples_and_image():
     assert len(s) > 99 * 99  # corners of the frame and the margin, plus subdivision
     assert r.counts[1] > 0
     assert set(torch.unique(s.surface_id).tolist()) == {0, 1, 2}
-    np.testing.assert_allclose(float(s.weight.sum()), (96 + 6) ** 2, rtol=1e-6)
+    # the first hits tile the frame and its margin (hidden samples stand for film behind them)
+    np.testing.assert_allclose(float(s.weight[s.layer == 0].sum()), (96 + 6) ** 2, rtol=1e-6)
     assert s.id_to_path[1] == "/World/BrownSphere"
     # Depths near the paper's distances: sphere ~290 mm, cube ~550 mm, background ~980 mm.
     assert 265 < float(s.depth[s.surface_id == 1].min()) < 290

@@ -71,7 +71,8 @@ def render(
         None,
         "--layers",
         help="Surfaces the tracer keeps per primary ray: 1 first hits only, N also up to N-1 hidden "
-        "surfaces behind them where the lens can uncover them (1-16; default: the tracer's).",
+        "surfaces behind them where the lens can uncover them (1-16; default: the shot's cinelens:layers, "
+        "else 2).",
         show_default=False,
     ),
     max_memory: str | None = max_memory_option(),

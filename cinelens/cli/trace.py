@@ -48,7 +48,7 @@ def trace(
         "--layers",
         help="Surfaces kept per primary ray: 1 first hits only; N also up to N-1 hidden surfaces behind "
         "them where the lens (its CoC at the frame, on --film) can uncover them (1-16; default: the "
-        "tracer's).",
+        "shot's cinelens:layers, else 2).",
         show_default=False,
     ),
     film: str | None = typer.Option(

@@ -73,11 +73,14 @@ def forward_vectors(motion: np.ndarray, shutter: tuple[float, float]) -> np.ndar
 
 def samples_cryptomatte(samples: Any, ranks: int = cryptomatte.DEFAULT_RANKS) -> cryptomatte.Cryptomatte:
     """The Cryptomatte of a frame's point samples (a :class:`~cinelens.samples.SampleBuffer`:
-    ``film_xy``, ``weight``, ``surface_id``, ``width_px``, ``height_px``, ``id_to_path``)."""
+    ``film_xy``, ``weight``, ``surface_id``, ``width_px``, ``height_px``, ``id_to_path``; its first hits
+    only, where it has a ``layer``: a hidden sample is not seen through the pin-hole)."""
+    layer = getattr(samples, "layer", None)
+    first = slice(None) if layer is None else _numpy(layer) == 0
     return cryptomatte.encode(
-        _numpy(samples.film_xy),
-        _numpy(samples.weight),
-        _numpy(samples.surface_id),
+        _numpy(samples.film_xy)[first],
+        _numpy(samples.weight)[first],
+        _numpy(samples.surface_id)[first],
         int(samples.width_px),
         int(samples.height_px),
         dict(samples.id_to_path),

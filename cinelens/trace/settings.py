@@ -8,10 +8,10 @@ from dataclasses import dataclass
 from cinelens.errors import OptionError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
-#: Default of :attr:`TraceSettings.layers`. The measurements (docs/trace.md, "Hidden layers") pick 2;
-#: it stays 1 until the focus processor reads ``SampleBuffer.layer`` (one that does not would count a
-#: hidden sample's film area twice).
-DEFAULT_LAYERS: int = 1
+#: Default of :attr:`TraceSettings.layers`: the first hit and one hidden surface behind it, where a lens
+#: can uncover it. The measurements pick 2 (docs/trace.md "Hidden layers", docs/validation.md "Deep
+#: input": one hidden layer is the whole gain, more add nothing on the bundled shots); 1 turns them off.
+DEFAULT_LAYERS: int = 2
 #: Largest :attr:`TraceSettings.layers`.
 MAX_LAYERS: int = 16
 
