@@ -1,6 +1,7 @@
 """PSF banks reused across nearly equal lenses (docs/focus.md, "Bank reuse").
 
-``reuse="near"`` (the default): a lens whose CoC radius at every depth of its own bank is within
+``reuse="off"`` is the default (a frame's tables never depend on what a cache holds). ``reuse="near"``:
+a lens whose CoC radius at every depth of its own bank is within
 REUSE_TOL_PX of an existing bank's tables takes those tables, at its own depths. ``reuse="reindex"``:
 each existing table moves to the depth where the new lens gives the same signed CoC radius, and only
 the radii the old bank lacks are built. These tests check both against the new lens's own radii and a
@@ -44,7 +45,7 @@ def test_near_lens_takes_the_whole_bank_at_its_own_depths():
     a = build_psf_bank(a_lens, FB, lo, hi, cache=False)
     fresh = build_psf_bank(b_lens, FB, lo, hi, cache=False, reuse="off")
     assert 0.0 < _max_radius_change(a_lens, b_lens, fresh.depths_mm.numpy()) < REUSE_TOL_PX
-    near = build_psf_bank(b_lens, FB, lo, hi, cache=False, sources=[a])
+    near = build_psf_bank(b_lens, FB, lo, hi, cache=False, sources=[a], reuse="near")
     assert near.params["reused_from"] == a.params["cache_key"]
     assert near.params["reused_tables"] == len(near.tables) == len(fresh.tables)
     assert torch.equal(near.depths_mm, fresh.depths_mm) and torch.equal(
@@ -63,7 +64,7 @@ def test_a_lens_beyond_the_tolerance_builds_its_own_bank():
     a = build_psf_bank(a_lens, FB, *DEPTHS, cache=False)
     fresh = build_psf_bank(b_lens, FB, *DEPTHS, cache=False, reuse="off")
     assert _max_radius_change(a_lens, b_lens, fresh.depths_mm.numpy()) > REUSE_TOL_PX
-    b = build_psf_bank(b_lens, FB, *DEPTHS, cache=False, sources=[a])
+    b = build_psf_bank(b_lens, FB, *DEPTHS, cache=False, sources=[a], reuse="near")
     assert "reused_from" not in b.params
     assert torch.equal(b.depths_mm, fresh.depths_mm)
     assert all(torch.equal(x, y) for x, y in zip(b.tables, fresh.tables, strict=True))
@@ -200,9 +201,9 @@ def test_disk_cache_reuses_across_processes_through_its_sidecar(tmp_path):
     a = build_psf_bank(a_lens, FB, *DEPTHS, cache_dir=tmp_path)
     sides = list(tmp_path.glob("psf-*.json"))
     assert len(sides) == 1 and json.loads(sides[0].read_text())["cache_key"] == a.params["cache_key"]
-    b = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path)  # no bank in memory: the disk's
+    b = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path, reuse="near")  # no bank in memory: the disk's
     assert b.params["reused_from"] == a.params["cache_key"]
-    again = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path)  # now an exact hit, same tables
+    again = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path, reuse="near")  # an exact hit now
     assert torch.equal(again.depths_mm, b.depths_mm) and all(
         torch.equal(x, y) for x, y in zip(again.tables, b.tables, strict=True)
     )
@@ -210,10 +211,13 @@ def test_disk_cache_reuses_across_processes_through_its_sidecar(tmp_path):
     # reuse="off" never reads a bank made of another lens's tables: it builds (and caches) its own
     off = build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path, reuse="off")
     assert "reused_from" not in off.params and off.params["cache_key"] != b.params["cache_key"]
+    assert (
+        build_psf_bank(b_lens, FB, *DEPTHS, cache_dir=tmp_path).params["cache_key"] == off.params["cache_key"]
+    )
     # a damaged sidecar is no candidate: the bank is built afresh
     for p in tmp_path.glob("psf-*.json"):
         p.write_text("{not json")
-    c = build_psf_bank(Lens(55.0, 5.6, 300.1), FB, *DEPTHS, cache_dir=tmp_path)
+    c = build_psf_bank(Lens(55.0, 5.6, 300.1), FB, *DEPTHS, cache_dir=tmp_path, reuse="near")
     assert "reused_from" not in c.params
     # the re-indexing route reads the disk's tables too
     d = build_psf_bank(Lens(55.0, 5.6, 320.0), FB, *DEPTHS, cache_dir=tmp_path, reuse="reindex")
@@ -223,7 +227,7 @@ def test_disk_cache_reuses_across_processes_through_its_sidecar(tmp_path):
 def test_sequence_bank_builder_reuses_the_last_frame_s_tables(monkeypatch):
     monkeypatch.setattr(seq, "_BANKS", type(seq._BANKS)())
     monkeypatch.setattr(seq, "BANK_STATS", {"built": 0, "reused": 0, "tables_reused": 0})
-    opts = FocusOptions(psf_options={"cache": False})
+    opts = FocusOptions(psf_options={"cache": False, "reuse": "near"})
     b1 = seq.cached_bank_builder(Lens(55.0, 5.6, 300.0), FB, *DEPTHS, opts, "cpu")
     b2 = seq.cached_bank_builder(Lens(55.0, 5.6, 300.05), FB, *DEPTHS, opts, "cpu")
     assert "reused_from" not in b1.params and b2.params["reused_from"] == b1.params["cache_key"]

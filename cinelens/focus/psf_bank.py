@@ -14,7 +14,9 @@ negative in front of the focus plane) and, for the Lommel model, of the diffract
 (model, film, iris, gate, raster, wavelengths, offsets and tolerances equal) can therefore use an
 existing bank's tables:
 
-* ``reuse="near"`` (default, :func:`near_bank`): the new lens's own depths, each given an existing
+* ``reuse="off"`` (default): no reuse: a frame's tables are a fresh build's (or the disk cache's copy of
+  one), whatever a cache or an earlier frame holds, so a render farm's frames equal a serial render's.
+* ``reuse="near"`` (:func:`near_bank`): the new lens's own depths, each given an existing
   table whose radius is within :data:`REUSE_TOL_PX` of the radius the new lens has there; the whole
   bank or nothing. The output is a fresh bank's up to that radius error.
 * ``reuse="reindex"`` (:func:`reindexed_bank`): each existing table moved to the depth where the new
@@ -188,7 +190,7 @@ def build_psf_bank(
     energy_tol: float = DEFAULT_ENERGY_TOL,
     radial_step_px: float = DEFAULT_RADIAL_STEP_PX,
     max_radius_px: float = DEFAULT_MAX_RADIUS_PX,
-    reuse: str = "near",
+    reuse: str = "off",
     sources=(),
 ) -> PsfBank:
     """Build (or load from the disk cache) the PSF tables for a frame's depth range.
@@ -227,13 +229,13 @@ def build_psf_bank(
     max_radius_px : float
         Largest table radius, px (default 256): bounds the memory of high-resolution banks, where
         the Lommel tail would otherwise need ``2 / (π energy_tol)`` v units of radius.
-    reuse : {"near", "reindex", "off"}
-        On a cache miss, use the tables of a nearly equal lens's bank (``sources``, else the disk cache's
-        banks of the same family): ``"near"`` when every depth of this bank has one within
-        :data:`REUSE_TOL_PX` of its CoC radius (:func:`near_bank`); ``"reindex"`` moves them to this
-        lens's depths and builds only the radii they lack (:func:`reindexed_bank`; ``"error-bounded"``
-        spacing only). ``params["reused_tables"]`` says how many tables came from
-        ``params["reused_from"]``.
+    reuse : {"off", "near", "reindex"}
+        ``"off"`` (default): never. Otherwise, on a cache miss, use the tables of a nearly equal lens's
+        bank (``sources``, else the disk cache's banks of the same family): ``"near"`` when every
+        depth of this bank has one within :data:`REUSE_TOL_PX` of its CoC radius (:func:`near_bank`);
+        ``"reindex"`` moves them to this lens's depths and builds only the radii they lack
+        (:func:`reindexed_bank`; ``"error-bounded"`` spacing only). ``params["reused_tables"]`` says
+        how many tables came from ``params["reused_from"]``.
     sources : iterable of PsfBank
         Banks in memory to reuse from (a sequence's last frames), tried before the disk cache.
 
