@@ -64,7 +64,12 @@ def run(report) -> None:
     flat = samples_from_image(
         first.rgb.cpu().numpy(), first.depth.cpu().numpy(), camera=cam, film="fixed-fov"
     )
-    inputs = {"flat": flat, "first hits": first.samples, "deep": results[LAYERS].samples}
+    inputs = {
+        "flat": flat,
+        "first hits": first.samples,
+        "deep": results[LAYERS].samples,
+        "deep EXR": _standard_deep(results[LAYERS], cam),
+    }
     proc = FocusProcessor(mode="layered", bank_builder=cached_bank_builder)
     for (
         buf
@@ -86,7 +91,54 @@ def run(report) -> None:
         f"({len(first.samples)} samples), deep / first hits {t['deep'] / t['first hits']:.2f}x (CPU "
         f"{cpu['deep'] / cpu['first hits']:.2f}x); PSF banks built beforehand; best of {repeat}, interleaved",
     )
+    report.add(
+        f"paper scene {n}x{n}: focus (layered), a standard deep EXR (layers={LAYERS}) / the flat EXR",
+        t["deep EXR"] / t["flat"],
+        "x",
+        target=1.5,
+        note=f"{t['deep EXR']:.2f} s ({len(inputs['deep EXR'])} samples) vs {t['flat']:.2f} s; CPU "
+        f"{cpu['deep EXR'] / cpu['flat']:.2f}x; the deep file as a renderer writes it (per pixel its first "
+        "hit and the hidden surface behind it: the pin-hole image plus the tracer's hidden sample at the "
+        "pixel's corner), written and read back through cinelens focus's deep reader",
+    )
     _shot_layers(report, dev, quick, 1 if quick else 2)
+
+
+def _standard_deep(result, cam):
+    """The traced frame as a renderer's standard deep EXR holds it: per pixel the pin-hole image's sample
+    and, where the tracer found one at the pixel's top-left corner, the hidden surface behind it; written
+    with cinelens's deep writer and read back as `cinelens focus deep.exr` reads it."""
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from cinelens.focus.deep_layers import deep_layers
+    from cinelens.focus.sequence import FocusJob, _deep_samples
+    from cinelens.image.deep_out import write_deep_layers
+    from cinelens.samples.deep_input import read_deep_image
+
+    H, W = result.rgb.shape[:2]
+    rgb0 = result.rgb.cpu().permute(2, 0, 1).float()
+    front = (torch.cat([rgb0, torch.ones(1, H, W)]), result.depth.cpu().float())
+    s = result.samples
+    hid = torch.nonzero((s.layer == 1).cpu()).flatten()
+    xy = s.film_xy[hid].cpu()
+    j, i = xy[:, 0].long(), xy[:, 1].long()
+    ok = (xy[:, 0] == j) & (xy[:, 1] == i) & (j >= 0) & (j < W) & (i >= 0) & (i < H)  # pixel corners
+    hid, j, i = hid[ok], j[ok], i[ok]
+    rgba1 = torch.zeros(4, H, W)
+    z1 = torch.zeros(H, W)
+    rgba1[:3, i, j] = s.rgb[hid].cpu().float().T
+    rgba1[3, i, j] = 1.0
+    z1[i, j] = s.depth[hid].cpu().float()
+    z1 = torch.where(rgba1[3] > 0, z1, front[1])  # (no sample there: deep_layers leaves it out)
+    deep = deep_layers([front, (rgba1, z1)], W, H)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_deep_layers(Path(tmp) / "deep.exr", deep)
+        px = read_deep_image(path)
+        job = FocusJob(film="fixed-fov")
+        return _deep_samples(px, 1.0, "mm", str(path), job, cam)
 
 
 def _edge_band(depth, radius_px: float):
