@@ -173,9 +173,8 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         a1 = int(torch.searchsorted(k0, hi, right=True))
         layer = pts.slice(a0, a1)
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
-        own = pinhole(layer, height, width, pad=M)
+        own, cells = pinhole(layer, height, width, pad=M, cells=True)  # per pixel, and the area per cell
         covered = own[3].clone()
-        cells = pinhole_cells(layer, height, width, pad=M)  # the same coverage, cell by cell
         reach = int(math.ceil(r_front + r_layer)) + 1
         fill = layer_fill(own, reach)
         parts = [layer]
@@ -218,12 +217,14 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     return out, alpha.clamp_(0.0, 1.0), alpha > 0
 
 
-def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
+def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = False):
     """The points' pin-hole image: per pixel, sums of ``w R, w G, w B, w alpha, w alpha z``,
     (5, H + 2 pad, W + 2 pad) (the frame and ``pad`` px around it).
 
     Each point's footprint is split exactly over the pixels it overlaps (the in-focus accumulation, done
-    as the splat does it: one impulse per boxed footprint, spread by its phase's in-focus kernel).
+    as the splat does it: one impulse per boxed footprint, spread by its phase's in-focus kernel). With
+    ``cells``, also the opaque area ``w alpha`` on every sub-pixel cell of the splat's lattice (side
+    1/G px): returns ``(image, cells (G (H + 2 pad), G (W + 2 pad)))``.
     """
     G = PINHOLE_GRID
     src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
@@ -263,7 +264,20 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0) -> torch.Tensor:
             sy, sx = dy - 1, dx - 1
             dst = out[:, max(sy, 0) : Hp + min(sy, 0), max(sx, 0) : Wp + min(sx, 0)]
             dst.add_(img[:, u, max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=wgt)
-    return out[:, 1:-1, 1:-1].to(torch.float32).contiguous()
+    own = out[:, 1:-1, 1:-1].to(torch.float32).contiguous()
+    if not cells:
+        return own
+    # The opaque area per sub-pixel cell: each phase plane's coverage into the cells it covers.
+    P = G * G
+    folds = _splat.box_folds(G)
+    c4 = torch.zeros(Hp, G, Wp, G, dtype=f32, device=img.device)  # [row, cell row, column, cell column]
+    for u, p in enumerate(used.tolist()):
+        plane = img[3, u]
+        for cp, sy, sx, share in folds[p] if p >= P else [(p, 0, 0, 1.0)]:
+            cy, cx = divmod(cp, G)
+            dst = c4[max(sy, 0) : Hp + min(sy, 0), cy, max(sx, 0) : Wp + min(sx, 0), cx]
+            dst.add_(plane[max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=share)
+    return own, c4[1:-1, :, 1:-1, :].reshape(G * (Hp - 2), G * (Wp - 2)).contiguous()
 
 
 #: The sub-pixel grid of :func:`pinhole`'s footprint split (the splat's default lattice).
@@ -299,11 +313,34 @@ def layer_fill(own: torch.Tensor, reach_px: int | None = None) -> torch.Tensor:
 def _virtual(
     layer: Points, fill: torch.Tensor, area: torch.Tensor, pad: int, opacity: float, grid: int = 1
 ) -> Points | None:
-    """One sample per pixel of the working grid (per cell, with ``grid`` G > 1: ``area`` is then
-    (G H', G W')) where ``area`` (H', W') > :data:`MIN_CONTINUATION` (its share, per cell), with that
-    film area, the given opacity, and the colour and depth of the layer's pin-hole image ``own`` (5, H', W')
-    pushed and pulled out to it. Positions in frame px (the grid starts ``pad`` px before the frame)."""
+    """Samples with the film ``area`` of each pixel of the working grid where it is over
+    :data:`MIN_CONTINUATION`, the given opacity, and the colour and depth of the layer's pin-hole image
+    pushed and pulled out to it (``fill`` (4, H', W')). Positions in frame px (the grid starts ``pad``
+    px before the frame).
+
+    With ``grid`` G > 1, ``area`` (G H', G W') is given per sub-pixel cell: a pixel whose cells all get
+    the same area is one sample over the pixel (the common case: film that nothing of the layer
+    touches), any other one sample per cell (a silhouette's pixels)."""
     G = int(grid)
+    if G == 1:
+        return _virtual_at(layer, fill, area, pad, opacity, 1)
+    per_px = F.avg_pool2d(area[None, None], G)[0, 0] * (G * G)
+    hi = F.max_pool2d(area[None, None], G)[0, 0]
+    lo = -F.max_pool2d(-area[None, None], G)[0, 0]
+    even = (hi - lo) <= 1e-6 * hi
+    parts = [
+        _virtual_at(layer, fill, per_px * even, pad, opacity, 1),
+        _virtual_at(layer, fill, area * _to_cells((~even).to(area.dtype), G, share=False), pad, opacity, G),
+    ]
+    parts = [p for p in parts if p is not None]
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else parts[0].cat(parts[1])
+
+
+def _virtual_at(layer: Points, fill, area, pad: int, opacity: float, G: int) -> Points | None:
+    """:func:`_virtual`'s samples at one resolution: one per pixel (``G`` 1, ``area`` (H', W')) or per
+    cell (``area`` (G H', G W')) where the area is over :data:`MIN_CONTINUATION` (its share per cell)."""
     where = area > MIN_CONTINUATION / (G * G)
     if not bool(where.any()):
         return None
@@ -352,7 +389,7 @@ def continuation(
     working grid, ``pad`` px around the frame). ``seen`` (H', W'): the part of each pixel where hidden
     samples behind this layer show a farther surface behind the nearer layers (:func:`_seen_behind`): the
     layer is not continued there (it is known to be absent: no guess). With ``cells`` (G H', G W'), the
-    layer's coverage on the sub-pixel cells (:func:`pinhole_cells`), one sample per cell, for the area
+    layer's coverage on the sub-pixel cells (:func:`pinhole`), one sample per cell, for the area
     its cell leaves (so the layer, its continuation and its complement tile every cell). Returns
     ``(points, area (H', W'), area per cell (G H', G W') or None)``, or None.
     """
@@ -430,7 +467,7 @@ def complement(
     the layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives
     its alpha: 1 inside, falling across a silhouette over the width of its blur.
 
-    With ``cells`` (G H', G W'), the same coverage on the splat's sub-pixel cells (:func:`pinhole_cells`),
+    With ``cells`` (G H', G W'), the same coverage on the splat's sub-pixel cells (:func:`pinhole`),
     there is one transparent sample per cell, for the area its cell leaves: so the layer and its complement
     tile each cell as they tile the film (a pixel half covered by the tracer's corner footprints is not
     complemented by a box over the whole pixel, which would put the empty film's share in the wrong half).
@@ -468,42 +505,6 @@ def _to_cells(img: torch.Tensor, grid: int, share: bool = True) -> torch.Tensor:
     ``G^2`` cells (``share``), or repeated in each."""
     out = img.repeat_interleave(grid, dim=-2).repeat_interleave(grid, dim=-1)
     return out / (grid * grid) if share else out
-
-
-def pinhole_cells(
-    pts: Points, height: int, width: int, pad: int = 0, grid: int | None = None
-) -> torch.Tensor:
-    """The points' opaque film area ``w alpha`` on every cell of the splat's sub-pixel lattice (side 1/G px),
-    (G (H + 2 pad), G (W + 2 pad)): each footprint split exactly over the cells it overlaps
-    (:func:`cinelens.focus.splat.footprint_pieces`, box phases unfolded into their cells)."""
-    G = PINHOLE_GRID if grid is None else int(grid)
-    Hc, Wc = G * (height + 2 * pad), G * (width + 2 * pad)
-    out = torch.zeros(Hc * Wc, dtype=torch.float32, device=pts.depth.device)
-    if len(pts) == 0:
-        return out.view(Hc, Wc)
-    src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
-    wa = (pts.weight.to(torch.float32) * pts.alpha.to(torch.float32)).index_select(0, src)
-    if frac is not None:
-        wa = wa * frac.to(torch.float32)
-    P = G * G
-    folds = _splat.box_folds(G)
-    cy_l, cx_l, w_l = [], [], []
-    cell = ph < P
-    if bool(cell.any()):
-        c = torch.nonzero(cell).squeeze(1)
-        cy_l.append((i[c] + pad) * G + torch.div(ph[c], G, rounding_mode="floor"))
-        cx_l.append((j[c] + pad) * G + torch.remainder(ph[c], G))
-        w_l.append(wa[c])
-    for bp in torch.unique(ph[~cell]).tolist():
-        b = torch.nonzero(ph == bp).squeeze(1)
-        for cp, sy, sx, share in folds[bp]:
-            cy_l.append((i[b] + sy + pad) * G + cp // G)
-            cx_l.append((j[b] + sx + pad) * G + cp % G)
-            w_l.append(wa[b] * share)
-    cy, cx, wv = torch.cat(cy_l), torch.cat(cx_l), torch.cat(w_l)
-    ok = (cy >= 0) & (cy < Hc) & (cx >= 0) & (cx < Wc)
-    out.index_add_(0, (cy * Wc + cx)[ok], wv[ok])
-    return out.view(Hc, Wc)
 
 
 def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int, pad: int = 0):
