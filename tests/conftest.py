@@ -25,7 +25,11 @@ def cinelens_exe() -> list[str]:
     return [found] if found else [sys.executable, "-m", "cinelens"]
 
 
-@pytest.fixture(autouse=True)
-def _isolated_cache(tmp_path_factory, monkeypatch):
-    """Keep every on-disk cache (PSF tables, kernels) inside the test session's temp dir."""
-    monkeypatch.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
+@pytest.fixture(autouse=True, scope="session")
+def _isolated_cache(tmp_path_factory):
+    """Keep every on-disk cache (PSF tables, kernels) inside the test session's temp dir, for the whole
+    session (module- and session-scoped fixtures render too: a function-scoped setting came after them,
+    so they wrote to, and read from, the user's own cache)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
+        yield
