@@ -59,6 +59,10 @@ class FocusOptions:
         ``spacing``, ``max_step_px``, ``uniform_step_mm``).
     cache_dir : str or None
         Where :func:`~cinelens.focus.psf_bank.build_psf_bank` caches tables.
+    aperture_sectors : int
+        ``mode="layered"``: make the composite once per equal sector of the lens and average them
+        (:mod:`cinelens.focus.aperture_sectors`), so that occlusion follows where a ray crosses the lens;
+        1 (default) composites the whole lens at once. Costs about that many composites.
     hole_fill : bool
         ``mode="layered"``: behind a nearer slab, where a farther slab's own samples come within the nearer
         slabs' CoC radius, treat the farther slab as continuing (opaque, its colour filled from its nearest
@@ -89,6 +93,7 @@ class FocusOptions:
     psf_options: dict = field(default_factory=dict)
     cache_dir: str | None = None
     threads: int | None = 1
+    aperture_sectors: int = 1
     hole_fill: bool = True
     keep_memory: bool = True
 
@@ -106,5 +111,12 @@ class FocusOptions:
             raise OptionError("threads", self.threads, "a thread count >= 1")
         if not 0 <= self.psf_floor < 1:
             raise OptionError("psf_floor", self.psf_floor, "a fraction in [0, 1)")
+        from cinelens.focus.aperture_sectors import check_sectors
+
+        check_sectors(self.aperture_sectors)
+        if self.aperture_sectors > 1 and self.mode != "layered":
+            raise OptionError(
+                "aperture sectors", self.aperture_sectors, "1 in paper mode (it has no occlusion)"
+            )
         if int(self.tile_px) < 16:
             raise OptionError("tile_px", self.tile_px, "a tile of at least 16 px")

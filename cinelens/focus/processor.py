@@ -31,7 +31,7 @@ import torch
 from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
-from cinelens.errors import LensError, SampleError
+from cinelens.errors import LensError, OptionError, SampleError
 from cinelens.focus.composite import Points, average_squares, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
@@ -192,7 +192,25 @@ class FocusProcessor:
             (samples.layer if src is None else samples.layer.index_select(0, src)) > 0,
         )
         kept = [] if layers and opts.mode == "layered" else None
-        rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
+        if opts.aperture_sectors > 1:
+            if kept is not None:
+                raise OptionError(
+                    "--deep-out", "a deep output", "one aperture sector (its layers are per sector)"
+                )
+            from cinelens.focus.aperture_sectors import sector_banks
+
+            # The thin-lens image is the sum of the images through the parts of the lens: one layered
+            # composite per sector (occlusion then holds within a sector), averaged (equal areas).
+            banks = sector_banks(bank, float(lens.focus_distance_mm), opts.aperture_sectors)
+            rgb_out = alpha = valid = None
+            for b in banks:
+                c, a, v = resolve(pts, b, H * s, W * s, opts, z_ref)
+                rgb_out = c if rgb_out is None else rgb_out.add_(c)
+                alpha = a if alpha is None else alpha.add_(a)
+                valid = v if valid is None else valid | v
+            rgb_out, alpha = rgb_out / len(banks), alpha / len(banks)
+        else:
+            rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
             rgb_out, alpha = average_squares(rgb_out, alpha, valid, s)
             if kept is not None:  # each layer's part of the squares' average (flattens to the average)
@@ -205,6 +223,7 @@ class FocusProcessor:
             "focus_distance_mm": float(lens.focus_distance_mm),
             "film": opts.film,
             "mode": opts.mode,
+            "aperture_sectors": int(opts.aperture_sectors),
             "psf": getattr(bank, "model", opts.psf),
             "depth_attenuation": bool(opts.depth_attenuation),
             "normalise": bool(opts.normalise),
