@@ -117,6 +117,13 @@ def focus(
     normalise: bool = typer.Option(
         True, "--normalise/--no-normalise", help="Divide by eq. (20)'s denominator (off: plain energy splat)."
     ),
+    aperture_sectors: int = typer.Option(
+        1,
+        "--aperture-sectors",
+        help="Layered mode: composite once per equal sector of the lens and average, so occlusion follows "
+        "where a ray crosses the lens (blurred surfaces over blurred surfaces; 8: +2.4 to +7 dB there, 8x "
+        "the cost; 1-64, default 1).",
+    ),
     subpixel: int = typer.Option(
         1, "--subpixel", help="Evaluate eq. (20) on NxN squares per pixel (paper: 2)."
     ),
@@ -183,6 +190,7 @@ def focus(
         depth_attenuation=depth_attenuation,
         normalise=normalise,
         subpixel=subpixel,
+        aperture_sectors=aperture_sectors,
         cache_dir=str(cache_dir) if cache_dir else None,
         device=parse_device(device),
         preview=not no_preview,

@@ -75,6 +75,13 @@ def render(
         "else 2).",
         show_default=False,
     ),
+    aperture_sectors: int | None = typer.Option(
+        None,
+        "--aperture-sectors",
+        help="Layered compositing once per equal sector of the lens, averaged: occlusion follows where a "
+        "ray crosses the lens (blurred over blurred surfaces; 8: ~8x the focus time; 1-64, default 1).",
+        show_default=False,
+    ),
     max_memory: str | None = max_memory_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     as_json: bool = typer.Option(
@@ -119,6 +126,8 @@ def render(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if layers is not None and not 1 <= layers <= 16:
         raise OptionError("--layers", layers, "an integer 1..16")
+    if aperture_sectors is not None and not 1 <= aperture_sectors <= 64:
+        raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
     out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),
@@ -132,6 +141,7 @@ def render(
         film=film,
         compositing=compositing,
         psf=psf,
+        aperture_sectors=aperture_sectors,
     )
     todo, skipped, key = plan_frames(shot, options, frames, resume=resume, overwrite=overwrite)
     _check_output_folder(out_dir, "--output" if output else "the output folder")

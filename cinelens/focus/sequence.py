@@ -145,6 +145,7 @@ class FocusJob:
     depth_attenuation: bool = False
     normalise: bool = True
     subpixel: int = 1
+    aperture_sectors: int = 1
     cache_dir: str | None = None
     device: str = "cpu"
     preview: bool = True
@@ -168,6 +169,7 @@ class FocusJob:
             depth_attenuation=self.depth_attenuation,
             normalise=self.normalise,
             subpixel=self.subpixel,
+            aperture_sectors=self.aperture_sectors,
             cache_dir=self.cache_dir,
             bank_builder=cached_bank_builder,
         )

@@ -92,6 +92,8 @@ def _focus_options(frame, options: RenderOptions):
     kwargs: dict[str, Any] = {"film": film, "psf": options.psf or s.psf_model}
     if mode and mode != "default":
         kwargs["mode"] = mode
+    if options.aperture_sectors is not None:
+        kwargs["aperture_sectors"] = int(options.aperture_sectors)
     wl = s.wavelength_nm
     if wl:
         kwargs["psf_options"] = {"wavelength_nm": float(wl)}
