@@ -449,7 +449,7 @@ def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
 #: samples with 1 (first hits), 2 and 4 layers; "no fill": the 4 layers without the layered mode's
 #: continuation of farther layers under nearer ones (``hole_fill=False``: with every surface behind every
 #: sample at hand there is nothing to guess).
-DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4", "deep 4, no fill")
+DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4", "deep 4, no fill", "deep 2, 8 sectors")
 
 
 def write_flat_exr(path: Path, res: int, scene: str, per_px: int = 4) -> None:
@@ -598,6 +598,7 @@ def deep_part(args, out: Path) -> dict:
                                 mode="layered",
                                 depth_attenuation=False,
                                 hole_fill="no fill" not in name,
+                                aperture_sectors=8 if "sectors" in name else 1,
                             )(buf, cam)
                             seconds = time.time() - t1
                             img = premultiplied_and_straight(result)[0]
@@ -642,15 +643,16 @@ def deep_tables(result: dict) -> str:
             continue
         lines += [f"PSNR over the {title}, dB (`layered`, no 1/z²):", ""]
         head = " | ".join(DEEP_INPUTS)
-        extra = " | deep 4 − flat" if metric == "edge" else ""
+        gains = [n for n in ("deep 4", "deep 2, 8 sectors") if n in DEEP_INPUTS] if metric == "edge" else []
+        extra = "".join(f" | {n} − flat" for n in gains)
         lines += [
             f"| scene | film | focus (mm) | {head}{extra} |",
-            "|" + " --- |" * (3 + len(DEEP_INPUTS) + bool(extra)),
+            "|" + " --- |" * (3 + len(DEEP_INPUTS) + len(gains)),
         ]
         for r in result["rows"]:
-            v = [r["inputs"][n][metric] for n in DEEP_INPUTS]
+            v = [r["inputs"][n][metric] if n in r["inputs"] else float("nan") for n in DEEP_INPUTS]
             cells = " | ".join(f"{x:.1f}" for x in v)
-            gain = f" | {v[DEEP_INPUTS.index('deep 4')] - v[0]:+.1f}" if extra else ""
+            gain = "".join(f" | {v[DEEP_INPUTS.index(n)] - v[0]:+.1f}" for n in gains)
             lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells}{gain} |")
         lines.append("")
     lines += ["Samples (hidden) and focus seconds per input:", ""]
@@ -661,7 +663,7 @@ def deep_tables(result: dict) -> str:
     for r in result["rows"]:
         cells = " | ".join(
             f"{v['samples']:,} ({v['hidden_samples']:,}), {v['seconds']:.1f} s"
-            for v in (r["inputs"][n] for n in DEEP_INPUTS)
+            for v in (r["inputs"][n] for n in DEEP_INPUTS if n in r["inputs"])
         )
         lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells} |")
     return "\n".join(lines)
