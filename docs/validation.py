@@ -26,7 +26,7 @@ Optional cross-check of the ground truth with Mitsuba 3 (``thinlens`` sensor, em
 Python with ``mitsuba`` is given: ``--mitsuba-python /path/to/python`` (never a dependency of cinelens).
 
 Usage: ``python docs/validation.py [--res 192] [--spp 256] [--out docs/validation] [--gt-cache FILE.npz]
-[--no-sheets] [--part all|modes|deep] [--deep-spp 1024] [--deep-per-px 4]``; ``python docs/validation.py
+[--no-sheets] [--part all|modes|deep] [--deep-spp 1024] [--deep-per-px 8]``; ``python docs/validation.py
 --tables BEFORE.json AFTER.json``; ``python docs/validation.py --deep-tables RESULTS_DEEP.json``
 """
 
@@ -749,7 +749,7 @@ def main() -> None:
         default="all",
         help="the modes' comparison (results.json), the deep-input one (results_deep.json) or both",
     )
-    ap.add_argument("--deep-per-px", type=int, default=4, help="pin-hole samples per pixel side, deep part")
+    ap.add_argument("--deep-per-px", type=int, default=8, help="pin-hole samples per pixel side, deep part")
     ap.add_argument(
         "--deep-spp",
         type=int,
