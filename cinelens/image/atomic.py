@@ -187,6 +187,21 @@ def oiio_error(source=None, default: str = "unknown error") -> str:
     return " ".join(str(text).split()) or default
 
 
+def write_deep_atomic(path: str | os.PathLike, spec: oiio.ImageSpec, deep: oiio.DeepData) -> Path:
+    """Write ``deep`` (filled to ``spec``) as a deep image at ``path``, atomically (:func:`atomic_path`).
+
+    Raises :class:`ImageIOError` (one line) when no writer takes the file type, the format cannot hold
+    deep data, or the write fails; nothing is left under ``path`` then."""
+    probe = oiio.ImageOutput.create(str(path))
+    if probe is None:
+        raise write_error(path, oiio_error(default="no writer for this file type"))
+    if not probe.supports("deepdata"):
+        raise ImageIOError(f"{path}: this format cannot hold deep data; use .exr")
+    with atomic_path(path) as tmp:
+        oiio_write(path, tmp, spec, lambda out: out.write_deep_image(deep), "writing the deep samples")
+    return Path(path)
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write a text file atomically (checked, fsynced); return its path."""
     with atomic_path(path) as tmp:

@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 import OpenImageIO as oiio
 
-from cinelens.errors import ImageIOError
-from cinelens.image.atomic import atomic_path, oiio_error, oiio_write, write_error
+from cinelens.image.atomic import write_deep_atomic
 from cinelens.image.io import PREMULTIPLIED, _set_metadata
 
 #: The deep output's channels, in file order.
@@ -100,11 +99,4 @@ def write_deep_layers(
     cols = (rgba[:, 0], rgba[:, 1], rgba[:, 2], rgba[:, 3], z, z)
     for c, vals in enumerate(cols):
         deque(map(dd.set_deep_value, pl, repeat(c), sl, vals.tolist()), maxlen=0)
-    probe = oiio.ImageOutput.create(str(path))
-    if probe is None:
-        raise write_error(path, oiio_error(default="no writer for this file type"))
-    if not probe.supports("deepdata"):
-        raise ImageIOError(f"{path}: this format cannot hold deep data; use .exr")
-    with atomic_path(path) as tmp:
-        oiio_write(path, tmp, spec, lambda out: out.write_deep_image(dd), "writing the deep samples")
-    return Path(path)
+    return write_deep_atomic(path, spec, dd)

@@ -56,8 +56,8 @@ import numpy as np
 import OpenImageIO as oiio
 import torch
 
-from cinelens.errors import ImageIOError, ImageReadError, SampleError
-from cinelens.image.atomic import atomic_path, oiio_error, oiio_write, write_error
+from cinelens.errors import ImageReadError, SampleError
+from cinelens.image.atomic import oiio_error, write_deep_atomic
 from cinelens.image.io import open_image, reading
 from cinelens.samples.buffer import SampleBuffer
 
@@ -204,14 +204,7 @@ def write_deep_exr(path: str | os.PathLike, buf: SampleBuffer, *, compression: s
         else:
             vals = np.asarray(cols[name], np.float32)[order]
             deque(map(dd.set_deep_value, pl, repeat(c), sl, vals.tolist()), maxlen=0)
-    probe = oiio.ImageOutput.create(str(path))
-    if probe is None:
-        raise write_error(path, oiio_error(default="no writer for this file type"))
-    if not probe.supports("deepdata"):
-        raise ImageIOError(f"{path}: this format cannot hold deep data; use .exr")
-    with atomic_path(path) as tmp:
-        oiio_write(path, tmp, spec, lambda out: out.write_deep_image(dd), "writing the deep samples")
-    return Path(path)
+    return write_deep_atomic(path, spec, dd)
 
 
 def read_deep_exr(path: str | os.PathLike, device: str | torch.device = "cpu") -> SampleBuffer:
