@@ -346,13 +346,6 @@ def footprint_kinds(x_px, y_px, footprint, grid: int):
     return kind, i, j, phase.masked_fill_(~boxed, -1)
 
 
-def box_impulses(x_px, y_px, footprint, grid: int):
-    """Which samples are one impulse of a box phase (:func:`footprint_kinds`), and that impulse:
-    ``(boxed (N,) bool, i (N,), j (N,), phase (N,))`` int64 (``phase`` -1 where not boxed)."""
-    kind, i, j, phase = footprint_kinds(x_px, y_px, footprint, grid)
-    return kind == BOXED, i, j, phase
-
-
 def bilinear_corners(x_px, y_px, side_px, grid: int):
     """Centred boxes of 2 cells' side, or of at most 1 cell, anywhere on the film, as the first of their
     four bilinear impulses (:func:`bilinear_impulses` makes all four).
@@ -463,11 +456,12 @@ def footprint_pieces(x_px, y_px, footprint, grid: int):
     )
 
 
+@functools.lru_cache(maxsize=8)
 def box_folds(grid: int) -> dict[int, list[tuple[int, int, int, float]]]:
     """Each box phase (:func:`phase_tables`) as the cell phases its box covers: ``{phase: [(cell phase,
     pixel row shift, pixel column shift, share), ...]}`` (an impulse of the box phase at pixel ``(i, j)``
     is the same light as impulses ``share`` of those cell phases at ``(i + row shift, j + column
-    shift)``)."""
+    shift)``). Cached: do not modify the result."""
     G = int(grid)
     P = G * G
     out = {}
@@ -873,20 +867,15 @@ def _worth_folding(hold, grid: int, h: int, wd: int, r: int) -> bool:
     return boxes * 45.0 * h * wd < (U - P) * 6.0 * a * math.log2(max(a, 2))
 
 
-_FOLDS: dict = {}
-
-
 def _fold_boxes(imp, scratch, pieces, hold, grid: int) -> None:
     """Add a table's impulses ``pieces`` into the cell-phase impulse image ``imp`` (5, G^2, h, w) (zeroed),
     each box phase's impulses folded into the cell phases its box covers (:func:`box_folds`): gathered
     into ``scratch`` (5 h w values) one box phase at a time, then added shifted with each cell's share."""
     P = grid * grid
     _, _, h, wd = imp.shape
-    folds = _FOLDS.get(grid)
-    if folds is None:
-        folds = _FOLDS[grid] = box_folds(grid)
+    folds = box_folds(grid)
     flat = imp.view(imp.shape[0], -1)
-    box_phases = [p for p in torch.nonzero(hold[P:]).squeeze(1).add(P).tolist()]
+    box_phases = torch.nonzero(hold[P:]).squeeze(1).add(P).tolist()
     for ph, ii, jj, pv in pieces:
         cell = ph < P
         if bool(cell.all()):
