@@ -402,6 +402,15 @@ np.save({str(out)!r}, img)
     return img
 
 
+def band_overlay(image: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """The display image (H, W, 3) uint8 of ``image`` with the edge band ``band`` (H, W) tinted magenta."""
+    from cinelens.image import to_display
+
+    shown = to_display(image).astype(np.float64)
+    shown[band] = 0.45 * shown[band] + 0.55 * np.array([255.0, 0.0, 255.0])
+    return shown.astype(np.uint8)
+
+
 def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
     """One labelled sheet per film convention: rows = focus distances, columns = truth, its edge band and
     the variants (premultiplied), each titled with its frame / edge-band PSNR."""
@@ -424,9 +433,7 @@ def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
                     ax.imshow(to_display(gt))
                     label = name
                 elif name == "edge band":
-                    shown = to_display(gt).astype(np.float64)
-                    shown[band] = 0.45 * shown[band] + 0.55 * np.array([255.0, 0.0, 255.0])
-                    ax.imshow(shown.astype(np.uint8))
+                    ax.imshow(band_overlay(gt, band))
                     label = f"edge band ({100 * band.mean():.0f} % of the frame)"
                 else:
                     key = defaults["layered"] if name == "layered" else name
@@ -512,9 +519,7 @@ def _deep_sheet(scene: str, rows: list, images: dict, bands: dict, out: Path) ->
                 ax.imshow(to_display(gt))
                 label = name
             elif name == "edge band":
-                shown = to_display(gt).astype(np.float64)
-                shown[band] = 0.45 * shown[band] + 0.55 * np.array([255.0, 0.0, 255.0])
-                ax.imshow(shown.astype(np.uint8))
+                ax.imshow(band_overlay(gt, band))
                 label = f"edge band ({100 * band.mean():.0f} %)"
             elif name.startswith("|"):
                 which = name[1:].split(" -")[0]
