@@ -180,14 +180,14 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         parts = [layer]
         if opts.hole_fill and front is not None:
             extra = continuation(
-                layer, own, front, reach, M, fill, None if seen is None else seen[n_layer], cells
+                layer, own, cells, front, reach, M, fill, None if seen is None else seen[n_layer]
             )
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
                 cells += extra[2]
         # (the empty film must reach as far as the layer's own light does, and then its blur again)
-        rest = complement(layer, own, covered, 2 * int(math.ceil(r_layer)) + 1, M, fill, cells)
+        rest = complement(layer, own, covered, cells, 2 * int(math.ceil(r_layer)) + 1, M, fill)
         if rest is not None:
             parts.append(rest)
         for extra_pts in parts[1:]:
@@ -374,24 +374,24 @@ def _virtual_at(layer: Points, fill, area, pad: int, opacity: float, G: int) -> 
 def continuation(
     layer: Points,
     own: torch.Tensor,
+    cells: torch.Tensor,
     front: torch.Tensor,
     reach_px: int,
     pad: int,
     fill=None,
     seen: torch.Tensor | None = None,
-    cells: torch.Tensor | None = None,
 ):
     """Samples that continue ``layer`` under the nearer layers' pin-hole coverage ``front``.
 
-    One opaque sample per pixel within ``reach_px`` of the layer's own samples where the nearer layers
-    cover any of the pixel, with the film area the layer's own samples leave there, its colour and depth
-    pushed and pulled in from the layer's pin-hole image ``own`` (:func:`pinhole`, (5, H', W') on the
-    working grid, ``pad`` px around the frame). ``seen`` (H', W'): the part of each pixel where hidden
-    samples behind this layer show a farther surface behind the nearer layers (:func:`_seen_behind`): the
-    layer is not continued there (it is known to be absent: no guess). With ``cells`` (G H', G W'), the
-    layer's coverage on the sub-pixel cells (:func:`pinhole`), one sample per cell, for the area
-    its cell leaves (so the layer, its continuation and its complement tile every cell). Returns
-    ``(points, area (H', W'), area per cell (G H', G W') or None)``, or None.
+    Opaque samples within ``reach_px`` of the layer's own samples where the nearer layers cover any of a
+    pixel, for the film area the layer's own samples leave there, with the colour and depth of its pin-hole
+    image ``own`` (:func:`pinhole`, (5, H', W') on the working grid, ``pad`` px around the frame) pushed
+    and pulled in. The area is placed cell by cell as the cells are empty (``cells`` (G H', G W'): the
+    layer's coverage on the sub-pixel cells, :func:`_cell_shares`), so the layer, its continuation and
+    its complement tile every cell. ``seen`` (H', W'): the part of each pixel where hidden samples behind
+    this layer show a farther surface behind the nearer layers (:func:`_seen_behind`): the layer is not
+    continued there (it is known to be absent: no guess). Returns ``(points, area (H', W'), area per cell
+    (G H', G W'))``, or None.
     """
     cov = own[3]
     near = dilate(cov > 0, reach_px)
@@ -402,9 +402,6 @@ def continuation(
     left = 1.0 - cov if seen is None else 1.0 - cov - seen  # what the layer's own and farther samples leave
     area = left.clamp_(min=0.0) * where
     fill = layer_fill(own) if fill is None else fill
-    if cells is None:
-        pts = _virtual(layer, fill, area, pad, 1.0)
-        return None if pts is None else (pts, area, None)
     area_c = _cell_shares(cells, area)
     pts = _virtual(layer, fill, area_c, pad, 1.0, grid=cells.shape[-1] // cov.shape[-1])
     return None if pts is None else (pts, area, area_c)
@@ -457,26 +454,24 @@ def complement(
     layer: Points,
     own: torch.Tensor,
     covered: torch.Tensor,
+    cells: torch.Tensor,
     reach_px: int,
     pad: int,
     fill=None,
-    cells: torch.Tensor | None = None,
 ):
     """Transparent samples for the film around ``layer`` that nothing of it covers: within ``reach_px`` of
     its own and continued samples, the film area ``1 - covered`` (their pin-hole coverage), opacity 0, at
     the layer's own depth pushed out (so they blur like the layer). With them eq. (20) over the layer gives
     its alpha: 1 inside, falling across a silhouette over the width of its blur.
 
-    With ``cells`` (G H', G W'), the same coverage on the splat's sub-pixel cells (:func:`pinhole`),
-    there is one transparent sample per cell, for the area its cell leaves: so the layer and its complement
-    tile each cell as they tile the film (a pixel half covered by the tracer's corner footprints is not
-    complemented by a box over the whole pixel, which would put the empty film's share in the wrong half).
+    ``cells`` (G H', G W') is the same coverage on the splat's sub-pixel cells (:func:`pinhole`): the
+    empty film is placed cell by cell, each cell's share of what its pixel leaves (:func:`_cell_shares`),
+    so the layer and its complement tile each cell as they tile the film (a pixel half covered by the
+    tracer's corner footprints is not complemented by a box over the whole pixel, which would put the
+    empty film's share in the wrong half).
     """
     near = dilate(covered > 0, reach_px)  # around the continued samples too, as far as the layer blurs
     fill = layer_fill(own) if fill is None else fill
-    if cells is None:
-        area = (1.0 - covered).clamp_(min=0.0) * near
-        return _virtual(layer, fill, area, pad, 0.0)
     area = (1.0 - covered).clamp_(min=0.0) * near
     return _virtual(
         layer, fill, _cell_shares(cells, area), pad, 0.0, grid=cells.shape[-1] // covered.shape[-1]
