@@ -89,3 +89,40 @@ def test_sector_options_are_checked():
         FocusProcessor(mode="layered", aperture_sectors=4)(
             buf, Camera(LENS, Filmback(9.0, 9.0, 16, 16)), layers=True
         )
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["shot", "render", "SHOT", "-f", "1", "-r", "16x16", "--aperture-sectors", "65"], "1..64"),
+        (
+            [
+                "shot",
+                "render",
+                "SHOT",
+                "-f",
+                "1",
+                "-r",
+                "16x16",
+                "--aperture-sectors",
+                "4",
+                "--compositing",
+                "paper",
+            ],
+            "paper",
+        ),
+    ],
+)
+def test_cli_sector_errors_are_one_line_exit_2(tmp_path, args, words):
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from cinelens.cli.app import app
+
+    shot = str(Path(__file__).resolve().parent.parent / "shots" / "focus_pull.usda")
+    res = CliRunner().invoke(app, [shot if a == "SHOT" else a for a in args] + ["-o", str(tmp_path)])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--aperture-sectors" in lines[0] and words in lines[0], res.output
+    assert not list(tmp_path.glob("*.exr"))

@@ -169,6 +169,10 @@ def focus(
     t0 = time.perf_counter()
     if subpixel < 1 or subpixel > 8:
         raise OptionError("--subpixel", subpixel, "an integer 1..8")
+    if not 1 <= aperture_sectors <= 64:
+        raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
+    if aperture_sectors > 1 and mode == "paper":
+        raise OptionError("--aperture-sectors", aperture_sectors, "1 with --mode paper (it has no occlusion)")
     cam_file, cam_prim = split_camera(camera) if camera else (None, None)
     if cam_file is not None and not Path(cam_file).is_file():
         raise InputError(f"--camera {camera}: no such file {cam_file}")

@@ -128,6 +128,8 @@ def render(
         raise OptionError("--layers", layers, "an integer 1..16")
     if aperture_sectors is not None and not 1 <= aperture_sectors <= 64:
         raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
+    if aperture_sectors is not None and aperture_sectors > 1 and compositing == "paper":
+        raise OptionError("--aperture-sectors", aperture_sectors, "1 with --compositing paper (no occlusion)")
     out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),
