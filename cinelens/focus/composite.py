@@ -26,7 +26,7 @@ so the overscan margin counts. :func:`average_squares` is the paper's sub-pixel 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import torch
 import torch.nn.functional as F
@@ -160,7 +160,8 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     trans = torch.ones(height, width, dtype=torch.float32, device=dev)
     # The composite's alpha, summed as sum(trans x a) rather than taken as 1 - trans: equal in exact
     # arithmetic, but 1 - trans cancels in float32 where the coverage is tiny (a = 8e-8 gives 6e-8).
-    front = None  # nearer layers' pin-hole coverage on the working grid
+    Hg, Wg = height + 2 * M, width + 2 * M
+    front = None  # nearer layers' pin-hole coverage on the working grid (Hg, Wg)
     r_front = 0.0  # their largest CoC radius, px
     ranges = layer_ranges(pts, k0, radii, height, width, M)
     if bool(pts.hidden.any()):
@@ -168,31 +169,48 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         if not bool(keep.all()):
             pts, k0 = pts.select(keep), k0[keep]
     seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
+    light = [int(t.shape[-1]) // 2 for t in _splat.phase_tables(bank, float(opts.psf_floor))]
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
         a0 = int(torch.searchsorted(k0, lo))
         a1 = int(torch.searchsorted(k0, hi, right=True))
         layer = pts.slice(a0, a1)
+        if len(layer) == 0:
+            continue
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
-        own, cells = pinhole(layer, height, width, pad=M, cells=True)  # per pixel, and the area per cell
-        covered = own[3].clone()
         reach = int(math.ceil(r_front + r_layer)) + 1
+        spread = 2 * int(math.ceil(r_layer)) + 1  # (the empty film reaches as far as the layer's own light
+        # does, and then its blur again)
+        # The layer's window: its samples' pixels grown by as far as its continuation and complement reach
+        # (rows ky0..ky1 - 1, columns kx0..kx1 - 1 of the working grid), and the part of the frame the
+        # window's light reaches (rows oy0..oy1 - 1, columns ox0..ox1 - 1). Outside it the layer adds nothing.
+        (ky0, ky1), (kx0, kx1) = _window(layer, reach + spread + 2, M, Hg, Wg)
+        r_light = max(light[lo : min(hi + 2, len(light))])
+        oy0, oy1 = max(ky0 - M - r_light - 1, 0), min(ky1 - M + r_light + 1, height)
+        ox0, ox1 = max(kx0 - M - r_light - 1, 0), min(kx1 - M + r_light + 1, width)
+        if ky0 >= ky1 or kx0 >= kx1 or oy0 >= oy1 or ox0 >= ox1:
+            continue
+        kh, kw = ky1 - ky0, kx1 - kx0
+        fy, fx = ky0 - M, kx0 - M  # the window's origin, frame px
+        layer = _shifted(layer, -fx, -fy)
+        own, cells = pinhole(layer, kh, kw, cells=True)  # per pixel, and the area per cell
+        covered = own[3].clone()
         fill = layer_fill(own, reach)
         parts = [layer]
         if opts.hole_fill and front is not None:
-            extra = continuation(
-                layer, own, cells, front, reach, M, fill, None if seen is None else seen[n_layer]
-            )
+            behind = None if seen is None or seen[n_layer] is None else seen[n_layer][ky0:ky1, kx0:kx1]
+            extra = continuation(layer, own, cells, front[ky0:ky1, kx0:kx1], reach, 0, fill, behind)
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
                 cells += extra[2]
-        # (the empty film must reach as far as the layer's own light does, and then its blur again)
-        rest = complement(layer, own, covered, cells, 2 * int(math.ceil(r_layer)) + 1, M, fill)
+        rest = complement(layer, own, covered, cells, spread, 0, fill)
         if rest is not None:
             parts.append(rest)
         for extra_pts in parts[1:]:
             layer = layer.cat(extra_pts)
-        acc = accumulate(layer, bank, height, width, opts, z_ref, "denominator")
+        layer = _shifted(layer, fx - ox0, fy - oy0)
+        oh, ow = oy1 - oy0, ox1 - ox0
+        acc = accumulate(layer, bank, oh, ow, opts, z_ref, "denominator")
         num, opaque, den = _channels(acc, 0)
         colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
         # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
@@ -206,15 +224,50 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         colour = colour.masked_fill_(noise, 0.0)
         reached = (den > 0).sum(dim=0).clamp_(min=1)
         a = (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
-        out += trans * a * colour  # front-to-back "over"
+        t_win = trans[oy0:oy1, ox0:ox1]
+        out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
         if layers is not None:  # the layer's own image (a deep output), only when asked
-            z = push_pull(own[4:5], own[3])[0, M : M + height, M : M + width]
-            layers.append((torch.cat([a * colour, a[None]]), z))
-        alpha += trans * a
-        trans = trans * (1.0 - a)
-        front = own[3].clone() if front is None else front.add_(own[3])
+            rgba = torch.zeros(4, height, width, dtype=torch.float32, device=dev)
+            rgba[:3, oy0:oy1, ox0:ox1] = a * colour
+            rgba[3, oy0:oy1, ox0:ox1] = a
+            z = torch.zeros(height, width, dtype=torch.float32, device=dev)
+            zk = push_pull(own[4:5], own[3])[0]  # on the window; the frame part of it below
+            z[max(fy, 0) : min(fy + kh, height), max(fx, 0) : min(fx + kw, width)] = zk[
+                max(-fy, 0) : min(kh, height - fy), max(-fx, 0) : min(kw, width - fx)
+            ]
+            layers.append((rgba, z))
+        alpha[oy0:oy1, ox0:ox1] += t_win * a
+        t_win.mul_(1.0 - a)
+        if front is None:
+            front = torch.zeros(Hg, Wg, dtype=own.dtype, device=dev)
+        front[ky0:ky1, kx0:kx1] += own[3]
         r_front = max(r_front, r_layer)
     return out, alpha.clamp_(0.0, 1.0), alpha > 0
+
+
+def _window(pts: Points, margin: int, pad: int, rows: int, cols: int):
+    """The rows ``(y0, y1)`` and columns ``(x0, x1)`` (half-open) of a ``rows x cols`` grid that starts
+    ``pad`` px before the frame, holding every pixel the points' footprints touch grown by ``margin`` px."""
+    ext = float(pts.footprint.max()) if len(pts) else 0.0
+    y0, y1 = torch.aminmax(pts.y)
+    x0, x1 = torch.aminmax(pts.x)
+    g = int(math.ceil(ext)) + 1 + int(margin)
+    rows_ = (
+        max(int(math.floor(float(y0))) + pad - g, 0),
+        min(int(math.floor(float(y1))) + pad + g + 1, rows),
+    )
+    cols_ = (
+        max(int(math.floor(float(x0))) + pad - g, 0),
+        min(int(math.floor(float(x1))) + pad + g + 1, cols),
+    )
+    return rows_, cols_
+
+
+def _shifted(pts: Points, dx: float, dy: float) -> Points:
+    """The points moved by ``(dx, dy)`` px (onto another grid's origin)."""
+    if dx == 0 and dy == 0:
+        return pts
+    return replace(pts, x=pts.x + dx, y=pts.y + dy)
 
 
 def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = False):
