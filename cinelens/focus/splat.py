@@ -43,8 +43,11 @@ import torch.nn.functional as F
 from cinelens.errors import OptionError, check_choice
 
 #: Interpolation weights closer than this to 0 or 1 are snapped to 0 or 1 (in both implementations), so a
-#: sample lying on a table's depth does not reach the next table with a 1e-9 sliver of weight.
-T_SNAP = 1e-6
+#: sample lying on a table's depth does not reach the next table with a sliver of weight: a plane at one
+#: depth (the far background of a flat image, a card) is float32 depths a few ulps either side of its
+#: table (t ~ 1e-5), and each sliver would cost the neighbouring table a convolution of the whole plane.
+#: The snap moves a sample's CoC radius by at most 1e-3 of a table step (2.5e-4 px at the 0.25 px step).
+T_SNAP = 1e-3
 
 #: Number of base channels of the accumulation: three numerators, the denominator, the coverage.
 N_BASE = 5
@@ -566,8 +569,25 @@ def _fft_cost(h: int, w: int, P: int, C: int) -> float:
 
 
 def _direct_cost(h: int, w: int, s: int, P: int, C: int) -> float:
-    """Seconds, roughly, for a direct tile: conv2d at ~2.3e-10 s per MAC, with a floor for small kernels."""
-    return 2.3e-10 * float(h * w * max(s * s, 90)) * N_BASE * P * C
+    """Seconds, roughly, for a direct tile (:func:`_direct`): ~7e-11 s per MAC on one CPU thread, with a
+    floor for small kernels (the passes over memory)."""
+    return 7e-11 * float(h * w * max(s * s, 100)) * N_BASE * P * C
+
+
+def _direct(x: torch.Tensor, kflip: torch.Tensor) -> torch.Tensor:
+    """The correlation of ``x`` (B, P, h + S - 1, w + S - 1) with ``kflip`` (C, P, S, S), summed over the
+    P phases: (B, C, h, w) (``F.conv2d(x, kflip)``).
+
+    Laid out channels-last, where CPU convolutions vectorise over channels; a mono table (C = 1) as one
+    depthwise convolution per (base channel, phase) and a sum over the phases, ~3x faster than the dense
+    convolution on a CPU at these channel counts."""
+    B, P, hp, wp = x.shape
+    C, _, S, _ = kflip.shape
+    if C == 1 and S >= 5:
+        xi = x.reshape(1, B * P, hp, wp).contiguous(memory_format=torch.channels_last)
+        y = F.conv2d(xi, kflip[0][:, None].repeat(B, 1, 1, 1), groups=B * P)  # (1, B P, h, w)
+        return y.view(B, P, hp - S + 1, wp - S + 1).sum(1, keepdim=True)
+    return F.conv2d(x.contiguous(memory_format=torch.channels_last), kflip).contiguous()
 
 
 def _tile_grid(h: int, w: int, r: int, tile_px: int, P: int, C: int) -> tuple[int, int]:
@@ -947,7 +967,7 @@ def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dt
                     kflip = kern.flip(-1, -2).float()
                 # conv2d correlates (kernel flipped); its input is the tile grown by r, zeros outside.
                 pad = (f0 - (tx0 - r), (tx1 + r - 1) - f1, e0 - (ty0 - r), (ty1 + r - 1) - e1)
-                out = F.conv2d(F.pad(part, pad), kflip)  # (5, C, th, tw)
+                out = _direct(F.pad(part, pad), kflip)  # (5, C, th, tw)
             acc[:, :, ty0:ty1, tx0:tx1] += out
             del out
 
