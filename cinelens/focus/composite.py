@@ -202,7 +202,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
-                cells += extra[2]
+                _add_cells(cells, extra[2])
         rest = complement(layer, own, covered, cells, spread, 0, fill)
         if rest is not None:
             parts.append(rest)
@@ -363,47 +363,47 @@ def layer_fill(own: torch.Tensor, reach_px: int | None = None) -> torch.Tensor:
     return push_pull(torch.cat([own[0:3], own[4:5]]), own[3], reach_px)
 
 
-def _virtual(
-    layer: Points, fill: torch.Tensor, area: torch.Tensor, pad: int, opacity: float, grid: int = 1
-) -> Points | None:
-    """Samples with the film ``area`` of each pixel of the working grid where it is over
-    :data:`MIN_CONTINUATION`, the given opacity, and the colour and depth of the layer's pin-hole image
-    pushed and pulled out to it (``fill`` (4, H', W')). Positions in frame px (the grid starts ``pad``
-    px before the frame).
+def _virtual(layer: Points, fill: torch.Tensor, placed, pad: int, opacity: float) -> Points | None:
+    """Samples for the film areas ``placed`` (:func:`_cell_shares`: pixels and the area of each of their
+    cells) where they are over :data:`MIN_CONTINUATION`, the given opacity, and the colour and depth of
+    the layer's pin-hole image pushed and pulled out to them (``fill`` (4, H', W')). Positions in frame px
+    (the grid starts ``pad`` px before the frame).
 
-    With ``grid`` G > 1, ``area`` (G H', G W') is given per sub-pixel cell: a pixel whose cells all get
-    the same area is one sample over the pixel (the common case: film that nothing of the layer
-    touches), any other one sample per cell (a silhouette's pixels)."""
-    G = int(grid)
-    if G == 1:
-        return _virtual_at(layer, fill, area, pad, opacity, 1)
-    per_px = F.avg_pool2d(area[None, None], G)[0, 0] * (G * G)
-    hi = F.max_pool2d(area[None, None], G)[0, 0]
-    lo = -F.max_pool2d(-area[None, None], G)[0, 0]
+    A pixel whose cells all get the same area is one sample over the pixel (the common case: film that
+    nothing of the layer touches), any other one sample per cell (a silhouette's pixels)."""
+    pi, pj, area_c = placed
+    G = area_c.shape[-1]
+    if pi.numel() == 0:
+        return None
+    flat = area_c.reshape(-1, G * G)
+    hi, lo = flat.amax(1), flat.amin(1)
+    per_px = flat.sum(1)
     even = (hi - lo) <= 1e-6 * hi
-    parts = [
-        _virtual_at(layer, fill, per_px * even, pad, opacity, 1),
-        _virtual_at(layer, fill, area * _to_cells((~even).to(area.dtype), G, share=False), pad, opacity, G),
-    ]
-    parts = [p for p in parts if p is not None]
+    parts = []
+    one = torch.nonzero(even & (per_px > MIN_CONTINUATION)).squeeze(1)
+    if one.numel():
+        parts.append(
+            _virtual_at(layer, fill, pi[one], pj[one], pi[one], pj[one], per_px[one], pad, opacity, 1)
+        )
+    uneven = torch.nonzero(~even).squeeze(1)
+    if uneven.numel():
+        sub = area_c.index_select(0, uneven)  # (m, G, G)
+        n, cy, cx = torch.nonzero(sub > MIN_CONTINUATION / (G * G), as_tuple=True)
+        if n.numel():
+            qi, qj = pi[uneven][n], pj[uneven][n]
+            ii, jj = qi * G + cy, qj * G + cx
+            order = torch.argsort(ii * (G * (int(pj.max()) + 1)) + jj)  # row-major on the cells, as a scan
+            n, qi, qj, ii, jj = n[order], qi[order], qj[order], ii[order], jj[order]
+            area = sub[n, cy[order], cx[order]]
+            parts.append(_virtual_at(layer, fill, qi, qj, ii, jj, area, pad, opacity, G))
     if not parts:
         return None
     return parts[0] if len(parts) == 1 else parts[0].cat(parts[1])
 
 
-def _virtual_at(layer: Points, fill, area, pad: int, opacity: float, G: int) -> Points | None:
-    """:func:`_virtual`'s samples at one resolution: one per pixel (``G`` 1, ``area`` (H', W')) or per
-    cell (``area`` (G H', G W')) where the area is over :data:`MIN_CONTINUATION` (its share per cell)."""
-    where = area > MIN_CONTINUATION / (G * G)
-    if not bool(where.any()):
-        return None
-    depth = fill[3]
-    ii, jj = torch.nonzero(where, as_tuple=True)
-    pi, pj = (
-        (ii, jj)
-        if G == 1
-        else (torch.div(ii, G, rounding_mode="floor"), torch.div(jj, G, rounding_mode="floor"))
-    )
+def _virtual_at(layer: Points, fill, pi, pj, ii, jj, area, pad: int, opacity: float, G: int) -> Points:
+    """:func:`_virtual`'s samples at one resolution: one per pixel (``G`` 1) or per cell, at cells
+    ``(ii, jj)`` of pixels ``(pi, pj)`` (n,), each with its film ``area`` (n,)."""
     n = ii.numel()
     dev = area.device
     ref = layer.depth
@@ -415,8 +415,8 @@ def _virtual_at(layer: Points, fill, area, pad: int, opacity: float, G: int) -> 
         x=((jj.to(ref.dtype) + 0.5) / G - pad),
         y=((ii.to(ref.dtype) + 0.5) / G - pad),
         rgb=rgb.to(layer.rgb.dtype),
-        depth=depth[pi, pj].to(ref.dtype),
-        weight=area[ii, jj].to(layer.weight.dtype),
+        depth=fill[3, pi, pj].to(ref.dtype),
+        weight=area.to(layer.weight.dtype),
         alpha=torch.full((n,), float(opacity), dtype=layer.alpha.dtype, device=dev),
         footprint=torch.full((n, 4), 0.5 / G, dtype=layer.footprint.dtype, device=dev),
         surface_id=torch.full((n,), -2, dtype=layer.surface_id.dtype, device=dev),
@@ -455,9 +455,9 @@ def continuation(
     left = 1.0 - cov if seen is None else 1.0 - cov - seen  # what the layer's own and farther samples leave
     area = left.clamp_(min=0.0) * where
     fill = layer_fill(own) if fill is None else fill
-    area_c = _cell_shares(cells, area)
-    pts = _virtual(layer, fill, area_c, pad, 1.0, grid=cells.shape[-1] // cov.shape[-1])
-    return None if pts is None else (pts, area, area_c)
+    placed = _cell_shares(cells, area)
+    pts = _virtual(layer, fill, placed, pad, 1.0)
+    return None if pts is None else (pts, area, placed)
 
 
 def _behind_nearer_layers(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
@@ -526,33 +526,39 @@ def complement(
     near = dilate(covered > 0, reach_px)  # around the continued samples too, as far as the layer blurs
     fill = layer_fill(own) if fill is None else fill
     area = (1.0 - covered).clamp_(min=0.0) * near
-    return _virtual(
-        layer, fill, _cell_shares(cells, area), pad, 0.0, grid=cells.shape[-1] // covered.shape[-1]
-    )
+    return _virtual(layer, fill, _cell_shares(cells, area), pad, 0.0)
 
 
-def _cell_shares(cells: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
+def _cell_shares(cells: torch.Tensor, area: torch.Tensor):
     """A per-pixel film area ``area`` (H', W') to be added, spread over each pixel's cells as they are
     empty: cell ``c`` of a pixel gets ``area x e_c / sum e``, ``e_c = max(0, 1/G^2 - cells_c)`` (evenly
     where no cell is empty). Where the footprints tile the film (``cells`` at most ``1/G^2``) that is
     exactly each cell's empty part, so layer and added samples tile every cell; where they overlap (a
-    moving layer's smeared path points) the pixel still gets just ``area``. Returns (G H', G W')."""
+    moving layer's smeared path points) the pixel still gets just ``area``.
+
+    Returns ``(pi, pj, area_c)``: the pixels (n,) whose area is over ``MIN_CONTINUATION / G^2`` (no cell
+    of any other one can be over :func:`_virtual`'s threshold) and their cells' areas (n, G, G)."""
     G = cells.shape[-1] // area.shape[-1]
-    empty = (1.0 / (G * G) - cells).clamp_(min=0.0)
-    total = F.avg_pool2d(empty[None, None], G)[0, 0] * (G * G)
+    pi, pj = torch.nonzero(area > MIN_CONTINUATION / (G * G), as_tuple=True)
+    held = cells.view(area.shape[0], G, area.shape[1], G)[pi, :, pj, :]  # (n, G, G)
+    empty = (1.0 / (G * G) - held).clamp_(min=0.0)
+    total = empty.sum(dim=(1, 2), keepdim=True)
     share = torch.where(
-        _to_cells(total, G, share=False) > 0,
-        empty / _to_cells(torch.where(total > 0, total, torch.ones_like(total)), G, share=False),
+        total > 0,
+        empty / torch.where(total > 0, total, torch.ones_like(total)),
         torch.full_like(empty, 1.0 / (G * G)),
     )
-    return share * _to_cells(area, G, share=False)
+    return pi, pj, share * area[pi, pj][:, None, None]
 
 
-def _to_cells(img: torch.Tensor, grid: int, share: bool = True) -> torch.Tensor:
-    """A per-pixel (H', W') image on the cells (G H', G W'): each pixel's value shared equally among its
-    ``G^2`` cells (``share``), or repeated in each."""
-    out = img.repeat_interleave(grid, dim=-2).repeat_interleave(grid, dim=-1)
-    return out / (grid * grid) if share else out
+def _add_cells(cells: torch.Tensor, placed) -> None:
+    """Add :func:`_cell_shares`'s placed areas into the cell coverage ``cells`` (G H', G W'), in place."""
+    pi, pj, area_c = placed
+    G = area_c.shape[-1]
+    g = torch.arange(G, device=cells.device)
+    rows = (pi[:, None, None] * G + g[None, :, None]).expand_as(area_c)
+    cols = (pj[:, None, None] * G + g[None, None, :]).expand_as(area_c)
+    cells.index_put_((rows.reshape(-1), cols.reshape(-1)), area_c.reshape(-1), accumulate=True)
 
 
 def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int, width: int, pad: int = 0):
