@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cinelens.focus.splat import _tile_grid, splat
+from cinelens.focus.splat import _clusters, _tile_grid, splat
 from tests.reference.focus import reference_splat
 from tests.test_focus_support import disk_bank
 
@@ -376,4 +376,39 @@ def test_fast_matches_reference_on_off_lattice_boxes(method, mix):
     z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp)
     fast = splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    _compare(fast, ref)
+
+
+def test_clusters_cut_a_table_along_empty_bands_and_keep_every_impulse():
+    """A band of impulses and a few strays far from it (a fill's in-between depths): the region is cut
+    between them, and the rectangles hold every impulse; a dense region stays one rectangle."""
+    occ = torch.zeros(300, 400, dtype=torch.bool)
+    occ[:, 300:340] = True  # the band
+    occ[150:153, 5:8] = True  # strays
+    rects = _clusters(occ, 300, 400, 41, 1, 1)
+    assert len(rects) == 2
+    held = torch.zeros_like(occ)
+    for a0, a1, b0, b1 in rects:
+        held[a0:a1, b0:b1] = True
+    assert bool(held[occ].all())
+    assert sum((a1 - a0) * (b1 - b0) for a0, a1, b0, b1 in rects) < 0.5 * 300 * 400
+    assert _clusters(torch.ones(300, 400, dtype=torch.bool), 300, 400, 41, 1, 1) == [(0, 300, 0, 400)]
+    assert _clusters(None, 30, 40, 41, 1, 1) == [(0, 30, 0, 40)]
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_fast_matches_reference_when_a_table_is_cut_into_clusters(method):
+    """One table's impulses in two clusters far apart (cut by :func:`_clusters`): the same accumulation as
+    the per-sample reference."""
+    g = torch.Generator().manual_seed(5)
+    n = 400
+    x = torch.cat([torch.rand(n, generator=g, dtype=torch.float64) * 12 + 150, torch.tensor([4.5, 6.0])])
+    y = torch.cat([torch.rand(n, generator=g, dtype=torch.float64) * 150, torch.tensor([70.5, 72.0])])
+    z = torch.full_like(x, 300.0)  # one table (CoC radius 6.7 px)
+    rgb = torch.rand(len(x), 3, generator=g, dtype=torch.float64)
+    wt = torch.rand(len(x), generator=g, dtype=torch.float64) + 0.05
+    h, w = 150, 170
+    assert len(_clusters(torch.ones(h, w, dtype=torch.bool), h, w, 15, 1, 1)) == 1
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
+    fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
     _compare(fast, ref)

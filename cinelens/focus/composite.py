@@ -25,6 +25,7 @@ so the overscan margin counts. :func:`average_squares` is the paper's sub-pixel 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields, replace
 
@@ -152,8 +153,6 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     if len(pts) == 0:
         return out, alpha, alpha > 0
     k0, _, _, _ = _splat.interpolation(bank, pts.depth)
-    order = torch.sort(k0, stable=True).indices  # layers are ranges of k0: contiguous once sorted
-    pts, k0 = pts.select(order), k0[order]
     radii = bank.coc_radius_px.double().cpu()
     # The working grid: the frame and, around it, as far as any light that reaches the frame comes from.
     M = int(math.ceil(float(radii.max()))) + 2
@@ -168,12 +167,18 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         keep = _behind_nearer_layers(pts, k0, ranges, height, width, M)
         if not bool(keep.all()):
             pts, k0 = pts.select(keep), k0[keep]
+    if len(ranges) > 1:  # layers are ranges of k0: contiguous once sorted
+        order = torch.sort(k0, stable=True).indices
+        pts, k0 = pts.select(order), k0[order]
     seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
     light = [int(t.shape[-1]) // 2 for t in _splat.phase_tables(bank, float(opts.psf_floor))]
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
-        a0 = int(torch.searchsorted(k0, lo))
-        a1 = int(torch.searchsorted(k0, hi, right=True))
-        layer = pts.slice(a0, a1)
+        if len(ranges) == 1:
+            layer = pts
+        else:
+            a0 = int(torch.searchsorted(k0, lo))
+            a1 = int(torch.searchsorted(k0, hi, right=True))
+            layer = pts.slice(a0, a1)
         if len(layer) == 0:
             continue
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
@@ -283,7 +288,8 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
     Hp, Wp = height + 2 * pad + 2, width + 2 * pad + 2  # one more pixel each side for the kernels' reach
     i, j = i + pad + 1, j + pad + 1
-    ok = (i >= 0) & (i < Hp) & (j >= 0) & (j < Wp)
+    # (impulses on the grid: their in-focus light reaches at most the one pixel around it)
+    ok = (i >= 1) & (i < Hp - 1) & (j >= 1) & (j < Wp - 1)
     if not bool(ok.all()):
         src, i, j, ph = src[ok], i[ok], j[ok], ph[ok]
         frac = None if frac is None else frac[ok]
@@ -301,36 +307,54 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     torch.mul(take(pts.rgb).T, w, out=vals[0:3])
     vals[3] = wa
     torch.mul(wa, take(pts.depth), out=vals[4])
-    P = _splat.phase_count(G)
-    used = torch.nonzero(torch.bincount(ph, minlength=P)).flatten()
-    compact = torch.full((P,), -1, dtype=torch.int64, device=ph.device)
-    compact[used] = torch.arange(used.numel(), device=ph.device)
-    U = int(used.numel())
-    img = torch.zeros(5, U * Hp * Wp, dtype=f32, device=pts.depth.device)
-    img.index_add_(1, (compact[ph] * Hp + i) * Wp + j, vals)
-    img = img.view(5, U, Hp, Wp)
-    out = torch.zeros(5, Hp, Wp, dtype=f32, device=pts.depth.device)
-    kern = _infocus_kernels(G, img.device)  # (P, 3, 3)
-    for u, p in enumerate(used.tolist()):
-        for dy, dx in torch.nonzero(kern[p]).tolist():  # an impulse at pixel q lights q + (dy - 1, dx - 1)
-            wgt = float(kern[p, dy, dx])
-            sy, sx = dy - 1, dx - 1
-            dst = out[:, max(sy, 0) : Hp + min(sy, 0), max(sx, 0) : Wp + min(sx, 0)]
-            dst.add_(img[:, u, max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=wgt)
-    own = out[:, 1:-1, 1:-1].to(torch.float32).contiguous()
+    # Each impulse straight into the pixels and cells its phase's in-focus light falls on: a cell
+    # phase's into its own pixel and cell, a box phase's into the pixels its box overlaps and the cells
+    # it covers, each with its share.
+    dev = pts.depth.device
+    out = torch.zeros(5, Hp * Wp, dtype=f32, device=dev)
+    c4 = torch.zeros(Hp * G * Wp * G, dtype=f32, device=dev) if cells else None
+    cell = ph < G * G
+    c = torch.nonzero(cell).squeeze(1) if not bool(cell.all()) else None
+    ci, cj, cp = (i, j, ph) if c is None else (i[c], j[c], ph[c])
+    cv = vals if c is None else vals.index_select(1, c)
+    out.index_add_(1, ci * Wp + cj, cv)
+    if cells:
+        cy, cx = torch.div(cp, G, rounding_mode="floor"), torch.remainder(cp, G)
+        c4.index_add_(0, (ci * G + cy) * (Wp * G) + cj * G + cx, cv[3])
+    if c is not None:  # the box phases, one at a time: each as its few pixel and cell shares
+        taps, folds = _infocus_taps(G), _splat.box_folds(G)
+        held = torch.bincount(ph, minlength=_splat.phase_count(G))
+        for p in torch.nonzero(held[G * G :]).squeeze(1).add(G * G).tolist():
+            if int(held[p]) == ph.numel():  # (every impulse: a flat image's pixel boxes)
+                bi, bj, bv = i, j, vals
+            else:
+                sel = torch.nonzero(ph == p).squeeze(1)
+                bi, bj, bv = i[sel], j[sel], vals.index_select(1, sel)
+            lin = bi * Wp + bj
+            for dy, dx, share in taps[p]:
+                out.index_add_(1, lin + (dy * Wp + dx), bv, alpha=share)
+            if cells:
+                lin = bi * (G * G * Wp) + bj * G
+                for cp, sy, sx, share in folds[p]:
+                    c4.index_add_(
+                        0, lin + ((sy * G + cp // G) * (Wp * G) + sx * G + cp % G), bv[3], alpha=share
+                    )
+    own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1].contiguous()
     if not cells:
         return own
-    # The opaque area per sub-pixel cell: each phase plane's coverage into the cells it covers.
-    P = G * G
-    folds = _splat.box_folds(G)
-    c4 = torch.zeros(Hp, G, Wp, G, dtype=f32, device=img.device)  # [row, cell row, column, cell column]
-    for u, p in enumerate(used.tolist()):
-        plane = img[3, u]
-        for cp, sy, sx, share in folds[p] if p >= P else [(p, 0, 0, 1.0)]:
-            cy, cx = divmod(cp, G)
-            dst = c4[max(sy, 0) : Hp + min(sy, 0), cy, max(sx, 0) : Wp + min(sx, 0), cx]
-            dst.add_(plane[max(-sy, 0) : Hp + min(-sy, 0), max(-sx, 0) : Wp + min(-sx, 0)], alpha=share)
-    return own, c4[1:-1, :, 1:-1, :].reshape(G * (Hp - 2), G * (Wp - 2)).contiguous()
+    c4 = c4.view(Hp * G, Wp * G)[G:-G, G:-G]
+    return own, c4.contiguous()
+
+
+@functools.lru_cache(maxsize=4)
+def _infocus_taps(grid: int) -> list[list[tuple[int, int, float]]]:
+    """Each table phase's in-focus light as ``[(dy, dx, share), ...]``: a point PSF at the phase's
+    position puts ``share`` of its light on pixel ``(i + dy, j + dx)`` of its pixel ``(i, j)``."""
+    kern = _infocus_kernels(grid, "cpu")  # (P_all, 3, 3)
+    return [
+        [(a - 1, b - 1, float(kern[p, a, b])) for a, b in torch.nonzero(kern[p]).tolist()]
+        for p in range(len(kern))
+    ]
 
 
 #: The sub-pixel grid of :func:`pinhole`'s footprint split (the splat's default lattice).
@@ -492,6 +516,8 @@ def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int,
     acc = None
     for n in range(len(ranges) - 1, -1, -1):  # back to front: what lies behind each layer
         out[n] = None if acc is None else acc.clamp(max=1.0)
+        if n == 0:  # (nothing lies in front of the front layer)
+            break
         lo, hi = ranges[n]
         a0 = int(torch.searchsorted(k0, lo))
         a1 = int(torch.searchsorted(k0, hi, right=True))

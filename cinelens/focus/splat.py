@@ -813,17 +813,91 @@ def splat(
                 imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
         del pieces
         kern = _cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
-        _convolve_table(
-            acc,
-            kern,
-            imp.view(N_BASE, U, h, wd),
-            R0,
-            C0,
-            method=method,
-            tile_px=tile_px,
-            fft_dtype=fft_dtype,
-        )
+        imp4 = imp.view(N_BASE, U, h, wd)
+        occupied = imp4[N_BASE - 1].amax(0) > 0 if h * wd >= CLUSTER_MIN_PX else None
+        for a0, a1, b0, b1 in _clusters(occupied, h, wd, kern.shape[-1], U, C):
+            _convolve_table(
+                acc,
+                kern,
+                imp4[:, :, a0:a1, b0:b1],
+                R0 + a0,
+                C0 + b0,
+                method=method,
+                tile_px=tile_px,
+                fft_dtype=fft_dtype,
+            )
     return acc
+
+
+#: Tables whose impulse region is smaller than this (px) are convolved whole (:func:`_clusters`).
+CLUSTER_MIN_PX = 128 * 128
+#: The side of the blocks :func:`_clusters` looks for empty rows and columns in, px.
+CLUSTER_BLOCK_PX = 16
+
+
+def _clusters(occupied, h: int, w: int, S: int, P: int, C: int) -> list[tuple[int, int, int, int]]:
+    """Rectangles ``(row0, row1, col0, col1)`` (half-open, px of a table's ``h x w`` impulse region)
+    that hold every impulse, to be convolved one by one: the region cut along empty bands of rows or
+    columns wherever the pieces' convolutions cost less than the whole's (cost model: each rectangle
+    grown by the table's reach ``S // 2`` on every side). A table's samples are usually one band of
+    depth, plus a few strays elsewhere (a fill's in-between depths, a silhouette's edge pixels) that would
+    otherwise stretch its region across the frame. ``occupied`` (h, w) bool: where impulses are (None:
+    the whole region, one rectangle). Linear convolution is additive, so the result is the same."""
+    if occupied is None:
+        return [(0, h, 0, w)]
+    b = CLUSTER_BLOCK_PX
+    r = S // 2
+    blocks = F.max_pool2d(occupied[None, None].to(torch.float32), b, ceil_mode=True)[0, 0] > 0
+    occ = blocks.cpu().numpy()
+
+    def cost(r0, r1, c0, c1):
+        hh, ww = min(r1 * b, h) - r0 * b, min(c1 * b, w) - c0 * b
+        return min(_fft_cost(hh + 2 * r, ww + 2 * r, P, C), _direct_cost(hh, ww, S, P, C)) + TILE_OVERHEAD_S
+
+    def shrink(r0, r1, c0, c1):
+        sub = occ[r0:r1, c0:c1]
+        rows, cols = sub.any(1).nonzero()[0], sub.any(0).nonzero()[0]
+        if not len(rows):
+            return None
+        return r0 + int(rows[0]), r0 + int(rows[-1]) + 1, c0 + int(cols[0]), c0 + int(cols[-1]) + 1
+
+    def split(box, depth=0):
+        r0, r1, c0, c1 = box
+        whole = cost(*box)
+        best = None
+        if depth < 12:
+            sub = occ[r0:r1, c0:c1]
+            for axis, lo in ((0, r0), (1, c0)):
+                used = sub.any(1 - axis)
+                empty = ~used
+                # Cut in the middle of every empty run inside the box.
+                k = 0
+                while k < len(empty):
+                    if not empty[k]:
+                        k += 1
+                        continue
+                    e = k
+                    while e < len(empty) and empty[e]:
+                        e += 1
+                    cut = lo + (k + e) // 2
+                    parts = (
+                        [shrink(r0, cut, c0, c1), shrink(cut, r1, c0, c1)]
+                        if axis == 0
+                        else [shrink(r0, r1, c0, cut), shrink(r0, r1, cut, c1)]
+                    )
+                    parts = [q for q in parts if q is not None]
+                    c = sum(cost(*q) for q in parts)
+                    if len(parts) == 2 and c < 0.9 * whole and (best is None or c < best[0]):
+                        best = (c, parts)
+                    k = e
+        if best is None:
+            return [box]
+        return [q for part in best[1] for q in split(part, depth + 1)]
+
+    whole = shrink(0, occ.shape[0], 0, occ.shape[1])
+    if whole is None:
+        return []
+    return [(r0 * b, min(r1 * b, h), c0 * b, min(c1 * b, w)) for r0, r1, c0, c1 in split(whole)]
 
 
 def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid):
