@@ -115,9 +115,11 @@ def _channels(acc: torch.Tensor, c: int):
 
 
 def ratio(num, den):
-    """``num / den`` where ``den > 0``, exactly 0 elsewhere (eq. (20) where no sample reaches)."""
-    safe = torch.where(den > 0, den, torch.ones_like(den))
-    return torch.where(den > 0, num / safe, torch.zeros_like(num))
+    """``num / den`` where ``den > 0``, exactly 0 elsewhere (eq. (20) where no sample reaches); ``den``
+    broadcasts against ``num``."""
+    empty = den <= 0
+    out = num / den.masked_fill(empty, 1.0)
+    return out.masked_fill_(empty, 0.0)
 
 
 def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float, layers: list | None = None):
@@ -152,7 +154,12 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     alpha = torch.zeros(height, width, dtype=torch.float32, device=dev)
     if len(pts) == 0:
         return out, alpha, alpha > 0
-    k0, _, _, _ = _splat.interpolation(bank, pts.depth)
+    k0 = torch.cat(  # each point's nearer table (a chunk at a time: the lookup's temporaries are float64)
+        [
+            bank.lookup(pts.depth[a : a + _splat.CHUNK_SAMPLES])[0]
+            for a in range(0, len(pts), _splat.CHUNK_SAMPLES)
+        ]
+    )
     radii = bank.coc_radius_px.double().cpu()
     # The working grid: the frame and, around it, as far as any light that reaches the frame comes from.
     M = int(math.ceil(float(radii.max()))) + 2
@@ -171,7 +178,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         order = torch.sort(k0, stable=True).indices
         pts, k0 = pts.select(order), k0[order]
     seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
-    light = [int(t.shape[-1]) // 2 for t in _splat.phase_tables(bank, float(opts.psf_floor))]
+    tables = _splat.phase_tables(bank, float(opts.psf_floor))  # (made as the layers use them)
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
         if len(ranges) == 1:
             layer = pts
@@ -189,7 +196,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         # (rows ky0..ky1 - 1, columns kx0..kx1 - 1 of the working grid), and the part of the frame the
         # window's light reaches (rows oy0..oy1 - 1, columns ox0..ox1 - 1). Outside it the layer adds nothing.
         (ky0, ky1), (kx0, kx1) = _window(layer, reach + spread + 2, M, Hg, Wg)
-        r_light = max(light[lo : min(hi + 2, len(light))])
+        r_light = max(int(t.shape[-1]) // 2 for t in tables[lo : min(hi + 2, len(tables))])
         oy0, oy1 = max(ky0 - M - r_light - 1, 0), min(ky1 - M + r_light + 1, height)
         ox0, ox1 = max(kx0 - M - r_light - 1, 0), min(kx1 - M + r_light + 1, width)
         if ky0 >= ky1 or kx0 >= kx1 or oy0 >= oy1 or ox0 >= ox1:
@@ -609,14 +616,14 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
     if bool(ok.any()):
         lin = i[ok] * width + j[ok]
-        z = pts.depth[ok].double()
-        zmin = torch.full((height * width,), math.inf, dtype=torch.float64, device=dev)
+        z = pts.depth[ok].to(torch.float32)  # (the points' own float32 depths: the minimum is exact)
+        zmin = torch.full((height * width,), math.inf, dtype=torch.float32, device=dev)
         zmin.scatter_reduce_(0, lin, z, reduce="amin")
         is_front = z == zmin[lin]
-        sid = torch.full((height * width,), -(2**31), dtype=torch.int64, device=dev)
-        sid.scatter_reduce_(0, lin[is_front], pts.surface_id[ok][is_front].long(), reduce="amax")
-        kf = torch.full((height * width,), -1, dtype=torch.int64, device=dev)
-        kf.scatter_reduce_(0, lin[is_front], k0[ok][is_front], reduce="amax")
+        sid = torch.full((height * width,), -(2**31), dtype=torch.int32, device=dev)
+        sid.scatter_reduce_(0, lin[is_front], pts.surface_id[ok][is_front].to(torch.int32), reduce="amax")
+        kf = torch.full((height * width,), -1, dtype=torch.int32, device=dev)
+        kf.scatter_reduce_(0, lin[is_front], k0[ok][is_front].to(torch.int32), reduce="amax")
         zmin, sid, kf = (v.view(height, width) for v in (zmin, sid, kf))
         diff = torch.zeros(K + 2, dtype=torch.int64, device=dev)
         for sl_a, sl_b in (
@@ -630,8 +637,8 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
                 (za - zb).abs() <= SAME_SURFACE_DEPTH * torch.maximum(za, zb)
             )
             joined = both & same_surface
-            lo = torch.minimum(ka, kb)[joined]
-            hi = torch.maximum(ka, kb)[joined]
+            lo = torch.minimum(ka, kb)[joined].long()
+            hi = torch.maximum(ka, kb)[joined].long()
             diff.index_add_(0, lo, torch.ones_like(lo))
             diff.index_add_(0, hi, -torch.ones_like(hi))
         bridged = torch.cumsum(diff, 0)[: K + 1] > 0  # tables k .. k + 1 inside some joined pair's range
@@ -686,7 +693,7 @@ def push_pull(num: torch.Tensor, den: torch.Tensor, reach_px: int | None = None)
     to a multiple of the coarsest block, so the fill of a mirror-symmetric image of even size is
     mirror-symmetric.
     """
-    den = den if den.dim() == 3 else den.expand_as(num)
+    den = den if den.dim() == 3 else den[None]  # (one plane for every channel, broadcast)
     H, W = num.shape[-2:]
     if reach_px is None:
         levels_n = max(1, (max(H, W) - 1).bit_length())
@@ -714,8 +721,10 @@ def push_pull(num: torch.Tensor, den: torch.Tensor, reach_px: int | None = None)
         size = d.shape[-2:]
         un = F.interpolate(fn[None], size=size, mode="bilinear", align_corners=False)[0]
         ud = F.interpolate(fd[None], size=size, mode="bilinear", align_corners=False)[0]
-        have = d > 0
-        fn, fd = torch.where(have, n, un), torch.where(have, d, ud)
+        have = (d > 0).to(n.dtype)  # (where, in place: a coarse value only where the level has none)
+        fn = un.mul_(1.0 - have).addcmul_(n, have)
+        fd = ud.mul_(1.0 - have).addcmul_(d, have)
+        del un, ud, have
     return ratio(fn, fd)[:, top : top + H, left : left + W]
 
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -68,32 +69,61 @@ TILE_OVERHEAD_S = 1e-3
 _PREPARED: dict = {}
 
 
-def prepare_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
+class LazyTables(Sequence):
+    """The tables of a bank as some function of each, made when first asked for and kept: a frame uses
+    the few tables its depths fall between, while a 4K bank holds hundreds (and with its box phases
+    each is 12 planes)."""
+
+    def __init__(self, n: int, make):
+        self._n, self._make, self._made = int(n), make, {}
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(self._n))]
+        k = int(k)
+        if k < 0:
+            k += self._n
+        if not 0 <= k < self._n:
+            raise IndexError(k)
+        hit = self._made.get(k)
+        if hit is None:
+            hit = self._made[k] = self._make(k)
+        return hit
+
+
+def prepare_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
     """The bank's tables with entries below ``floor x peak`` zeroed, rescaled and cropped to their support.
 
     Each (channel, offset) slice keeps its sum (1 for the contract's tables); the result is cropped to the
-    smallest centred odd square holding every non-zero entry. Cached per bank (the last few).
+    smallest centred odd square holding every non-zero entry. Made per table when first used; cached per
+    bank (the last few).
     """
     key = (id(bank), float(floor))
     hit = _PREPARED.get(key)
     if hit is not None and hit[0] is bank:
         return hit[1]
-    out = []
-    for t in bank.tables:
-        t64 = t.double()
-        peak = t64.amax(dim=(-1, -2), keepdim=True)
-        kept = torch.where(t64 >= floor * peak, t64, torch.zeros_like(t64))
-        total, left = t64.sum(dim=(-1, -2), keepdim=True), kept.sum(dim=(-1, -2), keepdim=True)
-        kept = kept * torch.where(left > 0, total / torch.where(left > 0, left, 1), 0)
-        S = t.shape[-1]
-        nz = torch.nonzero(kept.abs().sum(dim=(0, 1, 2)) > 0)
-        r = int((nz - S // 2).abs().max()) if len(nz) else 0
-        c = S // 2
-        out.append(kept[..., c - r : c + r + 1, c - r : c + r + 1].to(torch.float32).contiguous())
+    out = LazyTables(len(bank.tables), lambda k: _floored(bank.tables[k], float(floor)))
     if len(_PREPARED) > 8:
         _PREPARED.clear()
     _PREPARED[key] = (bank, out)
     return out
+
+
+def _floored(t: torch.Tensor, floor: float) -> torch.Tensor:
+    """One table of :func:`prepare_tables`."""
+    t64 = t.double()
+    peak = t64.amax(dim=(-1, -2), keepdim=True)
+    kept = torch.where(t64 >= floor * peak, t64, torch.zeros_like(t64))
+    total, left = t64.sum(dim=(-1, -2), keepdim=True), kept.sum(dim=(-1, -2), keepdim=True)
+    kept = kept * torch.where(left > 0, total / torch.where(left > 0, left, 1), 0)
+    S = t.shape[-1]
+    nz = torch.nonzero(kept.abs().sum(dim=(0, 1, 2)) > 0)
+    r = int((nz - S // 2).abs().max()) if len(nz) else 0
+    c = S // 2
+    return kept[..., c - r : c + r + 1, c - r : c + r + 1].to(torch.float32).contiguous()
 
 
 #: Footprint squares smaller than this (px) are treated as points (they fall in one cell).
@@ -267,7 +297,7 @@ def _box_weights(m: int) -> list[tuple[int, float]]:
     return out
 
 
-def phase_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
+def phase_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
     """Every table with all its phases, (C, phase_count(G), S + 2, S + 2) float32, centred on the
     impulse's pixel: the cell phases of :func:`prepare_tables` (padded by one pixel), then the box phases
     (:data:`BOX_CELLS`; box ``b``, corner ``(cy, cx)`` is phase ``G^2 (1 + b) + cy G + cx``, the corner at
@@ -276,28 +306,32 @@ def phase_tables(bank, floor: float = PSF_FLOOR) -> list[torch.Tensor]:
     hit = _PHASED.get(key)
     if hit is not None and hit[0] is bank:
         return hit[1]
-    out = []
-    for t in prepare_tables(bank, floor):
-        C, G, _, S, _ = t.shape
-        P = G * G
-        t64 = t.double()
-        full = torch.zeros(C, phase_count(G), S + 2, S + 2, dtype=torch.float64, device=t.device)
-        full[:, :P, 1 : S + 1, 1 : S + 1] = t64.reshape(C, P, S, S)
-        for b, m in enumerate(BOX_CELLS):
-            wts = _box_weights(m)
-            for cy in range(G):
-                for cx in range(G):
-                    ph = P * (1 + b) + cy * G + cx
-                    for ty, wy in wts:
-                        sy, py = divmod(cy + ty, G)  # pixel shift (-1, 0) and cell row of the piece
-                        for tx, wx in wts:
-                            sx, px = divmod(cx + tx, G)
-                            full[:, ph, 1 + sy : 1 + sy + S, 1 + sx : 1 + sx + S] += wy * wx * t64[:, py, px]
-        out.append(full.to(torch.float32))
+    prepared = prepare_tables(bank, floor)
+    out = LazyTables(len(prepared), lambda k: _phased(prepared[k]))
     if len(_PHASED) > 8:
         _PHASED.clear()
     _PHASED[key] = (bank, out)
     return out
+
+
+def _phased(t: torch.Tensor) -> torch.Tensor:
+    """One table of :func:`phase_tables` from its :func:`prepare_tables` table."""
+    C, G, _, S, _ = t.shape
+    P = G * G
+    t64 = t.double()
+    full = torch.zeros(C, phase_count(G), S + 2, S + 2, dtype=torch.float64, device=t.device)
+    full[:, :P, 1 : S + 1, 1 : S + 1] = t64.reshape(C, P, S, S)
+    for b, m in enumerate(BOX_CELLS):
+        wts = _box_weights(m)
+        for cy in range(G):
+            for cx in range(G):
+                ph = P * (1 + b) + cy * G + cx
+                for ty, wy in wts:
+                    sy, py = divmod(cy + ty, G)  # pixel shift (-1, 0) and cell row of the piece
+                    for tx, wx in wts:
+                        sx, px = divmod(cx + tx, G)
+                        full[:, ph, 1 + sy : 1 + sy + S, 1 + sx : 1 + sx + S] += wy * wx * t64[:, py, px]
+    return full.to(torch.float32)
 
 
 def _cropped(kern: torch.Tensor) -> torch.Tensor:
