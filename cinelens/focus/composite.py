@@ -474,8 +474,8 @@ def continuation(
     layer's coverage on the sub-pixel cells, :func:`_cell_shares`), so the layer, its continuation and
     its complement tile every cell. ``seen`` (H', W'): the part of each pixel where hidden samples behind
     this layer show a farther surface behind the nearer layers (:func:`_seen_behind`): the layer is not
-    continued there (it is known to be absent: no guess). Returns ``(points, area (H', W'), area per cell
-    (G H', G W'))``, or None.
+    continued there (it is known to be absent: no guess). Returns ``(points, area (H', W'), the area
+    placed on the cells (:func:`_cell_shares`; :func:`_add_cells` adds it to ``cells``))``, or None.
     """
     cov = own[3]
     near = dilate(cov > 0, reach_px)
