@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cinelens.focus.composite import _window_fill, layer_fill
+from cinelens.focus.composite import Points, _window_fill, layer_fill, pinhole
 
 
 @pytest.mark.parametrize("reach", [3, 9, 40])
@@ -31,3 +31,27 @@ def test_window_fill_is_the_whole_grids_fill_on_the_window(reach, where):
 
 def test_window_fill_of_an_empty_layer_is_zero():
     assert float(_window_fill(torch.zeros(5, 10, 12), 4, 50, 60, 5, 5).abs().max()) == 0.0
+
+
+def test_pinhole_is_the_same_whichever_way_box_impulses_are_added():
+    """Many off-lattice boxes on a small grid (a moving layer's path points) go through one impulse
+    plane per phase, a few of them one by one: the pin-hole image is linear in the points, so the whole
+    set equals the sum of its parts, image and cells alike."""
+    g = torch.Generator().manual_seed(3)
+    n = 6000
+    pts = Points(
+        x=torch.rand(n, generator=g) * 20 + 2,
+        y=torch.rand(n, generator=g) * 14 + 2,
+        rgb=torch.rand(n, 3, generator=g),
+        depth=torch.rand(n, generator=g) * 100 + 300,
+        weight=torch.full((n,), 0.3),
+        alpha=torch.ones(n),
+        footprint=torch.full((n, 4), 0.5),  # pixel-wide boxes off the lattice: bilinear box impulses
+        surface_id=torch.zeros(n, dtype=torch.int32),
+        hidden=torch.zeros(n, dtype=torch.bool),
+    )
+    whole, cells = pinhole(pts, 18, 24, pad=2, cells=True)
+    parts = [pinhole(pts.slice(a, a + 20), 18, 24, pad=2, cells=True) for a in range(0, n, 20)]
+    torch.testing.assert_close(whole, sum(p[0] for p in parts), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(cells, sum(p[1] for p in parts), rtol=1e-5, atol=1e-5)
+    assert float(cells.sum()) == pytest.approx(0.3 * n, rel=1e-4)
