@@ -28,6 +28,7 @@ import torch
 
 from cinelens.errors import OptionError
 from cinelens.focus.psf_bank import PsfBank
+from cinelens.focus.splat import LazyTables
 
 #: Subsamples per pixel side of the sector split.
 SUPERSAMPLE = 8
@@ -65,8 +66,11 @@ def sector_shares(offset_y, offset_x, size: int, signed_radius_px: float, sector
     sign = 1.0 if signed_radius_px >= 0 else -1.0  # behind the focus plane the lens point is mirrored
     ang = torch.atan2(sign * py[:, None], sign * px[None, :]) % (2.0 * math.pi)  # (S SS, S SS)
     k = torch.clamp((ang * (n / (2.0 * math.pi))).long(), max=n - 1)
-    one = torch.nn.functional.one_hot(k, n).to(torch.float64)  # (S SS, S SS, n)
-    shares = one.reshape(S, SUPERSAMPLE, S, SUPERSAMPLE, n).mean(dim=(1, 3))  # (S, S, n)
+    # Subsamples per (pixel, sector), counted: the pixel of subsample i is i // SUPERSAMPLE on each axis.
+    pix = torch.arange(S).repeat_interleave(SUPERSAMPLE)  # (S SS,)
+    idx = (pix[:, None] * S + pix[None, :]) * n + k
+    counts = torch.bincount(idx.reshape(-1), minlength=S * S * n).to(torch.float64)
+    shares = counts.view(S, S, n) / (SUPERSAMPLE * SUPERSAMPLE)  # (S, S, n)
     return shares.permute(2, 0, 1).contiguous()
 
 
@@ -75,7 +79,8 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
 
     Each table ``(C, G, G, S, S)`` becomes ``n`` tables of the same shape, each summing to 1, whose mean is
     the table wherever every sector lights part of it. ``bank.coc_radius_px`` and the depths are kept (a
-    sector's light spreads as far as the lens's). Cached per bank (the last few).
+    sector's light spreads as far as the lens's). Each table is split when first used; cached per bank
+    (the last few).
     """
     n = check_sectors(sectors)
     if n == 1:
@@ -86,15 +91,19 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
         return hit[1]
     U = float(focus_distance_mm)
     offs = bank.offsets.double().tolist()
-    split: list[list[torch.Tensor]] = [[] for _ in range(n)]
-    for k, t in enumerate(bank.tables):
+    made: dict[int, list[torch.Tensor]] = {}
+
+    def parts_of(k: int) -> list[torch.Tensor]:  # table k split into its n sectors, made on first use
+        hit = made.get(k)
+        if hit is not None:
+            return hit
+        t = bank.tables[k]
         r = float(bank.coc_radius_px[k])
         z = float(bank.depths_mm[k])
         S = int(t.shape[-1])
         if r < IN_FOCUS_PX or S == 1:
-            for s in range(n):
-                split[s].append(t)
-            continue
+            made[k] = [t] * n
+            return made[k]
         signed = r if z < U else -r
         t64 = t.double()
         parts = torch.empty((n,) + tuple(t.shape), dtype=torch.float64, device=t.device)
@@ -104,8 +113,12 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
                 parts[:, :, iy, ix] = t64[None, :, iy, ix] * sh[:, None]
         total = parts.sum(dim=(-1, -2), keepdim=True)
         parts = torch.where(total > 0, parts / torch.where(total > 0, total, 1.0), t64[None])
-        for s in range(n):
-            split[s].append(parts[s].to(t.dtype).contiguous())
+        made[k] = [parts[s].to(t.dtype).contiguous() for s in range(n)]
+        return made[k]
+
+    # (a frame uses the few tables its depths fall between: the others are never split)
+    K = len(bank.tables)
+    split = [LazyTables(K, lambda k, s=s: parts_of(k)[s]) for s in range(n)]
     params = dict(bank.params)
     out = []
     for s in range(n):

@@ -141,21 +141,41 @@ def resolve(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float, 
             rgb = num
             alpha = opaque.mean(dim=0).clamp(0.0, 1.0)
         return rgb, alpha, den[0] > 0
-    return _layered(pts, bank, height, width, opts, z_ref, layers)
+    return _layered(pts, [bank], height, width, opts, z_ref, layers)[0]
 
 
-def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
-    """The layered composite. With a list ``layers``, each layer's own image is appended to it, front to
-    back: ``(rgba (4, H, W) float32, premultiplied by its alpha a, depth (H, W) mm)``, the depth the
-    layer's pin-hole mean ``sum w a z / sum w a`` pushed and pulled out to every pixel (:func:`push_pull`),
-    so that ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
+def resolve_sectors(pts: Points, banks: list, height, width, opts: FocusOptions, z_ref: float):
+    """:func:`resolve` in mode ``layered`` through each of ``banks`` (the sector banks of
+    :func:`cinelens.focus.aperture_sectors.sector_banks`: the same depths, tables split by where their
+    light crosses the lens), averaged: ``(rgb (3, H, W), alpha (H, W), reached (H, W) bool)``. The layers,
+    their windows, fills, continuations and complements depend on the depths only and are made once; each
+    sector accumulates and composites its own."""
+    images = _layered(pts, banks, height, width, opts, z_ref)
+    rgb = torch.stack([c for c, _, _ in images]).mean(dim=0)
+    alpha = torch.stack([a for _, a, _ in images]).mean(dim=0)
+    reached = torch.stack([v for _, _, v in images]).any(dim=0)
+    return rgb, alpha, reached
+
+
+def _layered(
+    pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None
+):
+    """The layered composite through each of ``banks`` (one, or a lens's sector banks: the same depths and
+    radii), a list of ``(rgb, alpha, reached)``, one per bank. The layers and the points each is splatted
+    with (its own, its continuation's and complement's) depend on the depths only and are made once.
+
+    With a list ``layers`` (one bank), each layer's own image is appended to it, front to back:
+    ``(rgba (4, H, W) float32, premultiplied by its alpha a, depth (H, W) mm)``, the depth the layer's
+    pin-hole mean ``sum w a z / sum w a`` pushed and pulled out to every pixel (:func:`push_pull`), so that
+    ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
     dev = pts.depth.device
+    bank = banks[0]
     if not bool((pts.alpha > 0).all()):
         pts = pts.select(pts.alpha > 0)  # transparent samples cover nothing and add no light
-    out = torch.zeros(3, height, width, dtype=torch.float32, device=dev)
-    alpha = torch.zeros(height, width, dtype=torch.float32, device=dev)
+    outs = [torch.zeros(3, height, width, dtype=torch.float32, device=dev) for _ in banks]
+    alphas = [torch.zeros(height, width, dtype=torch.float32, device=dev) for _ in banks]
     if len(pts) == 0:
-        return out, alpha, alpha > 0
+        return [(out, alpha, alpha > 0) for out, alpha in zip(outs, alphas, strict=True)]
     k0 = torch.cat(  # each point's nearer table (a chunk at a time: the lookup's temporaries are float64)
         [
             bank.lookup(pts.depth[a : a + _splat.CHUNK_SAMPLES])[0]
@@ -165,7 +185,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
     radii = bank.coc_radius_px.double().cpu()
     # The working grid: the frame and, around it, as far as any light that reaches the frame comes from.
     M = int(math.ceil(float(radii.max()))) + 2
-    trans = torch.ones(height, width, dtype=torch.float32, device=dev)
+    transes = [torch.ones(height, width, dtype=torch.float32, device=dev) for _ in banks]
     # The composite's alpha, summed as sum(trans x a) rather than taken as 1 - trans: equal in exact
     # arithmetic, but 1 - trans cancels in float32 where the coverage is tiny (a = 8e-8 gives 6e-8).
     Hg, Wg = height + 2 * M, width + 2 * M
@@ -180,7 +200,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         order = torch.sort(k0, stable=True).indices
         pts, k0 = pts.select(order), k0[order]
     seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
-    tables = _splat.phase_tables(bank, float(opts.psf_floor))  # (made as the layers use them)
+    tables = [_splat.phase_tables(b, float(opts.psf_floor)) for b in banks]  # (made as layers use them)
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
         if len(ranges) == 1:
             layer = pts
@@ -198,7 +218,7 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
         # (rows ky0..ky1 - 1, columns kx0..kx1 - 1 of the working grid), and the part of the frame the
         # window's light reaches (rows oy0..oy1 - 1, columns ox0..ox1 - 1). Outside it the layer adds nothing.
         (ky0, ky1), (kx0, kx1) = _window(layer, reach + spread + 2, M, Hg, Wg)
-        r_light = max(int(t.shape[-1]) // 2 for t in tables[lo : min(hi + 2, len(tables))])
+        r_light = max(int(t.shape[-1]) // 2 for tb in tables for t in tb[lo : min(hi + 2, len(tb))])
         oy0, oy1 = max(ky0 - M - r_light - 1, 0), min(ky1 - M + r_light + 1, height)
         ox0, ox1 = max(kx0 - M - r_light - 1, 0), min(kx1 - M + r_light + 1, width)
         if ky0 >= ky1 or kx0 >= kx1 or oy0 >= oy1 or ox0 >= ox1:
@@ -224,22 +244,12 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
             layer = layer.cat(extra_pts)
         layer = _shifted(layer, fx - ox0, fy - oy0)
         oh, ow = oy1 - oy0, ox1 - ox0
-        acc = accumulate(layer, bank, oh, ow, opts, z_ref, "denominator")
-        num, opaque, den = _channels(acc, 0)
-        colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
-        # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
-        # empty film around them (the complement), so the layer's interior is covered exactly 1
-        # whatever the sum of its unequal CoCs, and its silhouette is as wide as its blur.
-        # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities (and
-        # the colour, their quotient, is noise): 0 there, channel by channel.
-        a_c = ratio(opaque, den)
-        noise = a_c < ALPHA_NOISE
-        a_c = a_c.masked_fill_(noise, 0.0)
-        colour = colour.masked_fill_(noise, 0.0)
-        reached = (den > 0).sum(dim=0).clamp_(min=1)
-        a = (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
-        t_win = trans[oy0:oy1, ox0:ox1]
-        out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
+        for b, out, alpha, trans in zip(banks, outs, alphas, transes, strict=True):
+            colour, a = _layer_image(layer, b, oh, ow, opts, z_ref)
+            t_win = trans[oy0:oy1, ox0:ox1]
+            out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
+            alpha[oy0:oy1, ox0:ox1] += t_win * a
+            t_win.mul_(1.0 - a)
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=dev)
             rgba[:3, oy0:oy1, ox0:ox1] = a * colour
@@ -248,13 +258,30 @@ def _layered(pts: Points, bank, height: int, width: int, opts: FocusOptions, z_r
             grid[:, ky0:ky1, kx0:kx1] = own  # pixel of the whole grid, as before the windows)
             z = push_pull(grid[4:5], grid[3])[0, M : M + height, M : M + width]
             layers.append((rgba, z))
-        alpha[oy0:oy1, ox0:ox1] += t_win * a
-        t_win.mul_(1.0 - a)
         if front is None:
             front = torch.zeros(Hg, Wg, dtype=own.dtype, device=dev)
         front[ky0:ky1, kx0:kx1] += own[3]
         r_front = max(r_front, r_layer)
-    return out, alpha.clamp_(0.0, 1.0), alpha > 0
+    return [(out, alpha.clamp_(0.0, 1.0), alpha > 0) for out, alpha in zip(outs, alphas, strict=True)]
+
+
+def _layer_image(layer: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float):
+    """One layer's points (its own, continued and complementing) resolved: its straight colour (3, H, W)
+    and its alpha (H, W)."""
+    acc = accumulate(layer, bank, height, width, opts, z_ref, "denominator")
+    num, opaque, den = _channels(acc, 0)
+    colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
+    # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
+    # empty film around them (the complement), so the layer's interior is covered exactly 1
+    # whatever the sum of its unequal CoCs, and its silhouette is as wide as its blur.
+    # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities (and
+    # the colour, their quotient, is noise): 0 there, channel by channel.
+    a_c = ratio(opaque, den)
+    noise = a_c < ALPHA_NOISE
+    a_c = a_c.masked_fill_(noise, 0.0)
+    colour = colour.masked_fill_(noise, 0.0)
+    reached = (den > 0).sum(dim=0).clamp_(min=1)
+    return colour, (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
 
 
 def _window(pts: Points, margin: int, pad: int, rows: int, cols: int):

@@ -32,7 +32,7 @@ from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, OptionError, SampleError
-from cinelens.focus.composite import Points, average_squares, resolve
+from cinelens.focus.composite import Points, average_squares, resolve, resolve_sectors
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
 from cinelens.focus.psf_bank import build_psf_bank
@@ -202,13 +202,7 @@ class FocusProcessor:
             # The thin-lens image is the sum of the images through the parts of the lens: one layered
             # composite per sector (occlusion then holds within a sector), averaged (equal areas).
             banks = sector_banks(bank, float(lens.focus_distance_mm), opts.aperture_sectors)
-            rgb_out = alpha = valid = None
-            for b in banks:
-                c, a, v = resolve(pts, b, H * s, W * s, opts, z_ref)
-                rgb_out = c if rgb_out is None else rgb_out.add_(c)
-                alpha = a if alpha is None else alpha.add_(a)
-                valid = v if valid is None else valid | v
-            rgb_out, alpha = rgb_out / len(banks), alpha / len(banks)
+            rgb_out, alpha, valid = resolve_sectors(pts, banks, H * s, W * s, opts, z_ref)
         else:
             rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
