@@ -7,7 +7,7 @@ renderer's EXR, at 55 mm f/5.6 focused at 290 mm on a 36 mm wide gate: the CoC g
 in the process, as a sequence keeps it), then its best of a few frames is the steady state. Peak memory
 is the process's resident high-water mark over those frames (input and bank included). Also: the four
 lens settings of the paper's Table 1 at 512² against Blender's Defocus node on the same input (its times
-from the issue that set these targets, measured on this machine), f/2 against f/22 at 1080p, and frame 1
+measured on this machine when these targets were set), f/2 against f/22 at 1080p, and frame 1
 of ``shots/highlights.usda`` traced at 1920 x 1080.
 """
 
