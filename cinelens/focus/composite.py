@@ -371,12 +371,12 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
                 # a plane of their own, which is then added shifted with each share.
                 plane = torch.zeros(5, Hp * Wp, dtype=f32, device=dev)
                 plane.index_add_(1, lin, bv)
-                _add_shifted(out.view(5, Hp, Wp), plane.view(5, Hp, Wp), taps[p])
+                _splat.add_shifted(out.view(5, Hp, Wp), plane.view(5, Hp, Wp), taps[p])
                 if cells:
                     c4v = c4.view(Hp, G, Wp, G)
                     for cp, sy, sx, share in folds[p]:
                         cy, cx = divmod(cp, G)
-                        _add_shifted(c4v[:, cy, :, cx], plane.view(5, Hp, Wp)[3], [(sy, sx, share)])
+                        _splat.add_shifted(c4v[:, cy, :, cx], plane.view(5, Hp, Wp)[3], [(sy, sx, share)])
                 continue
             for dy, dx, share in taps[p]:
                 out.index_add_(1, lin + (dy * Wp + dx), bv, alpha=share)
@@ -391,15 +391,6 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
         return own
     c4 = c4.view(Hp * G, Wp * G)[G:-G, G:-G]
     return own, c4.contiguous()
-
-
-def _add_shifted(dst: torch.Tensor, src: torch.Tensor, shifts) -> None:
-    """``dst[..., y + dy, x + dx] += share * src[..., y, x]`` for each ``(dy, dx, share)`` of ``shifts``,
-    in place, as far as both images reach (the last two dimensions)."""
-    H, W = src.shape[-2:]
-    for dy, dx, share in shifts:
-        d = dst[..., max(dy, 0) : H + min(dy, 0), max(dx, 0) : W + min(dx, 0)]
-        d.add_(src[..., max(-dy, 0) : H + min(-dy, 0), max(-dx, 0) : W + min(-dx, 0)], alpha=share)
 
 
 @functools.lru_cache(maxsize=4)

@@ -1020,8 +1020,16 @@ def _fold_boxes(imp, scratch, pieces, hold, grid: int) -> None:
             if sel.numel():
                 tflat.index_add_(1, ii[sel].mul(wd).add_(jj[sel]), pv.index_select(1, sel))
         for cp, sy, sx, share in folds[bp]:  # the box's light at (i, j) is its cells' at (i + sy, j + sx)
-            dst = imp[:, cp, max(sy, 0) : h + min(sy, 0), max(sx, 0) : wd + min(sx, 0)]
-            dst.add_(tmp[:, max(-sy, 0) : h + min(-sy, 0), max(-sx, 0) : wd + min(-sx, 0)], alpha=share)
+            add_shifted(imp[:, cp], tmp, [(sy, sx, share)])
+
+
+def add_shifted(dst: torch.Tensor, src: torch.Tensor, shifts) -> None:
+    """``dst[..., y + dy, x + dx] += share * src[..., y, x]`` for each ``(dy, dx, share)`` of ``shifts``,
+    in place, as far as both images reach (the last two dimensions)."""
+    H, W = src.shape[-2:]
+    for dy, dx, share in shifts:
+        d = dst[..., max(dy, 0) : H + min(dy, 0), max(dx, 0) : W + min(dx, 0)]
+        d.add_(src[..., max(-dy, 0) : H + min(-dy, 0), max(-dx, 0) : W + min(-dx, 0)], alpha=share)
 
 
 def _convolve_table(acc, kern, imp, R0: int, C0: int, *, method, tile_px, fft_dtype):
