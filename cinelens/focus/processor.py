@@ -78,7 +78,7 @@ class FocusResult:
 
 def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
     """:func:`build_psf_bank` with the options' model, film, offsets and cache (``extra``: its other
-    keywords, e.g. ``sources``)."""
+    keywords, e.g. ``sources``, over the options' ``psf_options``)."""
     return build_psf_bank(
         lens,
         filmback,
@@ -89,8 +89,7 @@ def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra)
         offsets=int(opts.offsets),
         device=device,
         cache_dir=opts.cache_dir,
-        **dict(opts.psf_options),
-        **extra,
+        **{**dict(opts.psf_options), **extra},
     )
 
 
