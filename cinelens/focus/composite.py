@@ -72,12 +72,23 @@ class Points:
         return Points(*(getattr(self, f.name)[start:stop] for f in fields(self)))
 
     def cat(self, other: Points) -> Points:
-        return Points(
-            *(
-                torch.cat([getattr(self, f.name), getattr(other, f.name).to(getattr(self, f.name).dtype)])
-                for f in fields(self)
-            )
-        )
+        return Points.join([self, other])
+
+    @staticmethod
+    def join(parts: list[Points], consume: bool = False) -> Points:
+        """The parts' points one after the other (in the first part's dtypes); one part is returned as
+        it is. With ``consume``, each part lets go of a field as soon as it is joined (the parts are
+        spent: a big layer is not held twice while it is copied)."""
+        if len(parts) == 1:
+            return parts[0]
+        joined = {}
+        for f in fields(Points):
+            dtype = getattr(parts[0], f.name).dtype
+            joined[f.name] = torch.cat([getattr(p, f.name).to(dtype) for p in parts])
+            if consume:
+                for p in parts:
+                    setattr(p, f.name, None)
+        return Points(**joined)
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
@@ -178,7 +189,7 @@ def _layered(
         return [(out, alpha, alpha > 0) for out, alpha in zip(outs, alphas, strict=True)]
     k0 = torch.cat(  # each point's nearer table (a chunk at a time: the lookup's temporaries are float64)
         [
-            bank.lookup(pts.depth[a : a + _splat.CHUNK_SAMPLES])[0]
+            bank.lookup(pts.depth[a : a + _splat.CHUNK_SAMPLES])[0].to(torch.int32)
             for a in range(0, len(pts), _splat.CHUNK_SAMPLES)
         ]
     )
@@ -196,18 +207,14 @@ def _layered(
         keep = _behind_nearer_layers(pts, k0, ranges, height, width, M)
         if not bool(keep.all()):
             pts, k0 = pts.select(keep), k0[keep]
-    if len(ranges) > 1:  # layers are ranges of k0: contiguous once sorted
-        order = torch.sort(k0, stable=True).indices
-        pts, k0 = pts.select(order), k0[order]
-    seen = _seen_behind(pts, k0, ranges, height, width, M) if opts.hole_fill else None
+    # Layers are ranges of k0: each layer's points are a run of the points ordered by k0 (the order, not a
+    # sorted copy of every point: a layer's points are gathered when it is made, and let go after it).
+    order = torch.sort(k0, stable=True).indices.to(torch.int32) if len(ranges) > 1 else None
+    k0 = k0 if order is None else k0[order]
+    seen = _seen_behind(pts, k0, order, ranges, height, width, M) if opts.hole_fill else None
     tables = [_splat.phase_tables(b, float(opts.psf_floor)) for b in banks]  # (made as layers use them)
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
-        if len(ranges) == 1:
-            layer = pts
-        else:
-            a0 = int(torch.searchsorted(k0, lo))
-            a1 = int(torch.searchsorted(k0, hi, right=True))
-            layer = pts.slice(a0, a1)
+        layer = pts if order is None else _layer_points(pts, k0, order, lo, hi)
         if len(layer) == 0:
             continue
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
@@ -237,12 +244,26 @@ def _layered(
                 parts.append(extra[0])
                 covered += extra[1]
                 _add_cells(cells, extra[2])
+                del extra
         rest = complement(layer, own, covered, cells, spread, 0, fill)
         if rest is not None:
             parts.append(rest)
-        for extra_pts in parts[1:]:
-            layer = layer.cat(extra_pts)
-        layer = _shifted(layer, fx - ox0, fy - oy0)
+        del layer, rest, covered, cells, fill  # (the window's maps are done with: free before the splat)
+        z = None
+        if layers is not None:  # the layer's pin-hole depth pushed out to every pixel of the whole grid,
+            grid = torch.zeros(5, Hg, Wg, dtype=own.dtype, device=dev)  # as before the windows
+            grid[:, ky0:ky1, kx0:kx1] = own
+            z = push_pull(grid[4:5], grid[3])[0, M : M + height, M : M + width]
+            del grid
+        if front is None:
+            front = torch.zeros(Hg, Wg, dtype=own.dtype, device=dev)
+        front[ky0:ky1, kx0:kx1] += own[3]
+        r_front = max(r_front, r_layer)
+        del own
+        if parts[0] is pts:  # (the caller's points are not spent: a shallow copy is)
+            parts[0] = replace(pts)
+        layer = _shifted(Points.join(parts, consume=True), fx - ox0, fy - oy0)
+        del parts
         oh, ow = oy1 - oy0, ox1 - ox0
         for b, out, alpha, trans in zip(banks, outs, alphas, transes, strict=True):
             colour, a = _layer_image(layer, b, oh, ow, opts, z_ref)
@@ -250,18 +271,12 @@ def _layered(
             out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
             alpha[oy0:oy1, ox0:ox1] += t_win * a
             t_win.mul_(1.0 - a)
+        del layer
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=dev)
             rgba[:3, oy0:oy1, ox0:ox1] = a * colour
             rgba[3, oy0:oy1, ox0:ox1] = a
-            grid = torch.zeros(5, Hg, Wg, dtype=own.dtype, device=dev)  # (the depth pushed out to every
-            grid[:, ky0:ky1, kx0:kx1] = own  # pixel of the whole grid, as before the windows)
-            z = push_pull(grid[4:5], grid[3])[0, M : M + height, M : M + width]
             layers.append((rgba, z))
-        if front is None:
-            front = torch.zeros(Hg, Wg, dtype=own.dtype, device=dev)
-        front[ky0:ky1, kx0:kx1] += own[3]
-        r_front = max(r_front, r_layer)
     return [(out, alpha.clamp_(0.0, 1.0), alpha > 0) for out, alpha in zip(outs, alphas, strict=True)]
 
 
@@ -319,8 +334,25 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     1/G px): returns ``(image, cells (G (H + 2 pad), G (W + 2 pad)))``.
     """
     G = PINHOLE_GRID
-    src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
     Hp, Wp = height + 2 * pad + 2, width + 2 * pad + 2  # one more pixel each side for the kernels' reach
+    dev = pts.depth.device
+    out = torch.zeros(5, Hp * Wp, dtype=torch.float32, device=dev)
+    c4 = torch.zeros(Hp * G * Wp * G, dtype=torch.float32, device=dev) if cells else None
+    step = _splat.CHUNK_SAMPLES
+    for a in range(0, len(pts), step):  # (a chunk at a time: the footprint pieces' temporaries)
+        _pinhole_add(out, c4, pts if len(pts) <= step else pts.slice(a, a + step), Hp, Wp, pad, G)
+    own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1].contiguous()
+    if not cells:
+        return own
+    c4 = c4.view(Hp * G, Wp * G)[G:-G, G:-G]
+    return own, c4.contiguous()
+
+
+def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int, G: int) -> None:
+    """:func:`pinhole`'s sums of ``pts`` added into ``out`` (5, Hp Wp) and the cells ``c4``
+    (Hp G Wp G, or None), the grids one pixel larger each side than the frame and ``pad``."""
+    cells = c4 is not None
+    src, i, j, ph, frac = _splat.footprint_pieces(pts.x, pts.y, pts.footprint, G)
     i, j = i + pad + 1, j + pad + 1
     # (impulses on the grid: their in-focus light reaches at most the one pixel around it)
     ok = (i >= 1) & (i < Hp - 1) & (j >= 1) & (j < Wp - 1)
@@ -345,8 +377,6 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     # phase's into its own pixel and cell, a box phase's into the pixels its box overlaps and the cells
     # it covers, each with its share.
     dev = pts.depth.device
-    out = torch.zeros(5, Hp * Wp, dtype=f32, device=dev)
-    c4 = torch.zeros(Hp * G * Wp * G, dtype=f32, device=dev) if cells else None
     cell = ph < G * G
     c = torch.nonzero(cell).squeeze(1) if not bool(cell.all()) else None
     ci, cj, cp = (i, j, ph) if c is None else (i[c], j[c], ph[c])
@@ -386,11 +416,6 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
                     c4.index_add_(
                         0, lin + ((sy * G + cp // G) * (Wp * G) + sx * G + cp % G), bv[3], alpha=share
                     )
-    own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1].contiguous()
-    if not cells:
-        return own
-    c4 = c4.view(Hp * G, Wp * G)[G:-G, G:-G]
-    return own, c4.contiguous()
 
 
 @functools.lru_cache(maxsize=4)
@@ -551,12 +576,21 @@ def _behind_nearer_layers(pts: Points, k0: torch.Tensor, ranges, height: int, wi
     return ~pts.hidden | ~inside | (front.index_select(0, pix) < lay)
 
 
-def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int, pad: int):
+def _layer_points(pts: Points, k0: torch.Tensor, order: torch.Tensor, lo: int, hi: int) -> Points:
+    """The points whose nearer table is in ``lo..hi``, in the order ``order`` (a permutation of the points
+    that sorts their tables; ``k0`` the tables in that order)."""
+    a0 = int(torch.searchsorted(k0, lo))
+    a1 = int(torch.searchsorted(k0, hi, right=True))
+    return pts.select(order[a0:a1])
+
+
+def _seen_behind(pts: Points, k0: torch.Tensor, order, ranges, height: int, width: int, pad: int):
     """Per layer (of ``ranges``, front to back), the pin-hole coverage (H', W') of the hidden samples
     behind it (None where there are none): where the tracer (or a deep image) looked past the nearer
     surfaces deeper than the layer and found a farther surface, so the layer is known to be absent there,
     not to be guessed. (Its own hidden samples are in its own coverage.) None when the points hold no
-    hidden samples (first hits only: the continuation guesses everywhere)."""
+    hidden samples (first hits only: the continuation guesses everywhere). ``k0``, ``order``: as
+    :func:`_layer_points`."""
     if not bool(pts.hidden.any()):
         return None
     out = [None] * len(ranges)
@@ -566,9 +600,7 @@ def _seen_behind(pts: Points, k0: torch.Tensor, ranges, height: int, width: int,
         if n == 0:  # (nothing lies in front of the front layer)
             break
         lo, hi = ranges[n]
-        a0 = int(torch.searchsorted(k0, lo))
-        a1 = int(torch.searchsorted(k0, hi, right=True))
-        part = pts.slice(a0, a1)
+        part = _layer_points(pts, k0, order, lo, hi)
         part = part.select(part.hidden)
         if len(part):
             cov = pinhole(part, height, width, pad=pad)[3]
@@ -651,19 +683,28 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     link = torch.zeros(K + 1, dtype=torch.int64, device=dev)  # link[k]: tables k and k + 1 in one layer
     link[:-1] = (present[:-1] & present[1:]).long()  # runs of consecutive tables
     height, width = height + 2 * pad, width + 2 * pad  # the frame and ``pad`` px around it
-    j = torch.floor(pts.x).long() + pad
-    i = torch.floor(pts.y).long() + pad
-    ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
-    if bool(ok.any()):
-        lin = i[ok] * width + j[ok]
-        z = pts.depth[ok].to(torch.float32)  # (the points' own float32 depths: the minimum is exact)
-        zmin = torch.full((height * width,), math.inf, dtype=torch.float32, device=dev)
+    step = _splat.CHUNK_SAMPLES
+
+    def pixels(a: int):  # a chunk's points on the grid: (which, their pixels, their float32 depths)
+        j = torch.floor(pts.x[a : a + step]).to(torch.int32).add_(pad)
+        i = torch.floor(pts.y[a : a + step]).to(torch.int32).add_(pad)
+        ok = torch.nonzero((i >= 0) & (i < height) & (j >= 0) & (j < width)).squeeze(1)
+        lin = i[ok].long().mul_(width).add_(j[ok])
+        return ok + a, lin, pts.depth[a : a + step][ok].to(torch.float32)
+
+    zmin = torch.full((height * width,), math.inf, dtype=torch.float32, device=dev)
+    for a in range(0, len(pts), step):  # (the points' own float32 depths: the minimum is exact)
+        _, lin, z = pixels(a)
         zmin.scatter_reduce_(0, lin, z, reduce="amin")
-        is_front = z == zmin[lin]
+    if bool(torch.isfinite(zmin).any()):
         sid = torch.full((height * width,), -(2**31), dtype=torch.int32, device=dev)
-        sid.scatter_reduce_(0, lin[is_front], pts.surface_id[ok][is_front].to(torch.int32), reduce="amax")
         kf = torch.full((height * width,), -1, dtype=torch.int32, device=dev)
-        kf.scatter_reduce_(0, lin[is_front], k0[ok][is_front].to(torch.int32), reduce="amax")
+        for a in range(0, len(pts), step):
+            ok, lin, z = pixels(a)
+            front = torch.nonzero(z == zmin[lin]).squeeze(1)
+            at, lin = ok[front], lin[front]
+            sid.scatter_reduce_(0, lin, pts.surface_id[at].to(torch.int32), reduce="amax")
+            kf.scatter_reduce_(0, lin, k0[at].to(torch.int32), reduce="amax")
         zmin, sid, kf = (v.view(height, width) for v in (zmin, sid, kf))
         diff = torch.zeros(K + 2, dtype=torch.int64, device=dev)
         for sl_a, sl_b in (

@@ -330,7 +330,7 @@ def build_psf_bank(
         for k in (key, reused_key) if reuse != "off" else (key,):
             if (folder / f"psf-{k}.pt").exists():
                 try:
-                    data = torch.load(folder / f"psf-{k}.pt", map_location="cpu", weights_only=True)
+                    data = _read_cache(folder / f"psf-{k}.pt")
                     return _bank_from(data, dict(params, cache_key=k), device)
                 except Exception:  # noqa: BLE001 - a corrupt cache entry is rebuilt, not fatal
                     pass
@@ -375,8 +375,11 @@ def build_psf_bank(
     else:
         params["cache_key"] = reused_key
         path = folder / f"psf-{reused_key}.pt" if folder is not None else None
-    if path is not None:
-        _save_cache(data, path, params)
+    if path is not None and _save_cache(data, path, params):
+        try:  # the saved tables, mapped: a frame reads the few it uses, not the whole bank's memory
+            data = dict(data, tables=_read_cache(path)["tables"])
+        except Exception:  # noqa: BLE001 - keep the built tables
+            pass
     return _bank_from(data, params, device)
 
 
@@ -471,7 +474,7 @@ def _load_tables(cand: dict, idx) -> list[torch.Tensor] | None:
     if "bank" in cand:
         return [cand["bank"].tables[int(k)].cpu() for k in idx]
     try:
-        data = torch.load(cand["path"], map_location="cpu", weights_only=True)
+        data = _read_cache(cand["path"])
         return [data["tables"][int(k)] for k in idx]
     except Exception:  # noqa: BLE001 - a missing or corrupt entry: build afresh
         return None
@@ -822,14 +825,26 @@ def _bank_from(data: dict, params: dict, device) -> PsfBank:
     )
 
 
-def _save_cache(data: dict, path: Path, params: dict | None = None) -> None:
+def _read_cache(path: Path) -> dict:
+    """A cache entry, memory-mapped: a table's pages are read when it is first used (a frame uses a few
+    dozen of a 4K bank's hundreds of tables, each stored at the bank's full support)."""
+    return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+
+
+def _save_cache(data: dict, path: Path, params: dict | None = None) -> bool:
     """The tables to ``path``, then a small sidecar (``psf-<key>.<family>.json``: the depths, signed
-    radii and diffraction scales) through which a nearly equal lens finds them without reading them."""
+    radii and diffraction scales) through which a nearly equal lens finds them without reading them.
+    Returns whether the tables were saved."""
     try:
         with atomic_path(path) as tmp:
             torch.save(data, tmp)
+    except (OSError, ImageIOError, RuntimeError):
+        # A read-only or full cache folder only costs the next build time (torch.save raises
+        # RuntimeError when the disk fills; atomic_path removes the partial file).
+        return False
+    try:
         if params is None or "airy_px" not in data:
-            return
+            return True
         depths = data["depths_mm"].double().numpy()
         side = {
             "cache_key": params["cache_key"],
@@ -844,6 +859,5 @@ def _save_cache(data: dict, path: Path, params: dict | None = None) -> None:
         with atomic_path(path.with_name(f"psf-{params['cache_key']}.{params['family']}.json")) as tmp:
             Path(tmp).write_text(json.dumps(side))
     except (OSError, ImageIOError, RuntimeError):
-        # A read-only or full cache folder only costs the next build time (torch.save raises
-        # RuntimeError when the disk fills; atomic_path removes the partial file).
-        pass
+        pass  # (no sidecar: a nearly equal lens builds its own tables)
+    return True

@@ -761,7 +761,7 @@ def splat(
     # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
     # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0 (one
     # stable sort of small integer keys), table k's contributions are two runs: k0 == k and k0 == k - 1.
-    order = torch.sort(key, stable=True).indices
+    order = torch.sort(key, stable=True).indices.to(torch.int32)  # (int32: 4 bytes a sample)
     counts = torch.bincount(key, minlength=K).tolist()
     # Runs whose weights are all 0 for a table (t == 1 everywhere, or t == 0) give it nothing.
     lower = torch.bincount(key, weights=(t_all < 1).to(torch.float32), minlength=K).tolist()
