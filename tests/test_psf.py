@@ -271,9 +271,13 @@ def test_disk_cache_roundtrip_and_key(tmp_path, monkeypatch):
         ]
     )
     assert len(keys) == 9 and len(list(tmp_path.glob("psf-*.pt"))) == 9
-    # a corrupt cache entry is rebuilt
-    files[0].write_bytes(b"not a torch file")
+    # a corrupt cache entry is rebuilt (the tables read from it are mapped: keep a copy to compare)
+    expect = [t.clone() for t in a.tables]
+    tmp = files[0].with_suffix(".tmp")
+    tmp.write_bytes(b"not a torch file")
+    tmp.replace(files[0])  # (replaced, as cinelens writes its entries: a mapped file is never rewritten)
     c = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)
+    assert all(torch.equal(x, y) for x, y in zip(expect, c.tables, strict=True))
     assert all(torch.equal(x, y) for x, y in zip(a.tables, c.tables, strict=True))
 
 
