@@ -412,3 +412,58 @@ def test_fast_matches_reference_when_a_table_is_cut_into_clusters(method):
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
     fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
     _compare(fast, ref)
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
+    """A layer splatted as rows of a frame's arrays (no copy), moved onto a window, together with other
+    point sets (the continuation and complement): the same image as the union of copies splatted once,
+    and as the per-sample reference of that union. Off-lattice boxes, split footprints and cell phases in
+    every set; their tables shared."""
+    from cinelens.focus.splat import PointSet
+
+    g = torch.Generator().manual_seed(23)
+    h, w = 28, 33
+    n = 900
+    x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 30) - 10
+    y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 30) - 10
+    fp = torch.tensor([0.25, 0.5, 0.9, 0.1], dtype=torch.float64)[torch.randint(0, 4, (n,), generator=g)]
+    fp = fp[:, None].expand(n, 4).clone()
+    fp[::7, 1] = 0.125  # unequal quadrants
+    wt = (fp**2).sum(1)
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
+    alpha = torch.rand(n, generator=g, dtype=torch.float64)
+    rows = torch.randperm(n, generator=g)[:500].to(torch.int32)
+    extra = torch.arange(n - 120, n)  # two more sets: a continuation and a complement
+    dx, dy = -7.0, -4.0
+    sets = [
+        PointSet(x[e] + dx, y[e] + dy, rgb[e], z[e], wt[e], alpha[e], fp[e]) for e in (extra[:60], extra[60:])
+    ]
+    got = splat(
+        x,
+        y,
+        rgb,
+        z,
+        wt,
+        BANK,
+        h,
+        w,
+        alpha=alpha,
+        footprint=fp,
+        method=method,
+        rows=rows,
+        shift=(dx, dy),
+        more=sets,
+        chunk=97,
+    )
+    u = torch.cat([rows.long(), extra])
+    want = splat(
+        x[u] + dx, y[u] + dy, rgb[u], z[u], wt[u], BANK, h, w, alpha=alpha[u], footprint=fp[u], method=method
+    )
+    np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-5, atol=1e-7 * float(want.abs().max()))
+    ref = reference_splat(
+        x[u] + dx, y[u] + dy, rgb[u], z[u], wt[u], BANK, h, w, alpha=alpha[u], footprint=fp[u]
+    )
+    _compare(got.double().numpy(), ref)
+    assert float(got[4].sum()) > 0

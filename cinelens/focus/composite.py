@@ -72,31 +72,33 @@ class Points:
         return Points(*(getattr(self, f.name)[start:stop] for f in fields(self)))
 
     def cat(self, other: Points) -> Points:
-        return Points.join([self, other])
-
-    @staticmethod
-    def join(parts: list[Points], consume: bool = False) -> Points:
-        """The parts' points one after the other (in the first part's dtypes); one part is returned as
-        it is. With ``consume``, each part lets go of a field as soon as it is joined (the parts are
-        spent: a big layer is not held twice while it is copied)."""
-        if len(parts) == 1:
-            return parts[0]
-        joined = {}
-        for f in fields(Points):
-            dtype = getattr(parts[0], f.name).dtype
-            joined[f.name] = torch.cat([getattr(p, f.name).to(dtype) for p in parts])
-            if consume:
-                for p in parts:
-                    setattr(p, f.name, None)
-        return Points(**joined)
+        return Points(
+            *(
+                torch.cat([getattr(self, f.name), getattr(other, f.name).to(getattr(self, f.name).dtype)])
+                for f in fields(self)
+            )
+        )
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
 
 
-def accumulate(pts: Points, bank, height, width, opts: FocusOptions, z_ref: float, last: str) -> torch.Tensor:
+def accumulate(
+    pts: Points,
+    bank,
+    height,
+    width,
+    opts: FocusOptions,
+    z_ref: float,
+    last: str,
+    take=None,
+    shift=(0, 0),
+    more=(),
+) -> torch.Tensor:
     """Eq. (20)'s accumulation (5, C, H, W) of the points (:func:`cinelens.focus.splat.splat`, which works
-    through the points a chunk at a time and the tables one at a time, so memory stays bounded)."""
+    through the points a chunk at a time and the tables one at a time, so memory stays bounded): only the
+    points ``take`` (indices) if given, moved by ``shift`` (dx, dy) px, and with them the points of each
+    ``(Points, shift)`` of ``more``."""
     return _splat.splat(
         pts.x,
         pts.y,
@@ -114,6 +116,12 @@ def accumulate(pts: Points, bank, height, width, opts: FocusOptions, z_ref: floa
         method=opts.method,
         tile_px=int(opts.tile_px),
         floor=float(opts.psf_floor),
+        rows=take,
+        shift=shift,
+        more=[
+            _splat.PointSet(p.x, p.y, p.rgb, p.depth, p.weight, p.alpha, p.footprint, shift=d)
+            for p, d in more
+        ],
     )
 
 
@@ -214,8 +222,9 @@ def _layered(
     seen = _seen_behind(pts, k0, order, ranges, height, width, M) if opts.hole_fill else None
     tables = [_splat.phase_tables(b, float(opts.psf_floor)) for b in banks]  # (made as layers use them)
     for n_layer, (lo, hi) in enumerate(ranges):  # front to back
-        layer = pts if order is None else _layer_points(pts, k0, order, lo, hi)
-        if len(layer) == 0:
+        # The layer's points: rows ``take`` of ``pts`` (every point with one layer), gathered as used.
+        take = None if order is None else _layer_rows(k0, order, lo, hi)
+        if (len(pts) if take is None else take.numel()) == 0:
             continue
         r_layer = float(radii[lo : min(hi + 2, len(radii))].max())
         reach = int(math.ceil(r_front + r_layer)) + 1
@@ -224,7 +233,7 @@ def _layered(
         # The layer's window: its samples' pixels grown by as far as its continuation and complement reach
         # (rows ky0..ky1 - 1, columns kx0..kx1 - 1 of the working grid), and the part of the frame the
         # window's light reaches (rows oy0..oy1 - 1, columns ox0..ox1 - 1). Outside it the layer adds nothing.
-        (ky0, ky1), (kx0, kx1) = _window(layer, reach + spread + 2, M, Hg, Wg)
+        (ky0, ky1), (kx0, kx1) = _window(pts, reach + spread + 2, M, Hg, Wg, take)
         r_light = max(int(t.shape[-1]) // 2 for tb in tables for t in tb[lo : min(hi + 2, len(tb))])
         oy0, oy1 = max(ky0 - M - r_light - 1, 0), min(ky1 - M + r_light + 1, height)
         ox0, ox1 = max(kx0 - M - r_light - 1, 0), min(kx1 - M + r_light + 1, width)
@@ -232,23 +241,23 @@ def _layered(
             continue
         kh, kw = ky1 - ky0, kx1 - kx0
         fy, fx = ky0 - M, kx0 - M  # the window's origin, frame px
-        layer = _shifted(layer, -fx, -fy)
-        own, cells = pinhole(layer, kh, kw, cells=True)  # per pixel, and the area per cell
+        # per pixel, and the area per cell, on the window
+        own, cells = pinhole(pts, kh, kw, cells=True, take=take, shift=(-fx, -fy))
         covered = own[3].clone()
         fill = _window_fill(own, reach, Hg, Wg, ky0, kx0)
-        parts = [layer]
+        parts = []  # the continuation's and complement's points, on the window
         if opts.hole_fill and front is not None:
             behind = None if seen is None or seen[n_layer] is None else seen[n_layer][ky0:ky1, kx0:kx1]
-            extra = continuation(layer, own, cells, front[ky0:ky1, kx0:kx1], reach, 0, fill, behind)
+            extra = continuation(pts, own, cells, front[ky0:ky1, kx0:kx1], reach, 0, fill, behind)
             if extra is not None:
                 parts.append(extra[0])
                 covered += extra[1]
                 _add_cells(cells, extra[2])
                 del extra
-        rest = complement(layer, own, covered, cells, spread, 0, fill)
+        rest = complement(pts, own, covered, cells, spread, 0, fill)
         if rest is not None:
             parts.append(rest)
-        del layer, rest, covered, cells, fill  # (the window's maps are done with: free before the splat)
+        del rest, covered, cells, fill  # (the window's maps are done with: free before the splat)
         z = None
         if layers is not None:  # the layer's pin-hole depth pushed out to every pixel of the whole grid,
             grid = torch.zeros(5, Hg, Wg, dtype=own.dtype, device=dev)  # as before the windows
@@ -260,18 +269,17 @@ def _layered(
         front[ky0:ky1, kx0:kx1] += own[3]
         r_front = max(r_front, r_layer)
         del own
-        if parts[0] is pts:  # (the caller's points are not spent: a shallow copy is)
-            parts[0] = replace(pts)
-        layer = _shifted(Points.join(parts, consume=True), fx - ox0, fy - oy0)
-        del parts
+        # The layer's own points and its continuation's and complement's, on the part of the frame they
+        # reach (rows oy0.., columns ox0..), splatted together (no copy of the layer's own).
+        splats = (take, (-ox0, -oy0), [(q, (fx - ox0, fy - oy0)) for q in parts])
         oh, ow = oy1 - oy0, ox1 - ox0
         for b, out, alpha, trans in zip(banks, outs, alphas, transes, strict=True):
-            colour, a = _layer_image(layer, b, oh, ow, opts, z_ref)
+            colour, a = _layer_image(pts, splats, b, oh, ow, opts, z_ref)
             t_win = trans[oy0:oy1, ox0:ox1]
             out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
             alpha[oy0:oy1, ox0:ox1] += t_win * a
             t_win.mul_(1.0 - a)
-        del layer
+        del parts, splats
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=dev)
             rgba[:3, oy0:oy1, ox0:ox1] = a * colour
@@ -280,10 +288,12 @@ def _layered(
     return [(out, alpha.clamp_(0.0, 1.0), alpha > 0) for out, alpha in zip(outs, alphas, strict=True)]
 
 
-def _layer_image(layer: Points, bank, height: int, width: int, opts: FocusOptions, z_ref: float):
+def _layer_image(pts: Points, splats, bank, height: int, width: int, opts: FocusOptions, z_ref: float):
     """One layer's points (its own, continued and complementing) resolved: its straight colour (3, H, W)
-    and its alpha (H, W)."""
-    acc = accumulate(layer, bank, height, width, opts, z_ref, "denominator")
+    and its alpha (H, W). ``splats``: ``(take, shift, more)`` of :func:`accumulate` (the layer's own
+    points among ``pts``, and the others)."""
+    take, shift, more = splats
+    acc = accumulate(pts, bank, height, width, opts, z_ref, "denominator", take, shift, more)
     num, opaque, den = _channels(acc, 0)
     colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
     # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
@@ -299,12 +309,17 @@ def _layer_image(layer: Points, bank, height: int, width: int, opts: FocusOption
     return colour, (a_c.sum(dim=0) / reached).clamp_(0.0, 1.0)
 
 
-def _window(pts: Points, margin: int, pad: int, rows: int, cols: int):
+def _window(pts: Points, margin: int, pad: int, rows: int, cols: int, take=None):
     """The rows ``(y0, y1)`` and columns ``(x0, x1)`` (half-open) of a ``rows x cols`` grid that starts
-    ``pad`` px before the frame, holding every pixel the points' footprints touch grown by ``margin`` px."""
-    ext = float(pts.footprint.max()) if len(pts) else 0.0
-    y0, y1 = torch.aminmax(pts.y)
-    x0, x1 = torch.aminmax(pts.x)
+    ``pad`` px before the frame, holding every pixel the points' footprints touch grown by ``margin`` px
+    (the points ``take``, indices, if given)."""
+
+    def rows_of(t):
+        return t if take is None else t.index_select(0, take)
+
+    ext = float(rows_of(pts.footprint).max()) if len(pts) else 0.0
+    y0, y1 = torch.aminmax(rows_of(pts.y))
+    x0, x1 = torch.aminmax(rows_of(pts.x))
     g = int(math.ceil(ext)) + 1 + int(margin)
     rows_ = (
         max(int(math.floor(float(y0))) + pad - g, 0),
@@ -324,9 +339,12 @@ def _shifted(pts: Points, dx: float, dy: float) -> Points:
     return replace(pts, x=pts.x + dx, y=pts.y + dy)
 
 
-def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = False):
+def pinhole(
+    pts: Points, height: int, width: int, pad: int = 0, cells: bool = False, take=None, shift=(0.0, 0.0)
+):
     """The points' pin-hole image: per pixel, sums of ``w R, w G, w B, w alpha, w alpha z``,
-    (5, H + 2 pad, W + 2 pad) (the frame and ``pad`` px around it).
+    (5, H + 2 pad, W + 2 pad) (the frame and ``pad`` px around it); of the points ``take`` (indices) if
+    given, moved by ``shift`` (dx, dy) px.
 
     Each point's footprint is split exactly over the pixels it overlaps (the in-focus accumulation, done
     as the splat does it: one impulse per boxed footprint, spread by its phase's in-focus kernel). With
@@ -339,8 +357,10 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     out = torch.zeros(5, Hp * Wp, dtype=torch.float32, device=dev)
     c4 = torch.zeros(Hp * G * Wp * G, dtype=torch.float32, device=dev) if cells else None
     step = _splat.CHUNK_SAMPLES
-    for a in range(0, len(pts), step):  # (a chunk at a time: the footprint pieces' temporaries)
-        _pinhole_add(out, c4, pts if len(pts) <= step else pts.slice(a, a + step), Hp, Wp, pad, G)
+    n = len(pts) if take is None else int(take.numel())
+    for a in range(0, n, step):  # (a chunk at a time: the footprint pieces' temporaries)
+        part = pts.slice(a, a + step) if take is None else pts.select(take[a : a + step])
+        _pinhole_add(out, c4, _shifted(part, *shift), Hp, Wp, pad, G)
     own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1].contiguous()
     if not cells:
         return own
@@ -576,12 +596,12 @@ def _behind_nearer_layers(pts: Points, k0: torch.Tensor, ranges, height: int, wi
     return ~pts.hidden | ~inside | (front.index_select(0, pix) < lay)
 
 
-def _layer_points(pts: Points, k0: torch.Tensor, order: torch.Tensor, lo: int, hi: int) -> Points:
-    """The points whose nearer table is in ``lo..hi``, in the order ``order`` (a permutation of the points
-    that sorts their tables; ``k0`` the tables in that order)."""
+def _layer_rows(k0: torch.Tensor, order: torch.Tensor, lo: int, hi: int) -> torch.Tensor:
+    """The indices of the points whose nearer table is in ``lo..hi``, in the order ``order`` (a permutation
+    of the points that sorts their tables; ``k0`` the tables in that order)."""
     a0 = int(torch.searchsorted(k0, lo))
     a1 = int(torch.searchsorted(k0, hi, right=True))
-    return pts.select(order[a0:a1])
+    return order[a0:a1]
 
 
 def _seen_behind(pts: Points, k0: torch.Tensor, order, ranges, height: int, width: int, pad: int):
@@ -590,7 +610,7 @@ def _seen_behind(pts: Points, k0: torch.Tensor, order, ranges, height: int, widt
     surfaces deeper than the layer and found a farther surface, so the layer is known to be absent there,
     not to be guessed. (Its own hidden samples are in its own coverage.) None when the points hold no
     hidden samples (first hits only: the continuation guesses everywhere). ``k0``, ``order``: as
-    :func:`_layer_points`."""
+    :func:`_layer_rows`."""
     if not bool(pts.hidden.any()):
         return None
     out = [None] * len(ranges)
@@ -600,7 +620,7 @@ def _seen_behind(pts: Points, k0: torch.Tensor, order, ranges, height: int, widt
         if n == 0:  # (nothing lies in front of the front layer)
             break
         lo, hi = ranges[n]
-        part = _layer_points(pts, k0, order, lo, hi)
+        part = pts.select(_layer_rows(k0, order, lo, hi))
         part = part.select(part.hidden)
         if len(part):
             cov = pinhole(part, height, width, pad=pad)[3]

@@ -645,6 +645,113 @@ def _tile_grid(h: int, w: int, r: int, tile_px: int, P: int, C: int) -> tuple[in
     return best[1], best[2]
 
 
+class PointSet:
+    """Points for :func:`splat`: positions (N,) px, rgb (N, 3), depth (N,) mm, weight (N,) px^2, alpha (N,)
+    or None, footprint (N, 4) px or None (a box of area ``weight``); with ``rows`` (n,) int, only those rows
+    of the arrays (gathered when used, never copied whole); ``shift`` (dx, dy) px is added to positions."""
+
+    def __init__(self, x, y, rgb, z, w, a_op=None, fp=None, *, rows=None, shift=(0.0, 0.0)):
+        dev = torch.as_tensor(x).device
+        self.x = torch.as_tensor(x, device=dev)
+        self.y = torch.as_tensor(y, device=dev)
+        self.rgb = torch.as_tensor(rgb, device=dev)
+        self.z = torch.as_tensor(z, device=dev)
+        self.w = torch.as_tensor(w, device=dev)
+        self.a_op = None if a_op is None else torch.as_tensor(a_op, device=dev)
+        self.fp = None if fp is None else torch.as_tensor(fp, device=dev)
+        self.rows = None if rows is None else torch.as_tensor(rows, device=dev)
+        self.dx, self.dy = float(shift[0]), float(shift[1])
+        self.n = int(self.z.shape[0] if self.rows is None else self.rows.shape[0])
+
+    def take(self, t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """Rows ``idx`` (of this set's samples) of one of its arrays."""
+        return t.index_select(0, idx if self.rows is None else self.rows.index_select(0, idx))
+
+    def span(self, t: torch.Tensor, a: int, b: int) -> torch.Tensor:
+        """This set's samples ``a .. b - 1`` of one of its arrays."""
+        return t[a:b] if self.rows is None else t.index_select(0, self.rows[a:b])
+
+    def positions(self, get, *args):
+        """``(x, y, footprint)`` of some of the samples, ``get`` being :meth:`take` or :meth:`span`."""
+        x, y = get(self.x, *args), get(self.y, *args)
+        if self.dx:
+            x = x + self.dx
+        if self.dy:
+            y = y + self.dy
+        if self.fp is None:
+            fp = get(self.w, *args).to(torch.float32).clamp_min(0).sqrt().mul_(0.5)[:, None].expand(-1, 4)
+        else:
+            fp = get(self.fp, *args)
+        return x, y, fp
+
+
+class _Indexed:
+    """:func:`splat`'s first pass over a :class:`PointSet`, a chunk at a time: each sample's nearer table
+    k0, interpolation weight t, and its impulse: pixel and box phase (an off-lattice box: its first bilinear
+    corner, the other three made per table), or phase -1 for a footprint split over cells (found again per
+    table); then the samples ordered by table."""
+
+    def __init__(self, ps: PointSet, bank, K: int, grid: int, chunk: int):
+        n, dev = ps.n, ps.z.device
+        self.points = ps
+        key_dtype = torch.int16 if K < 2**15 else torch.int32
+        self.t_all = torch.empty(n, dtype=torch.float32, device=dev)
+        key = torch.empty(n, dtype=key_dtype, device=dev)
+        self.i_all = torch.empty(n, dtype=torch.int32, device=dev)
+        self.j_all = torch.empty(n, dtype=torch.int32, device=dev)
+        self.ph_all = torch.empty(n, dtype=torch.int16, device=dev)
+        self.fx_all = self.fy_all = self.bil_all = None  # off-lattice boxes: bilinear fractions, which
+        reach = 0.0
+        for a in range(0, n, chunk):
+            b = min(a + chunk, n)
+            k0, _, _, t = interpolation(bank, ps.span(ps.z, a, b))
+            self.t_all[a:b], key[a:b] = t, k0
+            x, y, fp = ps.positions(ps.span, a, b)
+            kind, i, j, ph = footprint_kinds(x, y, fp, grid)
+            bil = torch.nonzero(kind == BILINEAR).squeeze(1)
+            if bil.numel():  # its first corner, and a mark: the other three are made per table
+                if self.fx_all is None:
+                    self.fx_all = torch.zeros(n, dtype=torch.float32, device=dev)
+                    self.fy_all = torch.zeros(n, dtype=torch.float32, device=dev)
+                    self.bil_all = torch.zeros(n, dtype=torch.bool, device=dev)
+                bi, bj, bp, fy, fx = bilinear_corners(x[bil], y[bil], fp[bil, 0] * 2, grid)
+                i[bil], j[bil], ph[bil] = bi, bj, bp
+                self.fx_all[a + bil], self.fy_all[a + bil] = fx, fy
+                self.bil_all[a + bil] = True
+            general = ph == -1
+            if bool(general.any()):
+                reach = max(reach, float(fp[general].max()))
+            self.i_all[a:b], self.j_all[a:b], self.ph_all[a:b] = i, j, ph
+        self.reach = int(math.ceil(reach)) + 1 if reach > 0 else 1
+        # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
+        # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0
+        # (one stable sort of small integer keys), table k's contributions are two runs: k0 == k and
+        # k0 == k - 1.
+        self.order = torch.sort(key, stable=True).indices.to(torch.int32)  # (int32: 4 bytes a sample)
+        counts = torch.bincount(key, minlength=K).tolist()
+        # Runs whose weights are all 0 for a table (t == 1 everywhere, or t == 0) give it nothing.
+        self.lower = torch.bincount(key, weights=(self.t_all < 1).to(torch.float32), minlength=K).tolist()
+        self.upper = torch.bincount(key, weights=(self.t_all > 0).to(torch.float32), minlength=K).tolist()
+        self.starts = [0]
+        for c in counts:
+            self.starts.append(self.starts[-1] + c)
+
+    def runs(self, k: int):
+        """Table ``k``'s samples of this set: ``(self, indices (m,), their pixel rows and columns (m,),
+        (m,) bool: which are there by their upper weight t)``, or None."""
+        st, parts = self.starts, []
+        if self.lower[k] > 0:
+            parts.append((st[k], st[k + 1], False))
+        if k and self.upper[k - 1] > 0:
+            parts.append((st[k - 1], st[k], True))
+        if not parts:
+            return None
+        spans = [self.order[a:b] for a, b, _ in parts]
+        idx = torch.cat(spans) if len(spans) > 1 else spans[0]
+        up = torch.cat([torch.full((b - a,), u, dtype=torch.bool, device=idx.device) for a, b, u in parts])
+        return self, idx, self.i_all.index_select(0, idx), self.j_all.index_select(0, idx), up
+
+
 def splat(
     x_px,
     y_px,
@@ -665,6 +772,9 @@ def splat(
     fft_dtype: torch.dtype = torch.float64,
     floor: float = PSF_FLOOR,
     chunk: int = CHUNK_SAMPLES,
+    rows=None,
+    shift: tuple[float, float] = (0.0, 0.0),
+    more: list | tuple = (),
 ) -> torch.Tensor:
     """Eq. (20)'s accumulation, batched: one impulse image per depth table, convolved with the table.
 
@@ -697,6 +807,14 @@ def splat(
         Table entries below this fraction of the peak are dropped (:func:`prepare_tables`).
     chunk : int
         Samples handled at a time in the per-sample passes (bounds their temporaries).
+    rows : (n,) int tensor, optional
+        Splat only these samples of the arrays (gathered a chunk at a time: a layer of a frame's points
+        without a copy of it). Default: every sample.
+    shift : (dx, dy), px
+        Added to every position (another grid's origin).
+    more : sequence of :class:`PointSet`
+        Further points splatted with these (into the same impulse images: one convolution per table for
+        all of them).
 
     Returns
     -------
@@ -711,79 +829,29 @@ def splat(
     grid, C = check_raster(bank, height, width)
     H, W = int(height), int(width)
     dev = torch.as_tensor(x_px).device
-    x = torch.as_tensor(x_px, device=dev)
-    y = torch.as_tensor(y_px, device=dev)
-    z = torch.as_tensor(depth_mm, device=dev)
-    rgb = torch.as_tensor(rgb, device=dev)
-    w = torch.as_tensor(weight, device=dev)
-    a_op = None if alpha is None else torch.as_tensor(alpha, device=dev)
-    if footprint is None:
-        fp = w.to(torch.float32).clamp_min(0).sqrt().mul_(0.5)[:, None].expand(-1, 4)
-    else:
-        fp = torch.as_tensor(footprint, device=dev)
+    first = PointSet(x_px, y_px, rgb, depth_mm, weight, alpha, footprint, rows=rows, shift=shift)
     acc = torch.zeros(N_BASE, C, H, W, dtype=torch.float32, device=dev)
-    n = int(z.shape[0])
-    if n == 0:
-        return acc
     tables = phase_tables(bank, floor)
     K = len(tables)
     P_all = phase_count(grid)
     chunk = max(1, int(chunk))
-    # Pass 1, chunk by chunk: each sample's nearer table k0, interpolation weight t, and its impulse: pixel
-    # and box phase (an off-lattice box: its first bilinear corner, the other three made per table), or
-    # phase -1 for a footprint split over cells (found again per table).
-    key_dtype = torch.int16 if K < 2**15 else torch.int32
-    t_all = torch.empty(n, dtype=torch.float32, device=dev)
-    key = torch.empty(n, dtype=key_dtype, device=dev)
-    i_all = torch.empty(n, dtype=torch.int32, device=dev)
-    j_all = torch.empty(n, dtype=torch.int32, device=dev)
-    ph_all = torch.empty(n, dtype=torch.int16, device=dev)
-    fx_all = fy_all = bil_all = None  # off-lattice boxes: their bilinear fractions, and which they are
-    for a in range(0, n, chunk):
-        b = min(a + chunk, n)
-        k0, _, _, t = interpolation(bank, z[a:b])
-        t_all[a:b], key[a:b] = t, k0
-        kind, i, j, ph = footprint_kinds(x[a:b], y[a:b], fp[a:b], grid)
-        bil = torch.nonzero(kind == BILINEAR).squeeze(1)
-        if bil.numel():  # its first corner, and a mark: the other three are made per table
-            if fx_all is None:
-                fx_all = torch.zeros(n, dtype=torch.float32, device=dev)
-                fy_all = torch.zeros(n, dtype=torch.float32, device=dev)
-                bil_all = torch.zeros(n, dtype=torch.bool, device=dev)
-            bi, bj, bp, fy, fx = bilinear_corners(x[a + bil], y[a + bil], fp[a + bil, 0] * 2, grid)
-            i[bil], j[bil], ph[bil] = bi, bj, bp
-            fx_all[a + bil], fy_all[a + bil] = fx, fy
-            bil_all[a + bil] = True
-        i_all[a:b], j_all[a:b], ph_all[a:b] = i, j, ph
-    general = ph_all == -1
+    sets = [_Indexed(ps, bank, K, grid, chunk) for ps in (first, *more) if ps.n > 0]
+    if not sets:
+        return acc
     # How far a split footprint reaches beyond its sample's pixel, px.
-    reach = int(math.ceil(float(fp[general].max()))) + 1 if bool(general.any()) else 1
-    # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
-    # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0 (one
-    # stable sort of small integer keys), table k's contributions are two runs: k0 == k and k0 == k - 1.
-    order = torch.sort(key, stable=True).indices.to(torch.int32)  # (int32: 4 bytes a sample)
-    counts = torch.bincount(key, minlength=K).tolist()
-    # Runs whose weights are all 0 for a table (t == 1 everywhere, or t == 0) give it nothing.
-    lower = torch.bincount(key, weights=(t_all < 1).to(torch.float32), minlength=K).tolist()
-    upper = torch.bincount(key, weights=(t_all > 0).to(torch.float32), minlength=K).tolist()
-    del key
-    starts = [0]
-    for c in counts:
-        starts.append(starts[-1] + c)
+    reach = max(q.reach for q in sets)
     work = None  # the impulse image, reused from table to table
     for k in range(K):
-        runs = [(starts[k], starts[k + 1], False)] if lower[k] > 0 else []
-        if k and upper[k - 1] > 0:
-            runs.append((starts[k - 1], starts[k], True))
+        # The table's runs, set by set: (set, its samples' indices, their pixels, which are upper weights).
+        runs = [run for q in sets if (run := q.runs(k)) is not None]
         if not runs:
             continue
         S = int(tables[k].shape[-1])
         r = S // 2  # (the padded table's: an impulse's light reaches at most r px from its pixel)
-        idx = torch.cat([order[a:b] for a, b, _ in runs]) if len(runs) > 1 else order[runs[0][0] : runs[0][1]]
-        ti, tj = i_all.index_select(0, idx), j_all.index_select(0, idx)
-        imin, imax = (int(v) for v in torch.aminmax(ti))
-        jmin, jmax = (int(v) for v in torch.aminmax(tj))
-        imin, imax, jmin, jmax = imin - reach, imax + reach, jmin - reach, jmax + reach
+        imin = min(int(ti.min()) for _, _, ti, _, _ in runs) - reach
+        imax = max(int(ti.max()) for _, _, ti, _, _ in runs) + reach
+        jmin = min(int(tj.min()) for _, _, _, tj, _ in runs) - reach
+        jmax = max(int(tj.max()) for _, _, _, tj, _ in runs) + reach
         R0, R1 = max(imin, -r), min(imax, H - 1 + r)  # the region that can reach the frame
         C0, C1 = max(jmin, -r), min(jmax, W - 1 + r)
         if R0 > R1 or C0 > C1:
@@ -793,37 +861,39 @@ def splat(
         # The table's impulses: one per boxed sample, the cell pieces of the others, each with its share of
         # the sample's base values.
         pieces = []
-        pos = 0
-        for a, b, up in runs:
-            for c0 in range(a, b, chunk):
-                c1 = min(c0 + chunk, b)
-                cidx = idx[pos + c0 - a : pos + c1 - a]
-                t = t_all.index_select(0, cidx)
-                wt = w.index_select(0, cidx).to(torch.float32) * (t if up else 1.0 - t)
+        for q, idx, ti, tj, up in runs:
+            ps = q.points
+            for c0 in range(0, idx.shape[0], chunk):
+                c1 = min(c0 + chunk, idx.shape[0])
+                cidx = idx[c0:c1]
+                t = q.t_all.index_select(0, cidx)
+                upper = up[c0:c1]
+                wt = ps.take(ps.w, cidx).to(torch.float32) * torch.where(upper, t, 1.0 - t)
                 vals = base_values(
-                    rgb.index_select(0, cidx),
-                    z.index_select(0, cidx),
+                    ps.take(ps.rgb, cidx),
+                    ps.take(ps.z, cidx),
                     wt,
-                    None if a_op is None else a_op.index_select(0, cidx),
+                    None if ps.a_op is None else ps.take(ps.a_op, cidx),
                     attenuation=attenuation,
                     z_ref_mm=z_ref_mm,
                     dtype=torch.float32,
                     last=last,
                 )
-                ph = ph_all.index_select(0, cidx).long()
-                i = ti[pos + c0 - a : pos + c1 - a].long()
-                j = tj[pos + c0 - a : pos + c1 - a].long()
-                bil = None if bil_all is None else bil_all.index_select(0, cidx)
+                ph = q.ph_all.index_select(0, cidx).long()
+                i = ti[c0:c1].long()
+                j = tj[c0:c1].long()
+                bil = None if q.bil_all is None else q.bil_all.index_select(0, cidx)
                 if bil is not None and bool(bil.any()):
-                    vals, i, j, ph, cidx = _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid)
+                    vals, i, j, ph, cidx = _bilinear_split(
+                        vals, i, j, ph, bil, q.fy_all, q.fx_all, cidx, grid
+                    )
                 if bool((ph < 0).any()):
-                    vals, i, j, ph = _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid)
+                    vals, i, j, ph = _split_impulses(vals, i, j, ph, ps, cidx, grid)
                 if clipped:
                     inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
                     vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
                 pieces.append((ph, i - R0, j - C0, vals))
-            pos += b - a
-        del idx, ti, tj
+        del runs
         # Only the phases that hold impulses are convolved. Where more phases than the G^2 cell phases hold
         # impulses (box phases on top of cell phases: the tracer's corners beside its refined pixels, a
         # moving sample's bilinear boxes), the box phases are folded into the cell phases they cover (the
@@ -956,11 +1026,11 @@ def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid):
     )
 
 
-def _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid):
+def _split_impulses(vals, i, j, ph, ps: PointSet, cidx, grid):
     """A chunk's impulses with every sample of phase -1 replaced by the cell pieces of its footprint.
 
     ``vals`` (5, n) base values, ``i, j, ph`` (n,) pixel and phase (or mark) of the chunk's samples,
-    ``cidx`` (n,) their indices into ``x, y, fp``. Returns the impulses' ``(vals, i, j, ph)``."""
+    ``cidx`` (n,) their indices into the point set ``ps``. Returns the impulses' ``(vals, i, j, ph)``."""
     out_v, out_i, out_j, out_p = [], [], [], []
     keep = torch.nonzero(ph >= 0).squeeze(1)
     if keep.numel():
@@ -970,10 +1040,7 @@ def _split_impulses(vals, i, j, ph, x, y, fp, cidx, grid):
         out_p.append(ph[keep])
     rest = torch.nonzero(ph == -1).squeeze(1)
     if rest.numel():
-        src = cidx[rest]
-        s2, i2, j2, p2, f2 = footprint_cells(
-            x.index_select(0, src), y.index_select(0, src), fp.index_select(0, src), grid
-        )
+        s2, i2, j2, p2, f2 = footprint_cells(*ps.positions(ps.take, cidx[rest]), grid)
         out_v.append(vals.index_select(1, rest[s2]).mul_(f2.to(vals.dtype)))
         out_i.append(i2)
         out_j.append(j2)
