@@ -1168,8 +1168,7 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
         lands on the wanted outputs.
     spectra : dict, optional
-        Per FFT size, the table's spectra and a zero-padded input buffer, reused by the table's other
-        tiles of that size.
+        Per FFT size, the table's spectra, reused by the table's other tiles of that size.
 
     Which pixels the samples reach, in each PSF channel, is a convolution of the 0/1 occupancy (coverage
     > 0) with the channel's 0/1 support: integers, >= 1 where reached, so a threshold of 1/2 is exact
@@ -1188,21 +1187,16 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
     spectra = {} if spectra is None else spectra
     if (nh, nw) not in spectra:
         both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
-        # The input buffer is zero outside the extent written into it (tracked as ``filled``).
-        buf = torch.zeros(N_BASE + 1, nh, nw, dtype=fft_dtype, device=imp.device)
-        spectra[(nh, nw)] = [torch.fft.rfft2(both, s=(nh, nw)), buf, (0, 0)]
-    entry = spectra[(nh, nw)]
-    spec_ks, buf, filled = entry
-    if filled[0] > hi:
-        buf[:, hi : filled[0]].zero_()
-    if filled[1] > wi:
-        buf[:, :, wi : filled[1]].zero_()
-    entry[2] = (hi, wi)
+        spectra[(nh, nw)] = torch.fft.rfft2(both, s=(nh, nw))
+    spec_ks = spectra[(nh, nw)]
+    buf = torch.empty(N_BASE + 1, hi, wi, dtype=fft_dtype, device=imp.device)
     total = None  # (6, C, nh, nw//2+1): the five base channels' spectra and the reach's
     for p in range(P):
-        buf[:N_BASE, :hi, :wi].copy_(imp[:, p])
-        buf[N_BASE, :hi, :wi].copy_(imp[N_BASE - 1, p] > 0)
-        spec = torch.fft.rfft2(buf)  # (6, nh, nw//2+1)
+        buf[:N_BASE].copy_(imp[:, p])
+        buf[N_BASE].copy_(imp[N_BASE - 1, p] > 0)
+        # The 2-D transform of the input zero-padded to nh x nw, as its two 1-D passes: along rows over
+        # the input's hi rows only (the padding's rows transform to zeros), then along columns.
+        spec = torch.fft.fft(torch.fft.rfft(buf, n=nw, dim=-1), n=nh, dim=-2)  # (6, nh, nw//2+1)
         if total is None:
             total = torch.empty((N_BASE + 1, C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
             torch.mul(spec[:N_BASE, None], spec_ks[None, :C, p], out=total[:N_BASE])
@@ -1211,8 +1205,11 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
             total[:N_BASE].addcmul_(spec[:N_BASE, None], spec_ks[None, :C, p])
             total[N_BASE].addcmul_(spec[N_BASE, None], spec_ks[C:, p])
         del spec
-    full = torch.fft.irfft2(total, s=(nh, nw))  # (6, C, nh, nw)
+    # The inverse likewise: along columns, then along rows for the wanted rows only.
+    rows = torch.fft.ifft(total, dim=-2)[..., oh : oh + th, :]
     del total
-    out = full[:N_BASE, :, oh : oh + th, ow : ow + tw]
-    unreached = full[N_BASE, :, oh : oh + th, ow : ow + tw] < 0.5  # (C, th, tw)
+    full = torch.fft.irfft(rows, n=nw, dim=-1)  # (6, C, th, nw)
+    del rows
+    out = full[:N_BASE, :, :, ow : ow + tw]
+    unreached = full[N_BASE, :, :, ow : ow + tw] < 0.5  # (C, th, tw)
     return out.masked_fill_(unreached[None], 0.0)

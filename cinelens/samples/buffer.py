@@ -111,10 +111,6 @@ class SampleBuffer:
         dev = self.depth.device
         if self.motion is None:
             self.motion = torch.zeros(n, 2, dtype=torch.float32, device=dev)
-        if self.depth_open is None:
-            self.depth_open = self.depth.clone()
-        if self.depth_close is None:
-            self.depth_close = self.depth.clone()
         if self.weight is None:
             self.weight = torch.ones(n, dtype=torch.float32, device=dev)
         if self.alpha is None:
@@ -124,8 +120,11 @@ class SampleBuffer:
             self.footprint = w.clamp_min(0).sqrt().mul_(0.5)[:, None].expand(n, 4).contiguous()
         if self.layer is None:
             self.layer = torch.zeros(n, dtype=torch.int32, device=dev)
+        static = [name for name in ("depth_open", "depth_close") if getattr(self, name) is None]
         for name, (dtype, trailing, _, _) in CHANNELS.items():
             t = getattr(self, name)
+            if t is None:  # (a static sample's shutter depths: set below)
+                continue
             if not isinstance(t, torch.Tensor):
                 t = torch.as_tensor(t)
             if t.dtype != dtype:
@@ -135,6 +134,8 @@ class SampleBuffer:
                     f"samples: field {name!r} has shape {tuple(t.shape)}, expected {(n, *trailing)}"
                 )
             setattr(self, name, t)
+        for name in static:  # the depth itself, shared, not copied (no code writes into a field in place)
+            setattr(self, name, self.depth)
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
