@@ -5,7 +5,9 @@ cube at 520-600 mm before a wall at 980 mm), one sample per pixel as ``cinelens 
 renderer's EXR, at 55 mm f/5.6 focused at 290 mm on a 36 mm wide gate: the CoC grows with the width
 (the wall's is 139 px across at 1920 wide). Each size runs one frame first (the bank is built and kept
 in the process, as a sequence keeps it), then its best of a few frames is the steady state. Peak memory
-is the process's resident high-water mark over those frames (input and bank included). Also: the four
+is the process's resident high-water mark over those frames (input and bank included); at 4K the target
+figure is that of a process of its own (input, bank from the disk cache, two frames), as a user's
+``cinelens focus`` of a 4K sequence runs. Also: the four
 lens settings of the paper's Table 1 at 512² against Blender's Defocus node on the same input (its times
 measured on this machine when these targets were set), f/2 against f/22 at 1080p, and frame 1
 of ``shots/highlights.usda`` traced at 1920 x 1080.
@@ -101,12 +103,15 @@ def run(report) -> None:
             f"(+{(pk.rss_mb - pk.base_mb) / 1024:.2f} GB over the input)",
         )
         if (w, h) == (3840, 2160):
+            own = _own_process_peak_gb(w, h, str(dev))
             report.add(
-                "peak memory at 3840x2160 (process, input and bank included)",
-                pk.rss_mb / 1024,
+                "peak memory at 3840x2160 (its own process: input, bank and two frames)",
+                own["peak_gb"],
                 "GB",
                 target=3.0,
-                note=f"{(pk.rss_mb - pk.base_mb) / 1024:.2f} GB of it the focus stage's own",
+                note=f"{own['input_gb']:.2f} GB before the focus stage (torch, the samples); in this "
+                f"process, after the smaller sizes: {pk.rss_mb / 1024:.2f} GB "
+                f"(+{(pk.rss_mb - pk.base_mb) / 1024:.2f} GB over the input)",
             )
         del samples
     if len(times) >= 3:
@@ -135,6 +140,44 @@ def run(report) -> None:
     _table1(report, dev, quick)
     if not quick:
         _highlights(report, dev)
+
+
+_OWN_PROCESS = r"""
+import json, sys
+from pathlib import Path
+import torch
+from bench.bench_production import _case, _steady
+from bench.bench_focus import _hwm_mb
+w, h, dev = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+samples, cam = _case(w, h, device=dev)
+base = _hwm_mb()
+_steady(samples, cam, 1, dev)
+print(json.dumps({"peak_gb": _hwm_mb() / 1024, "input_gb": base / 1024}))
+"""
+
+
+def _own_process_peak_gb(w: int, h: int, dev: str) -> dict:
+    """The peak resident memory of a process of its own that makes the ``w x h`` frame's samples and
+    renders two frames of it (the bank from the disk cache, as a renderer's second shot finds it): how
+    much memory a user's ``cinelens focus`` of a sequence at that size needs. (In the benchmark's process
+    the smaller sizes' banks and the heap the focus stage keeps for its next frame stay resident.)"""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run(
+        [sys.executable, "-c", _OWN_PROCESS, str(w), str(h), dev],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _fstops(report, dev, quick: bool) -> None:

@@ -723,6 +723,10 @@ class _Indexed:
                 reach = max(reach, float(fp[general].max()))
             self.i_all[a:b], self.j_all[a:b], self.ph_all[a:b] = i, j, ph
         self.reach = int(math.ceil(reach)) + 1 if reach > 0 else 1
+        irregular = self.ph_all == -1
+        if self.bil_all is not None:
+            irregular |= self.bil_all
+        self.irregular = irregular if bool(irregular.any()) else None
         # P&C 1981, §3.2: linear interpolation between the two nearest tables, moved out of the sum by
         # linearity: (1 - t) of a sample goes to table k0, t to table k0 + 1. With the samples sorted by k0
         # (one stable sort of small integer keys), table k's contributions are two runs: k0 == k and
@@ -735,6 +739,13 @@ class _Indexed:
         self.starts = [0]
         for c in counts:
             self.starts.append(self.starts[-1] + c)
+
+    def plain(self, idx: torch.Tensor) -> bool:
+        """Whether each of the samples ``idx`` is one impulse at the phase pass 1 gave it (no off-lattice
+        box, no footprint split over cells)."""
+        if self.irregular is None:
+            return True
+        return not bool(self.irregular.index_select(0, idx).any())
 
     def runs(self, k: int):
         """Table ``k``'s samples of this set: ``(self, indices (m,), their pixel rows and columns (m,),
@@ -858,49 +869,29 @@ def splat(
             continue
         h, wd = R1 - R0 + 1, C1 - C0 + 1
         clipped = not (R0 <= imin and imax <= R1 and C0 <= jmin and jmax <= C1)
-        # The table's impulses: one per boxed sample, the cell pieces of the others, each with its share of
-        # the sample's base values.
-        pieces = []
-        for q, idx, ti, tj, up in runs:
-            ps = q.points
-            for c0 in range(0, idx.shape[0], chunk):
-                c1 = min(c0 + chunk, idx.shape[0])
-                cidx = idx[c0:c1]
-                t = q.t_all.index_select(0, cidx)
-                upper = up[c0:c1]
-                wt = ps.take(ps.w, cidx).to(torch.float32) * torch.where(upper, t, 1.0 - t)
-                vals = base_values(
-                    ps.take(ps.rgb, cidx),
-                    ps.take(ps.z, cidx),
-                    wt,
-                    None if ps.a_op is None else ps.take(ps.a_op, cidx),
-                    attenuation=attenuation,
-                    z_ref_mm=z_ref_mm,
-                    dtype=torch.float32,
-                    last=last,
-                )
-                ph = q.ph_all.index_select(0, cidx).long()
-                i = ti[c0:c1].long()
-                j = tj[c0:c1].long()
-                bil = None if q.bil_all is None else q.bil_all.index_select(0, cidx)
-                if bil is not None and bool(bil.any()):
-                    vals, i, j, ph, cidx = _bilinear_split(
-                        vals, i, j, ph, bil, q.fy_all, q.fx_all, cidx, grid
-                    )
-                if bool((ph < 0).any()):
-                    vals, i, j, ph = _split_impulses(vals, i, j, ph, ps, cidx, grid)
-                if clipped:
-                    inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
-                    vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
-                pieces.append((ph, i - R0, j - C0, vals))
-        del runs
+        # The table's impulses, a chunk of samples at a time (:func:`_table_impulses`): one per boxed sample,
+        # the cell pieces of the others, each with its share of the sample's base values.
+        chunks = _table_impulses(runs, chunk, (R0, R1, C0, C1), clipped, grid, attenuation, z_ref_mm, last)
         # Only the phases that hold impulses are convolved. Where more phases than the G^2 cell phases hold
         # impulses (box phases on top of cell phases: the tracer's corners beside its refined pixels, a
         # moving sample's bilinear boxes), the box phases are folded into the cell phases they cover (the
-        # same light: a box table is the sum of those cell tables), so no more than G^2 are.
+        # same light: a box table is the sum of those cell tables), so no more than G^2 are. Where every
+        # sample is one impulse at the phase it was given (no bilinear or split footprints), the phases are
+        # known before the impulses are made, and each chunk is scattered as it is made instead of held
+        # until the table's last (folding gathers each box phase's impulses: they are all made first).
         P = grid * grid
-        hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
-        fold = _worth_folding(hold, grid, h, wd, int(tables[k].shape[-1]) // 2)
+        plain = all(q.plain(idx) for q, idx, *_ in runs)
+        pieces = None
+        if plain:
+            hold = sum(
+                torch.bincount(q.ph_all.index_select(0, idx).long(), minlength=P_all) for q, idx, *_ in runs
+            )
+            fold = _worth_folding(hold, grid, h, wd, r)
+        if not plain or fold:
+            pieces = list(chunks)
+            hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
+            fold = _worth_folding(hold, grid, h, wd, r)
+        del runs
         used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
         U = int(used.numel())
         compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
@@ -913,9 +904,9 @@ def splat(
         if fold:
             _fold_boxes(imp.view(N_BASE, U, h, wd), work[N_BASE * U * h * wd : need], pieces, hold, grid)
         else:
-            for ph, ii, jj, pv in pieces:
+            for ph, ii, jj, pv in pieces if pieces is not None else chunks:
                 imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
-        del pieces
+        del pieces, chunks
         kern = _cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         imp4 = imp.view(N_BASE, U, h, wd)
         occupied = imp4[N_BASE - 1].amax(0) > 0 if h * wd >= CLUSTER_MIN_PX else None
@@ -1002,6 +993,42 @@ def _clusters(occupied, h: int, w: int, S: int, P: int, C: int) -> list[tuple[in
     if whole is None:
         return []
     return [(r0 * b, min(r1 * b, h), c0 * b, min(c1 * b, w)) for r0, r1, c0, c1 in split(whole)]
+
+
+def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, attenuation: bool, z_ref_mm, last: str):
+    """A table's impulses, a chunk of samples at a time: ``(phase, row, column, base values (5, m))``, rows
+    and columns counted from the first of the table's region ``(R0, R1, C0, C1)`` (inclusive; with
+    ``clip``, impulses outside it are left out). ``runs``: the sets' :meth:`_Indexed.runs`."""
+    R0, R1, C0, C1 = region
+    for q, idx, ti, tj, up in runs:
+        ps = q.points
+        for c0 in range(0, idx.shape[0], chunk):
+            c1 = min(c0 + chunk, idx.shape[0])
+            cidx = idx[c0:c1]
+            t = q.t_all.index_select(0, cidx)
+            wt = ps.take(ps.w, cidx).to(torch.float32) * torch.where(up[c0:c1], t, 1.0 - t)
+            vals = base_values(
+                ps.take(ps.rgb, cidx),
+                ps.take(ps.z, cidx),
+                wt,
+                None if ps.a_op is None else ps.take(ps.a_op, cidx),
+                attenuation=attenuation,
+                z_ref_mm=z_ref_mm,
+                dtype=torch.float32,
+                last=last,
+            )
+            ph = q.ph_all.index_select(0, cidx).long()
+            i = ti[c0:c1].long()
+            j = tj[c0:c1].long()
+            bil = None if q.bil_all is None else q.bil_all.index_select(0, cidx)
+            if bil is not None and bool(bil.any()):
+                vals, i, j, ph, cidx = _bilinear_split(vals, i, j, ph, bil, q.fy_all, q.fx_all, cidx, grid)
+            if bool((ph < 0).any()):
+                vals, i, j, ph = _split_impulses(vals, i, j, ph, ps, cidx, grid)
+            if clip:
+                inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
+                vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
+            yield ph, i - R0, j - C0, vals
 
 
 def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid):
