@@ -276,9 +276,11 @@ def _layered(
         for b, out, alpha, trans in zip(banks, outs, alphas, transes, strict=True):
             colour, a = _layer_image(pts, splats, b, oh, ow, opts, z_ref)
             t_win = trans[oy0:oy1, ox0:ox1]
-            out[:, oy0:oy1, ox0:ox1] += t_win * a * colour  # front-to-back "over"
-            alpha[oy0:oy1, ox0:ox1] += t_win * a
+            t_a = t_win * a
+            out[:, oy0:oy1, ox0:ox1].addcmul_(t_a, colour)  # front-to-back "over"
+            alpha[oy0:oy1, ox0:ox1] += t_a
             t_win.mul_(1.0 - a)
+            del t_a
         del parts, splats
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=dev)
@@ -294,7 +296,10 @@ def _layer_image(pts: Points, splats, bank, height: int, width: int, opts: Focus
     points among ``pts``, and the others)."""
     take, shift, more = splats
     acc = accumulate(pts, bank, height, width, opts, z_ref, "denominator", take, shift, more)
-    num, opaque, den = _channels(acc, 0)
+    if acc.shape[1] == 1:  # a mono bank: one opacity and denominator plane for the three colours
+        num, opaque, den = acc[0:3, 0], acc[3, 0:1], acc[4, 0:1]
+    else:
+        num, opaque, den = _channels(acc, 0)
     colour = ratio(num, opaque)  # eq. (20) within the layer: its straight colour
     # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
     # empty film around them (the complement), so the layer's interior is covered exactly 1
@@ -361,11 +366,11 @@ def pinhole(
     for a in range(0, n, step):  # (a chunk at a time: the footprint pieces' temporaries)
         part = pts.slice(a, a + step) if take is None else pts.select(take[a : a + step])
         _pinhole_add(out, c4, _shifted(part, *shift), Hp, Wp, pad, G)
-    own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1].contiguous()
+    # (views of the grids one pixel larger each side, not copies: a 4K window's are ~0.3 GB)
+    own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1]
     if not cells:
         return own
-    c4 = c4.view(Hp * G, Wp * G)[G:-G, G:-G]
-    return own, c4.contiguous()
+    return own, c4.view(Hp * G, Wp * G)[G:-G, G:-G]
 
 
 def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int, G: int) -> None:
@@ -665,7 +670,7 @@ def _cell_shares(cells: torch.Tensor, area: torch.Tensor):
     of any other one can be over :func:`_virtual`'s threshold) and their cells' areas (n, G, G)."""
     G = cells.shape[-1] // area.shape[-1]
     pi, pj = torch.nonzero(area > MIN_CONTINUATION / (G * G), as_tuple=True)
-    held = cells.view(area.shape[0], G, area.shape[1], G)[pi, :, pj, :]  # (n, G, G)
+    held = cells.unflatten(0, (area.shape[0], G)).unflatten(2, (area.shape[1], G))[pi, :, pj, :]  # (n, G, G)
     empty = (1.0 / (G * G) - held).clamp_(min=0.0)
     total = empty.sum(dim=(1, 2), keepdim=True)
     share = torch.where(
