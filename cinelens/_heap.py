@@ -37,6 +37,7 @@ def _libc():
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
         libc.malloc_trim.argtypes = (ctypes.c_size_t,)
+        libc.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
         return libc
     except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to tune
         return None
@@ -97,3 +98,36 @@ def reuse_freed_memory():
             _depth -= 1
             if _depth == 0 and not _retained:
                 _restore()
+
+
+# ----------------------------------------------------------------------------------------------
+# Pages of memory-mapped files (a PSF bank read from the disk cache)
+
+_MADV_PAGEOUT = 21  # madvise(2), Linux 5.4+: reclaim the pages; a file's clean pages are re-read if used
+_PAGE = 4096
+_mapped: list[tuple[int, int]] = []  # address ranges of tensors read from mapped files
+
+
+def note_mapped(tensors) -> None:
+    """Remember that these CPU tensors are views of a memory-mapped file (:func:`page_out_mapped`)."""
+    spans = [(t.data_ptr(), t.data_ptr() + t.numel() * t.element_size()) for t in tensors if t.numel()]
+    if spans:
+        with _lock:
+            _mapped.append((min(a for a, _ in spans), max(b for _, b in spans)))
+            del _mapped[:-16]  # (the last few files)
+
+
+def page_out_mapped(t) -> None:
+    """Hand back to the kernel the resident pages of a tensor read from a memory-mapped file, once it has
+    been read: they stay part of the file and are read again if the tensor is used again; nothing is lost
+    (for anything else, and where madvise cannot, a no-op). A 4K frame reads a few dozen of its bank's
+    ~4 MB tables once each, to floor and phase them: 0.4 GB that would otherwise stay resident."""
+    if _LIBC is None or t.device.type != "cpu" or not t.numel():
+        return
+    a = t.data_ptr()
+    b = a + t.numel() * t.element_size()
+    if not any(lo <= a and b <= hi for lo, hi in _mapped):
+        return
+    start, stop = -(-a // _PAGE) * _PAGE, (b // _PAGE) * _PAGE  # whole pages inside the tensor only
+    if stop > start:
+        _LIBC.madvise(ctypes.c_void_p(start), ctypes.c_size_t(stop - start), ctypes.c_int(_MADV_PAGEOUT))

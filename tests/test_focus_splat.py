@@ -467,3 +467,16 @@ def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
     )
     _compare(got.double().numpy(), ref)
     assert float(got[4].sum()) > 0
+
+
+def test_fft_tiles_split_into_channels_match_the_batched_transform(monkeypatch):
+    """A large FFT transforms its six channels one at a time: the same image as the six together (and
+    as the per-sample reference)."""
+    import cinelens.focus.splat as splat_module
+
+    x, y, rgb, z, wt = _random_set(7, 400, 40, 48)
+    batched = splat(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
+    monkeypatch.setattr(splat_module, "FFT_SPLIT_PX", 0)
+    split = splat(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
+    np.testing.assert_allclose(split, batched, rtol=1e-6, atol=1e-9 * np.abs(batched).max())
+    _compare(split, reference_splat(x, y, rgb, z, wt, BANK, 40, 48))

@@ -371,3 +371,21 @@ def test_the_radius_cap_never_cuts_into_the_coc():
         max_radius_px=10.0,
     )
     assert r >= 30.0 + 12 * 3.8317 / 100.0 and left < 0.02
+
+
+def test_mapped_cache_tables_are_handed_back_and_read_again_unchanged(tmp_path):
+    """A bank read from the disk cache is memory-mapped; once a frame has floored a table, its raw pages
+    are handed back to the kernel and read again from the file when used: the same values. A tensor that
+    is not a mapped file's is left alone."""
+    from cinelens._heap import page_out_mapped
+    from cinelens.focus.splat import prepare_tables
+
+    build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)
+    bank = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)  # read from the cache, mapped
+    before = [t.clone() for t in bank.tables]
+    prepared = [prepare_tables(bank)[k] for k in range(len(bank.tables))]  # each raw table paged out
+    assert all(torch.equal(a, b) for a, b in zip(before, bank.tables, strict=True))
+    assert all(torch.equal(p, q) for p, q in zip(prepared, prepare_tables(bank), strict=True))
+    anon = torch.arange(1 << 16, dtype=torch.float32)
+    page_out_mapped(anon)
+    assert torch.equal(anon, torch.arange(1 << 16, dtype=torch.float32))

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cinelens._heap import note_mapped
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import ImageIOError, InputError, OptionError, check_choice
 from cinelens.focus.depth_spacing import SPACINGS
@@ -828,7 +829,9 @@ def _bank_from(data: dict, params: dict, device) -> PsfBank:
 def _read_cache(path: Path) -> dict:
     """A cache entry, memory-mapped: a table's pages are read when it is first used (a frame uses a few
     dozen of a 4K bank's hundreds of tables, each stored at the bank's full support)."""
-    return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    note_mapped(data.get("tables", []))
+    return data
 
 
 def _save_cache(data: dict, path: Path, params: dict | None = None) -> bool:

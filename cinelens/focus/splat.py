@@ -41,6 +41,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from cinelens._heap import page_out_mapped
 from cinelens.errors import OptionError, check_choice
 
 #: Interpolation weights closer than this to 0 or 1 are snapped to 0 or 1 (in both implementations), so a
@@ -105,10 +106,18 @@ def prepare_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
     hit = _PREPARED.get(key)
     if hit is not None and hit[0] is bank:
         return hit[1]
-    out = LazyTables(len(bank.tables), lambda k: _floored(bank.tables[k], float(floor)))
+    out = LazyTables(len(bank.tables), lambda k: _floored_once(bank.tables[k], float(floor)))
     if len(_PREPARED) > 8:
         _PREPARED.clear()
     _PREPARED[key] = (bank, out)
+    return out
+
+
+def _floored_once(t: torch.Tensor, floor: float) -> torch.Tensor:
+    """:func:`_floored`, then the raw table's pages handed back if it was read from a mapped cache entry
+    (the prepared table is kept; the raw one is re-read from the file should it be needed again)."""
+    out = _floored(t, floor)
+    page_out_mapped(t)
     return out
 
 
@@ -924,6 +933,8 @@ def splat(
     return acc
 
 
+#: FFTs larger than this (px) transform their six channels one at a time (:func:`_fft_tile`).
+FFT_SPLIT_PX = 1 << 20
 #: Tables whose impulse region is smaller than this (px) are convolved whole (:func:`_clusters`).
 CLUSTER_MIN_PX = 128 * 128
 #: The side of the blocks :func:`_clusters` looks for empty rows and columns in, px.
@@ -1216,27 +1227,45 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
         both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
         spectra[(nh, nw)] = torch.fft.rfft2(both, s=(nh, nw))
     spec_ks = spectra[(nh, nw)]
-    buf = torch.empty(N_BASE + 1, hi, wi, dtype=fft_dtype, device=imp.device)
-    total = None  # (6, C, nh, nw//2+1): the five base channels' spectra and the reach's
-    for p in range(P):
-        buf[:N_BASE].copy_(imp[:, p])
-        buf[N_BASE].copy_(imp[N_BASE - 1, p] > 0)
-        # The 2-D transform of the input zero-padded to nh x nw, as its two 1-D passes: along rows over
-        # the input's hi rows only (the padding's rows transform to zeros), then along columns.
-        spec = torch.fft.fft(torch.fft.rfft(buf, n=nw, dim=-1), n=nh, dim=-2)  # (6, nh, nw//2+1)
-        if total is None:
-            total = torch.empty((N_BASE + 1, C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
-            torch.mul(spec[:N_BASE, None], spec_ks[None, :C, p], out=total[:N_BASE])
-            torch.mul(spec[N_BASE, None], spec_ks[C:, p], out=total[N_BASE])
-        else:
-            total[:N_BASE].addcmul_(spec[:N_BASE, None], spec_ks[None, :C, p])
-            total[N_BASE].addcmul_(spec[N_BASE, None], spec_ks[C:, p])
-        del spec
-    # The inverse likewise: along columns, then along rows for the wanted rows only.
-    rows = torch.fft.ifft(total, dim=-2)[..., oh : oh + th, :]
-    del total
-    full = torch.fft.irfft(rows, n=nw, dim=-1)  # (6, C, th, nw)
-    del rows
-    out = full[:N_BASE, :, :, ow : ow + tw]
-    unreached = full[N_BASE, :, :, ow : ow + tw] < 0.5  # (C, th, tw)
+    # The six channels together, or, for a large FFT, one at a time (the same transforms; a 4K frame's
+    # largest tiles hold ~0.1 GB per six-channel spectrum, and a tile needs several at once).
+    groups = [[c] for c in range(N_BASE + 1)] if nh * nw > FFT_SPLIT_PX else [list(range(N_BASE + 1))]
+    out = torch.empty(N_BASE, C, th, tw, dtype=fft_dtype, device=imp.device)
+    unreached = None
+    for group in groups:
+        nb = sum(1 for c in group if c < N_BASE)  # the group's base channels (a range), then the reach's
+        c0, reach = group[0], group[-1] == N_BASE
+        buf = torch.empty(len(group), hi, wi, dtype=fft_dtype, device=imp.device)
+        total = None  # (channels, C, nh, nw//2+1): the base channels' spectra, then the reach's
+        for p in range(P):
+            if nb:
+                buf[:nb].copy_(imp[c0 : c0 + nb, p])
+            if reach:
+                buf[nb].copy_(imp[N_BASE - 1, p] > 0)
+            # The 2-D transform of the input zero-padded to nh x nw, as its two 1-D passes: along rows
+            # over the input's hi rows only (the padding's rows transform to zeros), then along columns.
+            spec = torch.fft.fft(torch.fft.rfft(buf, n=nw, dim=-1), n=nh, dim=-2)  # (channels, nh, nw//2+1)
+            if total is None:
+                total = torch.empty((len(group), C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
+                if nb:
+                    torch.mul(spec[:nb, None], spec_ks[None, :C, p], out=total[:nb])
+                if reach:
+                    torch.mul(spec[nb, None], spec_ks[C:, p], out=total[nb])
+            else:
+                if nb:
+                    total[:nb].addcmul_(spec[:nb, None], spec_ks[None, :C, p])
+                if reach:
+                    total[nb].addcmul_(spec[nb, None], spec_ks[C:, p])
+            del spec
+        del buf
+        # The inverse likewise: along columns, then along rows for the wanted rows only.
+        rows = torch.fft.ifft(total, dim=-2)[..., oh : oh + th, :]
+        del total
+        full = torch.fft.irfft(rows, n=nw, dim=-1)[..., ow : ow + tw]  # (channels, C, th, tw)
+        del rows
+        if nb:
+            out[c0 : c0 + nb] = full[:nb]
+        if reach:
+            unreached = full[nb] < 0.5  # (C, th, tw)
+        del full
     return out.masked_fill_(unreached[None], 0.0)
