@@ -1242,9 +1242,7 @@ def _fft_tile(imp, kern, offset, size, length, fft_dtype, spectra=None):
                 buf[:nb].copy_(imp[c0 : c0 + nb, p])
             if reach:
                 buf[nb].copy_(imp[N_BASE - 1, p] > 0)
-            # The 2-D transform of the input zero-padded to nh x nw, as its two 1-D passes: along rows
-            # over the input's hi rows only (the padding's rows transform to zeros), then along columns.
-            spec = torch.fft.fft(torch.fft.rfft(buf, n=nw, dim=-1), n=nh, dim=-2)  # (channels, nh, nw//2+1)
+            spec = torch.fft.rfft2(buf, s=(nh, nw))  # (channels, nh, nw//2+1): zero-padded to nh x nw
             if total is None:
                 total = torch.empty((len(group), C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
                 if nb:
