@@ -241,12 +241,20 @@ def decode_srgb(encoded: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
 
 
+#: Rows of a preview encoded at a time (its float64 temporaries: a 4K frame's whole would be ~1 GB).
+DISPLAY_ROWS = 256
+
+
 def to_display(linear_rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Scene-linear RGB (H, W, 3) -> 8-bit sRGB preview (H, W, 3) uint8, exposure in stops."""
-    with np.errstate(over="ignore", invalid="ignore"):  # inf clips to white, NaN is shown black
-        lin = np.nan_to_num(np.asarray(linear_rgb, dtype=np.float64)[..., :3] * 2.0**exposure, nan=0.0)
-    enc = encode_srgb(lin)
-    return np.clip(np.round(enc * 255.0), 0, 255).astype(np.uint8)
+    src = np.asarray(linear_rgb)
+    out = np.empty(src.shape[:-1] + (3,), dtype=np.uint8)
+    for r in range(0, src.shape[0], DISPLAY_ROWS) if src.ndim == 3 else [None]:
+        rows = slice(None) if r is None else slice(r, r + DISPLAY_ROWS)
+        with np.errstate(over="ignore", invalid="ignore"):  # inf clips to white, NaN is shown black
+            lin = np.nan_to_num(np.asarray(src[rows], dtype=np.float64)[..., :3] * 2.0**exposure, nan=0.0)
+        out[rows] = np.clip(np.round(encode_srgb(lin) * 255.0), 0, 255).astype(np.uint8)
+    return out
 
 
 def write_png(
