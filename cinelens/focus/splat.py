@@ -840,9 +840,11 @@ def splat(
     -------
     torch.Tensor, (5, C, height, width) float32, on the device of ``x_px``
 
-    Memory: 7 bytes per sample (its table and interpolation weight) and 8 for the sort, the temporaries of
-    ``chunk`` samples and their footprint pieces (about 4 per sample), one impulse image of 5 x P float32
-    values per pixel of the largest table's region, and one tile's FFTs.
+    Memory: 15 bytes per sample (its table, interpolation weight, pixel and phase) and 4 for the sort
+    order, the temporaries of ``chunk`` samples and their footprint pieces (about 4 per sample; a table's
+    are all held only where its box phases are folded or footprints split), one impulse image of 5 x P
+    float32 values per pixel of the largest table's region, and one tile's FFTs. The points of ``rows``
+    are never copied whole.
     """
     check_choice("method", method, METHODS)
     check_choice("last", last, LAST_CHANNELS)
