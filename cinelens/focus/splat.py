@@ -106,14 +106,14 @@ def prepare_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
     hit = _PREPARED.get(key)
     if hit is not None and hit[0] is bank:
         return hit[1]
-    out = LazyTables(len(bank.tables), lambda k: _floored_once(bank.tables[k], float(floor)))
+    out = LazyTables(len(bank.tables), lambda k: _floored_and_released(bank.tables[k], float(floor)))
     if len(_PREPARED) > 8:
         _PREPARED.clear()
     _PREPARED[key] = (bank, out)
     return out
 
 
-def _floored_once(t: torch.Tensor, floor: float) -> torch.Tensor:
+def _floored_and_released(t: torch.Tensor, floor: float) -> torch.Tensor:
     """:func:`_floored`, then the raw table's pages handed back if it was read from a mapped cache entry
     (the prepared table is kept; the raw one is re-read from the file should it be needed again)."""
     out = _floored(t, floor)
@@ -756,20 +756,20 @@ class _Indexed:
             return True
         return not bool(self.irregular.index_select(0, idx).any())
 
-    def runs(self, k: int):
-        """Table ``k``'s samples of this set: ``(self, indices (m,), their pixel rows and columns (m,),
-        (m,) bool: which are there by their upper weight t)``, or None."""
-        st, parts = self.starts, []
+    def runs(self, k: int) -> list:
+        """Table ``k``'s runs of this set's samples, each ``(self, indices (m,), their pixel rows and
+        columns (m,), up)``: the samples whose nearer table is k (weight 1 - t; ``up`` False) and those
+        whose nearer table is k - 1 (weight t; ``up`` True), where any weight is non-zero."""
+        st, spans = self.starts, []
         if self.lower[k] > 0:
-            parts.append((st[k], st[k + 1], False))
+            spans.append((st[k], st[k + 1], False))
         if k and self.upper[k - 1] > 0:
-            parts.append((st[k - 1], st[k], True))
-        if not parts:
-            return None
-        spans = [self.order[a:b] for a, b, _ in parts]
-        idx = torch.cat(spans) if len(spans) > 1 else spans[0]
-        up = torch.cat([torch.full((b - a,), u, dtype=torch.bool, device=idx.device) for a, b, u in parts])
-        return self, idx, self.i_all.index_select(0, idx), self.j_all.index_select(0, idx), up
+            spans.append((st[k - 1], st[k], True))
+        out = []
+        for a, b, up in spans:
+            idx = self.order[a:b]
+            out.append((self, idx, self.i_all.index_select(0, idx), self.j_all.index_select(0, idx), up))
+        return out
 
 
 def splat(
@@ -864,8 +864,8 @@ def splat(
     reach = max(q.reach for q in sets)
     work = None  # the impulse image, reused from table to table
     for k in range(K):
-        # The table's runs, set by set: (set, its samples' indices, their pixels, which are upper weights).
-        runs = [run for q in sets if (run := q.runs(k)) is not None]
+        # The table's runs, set by set: (set, its samples' indices, their pixels, whether by upper weight).
+        runs = [run for q in sets for run in q.runs(k)]
         if not runs:
             continue
         S = int(tables[k].shape[-1])
@@ -1019,7 +1019,7 @@ def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, attenuation
             c1 = min(c0 + chunk, idx.shape[0])
             cidx = idx[c0:c1]
             t = q.t_all.index_select(0, cidx)
-            wt = ps.take(ps.w, cidx).to(torch.float32) * torch.where(up[c0:c1], t, 1.0 - t)
+            wt = ps.take(ps.w, cidx).to(torch.float32) * (t if up else 1.0 - t)
             vals = base_values(
                 ps.take(ps.rgb, cidx),
                 ps.take(ps.z, cidx),
