@@ -480,3 +480,27 @@ def test_fft_tiles_split_into_channels_match_the_batched_transform(monkeypatch):
     split = splat(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
     np.testing.assert_allclose(split, batched, rtol=1e-6, atol=1e-9 * np.abs(batched).max())
     _compare(split, reference_splat(x, y, rgb, z, wt, BANK, 40, 48))
+
+
+@pytest.mark.parametrize("depth", [250.0, 400.0])
+def test_a_table_whose_impulses_all_lie_beyond_its_reach_adds_nothing(depth):
+    """Split footprints beyond the frame's bottom and right edges, farther than their table's light
+    reaches: the table's region spans the whole frame (rows from the right-hand samples, columns from the
+    bottom ones) but every impulse in it is clipped. Nothing is added, as in the per-sample reference (a
+    frame of the focus pull met this)."""
+    h = w = 128
+    far = 40.0  # beyond every table's reach (the largest radius is 14.5 px)
+    side = torch.arange(-20.0, 150.0, 0.5, dtype=torch.float64)
+    x = torch.cat([side, torch.full_like(side, w + far)])
+    y = torch.cat([torch.full_like(side, h + far), side])
+    n = x.numel()
+    fp = torch.full((n, 4), 0.9, dtype=torch.float64)  # wider than a cell: split over cells
+    fp[:, 1] = 0.7
+    wt = (fp**2).sum(1)
+    rgb = torch.ones(n, 3, dtype=torch.float64)
+    z = torch.full((n,), depth, dtype=torch.float64)
+    ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp)
+    assert not ref.any()
+    for method in ("direct", "fft"):
+        fast = splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+        assert not fast.any()

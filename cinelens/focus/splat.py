@@ -905,6 +905,8 @@ def splat(
         del runs
         used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
         U = int(used.numel())
+        if U == 0:  # every impulse lies outside the region (beyond the table's reach): nothing to add
+            continue
         compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
         compact[used] = torch.arange(U, device=dev)
         need = N_BASE * U * h * wd + (N_BASE * h * wd if fold else 0)
