@@ -72,10 +72,10 @@ def psnr_db(a: torch.Tensor, b: torch.Tensor) -> float:
 def _builder(**kw):
     """A ``bank_builder`` for :class:`FocusProcessor`: the processor's own bank (its model, film,
     offsets and PSF options), with ``kw`` on top and no disk cache."""
-    from cinelens.focus.processor import _build_bank
+    from cinelens.focus.processor import build_bank
 
     def build(lens, filmback, dmin, dmax, opts, device):
-        return _build_bank(lens, filmback, dmin, dmax, opts, device, cache=False, **kw)
+        return build_bank(lens, filmback, dmin, dmax, opts, device, cache=False, **kw)
 
     return build
 

@@ -92,7 +92,7 @@ def timed(name, fn):
         finally:
             spent[name] += time.perf_counter() - t0
     return wrapper
-seq._build_bank = timed("bank", seq._build_bank)
+seq.build_bank = timed("bank", seq.build_bank)
 seq.write_exr = timed("write", seq.write_exr)
 seq.write_png = timed("write", seq.write_png)
 seq.read_exr_parts = timed("read", seq.read_exr_parts)

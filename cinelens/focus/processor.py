@@ -76,7 +76,7 @@ class FocusResult:
         return torch.cat([self.rgb, self.alpha], dim=1)
 
 
-def _build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
+def build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
     """:func:`build_psf_bank` with the options' model, film, offsets and cache (``extra``: its other
     keywords, e.g. ``sources``, over the options' ``psf_options``)."""
     return build_psf_bank(
@@ -111,7 +111,7 @@ class FocusProcessor:
     def __init__(self, options: FocusOptions | None = None, *, bank=None, bank_builder=None, **overrides):
         self.options = replace(options or FocusOptions(), **overrides)
         self.bank = bank
-        self.bank_builder = bank_builder or _build_bank
+        self.bank_builder = bank_builder or build_bank
 
     def __call__(
         self, samples, camera: Camera, *, lens: Lens | None = None, layers: bool = False

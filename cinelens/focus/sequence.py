@@ -39,7 +39,7 @@ from cinelens.crashlog import write_crash_log
 from cinelens.errors import CinelensError, ImageReadError, InputError, LensError, OptionError, SampleError
 from cinelens.focus.image_input import border_px, far_depth_mm, samples_from_image
 from cinelens.focus.options import DEFAULT_MODE
-from cinelens.focus.processor import FocusProcessor, _build_bank
+from cinelens.focus.processor import FocusProcessor, build_bank
 from cinelens.image.exr_channels import DEPTH_UNITS_MM, ChannelChoice, depth_unit, detect_channels
 from cinelens.image.io import ExrPart, open_image, read_exr, read_exr_parts, reading, write_exr, write_png
 
@@ -220,7 +220,7 @@ def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
         BANK_STATS["reused"] += 1
         return bank
     sources = [b for k, b in _BANKS.items() if json.loads(k)[-1] == str(device)]  # same device
-    bank = _build_bank(lens, filmback, dmin, dmax, opts, device, sources=sources)
+    bank = build_bank(lens, filmback, dmin, dmax, opts, device, sources=sources)
     BANK_STATS["built"] += 1
     BANK_STATS["tables_reused"] += int(bank.params.get("reused_tables", 0))
     _BANKS[key] = bank
