@@ -22,7 +22,10 @@ from pathlib import Path
 CASES = ("paper", "layered", "paperfilm", "motion_static", "motion")
 
 _CHILD = r"""
-import dataclasses, json, sys, time
+import dataclasses, json, os, sys, time
+# An editable install's import hook would otherwise serve its own checkout whatever PYTHONPATH says.
+sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in getattr(f, "__module__", "")]
+sys.path.insert(0, os.environ["PYTHONPATH"])
 from pathlib import Path
 import torch
 from bench.bench_focus import paper_standin, paper_camera, _bank
