@@ -218,7 +218,8 @@ def isolated_highlight(radius_px: float, ts, ring_px: float | None = None, *, ma
     """
     from cinelens.focus import build_psf_bank
     from cinelens.focus.psf_bank import psf_table
-    from cinelens.focus.splat import PSF_FLOOR, splat
+    from cinelens.focus.tables import PSF_FLOOR
+    from tests._splat_util import splat_arrays
 
     lens, fb, film = HIGHLIGHT_LENS, HIGHLIGHT_FILMBACK, "fixed-fov"
     half = 2.5 * max_step_px
@@ -239,7 +240,7 @@ def isolated_highlight(radius_px: float, ts, ring_px: float | None = None, *, ma
         c = size // 2  # the sample's pixel
         x = torch.tensor([c + ox], dtype=torch.float64)
         y = torch.tensor([c + oy], dtype=torch.float64)
-        acc = splat(
+        acc = splat_arrays(
             x,
             y,
             torch.ones(1, 3),

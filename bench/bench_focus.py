@@ -189,7 +189,7 @@ def _mem_note(peak: _Peak) -> str:
 
 def run(report) -> None:
     from cinelens.focus import FocusProcessor
-    from cinelens.focus.splat import splat
+    from tests._splat_util import splat_arrays
     from tests.reference.focus import reference_splat
 
     dev = report.device
@@ -235,7 +235,7 @@ def run(report) -> None:
     )
     t_ref = (time.perf_counter() - t0) * stride
     t_splat, acc = _time(
-        lambda: splat(
+        lambda: splat_arrays(
             x[sel].to(dev),
             y[sel].to(dev),
             buf.rgb[sel],

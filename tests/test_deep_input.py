@@ -24,11 +24,11 @@ from cinelens.camera import Camera, Filmback, Lens
 from cinelens.cli.app import app
 from cinelens.focus import FocusProcessor, build_psf_bank
 from cinelens.focus.image_input import border_px, far_depth_mm
-from cinelens.focus.splat import splat
 from cinelens.image import read_exr
 from cinelens.samples import SampleBuffer
 from cinelens.samples.deep_input import deep_samples, is_samples_file, point_depth, read_deep_image
 from cinelens.samples.deepexr import write_deep_exr
+from tests._splat_util import splat_arrays
 
 runner = CliRunner()
 N = 64
@@ -107,7 +107,7 @@ def pixel_kernel(bank, depth_mm: float, reach: int = 40) -> torch.Tensor:
         return torch.tensor(v, dtype=torch.float32)
 
     c = reach + 0.5
-    acc = splat(
+    acc = splat_arrays(
         one([c]),
         one([c]),
         one([[1.0, 1.0, 1.0]]),

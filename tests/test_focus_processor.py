@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,10 +13,10 @@ from cinelens.camera import Camera, Filmback, Lens, Shutter
 from cinelens.errors import InputError, LensError, OptionError
 from cinelens.focus import FocusOptions, FocusProcessor
 from cinelens.focus.motion import expand_paths
-from cinelens.focus.splat import splat
 from cinelens.samples.buffer import SampleBuffer
+from tests._splat_util import splat_arrays
+from tests.fake_bank import disk_bank, fake_builder, grid_samples
 from tests.reference.focus import reference_paths, reference_splat
-from tests.test_focus_support import disk_bank, fake_builder, grid_samples
 
 W, H = 40, 32
 
@@ -331,7 +332,7 @@ def test_motion_fast_matches_reference(shutters):
     ref = reference_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
     for a, b in zip(fast, ref, strict=True):
         torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-12)
-    acc_f = splat(*fast[:2], fast[2], fast[3], fast[4], bank, 24, 30).double().numpy()
+    acc_f = splat_arrays(*fast[:2], fast[2], fast[3], fast[4], bank, 24, 30).double().numpy()
     acc_r = reference_splat(*ref[:2], ref[2], ref[3], ref[4], bank, 24, 30)
     err = np.abs(acc_f - acc_r)
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
@@ -358,7 +359,7 @@ def test_real_lommel_bank_flat_field_and_determinism(mode):
 
 
 def test_chunking_of_the_sample_passes_changes_nothing(monkeypatch):
-    import cinelens.focus.splat as splat_mod
+    from cinelens.focus import execution
 
     buf = grid_samples(
         W,
@@ -369,8 +370,10 @@ def test_chunking_of_the_sample_passes_changes_nothing(monkeypatch):
         depth_fn=lambda X, Y: 300.0 + 10 * X.double(),
     )
     whole = _proc(mode="paper")(buf, _camera())
-    splat_mod_defaults = splat_mod.splat.__kwdefaults__
-    monkeypatch.setitem(splat_mod_defaults, "chunk", 333)  # chunks cut through table runs
+    # chunks cut through table runs (the chunk size is the device's execution policy's)
+    monkeypatch.setitem(
+        execution.POLICIES, "cpu", dataclasses.replace(execution.CPU_POLICY, chunk_samples=333)
+    )
     chunked = _proc(mode="paper")(buf, _camera())
     torch.testing.assert_close(chunked.image, whole.image, rtol=1e-5, atol=1e-6)
 

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cinelens.focus.splat import _clusters, _tile_grid, splat
+from cinelens.focus.convolution import clusters, tile_grid
+from cinelens.focus.execution import CPU_POLICY
+from tests._splat_util import points_of, splat_arrays
+from tests.fake_bank import disk_bank
 from tests.reference.focus import reference_splat
-from tests.test_focus_support import disk_bank
 
 
 def _compare(fast: np.ndarray, ref: np.ndarray, rtol: float = 1e-4) -> None:
@@ -43,7 +47,7 @@ BANK = disk_bank([100.0, 200.0, 250.0, 300.0, 400.0], [0.0, 2.3, 0.4, 6.7, 14.5]
 def test_fast_matches_reference_random(method):
     x, y, rgb, z, wt = _random_set(1, 300, 36, 44)
     ref = reference_splat(x, y, rgb, z, wt, BANK, 36, 44)
-    fast = splat(x, y, rgb, z, wt, BANK, 36, 44, method=method, tile_px=24).double().numpy()
+    fast = splat_arrays(x, y, rgb, z, wt, BANK, 36, 44, method=method, tile_px=24).double().numpy()
     _compare(fast, ref)
     _compare(_ratio(fast), _ratio(ref))
 
@@ -66,7 +70,7 @@ def test_fast_matches_reference_adversarial():
     wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.01
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
     for method in ("direct", "fft", "auto"):
-        fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
+        fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
         _compare(fast, ref)
         _compare(_ratio(fast), _ratio(ref))
 
@@ -75,12 +79,12 @@ def test_fast_matches_reference_chromatic_and_grid1():
     bank3 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=2, channels=3)
     x, y, rgb, z, wt = _random_set(5, 150, 20, 26, 100.0, 300.0)
     _compare(
-        splat(x, y, rgb, z, wt, bank3, 20, 26).double().numpy(),
+        splat_arrays(x, y, rgb, z, wt, bank3, 20, 26).double().numpy(),
         reference_splat(x, y, rgb, z, wt, bank3, 20, 26),
     )
     bank1 = disk_bank([100.0, 300.0], [1.5, 5.0], grid=1)
     _compare(
-        splat(x, y, rgb, z, wt, bank1, 20, 26, method="fft").double().numpy(),
+        splat_arrays(x, y, rgb, z, wt, bank1, 20, 26, method="fft").double().numpy(),
         reference_splat(x, y, rgb, z, wt, bank1, 20, 26),
     )
 
@@ -90,7 +94,7 @@ def test_fast_matches_reference_chromatic_and_grid1():
 def test_fast_matches_reference_property(seed, n, method):
     x, y, rgb, z, wt = _random_set(seed, n, 16, 18)
     _compare(
-        splat(x, y, rgb, z, wt, BANK, 16, 18, method=method).double().numpy(),
+        splat_arrays(x, y, rgb, z, wt, BANK, 16, 18, method=method).double().numpy(),
         reference_splat(x, y, rgb, z, wt, BANK, 16, 18),
     )
 
@@ -103,7 +107,7 @@ def test_point_sample_gives_its_table(method, phase):
     iy, ix = phase
     x = torch.tensor([20.0 + (ix + 0.5) / 2])
     y = torch.tensor([20.0 + (iy + 0.5) / 2])
-    acc = splat(
+    acc = splat_arrays(
         x,
         y,
         torch.tensor([[0.5, 1.0, 2.0]]),
@@ -130,7 +134,7 @@ def test_point_sample_gives_its_table(method, phase):
 
 def test_linear_interpolation_between_tables():
     """A sample a third of the way from table 1 to table 2 splats (2/3) T1 + (1/3) T2 (the paper's lookup)."""
-    acc = splat(
+    acc = splat_arrays(
         torch.tensor([20.75]),
         torch.tensor([20.75]),
         torch.ones(1, 3),
@@ -155,7 +159,7 @@ def test_linear_interpolation_between_tables():
 
 def test_attenuation_is_one_over_z_squared():
     one = dict(attenuation=True, z_ref_mm=100.0)
-    a = splat(
+    a = splat_arrays(
         torch.tensor([20.5]),
         torch.tensor([20.5]),
         torch.ones(1, 3),
@@ -172,8 +176,8 @@ def test_attenuation_is_one_over_z_squared():
 
 def test_determinism():
     x, y, rgb, z, wt = _random_set(9, 400, 30, 30)
-    a = splat(x, y, rgb, z, wt, BANK, 30, 30)
-    b = splat(x, y, rgb, z, wt, BANK, 30, 30)
+    a = splat_arrays(x, y, rgb, z, wt, BANK, 30, 30)
+    b = splat_arrays(x, y, rgb, z, wt, BANK, 30, 30)
     assert torch.equal(a, b)
 
 
@@ -186,11 +190,11 @@ def test_fft_and_direct_agree_on_a_big_kernel():
     rgb = torch.rand(n, 3, generator=g)
     z = torch.full((n,), 500.0)
     wt = torch.ones(n)
-    a = splat(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
-    b = splat(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
+    a = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
+    b = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
     _compare(b, a, rtol=2e-5)
     for method in ("fft", "direct"):  # tiles much smaller than the kernel radius (41 px)
-        c = splat(x, y, rgb, z, wt, bank, 100, 120, method=method, tile_px=16).double().numpy()
+        c = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method=method, tile_px=16).double().numpy()
         _compare(c, a, rtol=2e-5)
 
 
@@ -204,7 +208,7 @@ def test_fast_matches_reference_on_real_banks(model):
     x, y, rgb, z, wt = _random_set(11, 200, 30, 36, 200.0, 900.0)
     ref = reference_splat(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0)
     for method in ("direct", "fft"):
-        fast = splat(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0, method=method).double().numpy()
+        fast = splat_arrays(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0, method=method).double().numpy()
         _compare(fast, ref)
         _compare(_ratio(fast), _ratio(ref))
     assert max(t.shape[-1] for t in bank.tables) > 5
@@ -213,7 +217,7 @@ def test_fast_matches_reference_on_real_banks(model):
 def test_psf_floor_keeps_each_table_sum():
     from cinelens.camera import Filmback, Lens
     from cinelens.focus import build_psf_bank
-    from cinelens.focus.splat import prepare_tables
+    from cinelens.focus.tables import prepare_tables
 
     bank = build_psf_bank(Lens(55.0, 5.6, 300.0), Filmback(6.0, 5.0, 36, 30), 200.0, 900.0)
     for t, p in zip(bank.tables, prepare_tables(bank, 1e-4), strict=True):
@@ -246,7 +250,9 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=points)
     for chunk in (7, 1 << 20):
         fast = (
-            splat(x, y, rgb, z, wt, BANK, h, w, footprint=points, method=method, tile_px=16, chunk=chunk)
+            splat_arrays(
+                x, y, rgb, z, wt, BANK, h, w, footprint=points, method=method, tile_px=16, chunk=chunk
+            )
             .double()
             .numpy()
         )
@@ -262,7 +268,7 @@ def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
     x, y, rgb, z, wt = _random_set(17, 26, 35, 37, 105.0, 496.0)
     points = torch.zeros(len(z), 4)
     ref = reference_splat(x, y, rgb, z, wt, bank3, 35, 37, footprint=points)
-    fast = splat(x, y, rgb, z, wt, bank3, 35, 37, footprint=points, method="fft").double().numpy()
+    fast = splat_arrays(x, y, rgb, z, wt, bank3, 35, 37, footprint=points, method="fft").double().numpy()
     _compare(fast, ref)
     assert (ref == 0).any() and (fast[ref == 0] == 0).all()
 
@@ -297,7 +303,11 @@ def test_fast_matches_reference_on_random_banks(
         wt = torch.where(torch.rand(n, generator=g) < 0.2, torch.zeros_like(wt), wt)
     ref = reference_splat(x, y, rgb, z, wt, bank, h, w)
     for method in ("direct", "fft"):
-        fast = splat(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk).double().numpy()
+        fast = (
+            splat_arrays(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk)
+            .double()
+            .numpy()
+        )
         _compare(fast, ref)
         assert (fast[ref == 0] == 0).all()
 
@@ -310,7 +320,7 @@ def test_fast_matches_reference_on_random_banks(
     tile=st.sampled_from([1, 16, 37, 256, 1024]),
 )
 def test_tiles_cover_the_region_within_the_area_bound(h, w, r, tile):
-    ny, nx = _tile_grid(h, w, r, tile, 4, 1)
+    ny, nx = tile_grid(CPU_POLICY, h, w, r, tile, 4, 1)
     th, tw = -(-h // ny), -(-w // nx)
     assert 1 <= ny <= h and 1 <= nx <= w
     assert th * tw <= tile * tile  # the memory bound
@@ -320,8 +330,8 @@ def test_tiles_cover_the_region_within_the_area_bound(h, w, r, tile):
 def test_a_tall_depth_band_stays_one_tile():
     """The receding cube face at 2048^2: each table's band is ~1000 x 100 px with a 141 px kernel. Cutting
     it at 1024 rows would transform a second tile of 100 rows plus the kernel's border (30% more FFT)."""
-    assert _tile_grid(1125, 240, 70, 1024, 4, 1) == (1, 1)
-    assert _tile_grid(2048, 2048, 89, 1024, 4, 1) == (2, 2)  # 1024^2 px at most
+    assert tile_grid(CPU_POLICY, 1125, 240, 70, 1024, 4, 1) == (1, 1)
+    assert tile_grid(CPU_POLICY, 2048, 2048, 89, 1024, 4, 1) == (2, 2)  # 1024^2 px at most
 
 
 @pytest.mark.parametrize("method", ["direct", "fft"])
@@ -346,7 +356,9 @@ def test_fast_matches_reference_when_box_and_cell_phases_mix(method):
     rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
     z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
     ref = reference_splat(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp)
-    fast = splat(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    fast = (
+        splat_arrays(xy[:, 0], xy[:, 1], rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    )
     _compare(fast, ref)
     assert abs(ref[4, 0, 4:-4, 4:-4] - 1.0).max() > 0  # not trivially uniform
 
@@ -375,7 +387,7 @@ def test_fast_matches_reference_on_off_lattice_boxes(method, mix):
     rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
     z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp)
-    fast = splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+    fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
     _compare(fast, ref)
 
 
@@ -385,15 +397,17 @@ def test_clusters_cut_a_table_along_empty_bands_and_keep_every_impulse():
     occ = torch.zeros(300, 400, dtype=torch.bool)
     occ[:, 300:340] = True  # the band
     occ[150:153, 5:8] = True  # strays
-    rects = _clusters(occ, 300, 400, 41, 1, 1)
+    rects = clusters(CPU_POLICY, occ, 300, 400, 41, 1, 1)
     assert len(rects) == 2
     held = torch.zeros_like(occ)
     for a0, a1, b0, b1 in rects:
         held[a0:a1, b0:b1] = True
     assert bool(held[occ].all())
     assert sum((a1 - a0) * (b1 - b0) for a0, a1, b0, b1 in rects) < 0.5 * 300 * 400
-    assert _clusters(torch.ones(300, 400, dtype=torch.bool), 300, 400, 41, 1, 1) == [(0, 300, 0, 400)]
-    assert _clusters(None, 30, 40, 41, 1, 1) == [(0, 30, 0, 40)]
+    assert clusters(CPU_POLICY, torch.ones(300, 400, dtype=torch.bool), 300, 400, 41, 1, 1) == [
+        (0, 300, 0, 400)
+    ]
+    assert clusters(CPU_POLICY, None, 30, 40, 41, 1, 1) == [(0, 30, 0, 40)]
 
 
 @pytest.mark.parametrize("method", ["direct", "fft"])
@@ -408,9 +422,9 @@ def test_fast_matches_reference_when_a_table_is_cut_into_clusters(method):
     rgb = torch.rand(len(x), 3, generator=g, dtype=torch.float64)
     wt = torch.rand(len(x), generator=g, dtype=torch.float64) + 0.05
     h, w = 150, 170
-    assert len(_clusters(torch.ones(h, w, dtype=torch.bool), h, w, 15, 1, 1)) == 1
+    assert len(clusters(CPU_POLICY, torch.ones(h, w, dtype=torch.bool), h, w, 15, 1, 1)) == 1
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w)
-    fast = splat(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
+    fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
     _compare(fast, ref)
 
 
@@ -420,8 +434,6 @@ def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
     point sets (the continuation and complement): the same image as the union of copies splatted once,
     and as the per-sample reference of that union. Off-lattice boxes, split footprints and cell phases in
     every set; their tables shared."""
-    from cinelens.focus.splat import PointSet
-
     g = torch.Generator().manual_seed(23)
     h, w = 28, 33
     n = 900
@@ -438,9 +450,10 @@ def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
     extra = torch.arange(n - 120, n)  # two more sets: a continuation and a complement
     dx, dy = -7.0, -4.0
     sets = [
-        PointSet(x[e] + dx, y[e] + dy, rgb[e], z[e], wt[e], alpha[e], fp[e]) for e in (extra[:60], extra[60:])
+        points_of(x[e] + dx, y[e] + dy, rgb[e], z[e], wt[e], alpha[e], fp[e])
+        for e in (extra[:60], extra[60:])
     ]
-    got = splat(
+    got = splat_arrays(
         x,
         y,
         rgb,
@@ -458,7 +471,7 @@ def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
         chunk=97,
     )
     u = torch.cat([rows.long(), extra])
-    want = splat(
+    want = splat_arrays(
         x[u] + dx, y[u] + dy, rgb[u], z[u], wt[u], BANK, h, w, alpha=alpha[u], footprint=fp[u], method=method
     )
     np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-5, atol=1e-7 * float(want.abs().max()))
@@ -469,15 +482,15 @@ def test_rows_shift_and_more_point_sets_are_the_splat_of_their_union(method):
     assert float(got[4].sum()) > 0
 
 
-def test_fft_tiles_split_into_channels_match_the_batched_transform(monkeypatch):
+def test_fft_tiles_split_into_channels_match_the_batched_transform():
     """A large FFT transforms its six channels one at a time: the same image as the six together (and
     as the per-sample reference)."""
-    import cinelens.focus.splat as splat_module
-
     x, y, rgb, z, wt = _random_set(7, 400, 40, 48)
-    batched = splat(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
-    monkeypatch.setattr(splat_module, "FFT_SPLIT_PX", 0)
-    split = splat(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
+    batched = splat_arrays(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32).double().numpy()
+    every = dataclasses.replace(CPU_POLICY, fft_split_px=0)  # every FFT split into its channels
+    split = (
+        splat_arrays(x, y, rgb, z, wt, BANK, 40, 48, method="fft", tile_px=32, policy=every).double().numpy()
+    )
     np.testing.assert_allclose(split, batched, rtol=1e-6, atol=1e-9 * np.abs(batched).max())
     _compare(split, reference_splat(x, y, rgb, z, wt, BANK, 40, 48))
 
@@ -502,5 +515,5 @@ def test_a_table_whose_impulses_all_lie_beyond_its_reach_adds_nothing(depth):
     ref = reference_splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp)
     assert not ref.any()
     for method in ("direct", "fft"):
-        fast = splat(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
+        fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
         assert not fast.any()

@@ -294,9 +294,9 @@ def _disc_over_texture(tmp_path, size=48):
 def _resolved(buf: SampleBuffer, mask: torch.Tensor, bank, size: int) -> torch.Tensor:
     """The masked samples splatted alone through ``bank`` (the processor's own tables, at the samples'
     depths): the accumulators (5, size, size) float64 (weighted premultiplied RGB, opacity, denominator)."""
-    from cinelens.focus.splat import splat
+    from tests._splat_util import splat_arrays
 
-    acc = splat(
+    acc = splat_arrays(
         buf.film_xy[mask, 0],
         buf.film_xy[mask, 1],
         buf.rgb[mask],

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cinelens.focus.composite import Points, _window_fill, layer_fill, pinhole
+from cinelens.focus.fill import layer_fill, window_fill
+from cinelens.focus.pinhole import pinhole
+from cinelens.focus.points import Points
 
 
 @pytest.mark.parametrize("reach", [3, 9, 40])
@@ -23,14 +25,14 @@ def test_window_fill_is_the_whole_grids_fill_on_the_window(reach, where):
     whole = layer_fill(own, reach)
     m = reach + 5
     wy0, wy1, wx0, wx1 = max(y0 - m, 0), min(y1 + m, rows), max(x0 - m, 0), min(x1 + m, cols)
-    part = _window_fill(own[:, wy0:wy1, wx0:wx1], reach, rows, cols, wy0, wx0)
+    part = window_fill(own[:, wy0:wy1, wx0:wx1], reach, rows, cols, wy0, wx0)
     assert part.shape == (4, wy1 - wy0, wx1 - wx0)
     torch.testing.assert_close(part, whole[:, wy0:wy1, wx0:wx1], rtol=1e-5, atol=1e-6)
     assert float(whole[:, wy0:wy1, wx0:wx1].abs().max()) > 0
 
 
 def test_window_fill_of_an_empty_layer_is_zero():
-    assert float(_window_fill(torch.zeros(5, 10, 12), 4, 50, 60, 5, 5).abs().max()) == 0.0
+    assert float(window_fill(torch.zeros(5, 10, 12), 4, 50, 60, 5, 5).abs().max()) == 0.0
 
 
 def test_pinhole_is_the_same_whichever_way_box_impulses_are_added():
@@ -51,7 +53,7 @@ def test_pinhole_is_the_same_whichever_way_box_impulses_are_added():
         hidden=torch.zeros(n, dtype=torch.bool),
     )
     whole, cells = pinhole(pts, 18, 24, pad=2, cells=True)
-    parts = [pinhole(pts.slice(a, a + 20), 18, 24, pad=2, cells=True) for a in range(0, n, 20)]
+    parts = [pinhole(pts.chunk(a, a + 20), 18, 24, pad=2, cells=True) for a in range(0, n, 20)]
     torch.testing.assert_close(whole, sum(p[0] for p in parts), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(cells, sum(p[1] for p in parts), rtol=1e-5, atol=1e-5)
     assert float(cells.sum()) == pytest.approx(0.3 * n, rel=1e-4)

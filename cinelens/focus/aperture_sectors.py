@@ -28,7 +28,7 @@ import torch
 
 from cinelens.errors import OptionError
 from cinelens.focus.psf_bank import PsfBank
-from cinelens.focus.splat import LazyTables
+from cinelens.focus.tables import LazyTables
 
 #: Subsamples per pixel side of the sector split.
 SUPERSAMPLE = 8

@@ -6,13 +6,16 @@ import math
 from dataclasses import dataclass, field
 
 from cinelens.errors import OptionError, check_choice
-from cinelens.focus.splat import METHODS, PSF_FLOOR
+from cinelens.focus.splat import METHODS
+from cinelens.focus.tables import PSF_FLOOR
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
 
 #: Compositing modes: eq. (20) over all samples, or depth slabs composited front to back.
 MODES = ("paper", "layered")
 #: The default compositing mode of shots and ``cinelens focus`` (see docs/validation.md for the scores).
 DEFAULT_MODE = "layered"
+#: The default sub-pixel offsets per axis of the tables (the splat's and the pin-hole image's lattice).
+DEFAULT_OFFSETS = 2
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,7 @@ class FocusOptions:
     normalise: bool = True
     subpixel: int = 1
     psf: str = "lommel"
-    offsets: int = 2
+    offsets: int = DEFAULT_OFFSETS
     motion_blur: bool = True
     motion_step_px: float = 1.0
     breathing: bool = True

@@ -31,10 +31,11 @@ import torch
 from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
-from cinelens.errors import LensError, OptionError, SampleError
-from cinelens.focus.composite import Points, average_squares, resolve, resolve_sectors
+from cinelens.errors import LensError, SampleError
+from cinelens.focus.composite import average_squares, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
+from cinelens.focus.points import Points
 from cinelens.focus.psf_bank import build_psf_bank
 from cinelens.focus.raster import raster_positions, subpixel_filmback
 from cinelens.threads import torch_threads
@@ -179,33 +180,32 @@ class FocusProcessor:
         fp = samples.footprint if src is None else samples.footprint.index_select(0, src)
         if s * math.sqrt(area) != 1.0:
             fp = fp * (s * math.sqrt(area))
+
+        def per_point(t):  # a sample's field for each of its path's points
+            return t if src is None else t.index_select(0, src)
+
         pts = Points(
-            px,
-            py,
-            rgb,
-            z,
-            w,
-            samples.alpha if src is None else samples.alpha.index_select(0, src),
-            fp,
-            samples.surface_id if src is None else samples.surface_id.index_select(0, src),
-            (samples.layer if src is None else samples.layer.index_select(0, src)) > 0,
+            x=px,
+            y=py,
+            rgb=rgb,
+            depth=z,
+            weight=w,
+            alpha=per_point(samples.alpha),
+            footprint=fp,
+            surface_id=per_point(samples.surface_id),
+            hidden=per_point(samples.layer) > 0,
         )
         kept = [] if layers and opts.mode == "layered" else None
+        banks = [bank]
         if opts.aperture_sectors > 1:
-            if kept is not None:
-                raise OptionError(
-                    "--deep-out", "a deep output", "one aperture sector (its layers are per sector)"
-                )
             from cinelens.focus.aperture_sectors import sector_banks
 
             # The thin-lens image is the sum of the images through the parts of the lens: one layered
             # composite per sector (occlusion then holds within a sector), averaged (equal areas).
             banks = sector_banks(bank, float(lens.focus_distance_mm), opts.aperture_sectors)
-            rgb_out, alpha, valid = resolve_sectors(pts, banks, H * s, W * s, opts, z_ref)
-        else:
-            rgb_out, alpha, valid = resolve(pts, bank, H * s, W * s, opts, z_ref, layers=kept)
+        rgb_out, alpha, _ = resolve(pts, banks, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
-            rgb_out, alpha = average_squares(rgb_out, alpha, valid, s)
+            rgb_out, alpha = average_squares(rgb_out, alpha, s)
             if kept is not None:  # each layer's part of the squares' average (flattens to the average)
                 from cinelens.focus.deep_layers import visible_layers
 

@@ -18,14 +18,8 @@ import torch
 
 from cinelens.focus.motion import path_params
 from cinelens.focus.psf_models import PsfModel, PsfSpec
-from cinelens.focus.splat import (
-    N_BASE,
-    PSF_FLOOR,
-    base_values,
-    check_raster,
-    interpolation,
-    prepare_tables,
-)
+from cinelens.focus.splat import N_BASE, base_values, check_raster
+from cinelens.focus.tables import PSF_FLOOR, interpolation, prepare_tables
 
 
 def reference_table(
@@ -116,7 +110,9 @@ def reference_splat(
     weight : (N,) film area each sample stands for, px^2.
     bank : PsfBank
     height, width : output raster, px.
-    alpha, footprint, last : as in :func:`cinelens.focus.splat.splat`.
+    alpha, footprint : as :class:`cinelens.focus.points.Points`'s.
+    last : {"coverage", "denominator"}
+        What the fifth channel holds (:class:`cinelens.focus.splat.FifthChannel`).
     attenuation : bool
         Multiply each weight by the 1/z^2 of eq. (20).
     z_ref_mm : float
@@ -140,7 +136,7 @@ def reference_splat(
         None if alpha is None else torch.as_tensor(alpha).cpu(),
         attenuation=attenuation,
         z_ref_mm=z_ref_mm,
-        last=last,
+        fifth=last,
     ).T.numpy()  # (N, 5)
     if footprint is None:
         fp = np.repeat(np.sqrt(np.maximum(w.double().numpy(), 0.0))[:, None] / 2, 4, axis=1)

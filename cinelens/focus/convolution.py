@@ -1,0 +1,298 @@
+"""One table's impulse image convolved with the table and added into the accumulation, tile by tile.
+
+Each tile is convolved directly (``conv2d``) or by FFT, whichever the device's cost model says is
+cheaper (:class:`~cinelens.focus.execution.ExecutionPolicy`); a table's impulse region is first cut
+along empty bands into clusters where the pieces cost less (:func:`clusters`). Linear convolution is
+additive, so tiles and clusters change the cost, never the result.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+import torch.nn.functional as F
+
+from cinelens.focus.execution import ExecutionPolicy
+
+#: Number of base channels of the accumulation: three numerators, the denominator, the coverage.
+N_BASE = 5
+
+
+@functools.lru_cache(maxsize=4096)
+def next_fast_size(n: int) -> int:
+    """Smallest 2^a 3^b 5^c >= n (fast FFT sizes)."""
+    best = 1 << max(0, (n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            v = p35
+            while v < n:
+                v *= 2
+            best = min(best, v)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def fft_tile_cost(policy: ExecutionPolicy, h: int, w: int, P: int, C: int) -> float:
+    """Seconds, roughly, for an FFT tile of ``h x w`` px input (:func:`fft_tile`): the transforms of its
+    ``P`` phases' six channels and of the table's ``C`` channels and supports, and the inverse."""
+    a = next_fast_size(h) * next_fast_size(w)
+    return policy.fft_cost(a, N_BASE * P + P + N_BASE * C + C)
+
+
+def direct_tile_cost(policy: ExecutionPolicy, h: int, w: int, s: int, P: int, C: int) -> float:
+    """Seconds, roughly, for a direct tile (:func:`direct`) of ``h x w`` output px with an ``s x s``
+    table."""
+    return policy.direct_cost(h * w, s * s, N_BASE, P, C)
+
+
+def direct(x: torch.Tensor, kflip: torch.Tensor, policy: ExecutionPolicy) -> torch.Tensor:
+    """The correlation of ``x`` (B, P, h + S - 1, w + S - 1) with ``kflip`` (C, P, S, S), summed over the
+    P phases: (B, C, h, w) (``F.conv2d(x, kflip)``).
+
+    As the policy says: laid out channels-last, where CPU convolutions vectorise over channels; a mono
+    table (C = 1) as one depthwise convolution per (base channel, phase) and a sum over the phases, ~3x
+    faster than the dense convolution on a CPU at these channel counts."""
+    B, P, hp, wp = x.shape
+    C, _, S, _ = kflip.shape
+    layout = torch.channels_last if policy.channels_last else torch.contiguous_format
+    if policy.depthwise_mono and C == 1 and S >= 5:
+        xi = x.reshape(1, B * P, hp, wp).contiguous(memory_format=layout)
+        y = F.conv2d(xi, kflip[0][:, None].repeat(B, 1, 1, 1), groups=B * P)  # (1, B P, h, w)
+        return y.view(B, P, hp - S + 1, wp - S + 1).sum(1, keepdim=True)
+    return F.conv2d(x.contiguous(memory_format=layout), kflip).contiguous()
+
+
+def tile_grid(
+    policy: ExecutionPolicy, h: int, w: int, r: int, tile_px: int, P: int, C: int
+) -> tuple[int, int]:
+    """Rows and columns of tiles for an ``h`` x ``w`` px output region, each at most ``tile_px**2`` px.
+
+    Tiles bound the memory of one FFT, not its shape: a tall strip (a receding face's depth band) stays
+    one tile instead of being cut into ``tile_px`` squares, each of which would be transformed with its
+    own ``2 r`` px border. Among tilings into equal tiles within the area, the one with the least FFT cost.
+    """
+    limit = max(1, int(tile_px) ** 2)
+    lowest = -(-h // limit)  # fewest tile rows with tiles of at most ``limit`` rows
+    guess = -(-h // int(tile_px))
+    best = None
+    for ny in sorted({max(lowest, min(h, c)) for c in (1, 2, 3, 4, guess - 1, guess, guess + 1, 2 * guess)}):
+        th = -(-h // ny)
+        nx = -(-w // (limit // th))
+        tw = -(-w // nx)
+        cost = ny * nx * (fft_tile_cost(policy, th + 2 * r, tw + 2 * r, P, C) + policy.tile_overhead_s)
+        if best is None or cost < best[0]:
+            best = (cost, ny, nx)
+    return best[1], best[2]
+
+
+def clusters(
+    policy: ExecutionPolicy, occupied, h: int, w: int, S: int, P: int, C: int
+) -> list[tuple[int, int, int, int]]:
+    """Rectangles ``(row0, row1, col0, col1)`` (half-open, px of a table's ``h x w`` impulse region)
+    that hold every impulse, to be convolved one by one: the region cut along empty bands of rows or
+    columns wherever the pieces' convolutions cost less than the whole's (cost model: each rectangle
+    grown by the table's reach ``S // 2`` on every side). A table's samples are usually one band of
+    depth, plus a few strays elsewhere (a fill's in-between depths, a silhouette's edge pixels) that would
+    otherwise stretch its region across the frame. ``occupied`` (h, w) bool: where impulses are (None:
+    the whole region, one rectangle). Linear convolution is additive, so the result is the same."""
+    if occupied is None:
+        return [(0, h, 0, w)]
+    b = policy.cluster_block_px
+    r = S // 2
+    blocks = F.max_pool2d(occupied[None, None].to(torch.float32), b, ceil_mode=True)[0, 0] > 0
+    occ = blocks.cpu().numpy()
+
+    def cost(r0, r1, c0, c1):
+        hh, ww = min(r1 * b, h) - r0 * b, min(c1 * b, w) - c0 * b
+        return (
+            min(
+                fft_tile_cost(policy, hh + 2 * r, ww + 2 * r, P, C), direct_tile_cost(policy, hh, ww, S, P, C)
+            )
+            + policy.tile_overhead_s
+        )
+
+    def shrink(r0, r1, c0, c1):
+        sub = occ[r0:r1, c0:c1]
+        rows, cols = sub.any(1).nonzero()[0], sub.any(0).nonzero()[0]
+        if not len(rows):
+            return None
+        return r0 + int(rows[0]), r0 + int(rows[-1]) + 1, c0 + int(cols[0]), c0 + int(cols[-1]) + 1
+
+    def split(box, depth=0):
+        r0, r1, c0, c1 = box
+        whole = cost(*box)
+        best = None
+        if depth < 12:
+            sub = occ[r0:r1, c0:c1]
+            for axis, lo in ((0, r0), (1, c0)):
+                used = sub.any(1 - axis)
+                empty = ~used
+                # Cut in the middle of every empty run inside the box.
+                k = 0
+                while k < len(empty):
+                    if not empty[k]:
+                        k += 1
+                        continue
+                    e = k
+                    while e < len(empty) and empty[e]:
+                        e += 1
+                    cut = lo + (k + e) // 2
+                    parts = (
+                        [shrink(r0, cut, c0, c1), shrink(cut, r1, c0, c1)]
+                        if axis == 0
+                        else [shrink(r0, r1, c0, cut), shrink(r0, r1, cut, c1)]
+                    )
+                    parts = [q for q in parts if q is not None]
+                    c = sum(cost(*q) for q in parts)
+                    if len(parts) == 2 and c < 0.9 * whole and (best is None or c < best[0]):
+                        best = (c, parts)
+                    k = e
+        if best is None:
+            return [box]
+        return [q for part in best[1] for q in split(part, depth + 1)]
+
+    whole = shrink(0, occ.shape[0], 0, occ.shape[1])
+    if whole is None:
+        return []
+    return [(r0 * b, min(r1 * b, h), c0 * b, min(c1 * b, w)) for r0, r1, c0, c1 in split(whole)]
+
+
+def convolve_table(acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: int, policy: ExecutionPolicy):
+    """Convolve one table's impulse image with the table and add it into ``acc`` (in place), tile by tile.
+
+    Parameters
+    ----------
+    acc : (5, C, H, W) float32
+    kern : (C, P, S, S) the table.
+    imp : (5, P, h, w) float32, the impulses of pixel rows ``R0 .. R0 + h - 1`` and columns
+        ``C0 .. C0 + w - 1`` (which may lie up to ``S // 2`` outside the frame).
+    """
+    C, P, S, _ = kern.shape
+    H, W = acc.shape[-2:]
+    _, _, h, wd = imp.shape
+    r = S // 2
+    R1, C1 = R0 + h - 1, C0 + wd - 1
+    oy0, oy1 = max(R0 - r, 0), min(R1 + r + 1, H)
+    ox0, ox1 = max(C0 - r, 0), min(C1 + r + 1, W)
+    if oy0 >= oy1 or ox0 >= ox1:  # nothing of it reaches the frame
+        return
+    if S == 1:  # an in-focus table: each sample adds to its own pixel only
+        part = imp[:, :, oy0 - R0 : oy1 - R0, ox0 - C0 : ox1 - C0]
+        acc[:, :, oy0:oy1, ox0:ox1] += torch.einsum("bphw,cp->bchw", part, kern[:, :, 0, 0].float())
+        return
+    kflip = None
+    spectra: dict = {}  # the table's FFTs per FFT size
+    ny, nx = tile_grid(policy, oy1 - oy0, ox1 - ox0, r, tile_px, P, C)
+    step_y, step_x = -(-(oy1 - oy0) // ny), -(-(ox1 - ox0) // nx)
+    for ty0 in range(oy0, oy1, step_y):
+        ty1 = min(ty0 + step_y, oy1)
+        for tx0 in range(ox0, ox1, step_x):
+            tx1 = min(tx0 + step_x, ox1)
+            # The impulses that reach the tile: rows e0..e1, columns f0..f1 of the region.
+            e0, e1 = max(ty0 - r, R0), min(ty1 - 1 + r, R1)
+            f0, f1 = max(tx0 - r, C0), min(tx1 - 1 + r, C1)
+            th, tw = ty1 - ty0, tx1 - tx0
+            # Linear convolution: output index o is image row e0 - r + o; the FFT size is large enough that
+            # nothing wraps onto the wanted rows o = ty0 - e0 + r ...
+            oh, ow = ty0 - e0 + r, tx0 - f0 + r
+            Lh = max(e1 - e0 + 1 + 2 * r - oh, oh + th)
+            Lw = max(f1 - f0 + 1 + 2 * r - ow, ow + tw)
+            use = method
+            if use == "auto":
+                use = (
+                    "fft"
+                    if fft_tile_cost(policy, Lh, Lw, P, C) < direct_tile_cost(policy, th, tw, S, P, C)
+                    else "direct"
+                )
+            part = imp[:, :, e0 - R0 : e1 - R0 + 1, f0 - C0 : f1 - C0 + 1]
+            if use == "fft":
+                out = fft_tile(part, kern, (oh, ow), (th, tw), (Lh, Lw), policy, spectra)
+            else:
+                if kflip is None:
+                    kflip = kern.flip(-1, -2).float()
+                # conv2d correlates (kernel flipped); its input is the tile grown by r, zeros outside.
+                pad = (f0 - (tx0 - r), (tx1 + r - 1) - f1, e0 - (ty0 - r), (ty1 + r - 1) - e1)
+                out = direct(F.pad(part, pad), kflip, policy)  # (5, C, th, tw)
+            acc[:, :, ty0:ty1, tx0:tx1] += out
+            del out
+
+
+def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=None):
+    """Linear convolution of an impulse tile with a table by FFT, exact zeros where nothing reaches.
+
+    Parameters
+    ----------
+    imp : (5, P, hi, wi) impulses (any float dtype; channel 4 is the coverage weight, > 0 at every
+        sample).
+    kern : (C, P, S, S) the table.
+    offset, size : the output rows/columns wanted, as (row, column) offsets into the linear convolution
+        (index ``o`` is input index ``o - r``) and their count.
+    length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
+        lands on the wanted outputs.
+    spectra : dict, optional
+        Per FFT size, the table's spectra, reused by the table's other tiles of that size.
+
+    Which pixels the samples reach, in each PSF channel, is a convolution of the 0/1 occupancy (coverage
+    > 0) with the channel's 0/1 support: integers, >= 1 where reached, so a threshold of 1/2 is exact
+    despite rounding (per channel: a chromatic table's red support is wider than its blue one, and eq. (20)
+    divides channel by channel). The occupancy is a sixth input channel, transformed with the five base
+    channels; its product with the support spectra is a sixth output channel, inverted with them.
+
+    Returns
+    -------
+    (5, C, th, tw) float64
+    """
+    _, P, hi, wi = imp.shape
+    C = kern.shape[0]
+    fft_dtype = policy.fft_dtype
+    nh, nw = next_fast_size(length[0]), next_fast_size(length[1])
+    (oh, ow), (th, tw) = offset, size
+    spectra = {} if spectra is None else spectra
+    if (nh, nw) not in spectra:
+        both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
+        spectra[(nh, nw)] = torch.fft.rfft2(both, s=(nh, nw))
+    spec_ks = spectra[(nh, nw)]
+    # The six channels together, or, for a large FFT, one at a time (the same transforms; a 4K frame's
+    # largest tiles hold ~0.1 GB per six-channel spectrum, and a tile needs several at once).
+    groups = [[c] for c in range(N_BASE + 1)] if nh * nw > policy.fft_split_px else [list(range(N_BASE + 1))]
+    out = torch.empty(N_BASE, C, th, tw, dtype=fft_dtype, device=imp.device)
+    unreached = None
+    for group in groups:
+        nb = sum(1 for c in group if c < N_BASE)  # the group's base channels (a range), then the reach's
+        c0, reach = group[0], group[-1] == N_BASE
+        buf = torch.empty(len(group), hi, wi, dtype=fft_dtype, device=imp.device)
+        total = None  # (channels, C, nh, nw//2+1): the base channels' spectra, then the reach's
+        for p in range(P):
+            if nb:
+                buf[:nb].copy_(imp[c0 : c0 + nb, p])
+            if reach:
+                buf[nb].copy_(imp[N_BASE - 1, p] > 0)
+            spec = torch.fft.rfft2(buf, s=(nh, nw))  # (channels, nh, nw//2+1): zero-padded to nh x nw
+            if total is None:
+                total = torch.empty((len(group), C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
+                if nb:
+                    torch.mul(spec[:nb, None], spec_ks[None, :C, p], out=total[:nb])
+                if reach:
+                    torch.mul(spec[nb, None], spec_ks[C:, p], out=total[nb])
+            else:
+                if nb:
+                    total[:nb].addcmul_(spec[:nb, None], spec_ks[None, :C, p])
+                if reach:
+                    total[nb].addcmul_(spec[nb, None], spec_ks[C:, p])
+            del spec
+        del buf
+        # The inverse likewise: along columns, then along rows for the wanted rows only.
+        rows = torch.fft.ifft(total, dim=-2)[..., oh : oh + th, :]
+        del total
+        full = torch.fft.irfft(rows, n=nw, dim=-1)[..., ow : ow + tw]  # (channels, C, th, tw)
+        del rows
+        if nb:
+            out[c0 : c0 + nb] = full[:nb]
+        if reach:
+            unreached = full[nb] < 0.5  # (C, th, tw)
+        del full
+    return out.masked_fill_(unreached[None], 0.0)
