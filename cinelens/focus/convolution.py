@@ -106,59 +106,58 @@ def clusters(
     blocks = F.max_pool2d(occupied[None, None].to(torch.float32), b, ceil_mode=True)[0, 0] > 0
     occ = blocks.cpu().numpy()
 
-    def cost(r0, r1, c0, c1):
+    def cost(r0, r1, c0, c1):  # a rectangle of blocks, convolved the cheaper way
         hh, ww = min(r1 * b, h) - r0 * b, min(c1 * b, w) - c0 * b
-        return (
-            min(
-                fft_tile_cost(policy, hh + 2 * r, ww + 2 * r, P, C), direct_tile_cost(policy, hh, ww, S, P, C)
-            )
-            + policy.tile_overhead_s
-        )
+        fft = fft_tile_cost(policy, hh + 2 * r, ww + 2 * r, P, C)
+        return min(fft, direct_tile_cost(policy, hh, ww, S, P, C)) + policy.tile_overhead_s
 
-    def shrink(r0, r1, c0, c1):
-        sub = occ[r0:r1, c0:c1]
-        rows, cols = sub.any(1).nonzero()[0], sub.any(0).nonzero()[0]
-        if not len(rows):
-            return None
-        return r0 + int(rows[0]), r0 + int(rows[-1]) + 1, c0 + int(cols[0]), c0 + int(cols[-1]) + 1
-
-    def split(box, depth=0):
-        r0, r1, c0, c1 = box
-        whole = cost(*box)
-        best = None
-        if depth < 12:
-            sub = occ[r0:r1, c0:c1]
-            for axis, lo in ((0, r0), (1, c0)):
-                used = sub.any(1 - axis)
-                empty = ~used
-                # Cut in the middle of every empty run inside the box.
-                k = 0
-                while k < len(empty):
-                    if not empty[k]:
-                        k += 1
-                        continue
-                    e = k
-                    while e < len(empty) and empty[e]:
-                        e += 1
-                    cut = lo + (k + e) // 2
-                    parts = (
-                        [shrink(r0, cut, c0, c1), shrink(cut, r1, c0, c1)]
-                        if axis == 0
-                        else [shrink(r0, r1, c0, cut), shrink(r0, r1, cut, c1)]
-                    )
-                    parts = [q for q in parts if q is not None]
-                    c = sum(cost(*q) for q in parts)
-                    if len(parts) == 2 and c < 0.9 * whole and (best is None or c < best[0]):
-                        best = (c, parts)
-                    k = e
-        if best is None:
-            return [box]
-        return [q for part in best[1] for q in split(part, depth + 1)]
-
-    whole = shrink(0, occ.shape[0], 0, occ.shape[1])
+    whole = _shrink(occ, 0, occ.shape[0], 0, occ.shape[1])
     if whole is None:
         return []
-    return [(r0 * b, min(r1 * b, h), c0 * b, min(c1 * b, w)) for r0, r1, c0, c1 in split(whole)]
+    return [(r0 * b, min(r1 * b, h), c0 * b, min(c1 * b, w)) for r0, r1, c0, c1 in _split(occ, whole, cost)]
+
+
+def _shrink(occ, r0: int, r1: int, c0: int, c1: int):
+    """The smallest rectangle of blocks inside ``(r0, r1, c0, c1)`` holding its occupied blocks, or None."""
+    sub = occ[r0:r1, c0:c1]
+    rows, cols = sub.any(1).nonzero()[0], sub.any(0).nonzero()[0]
+    if not len(rows):
+        return None
+    return r0 + int(rows[0]), r0 + int(rows[-1]) + 1, c0 + int(cols[0]), c0 + int(cols[-1]) + 1
+
+
+def _split(occ, box, cost, depth: int = 0) -> list:
+    """``box`` cut in two at the middle of one of its empty bands of rows or columns, where that costs
+    less than 0.9 of the whole (the cheapest such cut), each part cut again (at most 12 deep)."""
+    r0, r1, c0, c1 = box
+    whole = cost(*box)
+    best = None
+    if depth < 12:
+        sub = occ[r0:r1, c0:c1]
+        for axis, lo in ((0, r0), (1, c0)):
+            empty = ~sub.any(1 - axis)
+            k = 0
+            while k < len(empty):  # cut in the middle of every empty run inside the box
+                if not empty[k]:
+                    k += 1
+                    continue
+                e = k
+                while e < len(empty) and empty[e]:
+                    e += 1
+                cut = lo + (k + e) // 2
+                parts = (
+                    [_shrink(occ, r0, cut, c0, c1), _shrink(occ, cut, r1, c0, c1)]
+                    if axis == 0
+                    else [_shrink(occ, r0, r1, c0, cut), _shrink(occ, r0, r1, cut, c1)]
+                )
+                parts = [q for q in parts if q is not None]
+                c = sum(cost(*q) for q in parts)
+                if len(parts) == 2 and c < 0.9 * whole and (best is None or c < best[0]):
+                    best = (c, parts)
+                k = e
+    if best is None:
+        return [box]
+    return [q for part in best[1] for q in _split(occ, part, cost, depth + 1)]
 
 
 def convolve_table(acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: int, policy: ExecutionPolicy):

@@ -36,7 +36,17 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     present[k0] = True
     link = torch.zeros(K + 1, dtype=torch.int64, device=dev)  # link[k]: tables k and k + 1 in one layer
     link[:-1] = (present[:-1] & present[1:]).long()  # runs of consecutive tables
-    height, width = height + 2 * pad, width + 2 * pad  # the frame and ``pad`` px around it
+    front = _front_samples(pts, k0, height + 2 * pad, width + 2 * pad, pad)
+    if front is not None:
+        link = link | _surface_bridges(*front, K).long()
+    return _runs(present.tolist(), link.tolist(), K)
+
+
+def _front_samples(pts: Points, k0: torch.Tensor, height: int, width: int, pad: int):
+    """Per pixel of the ``height x width`` grid (``pad`` px around the frame), its front (nearest) samples'
+    depth (float32, inf where none), surface id and nearer table (-1 where none), each (height, width);
+    None where no sample lies on the grid."""
+    dev = k0.device
     step = policy_for(dev).chunk_samples
 
     def pixels(a: int):  # a chunk's points on the grid: (which, their pixels, their float32 depths)
@@ -50,53 +60,62 @@ def layer_ranges(pts: Points, k0: torch.Tensor, radii: torch.Tensor, height: int
     for a in range(0, len(pts), step):  # (the points' own float32 depths: the minimum is exact)
         _, lin, z = pixels(a)
         zmin.scatter_reduce_(0, lin, z, reduce="amin")
-    if bool(torch.isfinite(zmin).any()):
-        sid = torch.full((height * width,), -(2**31), dtype=torch.int32, device=dev)
-        kf = torch.full((height * width,), -1, dtype=torch.int32, device=dev)
-        for a in range(0, len(pts), step):
-            ok, lin, z = pixels(a)
-            front = torch.nonzero(z == zmin[lin]).squeeze(1)
-            at, lin = ok[front], lin[front]
-            sid.scatter_reduce_(0, lin, pts.surface_id[at].to(torch.int32), reduce="amax")
-            kf.scatter_reduce_(0, lin, k0[at].to(torch.int32), reduce="amax")
-        zmin, sid, kf = (v.view(height, width) for v in (zmin, sid, kf))
-        diff = torch.zeros(K + 2, dtype=torch.int64, device=dev)
-        for sl_a, sl_b in (
-            ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-            ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
-        ):
-            ka, kb = kf[sl_a], kf[sl_b]
-            both = (ka >= 0) & (kb >= 0) & (ka != kb)
-            za, zb = zmin[sl_a], zmin[sl_b]
-            same_surface = (sid[sl_a] == sid[sl_b]) & (
-                (za - zb).abs() <= SAME_SURFACE_DEPTH * torch.maximum(za, zb)
-            )
-            joined = both & same_surface
-            lo = torch.minimum(ka, kb)[joined].long()
-            hi = torch.maximum(ka, kb)[joined].long()
-            diff.index_add_(0, lo, torch.ones_like(lo))
-            diff.index_add_(0, hi, -torch.ones_like(hi))
-        bridged = torch.cumsum(diff, 0)[: K + 1] > 0  # tables k .. k + 1 inside some joined pair's range
-        link = link | bridged.long()
-    present_l = present.tolist()
-    link_l = link.tolist()
+    if not bool(torch.isfinite(zmin).any()):
+        return None
+    sid = torch.full((height * width,), -(2**31), dtype=torch.int32, device=dev)
+    kf = torch.full((height * width,), -1, dtype=torch.int32, device=dev)
+    for a in range(0, len(pts), step):
+        ok, lin, z = pixels(a)
+        front = torch.nonzero(z == zmin[lin]).squeeze(1)
+        at, lin = ok[front], lin[front]
+        sid.scatter_reduce_(0, lin, pts.surface_id[at].to(torch.int32), reduce="amax")
+        kf.scatter_reduce_(0, lin, k0[at].to(torch.int32), reduce="amax")
+    return tuple(v.view(height, width) for v in (zmin, sid, kf))
+
+
+def _surface_bridges(zmin: torch.Tensor, sid: torch.Tensor, kf: torch.Tensor, K: int) -> torch.Tensor:
+    """Which tables ``k`` (K + 1,) bool a surface joins to ``k + 1``: those inside the range of the front
+    tables ``kf`` of two 4-neighbouring pixels whose front samples are the same surface (``sid``) at
+    depths (``zmin``) within :data:`SAME_SURFACE_DEPTH`."""
+    diff = torch.zeros(K + 2, dtype=torch.int64, device=kf.device)
+    for sl_a, sl_b in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+    ):
+        ka, kb = kf[sl_a], kf[sl_b]
+        both = (ka >= 0) & (kb >= 0) & (ka != kb)
+        za, zb = zmin[sl_a], zmin[sl_b]
+        same_surface = (sid[sl_a] == sid[sl_b]) & (
+            (za - zb).abs() <= SAME_SURFACE_DEPTH * torch.maximum(za, zb)
+        )
+        joined = both & same_surface
+        lo = torch.minimum(ka, kb)[joined].long()
+        hi = torch.maximum(ka, kb)[joined].long()
+        diff.index_add_(0, lo, torch.ones_like(lo))
+        diff.index_add_(0, hi, -torch.ones_like(hi))
+    return torch.cumsum(diff, 0)[: K + 1] > 0  # tables k .. k + 1 inside some joined pair's range
+
+
+def _runs(present: list, link: list, K: int) -> list[tuple[int, int]]:
+    """The layers: runs of linked tables (``link[k]``: tables k and k + 1 in one layer), each from its
+    first to its last table that holds samples (``present``)."""
     out, start = [], None
     for k in range(K):
         if start is None:
-            if present_l[k]:
+            if present[k]:
                 start = k
             else:
                 continue
-        if not link_l[k]:
+        if not link[k]:
             # the layer ends at the last table of the run that holds samples
             end = k
-            while not present_l[end]:
+            while not present[end]:
                 end -= 1
             out.append((start, end))
             start = None
     if start is not None:
         end = K - 1
-        while not present_l[end]:
+        while not present[end]:
             end -= 1
         out.append((start, end))
     return out

@@ -126,6 +126,29 @@ def expand_paths(
         PATH_BYTES_PER_POINT * total,
     )
     src = torch.repeat_interleave(torch.arange(n, device=dev), m)
+    x, y, z, w = _path_points(
+        src,
+        m,
+        moving,
+        x_px,
+        y_px,
+        depth_mm,
+        weight,
+        motion_px,
+        depth_open,
+        depth_close,
+        (s_open, s_close, b_open, b_dur, centred),
+    )
+    return x, y, rgb[src], z, w, src
+
+
+def _path_points(src, m, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params):
+    """The points of the paths, float64: each sample ``src`` (M_total,) at the midpoints of its ``m`` equal
+    sub-intervals of the camera's shutter (:func:`path_params`' ``params``), its depth interpolated from
+    shutter open to close and its weight shared equally; a still sample is its one point.
+    Returns ``(x, y, depth, weight)``."""
+    s_open, s_close, b_open, b_dur, centred = params
+    dev = src.device
     first = torch.cumsum(m, 0) - m
     k = torch.arange(int(src.shape[0]), device=dev) - first[src]
     mm = m[src].double()
@@ -142,4 +165,4 @@ def expand_paths(
     z0, z1 = depth_open[src].double(), depth_close[src].double()
     z = torch.where(still, depth_mm[src].double(), z0 + (z1 - z0) * u)
     w = torch.where(still, weight[src].double(), weight[src].double() / mm)
-    return x, y, rgb[src], z, w, src
+    return x, y, z, w

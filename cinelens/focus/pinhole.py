@@ -33,7 +33,7 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     """
     G = PINHOLE_GRID
     Hp, Wp = height + 2 * pad + 2, width + 2 * pad + 2  # one more pixel each side for the kernels' reach
-    dev = pts.depth.device
+    dev = pts.device
     out = torch.zeros(5, Hp * Wp, dtype=torch.float32, device=dev)
     c4 = torch.zeros(Hp * G * Wp * G, dtype=torch.float32, device=dev) if cells else None
     step = policy_for(dev).chunk_samples
@@ -74,7 +74,6 @@ def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int,
     # Each impulse straight into the pixels and cells its phase's in-focus light falls on: a cell
     # phase's into its own pixel and cell, a box phase's into the pixels its box overlaps and the cells
     # it covers, each with its share.
-    dev = pts.depth.device
     cell = ph < G * G
     c = torch.nonzero(cell).squeeze(1) if not bool(cell.all()) else None
     ci, cj, cp = (i, j, ph) if c is None else (i[c], j[c], ph[c])
@@ -84,33 +83,41 @@ def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int,
         cy, cx = torch.div(cp, G, rounding_mode="floor"), torch.remainder(cp, G)
         c4.index_add_(0, (ci * G + cy) * (Wp * G) + cj * G + cx, cv[3])
     if c is not None:  # the box phases, one at a time: each as its few pixel and cell shares
-        taps, folds = infocus_taps(G), box_folds(G)
-        held = torch.bincount(ph, minlength=phase_count(G))
-        for p in torch.nonzero(held[G * G :]).squeeze(1).add(G * G).tolist():
-            if int(held[p]) == ph.numel():  # (every impulse: a flat image's pixel boxes)
-                bi, bj, bv = i, j, vals
-            else:
-                sel = torch.nonzero(ph == p).squeeze(1)
-                bi, bj, bv = i[sel], j[sel], vals.index_select(1, sel)
-            lin = bi * Wp + bj
-            shares = len(taps[p]) + (len(folds[p]) if cells else 0)
-            if shares * Hp * Wp < 2 * int(held[p]) * (shares - 1):
-                # Many impulses of few pixels (a moving layer's bilinear path points): scattered once into
-                # a plane of their own, which is then added shifted with each share.
-                plane = torch.zeros(5, Hp * Wp, dtype=f32, device=dev)
-                plane.index_add_(1, lin, bv)
-                add_shifted(out.view(5, Hp, Wp), plane.view(5, Hp, Wp), taps[p])
-                if cells:
-                    c4v = c4.view(Hp, G, Wp, G)
-                    for cp, sy, sx, share in folds[p]:
-                        cy, cx = divmod(cp, G)
-                        add_shifted(c4v[:, cy, :, cx], plane.view(5, Hp, Wp)[3], [(sy, sx, share)])
-                continue
-            for dy, dx, share in taps[p]:
-                out.index_add_(1, lin + (dy * Wp + dx), bv, alpha=share)
+        _add_box_phases(out, c4, i, j, ph, vals, Hp, Wp, G)
+
+
+def _add_box_phases(out: torch.Tensor, c4, i, j, ph, vals, Hp: int, Wp: int, G: int) -> None:
+    """:func:`_pinhole_add`'s impulses of box phases (``ph >= G^2``; ``i, j`` (n,) their pixels on the grid,
+    ``vals`` (5, n)), added into ``out`` and the cells ``c4`` with their shares: their in-focus light on the
+    pixels each box overlaps, their area on the cells it covers."""
+    cells = c4 is not None
+    dev = out.device
+    f32 = torch.float32
+    taps, folds = infocus_taps(G), box_folds(G)
+    held = torch.bincount(ph, minlength=phase_count(G))
+    for p in torch.nonzero(held[G * G :]).squeeze(1).add(G * G).tolist():
+        if int(held[p]) == ph.numel():  # (every impulse: a flat image's pixel boxes)
+            bi, bj, bv = i, j, vals
+        else:
+            sel = torch.nonzero(ph == p).squeeze(1)
+            bi, bj, bv = i[sel], j[sel], vals.index_select(1, sel)
+        lin = bi * Wp + bj
+        shares = len(taps[p]) + (len(folds[p]) if cells else 0)
+        if shares * Hp * Wp < 2 * int(held[p]) * (shares - 1):
+            # Many impulses of few pixels (a moving layer's bilinear path points): scattered once into
+            # a plane of their own, which is then added shifted with each share.
+            plane = torch.zeros(5, Hp * Wp, dtype=f32, device=dev)
+            plane.index_add_(1, lin, bv)
+            add_shifted(out.view(5, Hp, Wp), plane.view(5, Hp, Wp), taps[p])
             if cells:
-                lin = bi * (G * G * Wp) + bj * G
+                c4v = c4.view(Hp, G, Wp, G)
                 for cp, sy, sx, share in folds[p]:
-                    c4.index_add_(
-                        0, lin + ((sy * G + cp // G) * (Wp * G) + sx * G + cp % G), bv[3], alpha=share
-                    )
+                    cy, cx = divmod(cp, G)
+                    add_shifted(c4v[:, cy, :, cx], plane.view(5, Hp, Wp)[3], [(sy, sx, share)])
+            continue
+        for dy, dx, share in taps[p]:
+            out.index_add_(1, lin + (dy * Wp + dx), bv, alpha=share)
+        if cells:
+            lin = bi * (G * G * Wp) + bj * G
+            for cp, sy, sx, share in folds[p]:
+                c4.index_add_(0, lin + ((sy * G + cp // G) * (Wp * G) + sx * G + cp % G), bv[3], alpha=share)

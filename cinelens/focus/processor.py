@@ -138,12 +138,7 @@ class FocusProcessor:
         fb = camera.filmback
         H, W = int(fb.height_px), int(fb.width_px)
         s = int(opts.subpixel)
-        m = lens.film_magnification(opts.film) if opts.breathing else 1.0
         shutter_cam = (camera.shutter.open, camera.shutter.close) if opts.motion_blur else (0.0, 0.0)
-        x, y, mv, area = raster_positions(
-            samples, fb, subpixel=s, magnification=m, with_motion=shutter_cam[1] > shutter_cam[0]
-        )
-        fb_s = subpixel_filmback(fb, s)
         check_memory(
             f"raster {W}x{H} at subpixel {s}",
             f"the accumulation of {format_number(len(samples))} samples on {W * s}x{H * s} px",
@@ -155,46 +150,10 @@ class FocusProcessor:
         dmax = float(max(float(d.max()) for d in depths))
         bank = self.bank
         if bank is None:
+            fb_s = subpixel_filmback(fb, s)
             bank = self.bank_builder(lens, fb_s, dmin, max(dmax, dmin * (1 + 1e-9)), opts, samples.device)
-        radius_fn = _radius_fn(bank)
-        px, py, rgb, z, w, src = expand_paths(
-            x,
-            y,
-            samples.rgb,
-            samples.depth,
-            samples.weight,
-            mv,
-            samples.depth_open,
-            samples.depth_close,
-            shutter_buffer=samples.shutter,
-            shutter_camera=shutter_cam,
-            step_px=opts.motion_step_px * s,
-            radius_px_fn=radius_fn,
-            with_source=False,
-        )
-        # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
-        if s * s * area != 1.0:
-            w = w * (s * s * area)
+        pts = _points(samples, fb, lens, bank, opts, shutter_cam)
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
-        # Footprints scale with the raster (sub-pixels, breathing); a path point keeps its sample's.
-        fp = samples.footprint if src is None else samples.footprint.index_select(0, src)
-        if s * math.sqrt(area) != 1.0:
-            fp = fp * (s * math.sqrt(area))
-
-        def per_point(t):  # a sample's field for each of its path's points
-            return t if src is None else t.index_select(0, src)
-
-        pts = Points(
-            x=px,
-            y=py,
-            rgb=rgb,
-            depth=z,
-            weight=w,
-            alpha=per_point(samples.alpha),
-            footprint=fp,
-            surface_id=per_point(samples.surface_id),
-            hidden=per_point(samples.layer) > 0,
-        )
         kept = [] if layers and opts.mode == "layered" else None
         banks = [bank]
         if opts.aperture_sectors > 1:
@@ -210,27 +169,80 @@ class FocusProcessor:
                 from cinelens.focus.deep_layers import visible_layers
 
                 kept = visible_layers(kept, s)
-        meta = {
-            "focal_length_mm": float(lens.focal_length_mm),
-            "f_number": float(lens.f_number),
-            "focus_distance_mm": float(lens.focus_distance_mm),
-            "film": opts.film,
-            "mode": opts.mode,
-            "aperture_sectors": int(opts.aperture_sectors),
-            "psf": getattr(bank, "model", opts.psf),
-            "depth_attenuation": bool(opts.depth_attenuation),
-            "normalise": bool(opts.normalise),
-            "subpixel": s,
-            "offsets": len(bank.offsets),
-            "psf_tables": len(bank.tables),
-            "shutter": list(shutter_cam),
-            "motion_blur": bool(opts.motion_blur),
-            "breathing": bool(opts.breathing and opts.film == "paper"),
-            "gate_mm": [float(fb.width_mm), float(fb.height_mm)],
-            "samples": len(samples),
-            "alpha_premultiplied": True,
-        }
+        meta = _metadata(lens, fb, bank, opts, shutter_cam, len(samples))
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
+
+
+def _points(samples, fb, lens: Lens, bank, opts: FocusOptions, shutter_cam) -> Points:
+    """The points the composite splats: the samples on the (sub-pixel) raster, magnified by the film's
+    breathing, each moving one stretched into points along its path over the camera's shutter
+    (:func:`~.motion.expand_paths`), with weights and footprints in px of that raster."""
+    s = int(opts.subpixel)
+    m = lens.film_magnification(opts.film) if opts.breathing else 1.0
+    x, y, mv, area = raster_positions(
+        samples, fb, subpixel=s, magnification=m, with_motion=shutter_cam[1] > shutter_cam[0]
+    )
+    px, py, rgb, z, w, src = expand_paths(
+        x,
+        y,
+        samples.rgb,
+        samples.depth,
+        samples.weight,
+        mv,
+        samples.depth_open,
+        samples.depth_close,
+        shutter_buffer=samples.shutter,
+        shutter_camera=shutter_cam,
+        step_px=opts.motion_step_px * s,
+        radius_px_fn=_radius_fn(bank),
+        with_source=False,
+    )
+    # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
+    if s * s * area != 1.0:
+        w = w * (s * s * area)
+
+    def per_point(t):  # a sample's field for each of its path's points
+        return t if src is None else t.index_select(0, src)
+
+    # Footprints scale with the raster (sub-pixels, breathing); a path point keeps its sample's.
+    fp = per_point(samples.footprint)
+    if s * math.sqrt(area) != 1.0:
+        fp = fp * (s * math.sqrt(area))
+    return Points(
+        x=px,
+        y=py,
+        rgb=rgb,
+        depth=z,
+        weight=w,
+        alpha=per_point(samples.alpha),
+        footprint=fp,
+        surface_id=per_point(samples.surface_id),
+        hidden=per_point(samples.layer) > 0,
+    )
+
+
+def _metadata(lens: Lens, fb, bank, opts: FocusOptions, shutter_cam, n_samples: int) -> dict[str, Any]:
+    """The lens, film, mode and PSF values of a focused frame (JSON-serialisable, for the EXR header)."""
+    return {
+        "focal_length_mm": float(lens.focal_length_mm),
+        "f_number": float(lens.f_number),
+        "focus_distance_mm": float(lens.focus_distance_mm),
+        "film": opts.film,
+        "mode": opts.mode,
+        "aperture_sectors": int(opts.aperture_sectors),
+        "psf": getattr(bank, "model", opts.psf),
+        "depth_attenuation": bool(opts.depth_attenuation),
+        "normalise": bool(opts.normalise),
+        "subpixel": int(opts.subpixel),
+        "offsets": len(bank.offsets),
+        "psf_tables": len(bank.tables),
+        "shutter": list(shutter_cam),
+        "motion_blur": bool(opts.motion_blur),
+        "breathing": bool(opts.breathing and opts.film == "paper"),
+        "gate_mm": [float(fb.width_mm), float(fb.height_mm)],
+        "samples": n_samples,
+        "alpha_premultiplied": True,
+    }
 
 
 def _check_depths(samples, depths, focal_length_mm: float) -> None:
