@@ -80,7 +80,10 @@ import torch
 t["torch"] = time.perf_counter()
 import cinelens.cli
 t["cli"] = time.perf_counter()
-import cinelens.focus.sequence as seq
+import cinelens.render.focus_banks as banks
+import cinelens.render.focus_files as files
+import cinelens.render.focus_input as inputs
+import cinelens.render.focus_sequence
 import cinelens.image.io as io
 t["focus_imports"] = time.perf_counter()
 spent = {"bank": 0.0, "write": 0.0, "read": 0.0}
@@ -92,10 +95,10 @@ def timed(name, fn):
         finally:
             spent[name] += time.perf_counter() - t0
     return wrapper
-seq.build_bank = timed("bank", seq.build_bank)
-seq.write_exr = timed("write", seq.write_exr)
-seq.write_png = timed("write", seq.write_png)
-seq.read_exr_parts = timed("read", seq.read_exr_parts)
+banks.build_bank = timed("bank", banks.build_bank)
+files.write_exr = timed("write", files.write_exr)
+files.write_png = timed("write", files.write_png)
+inputs.read_exr_parts = timed("read", inputs.read_exr_parts)
 t0 = time.perf_counter()
 try:
     cinelens.cli.main(sys.argv[1:])
@@ -132,17 +135,19 @@ def pull_banks(res: int, mode: str, frames=range(1, 49)) -> tuple[float, int, in
     cache): (seconds, tables reused, tables in all)."""
     from cinelens.camera import Filmback, Lens
     from cinelens.focus import FocusOptions
-    from cinelens.focus import sequence as seq
+    from cinelens.render import focus_banks
 
-    seq._BANKS.clear()
+    focus_banks.clear_banks()
     opts = FocusOptions(psf_options={"cache": False, "reuse": mode})
     fb = Filmback(30.0, 30.0, res, res)
     t0, reused, total = time.perf_counter(), 0, 0
     for f in frames:
-        bank = seq.cached_bank_builder(Lens(55.0, 5.6, focus_pull_mm(f)), fb, 290.0, 980.0, opts, "cpu")
+        bank = focus_banks.cached_bank_builder(
+            Lens(55.0, 5.6, focus_pull_mm(f)), fb, 290.0, 980.0, opts, "cpu"
+        )
         reused += int(bank.params.get("reused_tables", 0))
         total += len(bank.tables)
-    seq._BANKS.clear()
+    focus_banks.clear_banks()
     return time.perf_counter() - t0, reused, total
 
 
@@ -188,7 +193,7 @@ def run(report) -> None:
             report.add(f"  {name}: the rest of the command (the accumulation)", rest, "s")
         report.add("  imports: torch", pw["torch"], "s")
         report.add("  imports: cinelens.cli (after torch)", pw["cli"], "s")
-        report.add("  imports: cinelens.focus.sequence + image.io (after both)", pw["focus_imports"], "s")
+        report.add("  imports: cinelens.render.focus_* + image.io (after both)", pw["focus_imports"], "s")
         for name, total in (("cold", focus_cold), ("warm", focus_warm)):
             report.add(
                 f"start-up share of focus, {name} cache",

@@ -22,7 +22,7 @@ def run(report) -> None:
     import dataclasses
 
     from cinelens.focus import FocusProcessor, samples_from_image
-    from cinelens.focus.sequence import cached_bank_builder
+    from cinelens.render.focus_banks import cached_bank_builder
     from cinelens.render.frame import overscan_px
     from cinelens.trace import Tracer, paper_frame
 
@@ -114,8 +114,9 @@ def _standard_deep(result, cam):
     import torch
 
     from cinelens.focus.deep_layers import deep_layers
-    from cinelens.focus.sequence import FocusJob, _deep_samples
     from cinelens.image.deep_out import write_deep_layers
+    from cinelens.render.focus_input import standard_deep_samples
+    from cinelens.render.focus_job import FocusJob
     from cinelens.samples.deep_input import read_deep_image
 
     H, W = result.rgb.shape[:2]
@@ -138,7 +139,7 @@ def _standard_deep(result, cam):
         path = write_deep_layers(Path(tmp) / "deep.exr", deep)
         px = read_deep_image(path)
         job = FocusJob(film="fixed-fov")
-        return _deep_samples(px, 1.0, "mm", str(path), job, cam)
+        return standard_deep_samples(px, 1.0, "mm", str(path), job, cam)
 
 
 def _edge_band(depth, radius_px: float):
@@ -180,8 +181,8 @@ def _shot_layers(report, dev, quick: bool, repeat: int) -> None:
     import torch
 
     from cinelens.focus import FocusProcessor
-    from cinelens.focus.sequence import cached_bank_builder
     from cinelens.render import load_shot
+    from cinelens.render.focus_banks import cached_bank_builder
     from cinelens.render.frame import overscan_px
     from cinelens.trace import Tracer, resize_frame
 

@@ -59,7 +59,7 @@ def _case(width: int, height: int, focus_mm: float = 290.0, f_number: float = 5.
 def _steady(samples, cam, repeat: int, device) -> tuple[float, float, object]:
     """(best seconds per frame after a first frame, the first frame's seconds, the processor)."""
     from cinelens.focus import FocusProcessor
-    from cinelens.focus.sequence import cached_bank_builder
+    from cinelens.render.focus_banks import cached_bank_builder
 
     proc = FocusProcessor(bank_builder=cached_bank_builder)
     sync = torch.cuda.synchronize if str(device).startswith("cuda") else (lambda: None)
@@ -77,9 +77,10 @@ def _steady(samples, cam, repeat: int, device) -> tuple[float, float, object]:
 
 
 def _tables(samples, cam) -> int:
-    from cinelens.focus.sequence import _BANKS
+    from cinelens.render.focus_banks import kept_banks
 
-    return len(next(reversed(_BANKS.values())).tables) if _BANKS else 0
+    banks = kept_banks()
+    return len(banks[-1].tables) if banks else 0
 
 
 def run(report) -> None:
@@ -212,7 +213,7 @@ def _table1(report, dev, quick: bool) -> None:
 def _highlights(report, dev) -> None:
     from bench.bench_accuracy import _highlights_frame
     from cinelens.focus import FocusProcessor
-    from cinelens.focus.sequence import cached_bank_builder
+    from cinelens.render.focus_banks import cached_bank_builder
 
     frame, samples, opts = _highlights_frame(1920)
     proc = FocusProcessor(opts, bank_builder=cached_bank_builder)

@@ -476,8 +476,8 @@ def focus_flat(src: Path, dst: Path, focus_mm: float, film: str) -> tuple[np.nda
     """``src`` through ``cinelens focus``'s file path in process (``focus_file``: the flat reader, its
     border extension and mixed-pixel split, ``mode="layered"``): premultiplied RGB (H, W, 3) float64 and
     the focus stage's seconds."""
-    from cinelens.focus.sequence import FocusJob, focus_file
     from cinelens.image import read_exr
+    from cinelens.render import FocusJob, focus_file
 
     job = FocusJob(
         focal_length_mm=F_MM,

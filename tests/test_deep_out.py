@@ -260,7 +260,7 @@ def test_flat_input_deep_output_flattens_to_the_flat_output(tmp_path):
 
 def test_focus_file_refuses_a_deep_output_in_paper_mode(tmp_path):
     from cinelens.errors import OptionError
-    from cinelens.focus.sequence import FocusJob, focus_file
+    from cinelens.render import FocusJob, focus_file
 
     src = write_deep(tmp_path / "in.exr", {(0, 0): [(0.5, 0.5, 0.5, 1.0, FAR_MM)]})
     job = FocusJob(

@@ -226,13 +226,13 @@ def test_pattern_errors(sequence):
     ],
 )
 def test_frame_patterns(text, frame, path):
-    from cinelens.focus.sequence import FramePattern
+    from cinelens.render.focus_sequence import FramePattern
 
     assert str(FramePattern.parse(text).path(frame)) == path
 
 
 def test_frame_patterns_find_the_files_on_disk(tmp_path):
-    from cinelens.focus.sequence import FramePattern
+    from cinelens.render.focus_sequence import FramePattern
 
     for name in ("b.0001.exr", "b.0010.exr", "b.12345.exr", "b.001.exr", "b.0002.exr.tmp", "c.0003.exr"):
         (tmp_path / name).write_bytes(b"")
@@ -243,7 +243,7 @@ def test_frame_patterns_find_the_files_on_disk(tmp_path):
 
 
 def test_one_file_of_a_sequence_reads_the_camera_at_the_frame_in_its_name(sequence):
-    from cinelens.focus.sequence import frame_in_name
+    from cinelens.render.focus_lens import frame_in_name
 
     assert [frame_in_name(n) for n in ("b.1003.exr", "b_0012.exr", "b-7.exr", "b.exr", "b1003.exr")] == [
         1003,

@@ -1,9 +1,9 @@
 """``cinelens focus``: the focus processor on a samples deep EXR or on any renderer's EXR (one or a sequence).
 
-A thin layer over :mod:`cinelens.focus.sequence`: parse the flags, build one
-:class:`~cinelens.focus.sequence.FocusJob`, then refocus one file (:func:`focus_file`) or every frame
-of a pattern (:func:`focus_frame` through :func:`cinelens.farm.run_frames`, with ``shot render``'s
-progress bar, ``--resume`` and ``--workers``).
+A thin layer over :mod:`cinelens.render.focus_files` and :mod:`cinelens.render.focus_sequence`: parse
+the flags, build one :class:`~cinelens.render.focus_job.FocusJob`, then refocus one file
+(:func:`focus_file`) or every frame of a pattern (:func:`focus_frame` through
+:func:`cinelens.farm.run_frames`, with ``shot render``'s progress bar, ``--resume`` and ``--workers``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
 
 def parse_gate(text: str, width_px: int, height_px: int) -> tuple[float, float]:
     """``36x24`` (mm), ``36`` (width; height from the image's aspect) or a film-format preset name."""
-    from cinelens.focus.sequence import parse_gate as parse
+    from cinelens.render.focus_lens import parse_gate as parse
 
     return parse(text, width_px, height_px)
 
@@ -164,7 +164,10 @@ def focus(
     samples per frame) or cinelens's own EXR header.
     """
     from cinelens.focus import DEFAULT_MODE, MODES
-    from cinelens.focus.sequence import FocusJob, FramePattern, focus_file, split_camera
+    from cinelens.render.focus_files import focus_file
+    from cinelens.render.focus_job import FocusJob
+    from cinelens.render.focus_lens import split_camera
+    from cinelens.render.focus_sequence import FramePattern
 
     t0 = time.perf_counter()
     if subpixel < 1 or subpixel > 8:

@@ -1,6 +1,6 @@
 """``cinelens focus 'beauty.####.exr' -o 'out/beauty.####.exr'``: a whole sequence in one process.
 
-The frames are planned (:func:`~cinelens.focus.sequence.plan_sequence`: ``--frames`` or every file on
+The frames are planned (:func:`~cinelens.render.focus_sequence.plan_sequence`: ``--frames`` or every file on
 disk, ``--resume`` skipping frames done with the same settings), run through
 :func:`cinelens.farm.run_frames` (in process, or ``--workers`` / ``--scheduler`` on dask) with
 ``shot render``'s progress bar, and summed up: the steady-state time per frame beside the first.
@@ -46,7 +46,7 @@ def run_sequence(
     """Plan, run and sum up a sequence; :class:`FramesFailed` (exit 2, 1 for a bug) if frames failed."""
     from pathlib import Path
 
-    from cinelens.focus.sequence import focus_frame, plan_sequence
+    from cinelens.render.focus_sequence import focus_frame, plan_sequence
     from cinelens.shot.frames import format_frames
 
     if resume and overwrite:

@@ -9,24 +9,20 @@ margin that light from outside the frame blurs in from.
 from __future__ import annotations
 
 import os
-import sys
-import time
-import traceback
 from collections.abc import Callable
 from functools import lru_cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from cinelens import image
-from cinelens.crashlog import write_crash_log
-from cinelens.errors import CinelensError
 from cinelens.filters.frame import apply_frame_filters
 from cinelens.focus.processor import FocusOptions, FocusProcessor
 from cinelens.image.layers import frame_layers
+from cinelens.render.failure import frame_error
 from cinelens.render.outputs import exr_conventions, frame_paths, shot_name
+from cinelens.render.stopwatch import Stopwatch
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.samples.deepexr import write_deep_exr
 from cinelens.shot import read_shot
@@ -164,25 +160,14 @@ def render_frame(
     paths = frame_paths(options.output_dir, name, frame_time)
     result = FrameResult(frame_time, "rendered")
     failed_exr = {"exr": str(paths["exr"])}  # what a failed frame names
-    clock = time.perf_counter()
-
-    def stage(s: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        if result.seconds:
-            last = next(reversed(result.seconds))
-            result.seconds[last] = round(now - clock, 4)
-        result.seconds[s] = 0.0
-        clock = now
-        if progress:
-            progress(frame_time, s)
+    watch = Stopwatch(result.seconds, (lambda s: progress(frame_time, s)) if progress else None)
 
     try:
-        stage("shot")
+        watch.start("shot")
         shot = load_shot(shot_path, options.camera)
         frame = _resized(shot.frame(frame_time), options)
         fopts = _focus_options(frame, options)
-        stage("trace")
+        watch.start("trace")
         margin = overscan_px(frame, fopts.film, options.device)
         n_layers = options.layers or frame.settings.layers  # the option, the shot's, else the tracer's
         layers = {"layers": int(n_layers)} if n_layers else {}
@@ -196,12 +181,12 @@ def render_frame(
         ).run()
         samples = traced.samples
         result.samples = len(samples)
-        stage("focus")
+        watch.start("focus")
         focused = FocusProcessor(fopts)(samples, frame.camera)
-        stage("filters")
+        watch.start("filters")
         # the focus processor's RGB is premultiplied by its alpha (it says so in its metadata)
         rgb, alpha = _apply_filters(focused.rgb, focused.alpha, frame)
-        stage("write")
+        watch.start("write")
         beauty = rgb[0].permute(1, 2, 0).detach().cpu().numpy()  # premultiplied: the PNG shows it over black
         alpha = alpha[0, 0].detach().cpu().numpy()
         meta = _lens_metadata(frame)
@@ -241,24 +226,12 @@ def render_frame(
             "f_number": meta["f_number"],
             "focus_distance_mm": meta["focus_distance_mm"],
         }
-        stage("done")
-        result.seconds.pop("done", None)
-    except KeyboardInterrupt:
-        raise
-    except CinelensError as e:
-        result.status, result.error = "failed", " ".join(str(e).split())
-        result.paths = {**failed_exr, **result.paths}
-    except OSError as e:  # disk full, permissions: outside the library's own checks
-        where = f"{e.filename}: " if e.filename else ""
-        result.status, result.error = "failed", f"{where}{e.strerror or e}"
-        result.paths = {**failed_exr, **result.paths}
-    except Exception as e:  # a bug: keep going with the other frames, say where its traceback is
-        tb = traceback.extract_tb(e.__traceback__)[-1]
-        log = write_crash_log(e, sys.argv[1:], where=f"{shot_path}, frame {frame_time:g}")
-        result.status, result.internal = "failed", True
-        result.error = f"internal error {type(e).__name__}: {e} ({Path(tb.filename).name}:{tb.lineno})" + (
-            f"; the traceback is in {log}" if log else ""
-        )
+        watch.stop()
+        if progress:
+            progress(frame_time, "done")
+    except Exception as e:  # one line, and on with the other frames (KeyboardInterrupt propagates)
+        result.status = "failed"
+        result.error, result.internal = frame_error(e, f"{shot_path}, frame {frame_time:g}")
         result.paths = {**failed_exr, **result.paths}
     finally:
         if torch.cuda.is_available():

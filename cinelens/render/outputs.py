@@ -7,19 +7,18 @@ can tell a finished frame of *this* render from a stale one.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
 from pathlib import Path
 
-import numpy as np
 from PIL import Image
 
 from cinelens import __version__
 from cinelens.errors import CinelensError
 from cinelens.image import read_exr
 from cinelens.image.layers import conventions
+from cinelens.render.resume import finished_exr, key_digest
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.shot.digest import shot_digest
 
@@ -46,21 +45,16 @@ def shot_name(shot_path: str | os.PathLike) -> str:
 
 def render_key(shot_path: str | os.PathLike, options: RenderOptions) -> str:
     """A digest of cinelens's version, the shot's layers (and textures) and the pixel-changing options."""
-    h = hashlib.sha256(__version__.encode())
-    h.update(shot_digest(shot_path).encode())
-    h.update(json.dumps(options.pixel_key(), sort_keys=True, default=str).encode())
-    return h.hexdigest()[:32]
+    options_text = json.dumps(options.pixel_key(), sort_keys=True, default=str)
+    return key_digest(__version__, shot_digest(shot_path), options_text)
 
 
 def frame_is_complete(paths: dict[str, Path], key: str) -> bool:
     """True when the frame's EXR and PNG exist, read back whole, and the EXR is of this render."""
-    if not (paths["exr"].is_file() and paths["png"].is_file()):
+    if not paths["png"].is_file():
         return False
-    try:
-        img = read_exr(paths["exr"])  # reads every pixel: a damaged file fails here
-    except CinelensError:
-        return False
-    if img.metadata.get("render_key") != key or not np.isfinite(img.pixels).all():
+    img = finished_exr(paths["exr"], "render_key", key)
+    if img is None:
         return False
     try:
         with Image.open(paths["png"]) as im:

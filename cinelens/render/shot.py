@@ -16,6 +16,7 @@ from cinelens.errors import CinelensError, InputError
 from cinelens.image.preview import animated_preview, contact_sheet
 from cinelens.render.frame import load_shot
 from cinelens.render.outputs import contact_label, frame_is_complete, frame_paths, render_key, shot_name
+from cinelens.render.resume import split_frames
 from cinelens.render.types import FrameResult, RenderOptions
 from cinelens.shot import parse_frames
 from cinelens.shot.frames import frame_text
@@ -85,21 +86,14 @@ def plan_frames(
         )
     key = render_key(shot_path, options)
     name = shot_name(shot_path)
-    todo, skipped, existing = [], [], []
-    for f in frames:
-        paths = frame_paths(options.output_dir, name, f)
-        if resume and frame_is_complete(paths, key):
-            skipped.append(f)
-            continue
-        if paths["exr"].exists() and not (resume or overwrite):
-            existing.append(f)
-        todo.append(f)
-    if existing:
-        first = frame_paths(options.output_dir, name, existing[0])["exr"]
-        raise InputError(
-            f"{first} and {len(existing) - 1} other frame file(s) exist: pass --resume to keep "
-            "finished frames or --overwrite to render them again"
-        )
+    todo, skipped = split_frames(
+        frames,
+        lambda f: frame_paths(options.output_dir, name, f)["exr"],
+        lambda f: frame_is_complete(frame_paths(options.output_dir, name, f), key),
+        resume=resume,
+        overwrite=overwrite,
+        verb="render",
+    )
     return todo, skipped, key
 
 
