@@ -41,19 +41,16 @@ class ShotError(InputError):
 
 
 class ImageIOError(CinelensError):
-    """An image could not be read or written (missing file, corrupt file, full disk). Exit code 2.
+    """An image or cache file could not be read or written (missing file, corrupt file, full disk, a
+    folder that is missing or read-only). Exit code 2.
 
-    Readers raise :class:`ImageReadError`, writers :class:`ImageWriteError`; catch this class for
-    both.
+    Readers raise :class:`ImageReadError` (an input error); writers raise this class itself
+    (:func:`cinelens.image.atomic.write_error`).
     """
 
 
 class ImageReadError(ImageIOError, InputError):
     """An input image could not be read: missing, empty, truncated, corrupt, or the wrong kind."""
-
-
-class ImageWriteError(ImageIOError):
-    """An image could not be written: the folder is missing or read-only, the disk is full."""
 
 
 class SampleError(InputError):

@@ -25,10 +25,10 @@ import torch
 from PIL import Image
 from typer.testing import CliRunner
 
+from cinelens.cache import write_tensors
 from cinelens.cli.app import app
 from cinelens.errors import ImageIOError
 from cinelens.filters.kernels import KernelCache
-from cinelens.focus.psf_bank import _save_cache
 from cinelens.image import read_exr, write_exr, write_png, write_text_atomic
 from cinelens.image.preview import animated_preview, contact_sheet
 from cinelens.samples import SampleBuffer
@@ -116,7 +116,7 @@ def test_written_files_read_back_whole(tmp_path, frames):
 def test_a_psf_cache_that_cannot_be_written_costs_only_the_next_build(tmp_path):
     path = tmp_path / "bank.pt"
     with file_size_limit(LIMIT):
-        _save_cache({"tables": [torch.rand(64, 64, dtype=torch.float64)]}, path)
+        assert not write_tensors(path, {"tables": [torch.rand(64, 64, dtype=torch.float64)]})
     assert not path.exists()
     _no_temporaries(tmp_path)
 

@@ -18,8 +18,8 @@ import torch
 
 from cinelens.camera import Camera, Filmback, Lens
 from cinelens.focus import FocusOptions, FocusProcessor, build_psf_bank, samples_from_image
-from cinelens.focus import sequence as seq
-from cinelens.focus.psf_bank import REUSE_TOL_PX, _airy_px
+from cinelens.focus.psf_reuse import REUSE_TOL_PX
+from cinelens.render import focus_banks
 
 FB = Filmback(30.0, 30.0, 64, 64)
 DEPTHS = (270.0, 1000.0)
@@ -151,8 +151,8 @@ def test_a_diffraction_pattern_that_would_move_builds_a_new_bank():
     stop = build_psf_bank(Lens(55.0, 5.7, 600.0), FB, *DEPTHS, cache=False, sources=[a], reuse="reindex")
     assert "reused_from" not in stop.params
     eps = abs(
-        _airy_px(Lens(55.0, 5.7, 600.0), FB, "fixed-fov", [550.0])
-        / _airy_px(a_lens, FB, "fixed-fov", [550.0])
+        Lens(55.0, 5.7, 600.0).airy_radius_px(FB, "fixed-fov", 550.0)
+        / a_lens.airy_radius_px(FB, "fixed-fov", 550.0)
         - 1
     )
     assert eps * 256.0 > REUSE_TOL_PX  # the criterion, not another difference, refused it
@@ -225,10 +225,11 @@ def test_disk_cache_reuses_across_processes_through_its_sidecar(tmp_path):
 
 
 def test_sequence_bank_builder_reuses_the_last_frame_s_tables(monkeypatch):
-    monkeypatch.setattr(seq, "_BANKS", type(seq._BANKS)())
-    monkeypatch.setattr(seq, "BANK_STATS", {"built": 0, "reused": 0, "tables_reused": 0})
+    monkeypatch.setattr(focus_banks, "_BANKS", type(focus_banks._BANKS)())
+    monkeypatch.setattr(focus_banks, "BANK_STATS", {"built": 0, "reused": 0, "tables_reused": 0})
     opts = FocusOptions(psf_options={"cache": False, "reuse": "near"})
-    b1 = seq.cached_bank_builder(Lens(55.0, 5.6, 300.0), FB, *DEPTHS, opts, "cpu")
-    b2 = seq.cached_bank_builder(Lens(55.0, 5.6, 300.05), FB, *DEPTHS, opts, "cpu")
+    b1 = focus_banks.cached_bank_builder(Lens(55.0, 5.6, 300.0), FB, *DEPTHS, opts, "cpu")
+    b2 = focus_banks.cached_bank_builder(Lens(55.0, 5.6, 300.05), FB, *DEPTHS, opts, "cpu")
     assert "reused_from" not in b1.params and b2.params["reused_from"] == b1.params["cache_key"]
-    assert seq.BANK_STATS["built"] == 2 and seq.BANK_STATS["tables_reused"] == b2.params["reused_tables"] > 0
+    stats = focus_banks.BANK_STATS
+    assert stats["built"] == 2 and stats["tables_reused"] == b2.params["reused_tables"] > 0

@@ -185,3 +185,24 @@ def test_coc_zero_at_focus_monotone_and_asymmetric(F, n, s):
     # Fig. 5: for the same distance from the focus, the CoC in front is larger than behind.
     d = (U - F) * 0.5
     assert coc_diameter(U - d, U, F, n, film="paper") > coc_diameter(U + d, U, F, n, film="paper")
+
+
+@pytest.mark.parametrize("film", ["fixed-fov", "paper"])
+def test_the_lens_s_signed_coc_and_airy_radius_are_its_unsigned_coc_and_defocus_s(film):
+    """``Lens.signed_coc_radius_px`` is ± ``coc_radius_px`` (negative in front of the focus), increasing with
+    depth; ``Lens.airy_radius_px`` is :func:`defocus`'s Airy radius in px at every depth; a pinhole has 0."""
+    from cinelens.camera import Filmback, Lens
+    from cinelens.optics.diffraction import defocus
+
+    lens, fb = Lens(55.0, 2.8, 600.0), Filmback(36.0, 24.0, 1920, 1280)
+    z = np.array([100.0, 300.0, 600.0, 2000.0, 1e6])
+    s = lens.signed_coc_radius_px(z, fb, film)
+    np.testing.assert_allclose(np.abs(s), lens.coc_radius_px(z, fb, film), rtol=1e-12)
+    assert np.all(np.sign(s) == [-1, -1, 0, 1, 1]) and np.all(np.diff(s) > 0)
+    assert lens.coc_scale_px(fb, film) * (1 / 600.0 - 1 / 2000.0) == s[3]
+    p = defocus(z, 600.0, 55.0, 2.8, wavelength_nm=610.0, film=film)
+    np.testing.assert_array_equal(
+        p["airy_radius_mm"] / fb.pixel_pitch_mm, lens.airy_radius_px(fb, film, 610.0)
+    )
+    assert Lens(55.0, 0.0, 600.0).airy_radius_px(fb, film) == 0.0
+    assert float(lens.defocus(2000.0, film, 610.0)["u"]) == float(p["u"][3])

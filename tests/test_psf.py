@@ -378,7 +378,7 @@ def test_mapped_cache_tables_are_handed_back_and_read_again_unchanged(tmp_path):
     are handed back to the kernel and read again from the file when used: the same values. A tensor that
     is not a mapped file's is left alone."""
     from cinelens._heap import page_out_mapped
-    from cinelens.focus.splat import prepare_tables
+    from cinelens.focus.tables import prepare_tables
 
     build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)
     bank = build_psf_bank(LENS, FILM, 500.0, 600.0, cache_dir=tmp_path)  # read from the cache, mapped

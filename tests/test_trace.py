@@ -17,7 +17,7 @@ from cinelens.trace import Tracer, paper_frame
 from cinelens.trace.paper import paper_texture, rotate, translate
 from cinelens.trace.sampler import adaptive_sample
 from cinelens.trace.shapes import intersect_shape
-from tests.reference.trace import reference_adaptive_sample, reference_intersect
+from tests.reference.trace import inside_shape, reference_adaptive_sample, reference_intersect
 
 
 def _frame(prims, lights=(), size=32, focal=50.0, gate=36.0, shutter=(0.0, 0.0), cam=np.eye(4), **cams):
@@ -539,8 +539,6 @@ def test_embree_mesh_hits_match_a_brute_force_reference():
 )
 def test_hits_lie_on_the_surface(size, origin_dir, aim, kind):
     """Property: a hit point is inside the solid grown by 1e-7 and outside it shrunk by 1e-7."""
-    from cinelens.trace.shapes import inside_shape
-
     u = np.array(origin_dir)
     u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-6 else np.array([0.0, 0.0, 1.0])
     o = 3.0 * size * u  # outside every shape (bounding radius < 1.2 size)

@@ -2,8 +2,9 @@
 
 A :class:`Lens` checks itself once, when it is made (:func:`cinelens.optics.thin_lens.check_lens`);
 the quantities it derives — the film distance, the frame's magnification, the circle of confusion
-— trust it. They are the one definition of each that the PSF bank, the overscan estimate, the
-focus processor's breathing and the filters use.
+(unsigned and signed), the diffraction mapping and the Airy radius — trust it. They are the one
+definition of each that the PSF bank, the overscan estimate, the focus processor's breathing, the
+flat-image input and the filters use.
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from cinelens.camera.filmback import Filmback
+from cinelens.optics import diffraction
 from cinelens.optics.aperture import ApertureShape
+from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 from cinelens.optics.thin_lens import Film, check_lens, coc_radius_on_film, film_distance
 
 __all__ = ["ApertureShape", "Lens"]
@@ -89,3 +92,59 @@ class Lens:
     def coc_radius_px(self, depth_mm, filmback: Filmback, film: Film):
         """:meth:`coc_radius_mm` in pixels of ``filmback`` (its mean pixel pitch)."""
         return filmback.mm_to_px(self.coc_radius_mm(depth_mm, film))
+
+    def coc_scale_px(self, filmback: Filmback, film: Film) -> float:
+        """K = (d / 2) D / p, px·mm: the signed CoC radius is ``K (1/U - 1/z)`` px (eq. (8) / 2).
+
+        d the aperture diameter, D the film distance (:meth:`film_distance_mm`), p the mean pixel
+        pitch of ``filmback``; 0 for a pinhole.
+        """
+        return self.aperture_diameter_mm / 2.0 * self.film_distance_mm(film) / filmback.pixel_pitch_mm
+
+    def signed_coc_radius_px(self, depth_mm, filmback: Filmback, film: Film):
+        """Signed CoC radius ``K (1/U - 1/z)``, px: eq. (8) / 2 without the absolute value.
+
+        Negative in front of the focus distance U, positive behind it, increasing with depth;
+        K is :meth:`coc_scale_px`. Its magnitude is :meth:`coc_radius_px` up to the rounding of a
+        different order of the same operations.
+
+        Parameters
+        ----------
+        depth_mm : float, numpy array or torch tensor
+            Object distances z along the optical axis, mm (> F).
+        filmback, film : the raster (its mean pixel pitch) and the film convention.
+
+        Returns
+        -------
+        Same kind and shape as ``depth_mm``, px.
+        """
+        return self.coc_scale_px(filmback, film) * (1.0 / self.focus_distance_mm - 1.0 / depth_mm)
+
+    def defocus(self, depth_mm, film: Film, wavelength_nm=DEFAULT_WAVELENGTH_NM) -> dict:
+        """This lens's :func:`cinelens.optics.diffraction.defocus` at ``depth_mm`` (eqs. (15)-(18)).
+
+        Lommel's u, v per mm of film radius, the CoC and Airy radii, mm; float64 arrays broadcast
+        over ``depth_mm`` and ``wavelength_nm`` (nm). Not for a pinhole (n = 0: :class:`LensError`).
+        """
+        return diffraction.defocus(
+            depth_mm,
+            self.focus_distance_mm,
+            self.focal_length_mm,
+            self.f_number,
+            wavelength_nm=wavelength_nm,
+            film=film,
+        )
+
+    def airy_radius_px(self, filmback: Filmback, film: Film, wavelength_nm=DEFAULT_WAVELENGTH_NM) -> float:
+        """Radius of the Airy pattern's first dark ring on the film, px (eqs. (16), (18), (19)).
+
+        ``AIRY_FIRST_ZERO / v_per_mm`` (:func:`cinelens.optics.diffraction.airy_radius_on_film`) in
+        pixels of ``filmback`` (its mean pitch), for one wavelength (nm); the same at every depth. 0 for
+        a pinhole (its tables are single pixels).
+        """
+        if self.is_pinhole:
+            return 0.0
+        airy_mm = diffraction.airy_radius_on_film(
+            self.focal_length_mm, self.f_number, self.film_distance_mm(film), wavelength_nm
+        )
+        return float(filmback.mm_to_px(float(airy_mm)))

@@ -17,7 +17,7 @@ import typer
 from cinelens import farm
 from cinelens.cli._common import given_options, print_result
 from cinelens.cli.app import failure_line
-from cinelens.cli.render import FramesFailed, _check_output_folder, _with_progress
+from cinelens.cli.render import FramesFailed, check_output_folder, with_progress
 from cinelens.errors import OptionError
 
 
@@ -55,7 +55,7 @@ def run_sequence(
         raise OptionError("--workers", workers, "a number of worker processes >= 0")
     frames = _frame_numbers(frames_text) if frames_text is not None else None
     out_dir = Path(out_pattern.head).parent
-    _check_output_folder(out_dir, "-o/--output")
+    check_output_folder(out_dir, "-o/--output")
     plan = plan_sequence(in_pattern, out_pattern, job, frames, resume=resume, overwrite=overwrite)
     address = farm.scheduler_address(scheduler)
     patterns = (in_pattern.text, out_pattern.text)
@@ -84,7 +84,7 @@ def run_sequence(
             on_result=report,
         )
     else:
-        _with_progress(focus_frame, plan.todo, patterns, job, plan.key, address, workers, report)
+        with_progress(focus_frame, plan.todo, patterns, job, plan.key, address, workers, report)
     seconds = time.perf_counter() - t0
     done = sorted((r for r in results if r.status == "done"), key=lambda r: r.frame)
     failed = sorted(r.frame for r in results if r.status == "failed")

@@ -146,7 +146,7 @@ def render(
         aperture_sectors=aperture_sectors,
     )
     todo, skipped, key = plan_frames(shot, options, frames, resume=resume, overwrite=overwrite)
-    _check_output_folder(out_dir, "--output" if output else "the output folder")
+    check_output_folder(out_dir, "--output" if output else "the output folder")
     address = farm.scheduler_address(scheduler)
     results, t0 = [], time.perf_counter()
 
@@ -171,7 +171,7 @@ def render(
             render_frame, todo, shot, options, key, scheduler=address, workers=workers, on_result=report
         )
     else:
-        _with_progress(render_frame, todo, shot, options, key, address, workers, report)
+        with_progress(render_frame, todo, shot, options, key, address, workers, report)
     summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
     if as_json:
         data = summary.as_json()
@@ -202,7 +202,8 @@ def render(
         )
 
 
-def _with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
+def with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
+    """Run ``fn`` over the frames ``todo`` with a progress bar on the terminal, each result to ``report``."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -263,7 +264,7 @@ def _print_summary(summary, skipped) -> None:
         console.print(f"preview:       {summary.preview}")
 
 
-def _check_output_folder(folder: Path, where: str) -> None:
+def check_output_folder(folder: Path, where: str) -> None:
     """Create the output folder now, so that an unusable one is one line before any frame renders."""
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,8 @@
 """The kernel cache: built kernels kept in memory, and on disk when a cache folder is given.
 
 Keys are hashes of every parameter that shapes a kernel (:mod:`cinelens.filters.kernels`); a disk
-entry is written through the one atomic writer, so an interrupted write never leaves a broken entry.
+entry ``<key>.npy`` is stored through :mod:`cinelens.cache` (written atomically, so an interrupted write
+never leaves a broken entry), in ``$CINELENS_CACHE_DIR`` unless a folder is given.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cinelens.image.atomic import atomic_path
+from cinelens.cache import env_cache_dir, read_array, write_array
 
 
 class KernelCache:
@@ -38,8 +39,9 @@ class KernelCache:
 
     @property
     def directory(self) -> Path | None:
-        d = self._directory if self._directory is not None else os.environ.get("CINELENS_CACHE_DIR")
-        return Path(d) if d else None
+        if self._directory is not None:
+            return Path(self._directory) if self._directory else None
+        return env_cache_dir()
 
     @staticmethod
     def key(kind: str, params: dict) -> str:
@@ -52,15 +54,11 @@ class KernelCache:
             self.hits += 1
             return self._mem[key]
         d = self.directory
-        if d is not None and (d / f"{key}.npy").is_file():
-            try:
-                arr = np.load(d / f"{key}.npy")
-            except (OSError, ValueError):
-                arr = None
-            if arr is not None:
-                self.hits += 1
-                self._remember(key, arr)
-                return arr
+        arr = read_array(d / f"{key}.npy") if d is not None else None
+        if arr is not None:
+            self.hits += 1
+            self._remember(key, arr)
+            return arr
         self.misses += 1
         return None
 
@@ -72,8 +70,7 @@ class KernelCache:
         self._remember(key, arr)
         d = self.directory
         if d is not None:
-            with atomic_path(d / f"{key}.npy") as tmp:
-                np.save(tmp, arr)
+            write_array(d / f"{key}.npy", arr)
 
     def _remember(self, key: str, arr: np.ndarray) -> None:
         self._mem[key] = arr

@@ -35,11 +35,11 @@ from cinelens.optics.aperture import (
     MAX_FFT_SIZE,
     MAX_OVERSAMPLE,
     MIN_PUPIL_SAMPLES,
-    _oversample,
-    _shape,
+    as_aperture_shape,
     boundary_radius,
     equal_area_scale,
     fraunhofer_psf,
+    oversample_factor,
     pupil_mask,
 )
 from cinelens.optics.lommel import AIRY_FIRST_ZERO
@@ -210,7 +210,7 @@ def _psf_plan(size: int, scale_px: float) -> tuple[int, int, float, int] | None:
     a grid of ``grid = o · scale_px`` pupil units in ``nfft`` samples. ``None`` where it takes one of
     its special paths (a one-pixel kernel, a truncated centre), which are then left to it.
     """
-    o = _oversample(scale_px)
+    o = oversample_factor(scale_px)
     if o > MAX_OVERSAMPLE or size * o > MAX_FFT_SIZE:
         return None
     n = size * o
@@ -303,7 +303,7 @@ def _build_diffraction(aperture, size: int, scale_px: float, band_nm, device, pr
     wl = band_wavelengths(band_nm)
     w = spectral_weights(wl)
     inner = subpixel_extent(size, scale_px, band_nm)
-    grids = _PolarGrids(_shape(aperture), device)
+    grids = _PolarGrids(as_aperture_shape(aperture), device)
     acc = torch.zeros(3, inner, inner, dtype=torch.float64, device=device)
     for i, lam in enumerate(wl):  # one transform per wavelength (21 by default), not a per-pixel loop
         psf = _fraunhofer_fast(grids, inner, scale_px * lam / DEFAULT_WAVELENGTH_NM)

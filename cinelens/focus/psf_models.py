@@ -206,14 +206,13 @@ def radial_tables(
         specs[i] = _widened(model, specs[i], energy_tol, radial_step_px)
     caps = {i: _tail_cap(specs[i], max_radius_px) for i in live}
     supports = [min(model.support_radius_px(specs[i], energy_tol), caps[i]) for i in live]
-    edges = _radial_edges([specs[i] for i in live], energy_tol, radial_step_px, supports)
+    edges = _radial_edges([specs[i] for i in live], radial_step_px, supports)
     weights: dict = {}
     # the weight matrices are shared by all specs: built once per offset for the widest support
     half_all = int(math.ceil(min(edges[-1], max(caps.values()))))
     for start in range(0, len(live), chunk):  # bounded memory for long or spectral banks
         part = live[start : start + chunk]
         tabs, radii, left = _radial_chunk(
-            model,
             [specs[i] for i in part],
             offsets,
             edges,
@@ -244,7 +243,10 @@ def _tail_cap(spec, max_radius_px: float) -> float:
     return max(float(max_radius_px), spec.coc_radius_px + 12.0 * AIRY_FIRST_ZERO / spec.v_per_px + 2.0)
 
 
-def _radial_chunk(model, specs, offsets, edges, energy_tol, caps, weights, half_all):
+def _radial_chunk(specs, offsets, edges, energy_tol, caps, weights, half_all):
+    """The (G, G, S, S) tables of one chunk of specs on the shared annulus ``edges`` (px), each cut at the
+    first edge leaving out less than ``energy_tol`` (at most its cap, px): ``(tables, radii_px, left_out)``.
+    ``weights`` caches the annulus-to-pixel matrices per (half side, offset) across chunks."""
     n = len(specs)
     m_count = edges.size - 1
     # energy of every annulus of every spec (one vectorised call)
@@ -286,7 +288,7 @@ def _radial_chunk(model, specs, offsets, edges, energy_tol, caps, weights, half_
     return tabs, radii, left
 
 
-def _radial_edges(specs, energy_tol, step, supports) -> np.ndarray:
+def _radial_edges(specs, step, supports) -> np.ndarray:
     """Annulus edges shared by a group of specs, px: fine near the centre and across every CoC,
     geometrically coarser in the faint outer tail."""
     step = float(step)

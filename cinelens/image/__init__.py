@@ -3,14 +3,13 @@
 from cinelens.image.atomic import atomic_path, write_text_atomic
 from cinelens.image.io import (
     ExrImage,
-    decode_srgb,
-    encode_srgb,
     read_exr,
     read_texture,
     to_display,
     write_exr,
     write_png,
 )
+from cinelens.image.srgb import decode_srgb, encode_srgb
 
 __all__ = [
     "ExrImage",

@@ -33,7 +33,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from cinelens.image.atomic import write_deep_atomic
-from cinelens.image.io import PREMULTIPLIED, _set_metadata
+from cinelens.image.io import PREMULTIPLIED, set_metadata
 
 #: The deep output's channels, in file order.
 DEEP_OUT_CHANNELS = ("R", "G", "B", "A", "Z", "ZBack")
@@ -84,7 +84,7 @@ def write_deep_layers(
         "max_samples_per_pixel": int(counts.max()) if counts.size else 0,
         "empty_pixels": int((counts == 0).sum()),
     }
-    _set_metadata(spec, meta)
+    set_metadata(spec, meta)
 
     dd = oiio.DeepData()
     dd.init(spec)

@@ -27,10 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from cinelens.errors import SampleError
+from cinelens.image.depth_units import DEPTH_UNITS_MM
 from cinelens.image.io import ExrPart
-
-#: Millimetres per depth unit name (``--depth-units`` and ``cinelens:depth_units``).
-DEPTH_UNITS_MM: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4, "ft": 304.8}
 
 #: Names of colour layers, most wanted first ("" is plain ``R,G,B``); ``*.Combined`` is Blender's.
 _COLOUR_LAYERS = ("", "rgba", "rgb", "C", "Ci", "beauty", "Beauty", "color", "Combined")

@@ -41,9 +41,6 @@ from cinelens.camera.camera import Camera
 #: Rec.709 / sRGB primaries and the D65 white point, CIE 1931 xy (ITU-R BT.709-6, IEC 61966-2-1).
 REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 
-#: Scene-unit names for the metadata (``depth_units``), by millimetres per unit.
-UNIT_NAMES = {1.0: "mm", 10.0: "cm", 1000.0: "m", 25.4: "in", 304.8: "ft"}
-
 
 class ExrAttribute(NamedTuple):
     """A header attribute written under its own name with an OpenImageIO type (``"matrix"``,
@@ -51,14 +48,6 @@ class ExrAttribute(NamedTuple):
 
     type: str
     value: Any
-
-
-def unit_name(mm_per_unit: float) -> str:
-    """``"cm"`` for 10 mm per unit; ``"<n> mm"`` for a unit without a common name."""
-    for mm, name in UNIT_NAMES.items():
-        if abs(mm_per_unit - mm) <= 1e-9 * mm:
-            return name
-    return f"{mm_per_unit:g} mm"
 
 
 def frames_per_second(fps: float) -> tuple[int, int]:

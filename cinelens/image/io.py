@@ -30,6 +30,7 @@ from cinelens.budget import check_extent, check_memory
 from cinelens.errors import ImageIOError, ImageReadError
 from cinelens.image.atomic import NOT_UTF8, atomic_path, oiio_error, oiio_write
 from cinelens.image.exr_header import ExrAttribute, carried_attribute
+from cinelens.image.srgb import decode_srgb, encode_srgb
 from cinelens.native_stderr import quiet_stderr
 
 #: Metadata keys are stored as ``cinelens:<key>``; dicts and lists as JSON strings.
@@ -172,7 +173,7 @@ def write_exr(
     if "Z" in names:
         spec.z_channel = names.index("Z")
     spec.attribute("compression", compression)
-    _set_metadata(spec, meta)
+    set_metadata(spec, meta)
     with atomic_path(path) as tmp:
         oiio_write(path, tmp, spec, lambda out: out.write_image(data), "writing the pixels")
     return Path(path)
@@ -220,25 +221,13 @@ def read_exr(path: str | os.PathLike) -> ExrImage:
             data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
             if data is None:
                 raise ImageReadError(f"{p}: cannot read pixels: {oiio_error(inp)}")
-            meta = _get_metadata(spec)
+            meta = get_metadata(spec)
             names = tuple(spec.channelnames)
             height, width, nchannels = spec.height, spec.width, spec.nchannels
     finally:
         inp.close()
     data = np.asarray(data, dtype=np.float32).reshape(height, width, nchannels)
     return ExrImage(data, names, meta)
-
-
-def encode_srgb(linear: np.ndarray) -> np.ndarray:
-    """Linear Rec.709 -> sRGB-encoded display values in [0, 1] (IEC 61966-2-1 transfer)."""
-    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
-def decode_srgb(encoded: np.ndarray) -> np.ndarray:
-    """sRGB-encoded values -> linear (IEC 61966-2-1 transfer)."""
-    x = np.asarray(encoded, dtype=np.float64)
-    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
 
 
 #: Rows of a preview encoded at a time (its float64 temporaries: a 4K frame's whole would be ~1 GB).
@@ -317,7 +306,8 @@ def _check_size(path: str, spec) -> None:
     check_memory(path, "its pixels", 3.0 * 4 * spec.width * spec.height * max(spec.nchannels, 1))
 
 
-def _set_metadata(spec, metadata: dict[str, Any]) -> None:
+def set_metadata(spec, metadata: dict[str, Any]) -> None:
+    """Put ``metadata`` on an OpenImageIO ``spec``: a key without a namespace under :data:`META_PREFIX`."""
     for key, value in metadata.items():
         name = key if ":" in key else META_PREFIX + key
         if isinstance(value, ExrAttribute):  # a standard attribute: its own name and type
@@ -342,7 +332,8 @@ def _json_default(o):
     return str(o)
 
 
-def _get_metadata(spec) -> dict[str, Any]:
+def get_metadata(spec) -> dict[str, Any]:
+    """The metadata :func:`set_metadata` put on an OpenImageIO ``spec`` (and the file's other attributes)."""
     meta: dict[str, Any] = {}
     for attr in spec.extra_attribs:
         if not attr.name.startswith(META_PREFIX):
@@ -403,7 +394,7 @@ def read_exr_parts(path: str | os.PathLike) -> list[ExrPart]:
                 if data is None:
                     raise ImageReadError(f"{label}: cannot read pixels: {oiio_error(inp)}")
                 pixels = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-                meta = _get_metadata(spec)
+                meta = get_metadata(spec)
                 meta.update(_header_hints(spec))
                 parts.append(ExrPart(k, name, ExrImage(pixels, tuple(spec.channelnames), meta)))
                 k += 1

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from cinelens.image import cryptomatte
-from cinelens.image.exr_header import standard_attributes, string_attributes, unit_name
+from cinelens.image.depth_units import unit_name
+from cinelens.image.exr_header import standard_attributes, string_attributes
 
 #: Layer keys of :func:`frame_layers`, in file order (a key with commas names a layer's channels).
 BEAUTY = "R,G,B"

@@ -85,7 +85,8 @@ class ApertureShape:
         return self.blades == 0 or self.curvature >= 1.0
 
 
-def _shape(aperture: ApertureShape | int | None) -> ApertureShape:
+def as_aperture_shape(aperture: ApertureShape | int | None) -> ApertureShape:
+    """``aperture`` as an :class:`ApertureShape`: None the round pupil, an int that many straight blades."""
     if aperture is None:
         return ApertureShape()
     if isinstance(aperture, ApertureShape):
@@ -134,7 +135,7 @@ def equal_area_scale(aperture: ApertureShape | int | None) -> float:
     ``½ ∮ r(θ)² dθ`` is integrated numerically (the midpoint rule on 4096 samples per blade is exact to
     far below float precision for these smooth periodic pieces).
     """
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     if shape.is_circular:
         return 1.0
     n = shape.blades
@@ -153,7 +154,7 @@ def boundary_radius(theta, aperture: ApertureShape | int | None):
     The shape has the area of the unit circle (see the module notes). Works on numpy arrays and torch
     tensors (any device).
     """
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     return _raw_radius(theta, shape) * equal_area_scale(shape)
 
 
@@ -164,7 +165,7 @@ def aperture_vertices(aperture: ApertureShape | int | None, *, circle_segments: 
     (:data:`CURVED_SEGMENTS_PER_BLADE` segments per blade, ``circle_segments`` for the circle). The
     polygonised outline is scaled to the equal area exactly (so its area is ``π``).
     """
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     if shape.is_circular:
         th = np.arange(circle_segments) * (2.0 * math.pi / circle_segments)
         r = np.ones_like(th)
@@ -209,7 +210,7 @@ def pupil_mask(
         distance to the boundary divided by the spacing) so the edge carries no staircase. Row index is
         image ``-y`` (raster order), column index ``+x``.
     """
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     c = torch.arange(size, device=device, dtype=torch.float64) - size // 2
     y = (-c * spacing)[:, None].expand(size, size)
     x = (c * spacing)[None, :].expand(size, size)
@@ -259,7 +260,7 @@ def coc_kernel(
     """
     if not (math.isfinite(radius_px) and radius_px >= 0):
         raise OptionError("radius_px", radius_px, "a finite number >= 0")
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     rmax = radius_px * (equal_area_scale(shape) if not shape.is_circular else 1.0)
     if size is None:
         half = int(math.ceil(rmax + max(abs(offset[0]), abs(offset[1])) + 0.75))
@@ -297,7 +298,10 @@ def pattern_scale_px(wavelength_nm: float, f_number: float, pixel_pitch_mm: floa
     return 2.0 * wavelength_nm * 1e-6 * f_number / pixel_pitch_mm
 
 
-def _oversample(scale_px: float) -> int:
+def oversample_factor(scale_px: float) -> int:
+    """The odd count of sub-samples per pixel side for a shape drawn at ``scale_px`` px per unit: enough for
+    :data:`MIN_PUPIL_GRID` sub-samples per unit, ``MAX_OVERSAMPLE + 2`` where no count up to
+    :data:`MAX_OVERSAMPLE` is."""
     if not scale_px * MAX_OVERSAMPLE >= MIN_PUPIL_GRID:  # finer than any sub-sampling (no 1/scale: it
         return MAX_OVERSAMPLE + 2  # overflows for a denormal scale)
     o = max(1, math.ceil(MIN_PUPIL_GRID / scale_px))
@@ -342,7 +346,7 @@ def fraunhofer_psf(
         raise OptionError("size", size, "an odd number of pixels >= 1")
     if not (math.isfinite(scale_px) and scale_px > 0):
         raise OptionError("scale_px", scale_px, "a finite number > 0")
-    o = _oversample(scale_px)
+    o = oversample_factor(scale_px)
     if o > MAX_OVERSAMPLE:
         # The whole pattern is finer than 1/25 px: all but ~0.2 scale_px of its energy (the blade spikes'
         # 1/ν tail beyond one pixel) lies in the centre pixel.
@@ -384,7 +388,7 @@ def spike_angles_deg(aperture: ApertureShape | int | None) -> np.ndarray:
     Each straight edge throws a spike along its normal, both ways: ``n`` distinct directions for even
     ``n`` (opposite edges are parallel, their spikes coincide), ``2n`` for odd ``n``. Empty for a circle.
     """
-    shape = _shape(aperture)
+    shape = as_aperture_shape(aperture)
     if shape.is_circular:
         return np.zeros(0)
     n = shape.blades

@@ -46,6 +46,7 @@ from cinelens.optics.thin_lens import (
     Film,
     coc_radius_on_film,
     film_distance,
+    image_distance,
     require_beyond_focal,
     require_positive,
 )
@@ -55,12 +56,14 @@ __all__ = [
     "TOTAL_ENERGY",
     "airy_intensity",
     "axial_intensity",
+    "airy_radius_on_film",
     "chromatic_channels",
     "defocus",
     "encircled_energy",
     "encircled_energy_airy",
     "lommel_intensity",
     "radial_profile",
+    "v_per_mm",
     "wavenumber",
 ]
 
@@ -111,17 +114,36 @@ def defocus(
     require_beyond_focal("focus distance", U, F)
     k = wavenumber(wavelength_nm)
     a = F / n / 2.0
-    V_U = F * U / (U - F)  # eq. (1)
-    V_P = F * P / (P - F)
+    V_U = film_distance(U, F, "paper")  # eq. (1)
+    V_P = image_distance(P, F)  # eq. (1)
     u = k * a * a * np.abs(1.0 / P - 1.0 / U)  # eqs. (15)/(17), Fresnel form
-    v_per_mm = k * a / film_dist  # eqs. (16)/(18)
+    v = v_per_mm(F, n, film_dist, wavelength_nm)
     return {
         "z_mm": V_P - V_U,
         "u": u,
-        "v_per_mm": v_per_mm,
+        "v_per_mm": v,
         "coc_radius_mm": coc_radius_on_film(P, U, 2.0 * a, film_dist),
-        "airy_radius_mm": AIRY_FIRST_ZERO / v_per_mm,
+        "airy_radius_mm": AIRY_FIRST_ZERO / v,
     }
+
+
+def v_per_mm(focal_length, f_number, film_distance_mm, wavelength_nm=DEFAULT_WAVELENGTH_NM):
+    """Lommel's v per millimetre of radius on a film ``film_distance_mm`` behind the lens, 1/mm.
+
+    ``v = k a r / D`` (eqs. (16), (18), with the film at D; module notes): ``k a / D`` with
+    k = 2π / λ (:func:`wavenumber`) and a = d / 2 = F / (2 n). It does not depend on the depth.
+    """
+    a = focal_length / f_number / 2.0
+    return wavenumber(wavelength_nm) * a / film_distance_mm  # eqs. (16)/(18)
+
+
+def airy_radius_on_film(focal_length, f_number, film_distance_mm, wavelength_nm=DEFAULT_WAVELENGTH_NM):
+    """Radius of the Airy pattern's first dark ring on a film ``film_distance_mm`` behind the lens, mm.
+
+    ``AIRY_FIRST_ZERO / v_per_mm`` (eqs. (16), (18), (19): the first zero of J1 at v = 3.8317);
+    :func:`defocus`'s ``airy_radius_mm``, without a depth.
+    """
+    return AIRY_FIRST_ZERO / v_per_mm(focal_length, f_number, film_distance_mm, wavelength_nm)
 
 
 def radial_profile(

@@ -52,7 +52,7 @@ import torch
 from cinelens.errors import ImageReadError, SampleError
 from cinelens.image.atomic import oiio_error
 from cinelens.image.exr_channels import ChannelChoice, detect_channels, find_channel
-from cinelens.image.io import ExrImage, ExrPart, _get_metadata, open_image, reading
+from cinelens.image.io import ExrImage, ExrPart, get_metadata, open_image, reading
 from cinelens.samples.buffer import SampleBuffer
 
 #: Channels only cinelens's samples deep EXR has (:mod:`cinelens.samples.deepexr`).
@@ -141,7 +141,7 @@ def _layout(dd, npix: int):
     return counts, pix, np.arange(int(counts.sum()), dtype=np.int64) - first[pix]
 
 
-def _where(p: str, pix: np.ndarray, bad: np.ndarray, width: int, x0: int, y0: int) -> str:
+def _where(pix: np.ndarray, bad: np.ndarray, width: int, x0: int, y0: int) -> str:
     """``N of M samples ... (first: pixel x=.., y=..)`` for an error message."""
     i = int(np.flatnonzero(bad)[0])
     x, y = int(pix[i] % width) + x0, int(pix[i] // width) + y0
@@ -182,7 +182,7 @@ def read_deep_image(
             if not spec.deep:
                 raise ImageReadError(f"{p}: not a deep image")
             chans = tuple(spec.channelnames)
-            meta = _get_metadata(spec)
+            meta = get_metadata(spec)
             x0, y0 = spec.x - spec.full_x, spec.y - spec.full_y
             dw, dh = spec.width, spec.height
             width, height = spec.full_width, spec.full_height
@@ -216,9 +216,9 @@ def read_deep_image(
     back = col.get("ZBack", z)
     for name, v in ((zname, z), (zb, back)):
         if np.isnan(v).any():
-            raise SampleError(f"{p}: NaN depths in {name!r}: {_where(p, pix, np.isnan(v), dw, x0, y0)}")
+            raise SampleError(f"{p}: NaN depths in {name!r}: {_where(pix, np.isnan(v), dw, x0, y0)}")
     if (z <= 0).any():
-        raise SampleError(f"{p}: non-positive depths in {zname!r}: {_where(p, pix, z <= 0, dw, x0, y0)}")
+        raise SampleError(f"{p}: non-positive depths in {zname!r}: {_where(pix, z <= 0, dw, x0, y0)}")
     back = np.maximum(back, z)  # ZBack < Z is a point sample at Z
     # Pixels whose samples overlap once sorted by (Z, ZBack): a volume reaching past the next one's front,
     # or coincident samples. (If any pair overlaps, some consecutive pair does.)
@@ -252,13 +252,13 @@ def read_deep_image(
     for k, v in vals.items():
         bad = ~np.isfinite(v)
         if bad.any():
-            raise SampleError(f"{p}: NaN or infinite values in {cc[k]!r}: {_where(p, pix, bad, dw, x0, y0)}")
+            raise SampleError(f"{p}: NaN or infinite values in {cc[k]!r}: {_where(pix, bad, dw, x0, y0)}")
     a = vals["A"]
     bad = (a < -ALPHA_TOLERANCE) | (a > 1 + ALPHA_TOLERANCE)
     if bad.any():
         what = "negative" if (a < -ALPHA_TOLERANCE).any() else "greater than 1"
         raise SampleError(
-            f"{p}: opacities {what} in {cc['A']!r} (expected 0..1): {_where(p, pix, bad, dw, x0, y0)}"
+            f"{p}: opacities {what} in {cc['A']!r} (expected 0..1): {_where(pix, bad, dw, x0, y0)}"
         )
     order = np.lexsort((back, z, pix))  # front to back in each pixel (untidy files need not be sorted)
     rgbv = np.stack([vals["R"], vals["G"], vals["B"]], -1)[order].astype(np.float32)

@@ -23,11 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-
-def srgb_encode_torch(x: torch.Tensor) -> torch.Tensor:
-    """Linear -> sRGB-encoded in [0, 1] (IEC 61966-2-1), torch, any device."""
-    x = x.clamp(0.0, 1.0)
-    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.clamp_min(1e-12).pow(1 / 2.4) - 0.055)
+from cinelens.image.srgb import encode_srgb
 
 
 @dataclass
@@ -168,7 +164,7 @@ def adaptive_sample(
     for _level in range(int(levels)):
         if sq_x.numel() == 0:
             break
-        disp = srgb_encode_torch(values["rgb"].to(torch.float32))
+        disp = encode_srgb(values["rgb"].to(torch.float32))
         cv = _corner_values(keys, stride, disp, sq_x, sq_y, sq_s)
         mean = cv.mean(1, keepdim=True)
         split = ((cv - mean).abs() > thr).flatten(1).any(1)

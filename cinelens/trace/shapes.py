@@ -376,31 +376,3 @@ def intersect_shape(
             o, d, float(params.get("radius", 0.5)), float(params.get("height", 1.0)), axis, t_min
         )
     raise ValueError(f"not an analytic shape: {kind!r}")
-
-
-# ---------------------------------------------------------------------------------------------
-# Reference twin (tests only): march along each ray through an inside/outside test, bisect.
-# ---------------------------------------------------------------------------------------------
-
-
-def inside_shape(kind: str, params: dict, p: np.ndarray) -> np.ndarray:
-    """Plain float64 inside test of the closed solid, ``p`` (..., 3) object units."""
-    axis = str(params.get("axis", "Z")).upper()
-    q = p[..., list(_PERM[axis])]
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
-    if kind == "sphere":
-        r = float(params.get("radius", 1.0))
-        return (p**2).sum(-1) <= r * r
-    if kind == "cube":
-        return np.all(np.abs(p) <= 0.5 * float(params.get("size", 2.0)), axis=-1)
-    r = float(params.get("radius", 1.0 if kind != "capsule" else 0.5))
-    hh = 0.5 * float(params.get("height", 2.0 if kind != "capsule" else 1.0))
-    if kind == "cylinder":
-        return (x * x + y * y <= r * r) & (np.abs(z) <= hh)
-    if kind == "cone":
-        rho = r * (hh - z) / (2 * hh)
-        return (x * x + y * y <= rho * rho) & (np.abs(z) <= hh)
-    if kind == "capsule":
-        zc = np.clip(z, -hh, hh)
-        return x * x + y * y + (z - zc) ** 2 <= r * r
-    raise ValueError(kind)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cinelens.optics.aperture import ApertureShape, _oversample, aperture_vertices
+from cinelens.optics.aperture import ApertureShape, aperture_vertices, oversample_factor
 
 
 def coc_kernel_reference(
@@ -80,7 +80,7 @@ def fraunhofer_psf_reference(
     pixel squares. It is the continuous pattern, so it differs from the FFT path only by the pupil's
     sampling and by the FFT folding the tail beyond the kernel back in (normalised over the kernel here).
     """
-    o = _oversample(scale_px) if oversample is None else int(oversample)
+    o = oversample_factor(scale_px) if oversample is None else int(oversample)
     n = size * o
     c = (np.arange(n) - n // 2) / (o * scale_px)  # normalised pupil frequency per sub-sample
     qx = c[None, :]

@@ -1,0 +1,157 @@
+"""The disk caches' storage: where they live, entries read memory-mapped, entries written atomically.
+
+Two caches keep built numbers between runs, both keyed by a hash of every parameter of the build (the
+keys are their owners' business):
+
+* the PSF banks (:func:`cinelens.focus.build_psf_bank`): one entry ``psf-<key>.pt`` per bank, a
+  ``torch.save`` dict of tensors read back memory-mapped, beside a small JSON sidecar
+  ``psf-<key>.<family>.json`` through which a nearly equal lens finds the bank without reading it
+  (:class:`EntryFolder`); in :func:`default_cache_dir`;
+* the filter kernels (:class:`cinelens.filters.kernel_cache.KernelCache`): one ``<key>.npy`` per kernel
+  (:func:`read_array`, :func:`write_array`), in ``$CINELENS_CACHE_DIR`` only (:func:`env_cache_dir`).
+
+Every write goes through :func:`cinelens.image.atomic.atomic_path`: an interrupted write never leaves a
+broken entry under its final name, and an entry that is in use (mapped) is replaced, never rewritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cinelens._heap import note_mapped
+from cinelens.errors import ImageIOError
+from cinelens.image.atomic import atomic_path
+
+#: The environment variable naming the cache folder (both caches).
+CACHE_DIR_ENV = "CINELENS_CACHE_DIR"
+#: The PSF cache's entries are ``<PSF_PREFIX>-<key>.pt``.
+PSF_PREFIX = "psf"
+#: A write that fails with one of these only costs the next build its time: a read-only or full folder
+#: (``torch.save`` raises RuntimeError when the disk fills; :func:`atomic_path` removes the partial file).
+_WRITE_FAILURES = (OSError, ImageIOError, RuntimeError)
+
+
+def env_cache_dir() -> Path | None:
+    """``$CINELENS_CACHE_DIR`` as a path, or None when it is unset or empty."""
+    env = os.environ.get(CACHE_DIR_ENV)
+    return Path(env) if env else None
+
+
+def default_cache_dir() -> Path:
+    """The PSF cache's folder: $CINELENS_CACHE_DIR, else $XDG_CACHE_HOME/cinelens/psf, else
+    ~/.cache/cinelens/psf."""
+    env = env_cache_dir()
+    if env is not None:
+        return env
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "cinelens" / "psf"
+
+
+def read_tensors(path: str | os.PathLike) -> dict:
+    """A ``torch.save`` entry (a dict of tensors), memory-mapped: a table's pages are read when it is first
+    used (a frame uses a few dozen of a 4K bank's hundreds of tables). The ``tables`` among them are noted
+    as mapped (:func:`cinelens._heap.note_mapped`), so that their pages can be handed back once read.
+
+    Raises whatever :func:`torch.load` raises for a missing or damaged file (the caller rebuilds).
+    """
+    data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    note_mapped(data.get("tables", []))
+    return data
+
+
+def write_tensors(path: str | os.PathLike, data: dict) -> bool:
+    """``data`` (a dict of tensors and lists of tensors) to ``path`` atomically; whether it was written
+    (a folder that cannot take it is not an error)."""
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(data, tmp)
+    except _WRITE_FAILURES:
+        return False
+    return True
+
+
+def write_json(path: str | os.PathLike, obj) -> bool:
+    """``obj`` as JSON to ``path`` atomically; whether it was written."""
+    try:
+        text = json.dumps(obj)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(text)
+    except _WRITE_FAILURES:
+        return False
+    return True
+
+
+def read_array(path: str | os.PathLike) -> np.ndarray | None:
+    """A ``.npy`` entry, or None when it is missing or damaged."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        return np.load(p)
+    except (OSError, ValueError):
+        return None
+
+
+def write_array(path: str | os.PathLike, arr: np.ndarray) -> None:
+    """``arr`` to ``path`` (``.npy``) atomically.
+
+    Raises
+    ------
+    ImageIOError
+        ``<path>: cannot write: <reason>``; nothing is left under ``path``.
+    """
+    with atomic_path(path) as tmp:
+        np.save(tmp, arr)
+
+
+class EntryFolder:
+    """A folder of entries ``<prefix>-<key>.pt`` and their sidecars ``<prefix>-<key>.<tag>.json``.
+
+    Parameters
+    ----------
+    folder : path-like or None
+        The folder (default :func:`default_cache_dir`); made on the first write.
+    prefix : str
+        The entries' name prefix (:data:`PSF_PREFIX`).
+    """
+
+    def __init__(self, folder: str | os.PathLike | None = None, prefix: str = PSF_PREFIX):
+        self.folder = Path(folder) if folder is not None else default_cache_dir()
+        self.prefix = prefix
+
+    def entry(self, key: str) -> Path:
+        """The path of entry ``key``."""
+        return self.folder / f"{self.prefix}-{key}.pt"
+
+    def has(self, key: str) -> bool:
+        return self.entry(key).exists()
+
+    def read(self, key: str) -> dict:
+        """Entry ``key``, memory-mapped (:func:`read_tensors`)."""
+        return read_tensors(self.entry(key))
+
+    def write(self, key: str, data: dict) -> bool:
+        """Entry ``key``, atomically; whether it was written (:func:`write_tensors`)."""
+        return write_tensors(self.entry(key), data)
+
+    def write_sidecar(self, key: str, tag: str, obj) -> bool:
+        """The sidecar ``<prefix>-<key>.<tag>.json`` of entry ``key``; whether it was written."""
+        return write_json(self.folder / f"{self.prefix}-{key}.{tag}.json", obj)
+
+    def sidecars(self, tag: str) -> list:
+        """The parsed sidecars with this tag, in the order of their names; unreadable ones left out."""
+        if not self.folder.is_dir():
+            return []
+        out = []
+        for side in sorted(self.folder.glob(f"{self.prefix}-*.{tag}.json")):
+            try:
+                out.append(json.loads(side.read_text()))
+            except (OSError, ValueError):
+                continue
+        return out
