@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("COLOUR_SCIENCE__FILTER_USAGE_WARNINGS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -33,3 +34,13 @@ def _isolated_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
         yield
+
+
+#: The torch devices the device-parametrised focus tests run on: the CPU always, CUDA when there is one.
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request) -> torch.device:
+    """Each torch device present, in turn (a test that takes it runs once per device)."""
+    return torch.device(request.param)

@@ -30,6 +30,7 @@ LAYERS: dict[str, int] = {
     "scene": 4,
     "image": 5,
     "samples": 6,
+    "cache": 6,  # the disk caches' storage (PSF banks, filter kernels)
     "shot": 7,
     "trace": 7,
     "focus": 8,
@@ -112,3 +113,78 @@ def test_no_import_circle_between_modules():
     for m in sorted(graph):
         if m not in state:
             visit(m, [m])
+
+
+def _private_imports(name: str, path: Path) -> list[str]:
+    """``module.name`` for each underscore name that ``name`` imports from another cinelens module."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                target = f"{base}.{node.module}" if node.module else base
+            else:
+                target = node.module or ""
+            if target.startswith("cinelens") and target != name:
+                found += [
+                    f"{target}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and a.name != "__version__"
+                ]
+        elif isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            # ``module._name`` through an imported module (``from cinelens.focus import splat as _s``)
+            if isinstance(node.value, ast.Name) and node.value.id in _module_aliases(tree):
+                found.append(f"{_module_aliases(tree)[node.value.id]}.{node.attr}")
+    return found
+
+
+@functools.cache
+def _aliases_of(tree_id: int, tree: ast.AST) -> dict[str, str]:
+    out = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update({(a.asname or a.name): a.name for a in node.names if a.name.startswith("cinelens")})
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("cinelens"):
+            for a in node.names:
+                if f"{node.module}.{a.name}" in MODULES:
+                    out[a.asname or a.name] = f"{node.module}.{a.name}"
+    return out
+
+
+def _module_aliases(tree: ast.AST) -> dict[str, str]:
+    return _aliases_of(id(tree), tree)
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_no_private_name_imported_from_another_module(name):
+    """A module uses another through its public names only (an underscore name is the module's own)."""
+    assert not _private_imports(name, MODULES[name]), _private_imports(name, MODULES[name])
+
+
+#: What file I/O is done with: a focus/ module imports none of these (it is compute only: samples and a
+#: camera in, an image out; the PSF cache's files are :mod:`cinelens.cache`'s).
+FILE_IO = ("os", "io", "pathlib", "shutil", "tempfile", "glob", "OpenImageIO", "pxr", "cinelens.image")
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if _part(m) == "focus"))
+def test_focus_holds_no_file_io(name):
+    tree = ast.parse(MODULES[name].read_text())
+    bad = []
+    for node in ast.walk(tree):
+        mods = []
+        if isinstance(node, ast.Import):
+            mods = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            mods = [node.module or ""]
+        bad += [m for m in mods if any(m == io or m.startswith(io + ".") for io in FILE_IO)]
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "open":
+            bad.append("open()")
+        if (
+            isinstance(node, ast.Attribute)
+            and node.attr in ("save", "load")
+            and getattr(node.value, "id", "") == "torch"
+        ):
+            bad.append(f"torch.{node.attr}")
+    assert not bad, f"{name} does file I/O: {bad}"

@@ -358,6 +358,27 @@ def test_real_lommel_bank_flat_field_and_determinism(mode):
     assert torch.equal(a.image, proc(buf, _camera()).image)
 
 
+@pytest.mark.parametrize("mode", ["paper", "layered"])
+def test_the_focus_stage_runs_on_every_device(device, mode):
+    """The same frame on each device present (the CPU always, CUDA when there is one): the image comes back
+    on the samples' device, equal to the CPU's to float rounding, premultiplied with a true alpha."""
+    buf = grid_samples(
+        W,
+        H,
+        per_px=2,
+        margin_px=4,
+        rgb_fn=lambda X, Y: torch.stack([X / W, Y / H, X * 0 + 1], 1),
+        depth_fn=lambda X, Y: 250.0 + 5 * X.double(),
+    )
+    cpu = _proc(mode=mode)(buf, _camera())
+    got = _proc(mode=mode)(buf.to(device), _camera())
+    assert got.image.device.type == device.type
+    torch.testing.assert_close(got.image.cpu(), cpu.image, rtol=1e-4, atol=1e-5)
+    alpha = got.alpha.cpu()
+    assert float(alpha.min()) >= 0.0 and float(alpha.max()) <= 1.0
+    assert bool((got.rgb.cpu() <= alpha * 1.0001 + 1e-6).all())  # colours in [0, 1]: premultiplied
+
+
 def test_chunking_of_the_sample_passes_changes_nothing(monkeypatch):
     from cinelens.focus import execution
 

@@ -44,10 +44,14 @@ BANK = disk_bank([100.0, 200.0, 250.0, 300.0, 400.0], [0.0, 2.3, 0.4, 6.7, 14.5]
 
 
 @pytest.mark.parametrize("method", ["direct", "fft", "auto"])
-def test_fast_matches_reference_random(method):
+def test_fast_matches_reference_random(method, device):
+    """On every device present: the same accumulation as the per-sample reference, on the points' device."""
     x, y, rgb, z, wt = _random_set(1, 300, 36, 44)
     ref = reference_splat(x, y, rgb, z, wt, BANK, 36, 44)
-    fast = splat_arrays(x, y, rgb, z, wt, BANK, 36, 44, method=method, tile_px=24).double().numpy()
+    on = [t.to(device) for t in (x, y, rgb, z, wt)]
+    acc = splat_arrays(*on, BANK, 36, 44, method=method, tile_px=24)
+    assert acc.device.type == device.type
+    fast = acc.double().cpu().numpy()
     _compare(fast, ref)
     _compare(_ratio(fast), _ratio(ref))
 
