@@ -58,9 +58,8 @@ GROW: int = 1
 #: A part keeps the pixel's own depth when it is within this defocus of the part's estimate, px (a filtered
 #: Z's depth is between the two; kept, it would be a surface of its own).
 KEEP_OWN_DEPTH_PX: float = 0.25
-#: Estimate each side by a weighted plane fit (colour, 1/z and defocus affine in the pixel offset: exact on
-#: a plane's depth and on colour ramps) rather than a weighted mean; the slopes' ridge, x the weight sum.
-SLOPE: bool = True
+#: Each side is estimated by a weighted plane fit (colour, 1/z and defocus affine in the pixel offset: exact
+#: on a plane's depth and on colour ramps); the slopes' ridge, x the weight sum.
 SLOPE_RIDGE: float = 1e-3
 #: The colours are trusted for the coverage only where the two sides differ by more than this many times
 #: their textures' variance about their fits (c's error is about the texture's deviation over |f - b|).
@@ -232,65 +231,14 @@ def _chunks(idx: np.ndarray):
 
 
 def _solve(idx, H, W, table, z, pure):
-    """Steps 2-4 of the module's method for the candidates ``idx`` (M,): the EdgeSplit fields."""
-    y, x = np.divmod(idx, W)
-    nb = idx[:, None] + (_DY * W + _DX)[None]  # (M, K) neighbours' flat indices
-    edge = (y < RADIUS) | (y >= H - RADIUS) | (x < RADIUS) | (x >= W - RADIUS)
-    if edge.any():  # beyond the image: its edge (replicated)
-        yy = np.clip(y[edge, None] + _DY[None], 0, H - 1)
-        nb[edge] = yy * W + np.clip(x[edge, None] + _DX[None], 0, W - 1)
-    win = np.take(table, nb, axis=0)  # (M, K, 7)
-    wcol = np.ascontiguousarray(win.transpose(0, 2, 1))  # (M, 7, K): reductions over the neighbours are fast
-    lo46, hi46 = wcol[:, 4:6].min(axis=2), wcol[:, 4:6].max(axis=2)
-    dw = wcol[:, 5]
-    inner = dw[:, _INNER]
-    mid = 0.5 * (inner.min(axis=1) + inner.max(axis=1))
-    near = dw < mid[:, None]
-    pw = np.take(pure, nb)
+    """Steps 2-4 of the module's method for the candidates ``idx`` (M,): the EdgeSplit fields.
 
-    def side(mask):
-        wt = np.where(mask, _PROXIMITY * pw, np.float32(0))
-        s = wt.sum(axis=1)
-        none = s <= 0
-        if none.any():  # no pure pixel on this side: any of its pixels
-            wt[none] = np.where(mask[none], _PROXIMITY, np.float32(0))
-            s[none] = wt[none].sum(axis=1)
-        ok = s > 0
-        s64 = np.where(ok, s, 1.0).astype(np.float64)
-        sq = (wt * wcol[:, 6]).sum(axis=1).astype(np.float64)  # sum w |rgba|^2
-        if not SLOPE:
-            mean = np.matmul(wcol[:, :6], wt[:, :, None])[..., 0].astype(np.float64) / s64[:, None]  # (M, 6)
-            var = np.maximum(sq / s64 - np.square(mean[:, :4]).sum(axis=1), 0.0)
-            return ok, mean[:, :4], mean[:, 4], mean[:, 5], var
-        # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
-        # the slopes: a side seen along one line only gets its mean across it).
-        a = (wt @ _XX).astype(np.float64)  # (M, 9): the normal matrix, symmetric
-        a00, a01, a02, a11, a12, a22 = (a[:, i] for i in (0, 1, 2, 4, 5, 8))
-        a11 = a11 + SLOPE_RIDGE * s64
-        a22 = a22 + SLOPE_RIDGE * s64
-        # Its inverse: the cofactors over the determinant.
-        c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
-        c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        fit = ok & (det > 1e-9 * s64**3)  # else (too few pixels, or on one line): the weighted mean
-        inv = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1).reshape(-1, 3, 3)
-        inv = inv / np.where(fit, det, 1.0)[:, None, None]
-        inv[~fit] = np.diag([1.0, 0.0, 0.0])[None] / s64[~fit, None, None]
-        wx = np.stack([wt, wt * _DX32, wt * _DY32], 2)  # (M, K, 3)
-        rhs = (
-            np.matmul(wcol[:, :6], wx).astype(np.float64).transpose(0, 2, 1)
-        )  # (M, 3, 6): sum w (1, dx, dy) v
-        beta = np.matmul(inv, rhs)  # (M, 3, 6): value at the pixel, x and y slopes
-        # The side's texture about its fit: the weighted mean square residual over R, G, B, A.
-        var = np.maximum(sq - (beta[..., :4] * rhs[..., :4]).sum(axis=(1, 2)), 0.0) / s64
-        v0 = beta[:, 0]
-        # The fit's depth kept within the neighbourhood's 1/z and defocus (an extrapolated plane must not
-        # leave them, or reach a depth behind the camera).
-        v0[:, 4:6] = np.clip(v0[:, 4:6], lo46, hi46)
-        return ok, v0[:, :4], v0[:, 4], v0[:, 5], var
-
-    ok_n, f, inv_f, d_f, var_f = side(near)
-    ok_b, b, inv_b, d_b, var_b = side(~near)
+    ``table`` (H W, 7) float32: per pixel premultiplied RGBA, 1/z (1/mm), defocus (px), |RGBA|^2; ``z``
+    (H W,) float64 mm; ``pure`` (H W,) float32: how much each pixel counts as a pure sample of its surface.
+    """
+    wcol, pw, near, lo46, hi46 = _neighbourhoods(idx, H, W, table, pure)
+    ok_n, f, inv_f, d_f, var_f = _side(near, wcol, pw, lo46, hi46)
+    ok_b, b, inv_b, d_b, var_b = _side(~near, wcol, pw, lo46, hi46)
     p = table[idx, :4].astype(np.float64)
     f = f.astype(np.float64)
     b = b.astype(np.float64)
@@ -309,33 +257,9 @@ def _solve(idx, H, W, table, z, pure):
     clear_far = (b[:, 3] < CLEAR_ALPHA) & (f[:, 3] >= CLEAR_ALPHA)
     clear_near = (f[:, 3] < CLEAR_ALPHA) & (b[:, 3] >= CLEAR_ALPHA)
     margin2 = SPAN_MARGIN * SPAN_MARGIN * den + 1e-12
-
-    def parts(c):
-        """(c, near RGBA, far RGBA, the fit holds) for coverages ``c`` (M,)."""
-        r = p - (c[:, None] * f + (1 - c[:, None]) * b)
-        fits = (r * r).sum(axis=1) <= FIT * FIT * den
-        c = np.where(
-            clear_far & (c <= MIN_FRACTION), 1.0, np.where(clear_near & (c >= 1 - MIN_FRACTION), 0.0, c)
-        )
-        near_rgba = np.where(clear_far[:, None], p / np.maximum(c, MIN_FRACTION)[:, None], f + r)
-        far_rgba = np.where(clear_near[:, None], p / np.maximum(1 - c, MIN_FRACTION)[:, None], b + r)
-        near_rgba[clear_near] = 0.0
-        far_rgba[clear_far] = 0.0
-        for a in (near_rgba, far_rgba):
-            a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
-            a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
-        # Each part's colour is one its surface shows nearby (within SPREAD deviations of its texture about
-        # the fit, and SPAN_MARGIN of the step): a fit that needs another (a texture the plane fits
-        # mispredict) is not the pixel's.
-        for part, side_rgba, var, used in (
-            (near_rgba, f, var_f, c > MIN_FRACTION),
-            (far_rgba, b, var_b, c < 1 - MIN_FRACTION),
-        ):
-            fits &= (np.square(part - side_rgba).sum(axis=1) <= SPREAD * SPREAD * var + margin2) | ~used
-        return c, near_rgba, far_rgba, fits | clear_far | clear_near  # over nothing: the pixel's own light
-
-    by_colour = parts(np.clip(c_colour, 0.0, 1.0))
-    by_depth = parts(np.clip(c_depth, 0.0, 1.0))
+    sides = _Sides(p, f, b, var_f, var_b, den, clear_far, clear_near, margin2)
+    by_colour = _parts(np.clip(c_colour, 0.0, 1.0), sides)
+    by_depth = _parts(np.clip(c_depth, 0.0, 1.0), sides)
     # The colour's coverage where it is trusted and holds; else the depth's position: for a filtered Z (a
     # depth between the sides') or colours that say nothing; else the pixel is left as it is.
     colour_ok = told & by_colour[3]
@@ -353,3 +277,111 @@ def _solve(idx, H, W, table, z, pure):
         near_z[keep],
         far_z[keep],
     )
+
+
+def _neighbourhoods(idx, H, W, table, pure):
+    """The 9 x 9 neighbourhoods (K = 81 pixels, edge-replicated beyond the image) of the candidates ``idx``
+    (M,) in the (H, W) image, and their split into the two sides.
+
+    Returns ``(wcol, pw, near, lo46, hi46)``: ``wcol`` (M, 7, K) float32, the neighbours' ``table`` rows
+    (see :func:`_solve`) with the neighbours last; ``pw`` (M, K) their ``pure`` weights; ``near`` (M, K)
+    bool, the neighbours nearer than the midpoint of the 5 x 5 defocus range; ``lo46``, ``hi46`` (M, 2)
+    the neighbourhood's least and largest 1/z (1/mm) and defocus (px).
+    """
+    y, x = np.divmod(idx, W)
+    nb = idx[:, None] + (_DY * W + _DX)[None]  # (M, K) neighbours' flat indices
+    edge = (y < RADIUS) | (y >= H - RADIUS) | (x < RADIUS) | (x >= W - RADIUS)
+    if edge.any():  # beyond the image: its edge (replicated)
+        yy = np.clip(y[edge, None] + _DY[None], 0, H - 1)
+        nb[edge] = yy * W + np.clip(x[edge, None] + _DX[None], 0, W - 1)
+    win = np.take(table, nb, axis=0)  # (M, K, 7)
+    wcol = np.ascontiguousarray(win.transpose(0, 2, 1))  # (M, 7, K): reductions over the neighbours are fast
+    lo46, hi46 = wcol[:, 4:6].min(axis=2), wcol[:, 4:6].max(axis=2)
+    dw = wcol[:, 5]
+    inner = dw[:, _INNER]
+    mid = 0.5 * (inner.min(axis=1) + inner.max(axis=1))
+    near = dw < mid[:, None]
+    pw = np.take(pure, nb)
+    return wcol, pw, near, lo46, hi46
+
+
+def _side(mask, wcol, pw, lo46, hi46):
+    """One side's weighted plane fit at each candidate (step 2), over the neighbours ``mask`` (M, K) bool.
+
+    ``wcol``, ``pw``, ``lo46``, ``hi46`` as :func:`_neighbourhoods` returns them. Returns ``(ok, rgba,
+    inv_z, defocus, var)``: ``ok`` (M,) bool, the side has pixels; the fit's value at the pixel: RGBA
+    (M, 4), 1/z (M,) 1/mm and defocus (M,) px, float64 (the last two kept within the neighbourhood's);
+    ``var`` (M,) float64, the side's texture (weighted mean square residual over R, G, B, A).
+    """
+    wt = np.where(mask, _PROXIMITY * pw, np.float32(0))
+    s = wt.sum(axis=1)
+    none = s <= 0
+    if none.any():  # no pure pixel on this side: any of its pixels
+        wt[none] = np.where(mask[none], _PROXIMITY, np.float32(0))
+        s[none] = wt[none].sum(axis=1)
+    ok = s > 0
+    s64 = np.where(ok, s, 1.0).astype(np.float64)
+    sq = (wt * wcol[:, 6]).sum(axis=1).astype(np.float64)  # sum w |rgba|^2
+    # Weighted least squares of v = v0 + gx dx + gy dy over the side's pixels, v0 at the pixel (ridge on
+    # the slopes: a side seen along one line only gets its mean across it).
+    a = (wt @ _XX).astype(np.float64)  # (M, 9): the normal matrix, symmetric
+    a00, a01, a02, a11, a12, a22 = (a[:, i] for i in (0, 1, 2, 4, 5, 8))
+    a11 = a11 + SLOPE_RIDGE * s64
+    a22 = a22 + SLOPE_RIDGE * s64
+    # Its inverse: the cofactors over the determinant.
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    fit = ok & (det > 1e-9 * s64**3)  # else (too few pixels, or on one line): the weighted mean
+    inv = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1).reshape(-1, 3, 3)
+    inv = inv / np.where(fit, det, 1.0)[:, None, None]
+    inv[~fit] = np.diag([1.0, 0.0, 0.0])[None] / s64[~fit, None, None]
+    wx = np.stack([wt, wt * _DX32, wt * _DY32], 2)  # (M, K, 3)
+    rhs = np.matmul(wcol[:, :6], wx).astype(np.float64).transpose(0, 2, 1)  # (M, 3, 6): sum w (1, dx, dy) v
+    beta = np.matmul(inv, rhs)  # (M, 3, 6): value at the pixel, x and y slopes
+    # The side's texture about its fit: the weighted mean square residual over R, G, B, A.
+    var = np.maximum(sq - (beta[..., :4] * rhs[..., :4]).sum(axis=(1, 2)), 0.0) / s64
+    v0 = beta[:, 0]
+    # The fit's depth kept within the neighbourhood's 1/z and defocus (an extrapolated plane must not
+    # leave them, or reach a depth behind the camera).
+    v0[:, 4:6] = np.clip(v0[:, 4:6], lo46, hi46)
+    return ok, v0[:, :4], v0[:, 4], v0[:, 5], var
+
+
+@dataclass(frozen=True)
+class _Sides:
+    """The pixel and its two sides' fits at M candidates (float64; see :func:`_solve`)."""
+
+    p: np.ndarray  # (M, 4) the pixel's premultiplied RGBA
+    f: np.ndarray  # (M, 4) the near side's fitted RGBA
+    b: np.ndarray  # (M, 4) the far side's fitted RGBA
+    var_f: np.ndarray  # (M,) the near side's texture variance
+    var_b: np.ndarray  # (M,) the far side's texture variance
+    den: np.ndarray  # (M,) |f - b|^2
+    clear_far: np.ndarray  # (M,) bool: the far side is transparent, the near one not
+    clear_near: np.ndarray  # (M,) bool: the near side is transparent, the far one not
+    margin2: np.ndarray  # (M,) (SPAN_MARGIN |f - b|)^2, and a little
+
+
+def _parts(c, s: _Sides):
+    """(c, near RGBA, far RGBA, the fit holds) for coverages ``c`` (M,): (M,), (M, 4), (M, 4), (M,) bool."""
+    p, f, b, den, clear_far, clear_near = s.p, s.f, s.b, s.den, s.clear_far, s.clear_near
+    r = p - (c[:, None] * f + (1 - c[:, None]) * b)
+    fits = (r * r).sum(axis=1) <= FIT * FIT * den
+    c = np.where(clear_far & (c <= MIN_FRACTION), 1.0, np.where(clear_near & (c >= 1 - MIN_FRACTION), 0.0, c))
+    near_rgba = np.where(clear_far[:, None], p / np.maximum(c, MIN_FRACTION)[:, None], f + r)
+    far_rgba = np.where(clear_near[:, None], p / np.maximum(1 - c, MIN_FRACTION)[:, None], b + r)
+    near_rgba[clear_near] = 0.0
+    far_rgba[clear_far] = 0.0
+    for a in (near_rgba, far_rgba):
+        a[:, 3] = np.clip(a[:, 3], 0.0, 1.0)
+        a[a[:, 3] < CLEAR_ALPHA] = 0.0  # a transparent part carries no light
+    # Each part's colour is one its surface shows nearby (within SPREAD deviations of its texture about
+    # the fit, and SPAN_MARGIN of the step): a fit that needs another (a texture the plane fits
+    # mispredict) is not the pixel's.
+    for part, side_rgba, var, used in (
+        (near_rgba, f, s.var_f, c > MIN_FRACTION),
+        (far_rgba, b, s.var_b, c < 1 - MIN_FRACTION),
+    ):
+        fits &= (np.square(part - side_rgba).sum(axis=1) <= SPREAD * SPREAD * var + s.margin2) | ~used
+    return c, near_rgba, far_rgba, fits | clear_far | clear_near  # over nothing: the pixel's own light

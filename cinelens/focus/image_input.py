@@ -43,24 +43,24 @@ def far_depth_mm(camera, film: str = DEFAULT_FILM, tolerance_px: float = FAR_TOL
 
     The CoC radius on a film at distance V behind a lens of diameter A focused at U is
     ``r(z) = (A/2) V |1/U - 1/z|`` (eq. (8) / 2), in px divided by the pixel pitch p. So
-    ``|r(z) - r(inf)| <= K / z`` with ``K = A V / (2 p)``, and ``z_far = K / tolerance_px``. It is at least
-    100 times the focus distance and the focal length, so that no surface in front of it is moved (a
-    pinhole, K = 0: every depth has the same, zero, CoC). Returns mm.
+    ``|r(z) - r(inf)| <= K / z`` with ``K = A V / (2 p)`` (:meth:`~cinelens.camera.Lens.coc_scale_px`),
+    and ``z_far = K / tolerance_px``. It is at least 100 times the focus distance and the focal length, so
+    that no surface in front of it is moved (a pinhole, K = 0: every depth has the same, zero, CoC).
+    Returns mm.
     """
-    lens, fb = camera.lens, camera.filmback
-    k_px = lens.aperture_diameter_mm / 2.0 * lens.film_distance_mm(film) / fb.pixel_pitch_mm
+    lens = camera.lens
+    k_px = lens.coc_scale_px(camera.filmback, film)
     return float(max(k_px / tolerance_px, 100.0 * lens.focus_distance_mm, 100.0 * lens.focal_length_mm))
 
 
 def defocus_px(depth_mm, camera, film: str = DEFAULT_FILM) -> np.ndarray:
-    """Signed CoC radius ``(A/2) V (1/U - 1/z) / p``, px (eq. (8) / 2 without the absolute value).
+    """Signed CoC radius of ``depth_mm`` (any shape, mm) through ``camera``, px, float64 numpy
+    (:meth:`cinelens.camera.Lens.signed_coc_radius_px`: eq. (8) / 2 without the absolute value).
 
-    Negative in front of the focus distance, positive behind; increasing with depth. ``depth_mm`` any shape.
+    Negative in front of the focus distance, positive behind; increasing with depth.
     """
-    lens, fb = camera.lens, camera.filmback
-    k_px = lens.aperture_diameter_mm / 2.0 * lens.film_distance_mm(film) / fb.pixel_pitch_mm
     z = np.asarray(depth_mm, dtype=np.float64)
-    return k_px * (1.0 / lens.focus_distance_mm - 1.0 / z)
+    return camera.lens.signed_coc_radius_px(z, camera.filmback, film)
 
 
 def border_px(depth_mm, camera, film: str = DEFAULT_FILM, motion_px=None) -> int:
@@ -139,48 +139,12 @@ def samples_from_image(
     rgb = np.asarray(rgb, dtype=np.float32)
     z = np.asarray(depth_mm, dtype=np.float64)
     h, w = z.shape
-
-    def where(mask, what, cls=SampleError):
-        ys, xs = np.nonzero(mask)
-        raise cls(
-            f"{source}: {int(mask.sum())} of {h * w} pixels have {what} (first at x={int(xs[0])}, "
-            f"y={int(ys[0])})"
-        )
-
-    if np.isnan(z).any():
-        where(np.isnan(z), f"NaN depth in channel {depth_channel!r}")
-    if (z <= 0).any():
-        where(z <= 0, f"negative or zero depth in channel {depth_channel!r}")
     if focal_length_mm is None and camera is not None:
         focal_length_mm = camera.lens.focal_length_mm
-    if focal_length_mm is not None and (z <= focal_length_mm).any():
-        where(
-            z <= focal_length_mm,
-            f"a depth inside the focal length {focal_length_mm:g} mm in channel {depth_channel!r}",
-            LensError,
-        )
-    if not np.isfinite(rgb).all():
-        where(~np.isfinite(rgb).all(axis=-1), "NaN or infinite colour values")
-    if alpha is None:
-        a = np.ones((h, w), np.float32)
-    else:
-        a = np.asarray(alpha, dtype=np.float32)
-        bad = ~((a >= -ALPHA_TOLERANCE) & (a <= 1 + ALPHA_TOLERANCE))  # NaN included
-        if bad.any():
-            where(bad, f"NaN or values outside [0, 1] in channel {alpha_channel!r}")
-        a = np.clip(a, 0.0, 1.0)
-    m = None
-    if motion_px is not None:
-        m = np.asarray(motion_px, dtype=np.float32).reshape(h, w, 2)
-        if not np.isfinite(m).all():
-            where(~np.isfinite(m).all(axis=-1), "NaN or infinite motion vectors")
+    names = (source, depth_channel, alpha_channel)
+    a, m = _checked_pixels(rgb, z, alpha, motion_px, focal_length_mm, names)
     meta = {"source": source}
-    if camera is not None:
-        z_far = far_depth_mm(camera, film)
-        z = np.minimum(z, z_far)
-        meta["far_depth_mm"] = z_far
-    elif not np.isfinite(z).all():
-        where(~np.isfinite(z), f"infinite depth in channel {depth_channel!r} (no camera to place it)")
+    z = _far_background(z, camera, film, meta, names)
     rgba = np.concatenate([rgb, a[..., None]], axis=-1)
     rgba[a <= 0] = 0.0  # transparent: no light
     pad = border_px(z, camera, film, m) if (camera is not None and extend) else 0
@@ -188,21 +152,106 @@ def samples_from_image(
     # image's own extent of replication, and one too wide to render is the processor's to refuse (it
     # estimates the PSF bank and its memory before building anything).
     pad = min(pad, max(h, w))
-    H, W = h + 2 * pad, w + 2 * pad
     es = None
     if camera is not None and split_edges and not camera.lens.is_pinhole:
         # On the frame, then replicated with it (the extension's flat copy of a slope is no edge).
         es = _replicate(split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px), h, w, pad)
+    z, rgba, m = _extended(z, rgba, m, pad)
+    xy, col, depth, weight, mv, n_split, n_moved = _sample_arrays(z, rgba, m, es, pad)
+    meta.update(border_px=pad, split_pixels=n_split, reassigned_pixels=n_moved)
+    return _buffer(xy, col, depth, weight, mv, w, h, pad, meta, device)
+
+
+def _refuse(source: str, n_px: int, mask: np.ndarray, what: str, cls=SampleError):
+    """Raise ``cls``: how many of the image's ``n_px`` pixels ``mask`` (H, W) bool marks as having
+    ``what``, and the first of them (row by row)."""
+    ys, xs = np.nonzero(mask)
+    raise cls(
+        f"{source}: {int(mask.sum())} of {n_px} pixels have {what} (first at x={int(xs[0])}, y={int(ys[0])})"
+    )
+
+
+def _checked_pixels(rgb, z, alpha, motion_px, focal_length_mm, names):
+    """``(a, m)``: the alpha (H, W) float32 in [0, 1] (ones without ``alpha``) and the motion (H, W, 2)
+    float32 px (None without ``motion_px``), after refusing (:func:`_refuse`) a NaN, negative or zero depth
+    in ``z`` (H, W) mm, one inside ``focal_length_mm`` (None: no bound), a NaN/inf colour in ``rgb``
+    (H, W, 3), an A outside [0, 1] (beyond :data:`ALPHA_TOLERANCE`) or NaN, and a NaN/inf motion vector.
+    ``names``: the source, depth channel and alpha channel, for the messages."""
+    source, depth_channel, alpha_channel = names
+    h, w = z.shape
+    if np.isnan(z).any():
+        _refuse(source, h * w, np.isnan(z), f"NaN depth in channel {depth_channel!r}")
+    if (z <= 0).any():
+        _refuse(source, h * w, z <= 0, f"negative or zero depth in channel {depth_channel!r}")
+    if focal_length_mm is not None and (z <= focal_length_mm).any():
+        _refuse(
+            source,
+            h * w,
+            z <= focal_length_mm,
+            f"a depth inside the focal length {focal_length_mm:g} mm in channel {depth_channel!r}",
+            LensError,
+        )
+    if not np.isfinite(rgb).all():
+        _refuse(source, h * w, ~np.isfinite(rgb).all(axis=-1), "NaN or infinite colour values")
+    if alpha is None:
+        a = np.ones((h, w), np.float32)
+    else:
+        a = np.asarray(alpha, dtype=np.float32)
+        bad = ~((a >= -ALPHA_TOLERANCE) & (a <= 1 + ALPHA_TOLERANCE))  # NaN included
+        if bad.any():
+            _refuse(source, h * w, bad, f"NaN or values outside [0, 1] in channel {alpha_channel!r}")
+        a = np.clip(a, 0.0, 1.0)
+    m = None
+    if motion_px is not None:
+        m = np.asarray(motion_px, dtype=np.float32).reshape(h, w, 2)
+        if not np.isfinite(m).all():
+            _refuse(source, h * w, ~np.isfinite(m).all(axis=-1), "NaN or infinite motion vectors")
+    return a, m
+
+
+def _far_background(z, camera, film: str, meta: dict, names) -> np.ndarray:
+    """``z`` (H, W) mm with the far background put at :func:`far_depth_mm` (recorded in ``meta``); without
+    a camera, ``z`` as it is, and an infinite depth is refused (``names`` as :func:`_checked_pixels`')."""
+    source, depth_channel, _ = names
+    if camera is not None:
+        z_far = far_depth_mm(camera, film)
+        z = np.minimum(z, z_far)
+        meta["far_depth_mm"] = z_far
+    elif not np.isfinite(z).all():
+        _refuse(
+            source,
+            z.shape[0] * z.shape[1],
+            ~np.isfinite(z),
+            f"infinite depth in channel {depth_channel!r} (no camera to place it)",
+        )
+    return z
+
+
+def _extended(z, rgba, m, pad: int):
+    """``(z, rgba, m)`` — (H, W) mm, (H, W, 4), (H, W, 2) px or None — extended by ``pad`` px on every
+    side by edge replication."""
     if pad:
         z = np.pad(z, pad, mode="edge")
         rgba = np.pad(rgba, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
         m = np.pad(m, ((pad, pad), (pad, pad), (0, 0)), mode="edge") if m is not None else None
+    return z, rgba, m
+
+
+def _sample_arrays(z, rgba, m, es: EdgeSplit | None, pad: int):
+    """The samples of the extended image: its pixels row by row, then the far parts of split pixels.
+
+    ``z`` (H, W) mm, ``rgba`` (H, W, 4), ``m`` (H, W, 2) px or None: the extended image (``pad`` px
+    beyond the frame on every side); ``es``: its split and reassigned pixels, or None. Returns ``(xy, col,
+    depth, weight, mv, n_split, n_moved)``: film positions (N, 2) float32 px, RGBA (N, 4) float32,
+    depths (N,) float64 mm, weights (N,) float32 px^2, motion (N, 2) float32 px or None, and how many
+    pixels were split and reassigned.
+    """
+    H, W = z.shape
     k = es.index if es is not None else np.zeros(0, np.int64)
     two = es.split if es is not None else np.zeros(0, bool)
     far = k[two]
     n_px = H * W
     n = n_px + len(far)
-    # Samples: the extended image's pixels row by row, then the far parts of split pixels.
     xy = np.empty((n, 2), np.float32)
     xy[:n_px, 0] = np.tile(np.arange(W, dtype=np.float32) - (pad - 0.5), H)
     xy[:n_px, 1] = np.repeat(np.arange(H, dtype=np.float32) - (pad - 0.5), W)
@@ -230,7 +279,12 @@ def samples_from_image(
         weight[n_px:] = 1.0 - es.coverage[two]
         n_split = int(two.sum())
         n_moved = len(k) - n_split
-    meta.update(border_px=pad, split_pixels=n_split, reassigned_pixels=n_moved)
+    return xy, col, depth, weight, mv, n_split, n_moved
+
+
+def _buffer(xy, col, depth, weight, mv, w: int, h: int, pad: int, meta: dict, device) -> SampleBuffer:
+    """The SampleBuffer of :func:`_sample_arrays`' arrays on ``device``: a (w, h) px frame with ``pad``
+    px of overscan, footprints 0.5 px on every side, shutter (-0.5, 0.5) frames with motion."""
     n = len(depth)
     tensor = lambda v, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(v), dtype=dt, device=device)  # noqa: E731
     alpha_s = col[:, 3]

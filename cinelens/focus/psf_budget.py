@@ -14,7 +14,6 @@ from cinelens.budget import MAX_EXTENT_PX, check_count, check_extent, check_memo
 from cinelens.camera import Filmback, Lens
 from cinelens.focus.depth_spacing import depth_nodes, node_count
 from cinelens.focus.psf_models import PSF_MODELS
-from cinelens.optics.diffraction import defocus
 from cinelens.optics.thin_lens import Film
 
 #: Most tables a bank may hold (a bank that needs more is refused before its depths are listed).
@@ -64,13 +63,9 @@ def estimate_psf_bank(
         return lens.coc_radius_px(z, filmback, film)
 
     with np.errstate(all="ignore"):
-        ends = np.array([zmin, zmax])
-        if not lens.is_pinhole:
-            coc = np.asarray(radius_px(ends), dtype=np.float64)
-            k = int(np.argmax(np.where(np.isfinite(coc), coc, np.inf)))
-            check_extent(f"{where} (depth {zmin:g}..{zmax:g} mm)", "the CoC", 2.0 * float(coc[k]))
-            airy = _airy_px(lens, filmback, ends, wl, film)
-            check_extent(where, "the Airy pattern", 2.0 * float(np.max(airy)))
+        airy = (
+            None if lens.is_pinhole else _check_blur(lens, filmback, film, zmin, zmax, wl, radius_px, where)
+        )
         count = node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
         check_count(where, "the PSF tables", count, MAX_TABLES)
         depths = depth_nodes(
@@ -82,37 +77,49 @@ def estimate_psf_bank(
             max_step_px=max_step_px,
             uniform_step_mm=uniform_step_mm,
         )
-        if lens.is_pinhole:
-            sides = np.ones(depths.shape)
-        else:
-            r = np.asarray(radius_px(depths), dtype=np.float64)
-            a = _airy_px(lens, filmback, depths, wl, film)
-            bound = PSF_MODELS[model].table_radius_bound_px(
-                r, a, energy_tol=energy_tol, max_radius_px=max_radius_px
-            )
-            sides = 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
+        sides = _table_sides(lens, model, depths, radius_px, airy, energy_tol, max_radius_px)
         check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)
-        mixed = len(wl) > 1 or int(channels) > 1  # one wavelength into one channel is not copied
-        per_entry = 8 * len(wl) + (8 * int(channels) if mixed else 0) + 4 * int(channels)
-        nbytes = float(np.sum(sides * sides)) * g * g * per_entry
-        # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
-        # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
-        s_max = float(np.max(sides))
-        tile_h, tile_w = min(1024, int(filmback.height_px)), min(1024, int(filmback.width_px))
-        planes = 2 * int(channels) * g * g + 12 * int(channels)
-        nbytes += 8.0 * (s_max + tile_h) * (s_max + tile_w) * planes
+        nbytes = _build_bytes(sides, len(wl), int(channels), g, filmback)
     check_memory(where, f"the {format_number(len(depths))} PSF tables and their FFTs", nbytes)
     return BankEstimate(depths, sides.astype(np.int64), int(nbytes))
 
 
-def _airy_px(lens, filmback, depths, wavelengths, film) -> np.ndarray:
-    """Airy first-zero radius, px, at each depth for the longest wavelength."""
-    p = defocus(
-        np.asarray(depths, dtype=np.float64),
-        lens.focus_distance_mm,
-        lens.focal_length_mm,
-        lens.f_number,
-        wavelength_nm=float(np.max(wavelengths)),
-        film=film,
+def _check_blur(lens, filmback, film, zmin, zmax, wl, radius_px, where) -> float:
+    """:class:`~cinelens.budget.BudgetError` when the largest CoC of depths ``zmin``..``zmax`` (mm) or the
+    Airy pattern of the longest of ``wl`` (L,) nm would be over the extent budget across; else the Airy
+    radius, px (the same at every depth). ``radius_px(z)``: the CoC radius of depths z (mm), px."""
+    ends = np.array([zmin, zmax])
+    coc = np.asarray(radius_px(ends), dtype=np.float64)
+    k = int(np.argmax(np.where(np.isfinite(coc), coc, np.inf)))
+    check_extent(f"{where} (depth {zmin:g}..{zmax:g} mm)", "the CoC", 2.0 * float(coc[k]))
+    airy = lens.airy_radius_px(filmback, film, float(np.max(wl)))  # the same at every depth
+    check_extent(where, "the Airy pattern", 2.0 * airy)
+    return airy
+
+
+def _table_sides(lens, model, depths, radius_px, airy, energy_tol, max_radius_px) -> np.ndarray:
+    """Side S of each depth's table, (K,) float64 px (odd integers; 1 through a pinhole): twice the
+    model's radius bound for CoC radii ``radius_px(depths)`` and Airy radius ``airy`` (px), rounded up,
+    plus one."""
+    if lens.is_pinhole:
+        return np.ones(depths.shape)
+    r = np.asarray(radius_px(depths), dtype=np.float64)
+    bound = PSF_MODELS[model].table_radius_bound_px(
+        r, airy, energy_tol=energy_tol, max_radius_px=max_radius_px
     )
-    return np.asarray(p["airy_radius_mm"], dtype=np.float64) / filmback.pixel_pitch_mm
+    return 2.0 * np.ceil(np.asarray(bound, dtype=np.float64)) + 1.0
+
+
+def _build_bytes(sides: np.ndarray, n_wl: int, channels: int, g: int, filmback: Filmback) -> float:
+    """The build's peak memory, bytes, for tables of sides ``sides`` (K,) px, ``n_wl`` wavelengths,
+    ``channels`` channels and ``g`` offsets per axis (what it counts: :func:`estimate_psf_bank`)."""
+    mixed = n_wl > 1 or channels > 1  # one wavelength into one channel is not copied
+    per_entry = 8 * n_wl + (8 * channels if mixed else 0) + 4 * channels
+    nbytes = float(np.sum(sides * sides)) * g * g * per_entry
+    # the accumulation's FFT of the largest table over one output tile (at most 1024 px a side): the
+    # table's and its support's spectra (2 C G² planes) and six input / output planes per channel
+    s_max = float(np.max(sides))
+    tile_h, tile_w = min(1024, int(filmback.height_px)), min(1024, int(filmback.width_px))
+    planes = 2 * channels * g * g + 12 * channels
+    nbytes += 8.0 * (s_max + tile_h) * (s_max + tile_w) * planes
+    return nbytes
