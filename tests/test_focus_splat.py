@@ -416,8 +416,8 @@ def test_clusters_cut_a_table_along_empty_bands_and_keep_every_impulse():
 
 @pytest.mark.parametrize("method", ["direct", "fft"])
 def test_fast_matches_reference_when_a_table_is_cut_into_clusters(method):
-    """One table's impulses in two clusters far apart (cut by :func:`_clusters`): the same accumulation as
-    the per-sample reference."""
+    """One table's impulses in two clusters far apart (cut by
+    :func:`cinelens.focus.convolution.clusters`): the same accumulation as the per-sample reference."""
     g = torch.Generator().manual_seed(5)
     n = 400
     x = torch.cat([torch.rand(n, generator=g, dtype=torch.float64) * 12 + 150, torch.tensor([4.5, 6.0])])

@@ -20,7 +20,7 @@ def psf_summary(
 ) -> dict:
     """Everything ``cinelens psf`` prints, lengths in mm (px where named), plus the bank built."""
     from cinelens.focus import build_psf_bank
-    from cinelens.optics.diffraction import AIRY_FIRST_ZERO, defocus, encircled_energy
+    from cinelens.optics.diffraction import AIRY_FIRST_ZERO, encircled_energy
 
     bank = build_psf_bank(
         lens, filmback, depth_mm, depth_mm, model=model, film=film, wavelength_nm=wavelength_nm, cache=cache
@@ -29,14 +29,7 @@ def psf_summary(
     if lens.is_pinhole:
         u, v_per_mm, coc_r, airy = 0.0, 0.0, 0.0, 0.0
     else:
-        p = defocus(
-            depth_mm,
-            lens.focus_distance_mm,
-            lens.focal_length_mm,
-            lens.f_number,
-            wavelength_nm=wavelength_nm,
-            film=film,
-        )
+        p = lens.defocus(depth_mm, film, wavelength_nm)
         u, v_per_mm = float(p["u"]), float(p["v_per_mm"])
         coc_r, airy = float(p["coc_radius_mm"]), float(p["airy_radius_mm"])
     if model == "lommel":

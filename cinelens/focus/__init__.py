@@ -1,17 +1,27 @@
 """The focus processor (P&C 1981, §3.2): point samples + a camera -> an image with depth of field.
 
-One module per job:
+One module per job, bottom up:
 
 * :mod:`.options` — :class:`FocusOptions`, the compositing modes;
+* :mod:`.execution` — how the stage runs on a device: cost model, chunk sizes, layouts, precision;
 * :mod:`.pixel_area` — the geometry of eq. (21): disk and annulus areas inside pixel squares;
 * :mod:`.psf_models` — the PSF models and their registry (Lommel, disk, Gaussian, n-blade polygon);
-* :mod:`.psf_bank` — tables at the depths of a frame (:class:`PsfBank`), their spacing and disk cache;
+* :mod:`.psf_tables`, :mod:`.psf_bank`, :mod:`.psf_reuse`, :mod:`.psf_budget`, :mod:`.depth_spacing` —
+  tables at the depths of a frame (:class:`PsfBank`), their spacing, reuse across nearby lenses and cost
+  (their disk cache is :mod:`cinelens.cache`'s);
 * :mod:`.raster` — samples onto the output raster (resolution, sub-pixel evaluation, film breathing);
 * :mod:`.motion` — the motion stretch: a moving sample becomes points along its path;
-* :mod:`.splat` — the accumulation of eq. (20), batched as one convolution per table;
-* :mod:`.composite` — eq. (20)'s ratio, depth layers composited front to back, hole fill;
-* :mod:`.image_input` — any renderer's flat image (beauty + depth) as samples;
+* :mod:`.points` — the points the stage splats (a table, or a view of rows of one);
+* :mod:`.footprints`, :mod:`.tables`, :mod:`.convolution`, :mod:`.splat` — the accumulation of eq. (20):
+  footprints as table impulses, the tables prepared and phased, one convolution per table;
+* :mod:`.window`, :mod:`.pinhole`, :mod:`.fill`, :mod:`.layers`, :mod:`.layer_film`,
+  :mod:`.aperture_sectors`, :mod:`.composite` — resolving it: eq. (20)'s ratio, or depth layers
+  composited front to back on their windows, continued and complemented, per lens sector if asked;
+* :mod:`.deep_layers` — the layered composite's layers as deep samples;
+* :mod:`.image_input`, :mod:`.edge_pixels` — any renderer's flat image (beauty + depth) as samples;
 * :mod:`.processor` — :class:`FocusProcessor`, which composes them.
+
+No module here reads or writes a file: the files around the stage are :mod:`cinelens.render`'s.
 """
 
 import importlib
