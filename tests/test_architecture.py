@@ -23,6 +23,7 @@ LAYERS: dict[str, int] = {
     "crashlog": 0,
     "native_stderr": 0,
     "_heap": 0,
+    "_lazy": 0,
     "__init__": -1,  # the package root: __version__ only, importable from every layer
     "budget": 1,
     "optics": 2,
@@ -58,6 +59,14 @@ def _module_paths() -> dict[str, Path]:
     return out
 
 
+def _from_target(node: ast.ImportFrom, package: str) -> str:
+    """The module a ``from ... import`` statement in ``package`` imports from (relative ones resolved)."""
+    if not node.level:
+        return node.module or ""
+    base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+    return f"{base}.{node.module}" if node.module else base
+
+
 def _imports(name: str, path: Path) -> set[str]:
     tree = ast.parse(path.read_text(), filename=str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -66,11 +75,7 @@ def _imports(name: str, path: Path) -> set[str]:
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names if a.name.startswith("cinelens"))
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                target = f"{base}.{node.module}" if node.module else base
-            else:
-                target = node.module or ""
+            target = _from_target(node, package)
             if target.startswith("cinelens"):
                 # ``from cinelens.focus import splat`` imports the module cinelens.focus.splat
                 subs = {f"{target}.{a.name}" for a in node.names} & set(_module_paths())
@@ -122,11 +127,7 @@ def _private_imports(name: str, path: Path) -> list[str]:
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                target = f"{base}.{node.module}" if node.module else base
-            else:
-                target = node.module or ""
+            target = _from_target(node, package)
             if target.startswith("cinelens") and target != name:
                 found += [
                     f"{target}.{a.name}"

@@ -6,8 +6,9 @@ without torch, which :class:`Lens` and :class:`Camera` need: ``cinelens dof`` st
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from cinelens._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from cinelens.camera.camera import Camera
@@ -40,10 +41,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"cinelens.camera.{module}"), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

@@ -24,8 +24,9 @@ One module per job, bottom up:
 No module here reads or writes a file: the files around the stage are :mod:`cinelens.render`'s.
 """
 
-import importlib
 from typing import TYPE_CHECKING
+
+from cinelens._lazy import lazy_exports
 
 #: Where each public name lives. They are imported on first use (PEP 562): ``import cinelens.focus`` or
 #: one light submodule (``options``) does not pay for torch, scipy and the PSF models.
@@ -56,17 +57,7 @@ if TYPE_CHECKING:
     from cinelens.focus.psf_models import PSF_MODELS, PsfModel, PsfSpec, register_psf_model
 
 
-def __getattr__(name: str):
-    module = _NAMES.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + list(_NAMES))
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 
 __all__ = [

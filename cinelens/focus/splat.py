@@ -294,8 +294,8 @@ def splat(
         if region is None:
             continue
         chunks = _table_impulses(runs, chunk, region, clipped, grid, opts)
+        made = _impulse_image(chunks, runs, region, grid, r, work, policy)
         del runs
-        made = _impulse_image(chunks, sets, k, region, grid, r, work, policy)
         if made is None:  # every impulse lies outside the region (beyond the table's reach): nothing to add
             continue
         imp4, used = made
@@ -341,9 +341,9 @@ class _Scratch:
         return self.buf
 
 
-def _impulse_image(chunks, sets, k: int, region, grid: int, r: int, work: _Scratch, policy: ExecutionPolicy):
-    """Table ``k``'s impulse image ``(5, U, h, w)`` over its ``region`` and the phases ``used`` (U,) it
-    holds, from its impulses ``chunks`` (:func:`_table_impulses`); None where it holds none.
+def _impulse_image(chunks, runs, region, grid: int, r: int, work: _Scratch, policy: ExecutionPolicy):
+    """A table's impulse image ``(5, U, h, w)`` over its ``region`` and the phases ``used`` (U,) it holds,
+    from its impulses ``chunks`` (:func:`_table_impulses` of its ``runs``); None where it holds none.
 
     Only the phases that hold impulses are convolved. Where more phases than the G^2 cell phases hold
     impulses (box phases on top of cell phases: the tracer's corners beside its refined pixels, a moving
@@ -355,8 +355,7 @@ def _impulse_image(chunks, sets, k: int, region, grid: int, r: int, work: _Scrat
     R0, R1, C0, C1 = region
     h, wd = R1 - R0 + 1, C1 - C0 + 1
     P, P_all = grid * grid, phase_count(grid)
-    dev = sets[0].points.device
-    runs = [run for q in sets for run in q.runs(k)]
+    dev = runs[0][0].points.device
     plain = all(q.plain(idx) for q, idx, *_ in runs)
     pieces = None
     if plain:
@@ -368,7 +367,6 @@ def _impulse_image(chunks, sets, k: int, region, grid: int, r: int, work: _Scrat
         pieces = list(chunks)
         hold = sum(torch.bincount(p[0], minlength=P_all) for p in pieces)
         fold = _worth_folding(hold, grid, h, wd, r, policy)
-    del runs
     used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
     U = int(used.numel())
     if U == 0:

@@ -11,8 +11,9 @@ refocuses one file (:func:`focus_file`) and ``focus_sequence`` a frame sequence
 Where frames run is :mod:`cinelens.farm`.
 """
 
-import importlib
 from typing import TYPE_CHECKING
+
+from cinelens._lazy import lazy_exports
 
 #: Where each public name lives. They are imported on first use (PEP 562): ``cinelens focus`` imports
 #: the file pipeline without the tracer, the filters and pxr that the shot loop needs.
@@ -58,17 +59,7 @@ if TYPE_CHECKING:
     from cinelens.render.types import FrameResult, RenderOptions
 
 
-def __getattr__(name: str):
-    module = _NAMES.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + list(_NAMES))
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 
 __all__ = [
