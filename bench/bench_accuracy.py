@@ -20,8 +20,12 @@ image, so that a faster approximation can later be held to the same figures.
    positions t = 0.25, 0.5, 0.75 between the two nodes around each radius, against the exact table at its
    depth (:func:`cinelens.focus.psf_bank.psf_table` at the offset of the sample's lattice cell centre,
    where the splat puts it). The profile's rings are annuli about the sample, ``max(1, r / 10)`` px wide,
-   out to the table's support (a pixel belongs to the ring of its centre's distance); for each ring that
-   holds more than 0.1 % of the energy, the relative error of its energy.
+   out to the table's support (a pixel belongs to the ring of its centre's distance); for r <= 25 px, for
+   each ring that holds more than 0.1 % of the energy, the relative error of its energy (1 % per ring).
+   For r > 25 px, where the tables are spaced by a fraction of their radius
+   (:mod:`cinelens.focus.depth_spacing`), what a viewer sees of a lone highlight: the largest error of
+   its encircled energy over every radius (1 % of the total) and how much wider its rim (10-90 %) is
+   than the exact table's (``max(2 px, r / 40)``).
 
 No table is cached on disk (every bank is built with ``cache=False``). The figures are accuracy, not
 time: they do not depend on the machine.
@@ -37,6 +41,7 @@ import numpy as np
 import torch
 
 from cinelens.camera import Filmback, Lens
+from cinelens.focus.depth_spacing import RELATIVE_STEP
 from cinelens.focus.psf_bank import DEFAULT_RADIAL_STEP_PX
 
 #: The default bank's spacing of neighbouring CoC radii, px (``build_psf_bank``'s ``max_step_px``).
@@ -47,9 +52,17 @@ DEFAULT_STEP_PX = 0.25
 #: the worst ring error 3.5x, and the stand-in's image error falls 24 dB from the dense to the 16x bank.
 #: So the dense bank carries ~1/16 of the default's error; the finer annuli take the quadrature's share
 #: out as well (~30 dB below the interpolation's on the stand-in).
-DENSE = {"max_step_px": DEFAULT_STEP_PX / 4, "radial_step_px": DEFAULT_RADIAL_STEP_PX / 4}
+DENSE = {
+    "max_step_px": DEFAULT_STEP_PX / 4,
+    "relative_step": RELATIVE_STEP / 4,
+    "radial_step_px": DEFAULT_RADIAL_STEP_PX / 4,
+}
 #: A check on the dense bank itself: 16x the tables, annuli 16x finer.
-DENSER = {"max_step_px": DEFAULT_STEP_PX / 16, "radial_step_px": DEFAULT_RADIAL_STEP_PX / 16}
+DENSER = {
+    "max_step_px": DEFAULT_STEP_PX / 16,
+    "relative_step": RELATIVE_STEP / 16,
+    "radial_step_px": DEFAULT_RADIAL_STEP_PX / 16,
+}
 #: The acceptance figures.
 PSNR_TARGET_DB = 50.0
 RING_TARGET_PCT = 1.0
@@ -140,6 +153,17 @@ def _standin(report, quick: bool) -> None:
     )
 
 
+def _wide_open(report, quick: bool) -> None:
+    """The paper scene wide open at 1920 x 1080 (55 mm f/2 focused at 290 mm: CoCs up to ~190 px, the
+    tables above 25 px spaced by 1.5 % of their radius) against the dense bank."""
+    if quick:
+        return
+    from bench.bench_production import _case
+
+    samples, cam = _case(1920, 1080, f_number=2.0)
+    _image_figures(report, "paper scene 1920x1080 f/2 @ 290 mm (CoC up to ~190 px)", samples, cam)
+
+
 def _highlights_frame(width: int):
     """Frame 1 of highlights.usda at ``width`` px wide: (frame, its traced samples, focus options) as the
     renderer makes them (its overscan, the shot's film, PSF model and wavelength)."""
@@ -187,6 +211,55 @@ def ring_energies(image: np.ndarray, cx: float, cy: float, width_px: float) -> n
     return np.bincount(ring.ravel(), image.ravel(), int(ring.max()) + 1)
 
 
+#: Radial bins of the encircled-energy and rim figures, px.
+PROFILE_BIN_PX = 0.5
+#: The decision for CoCs over 25 px: the encircled energy within 1 % of the total at every radius, and
+#: the rim (10-90 %) no wider than max(2 px, r / 40). The exact Lommel table's own rim measures 3-4.5 px
+#: this way at 50-100 px (the pattern's Fresnel ripples inside the rim, and pixel integration), so the
+#: figure is the splat's widening of the rim over the exact table's.
+EE_TARGET_PCT = 1.0
+
+
+def rim_target_px(radius_px: float) -> float:
+    return max(2.0, radius_px / 40.0)
+
+
+def _profile(image: np.ndarray, cx: float, cy: float):
+    """Energy and mean intensity per :data:`PROFILE_BIN_PX` ring about ``(cx, cy)``: ``(energy (n,),
+    mean (n,))`` (a pixel counts whole in the ring of its centre's distance)."""
+    h, w = image.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    ring = (np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) // PROFILE_BIN_PX).astype(np.int64)
+    n = int(ring.max()) + 1
+    energy = np.bincount(ring.ravel(), image.ravel(), n)
+    count = np.bincount(ring.ravel(), minlength=n)
+    return energy, np.where(count > 0, energy / np.maximum(count, 1), 0.0)
+
+
+def encircled_energy_error(image: np.ndarray, exact: np.ndarray, cx: float, cy: float) -> float:
+    """Largest difference of the two images' encircled energies about ``(cx, cy)`` over every radius, as a
+    fraction of the exact image's total."""
+    a, _ = _profile(image, cx, cy)
+    b, _ = _profile(exact, cx, cy)
+    n = max(a.size, b.size)
+    a, b = np.pad(a, (0, n - a.size)), np.pad(b, (0, n - b.size))
+    return float(np.abs(np.cumsum(a) - np.cumsum(b)).max() / b.sum())
+
+
+def rim_width(image: np.ndarray, cx: float, cy: float, radius_px: float) -> float:
+    """The 10-90 % width of a disc's rim, px: from the last radius whose ring's mean intensity is at least
+    90 % of the disc's (the mean over 0.3-0.7 of its radius) to the first beyond it under 10 %."""
+    _, mean = _profile(image, cx, cy)
+    rho = (np.arange(mean.size) + 0.5) * PROFILE_BIN_PX
+    inner = (rho > 0.3 * radius_px) & (rho < 0.7 * radius_px)
+    level = float(mean[inner].mean())
+    above = np.flatnonzero(mean >= 0.9 * level)
+    r90 = rho[above[-1]]
+    below = np.flatnonzero((mean <= 0.1 * level) & (rho > r90))
+    r10 = rho[below[0]] if below.size else rho[-1]
+    return float(r10 - r90)
+
+
 def _depth_of_radius(lens: Lens, filmback: Filmback, r_px: float, film: str) -> float:
     """The depth in front of the focus plane whose CoC radius is ``r_px`` (the radius is linear in 1/z,
     eq. (8))."""
@@ -203,29 +276,38 @@ def _floored(t: np.ndarray, floor: float) -> np.ndarray:
     return kept * (t.sum() / kept.sum())
 
 
-def isolated_highlight(radius_px: float, ts, ring_px: float | None = None, *, max_step_px=DEFAULT_STEP_PX):
+def isolated_highlight(
+    radius_px: float, ts, ring_px: float | None = None, *, max_step_px=DEFAULT_STEP_PX, relative_step=None
+):
     """A lone sample at CoC radius ~``radius_px`` splatted with a default bank, against the exact table.
 
-    The bank covers the radii ``radius_px ± 2.5 max_step_px`` in front of the focus plane (five intervals,
-    ``radius_px`` at the middle one's centre); a sample is placed at each sub-table position ``t`` of that
-    interval (its depth ``(1 - t) z_k + t z_k+1``), at the centre of lattice cell (0, 1) of its pixel (x
-    offset 0.25, y offset 0.75 px).
+    The bank covers the radii ``radius_px ± 2.5`` steps in front of the focus plane (five intervals of
+    the bank's spacing there, ``radius_px`` near the middle one's centre; ``relative_step`` None: the
+    default bank's); a sample is placed at each sub-table position ``t`` of that interval (its depth
+    ``(1 - t) z_k + t z_k+1``), at the centre of lattice cell (0, 1) of its pixel (x offset 0.25, y offset
+    0.75 px).
 
     Returns a list of dicts per ``t``: ``radius_px`` (the sample's), ``width_px`` (the rings'), ``rel`` (per
     scored ring: |splat - exact| / exact, exact without the floor), ``rel_floored`` (against the exact
     table with the splat's floor), ``share`` (the rings' exact energy fractions), ``ring`` (their indices),
-    ``abs_total`` (largest |splat - exact| over all rings / total).
+    ``abs_total`` (largest |splat - exact| over all rings / total), ``ee`` (largest |encircled energy
+    of the splat - of the exact table| over every radius, / total), ``rim`` and ``rim_exact`` (the
+    rims' 10-90 % widths, px: :func:`rim_width`).
     """
     from cinelens.focus import build_psf_bank
+    from cinelens.focus.depth_spacing import RELATIVE_STEP, step_at
     from cinelens.focus.psf_bank import psf_table
     from cinelens.focus.tables import PSF_FLOOR
     from tests._splat_util import splat_arrays
 
     lens, fb, film = HIGHLIGHT_LENS, HIGHLIGHT_FILMBACK, "fixed-fov"
-    half = 2.5 * max_step_px
+    rel = RELATIVE_STEP if relative_step is None else relative_step
+    half = 2.5 * step_at(radius_px, max_step_px, rel)
     z_lo = _depth_of_radius(lens, fb, radius_px + half, film)
     z_hi = _depth_of_radius(lens, fb, radius_px - half, film)
-    bank = build_psf_bank(lens, fb, z_lo, z_hi, film=film, max_step_px=max_step_px, cache=False)
+    bank = build_psf_bank(
+        lens, fb, z_lo, z_hi, film=film, max_step_px=max_step_px, relative_step=rel, cache=False
+    )
     d = bank.depths_mm.double().numpy()
     rad = bank.coc_radius_px.double().numpy()
     k = next(i for i in range(len(d) - 1) if min(rad[i], rad[i + 1]) <= radius_px <= max(rad[i], rad[i + 1]))
@@ -255,6 +337,7 @@ def isolated_highlight(radius_px: float, ts, ring_px: float | None = None, *, ma
         e_img = ring_energies(img, c + ox, c + oy, width)
         full = np.zeros((size, size))
         full[c - h : c + h + 1, c - h : c + h + 1] = exact
+        full_exact = full.copy()
         e_ex = ring_energies(full, c + ox, c + oy, width)
         full[c - h : c + h + 1, c - h : c + h + 1] = _floored(exact, PSF_FLOOR)
         e_fl = ring_energies(full, c + ox, c + oy, width)
@@ -272,6 +355,9 @@ def isolated_highlight(radius_px: float, ts, ring_px: float | None = None, *, ma
                 "ring": np.flatnonzero(scored),
                 "abs_total": float(np.abs(e_img - e_ex).max() / e_ex.sum()),
                 "tables": len(bank.tables),
+                "ee": encircled_energy_error(img, full_exact, c + ox, c + oy),
+                "rim": rim_width(img, c + ox, c + oy, radius_px),
+                "rim_exact": rim_width(full_exact, c + ox, c + oy, radius_px),
             }
         )
     return out
@@ -298,10 +384,36 @@ def _ring_figure(report, radius: float, ts, ring_px=None, max_step_px=DEFAULT_ST
     )
 
 
+def _disc_figures(report, radius: float, ts) -> None:
+    """For a CoC over 25 px: the worst encircled-energy error and rim width over ``ts``."""
+    res = isolated_highlight(radius, ts)
+    ee = max(res, key=lambda r: r["ee"])
+    rim = max(res, key=lambda r: r["rim"])
+    report.add(
+        f"isolated highlight r = {radius:g} px: worst encircled-energy error",
+        100.0 * ee["ee"],
+        "%",
+        target=EE_TARGET_PCT,
+        note=f"at t = {ee['t']:g}; {res[0]['tables']} tables over +-2.5 steps; "
+        f"ring figure {100 * max(float(r['rel'].max()) for r in res):.2g} % (scored for r <= 25 px only)",
+    )
+    rim = max(res, key=lambda r: r["rim"] - r["rim_exact"])
+    report.add(
+        f"isolated highlight r = {radius:g} px: rim 10-90 % widening over the exact table",
+        rim["rim"] - rim["rim_exact"],
+        "px",
+        target=rim_target_px(radius),
+        note=f"at t = {rim['t']:g}: {rim['rim']:.2f} px against the exact table's own {rim['rim_exact']:.2f} "
+        f"px (its Fresnel ripples and the pixels; {PROFILE_BIN_PX:g} px rings); target max(2, r / 40)",
+    )
+
+
 def _isolated(report, quick: bool) -> None:
     ts = (0.5,) if quick else (0.25, 0.5, 0.75)
-    for radius in (10, 50) if quick else (10, 25, 50, 100, 200):
+    for radius in (10,) if quick else (10, 25):
         _ring_figure(report, radius, ts)
+    for radius in (50,) if quick else (50, 100, 200):
+        _disc_figures(report, radius, ts)
     if quick:
         return
     # r = 10 px: wider rings, and what spacing of the tables meets the target with 1 px rings
@@ -313,5 +425,6 @@ def run(report) -> None:
     if str(report.device) != "cpu":
         print("  (accuracy figures do not depend on the device; run on cpu)")
     _standin(report, report.quick)
+    _wide_open(report, report.quick)
     _highlights(report, report.quick)
     _isolated(report, report.quick)

@@ -69,6 +69,39 @@ def test_coc_radius_is_eq8_on_the_chosen_film(lommel_bank):
     )
 
 
+def test_large_cocs_are_spaced_by_a_fraction_of_their_radius():
+    """Above 25 px neighbouring tables' radii are at most 1.5 % apart (0.25 px below it), the focus plane
+    stays a node, and a wide aperture needs a fraction of the tables that 0.25 px everywhere would; with
+    ``relative_step=0`` the spacing is 0.25 px at every radius."""
+    from cinelens.focus.depth_spacing import (
+        RELATIVE_FROM_PX,
+        RELATIVE_STEP,
+        depth_nodes,
+        radius_nodes,
+        step_at,
+    )
+
+    lens, fb = Lens(50.0, 1.4, 400.0), Filmback(36.0, 24.0, 1920, 1280)  # CoCs up to ~110 px
+
+    def radius(z):
+        return lens.coc_radius_px(z, fb, "fixed-fov")
+
+    kw = dict(spacing="error-bounded", max_step_px=0.25, uniform_step_mm=10.0)
+    z = depth_nodes(lens, 250.0, 5000.0, radius, relative_step=RELATIVE_STEP, **kw)
+    r = radius(z)
+    assert float(r.max()) > 4 * RELATIVE_FROM_PX and 400.0 in z.tolist()
+    for a, b in zip(r[:-1], r[1:], strict=True):  # each side of the focus plane
+        assert abs(b - a) <= step_at(min(a, b) + 1e-6, 0.25, RELATIVE_STEP) + 1e-9  # (the knee, rounded)
+    dense = depth_nodes(lens, 250.0, 5000.0, radius, relative_step=0.0, **kw)
+    assert np.abs(np.diff(radius(dense))).max() <= 0.25 + 1e-9
+    assert len(z) < 0.6 * len(dense)
+    nodes = radius_nodes(3.0, 80.0, 0.25, RELATIVE_STEP)
+    assert nodes[0] == 3.0 and nodes[-1] == 80.0 and np.all(np.diff(nodes) > 0)
+    below = nodes[nodes <= RELATIVE_FROM_PX]
+    assert np.diff(below).max() <= 0.25 + 1e-12
+    np.testing.assert_allclose(radius_nodes(3.0, 80.0, 0.25, 0.0), np.linspace(3.0, 80.0, 309))
+
+
 def test_error_bounded_spacing_and_the_papers_uniform_spacing(lommel_bank):
     r = lommel_bank.coc_radius_px.numpy()
     assert np.abs(np.diff(r)).max() <= 0.25 + 1e-9

@@ -44,7 +44,7 @@ import torch
 from cinelens.cache import EntryFolder, default_cache_dir
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import InputError, OptionError, check_choice
-from cinelens.focus.depth_spacing import SPACINGS
+from cinelens.focus.depth_spacing import RELATIVE_FROM_PX, RELATIVE_STEP, SPACINGS
 from cinelens.focus.psf_budget import estimate_psf_bank
 from cinelens.focus.psf_models import PSF_MODELS
 from cinelens.focus.psf_reuse import (
@@ -182,6 +182,7 @@ def build_psf_bank(
     spacing: str = "error-bounded",
     max_step_px: float = 0.25,
     uniform_step_mm: float = 10.0,
+    relative_step: float = RELATIVE_STEP,
     device="cpu",
     cache_dir=None,
     cache: bool = True,
@@ -216,6 +217,9 @@ def build_psf_bank(
         Depth spacing (:func:`depth_nodes`).
     max_step_px, uniform_step_mm : float
         Bound on neighbouring CoC radii (px) / the uniform step (mm).
+    relative_step : float
+        Above :data:`~cinelens.focus.depth_spacing.RELATIVE_FROM_PX` (25 px), the bound on neighbouring
+        CoC radii as a fraction of the radius (default 1.5 %; 0: ``max_step_px`` at every radius).
     device : str or torch.device
         Where the tables live.
     cache_dir : path or None
@@ -250,7 +254,9 @@ def build_psf_bank(
         :data:`~cinelens.budget.MAX_EXTENT_PX` across, or the tables would need more than the memory
         budget (:func:`estimate_psf_bank`).
     """
-    steps = dict(spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm)
+    steps = dict(
+        spacing=spacing, max_step_px=max_step_px, uniform_step_mm=uniform_step_mm, relative_step=relative_step
+    )
     tol = dict(energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px)
     _check_options(model, film, reuse, offsets, steps, tol)
     zmin, zmax = _depth_range(lens, depth_min_mm, depth_max_mm)
@@ -274,7 +280,7 @@ def build_psf_bank(
             data = near_bank(lens, filmback, film, depths, r_px, params, list(sources), store)
         elif spacing == "error-bounded":
             data = reindexed_bank(
-                lens, filmback, film, zmin, zmax, params, list(sources), store, max_step_px, tabulate_at
+                lens, filmback, film, zmin, zmax, params, list(sources), store, steps, tabulate_at
             )
     if data is None:
         data = _fresh_data(lens, filmback, film, depths, r_px, offs, wavelengths, tabulate_at)
@@ -302,6 +308,9 @@ def _check_options(model: str, film: Film, reuse: str, offsets: int, steps: dict
     ):
         if not (isinstance(val, int | float) and math.isfinite(val) and val > lo):
             raise OptionError(name, val, "a number > 0")
+    rel = steps["relative_step"]
+    if not (isinstance(rel, int | float) and math.isfinite(rel) and 0 <= rel < 1):
+        raise OptionError("relative_step", rel, "a fraction in [0, 1)")
     if not (isinstance(offsets, int) and 1 <= offsets <= 16):
         raise OptionError("offsets", offsets, "an integer 1..16")
 
@@ -335,6 +344,7 @@ def _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offse
         spacing=steps["spacing"],
         max_step_px=steps["max_step_px"],
         uniform_step_mm=steps["uniform_step_mm"],
+        relative_step=steps["relative_step"],
         energy_tol=tol["energy_tol"],
         max_radius_px=tol["max_radius_px"],
     ).depths_mm
@@ -362,6 +372,8 @@ def _bank_params(lens, filmback, zmin, zmax, model, film, wavelengths, weights, 
         "spacing": steps["spacing"],
         "max_step_px": steps["max_step_px"],
         "uniform_step_mm": steps["uniform_step_mm"],
+        "relative_step": steps["relative_step"],
+        "relative_from_px": RELATIVE_FROM_PX,
         "energy_tol": tol["energy_tol"],
         "radial_step_px": tol["radial_step_px"],
         "max_radius_px": tol["max_radius_px"],

@@ -44,6 +44,7 @@ def estimate_psf_bank(
     max_step_px: float,
     uniform_step_mm: float,
     energy_tol: float,
+    relative_step: float = 0.0,
     max_radius_px: float,
     where: str = "psf bank",
 ) -> BankEstimate:
@@ -66,7 +67,7 @@ def estimate_psf_bank(
         airy = (
             None if lens.is_pinhole else _check_blur(lens, filmback, film, zmin, zmax, wl, radius_px, where)
         )
-        count = node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm)
+        count = node_count(lens, zmin, zmax, radius_px, spacing, max_step_px, uniform_step_mm, relative_step)
         check_count(where, "the PSF tables", count, MAX_TABLES)
         depths = depth_nodes(
             lens,
@@ -76,6 +77,7 @@ def estimate_psf_bank(
             spacing=spacing,
             max_step_px=max_step_px,
             uniform_step_mm=uniform_step_mm,
+            relative_step=relative_step,
         )
         sides = _table_sides(lens, model, depths, radius_px, airy, energy_tol, max_radius_px)
         check_extent(where, "the PSF tables", float(np.max(sides)), MAX_EXTENT_PX)

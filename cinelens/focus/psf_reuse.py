@@ -32,6 +32,7 @@ import torch
 
 from cinelens.cache import EntryFolder, read_tensors
 from cinelens.camera import Filmback, Lens
+from cinelens.focus.depth_spacing import radius_nodes, step_at
 from cinelens.optics.thin_lens import Film
 
 #: How far, px, a reused table's CoC radius, and its pattern, may sit from the new lens's. The Lommel
@@ -216,18 +217,28 @@ def _plan(cand: dict, lo, hi, c, U, F, airy: float, uses_airy: bool, reach_px: f
     return idx, 1.0 / inv[idx]
 
 
-def _fill(a: float, b: float, max_step: float) -> np.ndarray:
-    """Signed radii from ``a`` up to (not including) ``b``, at most ``max_step`` apart, with 0 a node
-    where the interval crosses it (the radius's kink at the focus plane)."""
+def _fill(a: float, b: float, max_step: float, relative_step: float = 0.0) -> np.ndarray:
+    """Signed radii from ``a`` up to (not including) ``b``, as a fresh bank spaces them
+    (:func:`~cinelens.focus.depth_spacing.radius_nodes`: at most ``max_step`` apart, ``relative_step`` of
+    the radius beyond 25 px), with 0 a node where the interval crosses it (the radius's kink at the focus
+    plane)."""
     cuts = [a, 0.0, b] if a < 0.0 < b else [a, b]
     out = []
     for x, y in zip(cuts[:-1], cuts[1:], strict=True):
-        n = max(1, int(math.ceil((y - x) / max_step - 1e-9)))
-        out.extend(np.linspace(x, y, n + 1)[:-1].tolist())
+        if relative_step <= 0:
+            n = max(1, int(math.ceil((y - x) / max_step - 1e-9)))
+            out.extend(np.linspace(x, y, n + 1)[:-1].tolist())
+            continue
+        lo, hi = min(abs(x), abs(y)), max(abs(x), abs(y))
+        mag = radius_nodes(lo, hi, max_step, relative_step) if hi > lo else np.array([lo, hi])
+        sign = -1.0 if x < 0.0 or y < 0.0 else 1.0
+        nodes = np.sort(sign * mag)  # ascending from x to y
+        nodes[0], nodes[-1] = x, y
+        out.extend(nodes[:-1].tolist())
     return np.asarray(out, dtype=np.float64)
 
 
-def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max_step_px, tabulate):
+def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, steps, tabulate):
     """The tables of a nearly equal lens's bank at this lens's depths, plus the radii it lacks, or None.
 
     Parameters
@@ -240,8 +251,9 @@ def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max
     sources : list of PsfBank
         Banks in memory to try first; then the sidecars of the disk cache ``store`` (an
         :class:`~cinelens.cache.EntryFolder`, or None without a cache).
-    max_step_px : float
-        The spacing bound of neighbouring radii, px (the new nodes keep it).
+    steps : dict
+        The spacing of neighbouring radii: ``max_step_px`` px and ``relative_step`` (the new nodes keep
+        it, as :func:`~cinelens.focus.depth_spacing.radius_nodes` spaces a fresh bank's).
     tabulate : callable
         ``(depths_mm, radii_px) -> list of (C, G, G, S, S) float32 tensors`` for the new lens.
 
@@ -255,8 +267,8 @@ def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max
     Each reused table keeps its exact values; its depth moves to where the new lens gives it the same
     signed CoC radius, so the pair (depth, table) is what a fresh build would give up to the annulus
     quadrature (whose edges a batch of tables shares) and, for the Lommel model, a diffraction
-    pattern moved by at most :data:`REUSE_TOL_PX`. Nodes are never more than ``max_step_px`` apart
-    in radius, as in a fresh bank; the focus plane is a node whenever the range crosses it. The nodes
+    pattern moved by at most :data:`REUSE_TOL_PX`. Nodes are never farther apart in radius than in a
+    fresh bank; the focus plane is a node whenever the range crosses it. The nodes
     are not a fresh bank's, so the output differs from one by up to the bank's interpolation error.
     """
     cands = _candidates(params, sources, store)
@@ -280,8 +292,9 @@ def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max
     cand, (idx, z_reused) = best
     s = cand["signed_px"][idx]
     # the radii the source lacks, each end filled up to its first / last reused table
-    s_new = _fill(lo, s[0], max_step_px) if s[0] > lo else np.zeros(0)
-    s_top = -_fill(-hi, -s[-1], max_step_px)[::-1] if s[-1] < hi else np.zeros(0)
+    step, rel = steps["max_step_px"], steps["relative_step"]
+    s_new = _fill(lo, s[0], step, rel) if s[0] > lo else np.zeros(0)
+    s_top = -_fill(-hi, -s[-1], step, rel)[::-1] if s[-1] < hi else np.zeros(0)
     built = np.concatenate([s_new, s_top])
     z_built = 1.0 / (1.0 / U - built / c)
     if s_new.size:
@@ -292,7 +305,7 @@ def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max
     s_all = np.concatenate([s_new, s, s_top])
     z_all = np.concatenate([z_built[:n_low], z_reused, z_built[n_low:]])
     src = np.concatenate([np.full(n_low, -1), idx, np.full(s_top.size, -1)])  # source table, -1: built
-    keep = _prune(s_all, src >= 0, max_step_px)
+    keep = _prune(s_all, src >= 0, step, rel)
     s_all, z_all, src = s_all[keep], z_all[keep], src[keep]
     if z_all.size < 2 or not np.all(np.diff(z_all) > 0) or not np.any(src >= 0):
         return None
@@ -313,15 +326,17 @@ def reindexed_bank(lens, filmback, film, zmin, zmax, params, sources, store, max
     }
 
 
-def _prune(s: np.ndarray, removable: np.ndarray, max_step: float) -> np.ndarray:
-    """Which nodes to keep: a reused node goes where its neighbours are within ``max_step`` of each
-    other without it (the ends, the focus plane and built nodes stay), so a chain of reuses, each
-    adding the radii its lens newly needs, does not pile nodes up."""
+def _prune(s: np.ndarray, removable: np.ndarray, max_step: float, relative_step: float = 0.0) -> np.ndarray:
+    """Which nodes to keep: a reused node goes where its neighbours are as close as a fresh bank's
+    spacing allows without it (:func:`~cinelens.focus.depth_spacing.step_at` the smaller radius; the
+    ends, the focus plane and built nodes stay), so a chain of reuses, each adding the radii its lens
+    newly needs, does not pile nodes up."""
     keep = np.ones(s.shape, dtype=bool)
     prev = 0
     for k in range(1, s.size - 1):
         nxt = k + 1
-        if removable[k] and s[k] != 0.0 and s[nxt] - s[prev] <= max_step + 1e-12:
+        allowed = step_at(min(abs(s[prev]), abs(s[nxt])), max_step, relative_step)
+        if removable[k] and s[k] != 0.0 and s[nxt] - s[prev] <= allowed + 1e-12:
             keep[k] = False
         else:
             prev = k
