@@ -8,8 +8,9 @@ and integrates each radial table over pixels on annuli ``radial_step_px`` (1/32 
 image, so that a faster approximation can later be held to the same figures.
 
 1. **Image against the dense bank.** The default processor's output (modes ``layered`` and ``paper``)
-   against the same processor with the dense bank :data:`DENSE` (every other setting equal: model, film,
-   offsets, ``psf_floor``, energy tolerance, table cap): PSNR over the frame of linear RGB clipped to
+   against the same processor with the dense bank :data:`DENSE`, every table convolved on the frame's
+   own grid (``coarse=False``; every other setting equal: model, film, offsets, ``psf_floor``, energy
+   tolerance, table cap): PSNR over the frame of linear RGB clipped to
    [0, 1] with peak 1, and the largest alpha difference (alpha is premultiplied coverage). Inputs: the
    paper-layout stand-in of ``bench_focus`` at 512² (f/5.6 focused at 290 mm, the largest blur of the
    paper's Table 1) and frame 1 of ``shots/highlights.usda`` traced at 512 px wide (1920 x 1080 as well
@@ -103,7 +104,8 @@ def _image_figures(report, label: str, samples, camera, *, options=None, hdr: bo
     for mode in ("layered", "paper"):
         opts = replace(base, mode=mode)
         ref = FocusProcessor(opts, bank_builder=_builder())(samples, camera)
-        dense = FocusProcessor(opts, bank_builder=_builder(**DENSE))(samples, camera)
+        exact = replace(opts, coarse=False)  # every table on the frame's own grid
+        dense = FocusProcessor(exact, bank_builder=_builder(**DENSE))(samples, camera)
         a, b = ref.image, dense.image
         d_alpha = float((a[:, 3] - b[:, 3]).abs().max())
         d_rgb = float((a[:, :3] - b[:, :3]).abs().max())
@@ -154,14 +156,15 @@ def _standin(report, quick: bool) -> None:
 
 
 def _wide_open(report, quick: bool) -> None:
-    """The paper scene wide open at 1920 x 1080 (55 mm f/2 focused at 290 mm: CoCs up to ~190 px, the
-    tables above 25 px spaced by 1.5 % of their radius) against the dense bank."""
+    """The paper scene wide open at 1920 x 1080 (55 mm f/2 focused at 290 mm: CoC radii up to ~100 px,
+    the tables above 25 px spaced by 1.5 % of their radius, those above 70 px convolved on coarser grids)
+    against the dense bank on the frame's own grid."""
     if quick:
         return
     from bench.bench_production import _case
 
     samples, cam = _case(1920, 1080, f_number=2.0)
-    _image_figures(report, "paper scene 1920x1080 f/2 @ 290 mm (CoC up to ~190 px)", samples, cam)
+    _image_figures(report, "paper scene 1920x1080 f/2 @ 290 mm (CoC radius up to ~100 px)", samples, cam)
 
 
 def _highlights_frame(width: int):

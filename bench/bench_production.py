@@ -9,7 +9,8 @@ is the process's resident high-water mark over those frames (input and bank incl
 figure is that of a process of its own (input, bank from the disk cache, two frames), as a user's
 ``cinelens focus`` of a 4K sequence runs. Also: the four
 lens settings of the paper's Table 1 at 512² against Blender's Defocus node on the same input (its times
-measured on this machine when these targets were set), f/2 against f/22 at 1080p, and frame 1
+measured on this machine when these targets were set), the 1080p frame at every full stop from f/1.4 to
+f/22, and frame 1
 of ``shots/highlights.usda`` traced at 1920 x 1080.
 """
 
@@ -181,18 +182,33 @@ def _own_process_peak_gb(w: int, h: int, dev: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+#: The f-stops of the 1080p sweep (every full stop from f/1.4 to f/22).
+F_STOPS = (1.4, 2.0, 2.8, 4.0, 5.6, 8.0, 11.0, 16.0, 22.0)
+
+
 def _fstops(report, dev, quick: bool) -> None:
+    """The 1080p frame at every full stop from f/1.4 to f/22 (target 2 s each), and the widest against
+    the narrowest (target 1.5x)."""
     w, h = (256, 144) if quick else (1920, 1080)
     got = {}
-    for f in (2.0, 22.0):
+    for f in (2.0, 22.0) if quick else F_STOPS:
         samples, cam = _case(w, h, f_number=f, device=dev)
-        got[f], _, _ = _steady(samples, cam, 1 if quick else 2, dev)
+        got[f], first, _ = _steady(samples, cam, 1 if quick else 2, dev)
+        report.add(
+            f"focus {w}x{h} paper scene f/{f:g} @ 290 mm, steady state",
+            got[f],
+            "s",
+            target=None if quick else 2.0,
+            note=f"first frame {first:.1f} s (bank built); {_tables(samples, cam)} tables",
+        )
+    slow, fast = max(got.values()), min(got.values())
     report.add(
-        f"focus {w}x{h} at f/2 / at f/22",
-        got[2.0] / got[22.0],
+        f"focus {w}x{h}: slowest f-stop / fastest",
+        slow / fast,
         "x",
         target=1.5,
-        note=f"{got[2.0]:.2f} s vs {got[22.0]:.2f} s, focus 290 mm",
+        note=f"{slow:.2f} s (f/{max(got, key=got.get):g}) vs {fast:.2f} s (f/{min(got, key=got.get):g}); "
+        f"f/2 / f/22 {got[2.0] / got[22.0]:.2f}x",
     )
 
 

@@ -521,3 +521,41 @@ def test_a_table_whose_impulses_all_lie_beyond_its_reach_adds_nothing(depth):
     for method in ("direct", "fft"):
         fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, footprint=fp, method=method).double().numpy()
         assert not fast.any()
+
+
+@pytest.mark.parametrize("radius", [80.0, 110.0])
+def test_large_blurs_on_a_coarser_grid_keep_energy_coverage_and_a_lone_disc(radius):
+    """A table whose CoC radius is over 70 px is convolved on a grid 2-3x coarser: a field of pixel boxes
+    still covers its interior exactly 1 and keeps its total light, and a lone sample's encircled energy
+    stays within 1 % of the frame-grid convolution's at every radius."""
+    from cinelens.focus.convolution import coarse_factor
+
+    assert coarse_factor(radius) > 1
+    bank = disk_bank([300.0, 400.0], [radius, radius])
+    n = int(2 * radius) + 64  # the field, in a frame with room for all its light
+    pad = int(radius) + 8
+    N = n + 2 * pad
+    ys, xs = torch.meshgrid(torch.arange(n) + 0.5 + pad, torch.arange(n) + 0.5 + pad, indexing="ij")
+    x, y = xs.flatten().double(), ys.flatten().double()
+    m = x.numel()
+    rgb, z, wt = torch.rand(m, 3, dtype=torch.float64), torch.full((m,), 350.0), torch.ones(m)
+    fp = torch.full((m, 4), 0.5)
+    coarse = splat_arrays(x, y, rgb, z, wt, bank, N, N, footprint=fp)
+    exact = splat_arrays(x, y, rgb, z, wt, bank, N, N, footprint=fp, coarse=False)
+    e = pad + int(radius) + 4  # the interior: every pixel's whole disc inside the field
+    inner = coarse[4, 0, e:-e, e:-e]
+    torch.testing.assert_close(inner, torch.ones_like(inner), rtol=0, atol=3e-5)
+    torch.testing.assert_close(coarse.double().sum((2, 3)), exact.double().sum((2, 3)), rtol=2e-5, atol=0)
+    n = N
+    # a lone sample off the lattice
+    c = n / 2 + 0.3
+    one = [torch.tensor([v], dtype=torch.float64) for v in (c, c - 0.6)]
+    lone = [
+        splat_arrays(*one, torch.ones(1, 3), torch.tensor([350.0]), torch.ones(1), bank, n, n, coarse=k)[4, 0]
+        for k in (True, False)
+    ]
+    yy, xx = np.mgrid[0:n, 0:n]
+    ring = (np.hypot(xx + 0.5 - c, yy + 0.5 - (c - 0.6)) // 0.5).astype(int).ravel()
+    ee = [np.cumsum(np.bincount(ring, a.double().numpy().ravel(), ring.max() + 1)) for a in lone]
+    assert np.abs(ee[0] - ee[1]).max() < 0.01 * ee[1][-1]
+    assert ee[0][-1] == pytest.approx(ee[1][-1], rel=1e-5)

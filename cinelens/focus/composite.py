@@ -78,6 +78,7 @@ def splat_options(opts: FocusOptions, z_ref: float, fifth=FifthChannel.DENOMINAT
         method=opts.method,
         tile_px=int(opts.tile_px),
         floor=float(opts.psf_floor),
+        coarse=bool(opts.coarse),
     )
 
 

@@ -9,6 +9,7 @@ additive, so tiles and clusters change the cost, never the result.
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 import torch.nn.functional as F
@@ -295,3 +296,122 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
             unreached = full[nb] < 0.5  # (C, th, tw)
         del full
     return out.masked_fill_(unreached[None], 0.0)
+
+
+#: A table whose CoC radius is at least ``k`` times this (px) is convolved on a grid ``k`` times coarser
+#: (:func:`coarse_convolve_table`), ``k`` at most :data:`MAX_COARSE_FACTOR`. Splatting impulses bilinearly
+#: onto the coarse grid and interpolating the result back bilinearly softens a disc's rim. Measured on a
+#: lone highlight against the exact table (bench accuracy's isolated highlight; t = 0.25, 0.5, 0.75): its
+#: encircled energy moves by at most 0.87 % of the total (r = 70 px, k = 2), 0.80 % (100 px, k = 3),
+#: 0.44 % (200 px, k = 3), and its rim (10-90 %) widens by 0.5-1.5 px: within the 1 % and max(2 px,
+#: r / 40) of docs/psf.md's "Depth spacing". Coarser is not: k = 4 at 135 px moves 0.95 %, k = 6 at
+#: 200 px 1.2 % and widens the rim 5.5 px.
+COARSE_PX_PER_FACTOR = 35.0
+#: The coarsest grid, times the frame's pixel (see :data:`COARSE_PX_PER_FACTOR`).
+MAX_COARSE_FACTOR = 3
+
+
+def coarse_factor(coc_radius_px: float) -> int:
+    """How many times coarser than the frame a table of this CoC radius (px) is convolved (1: not)."""
+    return min(MAX_COARSE_FACTOR, max(1, int(coc_radius_px // COARSE_PX_PER_FACTOR)))
+
+
+def _tent(offset: float, factor: int, length: int, pad: int, device) -> torch.Tensor:
+    """The weights (length,) float32 with which fine pixel ``K j + d - pad`` (its point ``offset`` px past
+    the pixel's top-left) goes to coarse node ``j`` at ``K (j - 1/2)`` px: linear between neighbouring
+    nodes (``K = factor``)."""
+    d = torch.arange(length, dtype=torch.float64, device=device)
+    return (1.0 - (d - pad + offset + factor / 2.0).abs() / factor).clamp_(min=0.0).to(torch.float32)
+
+
+def _to_coarse(x: torch.Tensor, oy: float, ox: float, factor: int, size) -> torch.Tensor:
+    """Impulses ``x`` (B, h, w) at points ``(oy, ox)`` px into their pixels, shared linearly between the
+    nodes of a grid ``factor`` times coarser (node ``(a, b)`` at ``K (a - 1/2), K (b - 1/2)`` px from the
+    first pixel's corner): (B, hc, wc) for ``size = (hc, wc)``. Along each axis a strided correlation
+    with :func:`_tent`, as ``4 K`` weighted adds of the axis folded into blocks of ``K``."""
+    K = int(factor)
+    L, pad = 4 * K, 2 * K
+    out = x
+    for dim, m, off in ((1, size[0], oy), (2, size[1], ox)):
+        n = out.shape[dim]
+        t = _tent(off, K, L, pad, x.device).tolist()
+        blocks = m + 3  # node j reads blocks j .. j + 3 of the padded axis
+        spec = [0, 0] * (out.dim() - 1 - dim) + [pad, K * blocks - n - pad]
+        folded = F.pad(out, spec).unflatten(dim, (blocks, K))  # (..., blocks, K, ...)
+        acc = None
+        for d, wgt in enumerate(t):
+            if wgt == 0.0:
+                continue
+            s, q = divmod(d, K)
+            part = folded.narrow(dim, s, m).select(dim + 1, q)
+            acc = part * wgt if acc is None else acc.add_(part, alpha=wgt)
+        out = acc
+    return out
+
+
+def coarse_table(phased: torch.Tensor, grid: int, factor: int) -> torch.Tensor:
+    """A phased table (C, phase_count, S, S) as the table of a grid ``factor`` times coarser (C, 1, s, s):
+    the PSF of a point at a coarse node integrated over the coarse cells. An odd factor's nodes sit at
+    pixel centres (the mean of the cell phases: a point at the pixel's centre), an even factor's at pixel
+    corners (the 1 px box phase on the pixel's top-left corner); the table's blocks of ``factor x
+    factor`` pixels are summed about that point."""
+    K = int(factor)
+    P = grid * grid
+    ref = phased[:, :P].mean(dim=1) if K % 2 else phased[:, 2 * P]  # (C, S, S); 2 P: the 1 px box, corner 0
+    S = ref.shape[-1]
+    start = S // 2 - K // 2  # the first pixel of the centre block
+    m = -(-(start + (0 if K % 2 else 1)) // K)  # blocks before the centre one
+    left = K * m - start
+    right = K * (2 * m + 1) - S - left
+    padded = F.pad(ref.double(), (left, right, left, right))
+    blocks = F.avg_pool2d(padded[None], K, stride=K)[0] * (K * K)  # (C, 2 m + 1, 2 m + 1)
+    return blocks.to(phased.dtype)[:, None].contiguous()
+
+
+def coarse_convolve_table(acc, phased, imp, used, R0: int, C0: int, factor: int, grid: int, **kw) -> None:
+    """:func:`convolve_table` on a grid ``factor`` times coarser, for a table whose blur is large
+    (:data:`COARSE_PX_PER_FACTOR`): the impulses splatted bilinearly onto the coarse grid at their
+    phases' positions, convolved there with :func:`coarse_table`, and the result interpolated bilinearly
+    back to the frame's pixel centres (``factor^2`` fewer pixels to transform, and one phase instead of
+    ``P``). ``phased`` (C, phase_count, S, S) the whole phased table, ``imp`` (5, U, h, w) the impulses of
+    the phases ``used`` (U,) from row ``R0``, column ``C0``; ``kw``: :func:`convolve_table`'s."""
+    K = int(factor)
+    H, W = acc.shape[-2:]
+    _, U, h, wd = imp.shape
+    r = phased.shape[-1] // 2 + 2 * K  # (the coarse grid's two linear steps reach K px each further)
+    oy0, oy1 = max(R0 - r, 0), min(R0 + h + r, H)
+    ox0, ox1 = max(C0 - r, 0), min(C0 + wd + r, W)
+    if oy0 >= oy1 or ox0 >= ox1:
+        return
+    dev = imp.device
+    hc, wc = -(-h // K) + 2, -(-wd // K) + 2
+    coarse = torch.zeros(imp.shape[0], 1, hc, wc, dtype=imp.dtype, device=dev)
+    for u, p in enumerate(used.tolist()):  # each phase at its point within the pixel
+        coarse[:, 0] += _to_coarse(imp[:, u], *_phase_offset(p, grid), K, (hc, wc))
+    kern = coarse_table(phased, grid, K)
+    # The coarse nodes around the output pixels' centres: node j + 1 of the splat sits at fine row R0 +
+    # K (j + 1/2), so output row y's centre lies between nodes floor((y + 1/2 - R0) / K + 1/2) and the next.
+    n0 = int(math.floor((oy0 + 0.5 - R0) / K + 0.5)) - 1
+    n1 = int(math.floor((oy1 - 0.5 - R0) / K + 0.5)) + 2
+    m0 = int(math.floor((ox0 + 0.5 - C0) / K + 0.5)) - 1
+    m1 = int(math.floor((ox1 - 0.5 - C0) / K + 0.5)) + 2
+    part = torch.zeros(acc.shape[0], acc.shape[1], n1 - n0, m1 - m0, dtype=acc.dtype, device=dev)
+    convolve_table(part, kern, coarse, -n0, -m0, **kw)
+    # Bilinear interpolation back (align_corners=False: fine index q of the upsampled nodes n0.. is at
+    # K (q + 1/2) / K - 1/2 nodes, i.e. frame row R0 + K (n0 - 1) + q).
+    fine = F.interpolate(part.flatten(0, 1)[:, None], scale_factor=K, mode="bilinear", align_corners=False)
+    fine = fine[:, 0].view(*part.shape[:2], *fine.shape[-2:])
+    y0, x0 = R0 + K * (n0 - 1), C0 + K * (m0 - 1)
+    acc[:, :, oy0:oy1, ox0:ox1] += fine[:, :, oy0 - y0 : oy1 - y0, ox0 - x0 : ox1 - x0].div_(K * K)
+
+
+def _phase_offset(phase: int, grid: int) -> tuple[float, float]:
+    """Where a table phase's point lies in its pixel, ``(y, x)`` px from the pixel's top-left corner: a
+    cell phase at its cell's centre, a box phase on its lattice corner (:func:`~.tables.phase_tables`)."""
+    G = int(grid)
+    P = G * G
+    if phase < P:
+        iy, ix = divmod(phase, G)
+        return (iy + 0.5) / G, (ix + 0.5) / G
+    cy, cx = divmod((phase - P) % P, G)
+    return cy / G, cx / G

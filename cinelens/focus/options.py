@@ -74,6 +74,11 @@ class FocusOptions:
         On CPU, keep freed memory in the process heap for the next frame instead of handing it back to the
         kernel and page-faulting it in again (:mod:`cinelens._heap`; the process keeps its peak heap, which
         ``cinelens._heap.release_memory()`` returns). Off: kept only while a frame is processed.
+    coarse : bool
+        Convolve the tables of large CoCs (radius over 35 px times ``k``, ``k`` up to 3) on grids ``k``
+        times coarser than the frame (:func:`cinelens.focus.convolution.coarse_convolve_table`): a lone
+        highlight's encircled energy within 0.9 % of the exact table's, its rim at most 1.5 px wider.
+        Off: every table at the frame's resolution.
     threads : int or None
         torch CPU threads while processing (restored afterwards, :func:`cinelens.threads.torch_threads`);
         None leaves torch's setting. The default is 1: on a busy machine torch's intra-op threads wait on
@@ -99,6 +104,7 @@ class FocusOptions:
     aperture_sectors: int = 1
     hole_fill: bool = True
     keep_memory: bool = True
+    coarse: bool = True
 
     def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)

@@ -43,7 +43,14 @@ from enum import StrEnum
 import torch
 
 from cinelens.errors import OptionError, check_choice
-from cinelens.focus.convolution import N_BASE, clusters, convolve_table, next_fast_size
+from cinelens.focus.convolution import (
+    N_BASE,
+    clusters,
+    coarse_convolve_table,
+    coarse_factor,
+    convolve_table,
+    next_fast_size,
+)
 from cinelens.focus.execution import ExecutionPolicy, policy_for
 from cinelens.focus.footprints import (
     BILINEAR,
@@ -94,6 +101,10 @@ class SplatOptions:
     chunk : int or None
         Samples handled at a time in the per-sample passes (bounds their temporaries); None: the
         execution policy's.
+    coarse : bool
+        Convolve a table whose CoC radius is over :data:`~.convolution.COARSE_PX_PER_FACTOR` times ``k``
+        on a grid ``k`` times coarser (:func:`~.convolution.coarse_convolve_table`); off: every table at
+        the frame's resolution.
     policy : ExecutionPolicy or None
         The device's execution choices (:mod:`.execution`); None: :func:`~.execution.policy_for` the
         points' device.
@@ -106,6 +117,7 @@ class SplatOptions:
     tile_px: int = 1024
     floor: float = PSF_FLOOR
     chunk: int | None = None
+    coarse: bool = True
     policy: ExecutionPolicy | None = None
 
     def __post_init__(self) -> None:
@@ -277,6 +289,7 @@ def splat(
     acc = torch.zeros(N_BASE, C, H, W, dtype=torch.float32, device=dev)
     tables = phase_tables(bank, opts.floor)
     K = len(tables)
+    radii = bank.coc_radius_px.tolist()  # each table's CoC radius, px
     sets = [_Indexed(ps, bank, K, grid, chunk) for ps in (points, *more) if len(ps) > 0]
     if not sets:
         return acc
@@ -299,8 +312,13 @@ def splat(
         if made is None:  # every impulse lies outside the region (beyond the table's reach): nothing to add
             continue
         imp4, used = made
-        kern = cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         R0, R1, C0, C1 = region
+        factor = coarse_factor(radii[k]) if opts.coarse else 1
+        if factor > 1:  # a large blur: on a coarser grid
+            conv = dict(method=opts.method, tile_px=opts.tile_px, policy=policy)
+            coarse_convolve_table(acc, tables[k].to(device=dev), imp4, used, R0, C0, factor, grid, **conv)
+            continue
+        kern = cropped(tables[k].to(device=dev).index_select(1, used.to(tables[k].device)))
         h, wd = R1 - R0 + 1, C1 - C0 + 1
         occupied = imp4[N_BASE - 1].amax(0) > 0 if h * wd >= policy.cluster_min_px else None
         U = int(used.numel())
