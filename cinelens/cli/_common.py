@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import time
 from collections.abc import Iterable, Mapping
@@ -114,16 +115,38 @@ def _expected(positive: bool, allow_zero: bool) -> str:
     return "a number >= 0" if allow_zero else "a number > 0"
 
 
-def check_output(output: Path) -> None:
-    """An output EXR given to ``-o``: a file name ending in .exr; its folder is created if missing.
+def check_output(output: Path, inputs=()) -> None:
+    """An output EXR given to ``-o``: a file name ending in .exr, none of ``inputs``
+    (:func:`check_not_an_input`); its folder is created if missing.
 
-    Raises :class:`OptionError` for another suffix and :class:`InputError` naming the path when the
-    folder cannot be made (a file in the way, no permission).
+    Raises :class:`OptionError` for another suffix or an input, and :class:`InputError` naming the path
+    when the folder cannot be made (a file in the way, no permission).
     """
     output = Path(output)
     if output.suffix.lower() != ".exr":
         raise OptionError("-o/--output", str(output), "a path ending in .exr")
+    check_not_an_input("-o/--output", output, inputs)
     ensure_folder(output.parent, f"{output}: the output directory")
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same path once resolved (symbolic links followed), or, where
+    both exist, the same file on disk (a hard link)."""
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except (OSError, RuntimeError):  # an unreadable path or a link loop: not provably the same
+        return False
+
+
+def check_not_an_input(flag: str, output: Path, inputs) -> None:
+    """Refuse an output that is one of the command's ``inputs`` (the same file, a hard link or a symbolic
+    link to it), before anything is read: writing it would destroy the input. :class:`OptionError`."""
+    for src in inputs:
+        if src is not None and same_file(output, src):
+            raise OptionError(flag, str(output), f"a file other than the input {src} (it would overwrite it)")
 
 
 def ensure_folder(folder: Path, where: str) -> Path:

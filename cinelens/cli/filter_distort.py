@@ -84,9 +84,9 @@ def distort(
             raise OptionError("--supersample", supersample, "auto or a number 1..8")
     fl = parse_number("--focal-length", focal_length)
     gw = parse_number("--gate-width", gate_width)
-    check_output(output)
+    check_output(output, [input])
     if st_map_path is not None:
-        check_output(st_map_path)
+        check_output(st_map_path, [input, output])
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
     direction = "undistort" if undistort else "distort"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import json_option, parse_number, parse_stops, print_result
+from cinelens.cli._common import check_not_an_input, json_option, parse_number, parse_stops, print_result
 from cinelens.cli.filter import (
     alpha_tensor,
     check_output,
@@ -60,7 +60,7 @@ def fade_cmd(
     if len(col) not in (1, 3):
         raise OptionError("--color", color, "one number or three numbers R,G,B >= 0")
     stops = parse_stops("--exposure", exposure)
-    check_output(output)
+    check_output(output, [input])
     dev = torch_device(device)
     img, idx = read_input(input, rgb_channels)
     rgb = to_tensor(img.pixels, idx, dev)
@@ -149,8 +149,11 @@ def dissolve(
     plan = dissolve_plan(len(a), len(b), overlap)
     first_out = frame_path(output, 0)
     check_output(first_out)
-    dev = torch_device(device)
     n0 = a[0][0] if start is None else int(start)
+    sources = [path for _, path in (*a, *b)]
+    for k in range(len(plan)):  # no output frame may be an input frame
+        check_not_an_input("-o/--output", frame_path(output, n0 + k), sources)
+    dev = torch_device(device)
     ref = None
     for k, (ia, ib, t) in enumerate(plan):
         ea = _premultiplied(read_exr(a[ia][1])) if ia is not None else None

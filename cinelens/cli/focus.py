@@ -15,6 +15,7 @@ import typer
 
 from cinelens.cli._common import (
     UNITS_MM,
+    check_not_an_input,
     check_output,
     json_option,
     parse_choice,
@@ -237,7 +238,12 @@ def focus(
             ctx, in_pattern, out_pattern, job, frames, resume, overwrite, workers, scheduler, quiet, as_json
         )
         return
-    check_output(output)
+    inputs = [input, cam_file]  # no output may be one of them, nor one of the other outputs
+    check_output(output, inputs)
+    if preview is not None:
+        check_not_an_input("--preview", preview, [*inputs, output])
+    if deep_out is not None:
+        check_not_an_input("--deep-out", deep_out, [*inputs, output, preview])
     if resume or workers:
         raise OptionError(
             "--resume" if resume else "--workers", "with one file", "an input pattern (beauty.####.exr)"
