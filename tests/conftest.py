@@ -28,11 +28,13 @@ def cinelens_exe() -> list[str]:
 
 @pytest.fixture(autouse=True, scope="session")
 def _isolated_cache(tmp_path_factory):
-    """Keep every on-disk cache (PSF tables, kernels) inside the test session's temp dir, for the whole
-    session (module- and session-scoped fixtures render too: a function-scoped setting came after them,
-    so they wrote to, and read from, the user's own cache)."""
+    """Keep every on-disk cache (PSF tables, kernels) and crash log inside the test session's temp dir, for
+    the whole session (module- and session-scoped fixtures render too: a function-scoped setting came
+    after them, so they wrote to, and read from, the user's own cache)."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
+        # internal-error logs too: a test that injects a bug on purpose writes one
+        mp.setenv("XDG_STATE_HOME", str(tmp_path_factory.getbasetemp() / "state"))
         yield
 
 

@@ -204,3 +204,14 @@ def test_render_into_a_full_tmpfs(tmp_path):
         assert len(done) < 6
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_the_suite_keeps_its_caches_and_crash_logs_in_its_own_temp_folder(tmp_path_factory):
+    """Nothing a test writes lands in the user's own folders: the PSF and kernel caches and the
+    internal-error logs all resolve under the session's temporary folder."""
+    from cinelens.cache import default_cache_dir
+    from cinelens.crashlog import crash_log_dir
+
+    base = tmp_path_factory.getbasetemp().resolve()
+    for folder in (default_cache_dir(), crash_log_dir()):
+        assert Path(folder).resolve().is_relative_to(base), folder
