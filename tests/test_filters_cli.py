@@ -315,3 +315,22 @@ def test_real_entry_point(scene, cinelens_exe):
     assert p.stderr.splitlines()[0] == "cinelens: error: --points: invalid value 7: expected 4, 6 or 8"
     p = subprocess.run([*cinelens_exe, "filter", "--help"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and "dissolve" in p.stdout
+
+
+@pytest.mark.parametrize("command", [["star", "--points", "6"], ["diffraction"]])
+def test_star_and_diffraction_of_non_negative_light_stay_non_negative(tmp_path, cinelens_exe, command):
+    """A bright point on black: the FFT's roundoff must not leave negative light around it."""
+    img = np.zeros((64, 96, 3), np.float32)
+    img[30, 40] = 5000.0
+    write_exr(tmp_path / "p.exr", {"R,G,B": img})
+    out = tmp_path / "o.exr"
+    p = subprocess.run(
+        [*cinelens_exe, "filter", command[0], str(tmp_path / "p.exr"), "-o", str(out), *command[1:]],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert p.returncode == 0, p.stderr
+    rgb = read_exr(out).layer("R", "G", "B")
+    assert float(rgb.min()) >= 0.0
+    assert float(rgb.sum()) > 0.5 * 3 * 5000.0  # the light is still there

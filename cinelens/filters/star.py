@@ -101,7 +101,12 @@ def apply_kernel(
     check_memory("image", "the convolution", 24.0 * b * c * fh * fw + 8.0 * c * fh * fw)
     h = diffracted_part(image, threshold)
     k = kernel.to(image.device)
-    return image - s * h + s * fft_convolve(h, k, border)
+    spread = fft_convolve(h, k, border)
+    # Non-negative light through a non-negative kernel is non-negative; the FFT's roundoff is not (~1e-6
+    # of the brightest pixel, where the frame is dark): such channels are clamped at 0.
+    light = (h >= 0).flatten(2).all(dim=2) & (k >= 0).flatten(1).all(dim=1)[None, :]  # (B, C)
+    spread = torch.where(light[:, :, None, None], spread.clamp(min=0.0), spread)
+    return image - s * h + s * spread
 
 
 def image_star_size(image: torch.Tensor, length_px: float, band_nm=VISIBLE_BAND_NM) -> int | None:
