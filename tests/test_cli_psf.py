@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -128,3 +129,21 @@ def test_a_registered_model_is_accepted(tmp_path):
         assert (tmp_path / "p.png").exists()
     finally:
         PSF_MODELS.pop("test-disk2")
+
+
+def test_the_plot_draws_the_coc_about_the_plotted_sample():
+    """The plotted table's sample sits at its cell's centre (0.25 px right and down of the pixel's centre
+    for 2 x 2 cells): the CoC circle is drawn there, and the table's centroid is there too."""
+    from cinelens.camera import Filmback, Lens
+    from cinelens.cli.psf import sample_position
+    from cinelens.focus import build_psf_bank
+
+    lens, fb = Lens(55.0, 5.6, 290.0), Filmback(30.0, 30.0, 64, 64)
+    bank = build_psf_bank(lens, fb, 600.0, 600.0, model="disk", cache=False)
+    x, y = sample_position(bank)
+    assert (x, y) == (0.25, 0.25)
+    table = bank.tables[0][0, -1, -1].double().numpy()
+    c = table.shape[0] // 2
+    cols = np.arange(table.shape[1]) - c
+    assert float((table.sum(0) * cols).sum() / table.sum()) == pytest.approx(x, abs=0.02)
+    assert float((table.sum(1) * cols).sum() / table.sum()) == pytest.approx(y, abs=0.02)

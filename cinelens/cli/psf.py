@@ -90,6 +90,13 @@ def _model_energy_inside(model: str, spec, radius_px: float) -> float:
     return float(np.sum(wr * r * f.mean(axis=1)) * 2 * np.pi)
 
 
+def sample_position(bank) -> tuple[float, float]:
+    """Where the sample of the plotted table (the last cell, ``tables[0][:, -1, -1]``) lies, ``(x, y)`` px
+    from the centre of its pixel: its cell's centre, ``(G - 1/2) / G - 1/2`` (0.25 px right and down for
+    G = 2; the offsets are cell centres, ``(g + 1/2) / G``)."""
+    return float(bank.offsets[-1]) - 0.5, float(bank.offsets[-1]) - 0.5
+
+
 def plot_psf(summary: dict, path: Path) -> Path:
     """The radial profile (the paper's Fig. 7 style) beside the pixel table, as an image file."""
     import matplotlib
@@ -105,7 +112,8 @@ def plot_psf(summary: dict, path: Path) -> Path:
     r_coc = summary["coc_diameter_px"] / 2
     r_airy = summary["airy_radius_px"]
     bank = summary["_bank"]
-    table = bank.tables[0][0, -1, -1].double().numpy()  # sample at the largest offset (pixel centre for G=2)
+    table = bank.tables[0][0, -1, -1].double().numpy()  # the sample at the last cell's centre
+    cx, cy = sample_position(bank)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6), dpi=120, gridspec_kw={"width_ratios": [1.5, 1]})
     extent = max(1.3 * r_coc + 4 * r_airy, 2.0)
     r = np.linspace(-extent, extent, 12001)
@@ -153,7 +161,7 @@ def plot_psf(summary: dict, path: Path) -> Path:
         crop, cmap="magma", extent=(-half - 0.5, half + 0.5, half + 0.5, -half - 0.5), interpolation="nearest"
     )
     t = np.linspace(0, 2 * np.pi, 200)
-    bx.plot(r_coc * np.cos(t), r_coc * np.sin(t), color="c", lw=0.7)
+    bx.plot(cx + r_coc * np.cos(t), cy + r_coc * np.sin(t), color="c", lw=0.7)  # about the sample
     bx.set_title(f"pixel table (eq. 21), {s}x{s} px, centre {2 * half + 1}x{2 * half + 1} shown", fontsize=9)
     bx.set_xlabel("px")
     fig.colorbar(im, ax=bx, fraction=0.046, label="energy per pixel")
