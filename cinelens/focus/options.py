@@ -59,7 +59,7 @@ class FocusOptions:
         filled with zeros"; the Lommel tails beyond reach ~100 px at 1e-12 of the peak).
     psf_options : dict
         Passed on to :func:`~cinelens.focus.psf_bank.build_psf_bank` (``wavelength_nm``, ``chromatic``,
-        ``spacing``, ``max_step_px``, ``uniform_step_mm``).
+        ``spacing``, ``max_step_px``, ``relative_step``, ``uniform_step_mm``).
     cache_dir : str or None
         Where :func:`~cinelens.focus.psf_bank.build_psf_bank` caches tables.
     aperture_sectors : int
