@@ -12,8 +12,9 @@ One module per job, bottom up:
 * :mod:`.raster` — samples onto the output raster (resolution, sub-pixel evaluation, film breathing);
 * :mod:`.motion` — the motion stretch: a moving sample becomes points along its path;
 * :mod:`.points` — the points the stage splats (a table, or a view of rows of one);
-* :mod:`.footprints`, :mod:`.tables`, :mod:`.convolution`, :mod:`.splat` — the accumulation of eq. (20):
-  footprints as table impulses, the tables prepared and phased, one convolution per table;
+* :mod:`.footprints`, :mod:`.tables`, :mod:`.impulses`, :mod:`.convolution`, :mod:`.splat` — the
+  accumulation of eq. (20): footprints as table impulses, the tables prepared and phased, a table's
+  impulse image, one convolution per table;
 * :mod:`.window`, :mod:`.pinhole`, :mod:`.fill`, :mod:`.layers`, :mod:`.layer_film`,
   :mod:`.aperture_sectors`, :mod:`.composite` — resolving it: eq. (20)'s ratio, or depth layers
   composited front to back on their windows, continued and complemented, per lens sector if asked;
