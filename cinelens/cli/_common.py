@@ -199,15 +199,21 @@ def json_option(what: str = "the files written, the key values and the time take
     return typer.Option(False, "--json", help=f"Print one JSON object on stdout: {what}.")
 
 
-def print_result(as_json: bool, text: str, result: Mapping[str, Any]) -> None:
-    """The command's result: ``text`` (the human line, the default) or, with ``--json``, ``result``
-    as one JSON object on one line, with ``seconds`` (:func:`command_seconds`) added.
+def quiet_option():
+    """The ``-q/--quiet`` flag: print nothing but errors (``--json`` still prints its object)."""
+    return typer.Option(False, "--quiet", "-q", help="Print nothing but errors.")
+
+
+def print_result(as_json: bool, text: str, result: Mapping[str, Any], quiet: bool = False) -> None:
+    """The command's result: ``text`` (the human line, the default; nothing with ``quiet``) or, with
+    ``--json``, ``result`` as one JSON object on one line, with ``seconds`` (:func:`command_seconds`) added.
 
     ``result`` should name what was written under ``outputs`` (``{kind: path}``); paths and other
     values JSON does not know are written as strings, infinities as ``null``.
     """
     if not as_json:
-        typer.echo(text)
+        if not quiet:
+            typer.echo(text)
         return
     data = {**result, "seconds": round(command_seconds(), 4)}
     typer.echo(json.dumps(_plain(data), default=str))

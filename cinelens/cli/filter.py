@@ -19,7 +19,14 @@ from pathlib import Path
 import typer
 
 from cinelens.budget import BudgetError
-from cinelens.cli._common import check_output, json_option, parse_device, parse_number, print_result
+from cinelens.cli._common import (
+    check_output,
+    json_option,
+    parse_device,
+    parse_number,
+    print_result,
+    quiet_option,
+)
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
@@ -245,6 +252,7 @@ def star(
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     max_memory: str = max_memory_option(),
     as_json: bool = json_option(),
+    quiet: bool = quiet_option(),
 ) -> None:
     """Cross-screen star filter: spectral spikes from the grating's Fraunhofer orders.
 
@@ -316,7 +324,7 @@ def star(
     write_output(output, img, put_rgb(img, idx, out), meta)
     text = f"{output}: {points}-point star, strength {s:g}, length {length_px:g} px"
     print_result(
-        as_json, text, {"command": "filter star", "input": input, "outputs": {"image": output}, **meta}
+        as_json, text, {"command": "filter star", "input": input, "outputs": {"image": output}, **meta}, quiet
     )
 
 
@@ -348,7 +356,7 @@ def diffraction(
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="Keep built kernels here (default: memory)."),
     quiet: bool = typer.Option(
-        False, "--quiet", "-q", help="No progress bar (it shows on a terminal after 1 s)."
+        False, "--quiet", "-q", help="Print nothing but errors (and no progress bar, which shows after 1 s)."
     ),
     max_memory: str = max_memory_option(),
     as_json: bool = json_option(),
@@ -407,4 +415,4 @@ def diffraction(
         f"Airy radius {0.6098 * sc:.3g} px"
     )
     result = {"command": "filter diffraction", "input": input, "outputs": {"image": output}, **meta}
-    print_result(as_json, text, result)
+    print_result(as_json, text, result, quiet)

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import json_option, parse_choice, parse_number, parse_number_list, print_result
+from cinelens.cli._common import (
+    json_option,
+    parse_choice,
+    parse_number,
+    parse_number_list,
+    print_result,
+    quiet_option,
+)
 from cinelens.cli.filter import check_output, filter_app, read_input, to_tensor, torch_device, write_output
 from cinelens.errors import OptionError
 
@@ -45,6 +52,7 @@ def distort(
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     as_json: bool = json_option(),
+    quiet: bool = quiet_option(),
 ) -> None:
     """Brown–Conrady lens distortion (or undistortion), ST-map export, cos^4 vignetting.
 
@@ -140,4 +148,5 @@ def distort(
         )
         msg += f"; ST map {st_map_path}"
     outputs = {"image": output, **({"st_map": st_map_path} if st_map_path is not None else {})}
-    print_result(as_json, msg, {"command": "filter distort", "input": input, "outputs": outputs, **meta})
+    result = {"command": "filter distort", "input": input, "outputs": outputs, **meta}
+    print_result(as_json, msg, result, quiet)

@@ -12,7 +12,14 @@ from pathlib import Path
 
 import typer
 
-from cinelens.cli._common import check_not_an_input, json_option, parse_number, parse_stops, print_result
+from cinelens.cli._common import (
+    check_not_an_input,
+    json_option,
+    parse_number,
+    parse_stops,
+    print_result,
+    quiet_option,
+)
 from cinelens.cli.filter import (
     alpha_tensor,
     check_output,
@@ -46,6 +53,7 @@ def fade_cmd(
     rgb_channels: str = typer.Option("R,G,B", "--rgb-channels", help="The three colour channels."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     as_json: bool = json_option(),
+    quiet: bool = quiet_option(),
 ) -> None:
     """Exposure (stops) and a fade to/from a colour, in scene-linear light.
 
@@ -56,7 +64,10 @@ def fade_cmd(
 
     a = parse_fraction("--level", level)
     parts = [p.strip() for p in str(color).split(",")]
-    col = [parse_number("--color", p, allow_zero=True) for p in parts]
+    try:
+        col = [parse_number("--color", p, allow_zero=True) for p in parts]
+    except OptionError:
+        col = []  # (the whole value is named below, not one of its parts)
     if len(col) not in (1, 3):
         raise OptionError("--color", color, "one number or three numbers R,G,B >= 0")
     stops = parse_stops("--exposure", exposure)
@@ -73,7 +84,7 @@ def fade_cmd(
         f"{output}: picture level {a:g} over ({', '.join(f'{c:g}' for c in col)}), exposure {stops:+g} stops"
     )
     print_result(
-        as_json, text, {"command": "filter fade", "input": input, "outputs": {"image": output}, **meta}
+        as_json, text, {"command": "filter fade", "input": input, "outputs": {"image": output}, **meta}, quiet
     )
 
 
@@ -132,6 +143,7 @@ def dissolve(
     ),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda or cuda:N."),
     as_json: bool = json_option("the frames written (in order), the mix of each and the time taken"),
+    quiet: bool = quiet_option(),
 ) -> None:
     """Cross-dissolve two rendered sequences (scene-linear mix over --overlap frames).
 
@@ -188,5 +200,8 @@ def dissolve(
         {"frame": n0 + k, "image": frame_path(output, n0 + k), "mix": t} for k, (_, _, t) in enumerate(plan)
     ]
     print_result(
-        as_json, text, {"command": "filter dissolve", "outputs": {"frames": frames}, "overlap": overlap}
+        as_json,
+        text,
+        {"command": "filter dissolve", "outputs": {"frames": frames}, "overlap": overlap},
+        quiet,
     )

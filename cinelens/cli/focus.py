@@ -62,13 +62,16 @@ def focus(
         help="Output EXR (R, G, B, A + lens metadata); a pattern (out/beauty.####.exr) for a sequence.",
     ),
     focal_length: str = typer.Option(
-        None, "--focal-length", help="Focal length, mm (default: the camera's, else the file's header)."
+        None, "--focal-length", "-F", help="Focal length, mm (default: the camera's, else the file's header)."
     ),
     f_stop: str = typer.Option(
-        None, "--f-stop", help="f-number; 0 is a pinhole (default: the camera's, else the file's header)."
+        None,
+        "--f-stop",
+        "-n",
+        help="f-number; 0 is a pinhole (default: the camera's, else the file's header).",
     ),
     focus_mm: str = typer.Option(
-        None, "--focus", help="Focus distance, mm (default: the camera's, else the file's header)."
+        None, "--focus", "-U", help="Focus distance, mm (default: the camera's, else the file's header)."
     ),
     gate: str = typer.Option(
         None,
@@ -164,7 +167,7 @@ def focus(
     the file or the camera; the lens from the options, a USD camera (--camera, animated: its time
     samples per frame) or cinelens's own EXR header.
     """
-    from cinelens.focus import DEFAULT_MODE, MODES
+    from cinelens.focus import DEFAULT_MODE, MODES, PSF_MODELS
     from cinelens.render.focus_files import focus_file
     from cinelens.render.focus_job import FocusJob
     from cinelens.render.focus_lens import split_camera
@@ -177,6 +180,7 @@ def focus(
         raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
     if aperture_sectors > 1 and mode == "paper":
         raise OptionError("--aperture-sectors", aperture_sectors, "1 with --mode paper (it has no occlusion)")
+    psf = parse_choice("--psf", psf, PSF_MODELS)  # (before the lens: every flag's error names its flag)
     cam_file, cam_prim = split_camera(camera) if camera else (None, None)
     if cam_file is not None and not Path(cam_file).is_file():
         raise InputError(f"--camera {camera}: no such file {cam_file}")
@@ -214,6 +218,11 @@ def focus(
             if text is not None
         ),
     )
+    F, U = job.focal_length_mm, job.focus_distance_mm
+    if F is not None and U is not None and U <= F:  # (named here, where the flags are known)
+        raise OptionError(
+            "--focus", focus_mm, f"a distance beyond the focal length {F:g} mm (--focal-length)"
+        )
     in_pattern, out_pattern = FramePattern.parse(str(input)), FramePattern.parse(str(output))
     if deep_out is not None:
         _check_deep_out(deep_out, output, job.mode, in_pattern is not None or out_pattern is not None)
