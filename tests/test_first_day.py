@@ -73,3 +73,12 @@ def test_filters_are_quiet_with_q(cinelens_exe, beauty, command):
     p = _run(cinelens_exe, "filter", command[0], beauty, "-o", out, *command[1:], "-q")
     assert p.returncode == 0, p.stderr
     assert p.stdout == "" and out.is_file()
+
+
+def test_validate_of_a_missing_shot_is_the_one_error_line_every_command_gives(cinelens_exe, tmp_path):
+    p = _run(cinelens_exe, "shot", "validate", tmp_path / "nosuch.usda")
+    assert p.returncode == 2
+    assert p.stdout == ""
+    assert p.stderr.strip().splitlines() == [f"cinelens: error: {tmp_path / 'nosuch.usda'}: no such file"]
+    j = _run(cinelens_exe, "shot", "validate", tmp_path / "nosuch.usda", "--json")  # still an object
+    assert j.returncode == 2 and "no such file" in j.stdout and '"ok": false' in j.stdout

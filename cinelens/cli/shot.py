@@ -254,6 +254,8 @@ def validate(
     try:
         s = _open(shot, camera)
     except CinelensError as e:
+        if not as_json:  # a shot that cannot be read at all: the one error line every command gives
+            raise
         problems, warns, fs, listed = [str(e)], [], [], 0
     else:
         from cinelens.shot._usd import quiet_stderr
