@@ -23,6 +23,7 @@ from cinelens.cli._common import (
     parse_number,
     parse_stops,
     print_result,
+    same_file,
 )
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
@@ -252,7 +253,7 @@ def focus(
     if preview is not None:
         check_not_an_input("--preview", preview, [*inputs, output])
     if deep_out is not None:
-        check_not_an_input("--deep-out", deep_out, [*inputs, output, preview])
+        check_not_an_input("--deep-out", deep_out, [*inputs, preview])  # (the output: _check_deep_out)
     if resume or workers:
         raise OptionError(
             "--resume" if resume else "--workers", "with one file", "an input pattern (beauty.####.exr)"
@@ -317,7 +318,7 @@ def _check_deep_out(deep_out: Path, output: Path, mode: str, sequence: bool) -> 
         )
     if deep_out.suffix.lower() != ".exr":
         raise OptionError("--deep-out", str(deep_out), "a path ending in .exr")
-    if deep_out.resolve() == Path(output).resolve():
+    if same_file(deep_out, output):
         raise OptionError("--deep-out", str(deep_out), "a file other than -o/--output's")
     if deep_out.is_dir():
         raise InputError(f"--deep-out {deep_out}: is a directory")

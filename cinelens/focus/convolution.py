@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from cinelens.focus.execution import ExecutionPolicy
+from cinelens.focus.footprints import BOX_CELLS, phase_point
 
 #: Number of base channels of the accumulation: three numerators, the denominator, the coverage.
 N_BASE = 5
@@ -353,11 +354,12 @@ def coarse_table(phased: torch.Tensor, grid: int, factor: int) -> torch.Tensor:
     """A phased table (C, phase_count, S, S) as the table of a grid ``factor`` times coarser (C, 1, s, s):
     the PSF of a point at a coarse node integrated over the coarse cells. An odd factor's nodes sit at
     pixel centres (the mean of the cell phases: a point at the pixel's centre), an even factor's at pixel
-    corners (the 1 px box phase on the pixel's top-left corner); the table's blocks of ``factor x
+    corners (the 2-cell box phase on the pixel's top-left corner); the table's blocks of ``factor x
     factor`` pixels are summed about that point."""
     K = int(factor)
     P = grid * grid
-    ref = phased[:, :P].mean(dim=1) if K % 2 else phased[:, 2 * P]  # (C, S, S); 2 P: the 1 px box, corner 0
+    box2 = P * (1 + BOX_CELLS.index(2))  # the 2-cell box phase on corner (0, 0)
+    ref = phased[:, :P].mean(dim=1) if K % 2 else phased[:, box2]  # (C, S, S)
     S = ref.shape[-1]
     start = S // 2 - K // 2  # the first pixel of the centre block
     m = -(-(start + (0 if K % 2 else 1)) // K)  # blocks before the centre one
@@ -387,7 +389,7 @@ def coarse_convolve_table(acc, phased, imp, used, R0: int, C0: int, factor: int,
     hc, wc = -(-h // K) + 2, -(-wd // K) + 2
     coarse = torch.zeros(imp.shape[0], 1, hc, wc, dtype=imp.dtype, device=dev)
     for u, p in enumerate(used.tolist()):  # each phase at its point within the pixel
-        coarse[:, 0] += _to_coarse(imp[:, u], *_phase_offset(p, grid), K, (hc, wc))
+        coarse[:, 0] += _to_coarse(imp[:, u], *phase_point(p, grid), K, (hc, wc))
     kern = coarse_table(phased, grid, K)
     # The coarse nodes around the output pixels' centres: node j + 1 of the splat sits at fine row R0 +
     # K (j + 1/2), so output row y's centre lies between nodes floor((y + 1/2 - R0) / K + 1/2) and the next.
@@ -403,15 +405,3 @@ def coarse_convolve_table(acc, phased, imp, used, R0: int, C0: int, factor: int,
     fine = fine[:, 0].view(*part.shape[:2], *fine.shape[-2:])
     y0, x0 = R0 + K * (n0 - 1), C0 + K * (m0 - 1)
     acc[:, :, oy0:oy1, ox0:ox1] += fine[:, :, oy0 - y0 : oy1 - y0, ox0 - x0 : ox1 - x0].div_(K * K)
-
-
-def _phase_offset(phase: int, grid: int) -> tuple[float, float]:
-    """Where a table phase's point lies in its pixel, ``(y, x)`` px from the pixel's top-left corner: a
-    cell phase at its cell's centre, a box phase on its lattice corner (:func:`~.tables.phase_tables`)."""
-    G = int(grid)
-    P = G * G
-    if phase < P:
-        iy, ix = divmod(phase, G)
-        return (iy + 0.5) / G, (ix + 0.5) / G
-    cy, cx = divmod((phase - P) % P, G)
-    return cy / G, cx / G

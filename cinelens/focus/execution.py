@@ -7,9 +7,9 @@ time, when a table's impulse region is cut into clusters, the memory layout of d
 the FFTs' precision. The results do not depend on the choices (the convolutions are exact either way, to
 rounding); only the cost does.
 
-The CPU policy is calibrated per CPU thread on the development machines (docs/focus.md, "Cost model");
-the CUDA policy is a first guess (a GPU's FFTs and convolutions cost far less per element and much more
-per launch), to be calibrated where a GPU is lent. The torch thread count stays the user's
+The CPU policy is calibrated per CPU thread on the development machines (the figures of :data:`CPU_POLICY`);
+the CUDA policy is a first guess (a GPU's FFTs and convolutions cost far less per element and much more per
+launch), to be calibrated where a GPU is lent. The torch thread count stays the user's
 (``FocusOptions.threads``, CPU only).
 """
 

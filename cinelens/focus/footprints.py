@@ -174,6 +174,18 @@ def phase_count(grid: int) -> int:
     return grid * grid * (1 + len(BOX_CELLS))
 
 
+def phase_point(phase: int, grid: int) -> tuple[float, float]:
+    """Where a table phase's point lies in its pixel, ``(y, x)`` px from the pixel's top-left corner: a
+    cell phase at its cell's centre, a box phase on its lattice corner (:func:`~.tables.phase_tables`)."""
+    G = int(grid)
+    P = G * G
+    if phase < P:
+        iy, ix = divmod(phase, G)
+        return (iy + 0.5) / G, (ix + 0.5) / G
+    cy, cx = divmod((phase - P) % P, G)
+    return cy / G, cx / G
+
+
 def box_weights(m: int) -> list[tuple[int, float]]:
     """``(t, weight)``: the share of a box of ``m`` cells centred on lattice corner ``c`` in cell
     ``c + t``."""

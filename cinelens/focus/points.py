@@ -104,11 +104,7 @@ class Points:
 
     def chunk(self, a: int, b: int) -> Points:
         """A table (no view) of this view's points ``a .. b - 1``, moved by its shift."""
-        if self.rows is not None:
-            return self._gathered(self.rows[a:b])
-        return Points(
-            **self._moved({f: None if getattr(self, f) is None else getattr(self, f)[a:b] for f in FIELDS})
-        )
+        return self._gathered(slice(a, b) if self.rows is None else self.rows[a:b])
 
     def cat(self, other: Points) -> Points:
         """The points of two tables (no views) in one, in the first one's dtypes."""
@@ -122,7 +118,8 @@ class Points:
             out[f] = None if a is None else torch.cat([a, b.to(a.dtype)])
         return Points(**out)
 
-    def _gathered(self, rows: torch.Tensor) -> Points:
+    def _gathered(self, rows) -> Points:
+        """A table of rows ``rows`` (indices, a mask or a slice) of the arrays, moved by the view's shift."""
         out = {f: None if getattr(self, f) is None else getattr(self, f)[rows] for f in FIELDS}
         return Points(**self._moved(out))
 
