@@ -17,17 +17,33 @@ from tests.fake_bank import disk_bank
 from tests.reference.focus import reference_splat
 
 
-def _compare(fast: np.ndarray, ref: np.ndarray, rtol: float = 1e-4) -> None:
-    """Per pixel: relative error <= rtol; exact zeros where the reference is zero (up to 1e-9 of the max)."""
+def _compare(fast: np.ndarray, ref: np.ndarray, tol: float = 1e-6) -> None:
+    """Every value within ``tol`` of the reference's largest one (the FFTs are float32: their rounding is
+    ~1e-7 of a tile's values), and exactly 0 wherever the reference is exactly 0 (where nothing reaches)."""
     scale = np.abs(ref).max()
     err = np.abs(fast - ref)
-    bad = err > rtol * np.abs(ref) + 1e-9 * scale
+    bad = err > tol * scale
     assert not bad.any(), f"{bad.sum()} values differ; worst {err.max()} (scale {scale})"
+    stray = int((fast[ref == 0] != 0).sum())
+    assert stray == 0, f"{stray} values not 0 where nothing reaches"
 
 
 def _ratio(acc: np.ndarray) -> np.ndarray:
     den = acc[3, 0]
     return np.where(den > 0, acc[0:3, 0] / np.where(den > 0, den, 1), 0)
+
+
+def _compare_ratio(fast: np.ndarray, ref: np.ndarray, tol: float = 1e-6) -> None:
+    """Eq. (20)'s ratio (colour / denominator) of two accumulations agrees within what :func:`_compare`'s
+    bound on each implies: ``|d(n/d)| <= tol (max |n| + |n/d| max |d|) / d`` (a pixel that only a PSF's
+    faint edge reaches divides two small numbers: its ratio is as uncertain as they are, and its alpha, the
+    denominator, is as small)."""
+    r_f, r_r = _ratio(fast), _ratio(ref)
+    den = ref[3, 0]
+    bound = tol * (np.abs(ref[0:3, 0]).max() + np.abs(r_r) * np.abs(den).max()) / np.where(den > 0, den, 1)
+    bad = (np.abs(r_f - r_r) > bound * 1.5) & (den > 0)
+    assert not bad.any(), f"{bad.sum()} ratios differ beyond the bound"
+    assert (r_f[np.broadcast_to(den == 0, r_r.shape)] == 0).all()
 
 
 def _random_set(seed, n, h, w, zlo=90.0, zhi=420.0, margin=8.0):
@@ -53,7 +69,7 @@ def test_fast_matches_reference_random(method, device):
     assert acc.device.type == device.type
     fast = acc.double().cpu().numpy()
     _compare(fast, ref)
-    _compare(_ratio(fast), _ratio(ref))
+    _compare_ratio(fast, ref)
 
 
 def test_fast_matches_reference_adversarial():
@@ -76,7 +92,7 @@ def test_fast_matches_reference_adversarial():
     for method in ("direct", "fft", "auto"):
         fast = splat_arrays(x, y, rgb, z, wt, BANK, h, w, method=method).double().numpy()
         _compare(fast, ref)
-        _compare(_ratio(fast), _ratio(ref))
+        _compare_ratio(fast, ref)
 
 
 def test_fast_matches_reference_chromatic_and_grid1():
@@ -196,10 +212,10 @@ def test_fft_and_direct_agree_on_a_big_kernel():
     wt = torch.ones(n)
     a = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method="direct").double().numpy()
     b = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method="fft").double().numpy()
-    _compare(b, a, rtol=2e-5)
+    _compare(b, a)
     for method in ("fft", "direct"):  # tiles much smaller than the kernel radius (41 px)
         c = splat_arrays(x, y, rgb, z, wt, bank, 100, 120, method=method, tile_px=16).double().numpy()
-        _compare(c, a, rtol=2e-5)
+        _compare(c, a)
 
 
 @pytest.mark.parametrize("model", ["lommel", "disk", "gaussian"])
@@ -214,7 +230,7 @@ def test_fast_matches_reference_on_real_banks(model):
     for method in ("direct", "fft"):
         fast = splat_arrays(x, y, rgb, z, wt, bank, 30, 36, z_ref_mm=300.0, method=method).double().numpy()
         _compare(fast, ref)
-        _compare(_ratio(fast), _ratio(ref))
+        _compare_ratio(fast, ref)
     assert max(t.shape[-1] for t in bank.tables) > 5
 
 
@@ -261,7 +277,7 @@ def test_fast_matches_reference_on_table_depths_strips_and_zero_weights(method):
             .numpy()
         )
         _compare(fast, ref)
-        _compare(_ratio(fast), _ratio(ref))
+        _compare_ratio(fast, ref)
         assert (fast[:, :, 38:, 46:] == 0).all() and (ref[:, :, 38:, 46:] == 0).all()
 
 
@@ -275,6 +291,27 @@ def test_chromatic_fft_zeros_each_channel_where_its_support_ends():
     fast = splat_arrays(x, y, rgb, z, wt, bank3, 35, 37, footprint=points, method="fft").double().numpy()
     _compare(fast, ref)
     assert (ref == 0).any() and (fast[ref == 0] == 0).all()
+
+
+def test_fft_colour_and_opacity_are_exact_zeros_where_only_transparent_film_reaches():
+    """The layered composite's transparent film samples (no colour, no opacity, a denominator weight)
+    reach farther than a layer's own: there the colour and opacity channels must be exact zeros, not the
+    float32 FFTs' rounding (the layer's colour is their quotient), while the denominator is not 0."""
+    bank = disk_bank([500.0], [9.0])
+    g = torch.Generator().manual_seed(4)
+    n = 60
+    x = torch.cat([10 + torch.rand(n, generator=g) * 6, 10 + torch.rand(n, generator=g) * 40])
+    y = torch.cat([12 + torch.rand(n, generator=g) * 6, 10 + torch.rand(n, generator=g) * 30])
+    rgb = torch.cat([torch.rand(n, 3, generator=g), torch.zeros(n, 3)])
+    alpha = torch.cat([torch.ones(n), torch.zeros(n)])
+    z, wt = torch.full((2 * n,), 500.0), torch.ones(2 * n)
+    kw = dict(alpha=alpha, last="denominator")
+    ref = reference_splat(x, y, rgb, z, wt, bank, 50, 60, **kw)
+    fast = splat_arrays(x, y, rgb, z, wt, bank, 50, 60, method="fft", **kw).double().numpy()
+    _compare(fast, ref)
+    only_film = (ref[3, 0] == 0) & (ref[4, 0] > 0)
+    assert only_film.sum() > 100  # the film samples reach where the opaque ones do not
+    assert (fast[0:4, 0][:, only_film] == 0).all()
 
 
 @settings(max_examples=40, deadline=None)

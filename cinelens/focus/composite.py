@@ -51,7 +51,8 @@ from cinelens.focus.splat import FifthChannel, SplatOptions, splat
 from cinelens.focus.tables import phase_tables
 from cinelens.focus.window import Window, WorkingGrid
 
-#: Layer alphas below this are FFT rounding noise where only transparent samples reach (exact 0 there).
+#: Layer alphas below this are taken for rounding noise (where only transparent samples reach, the FFTs give
+#: exact zeros: :func:`~.convolution.fft_tile`'s light occupancy).
 ALPHA_NOISE = 1e-7
 
 #: A resolved image: premultiplied rgb (3, H, W), alpha (H, W), and which pixels a sample reaches (H, W).
@@ -316,8 +317,8 @@ def _layer_image(own: Points, more: list, bank, height: int, width: int, options
     # The layer's alpha is eq. (20) for the opacities: its own (and continued) samples against the
     # empty film around them (the complement), so the layer's interior is covered exactly 1
     # whatever the sum of its unequal CoCs, and its silhouette is as wide as its blur.
-    # Where only the complement reaches, the FFT leaves rounding noise (~1e-12) in the opacities (and
-    # the colour, their quotient, is noise): 0 there, channel by channel.
+    # Where the opacity is rounding noise (the float32 FFTs': ~1e-7 of a tile's values), the colour, its
+    # quotient, is noise too: 0 there, channel by channel.
     a_c = ratio(opaque, den)
     noise = a_c < ALPHA_NOISE
     a_c = a_c.masked_fill_(noise, 0.0)

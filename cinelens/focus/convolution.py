@@ -234,6 +234,8 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
         (index ``o`` is input index ``o - r``) and their count.
     length : (Lh, Lw) >= the input extent; the FFT size is the next fast size, so that no wrapped term
         lands on the wanted outputs.
+    policy : ExecutionPolicy
+        Its ``fft_dtype`` is the transforms' precision.
     spectra : dict, optional
         Per FFT size, the table's spectra, reused by the table's other tiles of that size.
 
@@ -241,11 +243,16 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
     > 0) with the channel's 0/1 support: integers, >= 1 where reached, so a threshold of 1/2 is exact
     despite rounding (per channel: a chromatic table's red support is wider than its blue one, and eq. (20)
     divides channel by channel). The occupancy is a sixth input channel, transformed with the five base
-    channels; its product with the support spectra is a sixth output channel, inverted with them.
+    channels; its product with the support spectra is a sixth output channel, inverted with them. Where
+    some impulses carry no light (the layered composite's transparent film samples: coverage, no colour
+    and no opacity), a seventh, the occupancy of the impulses that do, gives the colour and opacity
+    channels exact zeros where only those reach: otherwise the transforms' rounding (~1e-7 of the tile's
+    values in float32) would be all those channels hold there, and eq. (20) within a layer divides
+    colour by opacity.
 
     Returns
     -------
-    (5, C, th, tw) float64
+    (5, C, th, tw) in ``policy.fft_dtype``
     """
     _, P, hi, wi = imp.shape
     C = kern.shape[0]
@@ -257,33 +264,35 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
         both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
         spectra[(nh, nw)] = torch.fft.rfft2(both, s=(nh, nw))
     spec_ks = spectra[(nh, nw)]
-    # The six channels together, or, for a large FFT, one at a time (the same transforms; a 4K frame's
+    dark = bool(((imp[N_BASE - 1] > 0) & (imp[: N_BASE - 1] == 0).all(0)).any())  # impulses without light
+    n_all = N_BASE + (2 if dark else 1)
+    # The channels together, or, for a large FFT, one at a time (the same transforms; a 4K frame's
     # largest tiles hold ~0.1 GB per six-channel spectrum, and a tile needs several at once).
-    groups = [[c] for c in range(N_BASE + 1)] if nh * nw > policy.fft_split_px else [list(range(N_BASE + 1))]
+    groups = [[c] for c in range(n_all)] if nh * nw > policy.fft_split_px else [list(range(n_all))]
     out = torch.empty(N_BASE, C, th, tw, dtype=fft_dtype, device=imp.device)
-    unreached = None
+    unreached = [None, None]  # (C, th, tw) each: where no impulse reaches, where none with light does
     for group in groups:
-        nb = sum(1 for c in group if c < N_BASE)  # the group's base channels (a range), then the reach's
-        c0, reach = group[0], group[-1] == N_BASE
+        nb = sum(1 for c in group if c < N_BASE)  # the group's base channels (a range), then occupancies
+        c0, occ = group[0], [c - N_BASE for c in group if c >= N_BASE]
         buf = torch.empty(len(group), hi, wi, dtype=fft_dtype, device=imp.device)
-        total = None  # (channels, C, nh, nw//2+1): the base channels' spectra, then the reach's
+        total = None  # (channels, C, nh, nw//2+1): the base channels' spectra, then the occupancies'
         for p in range(P):
             if nb:
                 buf[:nb].copy_(imp[c0 : c0 + nb, p])
-            if reach:
-                buf[nb].copy_(imp[N_BASE - 1, p] > 0)
+            for j, o in enumerate(occ):
+                buf[nb + j].copy_(imp[N_BASE - 1, p] > 0 if o == 0 else (imp[: N_BASE - 1, p] != 0).any(0))
             spec = torch.fft.rfft2(buf, s=(nh, nw))  # (channels, nh, nw//2+1): zero-padded to nh x nw
             if total is None:
                 total = torch.empty((len(group), C) + spec.shape[-2:], dtype=spec.dtype, device=spec.device)
                 if nb:
                     torch.mul(spec[:nb, None], spec_ks[None, :C, p], out=total[:nb])
-                if reach:
-                    torch.mul(spec[nb, None], spec_ks[C:, p], out=total[nb])
+                for j in range(len(occ)):
+                    torch.mul(spec[nb + j, None], spec_ks[C:, p], out=total[nb + j])
             else:
                 if nb:
                     total[:nb].addcmul_(spec[:nb, None], spec_ks[None, :C, p])
-                if reach:
-                    total[nb].addcmul_(spec[nb, None], spec_ks[C:, p])
+                for j in range(len(occ)):
+                    total[nb + j].addcmul_(spec[nb + j, None], spec_ks[C:, p])
             del spec
         del buf
         # The inverse likewise: along columns, then along rows for the wanted rows only.
@@ -293,10 +302,12 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
         del rows
         if nb:
             out[c0 : c0 + nb] = full[:nb]
-        if reach:
-            unreached = full[nb] < 0.5  # (C, th, tw)
+        for j, o in enumerate(occ):
+            unreached[o] = full[nb + j] < 0.5
         del full
-    return out.masked_fill_(unreached[None], 0.0)
+    if dark:
+        out[: N_BASE - 1].masked_fill_(unreached[1][None], 0.0)
+    return out.masked_fill_(unreached[0][None], 0.0)
 
 
 #: A table whose CoC radius is at least ``k`` times this (px) is convolved on a grid ``k`` times coarser

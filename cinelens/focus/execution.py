@@ -55,8 +55,9 @@ class ExecutionPolicy:
         Convolve a mono table directly as one depthwise convolution per (base channel, phase) summed over
         the phases (faster than the dense convolution on a CPU at these channel counts).
     fft_dtype : torch.dtype
-        Real dtype of the FFTs (float64 keeps a pixel that gets a small fraction of a bright neighbour's
-        PSF within 1e-4 of its value).
+        Real dtype of the FFTs. float32 (4-9 times faster than float64 on a CPU at these sizes) keeps every
+        pixel of the accumulation within ~1e-7 of its tile's largest value; the exact zeros where nothing
+        reaches come from the occupancy channels, not from the precision (:func:`~.convolution.fft_tile`).
     """
 
     device_type: str
@@ -72,7 +73,7 @@ class ExecutionPolicy:
     cluster_block_px: int = 16
     channels_last: bool = True
     depthwise_mono: bool = True
-    fft_dtype: torch.dtype = torch.float64
+    fft_dtype: torch.dtype = torch.float32
 
     def fft_cost(self, size_px: int, channels: int) -> float:
         """Seconds, roughly, for ``channels`` FFTs (forward or inverse) of ``size_px`` px each."""
