@@ -31,6 +31,7 @@ LAYERS: dict[str, int] = {
     "scene": 4,
     "image": 5,
     "samples": 6,
+    "cache_limit": 5,  # the disk caches' bound (size limit, eviction, inventory): no torch
     "cache": 6,  # the disk caches' storage (PSF banks, filter kernels)
     "shot": 7,
     "trace": 7,

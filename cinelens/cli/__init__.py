@@ -11,6 +11,7 @@ import contextlib
 import os
 import sys
 
+from cinelens.cli import cache as _cache  # noqa: F401  (registers `cinelens cache ...`)
 from cinelens.cli import dof as _dof  # noqa: F401  (registers the command)
 from cinelens.cli import filter as _filter  # noqa: F401  (registers `cinelens filter ...`)
 from cinelens.cli import filter_distort as _filter_distort  # noqa: F401  (`filter distort`)

@@ -287,6 +287,8 @@ OPTION_METAVARS: dict[str, str] = {
     "--camera": "PRIM",
     "--subject": "PRIM",
     "--max-memory": "SIZE",
+    "--cache-max": "SIZE",
+    "--older-than": "DAYS",
     "--scheduler": "tcp://HOST:PORT",
     "--output": "PATH",
     # choices (tests/test_cli_metavars.py checks each list against the domain's constants)

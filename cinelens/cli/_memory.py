@@ -1,5 +1,5 @@
-"""``--max-memory``: the one option every allocating command shares (focus, filter star / diffraction,
-trace, shot render)."""
+"""The options every allocating command shares: ``--max-memory`` (focus, filter star / diffraction, trace,
+shot render) and ``--cache-max`` (focus, shot render)."""
 
 from __future__ import annotations
 
@@ -26,3 +26,28 @@ def _apply(value: str | None) -> str | None:
 def max_memory_option():
     """The ``--max-memory`` typer option; parsing it sets the budget (:mod:`cinelens.budget`)."""
     return typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP, callback=_apply)
+
+
+CACHE_MAX_HELP = (
+    "Disk cache of PSF tables: its size limit, the least recently used entries evicted to stay within it "
+    "(2G, 500M; 0: no cache). Default: $CINELENS_CACHE_MAX, else the smaller of 2 GiB and a tenth of the "
+    "disk's free space (cinelens cache info)."
+)
+
+
+def _apply_cache_max(value: str | None) -> str | None:
+    """Set the process's cache limit from the flag (``$CINELENS_CACHE_MAX``, which worker processes
+    started from this one inherit)."""
+    if value is not None:
+        import os
+
+        from cinelens.cache_limit import CACHE_MAX_ENV, parse_size
+
+        os.environ[CACHE_MAX_ENV] = str(parse_size(value, "--cache-max"))
+    return value
+
+
+def cache_max_option():
+    """The ``--cache-max`` typer option; parsing it sets the disk cache's limit (:mod:`cinelens.cache_limit`
+    ``$CINELENS_CACHE_MAX``)."""
+    return typer.Option(None, "--cache-max", help=CACHE_MAX_HELP, callback=_apply_cache_max)

@@ -25,7 +25,7 @@ from cinelens.cli._common import (
     print_result,
     same_file,
 )
-from cinelens.cli._memory import max_memory_option
+from cinelens.cli._memory import cache_max_option, max_memory_option
 from cinelens.cli.app import app
 from cinelens.errors import InputError, OptionError
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS
@@ -159,6 +159,7 @@ def focus(
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     max_memory: str = max_memory_option(),
+    cache_max: str | None = cache_max_option(),
     as_json: bool = json_option(),
 ) -> None:
     """Defocus an image or a sequence through a lens (P&C 1981 focus processor, eq. (20)).

@@ -20,7 +20,7 @@ from cinelens.cli._common import (
     parse_number,
     parse_resolution,
 )
-from cinelens.cli._memory import max_memory_option
+from cinelens.cli._memory import cache_max_option, max_memory_option
 from cinelens.cli.app import failure_line
 from cinelens.cli.shot import shot_app
 from cinelens.errors import CinelensError, InputError, OptionError
@@ -83,6 +83,7 @@ def render(
         show_default=False,
     ),
     max_memory: str | None = max_memory_option(),
+    cache_max: str | None = cache_max_option(),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     as_json: bool = typer.Option(
         False, "--json", help="Print the summary as one JSON object: the files written, timings per stage."

@@ -63,7 +63,8 @@ class KernelCache:
         return None
 
     def put(self, key: str, arr: np.ndarray) -> None:
-        """Keep ``arr`` in memory and, with a directory, write ``<key>.npy`` there atomically.
+        """Keep ``arr`` in memory and, with a directory, write ``<key>.npy`` there atomically (where the
+        cache's size limit makes room for it: :func:`cinelens.cache_limit.make_room`).
 
         A failed disk write raises (the kernel stays cached in memory) and leaves no partial file.
         """

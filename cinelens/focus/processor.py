@@ -78,8 +78,9 @@ class FocusResult:
 
 
 def build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
-    """:func:`build_psf_bank` with the options' model, film, offsets and cache (``extra``: its other
-    keywords, e.g. ``sources``, over the options' ``psf_options``)."""
+    """:func:`build_psf_bank` with the options' model, film, offsets, cache and PSF floor (the tables kept
+    floored as the splat uses them; ``extra``: its other keywords, e.g. ``sources``, over the options'
+    ``psf_options``)."""
     return build_psf_bank(
         lens,
         filmback,
@@ -90,7 +91,7 @@ def build_bank(lens, filmback, dmin, dmax, opts: FocusOptions, device, **extra):
         offsets=int(opts.offsets),
         device=device,
         cache_dir=opts.cache_dir,
-        **{**dict(opts.psf_options), **extra},
+        **{"floor": float(opts.psf_floor), **dict(opts.psf_options), **extra},
     )
 
 

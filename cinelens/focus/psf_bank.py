@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from cinelens.cache import EntryFolder, default_cache_dir
+from cinelens.cache_limit import PSF_CACHE_VERSION, PSF_VERSION_TAG
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import InputError, OptionError, check_choice
 from cinelens.focus.depth_spacing import RELATIVE_FROM_PX, RELATIVE_STEP, SPACINGS
@@ -62,6 +63,7 @@ from cinelens.focus.psf_tables import (
     psf_table,
     tabulate,
 )
+from cinelens.focus.tables import floored
 from cinelens.optics.diffraction import chromatic_channels
 from cinelens.optics.spectrum import DEFAULT_WAVELENGTH_NM
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
@@ -81,8 +83,8 @@ __all__ = [
     "psf_table",
 ]
 
-#: Bump when the numbers a bank holds change for the same parameters (invalidates the cache).
-CACHE_VERSION = 3
+#: The banks' format version (:data:`cinelens.cache_limit.PSF_CACHE_VERSION`: bump it there).
+CACHE_VERSION = PSF_CACHE_VERSION
 #: How to reuse the tables of a nearly equal lens (module docstring).
 REUSE_MODES = ("near", "reindex", "off")
 
@@ -191,6 +193,7 @@ def build_psf_bank(
     max_radius_px: float = DEFAULT_MAX_RADIUS_PX,
     reuse: str = "off",
     sources=(),
+    floor: float | None = None,
 ) -> PsfBank:
     """Build (or load from the disk cache) the PSF tables for a frame's depth range.
 
@@ -247,6 +250,14 @@ def build_psf_bank(
     -------
     PsfBank
 
+    floor : float or None
+        Keep (and cache) the tables as the splat uses them: entries below ``floor`` x each table's peak
+        zeroed, the table rescaled to its sum and cropped to its support
+        (:func:`~cinelens.focus.tables.floored`). The splat's own floor of the same value then has
+        nothing left to do, and the bank is 10-40 times smaller in memory and on disk (docs/psf.md, "Disk
+        cache"). None (default): the raw tables, their diffraction tails out to the energy
+        tolerance. Part of the cache key.
+
     Raises
     ------
     BudgetError
@@ -259,15 +270,19 @@ def build_psf_bank(
     )
     tol = dict(energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px)
     _check_options(model, film, reuse, offsets, steps, tol)
+    if floor is not None and not (isinstance(floor, int | float) and 0 <= floor < 1):
+        raise OptionError("floor", floor, "a fraction in [0, 1)")
     zmin, zmax = _depth_range(lens, depth_min_mm, depth_max_mm)
     wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
     depths = _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol)
-    params = _bank_params(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol)
+    params = _bank_params(
+        lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol, floor
+    )
     key = params["cache_key"]
     # A bank made from another lens's tables has its own key (its mode's): reuse="off" only ever
     # reads freshly built tables, "near" never a re-indexed bank.
     reused_key = hashlib.sha256(f"{key}:{reuse}".encode()).hexdigest()[:32]
-    store = EntryFolder(cache_dir) if cache else None
+    store = EntryFolder(cache_dir, version=PSF_VERSION_TAG) if cache else None
     bank = _cached_bank(store, (key, reused_key) if reuse != "off" else (key,), params, device)
     if bank is not None:
         return bank
@@ -286,6 +301,8 @@ def build_psf_bank(
         data = _fresh_data(lens, filmback, film, depths, r_px, offs, wavelengths, tabulate_at)
     else:
         params["cache_key"] = reused_key
+    if floor is not None:
+        data = dict(data, tables=[floored(t, float(floor)) for t in data["tables"]])
     data = _saved(store, data, params)
     return _bank_from(data, params, device)
 
@@ -350,10 +367,13 @@ def _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offse
     ).depths_mm
 
 
-def _bank_params(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol) -> dict:
+def _bank_params(
+    lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol, floor=None
+) -> dict:
     """Every parameter of the build (JSON-able), then its ``cache_key`` (a hash of them) and ``family``
     (:func:`~cinelens.focus.psf_reuse.bank_family`). ``zmin``, ``zmax`` mm; ``wavelengths`` (L,) nm,
-    ``weights`` (C, L); ``steps`` and ``tol`` as :func:`_check_options`'s."""
+    ``weights`` (C, L); ``steps`` and ``tol`` as :func:`_check_options`'s; ``floor`` the tables' floor
+    (None: raw)."""
     params = {
         "version": CACHE_VERSION,
         "model": model,
@@ -378,6 +398,8 @@ def _bank_params(lens, filmback, zmin, zmax, model, film, wavelengths, weights, 
         "radial_step_px": tol["radial_step_px"],
         "max_radius_px": tol["max_radius_px"],
     }
+    if floor is not None:  # (absent for raw tables: their keys are those of before)
+        params["floor"] = float(floor)
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
     params["cache_key"] = key
     params["family"] = bank_family(params)

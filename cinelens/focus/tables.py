@@ -82,8 +82,13 @@ def prepare_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
 
     Each (channel, offset) slice keeps its sum (1 for the contract's tables); the result is cropped to the
     smallest centred odd square holding every non-zero entry. Made per table when first used; kept for as
-    long as the bank lives.
+    long as the bank lives. A bank built floored at ``floor`` (:func:`~.psf_bank.build_psf_bank`'s
+    ``floor``) is that already: its tables are used as they are.
     """
+    if bank.params.get("floor") == float(floor):  # built floored so (build_psf_bank's floor): as they are
+        return _PREPARED.get(
+            bank, float(floor), lambda ref: LazyTables(len(bank.tables), lambda k: ref().tables[k])
+        )
     return _PREPARED.get(
         bank,
         float(floor),
@@ -94,15 +99,18 @@ def prepare_tables(bank, floor: float = PSF_FLOOR) -> LazyTables:
 
 
 def _floored_and_released(t: torch.Tensor, floor: float) -> torch.Tensor:
-    """:func:`_floored`, then the raw table's pages handed back if it was read from a mapped cache entry
+    """:func:`floored`, then the raw table's pages handed back if it was read from a mapped cache entry
     (the prepared table is kept; the raw one is re-read from the file should it be needed again)."""
-    out = _floored(t, floor)
+    out = floored(t, floor)
     page_out_mapped(t)
     return out
 
 
-def _floored(t: torch.Tensor, floor: float) -> torch.Tensor:
-    """One table of :func:`prepare_tables`."""
+def floored(t: torch.Tensor, floor: float) -> torch.Tensor:
+    """One table of :func:`prepare_tables`: ``t`` (C, G, G, S, S) with entries below ``floor`` x its peak
+    zeroed, each (channel, offset) slice rescaled to its sum, cropped to the smallest centred odd square
+    holding every non-zero entry; float32, contiguous. Flooring again at the same ``floor`` changes
+    nothing but rounding."""
     t64 = t.double()
     peak = t64.amax(dim=(-1, -2), keepdim=True)
     kept = torch.where(t64 >= floor * peak, t64, torch.zeros_like(t64))
@@ -171,7 +179,7 @@ def infocus_taps(grid: int) -> list[list[tuple[int, int, float]]]:
     position puts ``share`` of its light on pixel ``(i + dy, j + dx)`` of its pixel ``(i, j)`` (a cell's
     light stays in its pixel; a box spreads over the pixels it overlaps). Cached: do not modify."""
     delta = torch.ones(1, grid, grid, 1, 1, dtype=torch.float64)  # an in-focus table: all in its cell
-    kern = phased(_floored(delta, 0.0))[0].double()  # (phase_count, 3, 3)
+    kern = phased(floored(delta, 0.0))[0].double()  # (phase_count, 3, 3)
     return [
         [(a - 1, b - 1, float(kern[p, a, b])) for a, b in torch.nonzero(kern[p]).tolist()]
         for p in range(len(kern))

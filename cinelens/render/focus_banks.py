@@ -25,14 +25,15 @@ def cached_bank_builder(lens, filmback, dmin, dmax, opts, device):
     """:class:`FocusProcessor`'s bank builder, with the last :data:`BANK_CACHE_SIZE` banks kept in process.
 
     Keyed by every parameter the bank is built from (the lens, the sub-pixel filmback, the depth
-    range in mm, the PSF model, film, offsets, model options, device): a frame with the same key gets
-    the very tables the first one built, so its pixels are the same as if it were rendered alone. A
+    range in mm, the PSF model, film, offsets, PSF floor, model options, device): a frame with the same
+    key gets the very tables the first one built, so its pixels are the same as if it were rendered alone. A
     frame whose lens differs (a focus pull's next frame) reads the kept banks' tables at its own depths
     and builds only the CoC radii they lack (:func:`cinelens.focus.psf_bank.reindexed_bank`): its pixels
     agree with a fresh bank's within the bank's own interpolation error (docs/focus.md, "Bank reuse").
     """
     key = json.dumps(
         [repr(lens), repr(filmback), float(dmin), float(dmax), opts.psf, opts.film, int(opts.offsets)]
+        + [float(opts.psf_floor)]
         + [sorted(dict(opts.psf_options).items()), str(device)],
         default=str,
     )
