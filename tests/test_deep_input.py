@@ -403,3 +403,63 @@ def test_data_window_beyond_the_frame_is_overscan(tmp_path):
     assert first == [-0.5, -1.5]  # data-window pixel (0, 0) is frame pixel (-1, -2)
     assert buf.overscan_px == 2.0  # the widest margin: 2 rows above the frame
     assert np.isclose(float(buf.rgb[torch.argmax(buf.depth), 0]), 2.9)
+
+
+def _transmittance_by_rank(alpha, start):
+    """The front-to-back product rank by rank (the slow twin of ``front_transmittance``)."""
+    trans = np.ones(len(alpha))
+    for i in range(len(alpha)):
+        if i > start[i]:
+            trans[i] = trans[i - 1] * (1.0 - alpha[i - 1])
+    return trans
+
+
+def test_front_transmittance_is_the_over_product_whatever_the_count():
+    from cinelens.samples.deep_input import front_transmittance
+
+    g = np.random.default_rng(3)
+    counts = g.integers(0, 7, 300)
+    alpha = g.choice([0.0, 1.0, 0.3, 0.9, 1e-9, 1 - 1e-9], counts.sum()) * g.uniform(0.5, 1.0, counts.sum())
+    alpha[g.random(counts.sum()) < 0.1] = 1.0  # opaque samples: everything behind them gets exactly 0
+    start = np.repeat(np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    got, want = front_transmittance(alpha, start), _transmittance_by_rank(alpha, start)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+    assert ((got == 0) == (want == 0)).all()
+    n = 1_000_000  # one pixel of a million samples: linear time, the closed form
+    t = front_transmittance(np.full(n, 1e-6), np.zeros(n, np.int64))
+    np.testing.assert_allclose(
+        t[[0, 1, n // 2, n - 1]], (1 - 1e-6) ** np.array([0, 1, n // 2, n - 1]), rtol=1e-9
+    )
+
+
+def test_a_deep_pixel_of_fifty_thousand_samples_focuses_through_the_cli(tmp_path):
+    """One pixel of 50 000 thin samples (each alpha 1e-4) in front of an opaque one: read and focused in
+    linear time (the rank-by-rank product took 17 s for 200 000), its coverage the samples' over."""
+    n, a = 50_000, 1e-4
+    stack = [(0.5 * a, 0.2 * a, 0.1 * a, a, 600.0 + k * 1e-3) for k in range(n)] + [
+        (0.1, 0.1, 0.1, 1.0, 900.0)
+    ]
+    pixels = {(i, j): [(0.2, 0.2, 0.2, 1.0, 900.0)] for i in range(4) for j in range(4)}
+    pixels[(1, 1)] = stack
+    src = write_deep(tmp_path / "many.exr", pixels, width=4, height=4)
+    r = runner.invoke(
+        app,
+        [
+            "focus",
+            str(src),
+            "-F",
+            "55",
+            "-n",
+            "0",
+            "-U",
+            "900",
+            "--no-preview",
+            "-o",
+            str(tmp_path / "o.exr"),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    img = read_exr(tmp_path / "o.exr").pixels.astype(np.float64)
+    seen = 1 - (1 - a) ** n  # the thin samples' share of the pixel
+    np.testing.assert_allclose(img[1, 1, 0], 0.5 * seen + 0.1 * (1 - seen), rtol=1e-3)
+    np.testing.assert_allclose(img[1, 1, 3], 1.0, atol=1e-5)

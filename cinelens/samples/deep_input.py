@@ -294,6 +294,23 @@ def point_depth(z: np.ndarray, zback: np.ndarray, alpha: np.ndarray) -> np.ndarr
     return np.asarray(z, np.float64) + x * (np.asarray(zback, np.float64) - z)
 
 
+def front_transmittance(alpha: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The transmittance of the samples in front of each one in its pixel (OpenEXR's front-to-back over):
+    ``T_i = prod_{j < i} (1 - a_j)`` over the earlier samples of its pixel's run.
+
+    ``alpha`` (n,) the samples' opacities, each pixel's a contiguous run, front to back; ``start`` (n,) the
+    index of the first sample of each one's run. In linear time whatever a pixel's count (a deep pixel may
+    hold 10^6 samples): the product as a sum of logarithms within each run, an opaque sample (``1 - a``
+    = 0) counted apart, so every sample behind it gets exactly 0. Returns (n,) float64.
+    """
+    f = np.clip(1.0 - alpha.astype(np.float64), 0.0, 1.0)
+    opaque = f <= 0.0
+    logs = np.log(np.where(opaque, 1.0, f))
+    before = np.cumsum(logs) - logs  # the sum over every earlier sample of the array
+    zeros = np.cumsum(opaque) - opaque
+    return np.where(zeros - zeros[start] > 0, 0.0, np.exp(before - before[start]))
+
+
 def deep_samples(
     px: DeepPixels,
     *,
@@ -337,11 +354,7 @@ def deep_samples(
         raise SampleError(f"{source}: infinite depths in {px.choice.depth.name!r}: {int(bad.sum())} samples")
     far = far_mm if far_mm is not None else (float(depth.max()) if n else 1.0)
     a = px.alpha.astype(np.float64)
-    # T: the transmittance of the samples in front of each one (OpenEXR's front-to-back over).
-    trans = np.ones(n, np.float64)
-    for r in range(1, int(rank.max()) + 1 if n else 0):
-        at = np.flatnonzero(rank == r)
-        trans[at] = trans[at - 1] * (1.0 - a[at - 1])
+    trans = front_transmittance(a, first[pix])
     left = np.ones(dw * dh, np.float64)  # the film each pixel's samples leave uncovered
     if n:
         last = first[counts > 0] + counts[counts > 0] - 1
