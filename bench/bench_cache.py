@@ -94,39 +94,45 @@ def _pull(report) -> None:
     from cinelens.focus.processor import build_bank
 
     lenses = _pull_lenses(1920, 1080)
-    per_frame, sizes = {}, {}
+    variants = {"default limit": None, "unbounded": str(1 << 50)}
+    seconds = dict.fromkeys(variants, 0.0)
+    timed = 8  # frames built with both caches, alternately (the same machine load); the rest only bounded
     old = os.environ.pop(CACHE_MAX_ENV, None)
     try:
-        for name, limit in (("default limit", None), ("unbounded", str(1 << 50))):
-            if limit is not None:
-                os.environ[CACHE_MAX_ENV] = limit
-            with tempfile.TemporaryDirectory() as d:
-                o = FocusOptions(cache_dir=d)
-                t0 = time.perf_counter()
-                for lens, fb in lenses:
-                    build_bank(lens, fb, 270.0, 1000.0, o, "cpu")
-                per_frame[name] = (time.perf_counter() - t0) / len(lenses)
-                sizes[name] = sum(p.stat().st_size for p in Path(d).iterdir())
-                if limit is None:
-                    cap = cache_limit(d)
+        with tempfile.TemporaryDirectory() as d:
+            folders = {name: os.path.join(d, name.replace(" ", "_")) for name in variants}
+            for n, (lens, fb) in enumerate(lenses):
+                for name, limit in variants.items():
+                    if name != "default limit" and n >= timed:
+                        continue
+                    os.environ.pop(CACHE_MAX_ENV, None)
+                    if limit is not None:
+                        os.environ[CACHE_MAX_ENV] = limit
+                    t0 = time.perf_counter()
+                    build_bank(lens, fb, 270.0, 1000.0, FocusOptions(cache_dir=folders[name]), "cpu")
+                    if n < timed:
+                        seconds[name] += time.perf_counter() - t0
             os.environ.pop(CACHE_MAX_ENV, None)
+            size = sum(p.stat().st_size for p in Path(folders["default limit"]).iterdir())
+            cap = cache_limit(folders["default limit"])
     finally:
         if old is not None:
             os.environ[CACHE_MAX_ENV] = old
+    per_frame = {n: s / timed for n, s in seconds.items()}
     report.add(
-        "focus_pull 48 frames at 1920x1080: cache size after, default limit",
-        sizes["default limit"] / 1e9,
+        f"focus_pull {len(lenses)} frames at 1920x1080: cache size after, default limit",
+        size / 1e9,
         "GB",
         target=2.0,
-        note=f"limit here {cap / 1e9:.2f} GB; unbounded {sizes['unbounded'] / 1e9:.2f} GB",
+        note=f"limit here {cap / 1e9:.2f} GB; raw tables were ~0.6 GB a frame",
     )
     report.add(
-        "focus_pull 48 frames at 1920x1080: bank stage per frame, default limit / unbounded",
+        f"focus_pull frames 1-{timed} at 1920x1080: bank stage per frame, default limit / unbounded",
         per_frame["default limit"] / per_frame["unbounded"],
         "x",
         target=1.10,
-        note=f"{per_frame['default limit']:.2f} vs {per_frame['unbounded']:.2f} s per frame, bank built in "
-        "the process",
+        note=f"{per_frame['default limit']:.2f} vs {per_frame['unbounded']:.2f} s a frame (each frame's "
+        "bank built: its focus differs), alternating",
     )
 
 

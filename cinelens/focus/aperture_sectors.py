@@ -120,6 +120,7 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
     K = len(bank.tables)
     split = [LazyTables(K, lambda k, s=s: parts_of(k)[s]) for s in range(n)]
     params = dict(bank.params)
+    params.pop("floor", None)  # a sector's share of a floored table is floored again, at its own peak
     out = []
     for s in range(n):
         p = dict(params, aperture_sector=[s, n])
