@@ -18,6 +18,7 @@ an open file as a hidden ``.nfs`` file), and a reader whose entry is gone rebuil
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -102,9 +103,10 @@ def parse_size(text, option: str = "cache size") -> int:
         For anything else, or a negative size.
     """
     m = _SIZE.match(str(text))
-    if m is None:
+    size = float(m.group(1)) * _UNITS[m.group(2).upper()] if m is not None else math.nan
+    if not 0 <= size < 2**63:
         raise OptionError(option, text, "a size such as 2G, 500M or 0 (no cache)")
-    return int(float(m.group(1)) * _UNITS[m.group(2).upper()])
+    return int(size)
 
 
 def cache_limit(folder: str | os.PathLike, limit=None) -> int:

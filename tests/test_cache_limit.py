@@ -39,7 +39,7 @@ def test_sizes_parse_as_users_write_them():
     assert parse_size("2G") == parse_size("2GiB") == parse_size("2gb") == 2 * 1024**3
     assert parse_size("500M") == 500 * MB and parse_size("1.5G") == int(1.5 * 1024**3)
     assert parse_size("0") == 0 and parse_size("4096") == 4096
-    for bad in ("lots", "-1G", "2X", ""):
+    for bad in ("lots", "-1G", "2X", "", "1e308G", "nan", "inf"):
         with pytest.raises(OptionError, match="--cache-max"):
             parse_size(bad, "--cache-max")
 

@@ -432,6 +432,9 @@ BASES: dict[str, tuple[list[str], Callable[[], dict]]] = {
          "--aa-levels", "0", "--quiet"],
         _small_shot_files,
     ),
+    "cache info": (["cache", "info"], dict),
+    # (only entries unused for a century: the session's cache is shared by the tests running beside it)
+    "cache clear": (["cache", "clear", "--older-than", "36500"], dict),
 }  # fmt: skip
 
 PATH_OPTIONS = {"--output", "--preview", "--plot", "--cache-dir", "--st-map"}
@@ -452,6 +455,7 @@ SHAPED = {
     "--color": ["1,2", "nan,0,0", "1e308,1e308,1e308", "-1,-1,-1", "1,2,3,4"],
     "--centre": ["1e308,1e308", "nan,0", "0", "-5,-5", "1,2,3"],
     "--supersample": ["auto", "0", "9", "99999", "-1"],
+    "--cache-max": ["0", "2G", "1.5GiB", "-1G", "1e308G", "9999999T", "G", "nan", "2X"],
 }
 #: Option values left out (they take the machine, not cinelens, down); see the module docstring.
 SAFE_VALUES = {
