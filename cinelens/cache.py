@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from cinelens._heap import note_mapped
-from cinelens.cache_limit import CACHE_DIR_ENV, default_cache_dir, env_cache_dir, make_room, touch
+from cinelens.cache_limit import CACHE_DIR_ENV, default_cache_dir, env_cache_dir, make_room, sweep, touch
 from cinelens.errors import ImageIOError
 from cinelens.image.atomic import atomic_path
 
@@ -144,7 +144,7 @@ class EntryFolder:
         The entries' name prefix (:data:`PSF_PREFIX`).
     version : str or None
         The entries' version tag (e.g. ``"v4"``): entries of other tags are an older cache's, removed
-        when the folder is first written to (:func:`~cinelens.cache_limit.sweep`). None: no tag.
+        when a process first looks at the folder (:func:`~cinelens.cache_limit.sweep`). None: no tag.
     limit : int, str or None
         The folder's size limit (bytes or a size text; default :func:`~cinelens.cache_limit.cache_limit`).
     """
@@ -162,6 +162,10 @@ class EntryFolder:
         return self.folder / f"{self.prefix}-{key}.pt"
 
     def has(self, key: str) -> bool:
+        """Whether entry ``key`` is there. The first look at the folder in a process removes the entries of
+        other version tags (:func:`~cinelens.cache_limit.sweep`)."""
+        if self.version is not None:
+            sweep(self.folder, self.version)
         return self.entry(key).exists()
 
     def read(self, key: str) -> dict:

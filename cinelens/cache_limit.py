@@ -4,7 +4,8 @@ nearly full disk, and an inventory for ``cinelens cache info`` / ``clear``.
 A cache folder holds entries of a few kinds (:func:`inventory`): PSF banks (``psf-<version>-<key>.pt``
 with their JSON sidecars, evicted together), filter kernels (``<kind>-<key>.npy``), partial files of a
 write in progress (``.<name>.tmp<pid>-<id>.<ext>``, :func:`cinelens.image.atomic.atomic_path`) and
-entries of an older cache version (``psf-*`` under another version tag). An entry's last use is its
+entries of an older cache version (``psf-*`` under another version tag), removed the first time a process
+looks at the folder (:func:`sweep`). An entry's last use is its
 file's modification time: a read marks it (:func:`touch`).
 
 Before an entry is written, :func:`make_room` evicts the least recently used entries until the folder
@@ -32,7 +33,7 @@ from cinelens.errors import OptionError
 
 #: The PSF banks' format version: part of every bank's key and of its entry's name (``psf-v<N>-<key>.pt``);
 #: bump when the numbers a bank holds change for the same parameters. Entries under another version are an
-#: older cinelens's, removed when the folder is next written to (:func:`sweep`). 4: tables may be stored
+#: older cinelens's, removed when a process first looks at the folder (:func:`sweep`). 4: tables may be stored
 #: floored (:func:`cinelens.focus.build_psf_bank`'s ``floor``).
 PSF_CACHE_VERSION = 4
 #: The version tag of the current PSF entries' names.

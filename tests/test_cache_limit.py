@@ -17,7 +17,7 @@ import torch
 
 from cinelens import cache_limit
 from cinelens.cache import EntryFolder
-from cinelens.cache_limit import PSF_VERSION_TAG, CacheWarning, clear, inventory, make_room, parse_size
+from cinelens.cache_limit import PSF_VERSION_TAG, CacheWarning, clear, inventory, parse_size
 from cinelens.camera import Filmback, Lens
 from cinelens.errors import OptionError
 from cinelens.focus import build_psf_bank
@@ -96,7 +96,7 @@ def test_older_versions_and_killed_writers_files_are_swept_and_nothing_else(tmp_
     kinds = {e.kind for e in inventory(tmp_path, PSF_VERSION_TAG)}
     assert kinds == {"old", "partial"}
     cache_limit._swept.clear()
-    assert make_room(tmp_path, 10, PSF_VERSION_TAG, limit=MB)
+    assert not EntryFolder(tmp_path, version=PSF_VERSION_TAG).has(_key(1))  # the first look sweeps
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([fresh.name, foreign.name])
 
 
