@@ -245,11 +245,6 @@ def build_psf_bank(
         how many tables came from ``params["reused_from"]``.
     sources : iterable of PsfBank
         Banks in memory to reuse from (a sequence's last frames), tried before the disk cache.
-
-    Returns
-    -------
-    PsfBank
-
     floor : float or None
         Keep (and cache) the tables as the splat uses them: entries below ``floor`` x each table's peak
         zeroed, the table rescaled to its sum and cropped to its support
@@ -257,6 +252,10 @@ def build_psf_bank(
         nothing left to do, and the bank is 10-40 times smaller in memory and on disk (docs/psf.md, "Disk
         cache"). None (default): the raw tables, their diffraction tails out to the energy
         tolerance. Part of the cache key.
+
+    Returns
+    -------
+    PsfBank
 
     Raises
     ------
@@ -398,7 +397,7 @@ def _bank_params(
         "radial_step_px": tol["radial_step_px"],
         "max_radius_px": tol["max_radius_px"],
     }
-    if floor is not None:  # (absent for raw tables: their keys are those of before)
+    if floor is not None:  # (absent for raw tables)
         params["floor"] = float(floor)
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
     params["cache_key"] = key
