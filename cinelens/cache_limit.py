@@ -110,10 +110,11 @@ def parse_size(text, option: str = "cache size") -> int:
     return int(size)
 
 
-def cache_limit(folder: str | os.PathLike, limit=None) -> int:
+def cache_limit(folder: str | os.PathLike, limit=None, held: int | None = None) -> int:
     """The folder's size limit, bytes: ``limit`` (bytes or a size text) when given, else
     ``$CINELENS_CACHE_MAX``, else the smaller of :data:`DEFAULT_LIMIT_BYTES` and :data:`FREE_SHARE` of the
-    free space of the folder's disk plus what the cache holds. 0: no cache."""
+    free space of the folder's disk plus what the cache holds (``held`` bytes, when the caller has listed
+    it). 0: no cache."""
     if limit is None:
         limit = os.environ.get(CACHE_MAX_ENV) or None
     if limit is not None:
@@ -121,7 +122,8 @@ def cache_limit(folder: str | os.PathLike, limit=None) -> int:
     free = _free_bytes(Path(folder))
     if free is None:
         return DEFAULT_LIMIT_BYTES
-    held = sum(e.size for e in inventory(folder))
+    if held is None:
+        held = sum(e.size for e in inventory(folder))
     return int(min(DEFAULT_LIMIT_BYTES, FREE_SHARE * (free + held)))
 
 
@@ -205,11 +207,12 @@ def make_room(folder: str | os.PathLike, nbytes: int, version: str | None = None
     :data:`MIN_FREE_BYTES` free (then with a :class:`CacheWarning`)."""
     root = Path(folder)
     sweep(root, version)
-    cap = cache_limit(root, limit)
+    listed = inventory(root, version)
+    cap = cache_limit(root, limit, held=sum(e.size for e in listed))
     if cap <= 0 or nbytes > cap:
         return False
     free = _free_bytes(root)
-    entries = [e for e in inventory(root, version) if e.kind != "partial"]
+    entries = [e for e in listed if e.kind != "partial"]
     held = sum(e.size for e in entries)
     for e in entries:  # least recently used first
         if held + nbytes <= cap:
