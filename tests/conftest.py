@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import settings
 
 os.environ.setdefault("COLOUR_SCIENCE__FILTER_USAGE_WARNINGS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -46,3 +47,10 @@ DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 def device(request) -> torch.device:
     """Each torch device present, in turn (a test that takes it runs once per device)."""
     return torch.device(request.param)
+
+
+# Property tests: CI draws the same examples every run (a failure there is a regression, reproducible from
+# the log); a developer's run explores new ones (HYPOTHESIS_PROFILE=explore, the default outside CI).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("explore", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "explore"))

@@ -17,15 +17,27 @@ from tests.fake_bank import disk_bank
 from tests.reference.focus import reference_splat
 
 
-def _compare(fast: np.ndarray, ref: np.ndarray, tol: float = 1e-6) -> None:
-    """Every value within ``tol`` of the reference's largest one (the FFTs are float32: their rounding is
-    ~1e-7 of a tile's values), and exactly 0 wherever the reference is exactly 0 (where nothing reaches)."""
-    scale = np.abs(ref).max()
+def _compare(fast: np.ndarray, ref: np.ndarray, tol: float = 1e-6, scale: float | None = None) -> None:
+    """Every value within ``tol`` of ``scale`` (by default the reference's largest value), and exactly 0
+    wherever the reference is exactly 0 (where nothing reaches). The FFTs are float32: their rounding is
+    ~1e-7 of a tile's values, and a tile spans the PSFs' whole extent, also where it leaves the frame: where
+    only a PSF's faint edge reaches the frame, pass the largest value of the uncropped accumulation
+    (:func:`_uncropped_peak`)."""
+    if scale is None:
+        scale = np.abs(ref).max()
     err = np.abs(fast - ref)
     bad = err > tol * scale
     assert not bad.any(), f"{bad.sum()} values differ; worst {err.max()} (scale {scale})"
     stray = int((fast[ref == 0] != 0).sum())
     assert stray == 0, f"{stray} values not 0 where nothing reaches"
+
+
+def _uncropped_peak(x, y, rgb, z, wt, bank, h, w, **kw) -> float:
+    """The largest value the accumulation reaches on a canvas wide enough to hold every PSF whole."""
+    beyond = max(0.0, -float(x.min()), -float(y.min()), float(x.max()) - w, float(y.max()) - h)
+    pad = int(np.ceil(beyond)) + max(t.shape[-1] for t in bank.tables) + 2
+    wide = reference_splat(x + pad, y + pad, rgb, z, wt, bank, h + 2 * pad, w + 2 * pad, **kw)
+    return float(np.abs(wide).max())
 
 
 def _ratio(acc: np.ndarray) -> np.ndarray:
@@ -116,6 +128,7 @@ def test_fast_matches_reference_property(seed, n, method):
     _compare(
         splat_arrays(x, y, rgb, z, wt, BANK, 16, 18, method=method).double().numpy(),
         reference_splat(x, y, rgb, z, wt, BANK, 16, 18),
+        scale=_uncropped_peak(x, y, rgb, z, wt, BANK, 16, 18),  # a few samples may all lie off the frame
     )
 
 
@@ -343,13 +356,14 @@ def test_fast_matches_reference_on_random_banks(
     if zero_weights:
         wt = torch.where(torch.rand(n, generator=g) < 0.2, torch.zeros_like(wt), wt)
     ref = reference_splat(x, y, rgb, z, wt, bank, h, w)
+    peak = _uncropped_peak(x, y, rgb, z, wt, bank, h, w)  # a frame of 1 px can hold only a PSF's edge
     for method in ("direct", "fft"):
         fast = (
             splat_arrays(x, y, rgb, z, wt, bank, h, w, method=method, tile_px=tile, chunk=chunk)
             .double()
             .numpy()
         )
-        _compare(fast, ref)
+        _compare(fast, ref, scale=peak)
         assert (fast[ref == 0] == 0).all()
 
 
