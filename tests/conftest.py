@@ -36,6 +36,8 @@ def _isolated_cache(tmp_path_factory):
         mp.setenv("CINELENS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cinelens-cache"))
         # internal-error logs too: a test that injects a bug on purpose writes one
         mp.setenv("XDG_STATE_HOME", str(tmp_path_factory.getbasetemp() / "state"))
+        # dask's scratch folders (local clusters, farm workers) too
+        mp.setenv("DASK_TEMPORARY_DIRECTORY", str(tmp_path_factory.getbasetemp() / "dask"))
         yield
 
 

@@ -71,20 +71,18 @@ def run_sequence(
             what = r.error.removeprefix(f"{where}: ")
             typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
+    farm_report, farm_job = farm.FarmReport(), None
+    task_patterns, task_job = patterns, job
+    if address or workers > 0:  # workers run in folders of their own: every path they get is absolute
+        from cinelens.cli._farm import focus_sequence_job
+
+        task_patterns, task_job, farm_job = focus_sequence_job(patterns, job)
+    run = farm.FarmRun(address, workers, farm_job, farm_report)
     t0 = time.perf_counter()
     if quiet or as_json or not sys.stderr.isatty():
-        farm.run_frames(
-            focus_frame,
-            plan.todo,
-            patterns,
-            job,
-            plan.key,
-            scheduler=address,
-            workers=workers,
-            on_result=report,
-        )
+        run.frames(focus_frame, plan.todo, task_patterns, task_job, plan.key, on_result=report)
     else:
-        with_progress(focus_frame, plan.todo, patterns, job, plan.key, address, workers, report)
+        with_progress(focus_frame, plan.todo, (task_patterns, task_job, plan.key), run, report)
     seconds = time.perf_counter() - t0
     done = sorted((r for r in results if r.status == "done"), key=lambda r: r.frame)
     failed = sorted(r.frame for r in results if r.status == "failed")
@@ -93,9 +91,10 @@ def run_sequence(
         for line in lines:
             typer.echo(f"cinelens: {line}")
     if as_json or not quiet:
-        print_result(
-            as_json, text, _result(in_pattern.text, out_pattern.text, done, plan.skipped, failed, lines)
-        )
+        result = _result(in_pattern.text, out_pattern.text, done, plan.skipped, failed, lines)
+        if farm_job is not None:
+            result["farm"] = farm_report.as_json()
+        print_result(as_json, "\n".join([text, *farm_report.lines()]), result)
     if failed:
         again = shlex.join(
             [

@@ -167,15 +167,23 @@ def render(
             what = r.error.removeprefix(f"{where}: ")  # a failed write of the EXR names it already
             typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
+    on_farm = bool(address or workers > 0)
+    farm_report = farm.FarmReport()
+    task_shot, task_options, farm_job = (shot, options, None)
+    if on_farm:  # workers run in folders of their own: every path they get is absolute
+        from cinelens.cli._farm import shot_render_job
+
+        task_shot, task_options, farm_job = shot_render_job(shot, options)
+    run = farm.FarmRun(address, workers, farm_job, farm_report)
     if quiet or as_json or not sys.stderr.isatty():
-        farm.run_frames(
-            render_frame, todo, shot, options, key, scheduler=address, workers=workers, on_result=report
-        )
+        run.frames(render_frame, todo, task_shot, task_options, key, on_result=report)
     else:
-        with_progress(render_frame, todo, shot, options, key, address, workers, report)
+        with_progress(render_frame, todo, (task_shot, task_options, key), run, report)
     summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
     if as_json:
         data = summary.as_json()
+        if on_farm:
+            data["farm"] = farm_report.as_json()
         written = [r for r in summary.frames if r.status == "rendered"]
         data["outputs"] = {  # what this run wrote, by kind (every command's --json names its outputs)
             "frames": [r.paths.get("exr") for r in written],
@@ -185,6 +193,8 @@ def render(
         typer.echo(json.dumps(data))
     elif not quiet:
         _print_summary(summary, skipped)
+        for line in farm_report.lines():
+            typer.echo(line)
     for line in summary.errors:
         typer.echo(failure_line(line), err=True)
     if summary.failed:
@@ -203,8 +213,9 @@ def render(
         )
 
 
-def with_progress(fn, todo, shot, options, key, address, workers, report) -> None:
-    """Run ``fn`` over the frames ``todo`` with a progress bar on the terminal, each result to ``report``."""
+def with_progress(fn, todo, args, run, report) -> None:
+    """Run ``fn(frame, *args)`` over the frames ``todo`` (where ``run`` says) with a progress bar on the
+    terminal, each result to ``report``."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -233,11 +244,11 @@ def with_progress(fn, todo, shot, options, key, address, workers, report) -> Non
             report(r)
             bar.advance(task)
 
-        if address or workers > 0:
-            bar.update(task, frame="farm", stage=f"{workers or 'cluster'} workers")
-            farm.run_frames(fn, todo, shot, options, key, scheduler=address, workers=workers, on_result=done)
+        if run.on_cluster:
+            bar.update(task, frame="farm", stage=f"{run.workers or 'cluster'} workers")
+            run.frames(fn, todo, *args, on_result=done)
         else:
-            farm.run_frames(lambda f, *a: fn(f, *a, progress=stage), todo, shot, options, key, on_result=done)
+            run.frames(lambda f, *a: fn(f, *a, progress=stage), todo, *args, on_result=done)
 
 
 def _print_summary(summary, skipped) -> None:

@@ -142,9 +142,20 @@ def _check_last_rows(path: str | os.PathLike, tmp: Path) -> None:
     (or past a file-size limit) ``close`` can succeed on a file whose tail is missing. Its chunk
     offset table then points past the end, and reading the last scanline fails.
     """
-    inp = oiio.ImageInput.open(str(tmp))
+    why = read_back_error(tmp)
+    if why:
+        raise write_error(path, _full_disk(tmp) + why)
+
+
+def read_back_error(path: str | os.PathLike) -> str | None:
+    """None when the image at ``path`` opens and its last rows read; else why not, on one line.
+
+    What the atomic writer checks of every file it writes (:func:`_check_last_rows`), and what a farm's
+    client checks of each frame a worker says it wrote.
+    """
+    inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise write_error(path, _full_disk(tmp) + "the file written does not read back: " + oiio_error())
+        return "the file written does not read back: " + oiio_error()
     try:
         spec = inp.spec()
         y = spec.y + spec.height - 1
@@ -156,8 +167,8 @@ def _check_last_rows(path: str | os.PathLike, tmp: Path) -> None:
     finally:
         inp.close()
     if not ok or message:
-        detail = f": {message}" if message else ""
-        raise write_error(path, _full_disk(tmp) + "the file written is incomplete" + detail)
+        return "the file written is incomplete" + (f": {message}" if message else "")
+    return None
 
 
 def _full_disk(tmp: Path) -> str:
