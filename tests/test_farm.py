@@ -15,87 +15,19 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cinelens.image import read_exr
+from tests._farm_util import START_S, Farm
 from tests.test_focus_sequence import FRAMES, blender_frame, focus_pull_camera
 
 distributed = pytest.importorskip("dask.distributed")
 
 ROOT = Path(__file__).resolve().parent.parent
-DASK = Path(sys.executable).with_name("dask")
 RES = "40x40"
-START_S = 90  # a process's start (imports torch and pxr) is bounded by this
-
-
-class Farm:
-    """A scheduler and its workers, each a subprocess in ``folder``, killed as a group at the end."""
-
-    def __init__(self, folder: Path):
-        self.folder = folder
-        self.file = folder / "scheduler.json"
-        self.procs: list[subprocess.Popen] = []
-        self.address = ""
-
-    def _start(self, *args: str) -> subprocess.Popen:
-        log = open(self.folder / f"proc{len(self.procs)}.log", "w")  # noqa: SIM115 (closed with the process)
-        p = subprocess.Popen(
-            [str(DASK), *args],
-            cwd=self.folder,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            env={**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"},
-        )
-        self.procs.append(p)
-        return p
-
-    def scheduler(self) -> Farm:
-        self._start(
-            "scheduler",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            "0",
-            "--no-dashboard",
-            "--scheduler-file",
-            str(self.file),
-        )
-        deadline = time.monotonic() + START_S
-        while not self.file.exists():
-            assert time.monotonic() < deadline, "the scheduler did not start"
-            time.sleep(0.2)
-        self.address = json.loads(self.file.read_text())["address"]
-        return self
-
-    def worker(self, *extra: str) -> subprocess.Popen:
-        return self._start(
-            "worker", self.address, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
-            "--local-directory", str(self.folder / "scratch"), *extra,
-        )  # fmt: skip
-
-    @contextmanager
-    def client(self) -> Iterator[distributed.Client]:
-        c = distributed.Client(self.address, timeout="20s")
-        try:
-            yield c
-        finally:
-            c.close()
-
-    def wait_for_workers(self, n: int) -> None:
-        with self.client() as c:
-            c.wait_for_workers(n, timeout=START_S)
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-        for p in self.procs:
-            p.wait(timeout=30)
 
 
 @pytest.fixture
