@@ -281,3 +281,26 @@ def test_json_names_every_frame(sequence):
     assert doc["chosen"] == [
         "using RGB ViewLayer.Combined.R,G,B and depth ViewLayer.Depth.Z (part 1) in m (Blender writes metres)"
     ]
+
+
+def test_focus_camera_reads_the_camera_only_and_says_nothing_of_its_scene(sequence):
+    """A Blender-exported stage holds a DomeLight (not rendered by ``shot render``, which says so): ``focus
+    --camera`` renders nothing of the stage, so it warns of nothing there."""
+    import warnings
+
+    from pxr import Usd, UsdLux
+
+    from cinelens.shot import read_shot
+    from cinelens.shot.reader import ShotWarning
+
+    d, shot = sequence
+    stage = Usd.Stage.Open(str(shot))
+    UsdLux.DomeLight.Define(stage, "/World/Sky")
+    stage.GetRootLayer().Save()
+    with pytest.warns(ShotWarning, match="DomeLight"):  # what shot render says of it
+        read_shot(shot)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = _run(d / "beauty.1001.exr", "--camera", shot, "-o", d / "one.exr")
+    assert r.exit_code == 0, r.output
+    assert "DomeLight" not in r.output and "not rendered" not in r.output

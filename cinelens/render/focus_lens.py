@@ -34,7 +34,7 @@ def usd_camera(path: str, prim: str | None):
     if key not in _SHOTS:
         if len(_SHOTS) >= SHOT_CACHE_SIZE:
             _SHOTS.pop(next(iter(_SHOTS)))
-        _SHOTS[key] = read_shot(path, prim)
+        _SHOTS[key] = read_shot(path, prim, scene=False)  # the camera only: no word on its scene
     return _SHOTS[key]
 
 

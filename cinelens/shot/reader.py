@@ -193,7 +193,7 @@ class Shot:
         return guarded(str(self.path), describe_shot, self, frames)
 
 
-def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
+def read_shot(path: str | os.PathLike, camera: str | None = None, *, scene: bool = True) -> Shot:
     """Open a USD shot.
 
     Parameters
@@ -202,6 +202,9 @@ def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
         A ``.usda`` / ``.usdc`` / ``.usd`` file.
     camera : str, optional
         Prim path of the camera to render, overriding ``UsdRender.Settings`` (``--camera``).
+    scene : bool
+        False for a reader of the camera alone (``focus --camera``): the prims and lights are not
+        inventoried (the shot has none), so nothing is said about ones that would not render.
 
     Returns
     -------
@@ -215,10 +218,10 @@ def read_shot(path: str | os.PathLike, camera: str | None = None) -> Shot:
         attribute. Per-frame problems (lens values, textures) are raised by :meth:`Shot.frame`
         and listed all at once by :meth:`Shot.validate`.
     """
-    return guarded(str(path), _read_shot, path, camera)
+    return guarded(str(path), _read_shot, path, camera, scene)
 
 
-def _read_shot(path, camera) -> Shot:
+def _read_shot(path, camera, scene: bool = True) -> Shot:
     p = Path(path)
     stage = open_stage(p)
     file = str(p)
@@ -230,7 +233,7 @@ def _read_shot(path, camera) -> Shot:
     start, end = frame_range(stage, cam_prim, file)
     check_frame_step(start, end, info.fps, info.time_codes_per_second, file)
     ras = raster(settings, UsdGeom.Camera(cam_prim), start, problem)
-    inventory = take_inventory(stage, cam_prim, ras.purposes, file)
+    inventory = take_inventory(stage, cam_prim, ras.purposes, file) if scene else Inventory()
     warns = [*info.warnings, *inventory.warnings]
     ids = inventory.path_to_id
     shot = Shot(
