@@ -54,8 +54,8 @@ fuzz: $(VENV)/.installed-dev  ## fuzz every command for MINUTES (default 10) in 
 figures: $(VENV)/.installed-dev  ## the paper's Figures 11-13 and the validation against ray tracing (docs/)
 	$(PY) docs/figures.py && $(PY) docs/validation.py
 
-golden: $(VENV)/.installed-dev  ## regenerate tests/golden/ after a reviewed change
-	$(BIN)/python -m tests.sequences regenerate
+golden: $(VENV)/.installed-dev  ## render the references for review (contact sheet); ACCEPT=<token> writes tests/golden/
+	$(BIN)/python -m tests.sequences $(if $(ACCEPT),accept $(ACCEPT),review)
 
 clean:  ## remove caches and build output (keeps .venv)
 	rm -rf .pytest_cache .ruff_cache .hypothesis build dist *.egg-info

@@ -7,6 +7,7 @@ tests/_artifacts/.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -16,30 +17,53 @@ from cinelens.image import read_exr
 from cinelens.render import RenderOptions, frame_paths, render_frame, render_key
 from tests import sequences
 
-CASES = [(shot, f) for shot in sequences.shots() for f in sequences.shot_frames(shot)]
+
+@pytest.fixture(scope="module")
+def renders(tmp_path_factory) -> dict[str, sequences.Rendered]:
+    """Every reference case rendered once for this module (about 25 s on 2 cores)."""
+    out = tmp_path_factory.mktemp("sequences")
+    return {c.name: sequences.render(c, out / c.name) for c in sequences.CASES}
 
 
-@pytest.mark.parametrize(("shot", "frame"), CASES, ids=[f"{s.stem}-{f:g}" for s, f in CASES])
-def test_frame_matches_reference(shot: Path, frame: float, tmp_path):
-    ref = sequences.golden_path(shot, frame)
+@pytest.mark.parametrize("case", sequences.CASES, ids=[c.name for c in sequences.CASES])
+def test_frame_matches_reference(case: sequences.Case, renders):
+    ref = sequences.golden_exr(case)
     assert ref.is_file(), f"no reference {ref.name}: run `make golden` and review the frames"
-    expected = read_exr(ref).layer("R", "G", "B", "A")
-    actual = sequences.render_small(shot, frame, tmp_path)
-    result = sequences.compare(actual, expected)
+    expected, png = sequences.read_golden(case)
+    actual = renders[case.name]
+    result = sequences.compare(actual, expected, png)
     if not result.ok:
-        where = sequences.write_artifacts(ref.stem, actual, expected)
-        pytest.fail(f"{shot.name} frame {frame:g} differs from its reference: {result}; images in {where}")
+        where = sequences.write_artifacts(case.name, actual, expected)
+        pytest.fail(f"{case.name} ({case.why}) differs from its reference: {result}; images in {where}")
+
+
+@pytest.mark.parametrize("case", sequences.CASES, ids=[c.name for c in sequences.CASES])
+def test_light_is_kept_and_nothing_is_negative(case: sequences.Case, renders):
+    """The focus stage moves light, it does not make or lose it: away from the frame's border the frame's
+    total is within 0.5 % of the pin-hole image's (fades and the paper film's breathing aside, which change
+    it on purpose); no value is negative; an opaque shot's alpha is 1 to 1e-4."""
+    r = renders[case.name]
+    assert (r.rgba >= 0).all(), f"{case.name}: {(r.rgba < 0).sum()} negative values, min {r.rgba.min()}"
+    if case.shot != "highlights":  # the only shot with sky
+        assert r.rgba[..., 3].min() >= 1 - 1e-4, f"{case.name}: alpha down to {r.rgba[..., 3].min()}"
+    if case.flat or case.film == "paper" or (case.shot == "fade" and case.frame != 24):
+        return
+    m = case.size // 16
+    inner = (slice(m, case.size - m), slice(m, case.size - m))
+    pin = r.exr.layer("pinhole.R", "pinhole.G", "pinhole.B")[inner].astype(np.float64).sum()
+    out = r.rgba[..., :3][inner].astype(np.float64).sum()
+    assert out / pin == pytest.approx(1.0, abs=5e-3), f"{case.name}: light {out / pin:.5f} of the pin-hole's"
 
 
 def test_a_perturbed_lens_fails_the_comparison(tmp_path):
-    """The tolerance catches a real regression: the focus pull's first frame at f/4 instead of f/5.6."""
-    shot = sequences.SHOTS / "focus_pull.usda"
-    perturbed = sequences.camera_override(tmp_path / "focus_pull.usda", shot, "float fStop = 4")
-    expected = read_exr(sequences.golden_path(shot, 1.0)).layer("R", "G", "B", "A")
-    same = sequences.compare(sequences.render_small(shot, 1.0, tmp_path / "a"), expected)
-    changed = sequences.compare(sequences.render_small(perturbed, 1.0, tmp_path / "b"), expected)
-    assert same.ok, str(same)
-    assert not changed.ok, f"f/4 passed as f/5.6: {changed}"
+    """The tolerance catches a small real change: the focus pull's first frame at f/5.5 instead of f/5.6."""
+    c = sequences.case("focus_pull.0001")
+    perturbed = sequences.camera_override(tmp_path / "focus_pull.usda", c.path, "float fStop = 5.5")
+    expected, png = sequences.read_golden(c)
+    changed = sequences.compare(
+        sequences.render(dataclasses.replace(c, source=perturbed), tmp_path / "a"), expected, png
+    )
+    assert not changed.ok, f"f/5.5 passed as f/5.6: {changed}"
 
 
 def _render(shot: str, frame: float, out: Path, size: int):
@@ -143,3 +167,32 @@ def test_motion_blur_streaks_along_the_motion(tmp_path):
     print(f"gradient energy moving/still: along the motion {a_m / a_s:.3f}, across it {c_m / c_s:.3f}")
     assert a_m / a_s < 0.95, (a_m / a_s, c_m / c_s)
     assert a_m / a_s < c_m / c_s - 0.03, (a_m / a_s, c_m / c_s)
+
+
+def test_the_pull_is_sharpest_on_each_subject_where_the_focus_chart_says(tmp_path):
+    """For the cube (half way) and the background (the far end) the frame the images show sharpest on the
+    subject is within one frame of the one whose focus distance is nearest the subject's depth (the median
+    depth of its visible surface), and at that frame the depth of field of ``shot info --plot`` (its focus
+    chart) covers part of the subject's visible depths (10th to 90th percentile). (The chart's own subject
+    depth is the prim's centre: 36 mm behind the cube's visible faces, two frames later in the pull.)"""
+    from cinelens.render import load_shot
+    from cinelens.shot.focus_chart import focus_chart
+
+    shot = load_shot(sequences.SHOTS / "focus_pull.usda")
+    chart = {int(f.frame): f for f in focus_chart(shot, [float(t) for t in range(1, 49)]).frames}
+    first = _render("focus_pull.usda", 1.0, tmp_path / "first", 96)
+    ids, z = first.channel("id").astype(np.int64), first.channel("depth.mm")
+    by_path = {v: int(k) for k, v in first.metadata["id_to_path"].items()}
+    for subject in ("/World/Geo/Cube", "/World/Geo/Background"):
+        depths = z[ids == by_path[subject]]
+        depth, lo, hi = (float(np.percentile(depths, q)) for q in (50, 10, 90))
+        predicted = min(chart, key=lambda t: abs(chart[t].focus_mm - depth))
+        sharpness = {}
+        for t in range(max(1, predicted - 3), min(48, predicted + 3) + 1):
+            img = _render("focus_pull.usda", float(t), tmp_path / str(t), 96)
+            mask = _interior(img.channel("id").astype(np.int64) == by_path[subject])
+            sharpness[t] = _sharpness(_luma(img), mask)
+        seen = max(sharpness, key=sharpness.get)
+        assert abs(seen - predicted) <= 1, (subject, depth, predicted, sharpness)
+        c = chart[seen]
+        assert c.near_mm <= hi and lo <= c.far_mm, (subject, (lo, hi), seen, c)

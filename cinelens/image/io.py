@@ -163,9 +163,12 @@ def write_exr(
         raise ImageIOError(f"{path}: nothing to write")
     data = np.ascontiguousarray(np.concatenate(planes, axis=-1))
     h, w = shape
-    spec = oiio.ImageSpec(w, h, len(names), oiio.FLOAT)
+    formats = [oiio.HALF if n in half else oiio.FLOAT for n in names]
+    # OIIO takes per-channel formats only when they differ; one format for all is the spec's own
+    spec = oiio.ImageSpec(w, h, len(names), formats[0] if len(set(map(str, formats))) == 1 else oiio.FLOAT)
     spec.channelnames = tuple(names)
-    spec.channelformats = tuple(oiio.HALF if n in half else oiio.FLOAT for n in names)
+    if len(set(map(str, formats))) > 1:
+        spec.channelformats = tuple(formats)
     meta = dict(metadata or {})
     if "A" in names:
         spec.alpha_channel = names.index("A")
