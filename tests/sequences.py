@@ -1,7 +1,7 @@
 """Sequence regression references: every bundled shot rendered where its lens shows, frame by frame.
 
-Each :class:`Case` is a shot's frame at a size where its blur is several pixels (up to 9 px of CoC radius
-on the focus pull; shots whose lens barely blurs keep what they have: the highlights' f/8 at 15 m), chosen
+Each :class:`Case` is a shot's frame at a size where its largest CoC is about 8 px across or more (9 px on
+the focus pull, 15 on the defocus ramp; the highlights' f/8 at 15 m stays sub-pixel at any size), chosen
 as its first, middle and last frame and the frames where something happens (the pull's midpoint, a fade's
 crossovers, every Table-1 setting of the paper's shot), plus the paper film (breathing) and a flat RGB + Z
 frame through ``cinelens focus`` (the mixed-pixel split). ``tests/test_sequences.py`` renders them again and
@@ -78,11 +78,11 @@ def _cases() -> list[Case]:
         Case("focus_track", 48, 128, "last"),
         Case("defocus_ramp", 1, 128, "first: f/22"),
         Case("defocus_ramp", 24, 128, "middle: f/8"),
-        Case("defocus_ramp", 48, 128, "last: f/2.8, 10 px CoC"),
-        Case("fade", 1, 128, "first: faded out"),
-        Case("fade", 7, 128, "the fade-in's crossover (amount 0.45)"),
-        Case("fade", 24, 128, "middle: no fade"),
-        Case("fade", 42, 128, "the fade-out's crossover (amount 0.5)"),
+        Case("defocus_ramp", 48, 128, "last: f/2.8, CoCs up to 15 px across"),
+        Case("fade", 1, 256, "first: faded out"),
+        Case("fade", 7, 256, "the fade-in's crossover (amount 0.45)"),
+        Case("fade", 24, 256, "middle: no fade"),
+        Case("fade", 42, 256, "the fade-out's crossover (amount 0.5)"),
         Case("motion", 1, 192, "first"),
         Case("motion", 24, 192, "middle (the sphere moves at one speed: each frame is its fastest)"),
         Case("motion", 48, 192, "last"),
@@ -328,6 +328,8 @@ def review() -> str:
             )
             _save_png(REVIEW / f"{c.name}.png", r.png)
             old = read_golden(c)[0] if golden_exr(c).is_file() and golden_png(c).is_file() else None
+            if old is not None and old.shape != r.rgba.shape:
+                old = None  # a new size: shown as a new reference
             rows.append((f"{c.name}: {c.why}"[:44], r.rgba, old))
             print(f"  {c.name}", flush=True)
     sheet = contact_sheet(rows, REVIEW / "contact_sheet.png")
