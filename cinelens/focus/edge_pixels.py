@@ -269,6 +269,9 @@ def _solve(idx, H, W, table, z, pure):
         np.where(colour_ok if v.ndim == 1 else colour_ok[:, None], u, v)
         for u, v in zip(by_colour[:3], by_depth[:3], strict=True)
     )
+    # A part with negative light where the pixel has none is no surface's (the sides' plane fits
+    # extrapolated, or a Z that is no side's): the pixel is left whole, and the output never goes negative.
+    keep &= _physical(p, near_rgba, c > MIN_FRACTION) & _physical(p, far_rgba, c < 1 - MIN_FRACTION)
     return (
         idx[keep],
         c[keep].astype(np.float32),
@@ -277,6 +280,12 @@ def _solve(idx, H, W, table, z, pure):
         near_z[keep],
         far_z[keep],
     )
+
+
+def _physical(p: np.ndarray, part: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """(M,) bool: the part (M, 4) carries no negative colour where the pixel ``p`` (M, 4) carries none,
+    or it is not used (``used`` (M,) bool: its coverage is above :data:`MIN_FRACTION`)."""
+    return ~used | (part[:, :3] >= 0).all(axis=1) | (p[:, :3] < 0).any(axis=1)
 
 
 def _neighbourhoods(idx, H, W, table, pure):
