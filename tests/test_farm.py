@@ -60,6 +60,19 @@ def cli(cwd: Path, *args: str, timeout: float = 300, env: dict | None = None) ->
     )
 
 
+def start_render(client_dir: Path, farm: Farm, *extra: str, env: dict | None = None) -> subprocess.Popen:
+    """``shot render`` of the focus pull's frames 1 and 24 on ``farm``, started (not waited for)."""
+    args = ["shot", "render", "shots/focus_pull.usda", "--frames", "1,24", "-r", RES, "-o", "out"]
+    return subprocess.Popen(
+        [sys.executable, "-m", "cinelens", *args, "--scheduler", farm.address, *extra],
+        cwd=client_dir,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+
+
 def last_json(p: subprocess.CompletedProcess) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -139,11 +152,7 @@ def test_a_worker_that_cannot_see_the_shot_fails_its_frames_naming_itself_and_th
     """The frames are submitted with no worker connected; then the shot's sublayer changes under the client
     (as a worker whose storage holds another copy sees it) and a worker joins late: it gets the frames,
     checks them, and fails each with one line naming itself and the file; the summary names it."""
-    run = subprocess.Popen(
-        [sys.executable, "-m", "cinelens", "shot", "render", "shots/focus_pull.usda", "--frames", "1,24",
-         "-r", RES, "-o", "out", "--scheduler", farm.address, "--json"],
-        cwd=client_dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    run = start_render(client_dir, farm, "--json")
     try:
         _wait_for_tasks(farm, 2)
         layer = client_dir / "shots" / "scene" / "potmesil_scene.usda"
@@ -194,11 +203,7 @@ def test_a_worker_killed_mid_frame_leaves_no_file_and_its_frame_runs_again(farm,
     farm.worker()
     farm.worker()
     farm.wait_for_workers(2)
-    run = subprocess.Popen(
-        [sys.executable, "-m", "cinelens", "shot", "render", "shots/focus_pull.usda", "--frames", "1,24",
-         "-r", RES, "-o", "out", "--scheduler", farm.address, "--json"],
-        cwd=client_dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    run = start_render(client_dir, farm, "--json")
     try:
         _kill_a_worker_mid_frame(farm)
         out, err = run.communicate(timeout=300)
@@ -216,12 +221,7 @@ def test_a_worker_killed_mid_frame_leaves_no_file_and_its_frame_runs_again(farm,
 def test_when_no_worker_is_left_the_frames_fail_with_the_resume_command(farm, client_dir):
     farm.worker("--no-nanny")  # killed, it does not come back
     farm.wait_for_workers(1)
-    run = subprocess.Popen(
-        [sys.executable, "-m", "cinelens", "shot", "render", "shots/focus_pull.usda", "--frames", "1,24",
-         "-r", RES, "-o", "out", "--scheduler", farm.address],
-        cwd=client_dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "CINELENS_FARM_WAIT": "3"},
-    )  # fmt: skip
+    run = start_render(client_dir, farm, env={"CINELENS_FARM_WAIT": "3"})
     try:
         _kill_a_worker_mid_frame(farm)
         _out, err = run.communicate(timeout=300)
@@ -250,11 +250,7 @@ def test_an_unreachable_scheduler_is_one_line_within_seconds(tmp_path):
 
 
 def test_a_worker_that_joins_late_gets_the_frames(farm, client_dir, serial):
-    run = subprocess.Popen(
-        [sys.executable, "-m", "cinelens", "shot", "render", "shots/focus_pull.usda", "--frames", "1,24",
-         "-r", RES, "-o", "out", "--scheduler", farm.address, "--json"],
-        cwd=client_dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    run = start_render(client_dir, farm, "--json")
     try:
         _wait_for_tasks(farm, 2)  # submitted while no worker is connected
         farm.worker()
