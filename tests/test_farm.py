@@ -329,3 +329,22 @@ def test_every_path_a_task_carries_is_absolute(tmp_path, monkeypatch):
     assert patterns == (str(tmp_path / "in/b.####.exr"), str(tmp_path / "o/b.####.exr"))
     assert (fjob.camera, fjob.cache_dir) == (str(tmp_path / "shots/focus_pull.usda"), str(tmp_path / "c"))
     assert job.frame_files(7) == [str(tmp_path / "in/b.0007.exr")]
+
+
+@pytest.mark.parametrize("command", ["shot render", "focus"])
+def test_more_local_workers_than_the_machine_holds_is_one_line_before_anything_starts(command, tmp_path):
+    from cinelens.farm import local_worker_limit
+
+    if command == "focus":
+        blender_frame(tmp_path / "b.0001.exr", 1)
+        args = ["focus", "b.####.exr", "-o", "o/b.####.exr", "--focal-length", "50", "--f-stop", "2",
+                "--focus", "2000", "--gate", "36"]  # fmt: skip
+    else:
+        args = ["shot", "render", str(ROOT / "shots" / "focus_pull.usda"), "-r", RES, "-o", "out"]
+    t0 = time.monotonic()
+    p = cli(tmp_path, *args, "--workers", "1000")
+    assert p.returncode == 2
+    (line,) = p.stderr.strip().splitlines()
+    assert f"--workers: invalid value 1000: expected 0 (in this process) to {local_worker_limit()}" in line
+    assert time.monotonic() - t0 < 60
+    assert not [f for f in tmp_path.rglob("*.exr") if f.parent != tmp_path]  # nothing rendered

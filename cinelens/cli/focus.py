@@ -152,7 +152,7 @@ def focus(
         False, "--overwrite", help="A sequence: process over existing output frames."
     ),
     workers: int = typer.Option(
-        0, "--workers", help="A sequence: start a local dask cluster of N processes."
+        0, "--workers", help="A sequence: start a local dask cluster of N processes (at most one per core)."
     ),
     scheduler: str = typer.Option(
         None, "--scheduler", help="A sequence: dask scheduler tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."

@@ -51,8 +51,7 @@ def run_sequence(
 
     if resume and overwrite:
         raise OptionError("--resume", "with --overwrite", "one of --resume or --overwrite, not both")
-    if workers < 0:
-        raise OptionError("--workers", workers, "a number of worker processes >= 0")
+    farm.check_local_workers(workers)
     frames = _frame_numbers(frames_text) if frames_text is not None else None
     out_dir = Path(out_pattern.head).parent
     check_output_folder(out_dir, "-o/--output")

@@ -60,7 +60,9 @@ def render(
     scheduler: str | None = typer.Option(
         None, "--scheduler", help="dask scheduler address tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."
     ),
-    workers: int = typer.Option(0, "--workers", help="Start a local dask cluster of N worker processes."),
+    workers: int = typer.Option(
+        0, "--workers", help="Start a local dask cluster of N worker processes (at most one per core)."
+    ),
     film: str | None = typer.Option(None, "--film", help="fixed-fov or paper (overrides cinelens:film)."),
     compositing: str | None = typer.Option(
         None, "--compositing", help="layered or paper (overrides the shot)."
@@ -117,8 +119,7 @@ def render(
     sc = parse_number("--scale", scale) if scale is not None else None
     if sc is not None and not 0 < sc <= 16:
         raise OptionError("--scale", scale, "a factor in (0, 16]")
-    if workers < 0:
-        raise OptionError("--workers", workers, "a number of worker processes >= 0")
+    farm.check_local_workers(workers)
     if film is not None:
         film = parse_choice("--film", film, FILMS)
     if compositing is not None:

@@ -20,7 +20,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cinelens.errors import InputError
-from cinelens.farm.cluster import SCHEDULER_ENV, dask_client, scheduler_address
+from cinelens.farm.cluster import (
+    SCHEDULER_ENV,
+    check_local_workers,
+    dask_client,
+    local_worker_limit,
+    scheduler_address,
+)
 from cinelens.farm.shared import SharedFile, SharedStorageError, absolute, describe, frame_files_missing
 from cinelens.farm.task import SoftwareMismatch, TaskSpec, mismatch_line, run_task, software_versions
 
@@ -32,7 +38,9 @@ __all__ = [
     "FarmRun",
     "SharedFile",
     "absolute",
+    "check_local_workers",
     "dask_client",
+    "local_worker_limit",
     "run_frames",
     "scheduler_address",
 ]

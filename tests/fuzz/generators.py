@@ -14,8 +14,8 @@ Three families, each a strategy of cases (files + a command line), shared by the
   built from, so a new option is fuzzed without a change here) given huge, tiny, denormal,
   negative, NaN, inf, empty, garbage, wrong-unit and wrong-kind values.
 
-The values that take the machine down rather than cinelens (``shot render --workers 99999``
-starts that many processes, ``--scheduler`` on a real host) are left out of the pools.
+The values that would reach outside the machine (``--scheduler`` on a real host) are left out of the
+pools; ``--workers`` is capped by the machine (its cores and memory), so huge counts are in them.
 """
 
 from __future__ import annotations
@@ -459,7 +459,7 @@ SHAPED = {
 }
 #: Option values left out (they take the machine, not cinelens, down); see the module docstring.
 SAFE_VALUES = {
-    "--workers": ["-1", "0", "1", "", "x", "1.5"],
+    "--workers": ["-1", "0", "1", "", "x", "1.5", "1000", "99999", str(2**31)],
     "--scheduler": ["", "nope", "tcp://", "tcp://[::"],
 }
 
