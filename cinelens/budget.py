@@ -205,3 +205,30 @@ def check_memory(where: str, what: str, nbytes: float, limit: int | None | objec
             else "that cannot be allocated"
         )
         raise BudgetError(where, f"{what} would need {format_bytes(nbytes)}; {limit_text}")
+
+
+#: What torch (CPU and CUDA) and numpy say when an allocation fails.
+_ALLOCATION_FAILED = ("can't allocate memory", "out of memory", "DefaultCPUAllocator", "Unable to allocate")
+
+
+def allocation_failure(err: BaseException) -> str | None:
+    """The one line for an allocation that failed although the work was estimated within the budget (the
+    machine gave less than the budget assumed: a ``ulimit``, a cgroup, other processes), or None when
+    ``err`` is not an allocation failure."""
+    text = " ".join(str(err).split())
+    failed = isinstance(err, MemoryError) or type(err).__name__ == "OutOfMemoryError"
+    if not failed and not (isinstance(err, RuntimeError) and any(t in text for t in _ALLOCATION_FAILED)):
+        return None
+    m = re.search(r"allocate (\d+) bytes", text) or re.search(r"allocate ([\d.]+ [KMGTPE]i?B)", text)
+    size = ""
+    if m:
+        size = f" of {format_bytes(int(m.group(1)))}" if m.group(1).isdigit() else f" of {m.group(1)}"
+    limit = max_memory()
+    advice = "lower the resolution, --subpixel or the blur"
+    if not limit:
+        return f"out of memory: an allocation{size} failed, no work budget set: set --max-memory, or {advice}"
+    return (
+        f"out of memory: an allocation{size} failed though the work was estimated within the work budget of "
+        f"{format_bytes(limit)}: the machine gives less (a ulimit, a container, other processes): set "
+        f"--max-memory below what it can give, or {advice}"
+    )

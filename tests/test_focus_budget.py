@@ -133,21 +133,47 @@ def test_library_names_its_parameters():
         build_psf_bank(Lens(50.0, 2.0, 3000.0), fb, 1000.0, 20000.0, cache=False)
 
 
-def test_long_motion_paths_are_held_to_the_budget(tmp_path):
+def test_long_motion_paths_cost_what_their_part_inside_the_frame_costs(tmp_path):
+    """Every sample streaks a million pixels (4 096 points each, of which the 24 x 16 frame holds one or two):
+    only the points that can reach the frame are made, so the frame renders under a 64 MiB budget."""
     rgb = np.full((H, W, 3), 0.5, np.float32)
     z = np.full((H, W), 3000.0, np.float32)
-    mv = np.full((H, W), 1e6, np.float32)  # every sample streaks a million pixels: 4 096 points each
+    mv = np.full((H, W), 1e6, np.float32)
     src = write_exr(tmp_path / "mv.exr", {"R,G,B": rgb, "Z": z, "MX": mv, "MY": mv})
     args = ["focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "--psf", "disk"]
     args += [x for kv in LENS.items() for x in kv] + ["--motion-channels", "MX,MY"]
     t0 = time.perf_counter()
     res = runner.invoke(app, [*args, "--max-memory", "64M"])
+    assert res.exit_code == 0, res.output
+    assert time.perf_counter() - t0 < 10.0
+
+
+def test_paths_longer_than_the_frame_by_far_with_sub_pixels(tmp_path):
+    """Z read as motion (~3000 px paths) at --subpixel 8 on a 24 x 16 frame: it grew past 10 GB before its
+    paths were cut to the frame; now it renders within a 1 GiB budget."""
+    src = _beauty(tmp_path)
+    args = ["focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "--motion-channels", "Z,Z"]
+    args += [x for kv in LENS.items() for x in kv] + ["--subpixel", "8", "--max-memory", "1G"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+
+
+def test_an_allocation_that_fails_anyway_is_the_budget_line_not_a_crash_log(tmp_path, monkeypatch):
+    """The machine gives less than the budget assumed (a ulimit, a container): torch's own allocation
+    failure becomes one line and exit 2."""
+    import torch
+
+    from cinelens.focus import processor
+
+    def starved(*a, **k):
+        torch.empty(2**62, dtype=torch.uint8)  # a real allocation failure
+
+    monkeypatch.setattr(processor, "resolve", starved)
+    res, _ = _focus(tmp_path)
     assert res.exit_code == 2, res.output
-    assert re.match(
-        r"cinelens: error: --motion-channels MX,MY: the [\d\s.e+]+ points of [\d\s]+ samples'", res.output
-    )
-    assert "the memory budget is 64 MiB (--max-memory)" in res.output
-    assert time.perf_counter() - t0 < 5.0
+    (line,) = res.output.strip().splitlines()[-1:]
+    assert line.startswith("cinelens: error: out of memory: an allocation of 4 194 304 TiB failed")
+    assert "set --max-memory below what it can give" in line and "internal error" not in res.output
 
 
 def test_the_subpixel_raster_is_held_to_the_budget(tmp_path):

@@ -338,6 +338,61 @@ def test_motion_fast_matches_reference(shutters):
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
 
 
+@pytest.mark.parametrize(
+    "shutters", [((-0.25, 0.25), (-0.25, 0.25)), ((0.0, 0.5), (0.1, 0.4)), ((0.0, 0.0), (0.0, 1.0))]
+)
+def test_a_box_keeps_exactly_the_path_points_inside_it(shutters):
+    """``keep_box`` makes the points of the whole paths that lie in the box, and no others, each with its
+    whole path's weight share; a still sample keeps its point wherever it is."""
+    g = torch.Generator().manual_seed(11)
+    n = 60
+    x, y = (torch.rand(n, generator=g, dtype=torch.float64) * 40 - 5 for _ in range(2))
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.5
+    mv = torch.randn(n, 2, generator=g, dtype=torch.float64) * 300  # paths far beyond the box
+    mv[:4] = 0
+    mv[4:8, 1] = 0  # horizontal paths (one axis constant)
+    z0, z1 = z.clone(), z.clone()
+    box = (-3.0, -2.0, 33.0, 27.0)
+    kw = dict(shutter_buffer=shutters[0], shutter_camera=shutters[1], step_px=0.5)
+    whole = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+    kept = expand_paths(x, y, rgb, z, wt, mv, z0, z1, keep_box=box, **kw)
+    px, py, src = whole[0], whole[1], whole[5]
+    inside = (px >= box[0]) & (px <= box[2]) & (py >= box[1]) & (py <= box[3])
+    inside |= (mv[src] == 0).all(dim=1)  # still samples
+    assert len(kept[0]) < 0.2 * len(px)
+    for a, b in zip(kept, (t[inside] for t in whole), strict=True):
+        torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["paper", "layered"])
+def test_paths_cut_to_the_frame_give_the_frame_of_the_whole_paths(mode, monkeypatch):
+    """Paths of ~300 px over a 40 px frame: the processor makes only the points that reach the frame
+    (:func:`cinelens.focus.processor._reach_box`), and its image is the one of the whole paths."""
+    from cinelens.focus import processor
+
+    g = torch.Generator().manual_seed(2)
+    n, N = 3000, 40
+    mv = torch.randn(n, 2, generator=g) * 150 * (torch.rand(n, 1, generator=g) < 0.5)
+    buf = SampleBuffer(
+        torch.rand(n, 2, generator=g) * N,
+        torch.rand(n, 3, generator=g),
+        300 + torch.rand(n, generator=g) * 1500,
+        torch.zeros(n, dtype=torch.int32),
+        N,
+        N,
+        motion=mv,
+        weight=torch.full((n,), N * N / n),
+    )
+    cam = Camera(Lens(55.0, 2.8, 600.0), Filmback(36.0, 36.0, N, N), shutter=Shutter(-0.25, 0.25))
+    cut = FocusProcessor(FocusOptions(mode=mode))(buf, cam)
+    monkeypatch.setattr(processor, "_reach_box", lambda *a: None)
+    whole = FocusProcessor(FocusOptions(mode=mode))(buf, cam)
+    torch.testing.assert_close(cut.rgb, whole.rgb, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(cut.alpha, whole.alpha, rtol=1e-6, atol=1e-7)
+
+
 @pytest.mark.parametrize("mode", ["paper", "layered"])
 def test_real_lommel_bank_flat_field_and_determinism(mode):
     """With the default builder (Lommel tables): a flat field stays flat; runs are identical."""

@@ -160,6 +160,10 @@ class CinelensGroup(TyperGroup):
             # Disk full, permission denied, ... outside the library's own checks.
             return EXIT_USER, error_line(os_error_message(e))
         except Exception as e:
+            from cinelens.budget import allocation_failure
+
+            if line := allocation_failure(e):  # the budget's one line, not a crash log
+                return EXIT_USER, error_line(line)
             log = write_crash_log(e, argv)
             where = f"the traceback is in {log}" if log else "no log could be written"
             return EXIT_INTERNAL, error_line(

@@ -15,6 +15,12 @@ motion is read as a path centred on the frame time: ``film_xy + motion * (u - 1/
 The number of points is ``M = ceil(max(path length, CoC radius change) / step_px)``, at least 1. A sample
 that does not move (zero motion and constant depth) gives exactly one point equal to itself, so zero
 motion reproduces the static result exactly.
+
+Only the points that can matter are made: with ``keep_box`` (the raster grown by the farthest reach of a
+point's light and footprint) the part of each path inside the box is found in closed form (the path is a
+segment; its points' parameters are ``(k + 1/2) / M``) and only its points are generated, each still with
+weight ``w / M``. A point outside cannot reach the frame, so the image is the same, and a path of 10 000
+px across a 24 px frame costs what its 24 px inside cost.
 """
 
 from __future__ import annotations
@@ -77,6 +83,7 @@ def expand_paths(
     radius_px_fn=None,
     max_steps: int = 4096,
     with_source: bool = True,
+    keep_box: tuple[float, float, float, float] | None = None,
 ):
     """Replace each moving sample by the points of its path over the camera's shutter.
 
@@ -91,6 +98,8 @@ def expand_paths(
         Largest spacing of the points along the path (and of the CoC radius change), px.
     radius_px_fn : callable, optional
         CoC radius in px as a function of depth (mm), to refine paths whose depth changes.
+    keep_box : (x0, y0, x1, y1), optional
+        Make only the points of the moving samples' paths inside this box, px (the module docstring).
 
     Returns
     -------
@@ -119,38 +128,72 @@ def expand_paths(
         max_steps=max_steps,
     )
     m = torch.where(moving, m, torch.ones_like(m))
-    total = int(m.sum())
+    params = (s_open, s_close, b_open, b_dur, centred)
+    first = torch.zeros_like(m)  # each sample's first point made, and how many
+    count = m
+    if keep_box is not None:
+        first, count = _inside(m, moving, x_px, y_px, motion_px, params, keep_box)
+    total = int(count.sum())
     check_memory(
         "motion paths",
         f"the {format_number(total)} points of {n} samples' motion paths",
         PATH_BYTES_PER_POINT * total,
     )
-    src = torch.repeat_interleave(torch.arange(n, device=dev), m)
+    src = torch.repeat_interleave(torch.arange(n, device=dev), count)
     x, y, z, w = _path_points(
-        src,
-        m,
-        moving,
-        x_px,
-        y_px,
-        depth_mm,
-        weight,
-        motion_px,
-        depth_open,
-        depth_close,
-        (s_open, s_close, b_open, b_dur, centred),
+        src, m, first, count, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params
     )
     return x, y, rgb[src], z, w, src
 
 
-def _path_points(src, m, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params):
+def _position_terms(params) -> tuple[float, float]:
+    """``(c0, c1)``: a point at path parameter ``t`` in (0, 1) is at ``film_xy + motion * (c0 + c1 t)``."""
+    s_open, s_close, b_open, b_dur, centred = params
+    c1 = (s_close - s_open) / b_dur
+    c0 = (s_open - b_open) / b_dur - 0.5 if centred else s_open / b_dur
+    return c0, c1
+
+
+def _inside(m, moving, x_px, y_px, motion_px, params, box):
+    """``(first, count)`` (N,) long: the points ``k`` in ``first .. first + count - 1`` of each moving
+    sample's ``m`` are those whose position lies in ``box`` (x0, y0, x1, y1); a still sample keeps its one
+    point. The segment is clipped to the box per axis (Liang-Barsky), then to the points' parameters."""
+    c0, c1 = _position_terms(params)
+    lo = torch.zeros(m.shape, dtype=torch.float64, device=m.device)
+    hi = torch.ones_like(lo)
+    for p0, d, a, b in ((x_px, motion_px[:, 0], box[0], box[2]), (y_px, motion_px[:, 1], box[1], box[3])):
+        p0, d = p0.double(), d.double()
+        base, rate = p0 + d * c0, d * c1  # position = base + rate * t
+        flat = rate == 0
+        safe = torch.where(flat, torch.ones_like(rate), rate)
+        t_a, t_b = (a - base) / safe, (b - base) / safe
+        inside = (base >= a) & (base <= b)
+        lo = torch.where(
+            flat, torch.where(inside, lo, torch.ones_like(lo)), torch.maximum(lo, torch.minimum(t_a, t_b))
+        )
+        hi = torch.where(
+            flat, torch.where(inside, hi, torch.zeros_like(hi)), torch.minimum(hi, torch.maximum(t_a, t_b))
+        )
+    md = m.double()
+    k_lo = torch.ceil(lo * md - 0.5 - 1e-9).clamp(min=0)
+    k_hi = torch.floor(hi * md - 0.5 + 1e-9).clamp(max=md - 1)
+    count = torch.where(moving, (k_hi - k_lo + 1).clamp(min=0).long(), torch.ones_like(m))
+    first = torch.where(moving, k_lo.long(), torch.zeros_like(m))
+    return first, count
+
+
+def _path_points(
+    src, m, first, count, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params
+):
     """The points of the paths, float64: each sample ``src`` (M_total,) at the midpoints of its ``m`` equal
     sub-intervals of the camera's shutter (:func:`path_params`' ``params``), its depth interpolated from
-    shutter open to close and its weight shared equally; a still sample is its one point.
+    shutter open to close and its weight shared equally; a still sample is its one point. Of each path
+    only its points ``first .. first + count - 1`` are made (all of them without a box).
     Returns ``(x, y, depth, weight)``."""
     s_open, s_close, b_open, b_dur, centred = params
     dev = src.device
-    first = torch.cumsum(m, 0) - m
-    k = torch.arange(int(src.shape[0]), device=dev) - first[src]
+    start = torch.cumsum(count, 0) - count
+    k = torch.arange(int(src.shape[0]), device=dev) - start[src] + first[src]
     mm = m[src].double()
     s = s_open + (k.double() + 0.5) / mm * (s_close - s_open)  # midpoints of M equal sub-intervals
     u = (s - b_open) / b_dur  # 0 at the buffer's shutter open, 1 at its close

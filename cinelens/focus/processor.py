@@ -174,6 +174,17 @@ class FocusProcessor:
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
 
 
+def _reach_box(bank, samples, fb, s: int, area: float) -> tuple[float, float, float, float]:
+    """The box (x0, y0, x1, y1) on the ``s``-times raster, px, outside which a path point neither lights nor
+    covers a pixel whose light reaches the frame: the raster grown by twice the widest table's half-width
+    (a point's light, and the light of the pixels it covers) and its footprint, plus 2 px."""
+    reach = max((int(t.shape[-1]) for t in bank.tables), default=1) // 2 + 1
+    fp = samples.footprint
+    foot = float(fp.abs().max()) * s * math.sqrt(area) if fp is not None and fp.numel() else float(s)
+    m = 2 * reach + foot + 2.0
+    return (-m, -m, fb.width_px * s + m, fb.height_px * s + m)
+
+
 def _points(samples, fb, lens: Lens, bank, opts: FocusOptions, shutter_cam) -> Points:
     """The points the composite splats: the samples on the (sub-pixel) raster, magnified by the film's
     breathing, each moving one stretched into points along its path over the camera's shutter
@@ -197,6 +208,7 @@ def _points(samples, fb, lens: Lens, bank, opts: FocusOptions, shutter_cam) -> P
         step_px=opts.motion_step_px * s,
         radius_px_fn=_radius_fn(bank),
         with_source=False,
+        keep_box=_reach_box(bank, samples, fb, s, area),
     )
     # Sample weights are film areas in output px^2; on the s-times raster they cover s^2 as much.
     if s * s * area != 1.0:

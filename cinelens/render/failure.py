@@ -10,6 +10,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from cinelens.budget import allocation_failure
 from cinelens.crashlog import write_crash_log
 from cinelens.errors import CinelensError
 
@@ -27,6 +28,8 @@ def frame_error(err: Exception, where: str) -> tuple[str, bool]:
     if isinstance(err, OSError):
         at = f"{err.filename}: " if err.filename else ""
         return f"{at}{err.strerror or err}", False
+    if line := allocation_failure(err):
+        return line, False
     tb = traceback.extract_tb(err.__traceback__)[-1]
     log = write_crash_log(err, sys.argv[1:], where=where)
     line = f"internal error {type(err).__name__}: {err} ({Path(tb.filename).name}:{tb.lineno})"
