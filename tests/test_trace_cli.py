@@ -92,6 +92,8 @@ def test_real_entry_point(tmp_path):
             "0.0625",
             "--aa-levels",
             "0",
+            "--overscan",
+            "0",
             "--no-samples",
         ],
         capture_output=True,
@@ -130,3 +132,45 @@ def test_traced_field_of_view_matches_the_usd_gate_and_focal_length():
     vfov = math.degrees(math.acos(float((v[2] * v[3]).sum())))
     assert hfov == pytest.approx(math.degrees(2 * math.atan(hap / (2 * fl))), abs=1e-3)
     assert vfov == pytest.approx(math.degrees(2 * math.atan(vap / (2 * fl))), abs=1e-3)
+
+
+def test_trace_overscans_as_shot_render_and_focus_warns_of_a_short_margin(tmp_path):
+    """`trace` then `focus` on its samples: by default the margin shot render traces, so the border is
+    neither darker nor transparent; a file traced without one is focused with a warning that says so."""
+    import json
+
+    focus_pull = ROOT / "shots" / "focus_pull.usda"
+    trace = ["trace", str(focus_pull), "--frame", "12", "-r", "64x64", "-o"]
+    r = CliRunner().invoke(app, [*trace, str(tmp_path / "a"), "--json"])
+    assert r.exit_code == 0, r.output
+    margin = json.loads(r.stdout.strip().splitlines()[-1])["overscan_px"]
+    from cinelens.render import RenderOptions, render_frame, render_key
+
+    opts = RenderOptions(str(tmp_path / "render"), resolution=(64, 64))
+    render_frame(12.0, str(focus_pull), opts, render_key(focus_pull, opts))
+    assert margin == pytest.approx(
+        read_exr(tmp_path / "render" / "focus_pull.0012.exr").metadata["overscan_px"]
+    )
+    assert margin > 1
+    r0 = CliRunner().invoke(app, [*trace, str(tmp_path / "b"), "--overscan", "0"])
+    assert r0.exit_code == 0, r0.output
+    alpha = {}
+    for name in ("a", "b"):
+        samples = tmp_path / name / "focus_pull.0012.samples.exr"
+        f = CliRunner().invoke(
+            app, ["focus", str(samples), "-o", str(tmp_path / f"{name}.exr"), "--no-preview"]
+        )
+        assert f.exit_code == 0, f.output
+        assert ("traced with a 0 px margin" in f.output) == (name == "b"), f.output
+        alpha[name] = read_exr(tmp_path / f"{name}.exr").layer("A")
+    assert alpha["a"].min() >= 1 - 1e-4
+    assert alpha["b"].min() < 0.9  # the border a margin of 0 leaves
+
+
+def test_trace_takes_shot_renders_resolution(tmp_path):
+    r = CliRunner().invoke(app, ["trace", str(SHOT), "-r", "40x30", "-o", str(tmp_path), "--no-samples"])
+    assert r.exit_code == 0, r.output
+    img = read_exr(next(tmp_path.glob("*.exr")))
+    assert (img.width, img.height) == (40, 30)
+    both = CliRunner().invoke(app, ["trace", str(SHOT), "-r", "40x30", "--scale", "0.5", "-o", str(tmp_path)])
+    assert both.exit_code == 2 and "--scale" in both.output

@@ -15,6 +15,7 @@ from cinelens.cli._common import (
     parse_choice,
     parse_device,
     parse_number,
+    parse_resolution,
 )
 from cinelens.cli._memory import max_memory_option
 from cinelens.cli.app import app
@@ -40,7 +41,12 @@ def trace(
     threshold: str = typer.Option(
         "25", "--threshold", help="Split a pixel whose corners differ by more than this many 8-bit levels."
     ),
-    overscan: str = typer.Option("0", "--overscan", help="Margin traced around the frame, px."),
+    overscan: str = typer.Option(
+        "auto",
+        "--overscan",
+        help="Margin traced around the frame, px; auto: the frame's largest CoC radius, as shot render "
+        "traces it (the light its lens blurs in from outside).",
+    ),
     max_depth: int = typer.Option(1, "--max-depth", help="Reflection / refraction bounces."),
     shadows: bool = typer.Option(True, "--shadows/--no-shadows", help="Trace shadow rays."),
     layers: int | None = typer.Option(
@@ -59,6 +65,9 @@ def trace(
         show_default=False,
     ),
     samples: bool = typer.Option(True, "--samples/--no-samples", help="Also write the deep samples file."),
+    resolution: str | None = typer.Option(
+        None, "--resolution", "-r", help="WIDTHxHEIGHT, e.g. 512x512 (as shot render; the gate stays)."
+    ),
     scale: str = typer.Option(
         "1", "--scale", help="Resolution scale (0.25: a quarter-size proxy, same gate)."
     ),
@@ -73,16 +82,21 @@ def trace(
     Writes OUTPUT/<shot>.<frame>.exr (RGBA with Z, id and motion AOVs and camera/lens metadata), a PNG preview beside it, and OUTPUT/<shot>.<frame>.samples.exr (every point sample, as a deep EXR); OUTPUT defaults to trace/<shot> (as shot render writes render/<shot>) and is created if missing. Prints the sample count and the time taken.
     """  # noqa: E501
     # Heavy (torch, pxr, OpenImageIO): imported when the command runs, so `cinelens --help` stays fast.
-    from cinelens.shot import parse_frames, read_shot
-    from cinelens.trace import Tracer, scale_frame
+    from cinelens.shot import MAX_RESOLUTION, parse_frames, read_shot
+    from cinelens.trace import Tracer, resize_frame, scale_frame
     from cinelens.trace.output import write_trace_outputs
 
     thr = parse_number("--threshold", threshold, allow_zero=True)
-    margin = parse_number("--overscan", overscan, allow_zero=True)
+    margin = (
+        None if overscan.strip().lower() == "auto" else parse_number("--overscan", overscan, allow_zero=True)
+    )
     dev = parse_device(device)
     k = parse_number("--scale", scale)
     if k > 8:
         raise OptionError("--scale", scale, "a factor > 0 and <= 8")
+    res = parse_resolution(resolution, MAX_RESOLUTION) if resolution else None
+    if res is not None and k != 1:
+        raise OptionError("--scale", scale, "1 with --resolution (one or the other)")
     if not 0 <= aa_levels <= 8:
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if not 0 <= max_depth <= 16:
@@ -112,6 +126,12 @@ def trace(
     fr = s.frame(t)
     if k != 1:
         fr = scale_frame(fr, k)
+    if res is not None:
+        fr = resize_frame(fr, *res)
+    if margin is None:  # what shot render traces for this frame
+        from cinelens.render.frame import overscan_px
+
+        margin = overscan_px(fr, film or fr.settings.film, dev)
     result = Tracer(
         fr,
         aa_levels=aa_levels,
@@ -143,6 +163,7 @@ def trace(
                     "samples": n,
                     "samples_per_pixel": n / (fb.width_px * fb.height_px),
                     "samples_per_level": list(result.counts),
+                    "overscan_px": margin,
                     "hidden_samples": result.samples.metadata.get("hidden_samples", []),
                     "trace_seconds": result.seconds,
                     "seconds": total,
@@ -155,7 +176,7 @@ def trace(
         f"frame {t:g}: {n} samples ({n / (fb.width_px * fb.height_px):.2f} per pixel, levels "
         f"{'/'.join(str(c) for c in result.counts)}"
         + (f"; hidden per layer {'/'.join(str(c) for c in hidden)}" if hidden else "")
-        + f"), traced in {result.seconds:.2f} s, "
+        + f"), {margin:.1f} px overscan, traced in {result.seconds:.2f} s, "
         f"{total:.2f} s with files"
     )
     for kind, p in paths.items():

@@ -9,10 +9,12 @@ the EXR (and its PNG preview, and with ``--deep-out`` the layers as a deep EXR) 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from cinelens.budget import BudgetError
 from cinelens.camera import Camera, Filmback, Shutter
@@ -34,6 +36,34 @@ from cinelens.render.focus_lens import camera_time, gate_from, lens_from, usd_ca
 from cinelens.render.stopwatch import Stopwatch
 from cinelens.samples.deep_input import read_deep_image
 from cinelens.samples.deepexr import read_deep_exr
+
+
+class MarginWarning(UserWarning):
+    """A samples file traced with less margin around its frame than its lens blurs in from outside."""
+
+
+def check_traced_margin(buf, cam: Camera, film: str, path: str) -> None:
+    """Warn (:class:`MarginWarning`) when ``buf``'s traced margin is under the largest CoC radius of its
+    depths on ``cam``'s lens: the light from beyond the margin is missing, and the border darkens."""
+    if cam.lens.is_pinhole or not len(buf):
+        return
+    d = buf.depth.double()
+    d = d[torch.isfinite(d) & (d > cam.lens.focal_length_mm * 1.0001)]
+    if not d.numel():
+        return
+    lo, hi = float(d.min()), float(d.max())
+    need = max(float(cam.lens.coc_radius_px(z, cam.filmback, film)) for z in (lo, hi))
+    need *= cam.lens.film_magnification(film)
+    have = float(buf.overscan_px)
+    if have + 1.0 < need:
+        warnings.warn(
+            MarginWarning(
+                f"{path}: traced with a {have:g} px margin, but this lens blurs up to {need:.0f} px in from "
+                "outside the frame: the frame's border is darker and more transparent than it should be "
+                "(trace it with --overscan auto, as shot render does)"
+            ),
+            stacklevel=2,
+        )
 
 
 def focus_file(
@@ -125,6 +155,8 @@ def focus_file(
     else:
         shutter = Shutter(*buf.shutter) if buf.shutter[1] > buf.shutter[0] else Shutter()
     cam = Camera(lens, Filmback(gw, gh, width, height, off[0], off[1]), shutter)
+    if deep_buf is not None:
+        check_traced_margin(buf, cam, job.film, path)
     watch.start("focus")
     reused = focus_banks.BANK_STATS["reused"]
     try:
