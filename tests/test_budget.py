@@ -3,6 +3,8 @@ every command that allocates."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from typer.testing import CliRunner
 
@@ -150,5 +152,8 @@ def test_trace_command_refuses_over_its_budget(tmp_path):
     simple_shot(shot, resolution=(64, 48))
     res = runner.invoke(app, ["trace", str(shot), "-o", str(tmp_path / "out"), "--max-memory", "64K"])
     assert res.exit_code == 2, res.output
-    assert "resolution 64x48: the tracer's first pass (3 185 points) would need" in res.output
+    # the margin shot render would trace (trace's default) is part of the frame's first pass
+    assert re.search(
+        r"resolution 64x48 with \d+ px overscan: the tracer's first pass \([\d ]+ points\) would", res.output
+    )
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -223,3 +223,32 @@ def test_info_chart_errors_are_one_line(tmp_path, args, message):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("cinelens: error: ") and message in lines[0], lines
     assert not (tmp_path / "chart.tif").exists()
+
+
+def test_validate_reports_the_focus_inside_the_focal_length_beside_a_bad_f_stop(tmp_path):
+    """fStop = -1 (every frame) and a focus of 1 mm at frame 1: both are problems, and both are said."""
+    from tests.sequences import camera_override
+
+    shot = camera_override(
+        tmp_path / "bad.usda",
+        SHOTS / "focus_pull.usda",
+        "float fStop = -1\nfloat focusDistance.timeSamples = { 1: 0.1, 2: 29 }",
+    )
+    r = CliRunner().invoke(app, ["shot", "validate", str(shot)])
+    assert r.exit_code == 2
+    assert "invalid f-stop -1" in r.output
+    assert "</World/Camera.focusDistance> at frame 1: focus distance 1 mm is at or inside" in r.output
+
+
+def test_a_shot_that_fails_at_every_frame_is_one_error_before_the_first(tmp_path):
+    from tests.sequences import camera_override
+
+    shot = camera_override(tmp_path / "bad.usda", SHOTS / "focus_pull.usda", "float fStop = -5.6")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(
+        app, ["shot", "render", str(shot), "-r", "16x16", "-o", str(out), "--frames", "1-4"]
+    )
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "invalid f-stop -5.6" in lines[0] and "none was rendered" in lines[0], r.output
+    assert not out.exists() or not any(out.iterdir())

@@ -254,10 +254,12 @@ def test_validate_lists_every_problem_and_exits_2(tmp_path):
         "</Cam.cinelens:fade:amount>",
         "</Cam.cinelens:focusTarget>",
         "</Ball.radius> at frames 1-10",
+        # the focus the camera is left with (no target, no focusDistance), checked despite the bad f-stop
+        "</Cam.focusDistance> at frames 1-10: focus distance 0 mm",
     ):
         assert needle in text, text
-    assert len(lines) == 5
-    assert "5 problems" in res.stderr
+    assert len(lines) == 6
+    assert "6 problems" in res.stderr
     ok = _cli(["shot", "validate", str(SHOTS / "potmesil1981.usda")])
     assert ok.exit_code == 0 and ok.stdout.startswith("ok: ")
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from cinelens import image
+from cinelens.budget import memory_limit
 from cinelens.filters.frame import apply_frame_filters
 from cinelens.focus.processor import FocusOptions, FocusProcessor
 from cinelens.image.layers import frame_layers
@@ -67,9 +68,12 @@ def overscan_px(frame, film: str, device: str) -> float:
     lens, fb = cam.lens, cam.filmback
     if lens.is_pinhole:
         return 0.0
-    w = 48
-    h = max(1, round(w * fb.height_px / fb.width_px))
-    res = Tracer(resize_frame(frame, w, h), aa_levels=0, max_depth=0, shadows=False, device=device).run()
+    # A coarse pass of at most 48 x 48 px: a few KB whatever the frame, so it is not held to the work
+    # budget (the frame's own pass is, and a refusal then names the frame, not this estimate).
+    aspect = fb.height_px / fb.width_px
+    w, h = (48, max(1, round(48 * aspect))) if aspect <= 1 else (max(1, round(48 / aspect)), 48)
+    with memory_limit(None):
+        res = Tracer(resize_frame(frame, w, h), aa_levels=0, max_depth=0, shadows=False, device=device).run()
     d = res.samples.depth.double()
     d = d[d > lens.focal_length_mm * 1.0001]
     if d.numel() == 0:

@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from cinelens.errors import CinelensError, InputError
+from cinelens.errors import CinelensError, InputError, ShotError
 from cinelens.image.preview import animated_preview, contact_sheet
 from cinelens.render.frame import load_shot
 from cinelens.render.outputs import contact_label, frame_is_complete, frame_paths, render_key, shot_name
@@ -94,7 +94,27 @@ def plan_frames(
         overwrite=overwrite,
         verb="render",
     )
+    _check_some_camera_works(shot, todo)
     return todo, skipped, key
+
+
+def _check_some_camera_works(shot, todo: list[float]) -> None:
+    """One error before the first frame when the camera fails at every frame to render (an f-stop of -5.6
+    on the whole shot), instead of a failure per frame. Costs one camera evaluation when the first works."""
+    if not todo:
+        return
+    try:
+        shot.camera_at(todo[0])
+        return
+    except CinelensError as e:
+        first = e
+    for f in todo[1:]:
+        try:
+            shot.camera_at(f)
+            return  # some frames render: each failure is reported with its frame
+        except CinelensError:
+            continue
+    raise ShotError(f"{' '.join(str(first).split())} (every frame to render fails so: none was rendered)")
 
 
 def finish_shot(

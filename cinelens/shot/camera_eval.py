@@ -171,6 +171,8 @@ class CameraEvaluator:
         Each problem names the USD attribute (or the focus target) and the frame; a collector goes
         on with a 50 mm lens, a pinhole or both. ``disableDepthOfField`` makes a pinhole.
         """
+        # A lens was asked for (an f-stop other than 0): its focus is checked even if the f-stop is wrong.
+        lens_asked = n != 0 and not self.raster.disable_depth_of_field
         if not F > 0:
             F = self._report(
                 at,
@@ -189,7 +191,7 @@ class CameraEvaluator:
             )
         if self.raster.disable_depth_of_field:
             n = 0.0
-        if n > 0 and not U > F:
+        if lens_asked and not U > F:
             n = 0.0
             if target is not None:
                 detail = (
