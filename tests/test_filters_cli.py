@@ -334,3 +334,22 @@ def test_star_and_diffraction_of_non_negative_light_stay_non_negative(tmp_path, 
     rgb = read_exr(out).layer("R", "G", "B")
     assert float(rgb.min()) >= 0.0
     assert float(rgb.sum()) > 0.5 * 3 * 5000.0  # the light is still there
+
+
+@pytest.mark.parametrize("k1", [-0.2, -0.3])
+@pytest.mark.parametrize("supersample", ["1", "4"])
+def test_strong_barrel_distortion_leaves_nothing_outside_the_warped_image(tmp_path, k1, supersample):
+    """Past the lens's fold (r (1 + k1 r²) turns back) Newton found roots on the far branch, whose Jacobian
+    determinant is positive too: ~10 isolated 2 x 2 dots of the image in the black outside it. The inverse
+    is taken on the lens's own branch only (both eigenvalues of the Jacobian > 0)."""
+    from scipy import ndimage
+
+    src = write_exr(tmp_path / "flat.exr", {"R,G,B,A": np.full((256, 256, 4), 1.0, np.float32)})
+    out = tmp_path / "d.exr"
+    args = ["filter", "distort", str(src), "-o", str(out), "--k1", str(k1), "--supersample", supersample]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    alpha = read_exr(out).layer("A").reshape(256, 256)
+    _, pieces = ndimage.label(alpha > 0.01)
+    assert pieces == 1
+    assert alpha[128, 128] > 0.99 and alpha[0, 0] == 0.0  # the centre kept, the corners outside

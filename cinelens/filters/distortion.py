@@ -113,6 +113,7 @@ class BrownConrady:
             | ~torch.isfinite(x)
             | ~torch.isfinite(y)
             | (a * d - b * c <= 0)
+            | (a + d <= 0)  # both eigenvalues > 0: the lens's own branch, not a root past its fold
         )
         nan = torch.full_like(x, math.nan)
         return torch.where(bad, nan, x), torch.where(bad, nan, y)
