@@ -155,7 +155,10 @@ def focus(
         0, "--workers", help="A sequence: start a local dask cluster of N processes (at most one per core)."
     ),
     scheduler: str = typer.Option(
-        None, "--scheduler", help="A sequence: dask scheduler tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."
+        None,
+        "--scheduler",
+        help="A sequence: a farm's dask scheduler tcp://HOST:PORT; default from the variable "
+        "$DASK_SCHEDULER_ADDRESS",
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     max_memory: str = max_memory_option(),

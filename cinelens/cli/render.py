@@ -58,7 +58,9 @@ def render(
     resume: bool = typer.Option(False, "--resume", help="Skip frames already complete for these settings."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Render over existing frames."),
     scheduler: str | None = typer.Option(
-        None, "--scheduler", help="dask scheduler address tcp://HOST:PORT (or $DASK_SCHEDULER_ADDRESS)."
+        None,
+        "--scheduler",
+        help="A farm's dask scheduler tcp://HOST:PORT; default from the variable $DASK_SCHEDULER_ADDRESS",
     ),
     workers: int = typer.Option(
         0, "--workers", help="Start a local dask cluster of N worker processes (at most one per core)."
