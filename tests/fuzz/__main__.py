@@ -1,7 +1,7 @@
 """``python -m tests.fuzz`` (``make fuzz``): run the fuzz generators for N minutes and write a report.
 
 Usage: ``python -m tests.fuzz [--minutes 10] [--workers 2] [--timeout 60] [--budget-mb 2048]
-[--only shots,exr,options] [--report docs/fuzz.md]``.
+[--only shots,exr,options,extremes] [--report docs/fuzz.md]``.
 
 Every case runs in a child process with the memory budget (``RLIMIT_AS``) and the time limit (see
 ``_runner.py``), on ``--workers`` fork servers. The report (Markdown; docs/fuzz.md by default,
@@ -41,11 +41,13 @@ KINDS = {
     "nanobind": "nanobind leak messages",
     "forbidden": "Forbidden text in the output",
     "corrupt-output": "Corrupt outputs under a final name",
+    "input-modified": "Inputs modified (a command wrote over what it read)",
 }
 FAMILIES = {
     "shots": lambda: gen.shot_cases(),
     "exr": lambda: gen.exr_cases(),
     "options": lambda: gen.option_cases(),
+    "extremes": lambda: gen.extreme_cases(),
 }
 
 
@@ -200,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds per case (a hang after that)")
     ap.add_argument("--budget-mb", type=int, default=MEMORY_BUDGET >> 20)
-    ap.add_argument("--only", default="shots,exr,options")
+    ap.add_argument("--only", default="shots,exr,options,extremes")
     ap.add_argument("--report", type=Path, default=ROOT / "docs" / "fuzz.md")
     ap.add_argument("--artifacts", type=Path, default=ROOT / "tests" / "_artifacts" / "fuzz")
     args = ap.parse_args(argv)

@@ -68,6 +68,8 @@ class Case:
     timeout: float | None = None
     #: RLIMIT_FSIZE for the child, bytes: a write past it fails as on a full disk (None: no limit).
     fsize: int | None = None
+    #: name -> an earlier file of ``files``: a hard link to it (the same file under another name).
+    hardlinks: dict[str, str] = field(default_factory=dict)
 
     def __repr__(self) -> str:  # the files can be megabytes: show what reproduces the case
         files = sorted(self.files)
@@ -91,6 +93,8 @@ class Case:
             p = folder / name
             p.parent.mkdir(parents=True, exist_ok=True)
             os.symlink(_fill(target, folder), p)
+        for name, target in self.hardlinks.items():
+            os.link(folder / target, folder / name)
 
 
 def _fill(text: str, folder: Path) -> str:
@@ -109,10 +113,13 @@ class Result:
     folder: Path
     limit_s: float
     unreadable: list[str] = field(default_factory=list)
+    #: inputs whose bytes changed (a command wrote over what it read)
+    modified: list[str] = field(default_factory=list)
 
     @property
     def kind(self) -> str:
-        """ok, hang, memory, signal, traceback, exit-code, stderr, nanobind or corrupt-output."""
+        """ok, hang, memory, signal, traceback, exit-code, stderr, nanobind, corrupt-output or
+        input-modified."""
         p = problems_of(self)
         return p[0][0] if p else "ok"
 
@@ -146,6 +153,8 @@ def problems_of(r: Result, case: Case | None = None) -> list[tuple[str, str]]:
             out.append(("forbidden", f"{needle!r} in the output"))
     for name in r.unreadable:
         out.append(("corrupt-output", name))
+    for name in r.modified:
+        out.append(("input-modified", name))
     return out
 
 
@@ -424,6 +433,9 @@ def run_case(
     )
     if not r.timed_out:
         r.unreadable = unreadable_outputs(folder, inputs)
+    r.modified = [
+        n for n, c in inputs.items() if not (folder / n).is_file() or (folder / n).read_bytes() != c
+    ]
     return r
 
 

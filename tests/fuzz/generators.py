@@ -558,5 +558,110 @@ def _option_cases(draw, tree, names: list[str]) -> Case:
     return Case(command, argv + extra, files=files_of(), links=links, note="hostile option values")
 
 
+# ------------------------------------------------------------------------------------------- extremes
+def _write_bytes(write: Callable[[str], None]) -> bytes:
+    with tempfile.TemporaryDirectory() as d:
+        p = str(Path(d) / "x.exr")
+        write(p)
+        return Path(p).read_bytes()
+
+
+@functools.cache
+def motion_exr_bytes(value: float, width: int = 24, height: int = 16) -> bytes:
+    """A 24 x 16 RGB + Z EXR with motion channels MX, MY of ``value`` px (paths far beyond the frame)."""
+
+    def write(p: str) -> None:
+        px = np.full((height, width, 6), 0.25, np.float32)
+        px[..., 3] = 3000.0
+        px[..., 4], px[..., 5] = value, -0.5 * value
+        spec = oiio.ImageSpec(width, height, 6, oiio.FLOAT)
+        spec.channelnames = ("R", "G", "B", "Z", "MX", "MY")
+        out = oiio.ImageOutput.create(p)
+        assert out is not None and out.open(p, spec), oiio.geterror()
+        assert out.write_image(px), out.geterror()
+        out.close()
+
+    return _write_bytes(write)
+
+
+@functools.cache
+def deep_pixel_bytes(samples: int) -> bytes:
+    """A 4 x 4 deep EXR (R, G, B, A, Z) whose pixel (1, 1) holds ``samples`` samples, the others one."""
+
+    def write(p: str) -> None:
+        w = h = 4
+        spec = oiio.ImageSpec(w, h, 5, oiio.FLOAT)
+        spec.channelnames = ("R", "G", "B", "A", "Z")
+        spec.deep = True
+        deep = oiio.DeepData()
+        deep.init(spec)
+        for i in range(w * h):
+            deep.set_samples(i, samples if i == 5 else 1)
+        for i in range(w * h):
+            n = samples if i == 5 else 1
+            for k in range(n):
+                for c, v in enumerate((0.001, 0.002, 0.003, 0.001, 500.0 + k * 1e-3)):
+                    deep.set_deep_value(i, c, k, v)
+        out = oiio.ImageOutput.create(p)
+        assert out is not None and out.open(p, spec), oiio.geterror()
+        assert out.write_deep_image(deep), out.geterror()
+        out.close()
+
+    return _write_bytes(write)
+
+
+#: ``in.exr`` spelled another way: the same path, ``./``, ``sub/..``, a hard link, a symlink.
+SAME_FILE_SPELLINGS = [
+    "{dir}/in.exr",
+    "{dir}/./in.exr",
+    "{dir}/sub/../in.exr",
+    "{dir}/hl.exr",
+    "{dir}/sl.exr",
+]
+#: The commands that write one EXR from one EXR, and the options besides -o they need.
+_ONE_TO_ONE = {
+    k: v for k, v in EXR_COMMANDS.items() if k in ("focus", "filter star", "filter fade", "filter distort")
+}
+
+
+@st.composite
+def extreme_cases(draw) -> Case:
+    """The extremes a careless or hostile user reaches: an output that is the input in every spelling
+    (the same path, ``./``, ``sub/..``, a hard link, a symlink; ``--preview`` and ``--deep-out`` too),
+    motion vectors and sub-pixels at their extremes, deep pixels of 10^5-10^6 samples, worker counts."""
+    kind = draw(st.sampled_from(["same-file", "motion", "deep-pixel", "workers"]))
+    if kind == "same-file":
+        command = draw(st.sampled_from(sorted(_ONE_TO_ONE)))
+        argv = list(_ONE_TO_ONE[command])
+        spelling = draw(st.sampled_from(SAME_FILE_SPELLINGS))
+        files = {"in.exr": exr_bytes(), "sub/.keep": ""}
+        where = draw(st.sampled_from(["-o", "--preview", "--deep-out"] if command == "focus" else ["-o"]))
+        if where == "-o":
+            argv[argv.index("-o") + 1] = spelling
+        else:
+            argv += [where, spelling]
+        links, hard = {"sl.exr": "{dir}/in.exr"}, {"hl.exr": "in.exr"}
+        note = f"{where} is the input, spelled {spelling}"
+        return Case(command, argv, files=files, links=links, hardlinks=hard, note=note)
+    if kind == "motion":
+        value = draw(st.sampled_from([1e6, -1e6, 3e4, 1e-30, 1e30, 3e38]))
+        sub = draw(st.sampled_from(["1", "4", "8", "16"]))
+        argv = [*EXR_COMMANDS["focus"], "--motion-channels", "MX,MY", "--subpixel", sub]
+        return Case(
+            "focus",
+            argv,
+            files={"in.exr": motion_exr_bytes(value)},
+            note=f"motion {value:g} px, subpixel {sub}",
+        )
+    if kind == "deep-pixel":
+        n = draw(st.sampled_from([100_000, 300_000, 1_000_000]))
+        argv = ["focus", "{dir}/in.exr", "-o", "{dir}/out.exr", "--focal-length", "50", "--f-stop", "2",
+                "--focus", "600", "--gate", "36"]  # fmt: skip
+        return Case("focus", argv, files={"in.exr": deep_pixel_bytes(n)}, note=f"a deep pixel of {n} samples")
+    workers = draw(st.sampled_from(["1000", "99999", str(2**31), "-1"]))
+    argv = [*BASES["shot render"][0], "--workers", workers]
+    return Case("shot render", argv, files=_small_shot_files(), note=f"--workers {workers}")
+
+
 def all_cases() -> st.SearchStrategy[Case]:
-    return st.one_of(shot_cases(), exr_cases(), option_cases())
+    return st.one_of(shot_cases(), exr_cases(), option_cases(), extreme_cases())
