@@ -134,8 +134,9 @@ def _columns(dd, pix: np.ndarray, sidx: np.ndarray, chans: dict[str, int]) -> di
     }
 
 
-def _layout(dd, npix: int):
-    counts = np.fromiter(map(dd.samples, range(npix)), dtype=np.int64, count=npix)
+def _layout(dd, npix: int, counts: np.ndarray | None = None):
+    if counts is None:
+        counts = np.fromiter(map(dd.samples, range(npix)), dtype=np.int64, count=npix)
     pix = np.repeat(np.arange(npix, dtype=np.int64), counts)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     return counts, pix, np.arange(int(counts.sum()), dtype=np.int64) - first[pix]
@@ -146,6 +147,22 @@ def _where(pix: np.ndarray, bad: np.ndarray, width: int, x0: int, y0: int) -> st
     i = int(np.flatnonzero(bad)[0])
     x, y = int(pix[i] % width) + x0, int(pix[i] // width) + y0
     return f"{int(bad.sum())} of {len(bad)} samples (first: pixel x={x}, y={y})"
+
+
+#: Memory per deep sample from the file to the focused frame (its columns in float64, the sort, the layer
+#: order, the sample buffer's fields), bytes, besides OpenImageIO's own 4 bytes a channel.
+DEEP_BYTES_PER_SAMPLE = 480
+
+
+def _check_sample_memory(path: str, samples: int, channels: int) -> None:
+    """BudgetError (one line) when the file's samples would need more than the work budget."""
+    from cinelens.budget import check_memory, format_number
+
+    check_memory(
+        path,
+        f"its {format_number(samples)} deep samples",
+        samples * (DEEP_BYTES_PER_SAMPLE + 4 * channels),
+    )
 
 
 def read_deep_image(
@@ -210,7 +227,9 @@ def read_deep_image(
             break
     zc = {"Z": chans.index(zname)} | ({"ZBack": chans.index(zb)} if zb else {})
     npix = dw * dh
-    counts, pix, sidx = _layout(dd, npix)
+    counts = np.fromiter(map(dd.samples, range(npix)), dtype=np.int64, count=npix)
+    _check_sample_memory(p, int(counts.sum()), len(chans))  # before anything per sample is made
+    counts, pix, sidx = _layout(dd, npix, counts)
     col = _columns(dd, pix, sidx, zc)
     z = col["Z"]
     back = col.get("ZBack", z)

@@ -159,7 +159,8 @@ def report(tally: Tally, args, seconds: float) -> str:
         f"process limited to {args.budget_mb} MiB of allocation beyond its interpreter (RLIMIT_AS) and "
         f"{args.timeout:g} s; it must end with exit 0 or 2, at most one `cinelens: error:` line as the last "
         "line of stderr (plus `cinelens: warning:` lines), no traceback, no nanobind line, and every image "
-        "it left under a final name must read back with OpenImageIO. Reproducers name the case folder "
+        "it left under a final name must read back with OpenImageIO; every input must be left as it was "
+        "written. Reproducers name the case folder "
         "CASE; a copy of each one's files is under tests/_artifacts/fuzz/ (not kept in git).",
         "",
         f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {platform.machine()} "
