@@ -174,3 +174,39 @@ def test_real_entry_point(tmp_path):
     )
     assert p.returncode == 2 and p.stderr.strip() == f"cinelens: error: {tmp_path / 'nope.exr'}: no such file"
     assert "Traceback" not in p.stderr
+
+
+def test_the_human_line_says_what_its_time_covers(tmp_path):
+    """The ``focus:`` line's first time is reading, focusing and writing; the whole command's (``--json``'s
+    ``seconds``) is beside it, named."""
+    import re
+
+    import numpy as np
+
+    from cinelens.image import write_exr
+
+    src = write_exr(
+        tmp_path / "in.exr",
+        {"R,G,B": np.full((8, 8, 3), 0.5, np.float32), "Z": np.full((8, 8), 900.0, np.float32)},
+    )
+    r = CliRunner().invoke(
+        app,
+        [
+            "focus",
+            str(src),
+            "-o",
+            str(tmp_path / "o.exr"),
+            "-F",
+            "50",
+            "-n",
+            "2",
+            "-U",
+            "3000",
+            "--gate",
+            "36",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    assert re.search(
+        r"PSF tables, [\d.]+ s to read, focus and write \([\d.]+ s in all, as --json's seconds\)", r.output
+    )

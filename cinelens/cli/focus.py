@@ -17,6 +17,7 @@ from cinelens.cli._common import (
     UNITS_MM,
     check_not_an_input,
     check_output,
+    command_seconds,
     json_option,
     parse_choice,
     parse_device,
@@ -277,7 +278,8 @@ def focus(
     text = (
         f"focus: {s['width']}x{s['height']}, {s['focal_length_mm']:g} mm f/{s['f_number']:g} focused at "
         f"{s['focus_distance_mm']:g} mm, film {job.film}, mode {job.mode}, {s['psf_tables']} PSF tables, "
-        f"{time.perf_counter() - t0:.2f} s -> {', '.join(out.paths.values())}"
+        f"{time.perf_counter() - t0:.2f} s to read, focus and write ({command_seconds():.2f} s in all, as "
+        f"--json's seconds) -> {', '.join(out.paths.values())}"
     )
     if out.line and not (quiet or as_json):
         typer.echo(f"cinelens: {out.line}")
