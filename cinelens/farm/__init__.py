@@ -236,7 +236,7 @@ def _collect(client: Any, futures: dict, job: FarmJob, report: FarmReport, land:
         if done or not pending:
             idle_since = None
             continue
-        if client.scheduler_info(n_workers=-1).get("workers"):
+        if _connected_workers(client):
             idle_since = None
         elif idle_since is None:
             idle_since = time.monotonic()
@@ -246,6 +246,15 @@ def _collect(client: Any, futures: dict, job: FarmJob, report: FarmReport, land:
                 fut.cancel()
                 land(futures[fut], job.failed(futures[fut], why, False))
             return
+
+
+def _connected_workers(client: Any) -> int:
+    """How many workers the scheduler has now (dask >= 2025 lists 5 unless asked for all)."""
+    try:
+        info = client.scheduler_info(n_workers=-1)
+    except TypeError:  # an older dask: every worker, always
+        info = client.scheduler_info()
+    return len(info.get("workers", {}))
 
 
 def _outcome(fut: Any, frame: float, job: FarmJob, report: FarmReport) -> Any:

@@ -179,6 +179,9 @@ def _reach_box(bank, samples, fb, s: int, area: float) -> tuple[float, float, fl
     covers a pixel whose light reaches the frame: the raster grown by twice the widest table's half-width
     (a point's light, and the light of the pixels it covers) and its footprint, plus 2 px."""
     reach = max((int(t.shape[-1]) for t in bank.tables), default=1) // 2 + 1
+    radii = getattr(bank, "coc_radius_px", None)  # the CoC itself, should a table be stored cropped
+    if radii is not None and len(radii):
+        reach = max(reach, math.ceil(float(torch.as_tensor(radii).abs().max())) + 2)
     fp = samples.footprint
     foot = float(fp.abs().max()) * s * math.sqrt(area) if fp is not None and fp.numel() else float(s)
     m = 2 * reach + foot + 2.0
