@@ -120,7 +120,7 @@ def image_star_size(image: torch.Tensor, length_px: float, band_nm=VISIBLE_BAND_
     if not (math.isfinite(length) and length > 0):
         return None
     frame = 2 * int(math.ceil(math.hypot(image.shape[-2], image.shape[-1]))) + 1
-    return min(default_star_size(length, band_nm), frame)
+    return min(default_star_size(min(length, frame), band_nm), frame)  # (1e308 px would overflow the size)
 
 
 def star_filter(

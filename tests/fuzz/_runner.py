@@ -208,8 +208,8 @@ def unreadable_outputs(folder: Path, inputs: dict[str, bytes]) -> list[str]:
         inp = oiio.ImageInput.open(str(p))
         ok = inp is not None
         if ok:
-            try:
-                ok = inp.read_image() is not None
+            try:  # a deep image (a samples file) reads only as deep data
+                ok = (inp.read_native_deep_image() if inp.spec().deep else inp.read_image()) is not None
             finally:
                 inp.close()
         oiio.geterror()  # clear the message so it does not leak into a later call

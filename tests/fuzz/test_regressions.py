@@ -176,7 +176,14 @@ def test_focus_a_huge_gate_renders_within_budget(case_dir):
 
 
 @pytest.mark.parametrize(
-    "option,value", [("--size", "99999"), ("--length", "1e5"), ("--length", "1e30"), ("--spacing", "1e-30")]
+    "option,value",
+    [
+        ("--size", "99999"),
+        ("--length", "1e5"),
+        ("--length", "1e30"),
+        ("--length", "1e308"),
+        ("--spacing", "1e-30"),
+    ],
 )
 def test_star_extreme_values_are_refused_within_budget(case_dir, option, value):
     _refused(_star(option, value), case_dir, option, timeout=20)

@@ -72,3 +72,13 @@ def test_a_case_runs_through_the_fork_server_and_fresh(tmp_path):
     for fresh in (False, True):
         r = run_case(case, tmp_path / str(fresh), fresh=fresh)
         assert r.rc == 0 and '"f_stop": 5.6' in r.stdout and not problems_of(r, case), r.stderr
+
+
+def test_a_deep_output_reads_back_as_deep_data(tmp_path):
+    """The judge reads a deep image (a samples file) as deep data: a whole one is not a corrupt output."""
+    from cinelens.samples.deepexr import write_deep_exr
+    from tests.fake_bank import grid_samples
+    from tests.fuzz._runner import unreadable_outputs
+
+    write_deep_exr(tmp_path / "s.samples.exr", grid_samples(4, 4, margin_px=2))  # overscan, as trace writes
+    assert unreadable_outputs(tmp_path, {}) == []
