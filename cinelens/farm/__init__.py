@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import time
+import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -175,6 +176,7 @@ def run_frames(
         if on_result:
             on_result(result)
 
+    run = uuid.uuid4().hex[:12]  # the tasks' keys: unique to this run, on a scheduler many clients share
     with dask_client(scheduler, workers) as client:
         _check_workers_software(client, spec.versions)
         futures = {
@@ -186,7 +188,7 @@ def run_frames(
                 per_frame[f],
                 *args,
                 pure=False,
-                key=f"cinelens-frame-{f:g}-{os.getpid()}",
+                key=f"cinelens-frame-{f:g}-{run}",
             ): f
             for f in frames
         }
