@@ -93,6 +93,17 @@ class Lens:
         """:meth:`coc_radius_mm` in pixels of ``filmback`` (its mean pixel pitch)."""
         return filmback.mm_to_px(self.coc_radius_mm(depth_mm, film))
 
+    def largest_coc_radius_px(
+        self, nearest_mm: float, farthest_mm: float, filmback: Filmback, film: Film
+    ) -> float:
+        """The largest CoC radius, px, over depths ``nearest_mm`` .. ``farthest_mm`` on the frame as it is
+        recorded (times the paper film's breathing, :meth:`film_magnification`): the radius grows away from
+        the focus on either side (eq. (8)), so it is the larger of the two ends'; 0 for a pinhole."""
+        if self.is_pinhole:
+            return 0.0
+        ends = (float(self.coc_radius_px(z, filmback, film)) for z in (nearest_mm, farthest_mm))
+        return max(ends) * self.film_magnification(film)
+
     def coc_scale_px(self, filmback: Filmback, film: Film) -> float:
         """K = (d / 2) D / p, px·mm: the signed CoC radius is ``K (1/U - 1/z)`` px (eq. (8) / 2).
 

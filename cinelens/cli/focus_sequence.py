@@ -70,13 +70,12 @@ def run_sequence(
             what = r.error.removeprefix(f"{where}: ")
             typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
-    farm_report, farm_job = farm.FarmReport(), None
+    run = farm.FarmRun(address, workers, report=farm.FarmReport())
     task_patterns, task_job = patterns, job
-    if address or workers > 0:  # workers run in folders of their own: every path they get is absolute
+    if run.on_cluster:  # workers run in folders of their own: every path they get is absolute
         from cinelens.cli._farm import focus_sequence_job
 
-        task_patterns, task_job, farm_job = focus_sequence_job(patterns, job)
-    run = farm.FarmRun(address, workers, farm_job, farm_report)
+        task_patterns, task_job, run.job = focus_sequence_job(patterns, job)
     t0 = time.perf_counter()
     if quiet or as_json or not sys.stderr.isatty():
         run.frames(focus_frame, plan.todo, task_patterns, task_job, plan.key, on_result=report)
@@ -91,9 +90,9 @@ def run_sequence(
             typer.echo(f"cinelens: {line}")
     if as_json or not quiet:
         result = _result(in_pattern.text, out_pattern.text, done, plan.skipped, failed, lines)
-        if farm_job is not None:
-            result["farm"] = farm_report.as_json()
-        print_result(as_json, "\n".join([text, *farm_report.lines()]), result)
+        if run.on_cluster:
+            result["farm"] = run.report.as_json()
+        print_result(as_json, "\n".join([text, *run.report.lines()]), result)
     if failed:
         again = shlex.join(
             [

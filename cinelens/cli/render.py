@@ -170,14 +170,12 @@ def render(
             what = r.error.removeprefix(f"{where}: ")  # a failed write of the EXR names it already
             typer.echo(failure_line(f"{where} (frame {r.frame:g}): {what}"), err=True)
 
-    on_farm = bool(address or workers > 0)
-    farm_report = farm.FarmReport()
-    task_shot, task_options, farm_job = (shot, options, None)
-    if on_farm:  # workers run in folders of their own: every path they get is absolute
+    run = farm.FarmRun(address, workers, report=farm.FarmReport())
+    task_shot, task_options = shot, options
+    if run.on_cluster:  # workers run in folders of their own: every path they get is absolute
         from cinelens.cli._farm import shot_render_job
 
-        task_shot, task_options, farm_job = shot_render_job(shot, options)
-    run = farm.FarmRun(address, workers, farm_job, farm_report)
+        task_shot, task_options, run.job = shot_render_job(shot, options)
     if quiet or as_json or not sys.stderr.isatty():
         run.frames(render_frame, todo, task_shot, task_options, key, on_result=report)
     else:
@@ -185,8 +183,8 @@ def render(
     summary = finish_shot(shot, options, results + skipped_results, time.perf_counter() - t0)
     if as_json:
         data = summary.as_json()
-        if on_farm:
-            data["farm"] = farm_report.as_json()
+        if run.on_cluster:
+            data["farm"] = run.report.as_json()
         written = [r for r in summary.frames if r.status == "rendered"]
         data["outputs"] = {  # what this run wrote, by kind (every command's --json names its outputs)
             "frames": [r.paths.get("exr") for r in written],
@@ -196,7 +194,7 @@ def render(
         typer.echo(json.dumps(data))
     elif not quiet:
         _print_summary(summary, skipped)
-        for line in farm_report.lines():
+        for line in run.report.lines():
             typer.echo(line)
     for line in summary.errors:
         typer.echo(failure_line(line), err=True)

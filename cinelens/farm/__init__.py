@@ -29,7 +29,14 @@ from cinelens.farm.cluster import (
     scheduler_address,
 )
 from cinelens.farm.shared import SharedFile, SharedStorageError, absolute, describe, frame_files_missing
-from cinelens.farm.task import SoftwareMismatch, TaskSpec, mismatch_line, run_task, software_versions
+from cinelens.farm.task import (
+    SoftwareMismatch,
+    TaskSpec,
+    mismatch_line,
+    run_task,
+    software_versions,
+    version_difference,
+)
 
 __all__ = [
     "SCHEDULER_ENV",
@@ -198,8 +205,6 @@ def run_frames(
 
 def _check_workers_software(client: Any, versions: dict[str, str]) -> None:
     """InputError (one line, naming the worker) when a connected worker's versions are not the client's."""
-    from cinelens.farm.task import version_difference
-
     theirs = client.run(software_versions, on_error="return")
     for worker, v in sorted(theirs.items()):
         if isinstance(v, BaseException):

@@ -51,9 +51,7 @@ def check_traced_margin(buf, cam: Camera, film: str, path: str) -> None:
     d = d[torch.isfinite(d) & (d > cam.lens.focal_length_mm * 1.0001)]
     if not d.numel():
         return
-    lo, hi = float(d.min()), float(d.max())
-    need = max(float(cam.lens.coc_radius_px(z, cam.filmback, film)) for z in (lo, hi))
-    need *= cam.lens.film_magnification(film)
+    need = cam.lens.largest_coc_radius_px(float(d.min()), float(d.max()), cam.filmback, film)
     have = float(buf.overscan_px)
     if have + 1.0 < need:
         warnings.warn(

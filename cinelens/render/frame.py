@@ -78,10 +78,7 @@ def overscan_px(frame, film: str, device: str) -> float:
     d = d[d > lens.focal_length_mm * 1.0001]
     if d.numel() == 0:
         return 0.0
-    dmin, dmax = float(d.min()), float(d.max())
-    # on the paper film the frame breathes: V_U / F larger
-    c = max(lens.coc_radius_px(x, fb, film) for x in (dmin, dmax)) * lens.film_magnification(film)
-    radius = c + 2.0
+    radius = lens.largest_coc_radius_px(float(d.min()), float(d.max()), fb, film) + 2.0
     return float(min(radius, MAX_OVERSCAN_FRACTION * max(fb.width_px, fb.height_px)))
 
 
