@@ -44,8 +44,10 @@ def test_prints_coc_u_airy_and_energy():
     r = _run(ARGS)
     assert r.exit_code == 0, r.output
     out = r.output
-    # fixed-fov: C = (F/n) F |1/U - 1/P| = 1.3115 mm on the 30 mm gate = 4.20 px at 96 px
-    assert "CoC diameter:   1.3115 mm = 4.20 px" in out
+    # fixed-fov: C = (F/n) F |1/U - 1/P| = 1.3115 mm; the default gate is dof's full frame, 36 mm wide:
+    # 3.50 px at 96 px
+    assert "CoC diameter:   1.3115 mm = 3.50 px" in out
+    assert "full-frame" not in out and "36 x 24 mm gate" in out
     assert "u:              668.85" in out
     assert "Airy radius:    3.76 µm" in out
     assert "energy in CoC:  97.82 %" in out
@@ -58,6 +60,23 @@ def test_json_and_paper_film():
     assert d["coc_diameter_mm"] == pytest.approx(1.3115 * 290 / 235, rel=1e-4)  # U/(U - F) more blur
     assert d["u"] == pytest.approx(668.85, abs=0.01)  # same u: the film position does not change it
     assert d["film"] == "paper" and d["table_px"] % 2 == 1
+
+
+def test_the_papers_gate_is_one_option_away():
+    r = _run([*ARGS, "--format", "paper-30mm"])
+    assert r.exit_code == 0, r.output
+    assert "CoC diameter:   1.3115 mm = 4.20 px" in r.output and "30 x 30 mm gate" in r.output
+
+
+def test_default_gate_is_dofs():
+    """``psf`` and ``dof`` default to the same film format (the user compares their numbers)."""
+    from cinelens.camera import DEFAULT_FORMAT
+
+    r = _run([*ARGS, "--json"])
+    default = json.loads(r.output)
+    r = _run([*ARGS, "--json", "--format", DEFAULT_FORMAT])
+    assert json.loads(r.output)["coc_diameter_px"] == default["coc_diameter_px"]
+    assert DEFAULT_FORMAT == "full-frame"
 
 
 @pytest.mark.parametrize("model", ["disk", "gaussian"])
@@ -108,7 +127,7 @@ def test_real_entry_point(tmp_path):
     env = dict(os.environ, CINELENS_CACHE_DIR=str(tmp_path / "cache"))
     ok = subprocess.run([str(exe), *ARGS, "--json"], capture_output=True, text=True, env=env, timeout=120)
     assert ok.returncode == 0, ok.stderr
-    assert json.loads(ok.stdout)["coc_diameter_px"] == pytest.approx(4.197, abs=1e-3)
+    assert json.loads(ok.stdout)["coc_diameter_px"] == pytest.approx(1.3115 / 36 * 96, abs=1e-3)
     assert list((tmp_path / "cache").glob("psf-*.pt"))  # the bank went to the cache folder
     bad = subprocess.run(
         [str(exe), *ARGS[:-2], "--width-px", "0"], capture_output=True, text=True, env=env, timeout=120

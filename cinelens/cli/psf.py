@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from cinelens.camera.filmback import DEFAULT_FORMAT
 from cinelens.cli._common import UNITS_MM, check_plot_path, command_seconds, parse_choice, parse_number
 from cinelens.cli.app import app
 from cinelens.errors import OptionError
@@ -191,7 +192,9 @@ def psf(
     ),
     wavelength: str = typer.Option(f"{DEFAULT_WAVELENGTH_NM:g}", "--wavelength", help="Wavelength in nm."),
     film_format: str = typer.Option(
-        "paper-30mm", "--format", help="Gate preset (paper-30mm, full-frame, ...)."
+        DEFAULT_FORMAT,
+        "--format",
+        help="Gate preset: full-frame (default, as dof), paper-30mm, super35, aps-c, 16mm, imax-65.",
     ),
     width_px: str = typer.Option("512", "--width-px", help="Raster width in pixels (height from the gate)."),
     units: str = typer.Option("mm", "--units", help="Units of --focus and --depth: mm, cm, m, ft, in."),
@@ -206,8 +209,8 @@ def psf(
 ) -> None:
     """The PSF of a point at one depth: CoC diameter (mm, px), u, Airy radius, energy in the CoC.
 
-    Example (the paper's hardest setting):
-    `cinelens psf --focal-length 55 --f-stop 5.6 --focus 290 --depth 980 --plot psf.png`.
+    Example (the paper's hardest setting, on the paper's gate):
+    `cinelens psf --focal-length 55 --f-stop 5.6 --focus 290 --depth 980 --format paper-30mm --plot psf.png`.
     """
     from cinelens.camera import FILM_FORMATS, Filmback, Lens
 
