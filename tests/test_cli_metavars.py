@@ -132,3 +132,24 @@ def test_the_subject_limit_in_help_is_the_domains():
     from cinelens.shot.focus_chart import SUBJECT_LIMIT
 
     assert f"prims, {SUBJECT_LIMIT} in all" in " ".join(_help(["shot", "info"]).split())
+
+
+@pytest.mark.parametrize("path", COMMANDS, ids=[" ".join(p) or "cinelens" for p in COMMANDS])
+def test_help_text_wraps_at_80_columns_without_ragged_lines(path):
+    """The description is reflowed to the terminal: no short line continued by the next one."""
+    res = CliRunner().invoke(app, [*path, "--help"], env={"COLUMNS": "80", "TERM": "dumb"})
+    assert res.exit_code == 0, res.output
+    lines = res.output.split("╭")[0].splitlines()  # the text above the first panel
+    for line, nxt in zip(lines, lines[1:], strict=False):
+        body, after = line.strip(), nxt.strip()
+        ragged = 0 < len(body) < 56 and after[:1].islower() and not body.endswith(":")
+        assert not ragged, (path, line, nxt)
+
+
+def test_reflow_keeps_lists_and_examples():
+    from cinelens.cli.app import reflow_paragraphs
+
+    text = "One line\ncontinued:\n    indented\n\nItems:\n- one\n- two\n\n$ cinelens dof\n\n\b\nkept\nas is"
+    assert reflow_paragraphs(text) == (
+        "One line continued:\n    indented\n\nItems:\n- one\n- two\n\n$ cinelens dof\n\n\b\nkept\nas is"
+    )

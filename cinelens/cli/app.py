@@ -16,6 +16,8 @@ No traceback reaches the terminal.
 from __future__ import annotations
 
 import contextlib
+import inspect
+import re
 import sys
 import warnings
 from collections.abc import Iterator
@@ -111,6 +113,40 @@ def type_help(command: Any, help_names: list[str], path: str = "") -> None:
             opt.metavar = ""
 
 
+_KEEPS_ITS_LINE = re.compile(r"^(\s|[-*•] |\d+[.)] |\$ |\\b)")
+
+
+def reflow_paragraphs(text: str) -> str:
+    """``text`` with each paragraph's hard line breaks made spaces, so the terminal wraps it.
+
+    Docstrings are wrapped for the source (~100 columns); a terminal of 80 would show them as ragged
+    half-lines. A line that starts a list item, an indented or ``$`` example, or a click ``\\b``
+    block keeps its break.
+    """
+    out = []
+    for para in inspect.cleandoc(text).split("\n\n"):
+        lines = para.split("\n")
+        if lines[0].startswith("\b"):
+            out.append(para)
+            continue
+        joined = [lines[0]]
+        for line in lines[1:]:
+            if _KEEPS_ITS_LINE.match(line):
+                joined.append(line)
+            else:
+                joined[-1] = f"{joined[-1].rstrip()} {line.strip()}"
+        out.append("\n".join(joined))
+    return "\n\n".join(out)
+
+
+def reflow_help(command: Any) -> None:
+    """Reflow the help text of ``command`` and of every command under it (:func:`reflow_paragraphs`)."""
+    for sub in (getattr(command, "commands", None) or {}).values():
+        reflow_help(sub)
+    if getattr(command, "help", None):
+        command.help = reflow_paragraphs(command.help)
+
+
 class CinelensGroup(TyperGroup):
     """A click group whose ``main`` maps every error to one line and an exit code."""
 
@@ -127,6 +163,7 @@ class CinelensGroup(TyperGroup):
         start_command_clock()
         argv = list(sys.argv[1:] if args is None else args)
         type_help(self, list(self.context_settings.get("help_option_names", ["--help"])))
+        reflow_help(self)
         with warnings_as_lines():
             code, line = self._run(argv, prog_name, complete_var, **extra)
         # Printed and exited outside the handlers: no exception (nor the frames and OpenImageIO
