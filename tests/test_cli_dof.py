@@ -99,6 +99,41 @@ def test_plot_written(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_plot_of_table_1_gives_each_curve_its_own_colour(tmp_path, monkeypatch):
+    """Table 1's twelve curves: the 11th and 12th no longer reuse the first two's colours."""
+    import matplotlib.axes
+
+    from cinelens.cli.dof import curve_colours
+
+    drawn = []
+    plot = matplotlib.axes.Axes.plot
+
+    def recording_plot(self, *args, **kw):
+        lines = plot(self, *args, **kw)
+        drawn.extend(ln.get_color() for ln in lines if ln.get_linestyle() == "-")
+        return lines
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", recording_plot)
+    out = tmp_path / "fig5.png"
+    r = run(
+        "dof",
+        "-F",
+        "55",
+        "-n",
+        "5.6,11,22",
+        "-U",
+        "2000,980,550,290",
+        "--criterion",
+        "paper",
+        "--plot",
+        str(out),
+    )
+    assert r.exit_code == 0, r.output
+    assert len(drawn) == 12 and len({tuple(matplotlib.colors.to_rgba(c)) for c in drawn}) == 12
+    for n in (1, 10, 12, 20, 37):
+        assert len(set(curve_colours(n))) == n
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

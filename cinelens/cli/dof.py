@@ -137,6 +137,21 @@ def _print_table(rows: list[DofRow], units: str, criterion: str, coc_mm: float, 
     Console(width=max(110, Console().width)).print(table)
 
 
+def curve_colours(n: int) -> list[tuple[float, float, float, float]]:
+    """``n`` RGBA colours, all different: matplotlib's tab10 up to 10 curves, tab20 up to 20, else
+    ``n`` even steps along turbo (the default cycle would repeat its first colours from the 11th)."""
+    import matplotlib
+
+    if n <= 10:
+        cmap = matplotlib.colormaps["tab10"]
+        return [cmap(i) for i in range(n)]
+    if n <= 20:
+        cmap = matplotlib.colormaps["tab20"]
+        return [cmap(i) for i in range(n)]
+    cmap = matplotlib.colormaps["turbo"]
+    return [cmap(0.05 + 0.9 * i / (n - 1)) for i in range(n)]
+
+
 def plot_rows(rows: list[DofRow], path: Path, units: str) -> Path:
     """CoC diameter against object distance for each row, DOF limits marked (the paper's Fig. 5)."""
     import matplotlib
@@ -150,7 +165,7 @@ def plot_rows(rows: list[DofRow], path: Path, units: str) -> Path:
 
     fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
     scale = UNITS_MM[units]
-    for i, r in enumerate(rows):
+    for i, (r, colour) in enumerate(zip(rows, curve_colours(len(rows)), strict=True)):
         hi = r.far_mm * 1.6 if math.isfinite(r.far_mm) else r.focus_mm * 4
         lo = max(r.focal_length_mm * 1.05, r.near_mm * 0.6)
         P = np.linspace(lo, hi, 800)
@@ -159,6 +174,7 @@ def plot_rows(rows: list[DofRow], path: Path, units: str) -> Path:
             P / scale,
             c,
             lw=1.4,
+            color=colour,
             label=f"F={r.focal_length_mm:g} f/{r.f_stop:g} U={_length(r.focus_mm, units)} {units}",
         )
         for lim in (r.near_mm, r.far_mm):
