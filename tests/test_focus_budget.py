@@ -158,6 +158,32 @@ def test_paths_longer_than_the_frame_by_far_with_sub_pixels(tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_sub_pixel_footprints_stream_within_the_budget(tmp_path):
+    """The issue's case through the real entry point: a 24 x 16 EXR whose Z is read as motion (~1000 px
+    paths) at --subpixel 8, whose magnified footprints split into ~100 cells each. Under a 512 MiB budget
+    it peaked at 2.4 GB (the footprints' pieces a million samples at a time, a table's impulses all held);
+    now both stream and the whole process stays under 1.2 GB (the interpreter and libraries: ~0.35 GB)."""
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(0)
+    rgb = rng.random((H, W, 3)).astype(np.float32)
+    z = np.linspace(600, 1400, H * W, dtype=np.float32).reshape(H, W)
+    src = write_exr(tmp_path / "ok.exr", {"R,G,B": rgb, "Z": z})
+    exe = Path(sys.executable).with_name("cinelens")
+    args = [str(exe), "focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "-q"]
+    args += ["-F", "55", "-n", "2.8", "-U", "900", "--gate", "36x24", "--motion-channels", "Z,Z"]
+    args += ["--subpixel", "8", "--max-memory", "512M", "--depth-units", "mm"]
+    env = dict(os.environ, CINELENS_CACHE_DIR=str(tmp_path / "cache"))
+    proc = subprocess.Popen(args, env=env, stderr=subprocess.PIPE, text=True)
+    _, status, usage = os.wait4(proc.pid, 0)
+    err = proc.stderr.read()
+    proc.stderr.close()
+    assert os.waitstatus_to_exitcode(status) == 0, err
+    assert usage.ru_maxrss * 1024 < 1.2 * 2**30, usage.ru_maxrss  # (0.6-0.9 GB by the heap's arenas)
+
+
 def test_an_allocation_that_fails_anyway_is_the_budget_line_not_a_crash_log(tmp_path, monkeypatch):
     """The machine gives less than the budget assumed (a ulimit, a container): torch's own allocation
     failure becomes one line and exit 2."""

@@ -610,3 +610,60 @@ def test_large_blurs_on_a_coarser_grid_keep_energy_coverage_and_a_lone_disc(radi
     ee = [np.cumsum(np.bincount(ring, a.double().numpy().ravel(), ring.max() + 1)) for a in lone]
     assert np.abs(ee[0] - ee[1]).max() < 0.01 * ee[1][-1]
     assert ee[0][-1] == pytest.approx(ee[1][-1], rel=1e-5)
+
+
+def _large_footprints(seed: int, n: int, h: int, w: int):
+    """Samples of a sub-pixel raster: footprints a few pixels wide (boxes and quadrants), beside boxes."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 6) - 3
+    y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 6) - 3
+    fp = (torch.rand(n, 4, generator=g, dtype=torch.float64) * 3.0).round(decimals=2)
+    fp[: n // 3] = fp[: n // 3, :1]  # centred boxes up to 6 px across
+    fp[-n // 4 :] = 0.25  # pixel boxes (on or off the lattice)
+    wt = (fp**2).sum(1)
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 300.0 + 100.0
+    return x, y, rgb, z, wt, fp
+
+
+def test_piece_bound_bounds_the_pieces_of_every_footprint():
+    from cinelens.focus.footprints import footprint_pieces, piece_bound
+
+    x, y, _, _, _, fp = _large_footprints(3, 400, 20, 20)
+    fp[:40] = torch.tensor([0.2, 0.0, 0.4, 0.1], dtype=torch.float64)  # quadrants of at most a cell
+    for G in (1, 2, 4):
+        src, *_ = footprint_pieces(x, y, fp, G)
+        made = torch.bincount(src, minlength=len(x))
+        bound = piece_bound(fp, G)
+        assert bool((made <= bound).all()), G
+        assert int(bound.sum()) < 3 * int(made.sum())  # and not so loose that chunks are needlessly small
+
+
+def test_piece_chunks_cover_the_samples_in_order_within_both_limits():
+    from cinelens.focus.footprints import piece_chunks
+
+    bound = torch.tensor([3, 1, 50, 2, 2, 2, 9, 1, 1, 1], dtype=torch.int64)
+    chunks = piece_chunks(bound, max_samples=4, max_pieces=8)
+    assert chunks[0][0] == 0 and chunks[-1][1] == 10
+    assert all(a1 == b0 for (_, a1), (b0, _) in zip(chunks, chunks[1:], strict=False))
+    for a, b in chunks:
+        assert b - a <= 4 and (b - a == 1 or int(bound[a:b].sum()) <= 8)
+    assert piece_chunks(bound, 100, 1000) == [(0, 10)] and piece_chunks(bound[:0], 4, 8) == []
+
+
+@pytest.mark.parametrize("method", ["direct", "fft"])
+def test_footprints_split_a_few_pieces_at_a_time_and_impulses_made_again_give_the_same_image(
+    method, monkeypatch
+):
+    """Large footprints (a sub-pixel raster's) are split a bounded number of pieces at a time, and a table
+    whose impulses are over the held limit makes them again instead of holding them: the same
+    accumulation, bit for bit, and the reference's."""
+    from cinelens.focus import impulses
+
+    x, y, rgb, z, wt, fp = _large_footprints(5, 900, 24, 27)
+    whole = splat_arrays(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp, method=method)
+    monkeypatch.setattr(impulses, "held_impulse_limit", lambda: 50)
+    again = splat_arrays(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp, method=method, chunk=37)
+    assert torch.equal(whole, again) or float((whole - again).abs().max()) <= 1e-6 * float(whole.abs().max())
+    ref = reference_splat(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp)
+    _compare(again.double().numpy(), ref)

@@ -161,6 +161,68 @@ def footprint_cells(x_px, y_px, footprint, grid: int):
     return src, i, j, phase, frac
 
 
+#: Footprint pieces a per-sample pass makes at most per chunk of :data:`PIECES_PER_SAMPLE` times its samples
+#: (:func:`piece_chunks`): a chunk of a million ordinary samples is one chunk, a chunk of large footprints
+#: (a sub-pixel raster's magnified ones: hundreds of cells each) is cut so that its pieces' temporaries
+#: (~100 B a piece) stay those of ordinary samples.
+PIECES_PER_SAMPLE = 1
+
+
+def piece_bound(footprint, grid: int) -> torch.Tensor:
+    """At most how many pieces :func:`footprint_pieces` splits each footprint into, (N,) int64.
+
+    A centred box of side ``2 q`` px spans at most ``ceil(2 q G) + 1`` cells per axis; four quadrant
+    squares of sides ``q_k`` at most ``(ceil(q_k G) + 1)^2`` each; footprints of at most one cell a
+    quadrant lie in the 3 x 3 cells about the sample (:func:`_small_footprint_cells`). ``footprint``:
+    (N, 4) px (as :func:`footprint_cells`)."""
+    G = int(grid)
+    q = torch.as_tensor(footprint).double().abs()
+    box = (q == q[:, :1]).all(dim=1)
+    whole = (torch.ceil(2.0 * q[:, 0] * G) + 1.0).square_()
+    quads = ((torch.ceil(q * G) + 1.0).square_() * (q > 0)).sum(dim=1)
+    bound = torch.where(box, whole, quads).clamp_(min=1.0)
+    small = (q <= 1.0 / G).all(dim=1)
+    bound = torch.where(small, bound.clamp(max=9.0), bound)
+    return bound.clamp_(max=float(2**62)).long()
+
+
+def piece_chunks(bound: torch.Tensor, max_samples: int, max_pieces: int) -> list[tuple[int, int]]:
+    """Consecutive ranges ``(a, b)`` covering the samples of ``bound`` (N,) (each one's :func:`piece_bound`),
+    each of at most ``max_samples`` samples and, where a sample alone is not over it, ``max_pieces``
+    pieces by the bound."""
+    n = int(bound.shape[0])
+    if n == 0:
+        return []
+    cum = torch.cumsum(bound.cpu(), 0)
+    if int(cum[-1]) <= max_pieces and n <= max_samples:
+        return [(0, n)]
+    out, a = [], 0
+    while a < n:
+        before = int(cum[a - 1]) if a else 0
+        b = int(torch.searchsorted(cum, before + int(max_pieces), right=True))
+        b = min(max(b, a + 1), a + int(max_samples), n)
+        out.append((a, b))
+        a = b
+    return out
+
+
+def sample_ranges(n: int, step: int, grid: int, footprint_of) -> list[tuple[int, int]]:
+    """Ranges ``(a, b)`` of ``n`` samples for a per-sample pass: ``step`` samples at a time, a range cut
+    further where its footprints would split into more than :data:`PIECES_PER_SAMPLE` ``* step`` pieces
+    (:func:`piece_chunks`). ``footprint_of(a, b)``: the footprints (b - a, 4) px of samples a..b-1, or
+    None (boxes of at most a cell)."""
+    out = []
+    for a in range(0, n, step):
+        b = min(a + step, n)
+        fp = footprint_of(a, b)
+        if fp is None or not fp.numel() or float(fp.abs().max()) <= 1.0 / grid:
+            out.append((a, b))
+            continue
+        bound = piece_bound(fp, grid)
+        out.extend((a + c, a + d) for c, d in piece_chunks(bound, step, PIECES_PER_SAMPLE * step))
+    return out
+
+
 #: Box footprints with tables of their own ("box phases"), as sides in lattice cells, each centred on a
 #: corner of the cell lattice: a flat image's pixels (2 cells about the pixel's centre, G = 2), the tracer's
 #: corner samples (2 cells about a pixel corner), the paper's half-pixel sample grid (1 cell about a cell

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from cinelens.focus.execution import policy_for
-from cinelens.focus.footprints import add_shifted, box_folds, footprint_pieces, phase_count
+from cinelens.focus.footprints import add_shifted, box_folds, footprint_pieces, phase_count, sample_ranges
 from cinelens.focus.options import DEFAULT_OFFSETS
 from cinelens.focus.points import Points
 from cinelens.focus.tables import infocus_taps
@@ -37,8 +37,9 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     out = torch.zeros(5, Hp * Wp, dtype=torch.float32, device=dev)
     c4 = torch.zeros(Hp * G * Wp * G, dtype=torch.float32, device=dev) if cells else None
     step = policy_for(dev).chunk_samples
-    for a in range(0, len(pts), step):  # (a chunk at a time: the footprint pieces' temporaries)
-        _pinhole_add(out, c4, pts.chunk(a, a + step), Hp, Wp, pad, G)
+    # (a chunk at a time, of samples and of their footprints' pieces: the pieces' temporaries)
+    for a, b in sample_ranges(len(pts), step, G, lambda a, b: pts.positions(pts.span, a, b)[2]):
+        _pinhole_add(out, c4, pts.chunk(a, b), Hp, Wp, pad, G)
     # (views of the grids one pixel larger each side, not copies: a 4K window's are ~0.3 GB)
     own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1]
     if not cells:

@@ -36,6 +36,7 @@ quarters, so that the cells tile the pixel (docs/focus.md).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -57,6 +58,7 @@ from cinelens.focus.footprints import (
     bilinear_impulses,
     footprint_cells,
     footprint_kinds,
+    sample_ranges,
 )
 from cinelens.focus.impulses import Scratch, impulse_image
 from cinelens.focus.points import Points
@@ -303,8 +305,15 @@ def splat(
         region, clipped = _table_region(runs, reach, r, H, W)
         if region is None:
             continue
-        chunks = _table_impulses(runs, chunk, region, clipped, grid, opts)
-        made = impulse_image(chunks, runs, region, grid, r, work, policy)
+        made = impulse_image(
+            functools.partial(_table_impulses, runs, chunk, region, clipped, grid, opts),
+            runs,
+            region,
+            grid,
+            r,
+            work,
+            policy,
+        )
         del runs
         if made is None:  # every impulse lies outside the region (beyond the table's reach): nothing to add
             continue
@@ -350,8 +359,14 @@ def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, opts: Splat
     R0, R1, C0, C1 = region
     for q, idx, ti, tj, up in runs:
         ps = q.points
-        for c0 in range(0, idx.shape[0], chunk):
-            c1 = min(c0 + chunk, idx.shape[0])
+
+        def footprints(a, b, q=q, ps=ps, idx=idx):  # (only where some footprint is split over cells)
+            cidx = idx[a:b]
+            if q.irregular is None or not bool(q.irregular.index_select(0, cidx).any()):
+                return None
+            return ps.positions(ps.take, cidx)[2]
+
+        for c0, c1 in sample_ranges(idx.shape[0], chunk, grid, footprints):
             cidx = idx[c0:c1]
             t = q.t_all.index_select(0, cidx)
             wt = ps.take(ps.weight, cidx).to(torch.float32) * (t if up else 1.0 - t)
