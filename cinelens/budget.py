@@ -199,12 +199,28 @@ def check_memory(where: str, what: str, nbytes: float, limit: int | None | objec
     """
     budget = max_memory() if limit is _DEFAULT else limit
     if not math.isfinite(nbytes) or (budget is not None and nbytes > budget):  # type: ignore[operator]
-        limit_text = (
-            f"the memory budget is {format_bytes(budget)} (--max-memory)"  # type: ignore[arg-type]
-            if budget is not None
-            else "that cannot be allocated"
-        )
+        if budget is None or not math.isfinite(nbytes):
+            limit_text = "that cannot be allocated"
+        else:
+            limit_text = f"the memory budget is {format_bytes(budget)} (--max-memory)"  # type: ignore[arg-type]
+            machine = machine_memory()
+            if nbytes < machine:
+                limit_text += f": --max-memory {memory_option(nbytes)} would allow it"
+            else:
+                limit_text += f", and this machine has {format_bytes(machine)} of memory"
         raise BudgetError(where, f"{what} would need {format_bytes(nbytes)}; {limit_text}")
+
+
+def memory_option(nbytes: float) -> str:
+    """The smallest ``--max-memory`` value of two significant figures at least ``nbytes``: ``5.31 GiB`` ->
+    ``5.4G``, ``812.3 MiB`` -> ``820M``, ``13.2 GiB`` -> ``14G``."""
+    for unit, size in (("T", 2**40), ("G", 2**30), ("M", 2**20), ("K", 2**10)):
+        if nbytes >= size or unit == "K":
+            v = max(float(nbytes) / size, 1e-9)
+            step = 10.0 ** (math.floor(math.log10(v)) - 1)
+            up = math.ceil(round(v / step, 9)) * step
+            return f"{up:.{max(0, -int(math.floor(math.log10(step))))}f}{unit}"
+    raise AssertionError("unreachable")
 
 
 #: What torch (CPU and CUDA) and numpy say when an allocation fails.

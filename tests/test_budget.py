@@ -3,6 +3,7 @@ every command that allocates."""
 
 from __future__ import annotations
 
+import contextlib
 import re
 
 import pytest
@@ -91,6 +92,28 @@ def test_formats():
     assert format_number(0.07) == "0.07"
 
 
+@contextlib.contextmanager
+def memory_of_machine(nbytes: int):
+    """The machine's memory as :func:`cinelens.budget.machine_memory` reports it, within the block."""
+    import cinelens.budget as budget
+
+    real = budget.machine_memory
+    budget.machine_memory = lambda: nbytes
+    try:
+        yield
+    finally:
+        budget.machine_memory = real
+
+
+def test_what_the_budget_would_allow_is_a_value_the_option_takes():
+    from cinelens.budget import memory_option, parse_memory
+
+    for n in (1000, 5.31 * 2**30, 812.3 * 2**20, 13.2 * 2**30, 2**30, 3.01 * 2**30, 99.99 * 2**20):
+        text = memory_option(n)
+        assert n <= parse_memory(text) <= 1.11 * n + 1024, (n, text)
+    assert memory_option(5.31 * 2**30) == "5.4G" and memory_option(812.3 * 2**20) == "820M"
+
+
 def test_checks_are_one_line_input_errors():
     with pytest.raises(BudgetError) as e:
         check_extent("f_number 1e-30", "the CoC", 3e31)
@@ -103,13 +126,18 @@ def test_checks_are_one_line_input_errors():
             check_extent("x", "y", bad)
     with pytest.raises(BudgetError, match="^n: the orders would number 2 000; at most 1 000 are supported$"):
         check_count("n", "the orders", 2000, 1000)
-    with pytest.raises(BudgetError) as e:
+    with pytest.raises(BudgetError) as e, memory_of_machine(64 * 2**30):
         check_memory("focus", "the PSF tables", 58.6 * 2**30, 12 * 2**30)
-    assert (
-        str(e.value)
-        == "focus: the PSF tables would need 58.6 GiB; the memory budget is 12 GiB (--max-memory)"
+    assert str(e.value) == (
+        "focus: the PSF tables would need 58.6 GiB; the memory budget is 12 GiB (--max-memory): "
+        "--max-memory 59G would allow it"
     )
     assert "\n" not in str(e.value)
+    with pytest.raises(BudgetError) as e, memory_of_machine(24 * 2**30):
+        check_memory("focus", "the PSF tables", 58.6 * 2**30, 12 * 2**30)
+    assert str(e.value).endswith(
+        "the memory budget is 12 GiB (--max-memory), and this machine has 24 GiB of memory"
+    )
     check_memory("focus", "the PSF tables", 11 * 2**30, 12 * 2**30)
     with pytest.raises(BudgetError, match="cannot be allocated"):
         check_memory("x", "y", float("inf"), None)

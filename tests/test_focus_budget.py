@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from cinelens.budget import BudgetError, memory_limit, set_max_memory
@@ -89,6 +90,51 @@ def test_a_small_budget_refuses_an_ordinary_frame_and_none_lifts_it(tmp_path):
     )
     res, _ = _focus(tmp_path, "--max-memory", "none", psf="disk")
     assert res.exit_code == 0, res.output
+
+
+def test_a_refusal_says_what_the_budget_would_allow_and_that_budget_does(tmp_path):
+    res, _ = _focus(tmp_path, "--max-memory", "64K", psf="disk")
+    assert res.exit_code == 2, res.output
+    m = re.search(r"\(--max-memory\): --max-memory (\S+) would allow it$", res.output.strip())
+    assert m, res.output
+    res, _ = _focus(tmp_path, "--max-memory", m.group(1), psf="disk")
+    while res.exit_code == 2 and "would allow it" in res.output:  # the next stage's own figure, if any
+        m = re.search(r"--max-memory (\S+) would allow it$", res.output.strip())
+        res, _ = _focus(tmp_path, "--max-memory", m.group(1), psf="disk")
+    assert res.exit_code == 0, res.output
+
+
+def test_a_bank_on_disk_is_held_to_what_holding_it_costs_not_building_it(tmp_path):
+    """Building a bank holds its float64 tables, loading it only the float32 ones: a budget between the
+    two refuses the build (saying what would allow it) but takes the bank once it is on disk."""
+    lens = Lens(55.0, 2.8, 1000.0)
+    fb = Filmback(36.0, 24.0, 360, 240)
+    from cinelens.focus import psf_bank
+
+    kw = dict(cache_dir=tmp_path / "cache")
+    estimates = []
+    real = psf_bank._estimate
+
+    def recording(*a, **k):
+        estimates.append(real(*a, **k))
+        return estimates[-1]
+
+    psf_bank._estimate = recording
+    try:
+        with memory_limit(None):
+            psf_bank.build_psf_bank(lens, fb, 500.0, 5000.0, cache=False)
+    finally:
+        psf_bank._estimate = real
+    (est,) = estimates
+    assert est.load_bytes < est.bytes
+    between = (est.load_bytes + est.bytes) // 2
+    with memory_limit(between), pytest.raises(BudgetError, match=r"--max-memory \S+ would allow it"):
+        build_psf_bank(lens, fb, 500.0, 5000.0, **kw)
+    built = build_psf_bank(lens, fb, 500.0, 5000.0, **kw)
+    with memory_limit(between):
+        again = build_psf_bank(lens, fb, 500.0, 5000.0, **kw)
+    assert len(again.tables) == len(built.tables) == len(est.depths_mm)
+    assert all(torch.equal(a, b) for a, b in zip(again.tables, built.tables, strict=True))
 
 
 def test_no_limit_keeps_the_hard_caps(tmp_path):

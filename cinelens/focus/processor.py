@@ -41,8 +41,14 @@ from cinelens.focus.raster import raster_positions, subpixel_filmback
 from cinelens.threads import torch_threads
 
 #: Working memory per pixel of the (sub-pixel) raster: the five accumulation planes per channel, the
-#: impulse images of the offsets, the composite's planes, and their temporaries (an upper estimate), bytes.
-RASTER_BYTES_PER_PX: int = 320
+#: impulse images of the offsets, the composite's planes, and their temporaries, bytes. An upper estimate
+#: from the composite's own growth measured on flat RGB + Z frames (bank on disk, depth ramp 500-5000 mm,
+#: 55 mm f/2.8 at 1 m): 164 B/px at 1920x1080, 161 at 3840x2160; paper mode 114.
+RASTER_BYTES_PER_PX: int = 200
+#: More per pixel when the composite runs through aperture sectors: once, and per sector past the first
+#: (measured the same way: 266 B/px in all with 2 sectors, 570 with 8), bytes.
+SECTORS_BYTES_PER_PX: int = 50
+SECTOR_BYTES_PER_PX: int = 60
 #: Working memory per sample in the accumulation (its lattice position, table, weights, sort keys), bytes.
 SAMPLE_BYTES: int = 64
 
@@ -143,7 +149,7 @@ class FocusProcessor:
         check_memory(
             f"raster {W}x{H} at subpixel {s}",
             f"the accumulation of {format_number(len(samples))} samples on {W * s}x{H * s} px",
-            RASTER_BYTES_PER_PX * (H * s) * (W * s) + SAMPLE_BYTES * len(samples),
+            accumulation_bytes(H * s, W * s, len(samples), opts.aperture_sectors),
         )
         depths = [samples.depth, samples.depth_open, samples.depth_close]
         _check_depths(samples, depths, lens.focal_length_mm)
@@ -172,6 +178,16 @@ class FocusProcessor:
                 kept = visible_layers(kept, s)
         meta = _metadata(lens, fb, bank, opts, shutter_cam, len(samples))
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
+
+
+def accumulation_bytes(height: int, width: int, samples: int, sectors: int = 1) -> int:
+    """The focus stage's working memory for ``samples`` samples on a ``height x width`` px raster through
+    ``sectors`` aperture sectors, bytes (what the memory budget holds it to; the bank and motion paths are
+    estimated on their own)."""
+    per_px = RASTER_BYTES_PER_PX
+    if sectors > 1:
+        per_px += SECTORS_BYTES_PER_PX + SECTOR_BYTES_PER_PX * (sectors - 1)
+    return per_px * height * width + SAMPLE_BYTES * samples
 
 
 def _reach_box(bank, samples, fb, s: int, area: float) -> tuple[float, float, float, float]:

@@ -273,7 +273,9 @@ def build_psf_bank(
         raise OptionError("floor", floor, "a fraction in [0, 1)")
     zmin, zmax = _depth_range(lens, depth_min_mm, depth_max_mm)
     wavelengths, weights = chromatic_channels(chromatic, wavelength_nm)
-    depths = _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol)
+    estimate = _estimate(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol)
+    estimate.check("psf bank", built=True)  # to hold it (all a bank on disk needs)
+    depths = estimate.depths_mm
     params = _bank_params(
         lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol, floor
     )
@@ -285,6 +287,7 @@ def build_psf_bank(
     bank = _cached_bank(store, (key, reused_key) if reuse != "off" else (key,), params, device)
     if bank is not None:
         return bank
+    estimate.check("psf bank")  # to build it
     offs = (np.arange(offsets, dtype=np.float64) + 0.5) / offsets  # cell centres (see cinelens.focus.splat)
     tabulate_at = _tabulator(lens, filmback.pixel_pitch_mm, wavelengths, weights, offs, model, film, tol)
     data = None
@@ -343,10 +346,11 @@ def _depth_range(lens: Lens, depth_min_mm: float, depth_max_mm: float) -> tuple[
     return zmin, zmax
 
 
-def _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol) -> np.ndarray:
-    """The bank's depths (K,) float64 mm, ascending, from :func:`estimate_psf_bank` (which refuses a bank
-    over budget before anything is built). ``zmin``, ``zmax`` mm; ``wavelengths`` (L,) nm, ``weights``
-    (C, L); ``steps`` and ``tol`` as :func:`_check_options`'s."""
+def _estimate(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offsets, steps, tol):
+    """The bank's :class:`~.psf_budget.BankEstimate` (its depths (K,) float64 mm, ascending, and what it
+    costs; a bank over the extent caps is refused here, one over the memory budget by its ``check``).
+    ``zmin``, ``zmax`` mm; ``wavelengths`` (L,) nm, ``weights`` (C, L); ``steps`` and ``tol`` as
+    :func:`_check_options`'s."""
     return estimate_psf_bank(
         lens,
         filmback,
@@ -363,7 +367,8 @@ def _depths(lens, filmback, zmin, zmax, model, film, wavelengths, weights, offse
         relative_step=steps["relative_step"],
         energy_tol=tol["energy_tol"],
         max_radius_px=tol["max_radius_px"],
-    ).depths_mm
+        memory=False,
+    )
 
 
 def _bank_params(

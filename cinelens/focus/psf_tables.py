@@ -9,6 +9,7 @@ monochrome tables, and the chromatic mix of their channels.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -42,12 +43,15 @@ def tabulate(
     energy_tol,
     radial_step_px,
     max_radius_px,
-) -> list[np.ndarray]:
-    """(C, G, G, S, S) float64 tables, one per depth: monochrome model tables mixed into channels.
+) -> Iterator[np.ndarray]:
+    """(C, G, G, S, S) float64 tables, one per depth, made one at a time (a generator): monochrome model
+    tables mixed into channels.
 
     ``depths`` (K,) mm and ``r_px`` (K,) their CoC radii, px; ``pitch`` the pixel pitch, mm; ``wavelengths``
     (L,) nm and ``weights`` (C, L) (:func:`~cinelens.optics.diffraction.chromatic_channels`); ``offs`` (G,)
-    the sub-pixel offsets. Each table sums to 1 per channel (eq. (21)'s integral, normalised).
+    the sub-pixel offsets. Each table sums to 1 per channel (eq. (21)'s integral, normalised). The model's
+    tables of a depth are let go as its table is given, so a caller that keeps each in float32 holds at
+    most the model's float64 tables at once (:func:`~cinelens.focus.psf_budget.estimate_psf_bank`).
     """
     specs = []
     for z, r in zip(depths, r_px, strict=True):
@@ -63,9 +67,9 @@ def tabulate(
         specs, offs, energy_tol=energy_tol, radial_step_px=radial_step_px, max_radius_px=max_radius_px
     )
     n_wl = len(wavelengths)
-    tables = []
     for k in range(len(depths)):
         per_wl = mono[k * n_wl : (k + 1) * n_wl]
+        mono[k * n_wl : (k + 1) * n_wl] = [None] * n_wl
         s = max(t.shape[-1] for t in per_wl)
         if len(per_wl) == 1 and weights.shape == (1, 1):
             chans = per_wl[0][None]  # (1, G, G, S, S), already normalised
@@ -73,8 +77,8 @@ def tabulate(
             stack = np.stack([_pad_np(t, s) for t in per_wl])  # (L, G, G, S, S)
             chans = np.einsum("cl,l...->c...", weights, stack)  # (C, G, G, S, S)
             chans /= chans.sum(axis=(-1, -2), keepdims=True)
-        tables.append(chans)
-    return tables
+        del per_wl
+        yield chans
 
 
 def psf_table(
