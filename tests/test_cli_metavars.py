@@ -123,8 +123,10 @@ def test_choice_lists_are_the_domains():
     assert sorted(_choices(OPTION_METAVARS["--compositing"])) == sorted(MODES)
     assert sorted(_choices(OPTION_METAVARS["--criterion"])) == sorted(CRITERIA)
     assert sorted(_choices(OPTION_METAVARS["--filter"])) == sorted(FILTERS)
+    from cinelens.focus.psf_models import BUILT_IN_MODELS
+
     built_in = _choices(OPTION_METAVARS["--psf"])
-    assert set(built_in) <= set(PSF_MODELS) and OPTION_METAVARS["--psf"].endswith("|...]")
+    assert built_in == list(BUILT_IN_MODELS) and set(built_in) <= set(PSF_MODELS)  # exactly the built-in ones
     assert OPTION_METAVARS["--model"] == OPTION_METAVARS["--psf"]
 
 

@@ -114,7 +114,11 @@ def focus(
         DEFAULT_FILM, "--film", help="Film convention: fixed-fov (film at F) or paper (eq. 8)."
     ),
     mode: str = typer.Option(None, "--mode", help="Compositing: layered (default) or paper (eq. 20's sum)."),
-    psf: str = typer.Option("lommel", "--psf", help="PSF model of the tables: lommel, disk, gaussian, ..."),
+    psf: str = typer.Option(
+        "lommel",
+        "--psf",
+        help="PSF model of the tables: lommel (diffraction), disk, gaussian, polygon, or one registered.",
+    ),
     depth_attenuation: bool = typer.Option(
         False,
         "--depth-attenuation/--no-depth-attenuation",

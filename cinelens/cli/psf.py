@@ -183,7 +183,7 @@ def psf(
     model: str = typer.Option(
         "lommel",
         "--model",
-        help="PSF model: lommel (diffraction, default), disk, gaussian, or any registered.",
+        help="PSF model: lommel (diffraction, default), disk, gaussian, polygon, or one registered.",
     ),
     film: str = typer.Option(
         DEFAULT_FILM,

@@ -444,3 +444,6 @@ register_psf_model("lommel", LommelModel())
 register_psf_model("disk", DiskModel())
 register_psf_model("gaussian", GaussianModel())
 register_psf_model("polygon", PolygonModel())
+
+#: The models cinelens itself registers, in the order ``--help`` lists them (a program may add more).
+BUILT_IN_MODELS: tuple[str, ...] = tuple(PSF_MODELS)
