@@ -57,3 +57,19 @@ def test_pinhole_is_the_same_whichever_way_box_impulses_are_added():
     torch.testing.assert_close(whole, sum(p[0] for p in parts), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(cells, sum(p[1] for p in parts), rtol=1e-5, atol=1e-5)
     assert float(cells.sum()) == pytest.approx(0.3 * n, rel=1e-4)
+
+
+def test_halve_is_avg_pool_to_rounding():
+    import torch.nn.functional as F
+
+    from cinelens.focus.fill import halve
+
+    g = torch.Generator().manual_seed(2)
+    for shape in ((5, 64, 96), (1, 2, 2), (3, 7, 10)):  # (an odd side: pooling's own floor)
+        x = torch.rand(shape, generator=g) * 100.0
+        ref = F.avg_pool2d(x[None], 2)[0]
+        out = halve(x)
+        assert out.shape == ref.shape
+        assert float((out - ref).abs().max()) <= 2e-7 * 100.0
+    t = torch.rand(4, 8, 6, generator=g).transpose(1, 2)  # not contiguous
+    assert torch.allclose(halve(t), F.avg_pool2d(t[None], 2)[0])

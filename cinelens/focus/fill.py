@@ -78,6 +78,18 @@ def _pyramid_size(n: int, levels_n: int) -> int:
     return m + block if (m - n) % 2 and n % 2 == 0 else m
 
 
+def halve(x: torch.Tensor) -> torch.Tensor:
+    """The means of ``x``'s 2 x 2 blocks, (C, H // 2, W // 2) of (C, H, W): ``F.avg_pool2d(x, 2)`` (to the
+    rounding of the four values' sum), as two strided adds (~6 times faster on a CPU, where pooling does
+    not vectorise over a plane's columns)."""
+    C, H, W = x.shape
+    if H % 2 or W % 2:
+        return F.avg_pool2d(x[None], 2)[0]
+    rows = x.reshape(C, H // 2, 2 * W)
+    pairs = torch.add(rows[:, :, :W], rows[:, :, W:]).view(C, H // 2, W // 2, 2)
+    return torch.add(pairs[..., 0], pairs[..., 1]).mul_(0.25)
+
+
 def _pyramid(num: torch.Tensor, den: torch.Tensor, levels_n: int, part=None) -> torch.Tensor:
     """:func:`push_pull` on an image whose sides are multiples of ``2^levels_n``: (C, H, W), or only its
     rows ``y0..y1 - 1`` and columns ``x0..x1 - 1`` with ``part = (y0, y1, x0, x1)``, the pull computed on
@@ -87,7 +99,7 @@ def _pyramid(num: torch.Tensor, den: torch.Tensor, levels_n: int, part=None) -> 
         n, d = levels[-1]
         if min(n.shape[-2:]) < 2:
             break
-        levels.append((F.avg_pool2d(n[None], 2)[0], F.avg_pool2d(d[None], 2)[0]))
+        levels.append((halve(n), halve(d)))
     # The part of each level that is needed, finest first: a cell i of a level is interpolated from
     # cells (i - 1) // 2 and (i - 1) // 2 + 1 of the next coarser one (clamped at its edges).
     H, W = num.shape[-2:]
