@@ -161,10 +161,11 @@ def footprint_cells(x_px, y_px, footprint, grid: int):
     return src, i, j, phase, frac
 
 
-#: Footprint pieces a per-sample pass makes at most per chunk of :data:`PIECES_PER_SAMPLE` times its samples
-#: (:func:`piece_chunks`): a chunk of a million ordinary samples is one chunk, a chunk of large footprints
-#: (a sub-pixel raster's magnified ones: hundreds of cells each) is cut so that its pieces' temporaries
-#: (~100 B a piece) stay those of ordinary samples.
+#: Footprint pieces a per-sample pass's chunk of ``step`` samples makes at most, per sample of ``step``
+#: (:func:`sample_ranges`): a chunk whose footprints are all at most a cell is never cut (at most 9 pieces
+#: each, as before); one of wider footprints (a sub-pixel raster's magnified ones: ~100 cells each) is cut
+#: so that it makes no more pieces than it has samples. The pieces' temporaries cost ~200 B each: a
+#: million of them ~0.2 GB.
 PIECES_PER_SAMPLE = 1
 
 
