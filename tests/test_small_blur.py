@@ -109,3 +109,36 @@ def test_a_semi_transparent_pixel_keeps_its_alpha_through_the_cli(tmp_path):
         got_r = img.pixels[..., img.channels.index("R")]
         assert np.abs(got_a - a).max() < 1e-5, mode
         assert np.abs(got_r - rgb[..., 0]).max() < 1e-5, mode
+
+
+def test_point_samples_of_fractional_opacity_keep_it_in_the_layered_composite():
+    """Any sample source (a program's SampleBuffer, a deep file's pixels) with 0 < alpha < 1: the layered
+    composite gives the frame the samples' own alpha and light, as eq. (20) over them does."""
+    import torch
+
+    from cinelens.samples import SampleBuffer
+    from cinelens.samples.coverage import alpha_as_coverage
+
+    n = 16
+    yy, xx = torch.meshgrid(torch.arange(n) + 0.5, torch.arange(n) + 0.5, indexing="ij")
+    alpha = torch.rand(n * n, generator=torch.Generator().manual_seed(3)) * 0.9 + 0.05
+    rgb = torch.full((n * n, 3), 0.4) * alpha[:, None]  # premultiplied
+    buf = SampleBuffer(
+        torch.stack([xx.flatten(), yy.flatten()], 1),
+        rgb,
+        torch.full((n * n,), 1000.0),
+        torch.zeros(n * n, dtype=torch.int32),
+        n,
+        n,
+        alpha=alpha,
+        footprint=torch.full((n * n, 4), 0.5),
+    )
+    split = alpha_as_coverage(buf)
+    assert len(split) == 2 * n * n and set(split.alpha.unique().tolist()) == {0.0, 1.0}
+    light = (split.rgb * split.weight[:, None]).sum(0)
+    assert torch.allclose(light, (buf.rgb * buf.weight[:, None]).sum(0), rtol=1e-5)
+    cam = Camera(Lens(55.0, 16.0, 1000.0), Filmback(36.0, 36.0, n, n))
+    for mode in ("layered", "paper"):
+        out = FocusProcessor(FocusOptions(psf="disk", mode=mode))(buf, cam)
+        assert torch.allclose(out.alpha[0, 0].flatten(), alpha, atol=1e-5), mode
+        assert torch.allclose(out.rgb[0, 0].flatten(), rgb[:, 0], atol=1e-5), mode

@@ -14,13 +14,9 @@ every side), with three corrections that a flat image needs to blur like a rende
   large value) are put at that depth: a finite depth whose CoC equals infinity's within
   :data:`FAR_TOLERANCE_PX`.
 
-An A channel means premultiplied RGB (OpenEXR's convention). Where A is 0 the sample is transparent (alpha
-0, RGB 0); where it is fractional (an antialiased silhouette against an empty sky, a semi-transparent
-surface) the pixel is film coverage, as a deep image's samples are (:mod:`cinelens.samples.deep_input`):
-opaque film of area A with its straight colour, and one transparent sample for the film it leaves open
-(:func:`alpha_as_coverage`). The layered composite reads a layer's alpha from its coverage, so a pixel
-with A = 0.5 in focus comes out with alpha 0.5 (as one sample of opacity 0.5 standing for the whole pixel
-it came out 1/3: the composite's transparent film around the layer counted the open half twice).
+An A channel means premultiplied RGB (OpenEXR's convention); it becomes the samples' alpha with their
+premultiplied RGB, and where A is 0 the sample is transparent (alpha 0, RGB 0). (The layered composite
+takes a fractional alpha as the coverage it is: :mod:`cinelens.samples.coverage`.)
 """
 
 from __future__ import annotations
@@ -163,7 +159,6 @@ def samples_from_image(
         es = _replicate(split_edge_pixels(rgba, z, defocus_px(z, camera, film), edge_threshold_px), h, w, pad)
     z, rgba, m = _extended(z, rgba, m, pad)
     xy, col, depth, weight, mv, n_split, n_moved = _sample_arrays(z, rgba, m, es, pad)
-    xy, col, depth, weight, mv = alpha_as_coverage(xy, col, depth, weight, mv)
     meta.update(border_px=pad, split_pixels=n_split, reassigned_pixels=n_moved)
     return _buffer(xy, col, depth, weight, mv, w, h, pad, meta, device)
 
@@ -286,36 +281,6 @@ def _sample_arrays(z, rgba, m, es: EdgeSplit | None, pad: int):
         n_split = int(two.sum())
         n_moved = len(k) - n_split
     return xy, col, depth, weight, mv, n_split, n_moved
-
-
-#: Alphas below this are left as they are by :func:`alpha_as_coverage` (their straight colour would be
-#: premultiplied colour over a vanishing alpha; what they leave open differs from 1 by less than this).
-MIN_COVERAGE_ALPHA: float = 1e-6
-
-
-def alpha_as_coverage(xy, col, depth, weight, mv):
-    """The samples with their fractional alphas (``0 < a < 1``) as film coverage: each such sample of
-    weight ``w`` becomes opaque film of weight ``w a`` with its straight colour (``RGB / a``: the same
-    light), and a transparent sample (alpha 0, no light) of weight ``w (1 - a)`` at the same position,
-    depth and motion, appended; eq. (20) over the two is the pixel's own colour and alpha. Arrays as
-    :func:`_sample_arrays` returns them."""
-    a = col[:, 3]
-    part = np.flatnonzero((a >= MIN_COVERAGE_ALPHA) & (a < 1.0))
-    if not part.size:
-        return xy, col, depth, weight, mv
-    ap = a[part].astype(np.float64)
-    open_film = np.zeros((part.size, 4), np.float32)
-    w_open = (weight[part] * (1.0 - ap)).astype(np.float32)
-    col[part, :3] = (col[part, :3] / ap[:, None]).astype(np.float32)
-    col[part, 3] = 1.0
-    weight[part] = (weight[part] * ap).astype(np.float32)
-    return (
-        np.concatenate([xy, xy[part]]),
-        np.concatenate([col, open_film]),
-        np.concatenate([depth, depth[part]]),
-        np.concatenate([weight, w_open]),
-        None if mv is None else np.concatenate([mv, mv[part]]),
-    )
 
 
 def _buffer(xy, col, depth, weight, mv, w: int, h: int, pad: int, meta: dict, device) -> SampleBuffer:

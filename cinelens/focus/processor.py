@@ -38,6 +38,7 @@ from cinelens.focus.options import FocusOptions
 from cinelens.focus.points import Points
 from cinelens.focus.psf_bank import build_psf_bank
 from cinelens.focus.raster import raster_positions, subpixel_filmback
+from cinelens.samples.coverage import alpha_as_coverage
 from cinelens.threads import torch_threads
 
 #: Working memory per pixel of the (sub-pixel) raster: the five accumulation planes per channel, the
@@ -141,6 +142,8 @@ class FocusProcessor:
             # Eq. (20) has no occlusion: only the first surface along each ray (hidden layers are for
             # the layered composite).
             samples = samples.select(samples.layer == 0)
+        if opts.mode == "layered":  # a layer's alpha is its coverage: fractional opacity as coverage
+            samples = alpha_as_coverage(samples)
         lens = lens or camera.lens
         fb = camera.filmback
         H, W = int(fb.height_px), int(fb.width_px)
