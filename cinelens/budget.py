@@ -170,12 +170,21 @@ def format_number(x: float) -> str:
     return f"{x:.3g}".replace("e+", "e").replace("e0", "e").replace("e-0", "e-")
 
 
+def _as_float(x) -> float:
+    """``x`` as a float; inf for an integer too large for one (an extent grown from ``1e308`` px)."""
+    try:
+        return float(x)
+    except OverflowError:
+        return math.inf
+
+
 def check_extent(where: str, what: str, px: float, limit: int = MAX_EXTENT_PX) -> None:
     """Raise :class:`BudgetError` unless ``px`` (``what``'s extent, px) is finite and at most ``limit``.
 
     ``check_extent("f_number 1e-30", "the CoC", 3e31)`` -> ``f_number 1e-30: the CoC would be 3e31 px
     across; at most 65 536 px is supported``.
     """
+    px = _as_float(px)
     if not (math.isfinite(px) and px <= limit):
         raise BudgetError(
             where,
@@ -185,6 +194,7 @@ def check_extent(where: str, what: str, px: float, limit: int = MAX_EXTENT_PX) -
 
 def check_count(where: str, what: str, count: float, limit: float) -> None:
     """Raise :class:`BudgetError` unless ``count`` (of ``what``, e.g. "the orders") is at most ``limit``."""
+    count = _as_float(count)
     if not (math.isfinite(count) and count <= limit):
         raise BudgetError(
             where, f"{what} would number {format_number(count)}; at most {format_number(limit)} are supported"
@@ -198,6 +208,7 @@ def check_memory(where: str, what: str, nbytes: float, limit: int | None | objec
     Non-finite estimates always fail.
     """
     budget = max_memory() if limit is _DEFAULT else limit
+    nbytes = _as_float(nbytes)
     if not math.isfinite(nbytes) or (budget is not None and nbytes > budget):  # type: ignore[operator]
         if budget is None or not math.isfinite(nbytes):
             limit_text = "that cannot be allocated"

@@ -74,6 +74,13 @@ def test_cli_errors_are_one_line(tmp_path):
     assert r.exit_code == 2 and "--overscan" in r.output
     r = CliRunner().invoke(app, ["trace", str(tmp_path / "nope.usda"), "-o", str(tmp_path)])
     assert r.exit_code == 2 and "nope.usda" in r.output
+    # a margin too large for a float once doubled (the fuzzer's): the extent cap's one line, not a crash
+    r = CliRunner().invoke(
+        app, ["trace", str(SHOT), "--overscan", "1e308", "--scale", "0.125", "-o", str(tmp_path)]
+    )
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    assert "with 1e308 px overscan" in lines[0] and "at most 65 536 px is supported" in lines[0]
 
 
 def test_real_entry_point(tmp_path):

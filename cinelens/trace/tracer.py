@@ -65,7 +65,9 @@ def check_trace(width_px: int, height_px: int, margin_px: int, layers: int = 1) 
     adaptive refinement adds points only where pixels are split. With ``layers > 1`` each point also
     keeps its first hit and its hidden surfaces' fields (:data:`LAYER_BYTES_PER_POINT`)."""
     w, h = int(width_px) + 2 * int(margin_px), int(height_px) + 2 * int(margin_px)
-    where = f"resolution {width_px}x{height_px}" + (f" with {margin_px} px overscan" if margin_px else "")
+    where = f"resolution {width_px}x{height_px}" + (
+        f" with {format_number(margin_px)} px overscan" if margin_px else ""
+    )
     check_extent(where, "the traced raster", max(w, h))
     points = (w + 1) * (h + 1)
     per_point = TRACE_BYTES_PER_POINT
