@@ -289,3 +289,27 @@ def test_validate_opens_textures_and_warns_on_unit_mismatch(tmp_path):
     assert res.exit_code == 2
     assert "wrinkle.png: texture cannot be read" in res.stdout
     assert "metersPerUnit 1 differs from the shot's 0.01" in res.stderr
+
+
+def test_a_texture_cut_inside_its_header_is_one_line_with_no_libpng_text(tmp_path):
+    """libpng prints its own message when a PNG's header is cut short (found by make fuzz: the texture
+    truncated to 19 bytes); the native text is captured, and cinelens's line is all stderr holds."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    for sub in ("textures", "scene"):
+        shutil.copytree(SHOTS / sub, tmp_path / sub)
+    png = tmp_path / "textures" / "wrinkle.png"
+    png.write_bytes(png.read_bytes()[:19])
+    shutil.copy(SHOTS / "potmesil1981.usda", tmp_path / "shot.usda")
+    exe = Path(sys.executable).with_name("cinelens")
+    args = [str(exe), "trace", str(tmp_path / "shot.usda"), "-o", str(tmp_path / "out"), "--scale", "0.125"]
+    env = dict(os.environ, CINELENS_CACHE_DIR=str(tmp_path / "cache"))
+    res = subprocess.run([*args, "--aa-levels", "0"], capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("cinelens: error: texture "), res.stderr
+    assert "wrinkle.png: cannot read" in lines[0]

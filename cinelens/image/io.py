@@ -194,7 +194,8 @@ def open_image(path: str | os.PathLike, label: str = ""):
         raise ImageReadError(f"{where}: no such file")
     if Path(p).stat().st_size == 0:
         raise ImageReadError(f"{where}: cannot read: the file is empty")
-    inp = oiio.ImageInput.open(p)
+    with quiet_stderr():  # libpng prints its own message for a damaged header: ours follows
+        inp = oiio.ImageInput.open(p)
     if inp is None:
         raise ImageReadError(f"{where}: cannot read: {oiio_error()}")
     return oiio, inp, p
