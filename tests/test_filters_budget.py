@@ -71,6 +71,8 @@ def _refused(res, elapsed, *fragments):
         (["--spacing", "1e-30"], ["--spacing 1e-30: the diffraction orders of one grating would number"]),
         (["--f-stop", "1e6"], ["--f-stop 1e6: the iris pattern's Airy radius would be"]),
         (["--pixel-um", "1e-30"], ["--f-stop 8 with --pixel-um 1e-30: the iris pattern's Airy radius"]),
+        # a pitch that is 0 in mm (the fuzzer's; it divided by zero in the pattern's scale)
+        (["--pixel-um", "4.9e-324"], ["--pixel-um: invalid value '4.9e-324': expected a pixel pitch"]),
         (
             ["--size", "60001", "--length", "100", "--spacing", "2", "--max-memory", "1G"],
             ["--size 60001: the star kernel would need", "1 GiB"],
@@ -100,6 +102,7 @@ def test_star_long_spikes_on_a_tiny_image_return_at_once(tmp_path):
         (["--size", "99999"], ["--size 99999: the diffraction kernel would be 99 999 px across"]),
         (["--f-stop", "1e6"], ["--f-stop 1e6: the iris pattern's Airy radius would be"]),
         (["--scale", "1e30"], ["--scale 1e30: the iris pattern's Airy radius"]),
+        (["--pixel-um", "4.9e-324"], ["--pixel-um: invalid value '4.9e-324': expected a pixel pitch"]),
         (["--size", "40001", "--max-memory", "64M"], ["--size 40001: the diffraction kernel would need"]),
     ],
 )

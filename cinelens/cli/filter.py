@@ -133,6 +133,8 @@ def _scale(scale: str | None, f_stop: str, pixel_um: str | None, width: int) -> 
         return parse_number("--scale", scale)
     n = parse_number("--f-stop", f_stop)
     pitch_mm = parse_number("--pixel-um", pixel_um) * 1e-3 if pixel_um is not None else 36.0 / width
+    if not pitch_mm > 0:  # a pitch so small that it is 0 in mm (4.9e-324 µm)
+        raise OptionError("--pixel-um", pixel_um, "a pixel pitch of at least 1e-300 µm")
     return pattern_scale_px(DEFAULT_WAVELENGTH_NM, n, pitch_mm)
 
 
