@@ -146,6 +146,8 @@ def samples_from_image(
     a, m = _checked_pixels(rgb, z, alpha, motion_px, focal_length_mm, names)
     meta = {"source": source}
     z = _far_background(z, camera, film, meta, names)
+    z, n_sky = _sky_edge_depths(z, a, meta.get("far_depth_mm"))
+    meta["sky_edge_pixels"] = n_sky
     rgba = np.concatenate([rgb, a[..., None]], axis=-1)
     rgba[a <= 0] = 0.0  # transparent: no light
     pad = border_px(z, camera, film, m) if (camera is not None and extend) else 0
@@ -226,6 +228,31 @@ def _far_background(z, camera, film: str, meta: dict, names) -> np.ndarray:
             f"infinite depth in channel {depth_channel!r} (no camera to place it)",
         )
     return z
+
+
+def _sky_edge_depths(z, a, z_far: float | None):
+    """``(z, n)``: a pixel that something covers (A > 0) but whose depth is the far background (its centre
+    ray missed: an antialiased silhouette against an empty sky) takes the nearest depth of its eight
+    neighbours that are covered and nearer (the surface that covers part of it lies there); ``n`` such
+    pixels. A pixel with no such neighbour (a far object, a star) keeps its depth. Without a camera (no
+    far depth), ``z`` as it is."""
+    if z_far is None:
+        return z, 0
+    sky = (a > 0) & (z >= z_far)
+    if not sky.any():
+        return z, 0
+    near = np.where((a > 0) & (z < z_far), z, np.inf)
+    padded = np.pad(near, 1, constant_values=np.inf)
+    h, w = z.shape
+    around = np.min(
+        [padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0
+    )
+    fix = sky & np.isfinite(around)
+    if not fix.any():
+        return z, 0
+    z = z.copy()
+    z[fix] = around[fix]
+    return z, int(fix.sum())
 
 
 def _extended(z, rgba, m, pad: int):
