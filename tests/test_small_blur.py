@@ -149,7 +149,7 @@ def test_a_silhouette_in_focus_against_an_empty_sky_stays_sharp():
     pixel centre: the silhouette's pixels whose centre ray missed have A > 0 but Z = inf. They take their
     covered neighbours' depth (the surface that covers them is there), so the in-focus disc comes out as
     it went in; at the far background's depth they were blurred as far as the sky's CoC (1.5 px here) and
-    the disc's edge lost up to 15 % of its alpha (measured on a Mitsuba render of the same case)."""
+    the disc's edge lost up to 39 % of its alpha here (30 % on a Mitsuba render of such a case)."""
     n, ss = 96, 8
     y, x = (np.mgrid[0 : n * ss, 0 : n * ss] + 0.5) / ss
     inside = (x - 47.3) ** 2 + (y - 48.6) ** 2 < 30.0**2
