@@ -164,3 +164,18 @@ def test_a_silhouette_in_focus_against_an_empty_sky_stays_sharp():
     out = FocusProcessor(FocusOptions(psf="disk"))(buf, cam)
     assert np.abs(out.alpha[0, 0].double().numpy() - a).max() < 1e-3
     assert np.abs(out.rgb[0].permute(1, 2, 0).double().numpy() - rgb).max() < 1e-3
+
+
+def test_a_far_surface_beside_a_near_one_keeps_its_depth():
+    """The sky-edge rule moves only partly covered pixels: an opaque far surface (a mountain at the far
+    background's depth) beside a near object keeps its depth, and its pixels blur as far ones."""
+    n = 32
+    rgb = np.full((n, n, 3), 0.5, np.float32)
+    a = np.ones((n, n), np.float32)
+    z = np.full((n, n), 1e12)  # a mountain beyond the far background
+    z[:, :10] = 600.0  # a tree in front
+    cam = Camera(Lens(50.0, 2.8, 600.0), Filmback(24.0, 24.0, n, n))
+    buf = samples_from_image(rgb, z, alpha=a, camera=cam)
+    assert buf.metadata["sky_edge_pixels"] == 0
+    on_frame = (buf.film_xy[:, 0] > 10.5) & (buf.film_xy[:, 0] < n) & (buf.film_xy[:, 1] > 0)
+    assert float(buf.depth[on_frame].min()) == buf.metadata["far_depth_mm"]

@@ -231,14 +231,15 @@ def _far_background(z, camera, film: str, meta: dict, names) -> np.ndarray:
 
 
 def _sky_edge_depths(z, a, z_far: float | None):
-    """``(z, n)``: a pixel that something covers (A > 0) but whose depth is the far background (its centre
-    ray missed: an antialiased silhouette against an empty sky) takes the nearest depth of its eight
-    neighbours that are covered and nearer (the surface that covers part of it lies there); ``n`` such
-    pixels. A pixel with no such neighbour (a far object, a star) keeps its depth. Without a camera (no
-    far depth), ``z`` as it is."""
+    """``(z, n)``: a pixel that something covers in part (0 < A < 1) but whose depth is the far background
+    (its centre ray missed: an antialiased silhouette against an empty sky) takes the nearest depth of its
+    eight neighbours that are covered and nearer (the surface that covers part of it lies there); ``n``
+    such pixels. A pixel with no such neighbour (the edge of a far object, a star) keeps its depth, and so
+    does a covered one (A = 1: a far surface, a mountain beside a near tree). Without a camera (no far
+    depth), ``z`` as it is."""
     if z_far is None:
         return z, 0
-    sky = (a > 0) & (z >= z_far)
+    sky = (a > 0) & (a < 1) & (z >= z_far)
     if not sky.any():
         return z, 0
     near = np.where((a > 0) & (z < z_far), z, np.inf)
