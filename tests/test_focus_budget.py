@@ -204,30 +204,46 @@ def test_paths_longer_than_the_frame_by_far_with_sub_pixels(tmp_path):
     assert res.exit_code == 0, res.output
 
 
-def test_sub_pixel_footprints_stream_within_the_budget(tmp_path):
-    """The issue's case through the real entry point: a 24 x 16 EXR whose Z is read as motion (~1000 px
-    paths) at --subpixel 8, whose magnified footprints split into ~100 cells each. Under a 512 MiB budget
-    it peaked at 2.4 GB (the footprints' pieces a million samples at a time, a table's impulses all held);
-    now both stream and the whole process stays under 1.2 GB (the interpreter and libraries: ~0.35 GB)."""
-    import os
-    import subprocess
-    import sys
+def test_sub_pixel_footprints_stream_within_the_budget(tmp_path, monkeypatch):
+    """The issue's case: a 24 x 16 EXR whose Z is read as motion (~1000 px paths) at --subpixel 8, whose
+    magnified footprints split into ~100 cells each. It peaked at 2.4 GB under a 512 MiB budget: the
+    footprints' pieces were made a million samples at a time and a table's impulses were all held. Now
+    no pass makes more pieces than its chunk has samples (plus one sample's), and a table holds at most
+    what :func:`~cinelens.focus.impulses.held_impulse_limit` allows (its process peaks at 0.6-0.9 GB,
+    the interpreter and libraries ~0.35 GB of it; counted here, not read from the heap, whose arenas vary)."""
+    from cinelens.focus import footprints, impulses, pinhole, splat
+    from cinelens.focus.execution import CPU_POLICY
 
+    made, held = [0], [0]
+    real_cells, real_held = footprints.footprint_cells, impulses._held
+
+    def counting_cells(*a, **k):
+        out = real_cells(*a, **k)
+        made[0] = max(made[0], int(out[0].numel()))
+        return out
+
+    def counting_held(make_chunks, P_all, limit):
+        hold, pieces = real_held(make_chunks, P_all, limit)
+        if pieces is not None:
+            held[0] = max(held[0], sum(int(p[0].numel()) for p in pieces))
+        return hold, pieces
+
+    for module in (footprints, splat):
+        monkeypatch.setattr(module, "footprint_cells", counting_cells)
+    monkeypatch.setattr(impulses, "_held", counting_held)
+    assert pinhole.footprint_pieces.__module__ == footprints.__name__  # (it calls footprint_cells there)
     rng = np.random.default_rng(0)
     rgb = rng.random((H, W, 3)).astype(np.float32)
     z = np.linspace(600, 1400, H * W, dtype=np.float32).reshape(H, W)
     src = write_exr(tmp_path / "ok.exr", {"R,G,B": rgb, "Z": z})
-    exe = Path(sys.executable).with_name("cinelens")
-    args = [str(exe), "focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "-q"]
+    args = ["focus", str(src), "-o", str(tmp_path / "o.exr"), "--no-preview", "-q"]
     args += ["-F", "55", "-n", "2.8", "-U", "900", "--gate", "36x24", "--motion-channels", "Z,Z"]
     args += ["--subpixel", "8", "--max-memory", "512M", "--depth-units", "mm"]
-    env = dict(os.environ, CINELENS_CACHE_DIR=str(tmp_path / "cache"))
-    proc = subprocess.Popen(args, env=env, stderr=subprocess.PIPE, text=True)
-    _, status, usage = os.wait4(proc.pid, 0)
-    err = proc.stderr.read()
-    proc.stderr.close()
-    assert os.waitstatus_to_exitcode(status) == 0, err
-    assert usage.ru_maxrss * 1024 < 1.2 * 2**30, usage.ru_maxrss  # (0.6-0.9 GB by the heap's arenas)
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    step = CPU_POLICY.chunk_samples
+    assert 0 < made[0] <= footprints.PIECES_PER_SAMPLE * step + 10_000  # (one sample's pieces over)
+    assert held[0] <= impulses.held_impulse_limit() + step
 
 
 def test_an_allocation_that_fails_anyway_is_the_budget_line_not_a_crash_log(tmp_path, monkeypatch):
