@@ -38,7 +38,7 @@ def pinhole(pts: Points, height: int, width: int, pad: int = 0, cells: bool = Fa
     c4 = torch.zeros(Hp * G * Wp * G, dtype=torch.float32, device=dev) if cells else None
     step = policy_for(dev).chunk_samples
     # (a chunk at a time, of samples and of their footprints' pieces: the pieces' temporaries)
-    for a, b in sample_ranges(len(pts), step, G, lambda a, b: pts.positions(pts.span, a, b)[2]):
+    for a, b in sample_ranges(len(pts), step, G, lambda a, b: pts.footprints(pts.span, a, b)):
         _pinhole_add(out, c4, pts.chunk(a, b), Hp, Wp, pad, G)
     # (views of the grids one pixel larger each side, not copies: a 4K window's are ~0.3 GB)
     own = out.view(5, Hp, Wp)[:, 1:-1, 1:-1]

@@ -87,13 +87,16 @@ class Points:
             x = x + dx
         if dy:
             y = y + dy
+        return x, y, self.footprints(get, *args)
+
+    def footprints(self, get, *args):
+        """The footprints (n, 4) px of some of the points (as :meth:`positions`, without gathering their
+        positions)."""
         if self.footprint is None:
-            fp = (
+            return (
                 get(self.weight, *args).to(torch.float32).clamp_min(0).sqrt().mul_(0.5)[:, None].expand(-1, 4)
             )
-        else:
-            fp = get(self.footprint, *args)
-        return x, y, fp
+        return get(self.footprint, *args)
 
     # -- materialised tables --------------------------------------------------------------------------------
 

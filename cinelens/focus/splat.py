@@ -364,7 +364,7 @@ def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, opts: Splat
             cidx = idx[a:b]
             if q.irregular is None or not bool(q.irregular.index_select(0, cidx).any()):
                 return None
-            return ps.positions(ps.take, cidx)[2]
+            return ps.footprints(ps.take, cidx)
 
         for c0, c1 in sample_ranges(idx.shape[0], chunk, grid, footprints):
             cidx = idx[c0:c1]
