@@ -21,6 +21,10 @@ from cinelens.focus.footprints import BOX_CELLS, phase_point
 N_BASE = 5
 
 
+#: Table spectra kept per table at once (one per FFT size; its tiles and clusters share them).
+MAX_SPECTRA = 4
+
+
 @functools.lru_cache(maxsize=4096)
 def next_fast_size(n: int) -> int:
     """Smallest 2^a 3^b 5^c >= n (fast FFT sizes)."""
@@ -162,7 +166,9 @@ def _split(occ, box, cost, depth: int = 0) -> list:
     return [q for part in best[1] for q in _split(occ, part, cost, depth + 1)]
 
 
-def convolve_table(acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: int, policy: ExecutionPolicy):
+def convolve_table(
+    acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: int, policy: ExecutionPolicy, spectra=None
+):
     """Convolve one table's impulse image with the table and add it into ``acc`` (in place), tile by tile.
 
     Parameters
@@ -171,6 +177,8 @@ def convolve_table(acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: in
     kern : (C, P, S, S) the table.
     imp : (5, P, h, w) float32, the impulses of pixel rows ``R0 .. R0 + h - 1`` and columns
         ``C0 .. C0 + w - 1`` (which may lie up to ``S // 2`` outside the frame).
+    spectra : dict, optional
+        The table's FFTs per FFT size (:func:`fft_tile`), shared by the calls for one table (its clusters).
     """
     C, P, S, _ = kern.shape
     H, W = acc.shape[-2:]
@@ -186,7 +194,7 @@ def convolve_table(acc, kern, imp, R0: int, C0: int, *, method: str, tile_px: in
         acc[:, :, oy0:oy1, ox0:ox1] += torch.einsum("bphw,cp->bchw", part, kern[:, :, 0, 0].float())
         return
     kflip = None
-    spectra: dict = {}  # the table's FFTs per FFT size
+    spectra = {} if spectra is None else spectra  # the table's FFTs per FFT size
     ny, nx = tile_grid(policy, oy1 - oy0, ox1 - ox0, r, tile_px, P, C)
     step_y, step_x = -(-(oy1 - oy0) // ny), -(-(ox1 - ox0) // nx)
     for ty0 in range(oy0, oy1, step_y):
@@ -261,6 +269,8 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
     (oh, ow), (th, tw) = offset, size
     spectra = {} if spectra is None else spectra
     if (nh, nw) not in spectra:
+        if len(spectra) >= MAX_SPECTRA:  # (bounded: each is 2 C P planes of the FFT's size)
+            spectra.clear()
         both = torch.cat([kern, (kern > 0).to(kern.dtype)]).to(fft_dtype)  # (2C, P, S, S): table, support
         spectra[(nh, nw)] = torch.fft.rfft2(both, s=(nh, nw))
     spec_ks = spectra[(nh, nw)]

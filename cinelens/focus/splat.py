@@ -328,11 +328,21 @@ def splat(
         h, wd = R1 - R0 + 1, C1 - C0 + 1
         occupied = imp4[N_BASE - 1].amax(0) > 0 if h * wd >= policy.cluster_min_px else None
         U = int(used.numel())
+        spectra: dict = {}  # the table's FFTs per FFT size, for all its clusters
         for a0, a1, b0, b1 in clusters(policy, occupied, h, wd, kern.shape[-1], U, C):
             part = imp4[:, :, a0:a1, b0:b1]
             convolve_table(
-                acc, kern, part, R0 + a0, C0 + b0, method=opts.method, tile_px=opts.tile_px, policy=policy
+                acc,
+                kern,
+                part,
+                R0 + a0,
+                C0 + b0,
+                method=opts.method,
+                tile_px=opts.tile_px,
+                policy=policy,
+                spectra=spectra,
             )
+        del spectra
     return acc
 
 
