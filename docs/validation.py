@@ -456,7 +456,15 @@ def _sheets(images: dict, bands: dict, defaults: dict, out: Path) -> None:
 #: samples with 1 (first hits), 2 and 4 layers; "no fill": the 4 layers without the layered mode's
 #: continuation of farther layers under nearer ones (``hole_fill=False``: with every surface behind every
 #: sample at hand there is nothing to guess).
-DEEP_INPUTS = ("flat", "deep 1", "deep 2", "deep 4", "deep 4, no fill", "deep 2, 8 sectors")
+DEEP_INPUTS = (
+    "flat",
+    "deep 1",
+    "deep 2",
+    "deep 4",
+    "deep 4, no fill",
+    "deep 2, 8 sectors",
+    "deep 2, auto sectors",
+)
 
 
 def write_flat_exr(path: Path, res: int, scene: str, per_px: int = 4) -> None:
@@ -585,7 +593,7 @@ def deep_part(args, out: Path) -> dict:
                         "band_fraction": float(band.mean()),
                         "inputs": {},
                     }
-                    for name in DEEP_INPUTS:
+                    for name in args.deep_inputs or DEEP_INPUTS:
                         if name == "flat":
                             img, seconds = focus_flat(flat_src, Path(tmp) / "out.exr", U, film)
                             n = res * res
@@ -603,7 +611,9 @@ def deep_part(args, out: Path) -> dict:
                                 mode="layered",
                                 depth_attenuation=False,
                                 hole_fill="no fill" not in name,
-                                aperture_sectors=8 if "sectors" in name else 1,
+                                aperture_sectors=(
+                                    8 if "8 sectors" in name else "auto" if "auto sectors" in name else 1
+                                ),
                             )(buf, cam)
                             seconds = time.time() - t1
                             img = premultiplied_and_straight(result)[0]
@@ -644,7 +654,7 @@ def deep_tables(result: dict) -> str:
     input, and the focus processor's seconds."""
     lines = []
     for metric, title in (("frame", "whole frame"), ("edge", "edge band"), ("interior", "rest of the frame")):
-        if metric not in result["rows"][0]["inputs"]["flat"]:
+        if metric not in next(iter(result["rows"][0]["inputs"].values())):
             continue
         lines += [f"PSNR over the {title}, dB (`layered`, no 1/z²):", ""]
         head = " | ".join(DEEP_INPUTS)
@@ -657,7 +667,7 @@ def deep_tables(result: dict) -> str:
         for r in result["rows"]:
             v = [r["inputs"][n][metric] if n in r["inputs"] else float("nan") for n in DEEP_INPUTS]
             cells = " | ".join(f"{x:.1f}" for x in v)
-            gain = "".join(f" | {v[DEEP_INPUTS.index(n)] - v[0]:+.1f}" for n in gains)
+            gain = "".join(f" | {v[DEEP_INPUTS.index(n)] - v[0]:+.1f}" for n in gains)  # (nan without flat)
             lines.append(f"| {r['scene']} | {r['film']} | {r['focus_mm']:g} | {cells}{gain} |")
         lines.append("")
     lines += ["Samples (hidden) and focus seconds per input:", ""]
@@ -755,6 +765,13 @@ def main() -> None:
         help="the modes' comparison (results.json), the deep-input one (results_deep.json) or both",
     )
     ap.add_argument("--deep-per-px", type=int, default=8, help="pin-hole samples per pixel side, deep part")
+    ap.add_argument(
+        "--deep-inputs",
+        nargs="+",
+        choices=DEEP_INPUTS,
+        default=None,
+        help="the deep part's inputs to score (default: all)",
+    )
     ap.add_argument(
         "--deep-spp",
         type=int,

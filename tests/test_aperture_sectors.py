@@ -67,7 +67,7 @@ def _edge_over_stripes(n=48):
 def test_sectors_change_only_where_blurred_surfaces_overlap():
     buf = _edge_over_stripes()
     cam = Camera(LENS, FB)
-    one = FocusProcessor(mode="layered").__call__(buf, cam)
+    one = FocusProcessor(mode="layered", aperture_sectors=1)(buf, cam)
     eight = FocusProcessor(mode="layered", aperture_sectors=8)(buf, cam)
     assert eight.metadata["aperture_sectors"] == 8
     a1, a8 = one.alpha[0, 0].numpy(), eight.alpha[0, 0].numpy()
@@ -79,9 +79,79 @@ def test_sectors_change_only_where_blurred_surfaces_overlap():
     assert d[:, ~far_from_edge].max() > 1e-2  # across it, the occlusion now follows the lens
 
 
+def _plane_behind_edge(n: int, r_near: float, r_far: float):
+    """A striped plane behind an opaque half-plane (x < n / 2), their CoC radii ``r_near`` and ``r_far``
+    px (:data:`LENS` on :data:`FB`), the plane's samples behind the edge as hidden samples."""
+    buf = _edge_over_stripes(n)
+
+    def depth_for(r: float, front: bool) -> float:  # the depth of CoC radius r px in front of / behind focus
+        lo, hi = (60.0, LENS.focus_distance_mm) if front else (LENS.focus_distance_mm, 1e7)
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            bigger = float(LENS.coc_radius_px(mid, FB, "fixed-fov")) > r
+            lo, hi = ((mid, hi) if bigger else (lo, mid)) if front else ((lo, mid) if bigger else (mid, hi))
+        return 0.5 * (lo + hi)
+
+    near = buf.surface_id == 1
+    depth = torch.where(near, depth_for(r_near, True), depth_for(r_far, False))
+    return SampleBuffer(buf.film_xy, buf.rgb, depth, buf.surface_id, n, n, layer=buf.layer, overscan_px=8)
+
+
+def test_auto_sectors_are_eight_where_blurred_surfaces_overlap_and_one_elsewhere():
+    buf = _edge_over_stripes()
+    cam = Camera(LENS, FB)
+    one = FocusProcessor(mode="layered", aperture_sectors=1)(buf, cam)
+    eight = FocusProcessor(mode="layered", aperture_sectors=8)(buf, cam)
+    auto = FocusProcessor(mode="layered")(buf, cam)  # the default
+    assert auto.metadata["aperture_sectors"] == "auto"
+    d8 = (auto.rgb - eight.rgb).abs().amax(1)[0].numpy()
+    d1 = (auto.rgb - one.rgb).abs().amax(1)[0].numpy()
+    assert d8.max() < 1e-3  # across the occluder's blur: the composite per sector
+    assert d1.max() > 1e-2  # (which differs from one sector there)
+    r_near = float(LENS.coc_radius_px(500.0, FB, "fixed-fov"))
+    x = np.arange(48) + 0.5
+    # beyond the occluder's blur, the same image (up to the sector tables' discretisation: each is its
+    # sector's share of the table renormalised to its sum, so their mean is the table within ~1e-4)
+    assert d1[:, np.abs(x - 20.0) > r_near + 8].max() < 3e-4
+    np.testing.assert_array_equal(auto.alpha.numpy(), one.alpha.numpy())  # opaque either way
+
+
+@pytest.mark.parametrize("r_near, r_far", [(0.3, 6.0), (6.0, 0.3)])
+def test_auto_sectors_leave_a_sharp_layer_over_or_under_a_blurred_one_whole(r_near, r_far):
+    # "over" is the thin-lens integral when either surface is sharp: no sectors, the same image
+    buf = _plane_behind_edge(48, r_near, r_far)
+    cam = Camera(LENS, FB)
+    one = FocusProcessor(mode="layered", aperture_sectors=1)(buf, cam)
+    auto = FocusProcessor(mode="layered", aperture_sectors="auto")(buf, cam)
+    torch.testing.assert_close(auto.rgb, one.rgb, rtol=0, atol=0)
+
+
+def test_overlap_cells_find_a_blurred_silhouette_over_a_blurred_layer_only():
+    from cinelens.focus.sector_region import CELL_PX, overlap_cells, region_of
+
+    R = C = 40
+    near = torch.zeros(R, C)
+    near[:, :20] = 1.0  # a half-plane of cells, its silhouette at column 20
+    far = torch.ones(R, C)
+    r = lambda v: torch.full((R, C), float(v))  # noqa: E731
+    cells = overlap_cells([near, far], [r(8.0) * (near > 0), r(8.0)])
+    cols = cells.any(0).nonzero().squeeze(1)
+    band = 8.0 / CELL_PX
+    assert cells.any() and float(cols.min()) >= 20 - band - 3 and float(cols.max()) <= 20 + band + 3
+    assert not overlap_cells([near, far], [r(0.5) * (near > 0), r(8.0)]).any()  # the occluder is sharp
+    assert not overlap_cells([near, far], [r(8.0) * (near > 0), r(0.5)]).any()  # the background is
+    assert not overlap_cells([far, near], [r(8.0), r(8.0) * (near > 0)]).any()  # nothing in front has a rim
+    region = region_of(cells, 100, 100, 20)
+    w = region.weight
+    assert float(w.max()) == 1.0 and region.box[3] - region.box[2] < 100
+    assert float(w[:, 0].max()) < 0.5 and float(w[:, -1].max()) < 0.5  # falling across the feather
+
+
 def test_sector_options_are_checked():
     with pytest.raises(OptionError, match="aperture sectors"):
         FocusProcessor(mode="layered", aperture_sectors=0)
+    with pytest.raises(OptionError, match="auto"):
+        FocusProcessor(mode="layered", aperture_sectors="eight")
     with pytest.raises(OptionError, match="paper mode"):
         FocusProcessor(mode="paper", aperture_sectors=4)
     buf = _edge_over_stripes(16)
@@ -95,6 +165,7 @@ def test_sector_options_are_checked():
     "args, words",
     [
         (["shot", "render", "SHOT", "-f", "1", "-r", "16x16", "--aperture-sectors", "65"], "1..64"),
+        (["shot", "render", "SHOT", "-f", "1", "-r", "16x16", "--aperture-sectors", "some"], "auto or"),
         (
             [
                 "shot",
@@ -126,3 +197,26 @@ def test_cli_sector_errors_are_one_line_exit_2(tmp_path, args, words):
     lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "--aperture-sectors" in lines[0] and words in lines[0], res.output
     assert not list(tmp_path.glob("*.exr"))
+
+
+def test_one_splat_through_the_stacked_sectors_is_each_sectors_splat():
+    # the stacked bank's channels are the sector banks' tables: one splat (impulses and transforms made
+    # once) gives every sector's accumulation, as a splat through each sector's bank does
+    from cinelens.focus.aperture_sectors import stacked_sectors, unstack
+    from cinelens.focus.splat import splat
+    from tests._splat_util import points_of
+
+    bank = build_psf_bank(LENS, FB, 600.0, 3000.0, cache=False)
+    g = torch.Generator().manual_seed(3)
+    n = 400
+    pts = points_of(
+        torch.rand(n, generator=g) * 40 + 4,
+        torch.rand(n, generator=g) * 40 + 4,
+        torch.rand(n, 3, generator=g),
+        600.0 + torch.rand(n, generator=g) * 2400.0,
+        torch.ones(n),
+    )
+    both = unstack(splat(pts, stacked_sectors(bank, LENS.focus_distance_mm, 4), 48, 48), 4)
+    for s, part in enumerate(sector_banks(bank, LENS.focus_distance_mm, 4)):
+        alone = splat(pts, part, 48, 48)
+        assert float((both[s] - alone).abs().max()) <= 1e-6 * float(alone.abs().max())

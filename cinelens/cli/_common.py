@@ -49,6 +49,23 @@ def parse_choice(option: str, text: str, choices: Iterable[str]) -> str:
     return value
 
 
+def parse_sectors(text: str | int, mode: str | None = None, option: str = "--aperture-sectors") -> int | str:
+    """``--aperture-sectors auto|N`` -> ``"auto"`` or N (1..64); more than 1 needs occlusion (not ``mode``
+    ``"paper"``). OptionError otherwise."""
+    value = str(text).strip().lower()
+    if value == "auto":
+        return "auto"
+    try:
+        n = int(value)
+    except ValueError:
+        raise OptionError(option, text, "auto or an integer 1..64") from None
+    if not 1 <= n <= 64:
+        raise OptionError(option, text, "auto or an integer 1..64")
+    if n > 1 and mode == "paper":
+        raise OptionError(option, text, "auto or 1 with paper compositing (it has no occlusion)")
+    return n
+
+
 def parse_resolution(text: str, max_px: int) -> tuple[int, int]:
     """``--resolution 512x512`` -> (512, 512), each side 1..``max_px``; OptionError otherwise."""
     try:

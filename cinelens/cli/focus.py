@@ -22,6 +22,7 @@ from cinelens.cli._common import (
     parse_choice,
     parse_device,
     parse_number,
+    parse_sectors,
     parse_stops,
     print_result,
     same_file,
@@ -127,12 +128,14 @@ def focus(
     normalise: bool = typer.Option(
         True, "--normalise/--no-normalise", help="Divide by eq. (20)'s denominator (off: plain energy splat)."
     ),
-    aperture_sectors: int = typer.Option(
-        1,
+    aperture_sectors: str = typer.Option(
+        "auto",
         "--aperture-sectors",
+        metavar="[auto|N]",
         help="Layered mode: composite once per equal sector of the lens and average, so occlusion follows "
-        "where a ray crosses the lens (blurred surfaces over blurred surfaces; 8: +2.4 to +7 dB there, 8x "
-        "the cost; 1-64, default 1).",
+        "where a ray crosses the lens (a blurred surface over another blurred one). auto (default): 8 "
+        "sectors only where that happens, the whole lens at once elsewhere; N (1-64) forces N everywhere "
+        "(8: about 5x the cost).",
     ),
     subpixel: int = typer.Option(
         1, "--subpixel", help="Evaluate eq. (20) on NxN squares per pixel (paper: 2)."
@@ -186,10 +189,7 @@ def focus(
     t0 = time.perf_counter()
     if subpixel < 1 or subpixel > 8:
         raise OptionError("--subpixel", subpixel, "an integer 1..8")
-    if not 1 <= aperture_sectors <= 64:
-        raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
-    if aperture_sectors > 1 and mode == "paper":
-        raise OptionError("--aperture-sectors", aperture_sectors, "1 with --mode paper (it has no occlusion)")
+    aperture_sectors = parse_sectors(aperture_sectors, mode)
     psf = parse_choice("--psf", psf, PSF_MODELS)  # (before the lens: every flag's error names its flag)
     cam_file, cam_prim = split_camera(camera) if camera else (None, None)
     if cam_file is not None and not Path(cam_file).is_file():

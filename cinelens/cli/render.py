@@ -19,6 +19,7 @@ from cinelens.cli._common import (
     parse_device,
     parse_number,
     parse_resolution,
+    parse_sectors,
 )
 from cinelens.cli._memory import cache_max_option, max_memory_option
 from cinelens.cli.app import failure_line
@@ -79,11 +80,13 @@ def render(
         "else 2).",
         show_default=False,
     ),
-    aperture_sectors: int | None = typer.Option(
+    aperture_sectors: str | None = typer.Option(
         None,
         "--aperture-sectors",
+        metavar="[auto|N]",
         help="Layered compositing once per equal sector of the lens, averaged: occlusion follows where a "
-        "ray crosses the lens (blurred over blurred surfaces; 8: ~8x the focus time; 1-64, default 1).",
+        "ray crosses the lens (a blurred surface over another blurred one). auto (default): 8 sectors only "
+        "where that happens; N (1-64) forces N everywhere (8: about 5x the focus time).",
         show_default=False,
     ),
     max_memory: str | None = max_memory_option(),
@@ -130,10 +133,8 @@ def render(
         raise OptionError("--aa-levels", aa_levels, "an integer 0..8")
     if layers is not None and not 1 <= layers <= 16:
         raise OptionError("--layers", layers, "an integer 1..16")
-    if aperture_sectors is not None and not 1 <= aperture_sectors <= 64:
-        raise OptionError("--aperture-sectors", aperture_sectors, "an integer 1..64")
-    if aperture_sectors is not None and aperture_sectors > 1 and compositing == "paper":
-        raise OptionError("--aperture-sectors", aperture_sectors, "1 with --compositing paper (no occlusion)")
+    if aperture_sectors is not None:
+        aperture_sectors = parse_sectors(aperture_sectors, compositing)
     out_dir = output or default_output_folder("render", shot)
     options = RenderOptions(
         output_dir=str(out_dir),

@@ -36,13 +36,23 @@ SUPERSAMPLE = 8
 MAX_SECTORS = 64
 #: Tables whose CoC radius is below this, px, are not split (every sector sees the whole point).
 IN_FOCUS_PX = 0.5
+#: More working memory per pixel when the composite runs through aperture sectors: once, and per sector
+#: past the first (an upper estimate: the stacked sectors' peak grew by 98, 276 and 696 B/px over one
+#: sector's with 2, 4 and 8 sectors on the 1920 x 1080 paper scene, f/5.6), bytes.
+SECTORS_BYTES_PER_PX: int = 50
+SECTOR_BYTES_PER_PX: int = 100
 
 _CACHE: dict = {}
 
 
 def check_sectors(n) -> int:
     """``n`` as a sector count 1..:data:`MAX_SECTORS`, else an :class:`OptionError`."""
-    if isinstance(n, bool) or int(n) != n or not 1 <= int(n) <= MAX_SECTORS:
+    if (
+        isinstance(n, bool)
+        or not isinstance(n, (int, float))
+        or int(n) != n
+        or not 1 <= int(n) <= MAX_SECTORS
+    ):
         raise OptionError("aperture sectors", n, f"an integer 1..{MAX_SECTORS}")
     return int(n)
 
@@ -80,30 +90,45 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
     Each table ``(C, G, G, S, S)`` becomes ``n`` tables of the same shape, each summing to 1, whose mean is
     the table wherever every sector lights part of it. ``bank.coc_radius_px`` and the depths are kept (a
     sector's light spreads as far as the lens's). Each table is split when first used; cached per bank
-    (the last few).
+    (the last few). The tables are channels of :func:`stacked_sectors`' (views).
     """
+    return _split(bank, focus_distance_mm, sectors)[0]
+
+
+def stacked_sectors(bank: PsfBank, focus_distance_mm: float, sectors: int) -> PsfBank:
+    """The ``sectors`` banks of :func:`sector_banks` as one bank whose tables hold them as channels,
+    ``(n C, G, G, S, S)``: sector ``s`` is channels ``s C .. (s + 1) C - 1``. One splat through it makes
+    the points' impulses and their transforms once for every sector (:func:`unstack`)."""
+    return _split(bank, focus_distance_mm, sectors)[1]
+
+
+def unstack(acc: torch.Tensor, sectors: int) -> list[torch.Tensor]:
+    """A splat's accumulation through :func:`stacked_sectors`, ``(5, n C, H, W)``, as the ``n`` sectors'
+    accumulations ``(5, C, H, W)`` (views)."""
+    n = int(sectors)
+    B, nC, H, W = acc.shape
+    return list(acc.view(B, n, nC // n, H, W).unbind(1))
+
+
+def _split(bank: PsfBank, focus_distance_mm: float, sectors: int):
+    """``(sector banks, stacked bank)`` of ``bank`` (cached: the last few)."""
     n = check_sectors(sectors)
     if n == 1:
-        return [bank]
+        return [bank], bank
     key = (id(bank), n, float(focus_distance_mm))
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is bank:
-        return hit[1]
+        return hit[1], hit[2]
     U = float(focus_distance_mm)
     offs = bank.offsets.double().tolist()
-    made: dict[int, list[torch.Tensor]] = {}
 
-    def parts_of(k: int) -> list[torch.Tensor]:  # table k split into its n sectors, made on first use
-        hit = made.get(k)
-        if hit is not None:
-            return hit
+    def stacked(k: int) -> torch.Tensor:  # table k split into its n sectors, as channels
         t = bank.tables[k]
         r = float(bank.coc_radius_px[k])
         z = float(bank.depths_mm[k])
         S = int(t.shape[-1])
         if r < IN_FOCUS_PX or S == 1:
-            made[k] = [t] * n
-            return made[k]
+            return t.repeat((n,) + (1,) * (t.dim() - 1))
         signed = r if z < U else -r
         t64 = t.double()
         parts = torch.empty((n,) + tuple(t.shape), dtype=torch.float64, device=t.device)
@@ -113,12 +138,13 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
                 parts[:, :, iy, ix] = t64[None, :, iy, ix] * sh[:, None]
         total = parts.sum(dim=(-1, -2), keepdim=True)
         parts = torch.where(total > 0, parts / torch.where(total > 0, total, 1.0), t64[None])
-        made[k] = [parts[s].to(t.dtype).contiguous() for s in range(n)]
-        return made[k]
+        return parts.flatten(0, 1).to(t.dtype).contiguous()
 
     # (a frame uses the few tables its depths fall between: the others are never split)
     K = len(bank.tables)
-    split = [LazyTables(K, lambda k, s=s: parts_of(k)[s]) for s in range(n)]
+    C = int(bank.tables[0].shape[0]) if K else 1
+    whole = LazyTables(K, stacked)
+    split = [LazyTables(K, lambda k, s=s: whole[k][s * C : (s + 1) * C]) for s in range(n)]
     params = dict(bank.params)
     params.pop("floor", None)  # a sector's share of a floored table is floored again, at its own peak
     out = []
@@ -128,7 +154,10 @@ def sector_banks(bank: PsfBank, focus_distance_mm: float, sectors: int) -> list[
         out.append(
             PsfBank(bank.depths_mm, bank.coc_radius_px, bank.offsets, split[s], bank.model, bank.film, p)
         )
+    p = dict(params, aperture_sectors_stacked=n)
+    p["cache_key"] = f"{params.get('cache_key', id(bank))}-sectors{n}"
+    both = PsfBank(bank.depths_mm, bank.coc_radius_px, bank.offsets, whole, bank.model, bank.film, p)
     if len(_CACHE) > 4:
         _CACHE.clear()
-    _CACHE[key] = (bank, out)
-    return out
+    _CACHE[key] = (bank, out, both)
+    return out, both

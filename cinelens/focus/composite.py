@@ -40,6 +40,12 @@ import torch
 import torch.nn.functional as F
 
 from cinelens.errors import OptionError
+from cinelens.focus.aperture_sectors import (
+    SECTOR_BYTES_PER_PX,
+    SECTORS_BYTES_PER_PX,
+    stacked_sectors,
+    unstack,
+)
 from cinelens.focus.execution import policy_for
 from cinelens.focus.fill import push_pull, ratio, window_fill
 from cinelens.focus.layer_film import add_cells, complement, continuation
@@ -47,6 +53,7 @@ from cinelens.focus.layers import behind_nearer_layers, layer_ranges, layer_rows
 from cinelens.focus.options import FocusOptions
 from cinelens.focus.pinhole import pinhole
 from cinelens.focus.points import Points
+from cinelens.focus.sector_region import AUTO_SECTORS, SectorRegion, layer_cells, overlap_cells, region_of
 from cinelens.focus.splat import FifthChannel, SplatOptions, splat
 from cinelens.focus.tables import phase_tables
 from cinelens.focus.window import Window, WorkingGrid
@@ -92,7 +99,7 @@ def resolve(
 
     ``layers``: a list that ``"layered"`` appends each layer's own image to, front to back (see
     :func:`layered`); None (the default) keeps none."""
-    mode = "sectors" if opts.aperture_sectors > 1 else opts.mode
+    mode = "sectors" if opts.sector_count > 1 else opts.mode
     images = COMPOSITES[mode](pts, banks, height, width, opts, z_ref, layers)
     if len(images) == 1:
         return images[0]
@@ -196,6 +203,17 @@ class _Layers:
         lo, hi = self.ranges[n]
         return float(self.radii[lo : min(hi + 2, len(self.radii))].max())
 
+    def point_radii(self, n: int) -> torch.Tensor:
+        """The CoC radius (px, float32) of each of layer ``n``'s points, in :meth:`points`' order: the larger
+        of its two tables'."""
+        k = self.k0
+        if self.order is not None:
+            lo, hi = self.ranges[n]
+            k = k[int(torch.searchsorted(k, lo)) : int(torch.searchsorted(k, hi, right=True))]
+        r = self.radii.to(device=k.device, dtype=torch.float32)
+        k = k.long()
+        return torch.maximum(r[k], r[(k + 1).clamp_(max=len(r) - 1)])
+
 
 def _plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions) -> _Layers | None:
     """The layers of ``pts`` (None where no point is opaque)."""
@@ -223,20 +241,169 @@ def _plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions)
     return _Layers(pts, k0, order, ranges, radii, grid, seen)
 
 
+def _sector_region(plan: _Layers, height: int, width: int) -> SectorRegion | None:
+    """Where the automatic composite goes through lens sectors: the film points where a blurred layer lies
+    over a farther blurred one (:mod:`.sector_region`); None where there are none."""
+    if len(plan.ranges) < 2:
+        return None
+    grid = plan.grid
+    covs, rads = [], []
+    for n in range(len(plan.ranges)):
+        layer = plan.points(n)
+        m = len(layer)
+        if m == 0:
+            continue
+        x, y, _ = layer.positions(layer.span, 0, m)
+        area = layer.span(layer.weight, 0, m).to(torch.float32)
+        if layer.alpha is not None:
+            area = area * layer.span(layer.alpha, 0, m)
+        c, r = layer_cells(x, y, area, plan.point_radii(n), grid.rows, grid.cols, grid.pad)
+        covs.append(c)
+        rads.append(r)
+    if len(covs) < 2:
+        return None
+    return region_of(overlap_cells(covs, rads), height, width, grid.pad)
+
+
+@dataclass(frozen=True)
+class _BoxPart:
+    """A part of a box's canvas: its rows ``oy0 .. oy1 - 1`` and columns ``ox0 .. ox1 - 1`` (box px)."""
+
+    oy0: int
+    oy1: int
+    ox0: int
+    ox1: int
+
+    def on_frame(self, t: torch.Tensor) -> torch.Tensor:
+        return t[..., self.oy0 : self.oy1, self.ox0 : self.ox1]
+
+
+class _Sectors:
+    """The automatic composite's lens sectors over a :class:`SectorRegion`: a canvas per sector on the
+    region's box, each layer's points that reach the region splatted through each sector's bank."""
+
+    def __init__(self, region: SectorRegion, bank, z_focus: float, device):
+        from cinelens.budget import check_memory
+
+        self.region = region
+        y0, y1, x0, x1 = region.box
+        h, w = y1 - y0, x1 - x0
+        g = 2 * region.pad  # (the sectors' splat covers the light of the points that reach the box)
+        check_memory(
+            "aperture sectors",
+            f"the composite through {AUTO_SECTORS} lens sectors on {w}x{h} px",
+            (SECTORS_BYTES_PER_PX + SECTOR_BYTES_PER_PX * (AUTO_SECTORS - 1)) * (h + g) * (w + g),
+        )
+        self.bank = stacked_sectors(bank, float(z_focus), AUTO_SECTORS)
+        self.canvases = [Canvas.empty(h, w, device) for _ in range(AUTO_SECTORS)]
+
+    def layer_image(
+        self, layer: Points, extra: list, bank, win: Window, light_px: int, options: SplatOptions
+    ):
+        """Layer ``layer`` (frame px, a view) with its continuation's and complement's points ``extra``
+        (window px) through the whole lens, resolved on the part of the frame the window reaches (as
+        :func:`_layer_image`), and through each sector where their light (at most ``light_px`` from a
+        point's pixel: its tables' reach) reaches the region, composited under each sector's canvas.
+
+        The points whose light reaches the region are splatted once through the stacked sector bank (on
+        the part of the frame their light reaches: ``light_px`` beyond them); the whole lens's
+        accumulation of them is the sectors' mean (the thin-lens image is the sum of the sectors'), so
+        only the others are splatted through ``bank``."""
+        fy, fx = win.origin
+        keep, box = self.region.reaching(layer, (0.0, 0.0), light_px)
+        keeps = [keep]
+        boxes = [box]
+        for q in extra:
+            k, b = self.region.reaching(q, (fx, fy), light_px)
+            keeps.append(k)
+            boxes.append(b)
+        boxes = [b for b in boxes if b is not None]
+        oh, ow = win.reach_shape
+        rest = [(~k).nonzero().squeeze(1) for k in keeps]
+        acc = splat(
+            layer.view(rest[0], shift=win.frame_to_reach()),
+            bank,
+            oh,
+            ow,
+            options,
+            more=[q.view(r, shift=win.window_to_reach()) for q, r in zip(extra, rest[1:], strict=True)],
+        )
+        if boxes:
+            # the part of the window's reach that the reaching points light
+            g = int(light_px) + 1
+            sy0 = max(min(b[0] for b in boxes) - g, win.oy0)
+            sy1 = min(max(b[1] for b in boxes) + g, win.oy1)
+            sx0 = max(min(b[2] for b in boxes) - g, win.ox0)
+            sx1 = min(max(b[3] for b in boxes) + g, win.ox1)
+            if sy0 < sy1 and sx0 < sx1:
+                self._sectors(layer, extra, keeps, (sy0, sy1, sx0, sx1), win, acc, options)
+        return _resolve_layer(acc)
+
+    def _sectors(self, layer, extra, keeps, part, win: Window, acc, options: SplatOptions) -> None:
+        """The reaching points (``keeps``) splatted through every sector on ``part`` (frame px) of the
+        window's reach: their mean added into the whole lens's ``acc``, each sector composited under its
+        canvas over the region's box."""
+        sy0, sy1, sx0, sx1 = part
+        fy, fx = win.origin
+        own = layer.view(keeps[0].nonzero().squeeze(1), shift=(-sx0, -sy0))
+        more = [
+            q.view(k.nonzero().squeeze(1), shift=(fx - sx0, fy - sy0))
+            for q, k in zip(extra, keeps[1:], strict=True)
+        ]
+        sec = splat(own, self.bank, sy1 - sy0, sx1 - sx0, options, more=more)  # (5, n C, h, w)
+        parts = unstack(sec, AUTO_SECTORS)
+        acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += torch.stack(parts).mean(
+            dim=0
+        )
+        inside = self.region.reach_of(sy0, sy1, sx0, sx1)
+        if inside is None:
+            return
+        iy0, iy1, ix0, ix1 = inside
+        by0, _, bx0, _ = self.region.box
+        place = _BoxPart(iy0 - by0, iy1 - by0, ix0 - bx0, ix1 - bx0)
+        for p, canvas in zip(parts, self.canvases, strict=True):
+            colour, a = _resolve_layer(p[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0])
+            over(canvas, place, colour, a)
+
+    def blend(self, image: Resolved) -> Resolved:
+        """The one-sector ``image`` with the sectors' mean over the region, feathered, in place."""
+        rgb, alpha, reached = image
+        y0, y1, x0, x1 = self.region.box
+        w = self.region.weight
+        mean_rgb = torch.stack([c.rgb for c in self.canvases]).mean(dim=0)
+        mean_a = torch.stack([c.alpha for c in self.canvases]).mean(dim=0).clamp_(0.0, 1.0)
+        part = rgb[:, y0:y1, x0:x1]
+        part.add_(w * (mean_rgb - part))
+        part_a = alpha[y0:y1, x0:x1]
+        part_a.add_(w * (mean_a - part_a))
+        return rgb, alpha, reached
+
+
 def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
-    """The layered composite through each of ``banks`` (one, or a lens's sector banks: the same depths and
-    radii), a list of ``(rgb, alpha, reached)``, one per bank. The layers and the points each is splatted
-    with (its own, its continuation's and complement's) depend on the depths only and are made once.
+    """The layered composite through each of ``banks`` (one, or several of the same depths and radii), a
+    list of ``(rgb, alpha, reached)``, one per bank, or one per lens sector where the options ask for
+    ``n > 1`` sectors (``banks`` is then one bank holding the sectors' tables as channels:
+    :func:`~cinelens.focus.aperture_sectors.stacked_sectors`; each layer is splatted once for all of
+    them). The layers and the points each is splatted with (its own, its continuation's and
+    complement's) depend on the depths only and are made once.
 
     With a list ``layers`` (one bank), each layer's own image is appended to it, front to back:
     ``(rgba (4, H, W) float32, premultiplied by its alpha a, depth (H, W) mm)``, the depth the layer's
     pin-hole mean ``sum w a z / sum w a`` pushed and pulled out to every pixel (:func:`push_pull`), so that
     ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
-    canvases = [Canvas.empty(height, width, pts.device) for _ in banks]
+    stacked = opts.sector_count  # > 1: banks[0] holds that many sectors as channels
+    canvases = [
+        Canvas.empty(height, width, pts.device) for _ in range(stacked if stacked > 1 else len(banks))
+    ]
     plan = _plan_layers(pts, banks[0], height, width, opts)
     if plan is None:
         return [c.resolved() for c in canvases]
     tables = [phase_tables(b, float(opts.psf_floor)) for b in banks]  # (made as layers use them)
+    sectors_auto = None  # the lens sectors where a blurred layer lies over a blurred one
+    if opts.aperture_sectors == "auto" and layers is None and len(banks) == 1:
+        region = _sector_region(plan, height, width)
+        if region is not None:
+            sectors_auto = _Sectors(region, banks[0], z_ref, pts.device)
     front = None  # nearer layers' pin-hole coverage on the working grid (rows, cols)
     r_front = 0.0  # their largest CoC radius, px
     for n in range(len(plan.ranges)):  # front to back
@@ -263,16 +430,29 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
         own_pts = layer.view(shift=win.frame_to_reach())
         more = [q.view(shift=win.window_to_reach()) for q in extra]
         oh, ow = win.reach_shape
-        for b, canvas in zip(banks, canvases, strict=True):
-            colour, a = _layer_image(own_pts, more, b, oh, ow, splat_options(opts, z_ref))
-            over(canvas, win, colour, a)
+        if sectors_auto is not None:
+            colour, a = sectors_auto.layer_image(
+                layer, extra, banks[0], win, r_light, splat_options(opts, z_ref)
+            )
+            over(canvases[0], win, colour, a)
+        elif stacked > 1:  # one splat for every sector: the impulses and their transforms made once
+            acc = splat(own_pts, banks[0], oh, ow, splat_options(opts, z_ref), more=more)
+            for part, canvas in zip(unstack(acc, stacked), canvases, strict=True):
+                colour, a = _resolve_layer(part)
+                over(canvas, win, colour, a)
+            del acc, part
+        else:
+            for b, canvas in zip(banks, canvases, strict=True):
+                colour, a = _layer_image(own_pts, more, b, oh, ow, splat_options(opts, z_ref))
+                over(canvas, win, colour, a)
         del extra, more
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=pts.device)
             win.on_frame(rgba[:3])[...] = a * colour
             win.on_frame(rgba[3])[...] = a
             layers.append((rgba, z))
-    return [c.resolved() for c in canvases]
+    images = [c.resolved() for c in canvases]
+    return images if sectors_auto is None else [sectors_auto.blend(images[0])]
 
 
 def _layer_film(plan: _Layers, n: int, layer: Points, win: Window, front, reach, spread, opts, deep: bool):
@@ -308,7 +488,11 @@ def _layer_film(plan: _Layers, n: int, layer: Points, win: Window, front, reach,
 def _layer_image(own: Points, more: list, bank, height: int, width: int, options: SplatOptions):
     """One layer's points (its own, a view, and its continued and complementing ones) resolved: its
     straight colour (3, H, W) and its alpha (H, W)."""
-    acc = splat(own, bank, height, width, options, more=more)
+    return _resolve_layer(splat(own, bank, height, width, options, more=more))
+
+
+def _resolve_layer(acc: torch.Tensor):
+    """A layer's accumulation (5, C, H, W) as its straight colour (3, H, W) and alpha (H, W)."""
     if acc.shape[1] == 1:  # a mono bank: one opacity and denominator plane for the three colours
         num, opaque, den = acc[0:3, 0], acc[3, 0:1], acc[4, 0:1]
     else:

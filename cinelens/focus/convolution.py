@@ -277,8 +277,9 @@ def fft_tile(imp, kern, offset, size, length, policy: ExecutionPolicy, spectra=N
     dark = bool(((imp[N_BASE - 1] > 0) & (imp[: N_BASE - 1] == 0).all(0)).any())  # impulses without light
     n_all = N_BASE + (2 if dark else 1)
     # The channels together, or, for a large FFT, one at a time (the same transforms; a 4K frame's
-    # largest tiles hold ~0.1 GB per six-channel spectrum, and a tile needs several at once).
-    groups = [[c] for c in range(n_all)] if nh * nw > policy.fft_split_px else [list(range(n_all))]
+    # largest tiles hold ~0.1 GB per six-channel spectrum, and a tile needs several at once): large counted
+    # in the table's channels too (each base channel's spectrum is C planes: 8 with the stacked sectors).
+    groups = [[c] for c in range(n_all)] if nh * nw * C > policy.fft_split_px else [list(range(n_all))]
     out = torch.empty(N_BASE, C, th, tw, dtype=fft_dtype, device=imp.device)
     unreached = [None, None]  # (C, th, tw) each: where no impulse reaches, where none with light does
     for group in groups:

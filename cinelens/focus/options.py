@@ -62,10 +62,12 @@ class FocusOptions:
         ``spacing``, ``max_step_px``, ``relative_step``, ``uniform_step_mm``).
     cache_dir : str or None
         Where :func:`~cinelens.focus.psf_bank.build_psf_bank` caches tables.
-    aperture_sectors : int
+    aperture_sectors : int or "auto"
         ``mode="layered"``: make the composite once per equal sector of the lens and average them
         (:mod:`cinelens.focus.aperture_sectors`), so that occlusion follows where a ray crosses the lens;
-        1 (default) composites the whole lens at once. Costs about that many composites.
+        1 composites the whole lens at once; ``n`` costs about ``n`` composites. ``"auto"`` (default):
+        8 sectors only where a blurred layer lies over another blurred one
+        (:mod:`cinelens.focus.sector_region`), the whole lens at once elsewhere (and with a deep output).
     hole_fill : bool
         ``mode="layered"``: behind a nearer slab, where a farther slab's own samples come within the nearer
         slabs' CoC radius, treat the farther slab as continuing (opaque, its colour filled from its nearest
@@ -101,10 +103,15 @@ class FocusOptions:
     psf_options: dict = field(default_factory=dict)
     cache_dir: str | None = None
     threads: int | None = 1
-    aperture_sectors: int = 1
+    aperture_sectors: int | str = "auto"
     hole_fill: bool = True
     keep_memory: bool = True
     coarse: bool = True
+
+    @property
+    def sector_count(self) -> int:
+        """The aperture sectors asked for everywhere: ``aperture_sectors``, or 1 with ``"auto"``."""
+        return 1 if self.aperture_sectors == "auto" else int(self.aperture_sectors)
 
     def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)
@@ -122,8 +129,14 @@ class FocusOptions:
             raise OptionError("psf_floor", self.psf_floor, "a fraction in [0, 1)")
         from cinelens.focus.aperture_sectors import check_sectors
 
-        check_sectors(self.aperture_sectors)
-        if self.aperture_sectors > 1 and self.mode != "layered":
+        if self.aperture_sectors != "auto":
+            try:
+                check_sectors(self.aperture_sectors)
+            except OptionError as err:
+                raise OptionError(
+                    "aperture sectors", self.aperture_sectors, f"{err.expected} or 'auto'"
+                ) from None
+        if self.sector_count > 1 and self.mode != "layered":
             raise OptionError(
                 "aperture sectors", self.aperture_sectors, "1 in paper mode (it has no occlusion)"
             )

@@ -32,6 +32,7 @@ from cinelens._heap import retain_freed_memory, reuse_freed_memory
 from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, SampleError
+from cinelens.focus.aperture_sectors import SECTOR_BYTES_PER_PX, SECTORS_BYTES_PER_PX
 from cinelens.focus.composite import average_squares, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
@@ -46,10 +47,6 @@ from cinelens.threads import torch_threads
 #: from the composite's own growth measured on flat RGB + Z frames (bank on disk, depth ramp 500-5000 mm,
 #: 55 mm f/2.8 at 1 m): 164 B/px at 1920x1080, 161 at 3840x2160; paper mode 114.
 RASTER_BYTES_PER_PX: int = 200
-#: More per pixel when the composite runs through aperture sectors: once, and per sector past the first
-#: (measured the same way: 266 B/px in all with 2 sectors, 570 with 8), bytes.
-SECTORS_BYTES_PER_PX: int = 50
-SECTOR_BYTES_PER_PX: int = 60
 #: Working memory per sample in the accumulation (its lattice position, table, weights, sort keys), bytes.
 SAMPLE_BYTES: int = 64
 
@@ -152,7 +149,7 @@ class FocusProcessor:
         check_memory(
             f"raster {W}x{H} at subpixel {s}",
             f"the accumulation of {format_number(len(samples))} samples on {W * s}x{H * s} px",
-            accumulation_bytes(H * s, W * s, len(samples), opts.aperture_sectors),
+            accumulation_bytes(H * s, W * s, len(samples), opts.sector_count),
         )
         depths = [samples.depth, samples.depth_open, samples.depth_close]
         _check_depths(samples, depths, lens.focal_length_mm)
@@ -166,12 +163,12 @@ class FocusProcessor:
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
         kept = [] if layers and opts.mode == "layered" else None
         banks = [bank]
-        if opts.aperture_sectors > 1:
-            from cinelens.focus.aperture_sectors import sector_banks
+        if opts.sector_count > 1:
+            from cinelens.focus.aperture_sectors import stacked_sectors
 
             # The thin-lens image is the sum of the images through the parts of the lens: one layered
             # composite per sector (occlusion then holds within a sector), averaged (equal areas).
-            banks = sector_banks(bank, float(lens.focus_distance_mm), opts.aperture_sectors)
+            banks = [stacked_sectors(bank, float(lens.focus_distance_mm), opts.sector_count)]
         rgb_out, alpha, _ = resolve(pts, banks, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
             rgb_out, alpha = average_squares(rgb_out, alpha, s)
@@ -264,7 +261,9 @@ def _metadata(lens: Lens, fb, bank, opts: FocusOptions, shutter_cam, n_samples: 
         "focus_distance_mm": float(lens.focus_distance_mm),
         "film": opts.film,
         "mode": opts.mode,
-        "aperture_sectors": int(opts.aperture_sectors),
+        "aperture_sectors": opts.aperture_sectors
+        if opts.aperture_sectors == "auto"
+        else int(opts.aperture_sectors),
         "psf": getattr(bank, "model", opts.psf),
         "depth_attenuation": bool(opts.depth_attenuation),
         "normalise": bool(opts.normalise),

@@ -36,7 +36,7 @@ class FocusJob:
     depth_attenuation: bool = False
     normalise: bool = True
     subpixel: int = 1
-    aperture_sectors: int = 1
+    aperture_sectors: int | str = "auto"
     cache_dir: str | None = None
     device: str = "cpu"
     preview: bool = True

@@ -90,7 +90,8 @@ def _focus_options(frame, options: RenderOptions):
     if mode and mode != "default":
         kwargs["mode"] = mode
     if options.aperture_sectors is not None:
-        kwargs["aperture_sectors"] = int(options.aperture_sectors)
+        sectors = options.aperture_sectors
+        kwargs["aperture_sectors"] = sectors if sectors == "auto" else int(sectors)
     wl = s.wavelength_nm
     if wl:
         kwargs["psf_options"] = {"wavelength_nm": float(wl)}

@@ -31,8 +31,9 @@ class RenderOptions:
         Surfaces the tracer keeps per primary ray (``TraceSettings.layers``; None: its default).
     film, compositing, psf : str or None
         Override the shot's ``cinelens:film``, ``cinelens:compositing`` and ``cinelens:psf:model``.
-    aperture_sectors : int or None
-        The layered composite once per sector of the lens (``FocusOptions.aperture_sectors``; None: 1).
+    aperture_sectors : int, "auto" or None
+        The layered composite once per sector of the lens (``FocusOptions.aperture_sectors``; None: its
+        default, ``"auto"``).
     """
 
     output_dir: str
@@ -46,7 +47,7 @@ class RenderOptions:
     film: str | None = None
     compositing: str | None = None
     psf: str | None = None
-    aperture_sectors: int | None = None
+    aperture_sectors: int | str | None = None
 
     def pixel_key(self) -> dict:
         """The options that change pixels (not where files go, nor the device)."""
@@ -55,8 +56,8 @@ class RenderOptions:
             d.pop(k)
         if d["layers"] is None:  # the tracer's default: keys of renders made before the option stay valid
             d.pop("layers")
-        if d["aperture_sectors"] is None:  # likewise
-            d.pop("aperture_sectors")
+        if d["aperture_sectors"] is None:  # the default, automatic since sectors follow the blur: a render
+            d["aperture_sectors"] = "auto"  # made before that (one sector) is not resumed as this one
         return d
 
 
