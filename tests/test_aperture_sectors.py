@@ -220,3 +220,16 @@ def test_one_splat_through_the_stacked_sectors_is_each_sectors_splat():
     for s, part in enumerate(sector_banks(bank, LENS.focus_distance_mm, 4)):
         alone = splat(pts, part, 48, 48)
         assert float((both[s] - alone).abs().max()) <= 1e-6 * float(alone.abs().max())
+
+
+def test_auto_sectors_over_the_memory_budget_leave_the_frame_whole_and_say_so():
+    from cinelens.budget import memory_limit
+    from cinelens.focus.composite import SectorWarning
+
+    buf = _edge_over_stripes()
+    cam = Camera(LENS, FB)
+    one = FocusProcessor(mode="layered", aperture_sectors=1)(buf, cam)
+    # a budget the frame itself fits in, but not the sectors' canvases over the region
+    with memory_limit(1_500_000), pytest.warns(SectorWarning, match="aperture sectors: .*whole lens"):
+        auto = FocusProcessor(mode="layered", bank=one.bank)(buf, cam)
+    torch.testing.assert_close(auto.rgb, one.rgb, rtol=0, atol=0)

@@ -33,12 +33,14 @@ averaged.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 
+from cinelens.budget import BudgetError, check_memory
 from cinelens.errors import OptionError
 from cinelens.focus.aperture_sectors import (
     SECTOR_BYTES_PER_PX,
@@ -61,6 +63,11 @@ from cinelens.focus.window import Window, WorkingGrid
 #: Layer alphas below this are taken for rounding noise (where only transparent samples reach, the FFTs give
 #: exact zeros: :func:`~.convolution.fft_tile`'s light occupancy).
 ALPHA_NOISE = 1e-7
+
+
+class SectorWarning(UserWarning):
+    """The automatic aperture sectors were left out of a frame (their memory is over the budget)."""
+
 
 #: A resolved image: premultiplied rgb (3, H, W), alpha (H, W), and which pixels a sample reaches (H, W).
 Resolved = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
@@ -283,8 +290,6 @@ class _Sectors:
     region's box, each layer's points that reach the region splatted through each sector's bank."""
 
     def __init__(self, region: SectorRegion, bank, z_focus: float, device):
-        from cinelens.budget import check_memory
-
         self.region = region
         y0, y1, x0, x1 = region.box
         h, w = y1 - y0, x1 - x0
@@ -403,7 +408,15 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
     if opts.aperture_sectors == "auto" and layers is None and len(banks) == 1:
         region = _sector_region(plan, height, width)
         if region is not None:
-            sectors_auto = _Sectors(region, banks[0], z_ref, pts.device)
+            try:
+                sectors_auto = _Sectors(region, banks[0], z_ref, pts.device)
+            except BudgetError as err:  # the frame is still made, through the whole lens: said so
+                warnings.warn(
+                    SectorWarning(
+                        f"aperture sectors: {err.detail}; this frame is composited through the whole lens"
+                    ),
+                    stacklevel=2,
+                )
     front = None  # nearer layers' pin-hole coverage on the working grid (rows, cols)
     r_front = 0.0  # their largest CoC radius, px
     for n in range(len(plan.ranges)):  # front to back
