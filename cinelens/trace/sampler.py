@@ -19,11 +19,12 @@ film area it stands for.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
 from cinelens.image.srgb import encode_srgb
+from cinelens.trace.lattice_index import LatticeIndex
 
 
 @dataclass
@@ -55,12 +56,13 @@ class AdaptiveResult:
     margin: int
     stride: int
     counts: list[int]
+    _index: LatticeIndex | None = field(default=None, init=False, repr=False)  # made on first lookup
 
     def lookup(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Index into ``keys`` of the lattice points (x, y); -1 where not traced."""
-        k = y * self.stride + x
-        i = torch.searchsorted(self.keys, k).clamp_max(self.keys.numel() - 1)
-        return torch.where(self.keys[i] == k, i, torch.full_like(i, -1))
+        if self._index is None:
+            self._index = _index_of(self.keys)
+        return self._index.lookup(y * self.stride + x)
 
     def film_xy(self) -> torch.Tensor:
         """Film positions of the samples, px (float32), (N, 2)."""
@@ -98,15 +100,18 @@ class AdaptiveResult:
         return q
 
 
+def _index_of(keys: torch.Tensor) -> LatticeIndex:
+    """The :class:`LatticeIndex` of sorted lattice keys (the lattice up to the last of them)."""
+    return LatticeIndex(keys, int(keys[-1]) + 1 if keys.numel() else 0)
+
+
 def _corner_values(
-    res_keys: torch.Tensor, stride: int, disp: torch.Tensor, x: torch.Tensor, y: torch.Tensor, s: torch.Tensor
+    index: LatticeIndex, stride: int, disp: torch.Tensor, x: torch.Tensor, y: torch.Tensor, s: torch.Tensor
 ) -> torch.Tensor:
-    """Display values of the 4 corners of squares, (L, 4, 3)."""
+    """Display values of the 4 corners of squares (every corner a traced point), (L, 4, 3)."""
     out = []
     for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        k = (y + dy * s) * stride + (x + dx * s)
-        i = torch.searchsorted(res_keys, k).clamp_max(res_keys.numel() - 1)
-        out.append(disp[i])
+        out.append(disp[index.lookup((y + dy * s) * stride + (x + dx * s))])
     return torch.stack(out, 1)
 
 
@@ -165,7 +170,8 @@ def adaptive_sample(
         if sq_x.numel() == 0:
             break
         disp = encode_srgb(values["rgb"].to(torch.float32))
-        cv = _corner_values(keys, stride, disp, sq_x, sq_y, sq_s)
+        index = _index_of(keys)
+        cv = _corner_values(index, stride, disp, sq_x, sq_y, sq_s)
         mean = cv.mean(1, keepdim=True)
         split = ((cv - mean).abs() > thr).flatten(1).any(1)
         leaves_x.append(sq_x[~split])
@@ -176,8 +182,7 @@ def adaptive_sample(
         new_x = torch.cat([px + h, px, px + h, px + ps, px + h])
         new_y = torch.cat([py, py + h, py + h, py + h, py + ps])
         nk = torch.unique(new_y * stride + new_x)
-        i = torch.searchsorted(keys, nk).clamp_max(keys.numel() - 1)
-        nk = nk[keys[i] != nk]
+        nk = nk[index.lookup(nk) < 0]
         counts.append(int(nk.numel()))
         if nk.numel():
             nv = trace(*to_px(nk))
