@@ -57,12 +57,13 @@ def _case(width: int, height: int, focus_mm: float = 290.0, f_number: float = 5.
     return samples_from_image(rgb, depth, camera=cam, device=device), cam
 
 
-def _steady(samples, cam, repeat: int, device) -> tuple[float, float, object]:
-    """(best seconds per frame after a first frame, the first frame's seconds, the processor)."""
+def _steady(samples, cam, repeat: int, device, **options) -> tuple[float, float, object]:
+    """(best seconds per frame after a first frame, the first frame's seconds, the processor), with the
+    default focus options but ``options`` (e.g. ``aperture_sectors=1``)."""
     from cinelens.focus import FocusProcessor
     from cinelens.render.focus_banks import cached_bank_builder
 
-    proc = FocusProcessor(bank_builder=cached_bank_builder)
+    proc = FocusProcessor(bank_builder=cached_bank_builder, **options)
     sync = torch.cuda.synchronize if str(device).startswith("cuda") else (lambda: None)
     t0 = time.perf_counter()
     proc(samples, cam)
@@ -104,6 +105,14 @@ def run(report) -> None:
             f"{_tables(samples, cam)} tables; peak RSS {pk.rss_mb / 1024:.2f} GB "
             f"(+{(pk.rss_mb - pk.base_mb) / 1024:.2f} GB over the input)",
         )
+        if (w, h) in ((1920, 1080), (3840, 2160)):
+            one, _, _ = _steady(samples, cam, 1 if w * h > 4e6 else 2, dev, aperture_sectors=1)
+            report.add(
+                f"focus {w}x{h} paper scene f/5.6 @ 290 mm, one aperture sector",
+                one,
+                "s",
+                note=f"--aperture-sectors 1 (the default, automatic sectors: {best / one:.2f}x this)",
+            )
         if (w, h) == (3840, 2160):
             own = _own_process_peak_gb(w, h, str(dev))
             report.add(
@@ -194,12 +203,14 @@ def _fstops(report, dev, quick: bool) -> None:
     for f in (2.0, 22.0) if quick else F_STOPS:
         samples, cam = _case(w, h, f_number=f, device=dev)
         got[f], first, _ = _steady(samples, cam, 1 if quick else 2, dev)
+        one, _, _ = _steady(samples, cam, 1 if quick else 2, dev, aperture_sectors=1)
         report.add(
             f"focus {w}x{h} paper scene f/{f:g} @ 290 mm, steady state",
             got[f],
             "s",
             target=None if quick else 2.0,
-            note=f"first frame {first:.1f} s (bank built); {_tables(samples, cam)} tables",
+            note=f"first frame {first:.1f} s (bank built); {_tables(samples, cam)} tables; one aperture "
+            f"sector {one:.2f} s",
         )
     slow, fast = max(got.values()), min(got.values())
     report.add(

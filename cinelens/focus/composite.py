@@ -210,15 +210,10 @@ class _Layers:
         lo, hi = self.ranges[n]
         return float(self.radii[lo : min(hi + 2, len(self.radii))].max())
 
-    def point_radii(self, n: int) -> torch.Tensor:
-        """The CoC radius (px, float32) of each of layer ``n``'s points, in :meth:`points`' order: the larger
-        of its two tables'."""
-        k = self.k0
-        if self.order is not None:
-            lo, hi = self.ranges[n]
-            k = k[int(torch.searchsorted(k, lo)) : int(torch.searchsorted(k, hi, right=True))]
-        r = self.radii.to(device=k.device, dtype=torch.float32)
-        k = k.long()
+    def point_radii_all(self) -> torch.Tensor:
+        """The CoC radius (px, float32) of every point, in ``k0``'s order: the larger of its two tables'."""
+        r = self.radii.to(device=self.k0.device, dtype=torch.float32)
+        k = self.k0.long()
         return torch.maximum(r[k], r[(k + 1).clamp_(max=len(r) - 1)])
 
 
@@ -251,25 +246,22 @@ def _plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions)
 def _sector_region(plan: _Layers, height: int, width: int) -> SectorRegion | None:
     """Where the automatic composite goes through lens sectors: the film points where a blurred layer lies
     over a farther blurred one (:mod:`.sector_region`); None where there are none."""
-    if len(plan.ranges) < 2:
+    L = len(plan.ranges)
+    if L < 2:
         return None
-    grid = plan.grid
-    covs, rads = [], []
-    for n in range(len(plan.ranges)):
-        layer = plan.points(n)
-        m = len(layer)
-        if m == 0:
-            continue
-        x, y, _ = layer.positions(layer.span, 0, m)
-        area = layer.span(layer.weight, 0, m).to(torch.float32)
-        if layer.alpha is not None:
-            area = area * layer.span(layer.alpha, 0, m)
-        c, r = layer_cells(x, y, area, plan.point_radii(n), grid.rows, grid.cols, grid.pad)
-        covs.append(c)
-        rads.append(r)
-    if len(covs) < 2:
-        return None
-    return region_of(overlap_cells(covs, rads), height, width, grid.pad)
+    grid, pts = plan.grid, plan.pts
+    # Each point's layer and CoC radius, in the points' own order (so their fields are read as they are).
+    starts = torch.tensor([lo for lo, _ in plan.ranges], dtype=plan.k0.dtype, device=plan.k0.device)
+    lay = torch.bucketize(plan.k0, starts, right=True).sub_(1).to(torch.int32)
+    radius = plan.point_radii_all()
+    if plan.order is not None:
+        lay = torch.empty_like(lay).index_copy_(0, plan.order.long(), lay)
+        radius = torch.empty_like(radius).index_copy_(0, plan.order.long(), radius)
+    area = pts.weight.to(torch.float32)
+    if pts.alpha is not None:
+        area = area * pts.alpha
+    cov, rad = layer_cells(pts.x, pts.y, area, radius, grid.rows, grid.cols, grid.pad, lay, L)
+    return region_of(overlap_cells(list(cov), list(rad)), height, width, grid.pad)
 
 
 @dataclass(frozen=True)

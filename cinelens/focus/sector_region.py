@@ -138,20 +138,24 @@ def _silhouette(cov: torch.Tensor) -> torch.Tensor:
     return (hi > _EDGE) & (lo < 1.0 - _EDGE)
 
 
-def layer_cells(x, y, area, radius, rows: int, cols: int, pad: int):
-    """One layer's coverage per cell (its points' film areas, px², over the cell's, clamped to 1) and its
-    points' largest CoC radius per cell (px; 0 where none): two (Rc, Cc) tensors on a working grid of
-    ``rows x cols`` px and margin ``pad``. Inputs (N,): frame positions, areas and CoC radii."""
+def layer_cells(x, y, area, radius, rows: int, cols: int, pad: int, layer=None, n_layers: int = 1):
+    """Each layer's coverage per cell (its points' film areas, px², over the cell's, clamped to 1) and its
+    points' largest CoC radius per cell (px; 0 where none): two (L, Rc, Cc) tensors on a working grid of
+    ``rows x cols`` px and margin ``pad``. Inputs (N,): frame positions, areas, CoC radii and (None: all
+    0) layer indices ``0 .. n_layers - 1``."""
     Rc, Cc = -(-rows // CELL_PX), -(-cols // CELL_PX)
-    cy = ((y + pad) / CELL_PX).floor().long().clamp_(0, Rc - 1)
-    cx = ((x + pad) / CELL_PX).floor().long().clamp_(0, Cc - 1)
-    flat = cy * Cc + cx
-    cov = torch.zeros(Rc * Cc, dtype=torch.float32, device=x.device)
+    cy = ((y + pad) / CELL_PX).floor_().clamp_(0, Rc - 1).long()
+    cx = ((x + pad) / CELL_PX).floor_().clamp_(0, Cc - 1).long()
+    flat = cy.mul_(Cc).add_(cx)
+    if layer is not None:
+        flat.add_(layer.long() * (Rc * Cc))
+    n = int(n_layers) * Rc * Cc
+    cov = torch.zeros(n, dtype=torch.float32, device=x.device)
     cov.index_add_(0, flat, area.to(torch.float32))
-    rad = torch.zeros(Rc * Cc, dtype=torch.float32, device=x.device)
+    rad = torch.zeros(n, dtype=torch.float32, device=x.device)
     rad.scatter_reduce_(0, flat, radius.to(torch.float32), reduce="amax", include_self=True)
     cov = (cov / float(CELL_PX * CELL_PX)).clamp_(max=1.0)
-    return cov.view(Rc, Cc), rad.view(Rc, Cc)
+    return cov.view(n_layers, Rc, Cc), rad.view(n_layers, Rc, Cc)
 
 
 def overlap_cells(cov: list, rad: list, blur_px: float = BLUR_PX) -> torch.Tensor:
@@ -203,19 +207,27 @@ def region_of(cells: torch.Tensor, height: int, width: int, pad: int) -> SectorR
     if not bool(cells.any()):
         return None
     grown = dilate(cells, 1)  # the feather's cell
-    px = grown.repeat_interleave(CELL_PX, 0).repeat_interleave(CELL_PX, 1)
-    frame = px[pad : pad + height, pad : pad + width].to(torch.float32)
-    if frame.shape != (height, width):  # (the cells' grid rounds the working grid up)
-        frame = F.pad(frame, (0, width - frame.shape[1], 0, height - frame.shape[0]))
-    # 1 over the region itself, falling to 0 across the feather's cell
-    weight = F.avg_pool2d(
-        frame[None, None], 2 * CELL_PX + 1, stride=1, padding=CELL_PX, count_include_pad=False
-    )[0, 0]
-    weight = ((weight - 0.5) * 2.0).clamp_(0.0, 1.0)
-    rows = weight.amax(dim=1) > 0
-    cols = weight.amax(dim=0) > 0
-    if not bool(rows.any()):
+    rows, cols = grown.any(dim=1).nonzero(), grown.any(dim=0).nonzero()
+    # the frame px of the grown cells' box and two cells around it (all the feather's average reads)
+    m = 2 * CELL_PX
+    y0 = max(int(rows[0]) * CELL_PX - pad - m, 0)
+    y1 = min((int(rows[-1]) + 1) * CELL_PX - pad + m, height)
+    x0 = max(int(cols[0]) * CELL_PX - pad - m, 0)
+    x1 = min((int(cols[-1]) + 1) * CELL_PX - pad + m, width)
+    if y0 >= y1 or x0 >= x1:
         return None
-    ys, xs = rows.nonzero().squeeze(1), cols.nonzero().squeeze(1)
-    y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
-    return SectorRegion(grown, weight[y0:y1, x0:x1].contiguous(), (y0, y1, x0, x1), pad)
+    gy = torch.arange(y0, y1, device=cells.device).add_(pad).div_(CELL_PX, rounding_mode="floor")
+    gx = torch.arange(x0, x1, device=cells.device).add_(pad).div_(CELL_PX, rounding_mode="floor")
+    inside_y, inside_x = gy < grown.shape[0], gx < grown.shape[1]  # (the cells round the grid up)
+    part = grown[gy.clamp(max=grown.shape[0] - 1)][:, gx.clamp(max=grown.shape[1] - 1)]
+    part = (part & inside_y[:, None] & inside_x[None, :]).to(torch.float32)
+    # 1 over the region itself, falling to 0 across the feather's cell
+    k = 2 * CELL_PX + 1
+    weight = F.avg_pool2d(part[None, None], k, stride=1, padding=CELL_PX, count_include_pad=False)
+    weight = ((weight[0, 0] - 0.5) * 2.0).clamp_(0.0, 1.0)
+    r, c = (weight.amax(dim=1) > 0).nonzero(), (weight.amax(dim=0) > 0).nonzero()
+    if not len(r):
+        return None
+    by0, by1, bx0, bx1 = int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1
+    box = (y0 + by0, y0 + by1, x0 + bx0, x0 + bx1)
+    return SectorRegion(grown, weight[by0:by1, bx0:bx1].contiguous(), box, pad)
