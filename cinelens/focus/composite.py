@@ -349,9 +349,10 @@ class _Sectors:
         ]
         sec = splat(own, self.bank, sy1 - sy0, sx1 - sx0, options, more=more)  # (5, n C, h, w)
         parts = unstack(sec, AUTO_SECTORS)
-        acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += torch.stack(parts).mean(
-            dim=0
-        )
+        B, nC, h, w = sec.shape
+        mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
+        acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += mean
+        del mean
         inside = self.region.reach_of(sy0, sy1, sx0, sx1)
         if inside is None:
             return
@@ -367,8 +368,12 @@ class _Sectors:
         rgb, alpha, reached = image
         y0, y1, x0, x1 = self.region.box
         w = self.region.weight
-        mean_rgb = torch.stack([c.rgb for c in self.canvases]).mean(dim=0)
-        mean_a = torch.stack([c.alpha for c in self.canvases]).mean(dim=0).clamp_(0.0, 1.0)
+        mean_rgb, mean_a = self.canvases[0].rgb, self.canvases[0].alpha  # (summed in place: a canvas each)
+        for c in self.canvases[1:]:
+            mean_rgb += c.rgb
+            mean_a += c.alpha
+        mean_rgb /= len(self.canvases)
+        mean_a = mean_a.div_(len(self.canvases)).clamp_(0.0, 1.0)
         part = rgb[:, y0:y1, x0:x1]
         part.add_(w * (mean_rgb - part))
         part_a = alpha[y0:y1, x0:x1]
