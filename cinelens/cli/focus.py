@@ -135,7 +135,7 @@ def focus(
         help="Layered mode: composite once per equal sector of the lens and average, so occlusion follows "
         "where a ray crosses the lens (a blurred surface over another blurred one). auto (default): 8 "
         "sectors only where that happens, the whole lens at once elsewhere; N (1-64) forces N everywhere "
-        "(8: about 5x the cost).",
+        "(8: about 2-3x the cost).",
     ),
     subpixel: int = typer.Option(
         1, "--subpixel", help="Evaluate eq. (20) on NxN squares per pixel (paper: 2)."

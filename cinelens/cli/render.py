@@ -86,7 +86,7 @@ def render(
         metavar="[auto|N]",
         help="Layered compositing once per equal sector of the lens, averaged: occlusion follows where a "
         "ray crosses the lens (a blurred surface over another blurred one). auto (default): 8 sectors only "
-        "where that happens; N (1-64) forces N everywhere (8: about 5x the focus time).",
+        "where that happens; N (1-64) forces N everywhere (8: about 2-3x the focus time).",
         show_default=False,
     ),
     max_memory: str | None = max_memory_option(),
