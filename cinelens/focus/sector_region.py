@@ -16,7 +16,7 @@ coverage (its samples' film areas summed per cell) and its largest CoC per cell 
 the silhouettes are the cells whose 3 x 3 neighbourhood is partly covered (inside the samples' extent,
 not where they end), the bands and reaches are square dilations (at least the discs they stand for).
 Both layers count as blurred where their CoC radius exceeds :data:`BLUR_PX` (chosen from measurements:
-docs/focus.md, "Occlusion per lens sector"). The composite through :data:`AUTO_SECTORS` lens sectors is
+docs/focus.md, "Automatic sectors"). The composite through :data:`AUTO_SECTORS` lens sectors is
 then made only for the points whose light reaches the region (:class:`SectorRegion`), and blended into
 the one-sector composite over a feather of one cell; elsewhere the two are the same image.
 """
@@ -35,7 +35,8 @@ from cinelens.focus.points import Points
 CELL_PX = 4
 #: A layer counts as blurred where its CoC radius exceeds this, px.
 BLUR_PX = 1.0
-#: Lens sectors of the automatic composite (8: within 0.1 dB of 16 on docs/validation.md's deep scenes).
+#: Lens sectors of the automatic composite (8: 0.1 dB below 16 on the spheres at 350 mm, docs/validation.md;
+#: 4: 1.3 dB below).
 AUTO_SECTORS = 8
 #: A cell is part of a silhouette where its neighbourhood's coverage spans more than this (of a cell).
 _EDGE = 0.02
