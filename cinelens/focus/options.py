@@ -65,7 +65,8 @@ class FocusOptions:
     aperture_sectors : int or "auto"
         ``mode="layered"``: make the composite once per equal sector of the lens and average them
         (:mod:`cinelens.focus.aperture_sectors`), so that occlusion follows where a ray crosses the lens;
-        1 composites the whole lens at once; ``n`` costs about ``n`` composites. ``"auto"`` (default):
+        1 composites the whole lens at once; ``n`` sectors are splatted together (8: about 2-3x the cost
+        of one). ``"auto"`` (default):
         8 sectors only where a blurred layer lies over another blurred one
         (:mod:`cinelens.focus.sector_region`), the whole lens at once elsewhere (and with a deep output).
     hole_fill : bool
