@@ -167,23 +167,31 @@ def _wide_open(report, quick: bool) -> None:
     _image_figures(report, "paper scene 1920x1080 f/2 @ 290 mm (CoC radius up to ~100 px)", samples, cam)
 
 
-def _highlights_frame(width: int):
-    """Frame 1 of highlights.usda at ``width`` px wide: (frame, its traced samples, focus options) as the
-    renderer makes them (its overscan, the shot's film, PSF model and wavelength)."""
-    from cinelens.focus import FocusOptions
+def traced_shot_frame(name: str, time_code: float, width: int):
+    """A frame of ``shots/<name>.usda`` at ``width`` px wide: (frame, its traced samples, the focus
+    options as keywords) as the renderer makes them (its overscan, the shot's film, PSF model and
+    wavelength, its layers)."""
     from cinelens.render import load_shot
     from cinelens.render.frame import overscan_px
     from cinelens.trace import Tracer, resize_frame
 
-    shot = load_shot(Path(__file__).resolve().parent.parent / "shots" / "highlights.usda")
-    frame = shot.frame(1.0)
+    shot = load_shot(Path(__file__).resolve().parent.parent / "shots" / f"{name}.usda")
+    frame = shot.frame(float(time_code))
     fb = frame.camera.filmback
     frame = resize_frame(frame, width, max(1, round(width * fb.height_px / fb.width_px)))
     s = frame.settings
-    opts = FocusOptions(film=s.film, psf=s.psf_model, psf_options={"wavelength_nm": float(s.wavelength_nm)})
+    opts = dict(film=s.film, psf=s.psf_model, psf_options={"wavelength_nm": float(s.wavelength_nm)})
     n_layers = {"layers": int(s.layers)} if s.layers else {}
     traced = Tracer(frame, overscan_px=overscan_px(frame, s.film, "cpu"), film=s.film, **n_layers).run()
     return frame, traced.samples, opts
+
+
+def _highlights_frame(width: int):
+    """Frame 1 of highlights.usda at ``width`` px wide: (frame, its traced samples, focus options)."""
+    from cinelens.focus import FocusOptions
+
+    frame, samples, opts = traced_shot_frame("highlights", 1.0, width)
+    return frame, samples, FocusOptions(**opts)
 
 
 def _highlights(report, quick: bool) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from bench.bench_accuracy import traced_shot_frame
 from bench.bench_production import _case
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -120,21 +121,6 @@ def _compare(report, name: str, samples, cam, options: dict, overlaps: bool) -> 
     )
 
 
-def _shot_frame(name: str, time_code: float, width: int):
-    from cinelens.render import load_shot
-    from cinelens.render.frame import overscan_px
-    from cinelens.trace import Tracer, resize_frame
-
-    frame = load_shot(ROOT / "shots" / f"{name}.usda").frame(time_code)
-    fb = frame.camera.filmback
-    frame = resize_frame(frame, width, max(1, round(width * fb.height_px / fb.width_px)))
-    s = frame.settings
-    opts = dict(film=s.film, psf=s.psf_model, psf_options={"wavelength_nm": float(s.wavelength_nm)})
-    layers = {"layers": int(s.layers)} if s.layers else {}
-    traced = Tracer(frame, overscan_px=overscan_px(frame, s.film, "cpu"), film=s.film, **layers).run()
-    return traced.samples, frame.camera, opts
-
-
 def _validation(report) -> None:
     path = ROOT / "docs" / "validation" / "results_deep.json"
     if not path.is_file():
@@ -181,6 +167,7 @@ def run(report) -> None:
         ("focus_pull", 24.0, True),
         ("motion", 24.0, True),
     ):
-        samples, cam, opts = _shot_frame(shot, t, width)
+        frame, samples, opts = traced_shot_frame(shot, t, width)
+        cam = frame.camera
         _compare(report, f"{shot}.usda frame {t:g} at {width} px", samples, cam, opts, overlaps)
     _validation(report)

@@ -88,10 +88,11 @@ def _best(proc, samples, cam, repeat: int = 2) -> float:
 
 
 def _motion(report, width: int) -> None:
-    from bench.bench_sectors import _shot_frame
+    from bench.bench_accuracy import traced_shot_frame
     from cinelens.focus import FocusOptions, FocusProcessor
 
-    samples, cam, opts = _shot_frame("motion", 24.0, width)
+    frame, samples, opts = traced_shot_frame("motion", 24.0, width)
+    cam = frame.camera
     moving = _best(FocusProcessor(FocusOptions(**opts)), samples, cam)
     still = _best(FocusProcessor(FocusOptions(motion_blur=False, **opts)), samples, cam)
     report.add(
