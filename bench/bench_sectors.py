@@ -21,6 +21,7 @@ import torch
 
 from bench.bench_accuracy import traced_shot_frame
 from bench.bench_production import _case
+from tests._lens_util import depth_for_coc_radius
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,14 +34,6 @@ def _edge_scene(n: int, r_near: float, r_far: float):
     fb = Filmback(12.0, 12.0, n, n)
     lens = Lens(50.0, 2.0, 1000.0)
 
-    def depth_for(r: float, front: bool) -> float:
-        lo, hi = (60.0, lens.focus_distance_mm) if front else (lens.focus_distance_mm, 1e7)
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            bigger = float(lens.coc_radius_px(mid, fb, "fixed-fov")) > r
-            lo, hi = ((mid, hi) if bigger else (lo, mid)) if front else ((lo, mid) if bigger else (mid, hi))
-        return 0.5 * (lo + hi)
-
     m = 16
     ys, xs = torch.meshgrid(torch.arange(-m, n + m) + 0.5, torch.arange(-m, n + m) + 0.5, indexing="ij")
     xy = torch.stack([xs.flatten(), ys.flatten()], 1).float()
@@ -50,7 +43,7 @@ def _edge_scene(n: int, r_near: float, r_far: float):
     k = int(near.sum())
     film = torch.cat([xy, xy[near]])
     rgb = torch.cat([torch.where(near[:, None], torch.tensor([0.9, 0.1, 0.1]), far_rgb), far_rgb[near]])
-    zf, zb = depth_for(r_near, True), depth_for(r_far, False)
+    zf, zb = depth_for_coc_radius(lens, fb, r_near, True), depth_for_coc_radius(lens, fb, r_far, False)
     depth = torch.cat([torch.where(near, zf, zb), torch.full((k,), zb)])
     layer = torch.cat([torch.zeros(len(xy), dtype=torch.int32), torch.ones(k, dtype=torch.int32)])
     sid = torch.cat([near.int(), torch.zeros(k, dtype=torch.int32)])

@@ -13,6 +13,7 @@ from cinelens.errors import OptionError
 from cinelens.focus import FocusProcessor, build_psf_bank
 from cinelens.focus.aperture_sectors import sector_banks, sector_shares
 from cinelens.samples import SampleBuffer
+from tests._lens_util import depth_for_coc_radius
 
 LENS = Lens(50.0, 2.0, 1000.0)
 FB = Filmback(9.0, 9.0, 48, 48)
@@ -84,16 +85,10 @@ def _plane_behind_edge(n: int, r_near: float, r_far: float):
     px (:data:`LENS` on :data:`FB`), the plane's samples behind the edge as hidden samples."""
     buf = _edge_over_stripes(n)
 
-    def depth_for(r: float, front: bool) -> float:  # the depth of CoC radius r px in front of / behind focus
-        lo, hi = (60.0, LENS.focus_distance_mm) if front else (LENS.focus_distance_mm, 1e7)
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            bigger = float(LENS.coc_radius_px(mid, FB, "fixed-fov")) > r
-            lo, hi = ((mid, hi) if bigger else (lo, mid)) if front else ((lo, mid) if bigger else (mid, hi))
-        return 0.5 * (lo + hi)
-
     near = buf.surface_id == 1
-    depth = torch.where(near, depth_for(r_near, True), depth_for(r_far, False))
+    depth = torch.where(
+        near, depth_for_coc_radius(LENS, FB, r_near, True), depth_for_coc_radius(LENS, FB, r_far, False)
+    )
     return SampleBuffer(buf.film_xy, buf.rgb, depth, buf.surface_id, n, n, layer=buf.layer, overscan_px=8)
 
 
