@@ -55,7 +55,14 @@ from cinelens.focus.layers import behind_nearer_layers, layer_ranges, layer_rows
 from cinelens.focus.options import FocusOptions
 from cinelens.focus.pinhole import pinhole
 from cinelens.focus.points import Points
-from cinelens.focus.sector_region import AUTO_SECTORS, SectorRegion, layer_cells, overlap_cells, region_of
+from cinelens.focus.sector_region import (
+    AUTO_SECTORS,
+    BLUR_PX,
+    SectorRegion,
+    layer_cells,
+    overlap_cells,
+    region_of,
+)
 from cinelens.focus.splat import FifthChannel, SplatOptions, splat
 from cinelens.focus.tables import phase_tables
 from cinelens.focus.window import Window, WorkingGrid
@@ -247,7 +254,7 @@ def _sector_region(plan: _Layers, height: int, width: int) -> SectorRegion | Non
     """Where the automatic composite goes through lens sectors: the film points where a blurred layer lies
     over a farther blurred one (:mod:`.sector_region`); None where there are none."""
     L = len(plan.ranges)
-    if L < 2:
+    if L < 2 or float(plan.radii.max()) <= BLUR_PX:  # (one layer, or no table blurred: nothing to find)
         return None
     grid, pts = plan.grid, plan.pts
     # Each point's layer and CoC radius, in the points' own order (so their fields are read as they are).
