@@ -22,9 +22,10 @@ the layer whatever the sum of its unequal CoCs, falling across its silhouette ov
 All of this works on the frame grown by the largest blur radius, so the overscan margin counts, each layer
 on its own window of it (:mod:`.window`).
 
-``"sectors"`` is ``"layered"`` through each of a lens's sector banks
-(:func:`cinelens.focus.aperture_sectors.sector_banks`), averaged: occlusion follows where a ray crosses the
-lens.
+``"sectors"`` is ``"layered"`` through each of a lens's sector banks (stacked as the channels of one:
+:func:`cinelens.focus.aperture_sectors.stacked_sectors`), averaged: occlusion follows where a ray crosses
+the lens. ``"layered"`` with ``aperture_sectors="auto"`` adds the sectors only where a blurred layer lies
+over another blurred one (:class:`_Sectors`, :mod:`.sector_region`).
 
 :func:`average_squares` is the paper's sub-pixel evaluation: eq. (20) on ``s x s`` squares per pixel,
 averaged.
@@ -139,11 +140,11 @@ def paper(pts: Points, banks: list, height: int, width: int, opts: FocusOptions,
 
 
 def sectors(pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
-    """:func:`layered` through each of ``banks`` (the sector banks of
-    :func:`cinelens.focus.aperture_sectors.sector_banks`: the same depths, tables split by where their
+    """:func:`layered` through ``banks[0]``, the lens's sector banks stacked as channels
+    (:func:`cinelens.focus.aperture_sectors.stacked_sectors`: the same depths, tables split by where their
     light crosses the lens): one image per sector, which :func:`resolve` averages. The layers, their
-    windows, fills, continuations and complements depend on the depths only and are made once; each sector
-    accumulates and composites its own."""
+    windows, fills, continuations and complements depend on the depths only and are made once; each layer
+    is splatted once for every sector, and each sector composites its own."""
     if layers is not None:
         raise OptionError("--deep-out", "a deep output", "one aperture sector (its layers are per sector)")
     return layered(pts, banks, height, width, opts, z_ref)
@@ -306,7 +307,7 @@ class _Sectors:
     ):
         """Layer ``layer`` (frame px, a view) with its continuation's and complement's points ``extra``
         (window px) through the whole lens, resolved on the part of the frame the window reaches (as
-        :func:`_layer_image`), and through each sector where their light (at most ``light_px`` from a
+        :func:`_resolve_layer`), and through each sector where their light (at most ``light_px`` from a
         point's pixel: its tables' reach) reaches the region, composited under each sector's canvas.
 
         The points whose light reaches the region are splatted once through the stacked sector bank (on
@@ -389,31 +390,29 @@ class _Sectors:
 
 
 def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
-    """The layered composite through each of ``banks`` (one, or several of the same depths and radii), a
-    list of ``(rgb, alpha, reached)``, one per bank, or one per lens sector where the options ask for
-    ``n > 1`` sectors (``banks`` is then one bank holding the sectors' tables as channels:
-    :func:`~cinelens.focus.aperture_sectors.stacked_sectors`; each layer is splatted once for all of
-    them). The layers and the points each is splatted with (its own, its continuation's and
+    """The layered composite through ``banks[0]``, a list of ``(rgb, alpha, reached)``: one, or one per
+    lens sector where the options ask for ``n > 1`` sectors (the bank then holds the sectors' tables as
+    channels: :func:`~cinelens.focus.aperture_sectors.stacked_sectors`; each layer is splatted once for all
+    of them). The layers and the points each is splatted with (its own, its continuation's and
     complement's) depend on the depths only and are made once.
 
     With a list ``layers`` (one bank), each layer's own image is appended to it, front to back:
     ``(rgba (4, H, W) float32, premultiplied by its alpha a, depth (H, W) mm)``, the depth the layer's
     pin-hole mean ``sum w a z / sum w a`` pushed and pulled out to every pixel (:func:`push_pull`), so that
     ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
-    stacked = opts.sector_count  # > 1: banks[0] holds that many sectors as channels
-    canvases = [
-        Canvas.empty(height, width, pts.device) for _ in range(stacked if stacked > 1 else len(banks))
-    ]
-    plan = _plan_layers(pts, banks[0], height, width, opts)
+    bank = banks[0]
+    stacked = opts.sector_count  # > 1: the bank holds that many sectors as channels
+    canvases = [Canvas.empty(height, width, pts.device) for _ in range(stacked)]
+    plan = _plan_layers(pts, bank, height, width, opts)
     if plan is None:
         return [c.resolved() for c in canvases]
-    tables = [phase_tables(b, float(opts.psf_floor)) for b in banks]  # (made as layers use them)
+    tables = phase_tables(bank, float(opts.psf_floor))  # (made as layers use them)
     sectors_auto = None  # the lens sectors where a blurred layer lies over a blurred one
-    if opts.aperture_sectors == "auto" and layers is None and len(banks) == 1:
+    if opts.aperture_sectors == "auto" and layers is None:
         region = _sector_region(plan, height, width)
         if region is not None:
             try:
-                sectors_auto = _Sectors(region, banks[0], z_ref, pts.device)
+                sectors_auto = _Sectors(region, bank, z_ref, pts.device)
             except BudgetError as err:  # the frame is still made, through the whole lens: said so
                 warnings.warn(
                     SectorWarning(
@@ -432,7 +431,7 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
         reach = int(math.ceil(r_front + r_layer)) + 1
         spread = 2 * int(math.ceil(r_layer)) + 1  # (the empty film reaches as far as the layer's own light
         # does, and then its blur again)
-        r_light = max(int(t.shape[-1]) // 2 for tb in tables for t in tb[lo : min(hi + 2, len(tb))])
+        r_light = max(int(t.shape[-1]) // 2 for t in tables[lo : min(hi + 2, len(tables))])
         win = Window.around(layer, plan.grid, reach + spread + 2, r_light)
         if win is None:
             continue
@@ -448,20 +447,14 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
         more = [q.view(shift=win.window_to_reach()) for q in extra]
         oh, ow = win.reach_shape
         if sectors_auto is not None:
-            colour, a = sectors_auto.layer_image(
-                layer, extra, banks[0], win, r_light, splat_options(opts, z_ref)
-            )
+            colour, a = sectors_auto.layer_image(layer, extra, bank, win, r_light, splat_options(opts, z_ref))
             over(canvases[0], win, colour, a)
-        elif stacked > 1:  # one splat for every sector: the impulses and their transforms made once
-            acc = splat(own_pts, banks[0], oh, ow, splat_options(opts, z_ref), more=more)
+        else:  # one splat for every sector (or the whole lens): the impulses and their transforms made once
+            acc = splat(own_pts, bank, oh, ow, splat_options(opts, z_ref), more=more)
             for part, canvas in zip(unstack(acc, stacked), canvases, strict=True):
                 colour, a = _resolve_layer(part)
                 over(canvas, win, colour, a)
             del acc, part
-        else:
-            for b, canvas in zip(banks, canvases, strict=True):
-                colour, a = _layer_image(own_pts, more, b, oh, ow, splat_options(opts, z_ref))
-                over(canvas, win, colour, a)
         del extra, more
         if layers is not None:  # the layer's own image (a deep output), only when asked
             rgba = torch.zeros(4, height, width, dtype=torch.float32, device=pts.device)
@@ -500,12 +493,6 @@ def _layer_film(plan: _Layers, n: int, layer: Points, win: Window, front, reach,
         z = grid.frame_part(push_pull(whole[4:5], whole[3]))[0]
         del whole
     return own, parts, z
-
-
-def _layer_image(own: Points, more: list, bank, height: int, width: int, options: SplatOptions):
-    """One layer's points (its own, a view, and its continued and complementing ones) resolved: its
-    straight colour (3, H, W) and its alpha (H, W)."""
-    return _resolve_layer(splat(own, bank, height, width, options, more=more))
 
 
 def _resolve_layer(acc: torch.Tensor):
