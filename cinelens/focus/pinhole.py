@@ -12,6 +12,7 @@ import torch
 
 from cinelens.focus.execution import policy_for
 from cinelens.focus.footprints import add_shifted, box_folds, footprint_pieces, phase_count, sample_ranges
+from cinelens.focus.gather import take_columns
 from cinelens.focus.options import DEFAULT_OFFSETS
 from cinelens.focus.points import Points
 from cinelens.focus.tables import infocus_taps
@@ -78,7 +79,7 @@ def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int,
     cell = ph < G * G
     c = torch.nonzero(cell).squeeze(1) if not bool(cell.all()) else None
     ci, cj, cp = (i, j, ph) if c is None else (i[c], j[c], ph[c])
-    cv = vals if c is None else vals.index_select(1, c)
+    cv = vals if c is None else take_columns(vals, c)
     out.index_add_(1, ci * Wp + cj, cv)
     if cells:
         cy, cx = torch.div(cp, G, rounding_mode="floor"), torch.remainder(cp, G)
@@ -101,7 +102,7 @@ def _add_box_phases(out: torch.Tensor, c4, i, j, ph, vals, Hp: int, Wp: int, G: 
             bi, bj, bv = i, j, vals
         else:
             sel = torch.nonzero(ph == p).squeeze(1)
-            bi, bj, bv = i[sel], j[sel], vals.index_select(1, sel)
+            bi, bj, bv = i[sel], j[sel], take_columns(vals, sel)
         lin = bi * Wp + bj
         shares = len(taps[p]) + (len(folds[p]) if cells else 0)
         if shares * Hp * Wp < 2 * int(held[p]) * (shares - 1):
@@ -116,8 +117,12 @@ def _add_box_phases(out: torch.Tensor, c4, i, j, ph, vals, Hp: int, Wp: int, G: 
                     cy, cx = divmod(cp, G)
                     add_shifted(c4v[:, cy, :, cx], plane.view(5, Hp, Wp)[3], [(sy, sx, share)])
             continue
+        scaled = {}  # (index_add_'s alpha is ~10x slower over a 2-D tensor's columns: scaled once per share)
         for dy, dx, share in taps[p]:
-            out.index_add_(1, lin + (dy * Wp + dx), bv, alpha=share)
+            if share not in scaled:
+                scaled[share] = bv * share
+            out.index_add_(1, lin + (dy * Wp + dx), scaled[share])
+        del scaled
         if cells:
             lin = bi * (G * G * Wp) + bj * G
             for cp, sy, sx, share in folds[p]:
