@@ -208,29 +208,36 @@ def test_sub_pixel_footprints_stream_within_the_budget(tmp_path, monkeypatch):
     """The issue's case: a 24 x 16 EXR whose Z is read as motion (~1000 px paths) at --subpixel 8, whose
     magnified footprints split into ~100 cells each. It peaked at 2.4 GB under a 512 MiB budget: the
     footprints' pieces were made a million samples at a time and a table's impulses were all held. Now
-    no pass makes more pieces than its chunk has samples (plus one sample's), and a table holds at most
-    what :func:`~cinelens.focus.impulses.held_impulse_limit` allows (its process peaks at 0.6-0.9 GB,
-    the interpreter and libraries ~0.35 GB of it; counted here, not read from the heap, whose arenas vary)."""
+    no pass makes more pieces than its chunk has samples (plus one sample's), and a table's impulses are
+    scattered chunk by chunk as they are made, once (its process peaks at 0.6-0.9 GB, the interpreter
+    and libraries ~0.35 GB of it; counted here, not read from the heap, whose arenas vary)."""
     from cinelens.focus import footprints, impulses, pinhole, splat
     from cinelens.focus.execution import CPU_POLICY
 
-    made, held = [0], [0]
-    real_cells, real_held = footprints.footprint_cells, impulses._held
+    made, largest, passes = [0], [0], []
+    real_cells, real_image = footprints.footprint_cells, impulses.impulse_image
 
     def counting_cells(*a, **k):
         out = real_cells(*a, **k)
         made[0] = max(made[0], int(out[0].numel()))
         return out
 
-    def counting_held(make_chunks, P_all, limit):
-        hold, pieces = real_held(make_chunks, P_all, limit)
-        if pieces is not None:
-            held[0] = max(held[0], sum(int(p[0].numel()) for p in pieces))
-        return hold, pieces
+    def counting_image(make_chunks, *a, **k):
+        calls = [0]
+
+        def chunks(**kw):
+            calls[0] += 1
+            for c in make_chunks(**kw):
+                largest[0] = max(largest[0], int(c[0].numel()))
+                yield c
+
+        out = real_image(chunks, *a, **k)
+        passes.append(calls[0])
+        return out
 
     for module in (footprints, splat):
         monkeypatch.setattr(module, "footprint_cells", counting_cells)
-    monkeypatch.setattr(impulses, "_held", counting_held)
+    monkeypatch.setattr(splat, "impulse_image", counting_image)
     assert pinhole.footprint_pieces.__module__ == footprints.__name__  # (it calls footprint_cells there)
     rng = np.random.default_rng(0)
     rgb = rng.random((H, W, 3)).astype(np.float32)
@@ -243,7 +250,8 @@ def test_sub_pixel_footprints_stream_within_the_budget(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     step = CPU_POLICY.chunk_samples
     assert 0 < made[0] <= footprints.PIECES_PER_SAMPLE * step + 10_000  # (one sample's pieces over)
-    assert held[0] <= impulses.held_impulse_limit() + step
+    assert passes and set(passes) == {1}  # each table's impulses made once, never held
+    assert 0 < largest[0] <= 9 * (footprints.PIECES_PER_SAMPLE * step + 10_000)  # a chunk's at a time
 
 
 def test_an_allocation_that_fails_anyway_is_the_budget_line_not_a_crash_log(tmp_path, monkeypatch):

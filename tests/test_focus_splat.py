@@ -10,6 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cinelens.focus import splat as splat_module
 from cinelens.focus.convolution import clusters, tile_grid
 from cinelens.focus.execution import CPU_POLICY
 from tests._splat_util import points_of, splat_arrays
@@ -420,16 +421,24 @@ def test_fast_matches_reference_when_box_and_cell_phases_mix(method):
 
 @pytest.mark.parametrize("method", ["direct", "fft"])
 @pytest.mark.parametrize("mix", ["boxes", "boxes+cells"])
-def test_fast_matches_reference_on_off_lattice_boxes(method, mix):
+@pytest.mark.parametrize("fold", ["cost", "none", "planes", "impulses"])
+def test_fast_matches_reference_on_off_lattice_boxes(method, mix, fold, monkeypatch):
     """Motion paths' points and magnified pixels: 2-cell boxes and boxes of at most a cell anywhere on the
-    film (the fast path's four bilinear impulses each, folded into cells where cell pieces share the
-    table), beside quadrant footprints narrower than a cell and a few wider boxes (the general split)."""
+    film (the fast path's four bilinear impulses each, or the nine cell impulses of a 2-cell box), beside
+    boxes on the lattice (box phases), quadrant footprints narrower than a cell and a few wider boxes (the
+    general split); each way of folding box phases into cell phases (as the cost model picks, and each
+    forced)."""
+    from cinelens.focus.execution import ExecutionPolicy
+
+    if fold != "cost":
+        monkeypatch.setattr(ExecutionPolicy, "fold_choice", lambda self, *a: fold)
     g = torch.Generator().manual_seed(11)
     h, w = 26, 31
     n = 700
     x = torch.rand(n, generator=g, dtype=torch.float64) * (w + 8) - 4
     y = torch.rand(n, generator=g, dtype=torch.float64) * (h + 8) - 4
     x[:50] = torch.round(x[:50] * 2) / 2  # some on the lattice in x only (a zero bilinear share)
+    y[:25] = torch.round(y[:25] * 2) / 2  # and some on it in both (a box phase's one impulse)
     side = torch.tensor([0.25, 0.5, 0.1, 0.07], dtype=torch.float64)[torch.randint(0, 4, (n,), generator=g)]
     fp = side[:, None].expand(n, 4).clone()  # centred boxes of 2, 1 and less than a cell (G = 2)
     if mix == "boxes+cells":
@@ -652,18 +661,30 @@ def test_piece_chunks_cover_the_samples_in_order_within_both_limits():
 
 
 @pytest.mark.parametrize("method", ["direct", "fft"])
-def test_footprints_split_a_few_pieces_at_a_time_and_impulses_made_again_give_the_same_image(
-    method, monkeypatch
-):
-    """Large footprints (a sub-pixel raster's) are split a bounded number of pieces at a time, and a table
-    whose impulses are over the held limit makes them again instead of holding them: the same
-    accumulation, bit for bit, and the reference's."""
+def test_footprints_split_a_few_pieces_at_a_time_and_impulses_made_once(method, monkeypatch):
+    """Large footprints (a sub-pixel raster's) are split a bounded number of pieces at a time, and each
+    table's impulses are made once, chunk by chunk, and scattered as they come (never held, never made
+    again): the same accumulation in small chunks as in one, and the reference's."""
     from cinelens.focus import impulses
 
     x, y, rgb, z, wt, fp = _large_footprints(5, 900, 24, 27)
     whole = splat_arrays(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp, method=method)
-    monkeypatch.setattr(impulses, "held_impulse_limit", lambda: 50)
+    real, passes = impulses.impulse_image, []
+
+    def counting(make_chunks, *a, **k):
+        made = [0]
+
+        def counted(**kw):
+            made[0] += 1
+            return make_chunks(**kw)
+
+        out = real(counted, *a, **k)
+        passes.append(made[0])
+        return out
+
+    monkeypatch.setattr(splat_module, "impulse_image", counting)
     again = splat_arrays(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp, method=method, chunk=37)
-    assert torch.equal(whole, again) or float((whole - again).abs().max()) <= 1e-6 * float(whole.abs().max())
+    assert passes and set(passes) == {1}  # every table's impulses made once
+    assert float((whole - again).abs().max()) <= 1e-6 * float(whole.abs().max())
     ref = reference_splat(x, y, rgb, z, wt, BANK, 24, 27, footprint=fp)
     _compare(again.double().numpy(), ref)

@@ -38,7 +38,11 @@ class ExecutionPolicy:
     tile_overhead_s : float
         Seconds a convolution tile costs beyond its arithmetic (Python, slicing, the table's spectra).
     fold_passes : float
-        Passes over a table's impulse region that folding one box phase into the cell phases costs.
+        Passes over a table's impulse region that folding one box phase's plane into the cell phases
+        costs (its shifted adds), in the FFT cost model's units per px.
+    fold_units_per_impulse : float
+        What folding one box impulse into the cell phases as it is scattered costs (its four cell
+        impulses), in the FFT cost model's units (channel ``n log2 n``).
     fft_transforms_per_phase : float
         Transforms of a table's region one more convolved phase costs (its channels, forward and back).
     chunk_samples : int
@@ -65,7 +69,8 @@ class ExecutionPolicy:
     direct_s_per_mac: float
     direct_min_taps: int = 100
     tile_overhead_s: float = 1e-3
-    fold_passes: float = 45.0
+    fold_passes: float = 25.0
+    fold_units_per_impulse: float = 40.0
     fft_transforms_per_phase: float = 6.0
     chunk_samples: int = 1 << 20
     fft_split_px: int = 1 << 20
@@ -86,13 +91,22 @@ class ExecutionPolicy:
             self.direct_s_per_mac * float(out_px * max(taps, self.direct_min_taps)) * base * phases * channels
         )
 
-    def worth_folding(self, box_phases: int, saved_phases: int, h: int, w: int, fft_px: int) -> bool:
-        """Whether folding ``box_phases`` box phases of a table's ``h x w`` px impulse region into its cell
-        phases costs less than convolving the ``saved_phases`` phases it saves by FFTs of ``fft_px`` px
-        (both sides are passes over elements: their time per element cancels)."""
+    def fold_choice(
+        self, box_impulses: int, box_phases: int, saved_phases: int, h: int, w: int, fft_px: int
+    ) -> str:
+        """How a table whose impulses fall on ``saved_phases`` more phases than its cell phases (its
+        ``box_phases`` box phases, at most ``box_impulses`` impulses of them, on an ``h x w`` px region)
+        is cheapest made: ``"none"`` (the box phases convolved, by FFTs of ``fft_px`` px), ``"planes"``
+        (their planes folded into the cell phases' by shifted adds) or ``"impulses"`` (each box impulse
+        scattered as the cell impulses it covers). All three in the FFT model's units (their time per unit
+        cancels)."""
         a = fft_px
-        folding = box_phases * self.fold_passes * h * w
-        return folding < saved_phases * self.fft_transforms_per_phase * a * math.log2(max(a, 2))
+        costs = {
+            "none": saved_phases * self.fft_transforms_per_phase * a * math.log2(max(a, 2)),
+            "planes": box_phases * self.fold_passes * h * w,
+            "impulses": box_impulses * self.fold_units_per_impulse,
+        }
+        return min(costs, key=costs.get)
 
 
 #: The CPU policy: ~1e-9 s per channel per n log2 n, ~7e-11 s per multiply-add on one CPU thread.

@@ -372,11 +372,51 @@ def bilinear_impulses(i, j, phase, fy, fx, grid: int):
     return ii, jj, ph, w
 
 
-def footprint_pieces(x_px, y_px, footprint, grid: int):
+def box_cell_impulses(i, j, phase, fy, fx, grid: int):
+    """:func:`bilinear_impulses`'s boxes as the impulses of the cells they overlap: ``(i, j, phase,
+    weight)``, each (9, n), of cell phases (some weights may be 0; a box's nine sum to 1).
+
+    A box of 2 cells centred ``f`` past lattice corner ``c`` (per axis) overlaps cells ``c - 1, c, c + 1``
+    by ``1 - f, 1, f`` (cell units, of its 2): the same light as its bilinear mix of the box phases at
+    corners ``c`` and ``c + 1`` folded into their cells (:func:`box_folds`). A box of at most one cell
+    (its first corner a cell phase) is its four bilinear impulses, padded with five of weight 0."""
+    G = int(grid)
+    P = G * G
+    narrow = phase < P
+    r = torch.remainder(phase, P)
+    sy, sx = torch.div(r, G, rounding_mode="floor"), torch.remainder(r, G)
+    t = torch.arange(-1, 2, device=phase.device)
+
+    def axis(pix, sub, f):
+        lat = (pix * G + sub)[None, :] + t[:, None]  # (3, n) cells c - 1, c, c + 1
+        p = torch.div(lat, G, rounding_mode="floor")
+        w = torch.stack([(1.0 - f) * 0.5, torch.full_like(f, 0.5), f * 0.5])
+        return p, lat - p * G, w
+
+    pi, ci, wy = axis(i, sy, fy)
+    pj, cj, wx = axis(j, sx, fx)
+    n = phase.shape[0]
+    ii = pi[:, None, :].expand(3, 3, n).reshape(9, n)
+    jj = pj[None, :, :].expand(3, 3, n).reshape(9, n)
+    ph = (ci[:, None, :] * G + cj[None, :, :]).reshape(9, n)
+    w = (wy[:, None, :] * wx[None, :, :]).reshape(9, n)
+    if bool(narrow.any()):
+        bi, bj, bp, bw = bilinear_impulses(i, j, phase, fy, fx, G)
+        pad = torch.zeros(5, n, dtype=torch.int64, device=phase.device)
+        nw = narrow[None, :]
+        ii = torch.where(nw, torch.cat([bi, pad]), ii)
+        jj = torch.where(nw, torch.cat([bj, pad]), jj)
+        ph = torch.where(nw, torch.cat([bp, pad]), ph)
+        w = torch.where(nw, torch.cat([bw, pad.to(bw.dtype)]), w)
+    return ii, jj, ph, w
+
+
+def footprint_pieces(x_px, y_px, footprint, grid: int, cells: bool = False):
     """Each sample as impulses of the table phases: ``(src, i, j, phase, frac)`` as in
     :func:`footprint_cells` (``frac`` None when every sample is one boxed impulse, ``src`` then 0..N-1):
-    boxed samples first, then the bilinear impulses of off-lattice boxes, then the cell pieces of the
-    others (:func:`footprint_kinds`)."""
+    boxed samples first, then the bilinear impulses of off-lattice boxes (with ``cells``, the cell
+    impulses of those of 2 cells: :func:`box_cell_impulses`), then the cell pieces of the others
+    (:func:`footprint_kinds`)."""
     kind, i, j, phase = footprint_kinds(x_px, y_px, footprint, grid)
     if bool((kind == BOXED).all()):
         return torch.arange(i.shape[0], device=i.device), i, j, phase, None
@@ -387,7 +427,8 @@ def footprint_pieces(x_px, y_px, footprint, grid: int):
     src, ii, jj, ph, fr = [sel], [i[sel]], [j[sel]], [phase[sel]], [torch.ones(sel.shape[0], dtype=f64)]
     bil = torch.nonzero(kind == BILINEAR).squeeze(1)
     if bil.numel():
-        bi, bj, bp, bw = bilinear_impulses(*bilinear_corners(x[bil], y[bil], q[bil, 0] * 2, grid), grid)
+        make = box_cell_impulses if cells else bilinear_impulses
+        bi, bj, bp, bw = make(*bilinear_corners(x[bil], y[bil], q[bil, 0] * 2, grid), grid)
         nz = bw > 0
         src.append(bil[None, :].expand_as(bw)[nz])
         ii.append(bi[nz])

@@ -4,11 +4,14 @@ light: a box table is the sum of the cell tables its box covers, :func:`~.footpr
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from cinelens.focus.convolution import N_BASE, next_fast_size
 from cinelens.focus.execution import ExecutionPolicy
 from cinelens.focus.footprints import add_shifted, box_folds, phase_count
+from cinelens.focus.gather import take_columns
 
 
 class Scratch:
@@ -24,129 +27,147 @@ class Scratch:
         return self.buf
 
 
-#: Impulses (each 5 float32 values and 3 int64 indices) a table's pass holds at most, whatever the memory
-#: budget: past it, or past an eighth of the budget, its impulses are made again instead of held.
-MAX_HELD_IMPULSES = 1 << 24
-#: Bytes an impulse held costs.
-IMPULSE_BYTES = 5 * 4 + 3 * 8
+#: Box impulses folded into cell phases at a time (each becomes four: bounds the fold's temporaries).
+FOLD_CHUNK = 1 << 19
 
 
-def held_impulse_limit() -> int:
-    """How many impulses a table's pass may hold (:data:`MAX_HELD_IMPULSES`, or an eighth of the memory
-    budget's worth when that is less; at least 2^20)."""
-    from cinelens.budget import max_memory
+def phase_bound(runs, grid: int) -> torch.Tensor:
+    """At most how many impulses each table phase receives from ``runs`` (the splat's runs of a table),
+    ``(phase_count(grid),)`` int64, known before any impulse is made: a boxed sample is one impulse at
+    its phase; an off-lattice box (marked bilinear) at most one at each of the four phases about its
+    first corner (:func:`~.footprints.bilinear_impulses`); a footprint split over cells (phase -1) reaches
+    cell phases only (:func:`~.footprints.footprint_cells`), counted once at every one of them. A phase
+    bounded by 0 holds no impulse."""
+    G = int(grid)
+    P, P_all = G * G, phase_count(G)
+    dev = runs[0][0].points.device
+    bound = torch.zeros(P_all, dtype=torch.int64, device=dev)
+    for q, idx, *_ in runs:
+        ph = q.ph_all.index_select(0, idx).long()
+        general = ph < 0
+        n_general = int(general.sum()) if q.irregular is not None else 0
+        if n_general:
+            bound[:P] += n_general
+        if q.bil_all is not None:
+            bil = q.bil_all.index_select(0, idx) & ~general
+            first = torch.bincount(ph[bil], minlength=P_all)
+            bound += _corner_spread(first, G)
+            ph = ph[~bil & ~general]
+        elif n_general:
+            ph = ph[~general]
+        bound += torch.bincount(ph, minlength=P_all)
+    return bound
 
-    budget = max_memory()
-    if budget is None:
-        return MAX_HELD_IMPULSES
-    return max(1 << 20, min(MAX_HELD_IMPULSES, budget // (8 * IMPULSE_BYTES)))
+
+def _corner_spread(first: torch.Tensor, G: int) -> torch.Tensor:
+    """Counts at the first corners of bilinear boxes, ``(P_all,)``, spread to the four corners (phases
+    of the same family: cell phases, or one box size's) each box's impulses may land on."""
+    out = torch.zeros_like(first)
+    fam = first.view(-1, G, G)  # (families, sy, sx)
+    for dy in (0, 1):
+        for dx in (0, 1):  # the corner down and right of (sy, sx) is (sy + dy, sx + dx), wrapped
+            out.view(-1, G, G).add_(torch.roll(fam, shifts=(dy, dx), dims=(1, 2)))
+    return out
 
 
-def _held(make_chunks, P_all: int, limit: int):
-    """Pass over a table's impulses: ``(hold (P_all,), pieces)``, the impulses per phase and the chunks
-    themselves, or None in place of the chunks where there are more than ``limit`` impulses (they are made
-    again when scattered: the memory of a table's impulses stays that of ``limit``)."""
-    hold, pieces, n = None, [], 0
-    for p in make_chunks():
-        count = torch.bincount(p[0], minlength=P_all)
-        hold = count if hold is None else hold + count
-        if pieces is not None:
-            pieces.append(p)
-            n += int(p[0].numel())
-            if n > limit:
-                pieces = None
-    if hold is None:
-        hold = torch.zeros(P_all, dtype=torch.int64)
-    return hold, pieces
+@functools.lru_cache(maxsize=8)
+def _fold_table(grid: int, device_type: str):
+    """``box_folds(grid)`` as lookup tensors indexed by box phase: ``(cell phase, row shift, column
+    shift)`` (P_all, 4) int64 and ``share`` (P_all, 4) float32 (rows of cell phases unused)."""
+    G = int(grid)
+    P_all = phase_count(G)
+    folds = box_folds(G)
+    width = max(len(v) for v in folds.values())
+    cp = torch.zeros(P_all, width, dtype=torch.int64)
+    sy = torch.zeros_like(cp)
+    sx = torch.zeros_like(cp)
+    share = torch.zeros(P_all, width, dtype=torch.float32)
+    for bp, pieces in folds.items():
+        for n, (c, dy, dx, s) in enumerate(pieces):
+            cp[bp, n], sy[bp, n], sx[bp, n], share[bp, n] = c, dy, dx, s
+    return tuple(t.to(device_type) for t in (cp, sy, sx, share))
 
 
 def impulse_image(make_chunks, runs, region, grid: int, r: int, work: Scratch, policy: ExecutionPolicy):
     """A table's impulse image ``(5, U, h, w)`` over its ``region`` and the phases ``used`` (U,) it holds,
-    from its impulses (``make_chunks()`` yields them: the splat's, of its ``runs``); None where it holds
-    none.
+    from its impulses (``make_chunks(cells=...)`` yields them: the splat's, of its ``runs``, with
+    ``cells`` as cell impulses where they can be made so directly); None where it holds none.
 
-    Only the phases that hold impulses are convolved. Where more phases than the G^2 cell phases hold
-    impulses (box phases on top of cell phases: the tracer's corners beside its refined pixels, a moving
-    sample's bilinear boxes), the box phases are folded into the cell phases they cover (the same light: a
-    box table is the sum of those cell tables), so no more than G^2 are. Where every sample is one impulse
-    at the phase it was given (no bilinear or split footprints), the phases are known before the impulses
-    are made, and each chunk is scattered as it is made instead of held until the table's last (folding
-    gathers each box phase's impulses: they are all made first). Held impulses are bounded
-    (:func:`held_impulse_limit`): past it they are counted, then made again for each pass that reads them."""
+    Only the phases that can hold impulses are convolved (:func:`phase_bound`, known before the impulses
+    are made). Where more phases than the G^2 cell phases would (box phases on top of cell phases: the
+    tracer's corners beside its refined pixels, a moving sample's bilinear boxes), the box phases are
+    folded into the cell phases they cover where that costs less than the convolutions it saves (the same
+    light: a box table is the sum of those cell tables), so no more than G^2 are: their planes added
+    shifted into the cell phases' once scattered, or, where the impulses are few for the region, each box
+    impulse scattered as the cell impulses it covers (:meth:`~.execution.ExecutionPolicy.fold_choice`).
+    Each chunk of impulses is scattered as it is made: a table's impulses are made once and never held."""
     R0, R1, C0, C1 = region
     h, wd = R1 - R0 + 1, C1 - C0 + 1
-    P, P_all = grid * grid, phase_count(grid)
+    P = grid * grid
     dev = runs[0][0].points.device
-    plain = all(q.plain(idx) for q, idx, *_ in runs)
-    pieces = None
-    if plain:
-        hold = sum(
-            torch.bincount(q.ph_all.index_select(0, idx).long(), minlength=P_all) for q, idx, *_ in runs
-        )
-        fold = _worth_folding(hold, grid, h, wd, r, policy)
-    if not plain or fold:
-        hold, pieces = _held(make_chunks, P_all, held_impulse_limit())
-        hold = hold.to(dev)
-        fold = _worth_folding(hold, grid, h, wd, r, policy)
-    used = torch.arange(P, device=dev) if fold else torch.nonzero(hold).squeeze(1)
+    bound = phase_bound(runs, grid)
+    fold = _fold_choice(bound, grid, h, wd, r, policy)
+    if fold == "none":
+        used = torch.nonzero(bound).squeeze(1)
+    elif fold == "planes":  # every cell phase first, then the box phases to fold into them
+        used = torch.cat([torch.arange(P, device=dev), torch.nonzero(bound[P:]).squeeze(1).add_(P)])
+    else:
+        used = torch.arange(P, device=dev)
     U = int(used.numel())
     if U == 0:
         return None
-    compact = torch.full((P_all,), -1, dtype=torch.int64, device=dev)
+    compact = torch.full((phase_count(grid),), -1, dtype=torch.int64, device=dev)
     compact[used] = torch.arange(U, device=dev)
     size = N_BASE * U * h * wd
-    buf = work.get(size + (N_BASE * h * wd if fold else 0), dev)
-    imp = buf[:size].view(N_BASE, U * h * wd).zero_()
-
-    def again():  # the impulses once more: those held, else made again
-        return pieces if pieces is not None else make_chunks()
-
-    if fold:
-        _fold_boxes(imp.view(N_BASE, U, h, wd), buf[size : size + N_BASE * h * wd], again, hold, grid)
-    else:
-        for ph, ii, jj, pv in again():
+    imp = work.get(size, dev)[:size].view(N_BASE, U * h * wd).zero_()
+    table = _fold_table(grid, dev.type) if fold == "impulses" else None
+    for ph, ii, jj, pv in make_chunks(cells=fold == "impulses"):
+        if table is not None and bool((ph >= P).any()):
+            _add_folded(imp, ph, ii, jj, pv, table, P, h, wd)
+        else:
             imp.index_add_(1, compact[ph].mul_(h).add_(ii).mul_(wd).add_(jj), pv)
-    return imp.view(N_BASE, U, h, wd), used
+    imp = imp.view(N_BASE, U, h, wd)
+    if fold == "planes":
+        folds = box_folds(grid)
+        for u, bp in enumerate(used[P:].tolist(), start=P):
+            for cp, sy, sx, share in folds[bp]:  # the box's light at (i, j) is its cells' at (i + sy, j + sx)
+                add_shifted(imp[:, cp], imp[:, u], [(sy, sx, share)])
+        return imp[:, :P], used[:P]
+    return imp, used
 
 
-def _worth_folding(hold, grid: int, h: int, wd: int, r: int, policy: ExecutionPolicy) -> bool:
-    """Whether to fold a table's box phases into its cell phases (:func:`_fold_boxes`): when more than the
-    ``G^2`` cell phases hold impulses and the convolutions it saves cost more than the folding
-    (:meth:`~.execution.ExecutionPolicy.worth_folding`, FFTs of the ``h x wd`` region grown by the table's
-    radius ``r``)."""
+def _add_folded(imp, ph, ii, jj, pv, table, P: int, h: int, wd: int) -> None:
+    """Add impulses to the cell-phase image ``imp`` (5, P h w), each box-phase impulse as the cell-phase
+    impulses its box covers (:func:`_fold_table`), those that fall outside the ``h x wd`` region left out
+    (they cannot reach the frame: the region has the table's reach and the footprints' about the frame)."""
+    cell = ph < P
+    c = torch.nonzero(cell).squeeze(1)
+    if c.numel():
+        imp.index_add_(1, ph[c].mul(h).add_(ii[c]).mul_(wd).add_(jj[c]), take_columns(pv, c))
+    boxes = torch.nonzero(~cell).squeeze(1)
+    cp_t, sy_t, sx_t, share_t = table
+    for a in range(0, int(boxes.numel()), FOLD_CHUNK):
+        b = boxes[a : a + FOLD_CHUNK]
+        bp = ph.index_select(0, b)
+        i4 = ii.index_select(0, b)[:, None] + sy_t.index_select(0, bp)
+        j4 = jj.index_select(0, b)[:, None] + sx_t.index_select(0, bp)
+        share = share_t.index_select(0, bp)
+        inside = (i4 >= 0) & (i4 < h) & (j4 >= 0) & (j4 < wd) & (share > 0)
+        k = torch.nonzero(inside.view(-1)).squeeze(1)
+        flat = cp_t.index_select(0, bp).mul_(h).add_(i4).mul_(wd).add_(j4).view(-1).index_select(0, k)
+        vals = take_columns(pv, b)[:, :, None].mul(share.to(pv.dtype)).view(pv.shape[0], -1)
+        imp.index_add_(1, flat, take_columns(vals, k))
+
+
+def _fold_choice(bound, grid: int, h: int, wd: int, r: int, policy: ExecutionPolicy) -> str:
+    """How a table's box phases are folded into its cell phases (``"none"``, ``"planes"`` or
+    ``"impulses"``: :meth:`~.execution.ExecutionPolicy.fold_choice`), from ``bound``
+    (:func:`phase_bound`): not at all where no more than the ``G^2`` cell phases would hold impulses; FFTs
+    of the ``h x wd`` region grown by the table's radius ``r``."""
     P = grid * grid
-    U = int((hold > 0).sum())
+    U = int((bound > 0).sum())
     if U <= P:
-        return False
-    boxes = int((hold[P:] > 0).sum())
+        return "none"
+    boxes = int((bound[P:] > 0).sum())
     a = next_fast_size(h + 2 * r) * next_fast_size(wd + 2 * r)
-    return policy.worth_folding(boxes, U - P, h, wd, a)
-
-
-def _fold_boxes(imp, scratch, pieces, hold, grid: int) -> None:
-    """Add a table's impulses (``pieces()`` yields them, once per pass) into the cell-phase impulse image
-    ``imp`` (5, G^2, h, w) (zeroed), each box phase's impulses folded into the cell phases its box covers
-    (:func:`box_folds`): gathered into ``scratch`` (5 h w values) one box phase at a time, then added
-    shifted with each cell's share."""
-    P = grid * grid
-    _, _, h, wd = imp.shape
-    folds = box_folds(grid)
-    flat = imp.view(imp.shape[0], -1)
-    box_phases = torch.nonzero(hold[P:]).squeeze(1).add(P).tolist()
-    for ph, ii, jj, pv in pieces():
-        cell = ph < P
-        if bool(cell.all()):
-            flat.index_add_(1, ph.mul(h).add_(ii).mul_(wd).add_(jj), pv)
-        elif bool(cell.any()):
-            c = torch.nonzero(cell).squeeze(1)
-            flat.index_add_(1, ph[c].mul_(h).add_(ii[c]).mul_(wd).add_(jj[c]), pv.index_select(1, c))
-    tmp = scratch.view(imp.shape[0], h, wd)
-    for bp in box_phases:
-        tmp.zero_()
-        tflat = tmp.view(imp.shape[0], -1)
-        for ph, ii, jj, pv in pieces():
-            sel = torch.nonzero(ph == bp).squeeze(1)
-            if sel.numel():
-                tflat.index_add_(1, ii[sel].mul(wd).add_(jj[sel]), pv.index_select(1, sel))
-        for cp, sy, sx, share in folds[bp]:  # the box's light at (i, j) is its cells' at (i + sy, j + sx)
-            add_shifted(imp[:, cp], tmp, [(sy, sx, share)])
+    return policy.fold_choice(int(bound[P:].sum()), boxes, U - P, h, wd, a)

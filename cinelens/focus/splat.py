@@ -56,10 +56,12 @@ from cinelens.focus.footprints import (
     BILINEAR,
     bilinear_corners,
     bilinear_impulses,
+    box_cell_impulses,
     footprint_cells,
     footprint_kinds,
     sample_ranges,
 )
+from cinelens.focus.gather import take_columns
 from cinelens.focus.impulses import Scratch, impulse_image
 from cinelens.focus.points import Points
 from cinelens.focus.tables import PSF_FLOOR, cropped, interpolation, phase_tables
@@ -362,10 +364,13 @@ def _table_region(runs, reach: int, r: int, H: int, W: int):
     return (R0, R1, C0, C1), clipped
 
 
-def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, opts: SplatOptions):
+def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, opts: SplatOptions, cells: bool = False):
     """A table's impulses, a chunk of samples at a time: ``(phase, row, column, base values (5, m))``, rows
     and columns counted from the first of the table's region ``(R0, R1, C0, C1)`` (inclusive; with
-    ``clip``, impulses outside it are left out). ``runs``: the sets' :meth:`_Indexed.runs`."""
+    ``clip``, impulses outside it are left out). ``runs``: the sets' :meth:`_Indexed.runs`. With
+    ``cells`` (the table's box phases are folded into its cell phases), an off-lattice box of 2 cells is
+    made as the impulses of the cells it overlaps (:func:`~.footprints.box_cell_impulses`) instead of four
+    bilinear box-phase impulses that would each be folded into four."""
     R0, R1, C0, C1 = region
     for q, idx, ti, tj, up in runs:
         ps = q.points
@@ -395,30 +400,34 @@ def _table_impulses(runs, chunk: int, region, clip: bool, grid: int, opts: Splat
             j = tj[c0:c1].long()
             bil = None if q.bil_all is None else q.bil_all.index_select(0, cidx)
             if bil is not None and bool(bil.any()):
-                vals, i, j, ph, cidx = _bilinear_split(vals, i, j, ph, bil, q.fy_all, q.fx_all, cidx, grid)
+                vals, i, j, ph, cidx = _bilinear_split(
+                    vals, i, j, ph, bil, q.fy_all, q.fx_all, cidx, grid, cells
+                )
             if bool((ph < 0).any()):
                 vals, i, j, ph = _split_impulses(vals, i, j, ph, ps, cidx, grid)
             if clip:
                 inside = torch.nonzero((i >= R0) & (i <= R1) & (j >= C0) & (j <= C1)).squeeze(1)
-                vals, i, j, ph = vals.index_select(1, inside), i[inside], j[inside], ph[inside]
+                vals, i, j, ph = take_columns(vals, inside), i[inside], j[inside], ph[inside]
             yield ph, i - R0, j - C0, vals
 
 
-def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid):
+def _bilinear_split(vals, i, j, ph, bil, fy_all, fx_all, cidx, grid, cells: bool = False):
     """A chunk's impulses with each off-lattice box (``bil`` (n,) bool; ``i, j, ph`` its first corner)
-    replaced by its four bilinear impulses (:func:`bilinear_impulses`; zero shares left out). Returns the
-    impulses' ``(vals, i, j, ph, cidx)`` (``cidx`` the sample of each)."""
+    replaced by its four bilinear impulses (:func:`bilinear_impulses`), or with ``cells`` those of 2 cells
+    by the nine cell impulses of the cells they overlap (:func:`box_cell_impulses`); zero shares left
+    out. Returns the impulses' ``(vals, i, j, ph, cidx)`` (``cidx`` the sample of each)."""
     keep = torch.nonzero(~bil).squeeze(1)
     sel = torch.nonzero(bil).squeeze(1)
     src = cidx.index_select(0, sel)
-    bi, bj, bp, bw = bilinear_impulses(
+    make = box_cell_impulses if cells else bilinear_impulses
+    bi, bj, bp, bw = make(
         i[sel], j[sel], ph[sel], fy_all.index_select(0, src), fx_all.index_select(0, src), grid
     )
     nz = torch.nonzero(bw.view(-1) > 0).squeeze(1)
     cols = torch.remainder(nz, sel.shape[0])
-    bv = vals.index_select(1, sel.index_select(0, cols)).mul_(bw.view(-1)[nz].to(vals.dtype))
+    bv = take_columns(vals, sel.index_select(0, cols)).mul_(bw.view(-1)[nz].to(vals.dtype))
     return (
-        torch.cat([vals.index_select(1, keep), bv], 1),
+        torch.cat([take_columns(vals, keep), bv], 1),
         torch.cat([i[keep], bi.view(-1)[nz]]),
         torch.cat([j[keep], bj.view(-1)[nz]]),
         torch.cat([ph[keep], bp.view(-1)[nz]]),
@@ -435,14 +444,14 @@ def _split_impulses(vals, i, j, ph, ps: Points, cidx, grid):
     out_v, out_i, out_j, out_p = [], [], [], []
     keep = torch.nonzero(ph >= 0).squeeze(1)
     if keep.numel():
-        out_v.append(vals.index_select(1, keep))
+        out_v.append(take_columns(vals, keep))
         out_i.append(i[keep])
         out_j.append(j[keep])
         out_p.append(ph[keep])
     rest = torch.nonzero(ph == -1).squeeze(1)
     if rest.numel():
         s2, i2, j2, p2, f2 = footprint_cells(*ps.positions(ps.take, cidx[rest]), grid)
-        out_v.append(vals.index_select(1, rest[s2]).mul_(f2.to(vals.dtype)))
+        out_v.append(take_columns(vals, rest[s2]).mul_(f2.to(vals.dtype)))
         out_i.append(i2)
         out_j.append(j2)
         out_p.append(p2)
