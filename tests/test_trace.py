@@ -66,6 +66,61 @@ def test_analytic_intersection_matches_brute_force(kind, params):
         assert np.all((nrm * d[both]).sum(1) <= 1e-9)
 
 
+@pytest.mark.parametrize(
+    ("kind", "params"), SHAPES + [("cylinder", {"radius": 0.05, "height": 6.0, "axis": "Y"})]
+)
+def test_bounding_box_culls_no_ray_that_hits_the_shape(kind, params):
+    """The world box a shape is culled against (where it is much tighter than its bounding sphere) keeps
+    every ray that meets the shape before its end, whatever the shape's rotation, scale and position,
+    and rays along the box's faces; a long thin pole is culled against its box, a sphere against its
+    sphere."""
+    from cinelens.trace.compile import _world_box
+    from cinelens.trace.intersect import _box_candidates
+    from cinelens.trace.shapes import bounding_half_extents, bounding_radius
+
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    M = np.eye(4)
+    M[:3, :3] = q * np.array([1.7, 0.6, 1.1])
+    M[:3, 3] = (10.0, -4.0, 2.5)
+    radius = bounding_radius(kind, params) * np.linalg.norm(M[:3, :3], 2)
+    box = _world_box(M, bounding_half_extents(kind, params), radius)
+    if kind == "sphere":
+        assert box is None
+        return
+    if kind == "cylinder" and params["radius"] < 0.1:
+        assert box is not None
+    if box is None:
+        return
+    lo, hi = (torch.tensor(v, dtype=torch.float32) for v in box)
+    n = 4000
+    o = rng.normal(size=(n, 3))
+    o = M[:3, 3] + 3.0 * radius * o / np.linalg.norm(o, axis=1, keepdims=True)
+    half = np.asarray(bounding_half_extents(kind, params))
+    target = (rng.uniform(-1.0, 1.0, size=(n, 3)) * half) @ M[:3, :3].T + M[:3, 3]  # in the shape's box
+    d = target - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[:40] = 0.0
+    d[:40, 0] = 1.0  # parallel to two slabs
+    o[:40, 1:] = M[1:3, 3] + rng.uniform(-1.0, 1.0, size=(40, 2)) * radius
+    o[:40, 0] = M[0, 3] - 3.0 * radius
+    t_max = rng.uniform(0.5, 6.0, size=n) * radius
+    Minv = np.linalg.inv(M)
+    h = intersect_shape(
+        kind, params, torch.tensor(o @ Minv[:3, :3].T + Minv[:3, 3]), torch.tensor(d @ Minv[:3, :3].T)
+    )
+    hit = np.nonzero(h.t.numpy() < t_max)[0]
+    assert hit.size > 50
+    cand = _box_candidates(
+        (lo, hi),
+        torch.tensor(o, dtype=torch.float32),
+        torch.tensor(d, dtype=torch.float32),
+        torch.tensor(t_max, dtype=torch.float32),
+    ).numpy()
+    assert set(hit.tolist()) <= set(cand.tolist())
+    assert cand.size < n  # it culls
+
+
 def test_sphere_silhouette_radius_matches_projection():
     D, r, F, gate, W = 500.0, 40.0, 50.0, 36.0, 96
     sph = _prim(0, "sphere", {"radius": r}, translate(0, 0, -D))

@@ -19,7 +19,7 @@ from cinelens.errors import ShotError
 from cinelens.scene.types import Frame, Light, Primitive
 from cinelens.trace.meshes import EmbreeMeshes
 from cinelens.trace.settings import TraceSettings
-from cinelens.trace.shapes import ANALYTIC_KINDS, bounding_radius
+from cinelens.trace.shapes import ANALYTIC_KINDS, bounding_half_extents, bounding_radius
 from cinelens.trace.texture import TextureCache
 
 
@@ -80,6 +80,10 @@ class SceneTables:
         (4, 4) matrices per primitive.
     bounds : dict[int, tuple[torch.Tensor, float]]
         World centre (3,) and radius (mm) of a sphere around each analytic shape.
+    boxes : dict[int, tuple[torch.Tensor, torch.Tensor]]
+        World corners ``(lo (3,), hi (3,))`` mm of an axis-aligned box around each analytic shape that it
+        holds much more tightly than its sphere (a cube, a plane, a long cylinder): rays are culled against
+        the box instead.
     meshes : EmbreeMeshes or None
         The BVH of the meshes and patches.
     mesh_tables : MeshTables or None
@@ -99,6 +103,7 @@ class SceneTables:
     world_from_object: list[torch.Tensor]
     object_from_world: list[torch.Tensor]
     bounds: dict[int, tuple[torch.Tensor, float]]
+    boxes: dict[int, tuple[torch.Tensor, torch.Tensor]]
     meshes: EmbreeMeshes | None
     mesh_tables: MeshTables | None
     surface_ids: torch.Tensor
@@ -119,6 +124,24 @@ def check_primitives(prims: list[Primitive]) -> None:
             raise ShotError(f"{p.path}: world_from_object must be a finite invertible 4x4 matrix")
 
 
+#: A shape is culled against its world box instead of its bounding sphere where the box's volume is under
+#: this fraction of the sphere's (the box test costs a little more per ray than the sphere's).
+BOX_CULL_FRACTION = 0.5
+
+
+def _world_box(M: np.ndarray, half, radius: float):
+    """The world axis-aligned box ``(lo, hi)`` (3,) mm around an object box of half sides ``half`` under
+    ``M`` (4, 4), padded by 1e-4 of the bounding ``radius`` (and 1e-3 mm) so that no ray on the shape
+    meets the box's boundary only; None where the sphere of ``radius`` is nearly as tight."""
+    h = np.asarray(half, np.float64)
+    extent = np.abs(M[:3, :3]) @ h  # the box's half sides in world axes
+    pad = 1e-4 * radius + 1e-3
+    if np.prod(2.0 * (extent + pad)) >= BOX_CULL_FRACTION * (4.0 / 3.0) * math.pi * radius**3:
+        return None
+    c = M[:3, 3]
+    return c - extent - pad, c + extent + pad
+
+
 def compile_scene(frame: Frame, settings: TraceSettings, device: torch.device) -> SceneTables:
     """The tables of ``frame``'s scene on ``device``; ShotError for a primitive the tracer cannot use."""
     textures = TextureCache(device)
@@ -129,11 +152,14 @@ def compile_scene(frame: Frame, settings: TraceSettings, device: torch.device) -
     object_from_world = [
         matrix_tensor(np.linalg.inv(np.asarray(p.world_from_object, np.float64)), device) for p in prims
     ]
-    bounds = {}
+    bounds, boxes = {}, {}
     for i in analytic:
         M = np.asarray(prims[i].world_from_object, np.float64)
         r = bounding_radius(prims[i].kind, prims[i].params) * np.linalg.norm(M[:3, :3], 2)
         bounds[i] = (torch.as_tensor(M[:3, 3], dtype=torch.float32, device=device), float(r) * 1.0001)
+        box = _world_box(M, bounding_half_extents(prims[i].kind, prims[i].params), r)
+        if box is not None:
+            boxes[i] = tuple(torch.as_tensor(v, dtype=torch.float32, device=device) for v in box)
     meshes = (
         EmbreeMeshes(prims, settings.patch_resolution)
         if any(p.kind in ("mesh", "patch") for p in prims)
@@ -147,6 +173,7 @@ def compile_scene(frame: Frame, settings: TraceSettings, device: torch.device) -
         world_from_object=world_from_object,
         object_from_world=object_from_world,
         bounds=bounds,
+        boxes=boxes,
         meshes=meshes,
         mesh_tables=mesh_tables(meshes, prims, device),
         surface_ids=surface_ids,

@@ -128,7 +128,11 @@ def intersect(scene: SceneTables, o: torch.Tensor, d: torch.Tensor) -> Hits:
 def bound_candidates(
     scene: SceneTables, i: int, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor
 ) -> torch.Tensor:
-    """Indices of the rays that meet primitive ``i``'s bounding sphere before ``t_max``."""
+    """Indices of the rays that meet primitive ``i``'s bounding box (where it has one,
+    :attr:`SceneTables.boxes`) or bounding sphere before ``t_max``."""
+    box = scene.boxes.get(i)
+    if box is not None:
+        return _box_candidates(box, o, d, t_max)
     c, r = scene.bounds[i]
     oc = o - c
     b = (oc * d).sum(-1)
@@ -136,6 +140,20 @@ def bound_candidates(
     disc = b * b - cc
     sq = torch.sqrt(disc.clamp_min(0))
     ok = (disc >= 0) & (-b + sq > 0) & (-b - sq < t_max)
+    return torch.nonzero(ok).flatten()
+
+
+def _box_candidates(box, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor) -> torch.Tensor:
+    """Indices of the rays ``o + t d`` that meet the box ``(lo, hi)`` for some ``0 < t < t_max`` (the slab
+    test; a ray parallel to a slab and inside it is not cut by it: ``fmin`` / ``fmax`` ignore the NaN of
+    ``0 * inf``, and the box is padded so that a ray on the shape is never exactly on its boundary)."""
+    lo, hi = box
+    inv = 1.0 / d
+    t0 = (lo - o).mul_(inv)
+    t1 = (hi - o).mul_(inv)
+    near = torch.fmin(t0, t1).amax(-1)
+    far = torch.fmax(t0, t1).amin(-1)
+    ok = (far >= near) & (far > 0) & (near < t_max)
     return torch.nonzero(ok).flatten()
 
 

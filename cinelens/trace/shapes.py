@@ -189,6 +189,32 @@ def bounding_radius(kind: str, params: dict) -> float:
     return math.hypot(float(params.get("radius", 1.0)), 0.5 * float(params.get("height", 2.0)))
 
 
+def bounding_half_extents(kind: str, params: dict) -> tuple[float, float, float]:
+    """Half sides ``(x, y, z)`` of a box about the object origin, along the object axes, that holds the whole
+    shape, object units (a plane's is flat along its normal)."""
+    axis = "XYZ".index(str(params.get("axis", "Z")).upper())
+    if kind == "sphere":
+        r = float(params.get("radius", 1.0))
+        return (r, r, r)
+    if kind == "cube":
+        h = 0.5 * float(params.get("size", 2.0))
+        return (h, h, h)
+    if kind == "plane":
+        _, u_axis, v_axis = _PLANE_AXES["XYZ"[axis]]
+        half = [0.0, 0.0, 0.0]
+        for direction, side in (
+            (u_axis, float(params.get("width", 2.0))),
+            (v_axis, float(params.get("length", 2.0))),
+        ):
+            half[int(np.argmax(np.abs(direction)))] = 0.5 * side
+        return tuple(half)
+    r = float(params.get("radius", 0.5 if kind == "capsule" else 1.0))
+    h = 0.5 * float(params.get("height", 1.0 if kind == "capsule" else 2.0))
+    half = [r, r, r]
+    half[axis] = h + r if kind == "capsule" else h
+    return tuple(half)
+
+
 #: Plane tangents per axis: (normal, u axis along the width, v axis along the length); USD aligns
 #: width with x for axis Z/Y and with z for axis X; length with y for axis Z/X and z for axis Y.
 _PLANE_AXES = {
