@@ -411,12 +411,11 @@ def box_cell_impulses(i, j, phase, fy, fx, grid: int):
     return ii, jj, ph, w
 
 
-def footprint_pieces(x_px, y_px, footprint, grid: int, cells: bool = False):
+def footprint_pieces(x_px, y_px, footprint, grid: int):
     """Each sample as impulses of the table phases: ``(src, i, j, phase, frac)`` as in
     :func:`footprint_cells` (``frac`` None when every sample is one boxed impulse, ``src`` then 0..N-1):
-    boxed samples first, then the bilinear impulses of off-lattice boxes (with ``cells``, the cell
-    impulses of those of 2 cells: :func:`box_cell_impulses`), then the cell pieces of the others
-    (:func:`footprint_kinds`)."""
+    boxed samples first, then the bilinear impulses of off-lattice boxes, then the cell pieces of the
+    others (:func:`footprint_kinds`)."""
     kind, i, j, phase = footprint_kinds(x_px, y_px, footprint, grid)
     if bool((kind == BOXED).all()):
         return torch.arange(i.shape[0], device=i.device), i, j, phase, None
@@ -427,14 +426,13 @@ def footprint_pieces(x_px, y_px, footprint, grid: int, cells: bool = False):
     src, ii, jj, ph, fr = [sel], [i[sel]], [j[sel]], [phase[sel]], [torch.ones(sel.shape[0], dtype=f64)]
     bil = torch.nonzero(kind == BILINEAR).squeeze(1)
     if bil.numel():
-        make = box_cell_impulses if cells else bilinear_impulses
-        bi, bj, bp, bw = make(*bilinear_corners(x[bil], y[bil], q[bil, 0] * 2, grid), grid)
-        nz = bw > 0
-        src.append(bil[None, :].expand_as(bw)[nz])
-        ii.append(bi[nz])
-        jj.append(bj[nz])
-        ph.append(bp[nz])
-        fr.append(bw[nz])
+        bi, bj, bp, bw = bilinear_impulses(*bilinear_corners(x[bil], y[bil], q[bil, 0] * 2, grid), grid)
+        nz = torch.nonzero(bw.view(-1) > 0).squeeze(1)  # (once, not once per array)
+        src.append(bil[None, :].expand_as(bw).reshape(-1).index_select(0, nz))
+        ii.append(bi.view(-1).index_select(0, nz))
+        jj.append(bj.view(-1).index_select(0, nz))
+        ph.append(bp.view(-1).index_select(0, nz))
+        fr.append(bw.view(-1).index_select(0, nz))
     rest = torch.nonzero(kind == GENERAL).squeeze(1)
     if rest.numel():
         s2, i2, j2, p2, f2 = footprint_cells(x[rest], y[rest], q[rest], grid)

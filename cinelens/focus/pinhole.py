@@ -57,8 +57,14 @@ def _pinhole_add(out: torch.Tensor, c4, pts: Points, Hp: int, Wp: int, pad: int,
     # (impulses on the grid: their in-focus light reaches at most the one pixel around it)
     ok = (i >= 1) & (i < Hp - 1) & (j >= 1) & (j < Wp - 1)
     if not bool(ok.all()):
-        src, i, j, ph = src[ok], i[ok], j[ok], ph[ok]
-        frac = None if frac is None else frac[ok]
+        k = torch.nonzero(ok).squeeze(1)  # (once, not once per array)
+        src, i, j, ph = (
+            src.index_select(0, k),
+            i.index_select(0, k),
+            j.index_select(0, k),
+            ph.index_select(0, k),
+        )
+        frac = None if frac is None else frac.index_select(0, k)
     every = frac is None and src.shape[0] == len(pts)  # one impulse per point, in order
     f32 = torch.float32
 

@@ -123,7 +123,13 @@ class Points:
 
     def _gathered(self, rows) -> Points:
         """A table of rows ``rows`` (indices, a mask or a slice) of the arrays, moved by the view's shift."""
-        out = {f: None if getattr(self, f) is None else getattr(self, f)[rows] for f in FIELDS}
+        if isinstance(rows, torch.Tensor):  # a mask's rows found once, not once per field
+            idx = torch.nonzero(rows).squeeze(1) if rows.dtype == torch.bool else rows.long()
+            out = {
+                f: None if getattr(self, f) is None else getattr(self, f).index_select(0, idx) for f in FIELDS
+            }
+        else:
+            out = {f: None if getattr(self, f) is None else getattr(self, f)[rows] for f in FIELDS}
         return Points(**self._moved(out))
 
     def _moved(self, out: dict) -> dict:
