@@ -121,6 +121,41 @@ def test_bounding_box_culls_no_ray_that_hits_the_shape(kind, params):
     assert cand.size < n  # it culls
 
 
+def test_point_light_cull_gives_the_shadows_of_the_per_shape_cull():
+    """Shadow rays to one point light culled for all shapes at once (the cone each bounding sphere
+    subtends from the light) give the same transmittance, bit for bit, as each shape's own cull, with
+    shapes all around the light, one whose bounding sphere holds the light, a translucent one, and
+    origins inside shapes' spheres; and the cone cull does cull."""
+    from cinelens.trace.compile import compile_scene
+    from cinelens.trace.intersect import point_light_candidates, transmittance
+    from cinelens.trace.settings import TraceSettings
+
+    rng = np.random.default_rng(5)
+    light = np.array([0.0, 50.0, -400.0])
+    prims = []
+    for n in range(14):
+        kind, params = SHAPES[n % len(SHAPES)]
+        M = translate(*(light + rng.uniform(-150.0, 150.0, size=3))) @ np.diag([30.0, 30.0, 30.0, 1.0])
+        prims.append(_prim(n, kind, params, M, opacity=0.5 if n == 3 else 1.0))
+    prims.append(
+        _prim(20, "sphere", {"radius": 1.0}, translate(*(light + [5.0, 0, 0])) @ np.diag([20.0] * 3 + [1.0]))
+    )
+    scene = compile_scene(_frame(prims), TraceSettings(), torch.device("cpu"))
+    n = 20000
+    o = torch.tensor(light + rng.uniform(-300.0, 300.0, size=(n, 3)), dtype=torch.float32)
+    L = torch.tensor(light, dtype=torch.float32)
+    dl = L - o
+    dist = torch.linalg.norm(dl, dim=-1)
+    d = dl / dist[:, None]
+    each = transmittance(scene, o, d, dist - 1e-3)
+    once = transmittance(scene, o, d, dist - 1e-3, L)
+    assert torch.equal(each, once)
+    assert float((each < 1).float().mean()) > 0.05  # shadows there are
+    coned = point_light_candidates(scene, o, L)
+    assert 14 not in coned and len(coned) == 14  # the sphere about the light is culled ray by ray
+    assert all(c.numel() < n for c in coned.values())
+
+
 def test_sphere_silhouette_radius_matches_projection():
     D, r, F, gate, W = 500.0, 40.0, 50.0, 36.0, 96
     sph = _prim(0, "sphere", {"radius": r}, translate(0, 0, -D))

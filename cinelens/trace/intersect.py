@@ -157,17 +157,78 @@ def _box_candidates(box, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor) 
     return torch.nonzero(ok).flatten()
 
 
-def transmittance(scene: SceneTables, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+#: Rays x shapes the point-light cull tests at a time (bounds its (rays, shapes) temporaries).
+CONE_CULL_ELEMENTS = 1 << 23
+
+
+def point_light_candidates(
+    scene: SceneTables, o: torch.Tensor, light: torch.Tensor
+) -> dict[int, torch.Tensor]:
+    """For shadow rays from ``o`` (N, 3) to one point ``light`` (3,): the indices of the rays that may meet
+    each analytic shape, ``{shape: (m,) indices}``, for the shapes whose bounding sphere does not hold the
+    light (the others are culled ray by ray, :func:`bound_candidates`).
+
+    Every segment ends at the light, so a shape's bounding sphere (centre ``c``, radius ``r``) can block
+    only the rays whose direction from the light lies within the cone of half-angle ``asin(r / |c - L|)``
+    about ``c - L``, and whose origin is at least ``|c - L| - r`` from it: one product of the rays'
+    directions with the shapes' (a matrix product over all shapes at once) instead of a sphere test per
+    shape. The sphere is padded (by 1e-3 of its radius and 1e-3 mm) so that float32 rounding never
+    drops a ray that meets it."""
+    shapes = [i for i in scene.analytic if i in scene.bounds]
+    q = o - light
+    dist = torch.linalg.norm(q, dim=-1)
+    u = q / dist.clamp_min(1e-20)[:, None]
+    out: dict[int, torch.Tensor] = {}
+    if not shapes or o.shape[0] == 0:
+        return out
+    centres = torch.stack([scene.bounds[i][0] for i in shapes]).to(o.dtype)
+    radii = torch.tensor([scene.bounds[i][1] for i in shapes], dtype=o.dtype, device=o.device)
+    radii = radii * 1.001 + 1e-3
+    a = centres - light
+    a_len = torch.linalg.norm(a, dim=-1)
+    outside = a_len > radii
+    keep = [k for k, ok in enumerate(outside.tolist()) if ok]
+    if not keep:
+        return out
+    kk = torch.tensor(keep, device=o.device)
+    axis = a.index_select(0, kk) / a_len.index_select(0, kk)[:, None]
+    sin = radii.index_select(0, kk) / a_len.index_select(0, kk)
+    cos = torch.sqrt((1.0 - sin * sin).clamp_min(0.0)) - 1e-6
+    near = a_len.index_select(0, kk) - radii.index_select(0, kk)
+    step = max(1, CONE_CULL_ELEMENTS // max(1, o.shape[0]))
+    for g0 in range(0, len(keep), step):
+        g1 = min(g0 + step, len(keep))
+        inside = (u @ axis[g0:g1].T >= cos[g0:g1]) & (dist[:, None] >= near[g0:g1])
+        inside = inside.T.contiguous()  # (shapes, rays): a shape's rays are one row
+        for n, k in enumerate(range(g0, g1)):
+            out[shapes[keep[k]]] = torch.nonzero(inside[n]).flatten()
+    return out
+
+
+def transmittance(
+    scene: SceneTables,
+    o: torch.Tensor,
+    d: torch.Tensor,
+    dist: torch.Tensor,
+    light: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Fraction of light passing ``o + t d`` for ``0 < t < dist`` (shadow rays), (N,).
 
     Opaque surfaces block the ray. An analytic shape whose material has a constant
     ``opacity < 1`` lets ``1 - opacity`` through (once per shape, without refraction: the
     classic filtered shadow of Whitted-style tracers); meshes and textured opacity block.
+    With ``light`` (3,), every ray goes to that point (a point light's shadow rays): the shapes are
+    culled for all rays at once (:func:`point_light_candidates`).
     """
     trans = torch.ones(o.shape[0], dtype=o.dtype, device=o.device)
+    coned = point_light_candidates(scene, o, light) if light is not None else {}
     for i in scene.analytic:
         P = scene.prims[i]
-        cand = bound_candidates(scene, i, o, d, dist)
+        cand = coned.get(i)
+        if cand is None:
+            cand = bound_candidates(scene, i, o, d, dist)
+        elif cand.numel() and i in scene.boxes:  # and then the ones that also meet its box
+            cand = cand.index_select(0, _box_candidates(scene.boxes[i], o[cand], d[cand], dist[cand]))
         if cand.numel() == 0:
             continue
         Minv = scene.object_from_world[i]

@@ -145,7 +145,8 @@ def direct_light(
             vis = lit.to(p.dtype)
             if settings.shadows:
                 sel = torch.nonzero(lit).flatten()
-                vis[sel] = transmittance(scene, origin[sel], ldir[sel], dist[sel] - eps)
+                target = None if distant else pts[k].to(p.dtype)
+                vis[sel] = transmittance(scene, origin[sel], ldir[sel], dist[sel] - eps, target)
             e = w[k] * vis
             if settings.light_falloff == "inverse_square" and not distant:
                 e = e * (1000.0 / dist.clamp_min(1e-6)) ** 2
