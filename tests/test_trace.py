@@ -156,6 +156,34 @@ def test_point_light_cull_gives_the_shadows_of_the_per_shape_cull():
     assert all(c.numel() < n for c in coned.values())
 
 
+def test_rays_from_one_point_hit_what_the_per_shape_cull_hits(monkeypatch):
+    """A pin-hole camera's rays (one origin) culled for all shapes at once give the same nearest hits,
+    bit for bit, as each shape's own cull, the origin inside one shape's bounding sphere."""
+    from cinelens.trace import intersect as intersect_module
+    from cinelens.trace.compile import compile_scene
+    from cinelens.trace.settings import TraceSettings
+
+    rng = np.random.default_rng(6)
+    eye = np.array([0.0, 0.0, 0.0])
+    prims = []
+    for n in range(12):
+        kind, params = SHAPES[n % len(SHAPES)]
+        M = translate(*(eye + rng.uniform(-200.0, 200.0, size=3))) @ np.diag([40.0, 40.0, 40.0, 1.0])
+        prims.append(_prim(n, kind, params, M))
+    prims.append(
+        _prim(20, "sphere", {"radius": 1.0}, translate(10.0, 0.0, 0.0) @ np.diag([30.0] * 3 + [1.0]))
+    )
+    scene = compile_scene(_frame(prims), TraceSettings(), torch.device("cpu"))
+    d = torch.tensor(rng.normal(size=(20000, 3)), dtype=torch.float32)
+    d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
+    o = torch.zeros_like(d)
+    once = intersect_module.intersect(scene, o, d)
+    monkeypatch.setattr(intersect_module, "_common_origin", lambda o: None)
+    each = intersect_module.intersect(scene, o, d)
+    assert torch.equal(once.t, each.t) and torch.equal(once.prim, each.prim)
+    assert int((once.prim >= 0).sum()) > 1000
+
+
 def test_sphere_silhouette_radius_matches_projection():
     D, r, F, gate, W = 500.0, 40.0, 50.0, 36.0, 96
     sph = _prim(0, "sphere", {"radius": r}, translate(0, 0, -D))

@@ -54,9 +54,15 @@ def intersect(scene: SceneTables, o: torch.Tensor, d: torch.Tensor) -> Hits:
     prim = torch.full((n,), -1, dtype=torch.int64, device=dev)
     z3 = torch.zeros(n, 3, device=dev)
     ng, uv, dpdu, dpdv = z3.clone(), torch.zeros(n, 2, device=dev), z3.clone(), z3.clone()
+    source = _common_origin(o) if len(scene.analytic) > 1 else None
+    coned = cone_candidates(scene, source, d) if source is not None else {}
     for i in scene.analytic:
         P = scene.prims[i]
-        cand = bound_candidates(scene, i, o, d, t)
+        cand = coned.get(i)
+        if cand is None:
+            cand = bound_candidates(scene, i, o, d, t)
+        elif cand.numel() and i in scene.boxes:  # and then the ones that also meet its box
+            cand = cand.index_select(0, _box_candidates(scene.boxes[i], o[cand], d[cand], t[cand]))
         if cand.numel() == 0:
             continue
         Minv = scene.object_from_world[i]
@@ -161,48 +167,65 @@ def _box_candidates(box, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor) 
 CONE_CULL_ELEMENTS = 1 << 23
 
 
-def point_light_candidates(
-    scene: SceneTables, o: torch.Tensor, light: torch.Tensor
+def cone_candidates(
+    scene: SceneTables, point: torch.Tensor, u: torch.Tensor, reach: torch.Tensor | None = None
 ) -> dict[int, torch.Tensor]:
-    """For shadow rays from ``o`` (N, 3) to one point ``light`` (3,): the indices of the rays that may meet
-    each analytic shape, ``{shape: (m,) indices}``, for the shapes whose bounding sphere does not hold the
-    light (the others are culled ray by ray, :func:`bound_candidates`).
+    """For segments that start at one ``point`` (3,) and go along unit directions ``u`` (N, 3) for
+    ``reach`` (N,) (None: without end): the indices of those that may meet each analytic shape,
+    ``{shape: (m,) indices}``, for the shapes whose bounding sphere does not hold the point (the others
+    are left to be culled ray by ray, :func:`bound_candidates`).
 
-    Every segment ends at the light, so a shape's bounding sphere (centre ``c``, radius ``r``) can block
-    only the rays whose direction from the light lies within the cone of half-angle ``asin(r / |c - L|)``
-    about ``c - L``, and whose origin is at least ``|c - L| - r`` from it: one product of the rays'
-    directions with the shapes' (a matrix product over all shapes at once) instead of a sphere test per
-    shape. The sphere is padded (by 1e-3 of its radius and 1e-3 mm) so that float32 rounding never
-    drops a ray that meets it."""
+    A shape's bounding sphere (centre ``c``, radius ``r``) can be met only by the segments whose direction
+    lies within the cone of half-angle ``asin(r / |c - p|)`` about ``c - p`` and that reach at least
+    ``|c - p| - r``: one product of the directions with the shapes' (a matrix product over all shapes at
+    once) instead of a sphere test per shape. The sphere is padded (by 1e-3 of its radius and 1e-3 mm)
+    so that float32 rounding never drops a segment that meets it. A pin-hole camera's rays start at
+    its centre; a point light's shadow rays all end at the light (seen from it, they start there)."""
     shapes = [i for i in scene.analytic if i in scene.bounds]
-    q = o - light
-    dist = torch.linalg.norm(q, dim=-1)
-    u = q / dist.clamp_min(1e-20)[:, None]
     out: dict[int, torch.Tensor] = {}
-    if not shapes or o.shape[0] == 0:
+    if not shapes or u.shape[0] == 0:
         return out
-    centres = torch.stack([scene.bounds[i][0] for i in shapes]).to(o.dtype)
-    radii = torch.tensor([scene.bounds[i][1] for i in shapes], dtype=o.dtype, device=o.device)
+    centres = torch.stack([scene.bounds[i][0] for i in shapes]).to(u.dtype)
+    radii = torch.tensor([scene.bounds[i][1] for i in shapes], dtype=u.dtype, device=u.device)
     radii = radii * 1.001 + 1e-3
-    a = centres - light
+    a = centres - point
     a_len = torch.linalg.norm(a, dim=-1)
-    outside = a_len > radii
-    keep = [k for k, ok in enumerate(outside.tolist()) if ok]
+    keep = [k for k, ok in enumerate((a_len > radii).tolist()) if ok]
     if not keep:
         return out
-    kk = torch.tensor(keep, device=o.device)
-    axis = a.index_select(0, kk) / a_len.index_select(0, kk)[:, None]
-    sin = radii.index_select(0, kk) / a_len.index_select(0, kk)
+    kk = torch.tensor(keep, device=u.device)
+    a_len, radii = a_len.index_select(0, kk), radii.index_select(0, kk)
+    axis = a.index_select(0, kk) / a_len[:, None]
+    sin = radii / a_len
     cos = torch.sqrt((1.0 - sin * sin).clamp_min(0.0)) - 1e-6
-    near = a_len.index_select(0, kk) - radii.index_select(0, kk)
-    step = max(1, CONE_CULL_ELEMENTS // max(1, o.shape[0]))
+    near = a_len - radii
+    step = max(1, CONE_CULL_ELEMENTS // max(1, u.shape[0]))
     for g0 in range(0, len(keep), step):
         g1 = min(g0 + step, len(keep))
-        inside = (u @ axis[g0:g1].T >= cos[g0:g1]) & (dist[:, None] >= near[g0:g1])
+        inside = u @ axis[g0:g1].T >= cos[g0:g1]
+        if reach is not None:
+            inside &= reach[:, None] >= near[g0:g1]
         inside = inside.T.contiguous()  # (shapes, rays): a shape's rays are one row
         for n, k in enumerate(range(g0, g1)):
             out[shapes[keep[k]]] = torch.nonzero(inside[n]).flatten()
     return out
+
+
+def point_light_candidates(
+    scene: SceneTables, o: torch.Tensor, light: torch.Tensor
+) -> dict[int, torch.Tensor]:
+    """For shadow rays from ``o`` (N, 3) to one point ``light`` (3,): the indices of the rays that may meet
+    each analytic shape (:func:`cone_candidates`, the segments seen from the light)."""
+    q = o - light
+    dist = torch.linalg.norm(q, dim=-1)
+    return cone_candidates(scene, light, q / dist.clamp_min(1e-20)[:, None], dist)
+
+
+def _common_origin(o: torch.Tensor) -> torch.Tensor | None:
+    """The one point every ray starts from (a pin-hole camera's rays), or None."""
+    if o.shape[0] < 2 or not bool((o == o[0]).all()):
+        return None
+    return o[0]
 
 
 def transmittance(
