@@ -366,6 +366,33 @@ def test_a_box_keeps_exactly_the_path_points_inside_it(shutters):
         torch.testing.assert_close(a.double(), b.double(), rtol=1e-12, atol=1e-9)
 
 
+def test_path_points_made_a_chunk_at_a_time_are_the_same_points(monkeypatch):
+    """The path points are made a bounded number at a time (their float64 temporaries were ~4 GB for the
+    15 million points of a 1080p frame with motion): chunks of 7 points give the same points, bit for bit,
+    with and without a box, across the shutter conventions."""
+    from cinelens.focus import motion
+
+    g = torch.Generator().manual_seed(12)
+    n = 40
+    x, y = (torch.rand(n, generator=g, dtype=torch.float64) * 40 - 5 for _ in range(2))
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.5
+    mv = torch.randn(n, 2, generator=g, dtype=torch.float64) * 30
+    mv[:5] = 0
+    z0, z1 = z * 0.9, z * 1.1
+    for shutters in (((-0.25, 0.25), (-0.25, 0.25)), ((0.0, 0.0), (0.0, 1.0))):
+        for box in (None, (-3.0, -2.0, 33.0, 27.0)):
+            kw = dict(shutter_buffer=shutters[0], shutter_camera=shutters[1], step_px=0.5, keep_box=box)
+            whole = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+            monkeypatch.setattr(motion, "PATH_CHUNK", 7)
+            parts = expand_paths(x, y, rgb, z, wt, mv, z0, z1, **kw)
+            monkeypatch.undo()
+            assert len(whole[0]) > 7 * 5
+            for a, b in zip(whole, parts, strict=True):
+                assert torch.equal(a, b)
+
+
 @pytest.mark.parametrize("mode", ["paper", "layered"])
 def test_paths_cut_to_the_frame_give_the_frame_of_the_whole_paths(mode, monkeypatch):
     """Paths of ~300 px over a 40 px frame: the processor makes only the points that reach the frame

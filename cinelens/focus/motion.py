@@ -182,18 +182,52 @@ def _inside(m, moving, x_px, y_px, motion_px, params, box):
     return first, count
 
 
+#: Path points made at a time (bounds the float64 temporaries of :func:`_path_points`: ~30 per point).
+PATH_CHUNK = 1 << 20
+
+
 def _path_points(
     src, m, first, count, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params
 ):
     """The points of the paths, float64: each sample ``src`` (M_total,) at the midpoints of its ``m`` equal
     sub-intervals of the camera's shutter (:func:`path_params`' ``params``), its depth interpolated from
     shutter open to close and its weight shared equally; a still sample is its one point. Of each path
-    only its points ``first .. first + count - 1`` are made (all of them without a box).
-    Returns ``(x, y, depth, weight)``."""
+    only its points ``first .. first + count - 1`` are made (all of them without a box). Made
+    :data:`PATH_CHUNK` points at a time into the outputs. Returns ``(x, y, depth, weight)``."""
+    dev = src.device
+    total = int(src.shape[0])
+    start = torch.cumsum(count, 0) - count
+    out = [torch.empty(total, dtype=torch.float64, device=dev) for _ in range(4)]
+    for a in range(0, total, PATH_CHUNK):
+        b = min(a + PATH_CHUNK, total)
+        part = _path_part(
+            a,
+            src[a:b],
+            m,
+            first,
+            start,
+            moving,
+            x_px,
+            y_px,
+            depth_mm,
+            weight,
+            motion_px,
+            depth_open,
+            depth_close,
+            params,
+        )
+        for o, v in zip(out, part, strict=True):
+            o[a:b] = v
+    return tuple(out)
+
+
+def _path_part(
+    a, src, m, first, start, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params
+):
+    """:func:`_path_points` for the points ``a .. a + len(src) - 1`` (their samples ``src``)."""
     s_open, s_close, b_open, b_dur, centred = params
     dev = src.device
-    start = torch.cumsum(count, 0) - count
-    k = torch.arange(int(src.shape[0]), device=dev) - start[src] + first[src]
+    k = torch.arange(a, a + int(src.shape[0]), device=dev) - start[src] + first[src]
     mm = m[src].double()
     s = s_open + (k.double() + 0.5) / mm * (s_close - s_open)  # midpoints of M equal sub-intervals
     u = (s - b_open) / b_dur  # 0 at the buffer's shutter open, 1 at its close
