@@ -621,6 +621,33 @@ def test_large_blurs_on_a_coarser_grid_keep_energy_coverage_and_a_lone_disc(radi
     assert ee[0][-1] == pytest.approx(ee[1][-1], rel=1e-5)
 
 
+def test_box_phases_fold_the_same_way_into_a_large_blur_on_a_coarser_grid(monkeypatch):
+    """A table on a coarser grid (CoC radius 80 px) holding box phases beside cell phases (moving boxes
+    off the lattice, pixel boxes on it, quadrants): folding the box phases' planes or each box impulse
+    gives the same accumulation; convolving the box phases themselves (on the coarse grid, at their own
+    points) agrees to the coarse grid's discretisation."""
+    from cinelens.focus.execution import ExecutionPolicy
+
+    bank = disk_bank([300.0, 400.0], [80.0, 80.0])
+    g = torch.Generator().manual_seed(21)
+    n, N = 3000, 220
+    x = torch.rand(n, generator=g, dtype=torch.float64) * 60 + 80
+    y = torch.rand(n, generator=g, dtype=torch.float64) * 60 + 80
+    x[:1000], y[:1000] = torch.round(x[:1000] * 2) / 2, torch.round(y[:1000] * 2) / 2  # box phases
+    fp = torch.full((n, 4), 0.5, dtype=torch.float64)
+    fp[-500:] = torch.tensor([0.25, 0.125, 0.5, 0.0], dtype=torch.float64)[
+        torch.randint(0, 4, (500, 4), generator=g)
+    ]
+    rgb, z, wt = torch.rand(n, 3, generator=g, dtype=torch.float64), torch.full((n,), 350.0), (fp**2).sum(1)
+    out = {}
+    for fold in ("planes", "impulses", "none"):
+        monkeypatch.setattr(ExecutionPolicy, "fold_choice", lambda self, *a, f=fold: f)
+        out[fold] = splat_arrays(x, y, rgb, z, wt, bank, N, N, footprint=fp).double()
+    peak = float(out["planes"].abs().max())
+    assert float((out["planes"] - out["impulses"]).abs().max()) <= 1e-6 * peak
+    assert float((out["planes"] - out["none"]).abs().max()) <= 1e-3 * peak
+
+
 def _large_footprints(seed: int, n: int, h: int, w: int):
     """Samples of a sub-pixel raster: footprints a few pixels wide (boxes and quadrants), beside boxes."""
     g = torch.Generator().manual_seed(seed)
