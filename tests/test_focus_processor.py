@@ -368,7 +368,7 @@ def test_a_box_keeps_exactly_the_path_points_inside_it(shutters):
 
 def test_path_points_made_a_chunk_at_a_time_are_the_same_points(monkeypatch):
     """The path points are made a bounded number at a time (their float64 temporaries were ~4 GB for the
-    15 million points of a 1080p frame with motion): chunks of 7 points give the same points, bit for bit,
+    26 million points of a 1080p frame with motion): chunks of 7 points give the same points, bit for bit,
     with and without a box, across the shutter conventions."""
     from cinelens.focus import motion
 
