@@ -105,8 +105,28 @@ def splat_options(opts: FocusOptions, z_ref: float, fifth=FifthChannel.DENOMINAT
     )
 
 
+def composite_input(pts: Points, banks: list, height: int, width: int, opts: FocusOptions):
+    """What :func:`resolve` takes for ``pts`` with these options: the layered composites' plan of them
+    (:func:`plan_layers`, through ``banks[0]``; its own table of the points, so that a caller who rebinds
+    its points to it lets the first table go), else the points themselves."""
+    if _mode(opts) not in ("layered", "sectors"):
+        return pts
+    plan = plan_layers(pts, banks[0], height, width, opts)
+    return pts if plan is None else plan
+
+
+def _mode(opts: FocusOptions) -> str:
+    return "sectors" if opts.sector_count > 1 else opts.mode
+
+
 def resolve(
-    pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None
+    pts: Points | LayerPlan,
+    banks: list,
+    height: int,
+    width: int,
+    opts: FocusOptions,
+    z_ref: float,
+    layers=None,
 ) -> Resolved:
     """Accumulate and resolve through the options' mode (``"sectors"`` with several aperture sectors:
     ``banks`` are then the lens's sector banks, else one bank): ``(rgb (3, H, W), alpha (H, W), reached
@@ -114,8 +134,7 @@ def resolve(
 
     ``layers``: a list that ``"layered"`` appends each layer's own image to, front to back (see
     :func:`layered`); None (the default) keeps none."""
-    mode = "sectors" if opts.sector_count > 1 else opts.mode
-    images = COMPOSITES[mode](pts, banks, height, width, opts, z_ref, layers)
+    images = COMPOSITES[_mode(opts)](pts, banks, height, width, opts, z_ref, layers)
     if len(images) == 1:
         return images[0]
     rgb = torch.stack([c for c, _, _ in images]).mean(dim=0)
@@ -194,7 +213,7 @@ def over(canvas: Canvas, win: Window, colour: torch.Tensor, a: torch.Tensor) -> 
 
 
 @dataclass
-class _Layers:
+class LayerPlan:
     """The layered composite's plan for a frame: its points (opaque ones, hidden samples kept only behind
     nearer layers), each point's nearer table ``k0`` (in the order ``order`` that sorts them, None for one
     layer), the layers (inclusive table ranges, front to back), the tables' CoC radii (px), the working
@@ -225,8 +244,12 @@ class _Layers:
         return torch.maximum(r[k], r[(k + 1).clamp_(max=len(r) - 1)])
 
 
-def _plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions) -> _Layers | None:
-    """The layers of ``pts`` (None where no point is opaque)."""
+def plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions) -> LayerPlan | None:
+    """The layers of ``pts`` (None where no point is opaque): the layered composite's plan, which
+    :func:`layered` takes in place of the points. The plan keeps a table of the points it composites (the
+    opaque ones, hidden samples only behind nearer layers); a caller that hands it over instead of its own
+    points lets the first table go before the layers are splatted (a 1080p frame's ~26 million motion
+    path points are ~2 GB)."""
     if not bool((pts.alpha > 0).all()):
         pts = pts.select(pts.alpha > 0)  # transparent samples cover nothing and add no light
     if len(pts) == 0:
@@ -248,10 +271,10 @@ def _plan_layers(pts: Points, bank, height: int, width: int, opts: FocusOptions)
     order = torch.sort(k0, stable=True).indices.to(torch.int32) if len(ranges) > 1 else None
     k0 = k0 if order is None else k0[order]
     seen = seen_behind(pts, k0, order, ranges, height, width, grid.pad) if opts.hole_fill else None
-    return _Layers(pts, k0, order, ranges, radii, grid, seen)
+    return LayerPlan(pts, k0, order, ranges, radii, grid, seen)
 
 
-def _sector_region(plan: _Layers, height: int, width: int) -> SectorRegion | None:
+def _sector_region(plan: LayerPlan, height: int, width: int) -> SectorRegion | None:
     """Where the automatic composite goes through lens sectors: the film points where a blurred layer lies
     over a farther blurred one (:mod:`.sector_region`); None where there are none."""
     L = len(plan.ranges)
@@ -389,8 +412,17 @@ class _Sectors:
         return rgb, alpha, reached
 
 
-def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOptions, z_ref: float, layers=None):
-    """The layered composite through ``banks[0]``, a list of ``(rgb, alpha, reached)``: one, or one per
+def layered(
+    pts: Points | LayerPlan,
+    banks: list,
+    height: int,
+    width: int,
+    opts: FocusOptions,
+    z_ref: float,
+    layers=None,
+):
+    """The layered composite of ``pts`` (or of their :func:`plan_layers` plan, made through ``banks[0]``)
+    through ``banks[0]``, a list of ``(rgb, alpha, reached)``: one, or one per
     lens sector where the options ask for ``n > 1`` sectors (the bank then holds the sectors' tables as
     channels: :func:`~cinelens.focus.aperture_sectors.stacked_sectors`; each layer is splatted once for all
     of them). The layers and the points each is splatted with (its own, its continuation's and
@@ -402,10 +434,11 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
     ``sum_k trans_k rgba_k`` with ``trans_k = prod_{j<k} (1 - a_j)`` is the composite."""
     bank = banks[0]
     stacked = opts.sector_count  # > 1: the bank holds that many sectors as channels
-    canvases = [Canvas.empty(height, width, pts.device) for _ in range(stacked)]
-    plan = _plan_layers(pts, bank, height, width, opts)
+    plan = pts if isinstance(pts, LayerPlan) else plan_layers(pts, bank, height, width, opts)
     if plan is None:
-        return [c.resolved() for c in canvases]
+        return [Canvas.empty(height, width, pts.device).resolved() for _ in range(stacked)]
+    pts = plan.pts
+    canvases = [Canvas.empty(height, width, pts.device) for _ in range(stacked)]
     tables = phase_tables(bank, float(opts.psf_floor))  # (made as layers use them)
     sectors_auto = None  # the lens sectors where a blurred layer lies over a blurred one
     if opts.aperture_sectors == "auto" and layers is None:
@@ -465,7 +498,7 @@ def layered(pts: Points, banks: list, height: int, width: int, opts: FocusOption
     return images if sectors_auto is None else [sectors_auto.blend(images[0])]
 
 
-def _layer_film(plan: _Layers, n: int, layer: Points, win: Window, front, reach, spread, opts, deep: bool):
+def _layer_film(plan: LayerPlan, n: int, layer: Points, win: Window, front, reach, spread, opts, deep: bool):
     """Layer ``n``'s pin-hole image on its window ``own`` (5, h, w), the points of its continuation and
     complement (window px), and with ``deep`` its pin-hole depth pushed out to every pixel of the frame
     (None otherwise)."""

@@ -33,7 +33,7 @@ from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, SampleError
 from cinelens.focus.aperture_sectors import SECTOR_BYTES_PER_PX, SECTORS_BYTES_PER_PX
-from cinelens.focus.composite import average_squares, resolve
+from cinelens.focus.composite import average_squares, composite_input, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
 from cinelens.focus.points import Points
@@ -169,6 +169,8 @@ class FocusProcessor:
             # The thin-lens image is the sum of the images through the parts of the lens: one layered
             # composite per sector (occlusion then holds within a sector), averaged (equal areas).
             banks = [stacked_sectors(bank, float(lens.focus_distance_mm), opts.sector_count)]
+        # (rebound: the layered composites keep a table of their own of the points, and this one goes)
+        pts = composite_input(pts, banks, H * s, W * s, opts)
         rgb_out, alpha, _ = resolve(pts, banks, H * s, W * s, opts, z_ref, layers=kept)
         if s > 1:
             rgb_out, alpha = average_squares(rgb_out, alpha, s)
