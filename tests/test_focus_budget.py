@@ -205,7 +205,7 @@ def test_paths_longer_than_the_frame_by_far_with_sub_pixels(tmp_path):
 
 
 def test_sub_pixel_footprints_stream_within_the_budget(tmp_path, monkeypatch):
-    """The issue's case: a 24 x 16 EXR whose Z is read as motion (~1000 px paths) at --subpixel 8, whose
+    """A 24 x 16 EXR whose Z is read as motion (~1000 px paths) at --subpixel 8, whose
     magnified footprints split into ~100 cells each. It peaked at 2.4 GB under a 512 MiB budget: the
     footprints' pieces were made a million samples at a time and a table's impulses were all held. Now
     no pass makes more pieces than its chunk has samples (plus one sample's), and a table's impulses are
