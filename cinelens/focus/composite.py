@@ -109,7 +109,7 @@ def composite_input(pts: Points, banks: list, height: int, width: int, opts: Foc
     """What :func:`resolve` takes for ``pts`` with these options: the layered composites' plan of them
     (:func:`plan_layers`, through ``banks[0]``; its own table of the points, so that a caller who rebinds
     its points to it lets the first table go), else the points themselves."""
-    if _mode(opts) not in ("layered", "sectors"):
+    if COMPOSITES.get(_mode(opts)) not in (layered, sectors):  # (a registered composite takes points)
         return pts
     plan = plan_layers(pts, banks[0], height, width, opts)
     return pts if plan is None else plan
