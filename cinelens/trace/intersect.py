@@ -58,11 +58,7 @@ def intersect(scene: SceneTables, o: torch.Tensor, d: torch.Tensor) -> Hits:
     coned = cone_candidates(scene, source, d) if source is not None else {}
     for i in scene.analytic:
         P = scene.prims[i]
-        cand = coned.get(i)
-        if cand is None:
-            cand = bound_candidates(scene, i, o, d, t)
-        elif cand.numel() and i in scene.boxes:  # and then the ones that also meet its box
-            cand = cand.index_select(0, _box_candidates(scene.boxes[i], o[cand], d[cand], t[cand]))
+        cand = _candidates(scene, i, coned.get(i), o, d, t)
         if cand.numel() == 0:
             continue
         Minv = scene.object_from_world[i]
@@ -147,6 +143,18 @@ def bound_candidates(
     sq = torch.sqrt(disc.clamp_min(0))
     ok = (disc >= 0) & (-b + sq > 0) & (-b - sq < t_max)
     return torch.nonzero(ok).flatten()
+
+
+def _candidates(scene: SceneTables, i: int, coned, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor):
+    """Indices of the rays that may meet primitive ``i`` before ``t_max``: of those its cone cull kept
+    (``coned``, :func:`cone_candidates`), the ones that also meet its box where it has one; without a cone
+    cull, :func:`bound_candidates`."""
+    if coned is None:
+        return bound_candidates(scene, i, o, d, t_max)
+    box = scene.boxes.get(i)
+    if box is None or coned.numel() == 0:
+        return coned
+    return coned.index_select(0, _box_candidates(box, o[coned], d[coned], t_max[coned]))
 
 
 def _box_candidates(box, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor) -> torch.Tensor:
@@ -247,11 +255,7 @@ def transmittance(
     coned = point_light_candidates(scene, o, light) if light is not None else {}
     for i in scene.analytic:
         P = scene.prims[i]
-        cand = coned.get(i)
-        if cand is None:
-            cand = bound_candidates(scene, i, o, d, dist)
-        elif cand.numel() and i in scene.boxes:  # and then the ones that also meet its box
-            cand = cand.index_select(0, _box_candidates(scene.boxes[i], o[cand], d[cand], dist[cand]))
+        cand = _candidates(scene, i, coned.get(i), o, d, dist)
         if cand.numel() == 0:
             continue
         Minv = scene.object_from_world[i]
