@@ -194,52 +194,26 @@ def _path_points(
     shutter open to close and its weight shared equally; a still sample is its one point. Of each path
     only its points ``first .. first + count - 1`` are made (all of them without a box). Made
     :data:`PATH_CHUNK` points at a time into the outputs. Returns ``(x, y, depth, weight)``."""
+    s_open, s_close, b_open, b_dur, centred = params
     dev = src.device
     total = int(src.shape[0])
     start = torch.cumsum(count, 0) - count
-    out = [torch.empty(total, dtype=torch.float64, device=dev) for _ in range(4)]
+    x, y, z, w = (torch.empty(total, dtype=torch.float64, device=dev) for _ in range(4))
     for a in range(0, total, PATH_CHUNK):
         b = min(a + PATH_CHUNK, total)
-        part = _path_part(
-            a,
-            src[a:b],
-            m,
-            first,
-            start,
-            moving,
-            x_px,
-            y_px,
-            depth_mm,
-            weight,
-            motion_px,
-            depth_open,
-            depth_close,
-            params,
-        )
-        for o, v in zip(out, part, strict=True):
-            o[a:b] = v
-    return tuple(out)
-
-
-def _path_part(
-    a, src, m, first, start, moving, x_px, y_px, depth_mm, weight, motion_px, depth_open, depth_close, params
-):
-    """:func:`_path_points` for the points ``a .. a + len(src) - 1`` (their samples ``src``)."""
-    s_open, s_close, b_open, b_dur, centred = params
-    dev = src.device
-    k = torch.arange(a, a + int(src.shape[0]), device=dev) - start[src] + first[src]
-    mm = m[src].double()
-    s = s_open + (k.double() + 0.5) / mm * (s_close - s_open)  # midpoints of M equal sub-intervals
-    u = (s - b_open) / b_dur  # 0 at the buffer's shutter open, 1 at its close
-    if centred:
-        u_pos = u - 0.5
-    else:
-        u_pos = s / b_dur
-    mv = motion_px[src].double()
-    still = ~moving[src]
-    x = torch.where(still, x_px[src].double(), x_px[src].double() + mv[:, 0] * u_pos)
-    y = torch.where(still, y_px[src].double(), y_px[src].double() + mv[:, 1] * u_pos)
-    z0, z1 = depth_open[src].double(), depth_close[src].double()
-    z = torch.where(still, depth_mm[src].double(), z0 + (z1 - z0) * u)
-    w = torch.where(still, weight[src].double(), weight[src].double() / mm)
+        sc = src[a:b]
+        k = torch.arange(a, b, device=dev) - start[sc] + first[sc]
+        mm = m[sc].double()
+        s = s_open + (k.double() + 0.5) / mm * (s_close - s_open)  # midpoints of M equal sub-intervals
+        u = (s - b_open) / b_dur  # 0 at the buffer's shutter open, 1 at its close
+        u_pos = u - 0.5 if centred else s / b_dur
+        mv = motion_px[sc].double()
+        still = ~moving[sc]
+        x0, y0 = x_px[sc].double(), y_px[sc].double()
+        x[a:b] = torch.where(still, x0, x0 + mv[:, 0] * u_pos)
+        y[a:b] = torch.where(still, y0, y0 + mv[:, 1] * u_pos)
+        z0, z1 = depth_open[sc].double(), depth_close[sc].double()
+        z[a:b] = torch.where(still, depth_mm[sc].double(), z0 + (z1 - z0) * u)
+        w0 = weight[sc].double()
+        w[a:b] = torch.where(still, w0, w0 / mm)
     return x, y, z, w
