@@ -338,19 +338,25 @@ def test_motion_fast_matches_reference(shutters):
     assert (err <= 1e-4 * np.abs(acc_r) + 1e-9 * np.abs(acc_r).max()).all()
 
 
+def _moving_samples(seed: int, n: int, motion_px: float):
+    """``n`` random samples about a 30 px frame, float64: ``x, y, rgb, depth, weight, motion`` (motion
+    ~``motion_px`` px per axis, normal)."""
+    g = torch.Generator().manual_seed(seed)
+    x, y = (torch.rand(n, generator=g, dtype=torch.float64) * 40 - 5 for _ in range(2))
+    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
+    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.5
+    mv = torch.randn(n, 2, generator=g, dtype=torch.float64) * motion_px
+    return x, y, rgb, z, wt, mv
+
+
 @pytest.mark.parametrize(
     "shutters", [((-0.25, 0.25), (-0.25, 0.25)), ((0.0, 0.5), (0.1, 0.4)), ((0.0, 0.0), (0.0, 1.0))]
 )
 def test_a_box_keeps_exactly_the_path_points_inside_it(shutters):
     """``keep_box`` makes the points of the whole paths that lie in the box, and no others, each with its
     whole path's weight share; a still sample keeps its point wherever it is."""
-    g = torch.Generator().manual_seed(11)
-    n = 60
-    x, y = (torch.rand(n, generator=g, dtype=torch.float64) * 40 - 5 for _ in range(2))
-    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
-    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.5
-    mv = torch.randn(n, 2, generator=g, dtype=torch.float64) * 300  # paths far beyond the box
+    x, y, rgb, z, wt, mv = _moving_samples(11, 60, 300.0)  # paths far beyond the box
     mv[:4] = 0
     mv[4:8, 1] = 0  # horizontal paths (one axis constant)
     z0, z1 = z.clone(), z.clone()
@@ -372,13 +378,7 @@ def test_path_points_made_a_chunk_at_a_time_are_the_same_points(monkeypatch):
     with and without a box, across the shutter conventions."""
     from cinelens.focus import motion
 
-    g = torch.Generator().manual_seed(12)
-    n = 40
-    x, y = (torch.rand(n, generator=g, dtype=torch.float64) * 40 - 5 for _ in range(2))
-    rgb = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    z = torch.rand(n, generator=g, dtype=torch.float64) * 200 + 150
-    wt = torch.rand(n, generator=g, dtype=torch.float64) + 0.5
-    mv = torch.randn(n, 2, generator=g, dtype=torch.float64) * 30
+    x, y, rgb, z, wt, mv = _moving_samples(12, 40, 30.0)
     mv[:5] = 0
     z0, z1 = z * 0.9, z * 1.1
     for shutters in (((-0.25, 0.25), (-0.25, 0.25)), ((0.0, 0.0), (0.0, 1.0))):
