@@ -139,7 +139,7 @@ def test_film_conventions_differ_by_u_over_u_minus_f():
         H,
     )
     rf = _proc(film="fixed-fov")(buf, _camera()).bank.coc_radius_px.max()
-    rp = _proc(film="paper")(buf, _camera()).bank.coc_radius_px.max()
+    rp = _proc(film="paper", breathing_by="samples")(buf, _camera()).bank.coc_radius_px.max()
     assert float(rp / rf) == pytest.approx(300.0 / (300.0 - 55.0), rel=1e-9)
 
 

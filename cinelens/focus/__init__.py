@@ -10,6 +10,7 @@ One module per job, bottom up:
   tables at the depths of a frame (:class:`PsfBank`), their spacing, reuse across nearby lenses and cost
   (their disk cache is :mod:`cinelens.cache`'s);
 * :mod:`.raster` — samples onto the output raster (resolution, sub-pixel evaluation, film breathing);
+* :mod:`.breathing` — the paper film's breathing as a frame on larger pixels, magnified;
 * :mod:`.motion` — the motion stretch: a moving sample becomes points along its path;
 * :mod:`.points` — the points the stage splats (a table, or a view of rows of one);
 * :mod:`.footprints`, :mod:`.tables`, :mod:`.impulses`, :mod:`.convolution`, :mod:`.splat` — the

@@ -10,6 +10,9 @@ from cinelens.focus.splat import METHODS
 from cinelens.focus.tables import PSF_FLOOR
 from cinelens.optics.thin_lens import DEFAULT_FILM, FILMS, Film
 
+#: How the paper film's breathing is made (:attr:`FocusOptions.breathing_by`).
+BREATHING_BY = ("auto", "image", "samples")
+
 #: Compositing modes: eq. (20) over all samples, or depth slabs composited front to back.
 MODES = ("paper", "layered")
 #: The default compositing mode of shots and ``cinelens focus`` (see docs/validation.md for the scores).
@@ -49,6 +52,13 @@ class FocusOptions:
     breathing : bool
         With ``film="paper"``, magnify the image by ``V_U / F`` about the optical axis (what a film at the
         image distance records). Off: keep the samples where the tracer put them (the paper's figures).
+    breathing_by : {"auto", "image", "samples"}
+        How the breathing is made (:mod:`cinelens.focus.breathing`): ``"image"`` focuses the frame on
+        pixels ``V_U / F`` times larger and magnifies the image (about the fixed film's cost; detail finer
+        than those pixels is averaged); ``"samples"`` magnifies every sample's position and footprint onto
+        the output raster (the reference, about three times the cost). ``"auto"`` (default): ``"image"``
+        where the samples are no finer than a pixel (a renderer's flat image), else ``"samples"``. The
+        reference also makes the deep output's layers and a frame whose optical axis is off the raster.
     method : {"auto", "direct", "fft"}
         Convolution method of the accumulation.
     tile_px : int
@@ -98,6 +108,7 @@ class FocusOptions:
     motion_blur: bool = True
     motion_step_px: float = 1.0
     breathing: bool = True
+    breathing_by: str = "auto"
     method: str = "auto"
     tile_px: int = 1024
     psf_floor: float = PSF_FLOOR
@@ -124,6 +135,7 @@ class FocusOptions:
         if not (math.isfinite(self.motion_step_px) and self.motion_step_px > 0):
             raise OptionError("motion_step_px", self.motion_step_px, "a step > 0 px")
         check_choice("method", self.method, METHODS)
+        check_choice("breathing_by", self.breathing_by, BREATHING_BY)
         if self.threads is not None and int(self.threads) < 1:
             raise OptionError("threads", self.threads, "a thread count >= 1")
         if not 0 <= self.psf_floor < 1:

@@ -4,7 +4,8 @@
 
 1. samples are mapped onto the output raster (and, with ``film="paper"``, magnified by ``V_U / F`` about
    the optical axis: the film sits at the focused image distance, so the frame breathes with focus;
-   :mod:`.raster`);
+   :mod:`.raster`; or, for a flat image, focused on pixels ``V_U / F`` times larger and the image
+   magnified at the end, :mod:`.breathing`);
 2. moving samples are stretched along their paths over the camera's shutter (:mod:`.motion`);
 3. the PSF tables (:mod:`.psf_bank`, :mod:`.psf_models`, eqs. (13), (21)) are built for the lens, film
    convention and depth range;
@@ -33,6 +34,7 @@ from cinelens.budget import check_memory, format_number
 from cinelens.camera import Camera, Lens
 from cinelens.errors import LensError, SampleError
 from cinelens.focus.aperture_sectors import SECTOR_BYTES_PER_PX, SECTORS_BYTES_PER_PX
+from cinelens.focus.breathing import axis_on_raster, magnify_about_axis, prefers_image, working_filmback
 from cinelens.focus.composite import average_squares, composite_input, resolve
 from cinelens.focus.motion import expand_paths
 from cinelens.focus.options import FocusOptions
@@ -62,7 +64,8 @@ class FocusResult:
     metadata : dict
         Lens, film, mode and PSF values (JSON-serialisable), for the EXR header.
     bank : PsfBank
-        The tables used.
+        The tables used (in px of the raster they were used on: with the paper film's breathing made as an
+        image, pixels ``V_U / F`` times the output's, :mod:`.breathing`).
     layers : list of (torch.Tensor, torch.Tensor), or None
         Only when asked (``layers=True``, ``mode="layered"``): per layer, front to back, its premultiplied
         RGBA (4, H, W) float32 and its depth (H, W) float32 mm, whose front-to-back "over" is ``image``
@@ -155,11 +158,18 @@ class FocusProcessor:
         _check_depths(samples, depths, lens.focal_length_mm)
         dmin = float(min(float(d.min()) for d in depths))
         dmax = float(max(float(d.max()) for d in depths))
+        m = lens.film_magnification(opts.film) if opts.breathing else 1.0
+        # The breathing film as the frame on m-times larger pixels, magnified (:mod:`.breathing`).
+        magnify = m != 1.0 and opts.breathing_by != "samples" and self.bank is None and not layers
+        magnify = magnify and axis_on_raster(fb)
+        if magnify and opts.breathing_by == "auto":
+            magnify = prefers_image(samples, fb)
+        fb_work = working_filmback(fb, m) if magnify else fb
         bank = self.bank
         if bank is None:
-            fb_s = subpixel_filmback(fb, s)
+            fb_s = subpixel_filmback(fb_work, s)
             bank = self.bank_builder(lens, fb_s, dmin, max(dmax, dmin * (1 + 1e-9)), opts, samples.device)
-        pts = _points(samples, fb, lens, bank, opts, shutter_cam)
+        pts = _points(samples, fb, bank, opts, shutter_cam, 1.0 if magnify else m)
         z_ref = float(lens.focus_distance_mm) if not lens.is_pinhole else dmin
         kept = [] if layers and opts.mode == "layered" else None
         banks = [bank]
@@ -178,6 +188,9 @@ class FocusProcessor:
                 from cinelens.focus.deep_layers import visible_layers
 
                 kept = visible_layers(kept, s)
+        if magnify:
+            rgba = magnify_about_axis(torch.cat([rgb_out, alpha[None].to(rgb_out.dtype)]), m, fb)
+            rgb_out, alpha = rgba[:3], rgba[3].to(alpha.dtype)
         meta = _metadata(lens, fb, bank, opts, shutter_cam, len(samples))
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
 
@@ -206,12 +219,11 @@ def _reach_box(bank, samples, fb, s: int, area: float) -> tuple[float, float, fl
     return (-m, -m, fb.width_px * s + m, fb.height_px * s + m)
 
 
-def _points(samples, fb, lens: Lens, bank, opts: FocusOptions, shutter_cam) -> Points:
-    """The points the composite splats: the samples on the (sub-pixel) raster, magnified by the film's
-    breathing, each moving one stretched into points along its path over the camera's shutter
+def _points(samples, fb, bank, opts: FocusOptions, shutter_cam, m: float) -> Points:
+    """The points the composite splats: the samples on the (sub-pixel) raster, magnified by ``m`` (the
+    film's breathing, or 1), each moving one stretched into points along its path over the camera's shutter
     (:func:`~.motion.expand_paths`), with weights and footprints in px of that raster."""
     s = int(opts.subpixel)
-    m = lens.film_magnification(opts.film) if opts.breathing else 1.0
     x, y, mv, area = raster_positions(
         samples, fb, subpixel=s, magnification=m, with_motion=shutter_cam[1] > shutter_cam[0]
     )
