@@ -165,7 +165,7 @@ def test_image_breathing_is_the_reference_where_sharp_and_close_where_blurred():
     assert float(a[:3].sum()) == pytest.approx(float(b[:3].sum()), rel=1e-3)
 
 
-def test_the_reference_makes_layers_off_axis_frames_and_given_tables():
+def test_the_reference_makes_layers_off_axis_frames_given_tables_and_the_paper_mode():
     cam = _camera()
     rgb, depth = _flat_scene()
     flat = samples_from_image(rgb, depth, camera=cam)
@@ -182,6 +182,10 @@ def test_the_reference_makes_layers_off_axis_frames_and_given_tables():
     )
     given = FocusProcessor(film="paper", bank=ref.bank)(flat, cam)
     assert torch.equal(given.rgb, ref.rgb)
+    # Eq. (20) over all samples (mode "paper") is made on the output raster.
+    paper = FocusProcessor(film="paper", mode="paper", bank_builder=fake_builder)(flat, cam)
+    ref_paper = FocusProcessor(film="paper", mode="paper", breathing_by="samples", bank_builder=fake_builder)
+    assert torch.equal(paper.rgb, ref_paper(flat, cam).rgb)
 
 
 def test_breathing_by_is_checked():

@@ -21,11 +21,13 @@ boxes and follows a smooth blur more closely than boxes do.
 
 What it cannot give back is detail finer than a working pixel: samples that stand for less than a pixel of the
 film (a supersampled or adaptively refined input) are averaged over the working pixel first. So
-``breathing_by="auto"`` (:func:`prefers_image`) takes this path only where at most :data:`FINE_AREA_SHARE` of
-the film area is in such samples (a renderer's flat image, one sample per pixel), and the reference otherwise.
-docs/focus.md ("The paper film's breathing") has the figures against ray-traced truth. The reference also
-makes the layers of a deep output, a frame whose optical axis is off the raster (the output would need working
-pixels beyond it) and a frame focused with tables given to the processor.
+``breathing_by="auto"`` (:func:`prefers_image`) takes this path only in the layered mode (eq. (20) over all
+samples divides by a denominator that varies at depth steps, and its ratio magnified is not the ratio of the
+magnified sums: 0.1-0.6 dB below the reference at four of five flat settings) and only where at most
+:data:`FINE_AREA_SHARE` of the film area is in such samples (a renderer's flat image, one sample per pixel),
+and the reference otherwise. docs/focus.md ("The paper film's breathing") has the figures against ray-traced
+truth. The reference also makes the layers of a deep output, a frame whose optical axis is off the raster (the
+output would need working pixels beyond it) and a frame focused with tables given to the processor.
 """
 
 from __future__ import annotations
@@ -110,38 +112,49 @@ def axis_pieces(n: int, centre_px: float, magnification: float, device=None):
     return k0.long(), k1.long(), w0, w1, c0, c1
 
 
-def limited_slopes(g: torch.Tensor, dim: int, coverage: torch.Tensor) -> torch.Tensor:
-    """Per pixel along ``dim``, the minmod of the differences to its two neighbours (0 at the ends, where
-    they differ in sign, and where ``coverage`` is not the same over the three pixels): the slope, per
-    working px, of its linear profile. With the coverage constant wherever a slope is used, a channel's
-    profile over a pixel is the coverage times a colour within the range of its neighbours', so the output's
-    straight colour stays a weighted mean of the input's."""
+def limited_slopes(g: torch.Tensor, dim: int, flat: torch.Tensor) -> torch.Tensor:
+    """Per pixel of one channel ``g`` along ``dim``, the minmod of the differences to its two neighbours
+    (0 at the ends, where they differ in sign, and where ``flat`` is False): the slope, per working px, of
+    its linear profile."""
     d = torch.diff(g, dim=dim)
     zero = torch.zeros_like(g.narrow(dim, 0, 1))
     left = torch.cat([zero, d], dim)
     right = torch.cat([d, zero], dim)
-    dc = torch.diff(coverage, dim=dim).abs()
-    zc = torch.zeros_like(coverage.narrow(dim, 0, 1))
-    flat = (torch.cat([zc, dc], dim) <= COVERAGE_TOLERANCE) & (torch.cat([dc, zc], dim) <= COVERAGE_TOLERANCE)
-    smaller = torch.minimum(left.abs(), right.abs())
+    del d
     use = (left * right > 0) & flat
-    return torch.where(use, torch.sign(left) * smaller, torch.zeros_like(smaller))
+    slope = torch.minimum(left.abs(), right.abs()).copysign_(left)
+    return slope.masked_fill_(~use, 0.0)
+
+
+def coverage_flat(coverage: torch.Tensor, dim: int) -> torch.Tensor:
+    """Where the coverage of a pixel and of its two neighbours along ``dim`` differ by at most
+    :data:`COVERAGE_TOLERANCE`: the pixels whose profile may have a slope. With the coverage constant
+    wherever a slope is used, a channel's profile over a pixel is the coverage times a colour within the
+    range of its neighbours', so the output's straight colour stays a weighted mean of the input's."""
+    dc = torch.diff(coverage, dim=dim).abs_() <= COVERAGE_TOLERANCE
+    edge = torch.ones_like(dc.narrow(dim, 0, 1))
+    return torch.cat([edge, dc], dim) & torch.cat([dc, edge], dim)
 
 
 def magnify_about_axis(rgba: torch.Tensor, magnification: float, filmback: Filmback) -> torch.Tensor:
     """``rgba`` (C, H, W) on the working raster, its last channel the coverage (alpha), magnified by
-    ``magnification`` (>= 1) about the optical axis onto the output raster of ``filmback``, one axis at a
-    time (the module docstring); the same shape and dtype."""
+    ``magnification`` (>= 1) about the optical axis onto the output raster of ``filmback``, one axis and
+    one channel at a time (the module docstring; in ``rgba``'s dtype); the same shape and dtype."""
     H, W = int(filmback.height_px), int(filmback.width_px)
     cx, cy = filmback.film_to_raster(0.0, 0.0)
-    out = rgba.double()
+    out = rgba
     for dim, n, c in ((-1, W, cx), (-2, H, cy)):
-        slope = limited_slopes(out, dim, out[-1:])
+        flat = coverage_flat(out[-1], dim)
         k0, k1, w0, w1, c0, c1 = axis_pieces(n, c, magnification, rgba.device)
         shape = (n, 1) if dim == -2 else (n,)
-        parts = []
-        for k, w, off in ((k0, w0, c0), (k1, w1, c1)):
-            mean = out.index_select(dim, k) + slope.index_select(dim, k) * off.reshape(shape)
-            parts.append(mean * w.reshape(shape))
-        out = parts[0] + parts[1]
-    return out.to(rgba.dtype)
+        w0, w1, c0, c1 = (t.to(rgba.dtype).reshape(shape) for t in (w0, w1, c0, c1))
+        nxt = torch.empty_like(out)
+        for ch in range(out.shape[0]):
+            g = out[ch]
+            slope = limited_slopes(g, dim, flat)
+            part = g.index_select(dim, k0).addcmul_(slope.index_select(dim, k0), c0).mul_(w0)
+            part += g.index_select(dim, k1).addcmul_(slope.index_select(dim, k1), c1).mul_(w1)
+            nxt[ch] = part
+            del slope, part
+        out = nxt
+    return out

@@ -57,7 +57,8 @@ class FocusOptions:
         pixels ``V_U / F`` times larger and magnifies the image (about the fixed film's cost; detail finer
         than those pixels is averaged); ``"samples"`` magnifies every sample's position and footprint onto
         the output raster (the reference, about three times the cost). ``"auto"`` (default): ``"image"``
-        where the samples are no finer than a pixel (a renderer's flat image), else ``"samples"``. The
+        in the layered mode where the samples are no finer than a pixel (a renderer's flat image), else
+        ``"samples"``. The
         reference also makes the deep output's layers and a frame whose optical axis is off the raster.
     method : {"auto", "direct", "fft"}
         Convolution method of the accumulation.

@@ -162,8 +162,8 @@ class FocusProcessor:
         # The breathing film as the frame on m-times larger pixels, magnified (:mod:`.breathing`).
         magnify = m != 1.0 and opts.breathing_by != "samples" and self.bank is None and not layers
         magnify = magnify and axis_on_raster(fb)
-        if magnify and opts.breathing_by == "auto":
-            magnify = prefers_image(samples, fb)
+        if magnify and opts.breathing_by == "auto":  # (eq. (20) over all samples: on the output raster)
+            magnify = opts.mode == "layered" and prefers_image(samples, fb)
         fb_work = working_filmback(fb, m) if magnify else fb
         bank = self.bank
         if bank is None:
