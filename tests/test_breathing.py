@@ -171,7 +171,9 @@ def test_the_reference_makes_layers_off_axis_frames_given_tables_and_the_paper_m
     flat = samples_from_image(rgb, depth, camera=cam)
     ref = FocusProcessor(film="paper", breathing_by="samples", bank_builder=fake_builder)(flat, cam)
     auto = FocusProcessor(film="paper", bank_builder=fake_builder)
-    assert not torch.equal(auto(flat, cam).rgb, ref.rgb)  # the image path, here
+    made = auto(flat, cam)
+    assert not torch.equal(made.rgb, ref.rgb)  # the image path, here
+    assert made.metadata["breathing_by"] == "image" and ref.metadata["breathing_by"] == "samples"
     with_layers = auto(flat, cam, layers=True)
     assert torch.equal(with_layers.rgb, ref.rgb)
     off = _camera(offset=(7.0, 0.0))  # the optical axis beyond the raster's right edge

@@ -192,6 +192,8 @@ class FocusProcessor:
             rgba = magnify_about_axis(torch.cat([rgb_out, alpha[None].to(rgb_out.dtype)]), m, fb)
             rgb_out, alpha = rgba[:3], rgba[3].to(alpha.dtype)
         meta = _metadata(lens, fb, bank, opts, shutter_cam, len(samples))
+        if meta["breathing"]:  # how it was made (:mod:`.breathing`)
+            meta["breathing_by"] = "image" if magnify else "samples"
         return FocusResult(rgb_out[None].float(), alpha[None, None].float(), meta, bank, kept)
 
 
