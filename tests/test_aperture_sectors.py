@@ -228,3 +228,25 @@ def test_auto_sectors_over_the_memory_budget_leave_the_frame_whole_and_say_so():
     with memory_limit(1_500_000), pytest.warns(SectorWarning, match="aperture sectors: .*whole lens"):
         auto = FocusProcessor(mode="layered", bank=one.bank)(buf, cam)
     torch.testing.assert_close(auto.rgb, one.rgb, rtol=0, atol=0)
+
+
+def test_the_automatic_sectors_correction_on_a_coarser_grid_keeps_the_exact_one(monkeypatch):
+    """Large blurs over large blurs: the sectors' correction made on a coarser grid (both of its terms there,
+    :data:`~cinelens.focus.composite.SECTOR_COARSE_PX`) against the same made at the frame's resolution."""
+    import cinelens.focus.composite as composite
+
+    n = 64
+    buf = _plane_behind_edge(n, 18.0, 20.0)
+    cam = Camera(LENS, Filmback(FB.width_mm * n / 48, FB.height_mm * n / 48, n, n))
+    one = FocusProcessor(mode="layered", aperture_sectors=1)(buf, cam).rgb
+    coarse = FocusProcessor(mode="layered")(buf, cam).rgb
+    monkeypatch.setattr(composite, "SECTOR_COARSE_PX", math.inf)
+    exact = FocusProcessor(mode="layered")(buf, cam).rgb
+    correction = float((exact - one).abs().max())
+    err = (coarse - exact).abs()
+    psnr = 10 * math.log10(1.0 / float((err**2).mean()))
+    print(f"correction {correction:.4f}, coarse error {float(err.max()):.5f}, {psnr:.1f} dB")
+    assert correction > 0.02  # the sectors matter here
+    assert 0 < float(err.max()) < 0.1 * correction  # the coarse grid was used, and keeps the correction
+    assert psnr > 58.0  # (60.9 dB measured)
+    assert float(coarse.min()) >= 0.0

@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -49,6 +49,7 @@ from cinelens.focus.aperture_sectors import (
     stacked_sectors,
     unstack,
 )
+from cinelens.focus.convolution import coarse_factor
 from cinelens.focus.execution import policy_for
 from cinelens.focus.fill import push_pull, ratio, window_fill
 from cinelens.focus.layer_film import add_cells, complement, continuation
@@ -308,9 +309,20 @@ class _BoxPart:
         return t[..., self.oy0 : self.oy1, self.ox0 : self.ox1]
 
 
+#: Where a layer's largest CoC radius is ``k`` times this (px, ``k`` > 1), the automatic composite's sector
+#: splat convolves its large tables on a grid ``k`` times coarser
+#: (:func:`~.convolution.coarse_convolve_table`, ``k`` at most :data:`~.convolution.MAX_COARSE_FACTOR`) and
+#: makes only the sectors' correction to the whole lens's composite: both of its terms on that grid (the
+#: grid's softening cancels to first order), the frame's light the whole lens's at the frame's resolution. On
+#: the paper's scene at 1920 x 1080: 81 dB (f/5.6) and 86 dB (f/2) from the exact sectors' frame, 20-26 % less
+#: time (docs/focus.md).
+SECTOR_COARSE_PX = 8.0
+
+
 class _Sectors:
     """The automatic composite's lens sectors over a :class:`SectorRegion`: a canvas per sector on the
-    region's box, each layer's points that reach the region splatted through each sector's bank."""
+    region's box, each layer's points that reach the region splatted through each sector's bank, and one
+    more canvas for the same points through the whole lens on the sectors' grid (the correction's base)."""
 
     def __init__(self, region: SectorRegion, bank, z_focus: float, device):
         self.region = region
@@ -324,9 +336,17 @@ class _Sectors:
         )
         self.bank = stacked_sectors(bank, float(z_focus), AUTO_SECTORS)
         self.canvases = [Canvas.empty(h, w, device) for _ in range(AUTO_SECTORS)]
+        self.whole = Canvas.empty(h, w, device)  # the reaching points through the whole lens, as the sectors
 
     def layer_image(
-        self, layer: Points, extra: list, bank, win: Window, light_px: int, options: SplatOptions
+        self,
+        layer: Points,
+        extra: list,
+        bank,
+        win: Window,
+        light_px: int,
+        options: SplatOptions,
+        radius_px: float = 0.0,
     ):
         """Layer ``layer`` (frame px, a view) with its continuation's and complement's points ``extra``
         (window px) through the whole lens, resolved on the part of the frame the window reaches (as
@@ -334,9 +354,12 @@ class _Sectors:
         point's pixel: its tables' reach) reaches the region, composited under each sector's canvas.
 
         The points whose light reaches the region are splatted once through the stacked sector bank (on
-        the part of the frame their light reaches: ``light_px`` beyond them); the whole lens's
-        accumulation of them is the sectors' mean (the thin-lens image is the sum of the sectors'), so
-        only the others are splatted through ``bank``."""
+        the part of the frame their light reaches: ``light_px`` beyond them); the sectors' mean is their
+        accumulation through the whole lens (the thin-lens image is the sum of the sectors'), composited
+        under :attr:`whole`. Where the layer's blur (its largest CoC radius ``radius_px``) is large enough
+        for the sectors' coarser grid (:data:`SECTOR_COARSE_PX`), every point is splatted through ``bank``
+        at the frame's resolution too and the sectors only correct it; otherwise the mean is the reaching
+        points' light in the frame, and only the others are splatted through ``bank``."""
         fy, fx = win.origin
         keep, box = self.region.reaching(layer, (0.0, 0.0), light_px)
         keeps = [keep]
@@ -347,7 +370,8 @@ class _Sectors:
             boxes.append(b)
         boxes = [b for b in boxes if b is not None]
         oh, ow = win.reach_shape
-        rest = [(~k).nonzero().squeeze(1) for k in keeps]
+        coarse = options.coarse and coarse_factor(radius_px, SECTOR_COARSE_PX) > 1
+        rest = [None if coarse else (~k).nonzero().squeeze(1) for k in keeps]
         acc = splat(
             layer.view(rest[0], shift=win.frame_to_reach()),
             bank,
@@ -364,13 +388,17 @@ class _Sectors:
             sx0 = max(min(b[2] for b in boxes) - g, win.ox0)
             sx1 = min(max(b[3] for b in boxes) + g, win.ox1)
             if sy0 < sy1 and sx0 < sx1:
-                self._sectors(layer, extra, keeps, (sy0, sy1, sx0, sx1), win, acc, options)
+                part = (sy0, sy1, sx0, sx1)
+                self._sectors(layer, extra, keeps, part, win, None if coarse else acc, options, coarse)
         return _resolve_layer(acc)
 
-    def _sectors(self, layer, extra, keeps, part, win: Window, acc, options: SplatOptions) -> None:
+    def _sectors(
+        self, layer, extra, keeps, part, win: Window, acc, options: SplatOptions, coarse: bool
+    ) -> None:
         """The reaching points (``keeps``) splatted through every sector on ``part`` (frame px) of the
-        window's reach: their mean added into the whole lens's ``acc``, each sector composited under its
-        canvas over the region's box."""
+        window's reach (large blurs on the coarser grid with ``coarse``), each sector composited under its
+        canvas over the region's box, and their mean (the whole lens) under :attr:`whole` and, with an
+        ``acc``, added into that whole lens's accumulation."""
         sy0, sy1, sx0, sx1 = part
         fy, fx = win.origin
         own = layer.view(keeps[0].nonzero().squeeze(1), shift=(-sx0, -sy0))
@@ -378,24 +406,36 @@ class _Sectors:
             q.view(k.nonzero().squeeze(1), shift=(fx - sx0, fy - sy0))
             for q, k in zip(extra, keeps[1:], strict=True)
         ]
+        if coarse:
+            options = replace(
+                options, coarse_px_per_factor=min(options.coarse_px_per_factor, SECTOR_COARSE_PX)
+            )
         sec = splat(own, self.bank, sy1 - sy0, sx1 - sx0, options, more=more)  # (5, n C, h, w)
-        parts = unstack(sec, AUTO_SECTORS)
-        B, nC, h, w = sec.shape
-        mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
-        acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += mean
-        del mean
+        if acc is not None:
+            B, nC, h, w = sec.shape
+            mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
+            acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += mean
+            del mean
         inside = self.region.reach_of(sy0, sy1, sx0, sx1)
         if inside is None:
             return
         iy0, iy1, ix0, ix1 = inside
         by0, _, bx0, _ = self.region.box
         place = _BoxPart(iy0 - by0, iy1 - by0, ix0 - bx0, ix1 - bx0)
-        for p, canvas in zip(parts, self.canvases, strict=True):
-            colour, a = _resolve_layer(p[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0])
+        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0].contiguous()
+        B, nC, h, w = sec.shape
+        mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
+        colour, a = _resolve_layer(mean)
+        over(self.whole, place, colour, a)
+        del mean
+        for p, canvas in zip(unstack(sec, AUTO_SECTORS), self.canvases, strict=True):
+            colour, a = _resolve_layer(p)
             over(canvas, place, colour, a)
 
     def blend(self, image: Resolved) -> Resolved:
-        """The one-sector ``image`` with the sectors' mean over the region, feathered, in place."""
+        """The one-sector ``image`` with the sectors' correction over the region, feathered, in place: the
+        sectors' mean composite less the whole lens's, both on the sectors' grid (where no table was coarse
+        the latter is the image itself there, and the region takes the sectors' mean)."""
         rgb, alpha, reached = image
         y0, y1, x0, x1 = self.region.box
         w = self.region.weight
@@ -404,11 +444,11 @@ class _Sectors:
             mean_rgb += c.rgb
             mean_a += c.alpha
         mean_rgb /= len(self.canvases)
-        mean_a = mean_a.div_(len(self.canvases)).clamp_(0.0, 1.0)
+        mean_a /= len(self.canvases)
         part = rgb[:, y0:y1, x0:x1]
-        part.add_(w * (mean_rgb - part))
+        part.add_(w * (mean_rgb - self.whole.rgb)).clamp_(min=0.0)
         part_a = alpha[y0:y1, x0:x1]
-        part_a.add_(w * (mean_a - part_a))
+        part_a.add_(w * (mean_a - self.whole.alpha)).clamp_(0.0, 1.0)
         return rgb, alpha, reached
 
 
@@ -480,7 +520,9 @@ def layered(
         more = [q.view(shift=win.window_to_reach()) for q in extra]
         oh, ow = win.reach_shape
         if sectors_auto is not None:
-            colour, a = sectors_auto.layer_image(layer, extra, bank, win, r_light, splat_options(opts, z_ref))
+            colour, a = sectors_auto.layer_image(
+                layer, extra, bank, win, r_light, splat_options(opts, z_ref), r_layer
+            )
             over(canvases[0], win, colour, a)
         else:  # one splat for every sector (or the whole lens): the impulses and their transforms made once
             acc = splat(own_pts, bank, oh, ow, splat_options(opts, z_ref), more=more)

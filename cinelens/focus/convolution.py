@@ -334,9 +334,10 @@ COARSE_PX_PER_FACTOR = 35.0
 MAX_COARSE_FACTOR = 3
 
 
-def coarse_factor(coc_radius_px: float) -> int:
-    """How many times coarser than the frame a table of this CoC radius (px) is convolved (1: not)."""
-    return min(MAX_COARSE_FACTOR, max(1, int(coc_radius_px // COARSE_PX_PER_FACTOR)))
+def coarse_factor(coc_radius_px: float, px_per_factor: float = COARSE_PX_PER_FACTOR) -> int:
+    """How many times coarser than the frame a table of this CoC radius (px) is convolved (1: not):
+    ``k`` where the radius is ``k`` times ``px_per_factor``, at most :data:`MAX_COARSE_FACTOR`."""
+    return min(MAX_COARSE_FACTOR, max(1, int(coc_radius_px // px_per_factor)))
 
 
 def _tent(offset: float, factor: int, length: int, pad: int, device) -> torch.Tensor:

@@ -45,6 +45,7 @@ import torch
 
 from cinelens.errors import OptionError, check_choice
 from cinelens.focus.convolution import (
+    COARSE_PX_PER_FACTOR,
     N_BASE,
     clusters,
     coarse_convolve_table,
@@ -119,6 +120,7 @@ class SplatOptions:
     floor: float = PSF_FLOOR
     chunk: int | None = None
     coarse: bool = True
+    coarse_px_per_factor: float = COARSE_PX_PER_FACTOR
     policy: ExecutionPolicy | None = None
 
     def __post_init__(self) -> None:
@@ -321,7 +323,7 @@ def splat(
             continue
         imp4, used = made
         R0, R1, C0, C1 = region
-        factor = coarse_factor(radii[k]) if opts.coarse else 1
+        factor = coarse_factor(radii[k], opts.coarse_px_per_factor) if opts.coarse else 1
         if factor > 1:  # a large blur: on a coarser grid
             conv = dict(method=opts.method, tile_px=opts.tile_px, policy=policy)
             coarse_convolve_table(acc, tables[k].to(device=dev), imp4, used, R0, C0, factor, grid, **conv)
