@@ -324,8 +324,9 @@ class _Sectors:
     region's box, each layer's points that reach the region splatted through each sector's bank, and one
     more canvas for the same points through the whole lens on the sectors' grid (the correction's base)."""
 
-    def __init__(self, region: SectorRegion, bank, z_focus: float, device):
+    def __init__(self, region: SectorRegion, bank, z_focus: float, device, coarse: bool = False):
         self.region = region
+        self.coarse = coarse  # some layer's sectors on a coarser grid: the region is corrected, not replaced
         y0, y1, x0, x1 = region.box
         h, w = y1 - y0, x1 - x0
         g = 2 * region.pad  # (the sectors' splat covers the light of the points that reach the box)
@@ -336,7 +337,8 @@ class _Sectors:
         )
         self.bank = stacked_sectors(bank, float(z_focus), AUTO_SECTORS)
         self.canvases = [Canvas.empty(h, w, device) for _ in range(AUTO_SECTORS)]
-        self.whole = Canvas.empty(h, w, device)  # the reaching points through the whole lens, as the sectors
+        # the reaching points through the whole lens, as the sectors make it (only to correct the frame)
+        self.whole = Canvas.empty(h, w, device) if coarse else None
 
     def layer_image(
         self,
@@ -370,7 +372,7 @@ class _Sectors:
             boxes.append(b)
         boxes = [b for b in boxes if b is not None]
         oh, ow = win.reach_shape
-        coarse = options.coarse and coarse_factor(radius_px, SECTOR_COARSE_PX) > 1
+        coarse = self.coarse and coarse_factor(radius_px, SECTOR_COARSE_PX) > 1
         rest = [None if coarse else (~k).nonzero().squeeze(1) for k in keeps]
         acc = splat(
             layer.view(rest[0], shift=win.frame_to_reach()),
@@ -422,20 +424,23 @@ class _Sectors:
         iy0, iy1, ix0, ix1 = inside
         by0, _, bx0, _ = self.region.box
         place = _BoxPart(iy0 - by0, iy1 - by0, ix0 - bx0, ix1 - bx0)
-        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0].contiguous()
-        B, nC, h, w = sec.shape
-        mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
-        colour, a = _resolve_layer(mean)
-        over(self.whole, place, colour, a)
-        del mean
+        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0]
+        if self.whole is not None:
+            sec = sec.contiguous()
+            B, nC, h, w = sec.shape
+            mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
+            colour, a = _resolve_layer(mean)
+            over(self.whole, place, colour, a)
+            del mean
         for p, canvas in zip(unstack(sec, AUTO_SECTORS), self.canvases, strict=True):
             colour, a = _resolve_layer(p)
             over(canvas, place, colour, a)
 
     def blend(self, image: Resolved) -> Resolved:
         """The one-sector ``image`` with the sectors' correction over the region, feathered, in place: the
-        sectors' mean composite less the whole lens's, both on the sectors' grid (where no table was coarse
-        the latter is the image itself there, and the region takes the sectors' mean)."""
+        sectors' mean composite less the whole lens's, both as the sectors make it (where no layer's sectors
+        are on a coarser grid, the latter is the image itself there and the region takes the sectors'
+        mean)."""
         rgb, alpha, reached = image
         y0, y1, x0, x1 = self.region.box
         w = self.region.weight
@@ -446,9 +451,10 @@ class _Sectors:
         mean_rgb /= len(self.canvases)
         mean_a /= len(self.canvases)
         part = rgb[:, y0:y1, x0:x1]
-        part.add_(w * (mean_rgb - self.whole.rgb)).clamp_(min=0.0)
         part_a = alpha[y0:y1, x0:x1]
-        part_a.add_(w * (mean_a - self.whole.alpha)).clamp_(0.0, 1.0)
+        base_rgb, base_a = (part, part_a) if self.whole is None else (self.whole.rgb, self.whole.alpha)
+        part.add_(w * (mean_rgb - base_rgb)).clamp_(min=0.0)
+        part_a.add_(w * (mean_a - base_a)).clamp_(0.0, 1.0)
         return rgb, alpha, reached
 
 
@@ -485,7 +491,10 @@ def layered(
         region = _sector_region(plan, height, width)
         if region is not None:
             try:
-                sectors_auto = _Sectors(region, bank, z_ref, pts.device)
+                coarse = opts.coarse and any(  # (a frame whose blurs all stay under it: as before)
+                    coarse_factor(plan.radius(n), SECTOR_COARSE_PX) > 1 for n in range(len(plan.ranges))
+                )
+                sectors_auto = _Sectors(region, bank, z_ref, pts.device, coarse)
             except BudgetError as err:  # the frame is still made, through the whole lens: said so
                 warnings.warn(
                     SectorWarning(
