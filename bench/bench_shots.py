@@ -109,14 +109,24 @@ def _breathing(report, width: int, height: int) -> None:
     from cinelens.focus import FocusOptions, FocusProcessor
 
     samples, cam = _case(width, height, 290.0, 5.6)
-    paper = _best(FocusProcessor(FocusOptions(film="paper")), samples, cam)
-    fixed = _best(FocusProcessor(FocusOptions(film="fixed-fov")), samples, cam)
+    # The two films in turn, best of three each (one after the other, a drift of the shared machine's
+    # speed within the minute moved this ratio from 1.16 to 1.48 between two runs of the same code).
+    procs = {film: FocusProcessor(FocusOptions(film=film)) for film in ("paper", "fixed-fov")}
+    for proc in procs.values():
+        proc(samples, cam)
+    best = dict.fromkeys(procs, math.inf)
+    for _ in range(3):
+        for film, proc in procs.items():
+            t0 = time.perf_counter()
+            proc(samples, cam)
+            best[film] = min(best[film], time.perf_counter() - t0)
+    paper, fixed = best["paper"], best["fixed-fov"]
     report.add(
         f"paper scene {width}x{height} f/5.6: the paper film (breathing) / the fixed film",
         paper / fixed,
         "x",
         target=1.3,
-        note=f"{paper:.2f} s vs {fixed:.2f} s",
+        note=f"{paper:.2f} s vs {fixed:.2f} s, best of 3 each in turn",
     )
 
 
