@@ -424,9 +424,8 @@ class _Sectors:
         iy0, iy1, ix0, ix1 = inside
         by0, _, bx0, _ = self.region.box
         place = _BoxPart(iy0 - by0, iy1 - by0, ix0 - bx0, ix1 - bx0)
-        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0]
+        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0]  # (a view: splitting its channels is)
         if self.whole is not None:
-            sec = sec.contiguous()
             B, nC, h, w = sec.shape
             mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
             colour, a = _resolve_layer(mean)
