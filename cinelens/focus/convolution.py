@@ -424,7 +424,10 @@ def coarse_convolve_table(acc, phased, imp, used, R0: int, C0: int, factor: int,
     convolve_table(part, kern, coarse, -n0, -m0, **kw)
     # Bilinear interpolation back (align_corners=False: fine index q of the upsampled nodes n0.. is at
     # K (q + 1/2) / K - 1/2 nodes, i.e. frame row R0 + K (n0 - 1) + q).
-    fine = F.interpolate(part.flatten(0, 1)[:, None], scale_factor=K, mode="bilinear", align_corners=False)
-    fine = fine[:, 0].view(*part.shape[:2], *fine.shape[-2:])
+    # One base channel at a time (bounds the upsampled temporaries: a stacked sector bank's are its eight
+    # sectors' planes).
     y0, x0 = R0 + K * (n0 - 1), C0 + K * (m0 - 1)
-    acc[:, :, oy0:oy1, ox0:ox1] += fine[:, :, oy0 - y0 : oy1 - y0, ox0 - x0 : ox1 - x0].div_(K * K)
+    for b in range(part.shape[0]):
+        fine = F.interpolate(part[b][:, None], scale_factor=K, mode="bilinear", align_corners=False)[:, 0]
+        acc[b, :, oy0:oy1, ox0:ox1] += fine[:, oy0 - y0 : oy1 - y0, ox0 - x0 : ox1 - x0].div_(K * K)
+        del fine
