@@ -110,6 +110,14 @@ def unstack(acc: torch.Tensor, sectors: int) -> list[torch.Tensor]:
     return list(acc.view(B, n, nC // n, H, W).unbind(1))
 
 
+def sectors_mean(acc: torch.Tensor, sectors: int) -> torch.Tensor:
+    """The mean of :func:`unstack`'s accumulations, ``(5, C, H, W)``: the same points through the whole lens
+    (the thin-lens image is the sum of its sectors', each with its equal share of the light)."""
+    n = int(sectors)
+    B, nC, H, W = acc.shape
+    return acc.view(B, n, nC // n, H, W).mean(dim=1)
+
+
 def _split(bank: PsfBank, focus_distance_mm: float, sectors: int):
     """``(sector banks, stacked bank)`` of ``bank`` (cached: the last few)."""
     n = check_sectors(sectors)

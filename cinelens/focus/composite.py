@@ -46,6 +46,7 @@ from cinelens.errors import OptionError
 from cinelens.focus.aperture_sectors import (
     SECTOR_BYTES_PER_PX,
     SECTORS_BYTES_PER_PX,
+    sectors_mean,
     stacked_sectors,
     unstack,
 )
@@ -413,24 +414,21 @@ class _Sectors:
                 options, coarse_px_per_factor=min(options.coarse_px_per_factor, SECTOR_COARSE_PX)
             )
         sec = splat(own, self.bank, sy1 - sy0, sx1 - sx0, options, more=more)  # (5, n C, h, w)
-        if acc is not None:
-            B, nC, h, w = sec.shape
-            mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
+        mean = sectors_mean(sec, AUTO_SECTORS) if acc is not None else None  # the whole lens's light
+        if mean is not None:
             acc[:, :, sy0 - win.oy0 : sy1 - win.oy0, sx0 - win.ox0 : sx1 - win.ox0] += mean
-            del mean
         inside = self.region.reach_of(sy0, sy1, sx0, sx1)
         if inside is None:
             return
         iy0, iy1, ix0, ix1 = inside
         by0, _, bx0, _ = self.region.box
         place = _BoxPart(iy0 - by0, iy1 - by0, ix0 - bx0, ix1 - bx0)
-        sec = sec[:, :, iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0]  # (a view: splitting its channels is)
+        crop = (slice(None), slice(None), slice(iy0 - sy0, iy1 - sy0), slice(ix0 - sx0, ix1 - sx0))
+        sec = sec[crop]  # (a view: splitting its channels still is)
         if self.whole is not None:
-            B, nC, h, w = sec.shape
-            mean = sec.view(B, AUTO_SECTORS, nC // AUTO_SECTORS, h, w).mean(dim=1)
-            colour, a = _resolve_layer(mean)
+            colour, a = _resolve_layer(mean[crop] if mean is not None else sectors_mean(sec, AUTO_SECTORS))
             over(self.whole, place, colour, a)
-            del mean
+        del mean
         for p, canvas in zip(unstack(sec, AUTO_SECTORS), self.canvases, strict=True):
             colour, a = _resolve_layer(p)
             over(canvas, place, colour, a)
