@@ -9,7 +9,8 @@ every side), with three corrections that a flat image needs to blur like a rende
   its edges. The extra samples lie
   outside the frame; the focus processor clips them.
 * **Mixed pixels** on depth discontinuities are split into their two surfaces or given the other
-  surface's depth (:mod:`cinelens.focus.edge_pixels`).
+  surface's depth (:mod:`cinelens.focus.edge_pixels`); on the small steps the split leaves alone, the
+  farther side's pixels behind a sharper occluder take its depth (:mod:`cinelens.focus.edge_guard`).
 * **Far background.** Depths at or beyond :func:`far_depth_mm` (``inf``, Blender's no-hit 1e10, any very
   large value) are put at that depth: a finite depth whose CoC equals infinity's within
   :data:`FAR_TOLERANCE_PX`.
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 
 from cinelens.errors import LensError, SampleError
+from cinelens.focus.edge_guard import sharp_side_depths
 from cinelens.focus.edge_pixels import EDGE_COC_PX, EdgeSplit, split_edge_pixels
 from cinelens.optics.thin_lens import DEFAULT_FILM
 from cinelens.samples.buffer import SampleBuffer
@@ -87,6 +89,7 @@ def samples_from_image(
     film: str = DEFAULT_FILM,
     extend: bool = True,
     split_edges: bool = True,
+    guard_edges: bool = True,
     edge_threshold_px: float = EDGE_COC_PX,
     source: str = "image",
     depth_channel: str = "Z",
@@ -114,6 +117,10 @@ def samples_from_image(
         The film convention of the focus processor (the CoC's scale).
     extend, split_edges : bool
         The border extension and the mixed-pixel split (module notes); both need ``camera``.
+    guard_edges : bool
+        A sharp occluder's silhouette over a background blurred less than ``edge_threshold_px``: the
+        background's pixels on the step take the occluder's depth (:mod:`cinelens.focus.edge_guard`);
+        needs ``camera``.
     edge_threshold_px : float
         CoC-radius difference that makes a depth step a discontinuity, px.
     source, depth_channel, alpha_channel : str
@@ -127,7 +134,7 @@ def samples_from_image(
         One sample per pixel of the extended image, row by row (frame pixel ``(x, y)`` at
         ``(x + 0.5, y + 0.5)``; the extension's ``border_px`` beyond the frame), then the far parts of split
         pixels. ``metadata``: ``source``, ``border_px``, ``far_depth_mm``,
-        ``split_pixels``, ``reassigned_pixels``.
+        ``split_pixels``, ``reassigned_pixels``, ``sky_edge_pixels``, ``guarded_pixels``.
 
     Raises
     ------
@@ -155,6 +162,10 @@ def samples_from_image(
     # image's own extent of replication, and one too wide to render is the processor's to refuse (it
     # estimates the PSF bank and its memory before building anything).
     pad = min(pad, max(h, w))
+    meta["guarded_pixels"] = 0
+    if camera is not None and guard_edges and not camera.lens.is_pinhole:
+        # (on the frame: the extension replicates the guarded depths)
+        z, meta["guarded_pixels"] = sharp_side_depths(z, defocus_px(z, camera, film), a, edge_threshold_px)
     es = None
     if camera is not None and split_edges and not camera.lens.is_pinhole:
         # On the frame, then replicated with it (the extension's flat copy of a slope is no edge).
