@@ -68,7 +68,8 @@ def test_a_sharp_disc_over_a_slightly_blurred_wall_is_its_input(radius_px, z_con
 
 @pytest.mark.parametrize("radius_px", [0.4, 0.7, 0.95])
 @pytest.mark.parametrize(
-    "pixel_filter, z_convention", [("box", "coverage"), ("blackman-harris", "centre"), ("blackman-harris", "coverage")]
+    "pixel_filter, z_convention",
+    [("box", "coverage"), ("blackman-harris", "centre"), ("blackman-harris", "coverage")],
 )
 def test_the_guard_halves_the_error_of_wider_mixed_bands(radius_px, pixel_filter, z_convention):
     """Mixed bands wider than the one guarded ring (a filter wider than a pixel) or mixed pixels at an
@@ -81,7 +82,8 @@ def test_the_guard_halves_the_error_of_wider_mixed_bands(radius_px, pixel_filter
 
 
 def _guard(z, d, alpha=None):
-    return sharp_side_depths(np.asarray(z, float), np.asarray(d, float), np.ones(np.shape(z)) if alpha is None else alpha)
+    alpha = np.ones(np.shape(z)) if alpha is None else alpha
+    return sharp_side_depths(np.asarray(z, float), np.asarray(d, float), alpha)
 
 
 def test_the_farther_side_of_a_small_step_takes_the_sharper_nearer_depth():
@@ -89,7 +91,7 @@ def test_the_farther_side_of_a_small_step_takes_the_sharper_nearer_depth():
     z[:, :3] = 400.0
     d = np.where(z < 1000, 0.0, 0.7)
     new, n = _guard(z, d)
-    assert n == 5 and np.all(new[:, 3] == 400.0) and np.all(new[:, 4:] == 1200.0) and np.all(new[:, :3] == 400.0)
+    assert n == 5 and np.all(new[:, :4] == 400.0) and np.all(new[:, 4:] == 1200.0)
 
 
 def test_a_diagonal_neighbour_is_guarded():

@@ -111,7 +111,8 @@ def sharp_side_depths(
         # step, left alone
         slope = np.minimum(np.where(has_before, s_before, s_after), np.where(has_after, s_after, s_before))
         mag = np.abs(jump)
-        step = (mag > min_step_px) & (mag <= max_step_px) & (mag > 2 * slope) & q_ok & (has_before | has_after)
+        step = (mag > min_step_px) & (mag <= max_step_px) & (mag > 2 * slope)
+        step &= q_ok & (has_before | has_after)
         p_near = z_p < z_q
         # the farther of the two takes the nearer's depth where the nearer is the sharper
         far_at_q = step & p_near & (np.abs(d_p) < np.abs(d_q))
