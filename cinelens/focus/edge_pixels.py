@@ -68,6 +68,11 @@ TEXTURE: float = 50.0
 #: SPAN_MARGIN x the step |f - b|.
 SPREAD: float = 3.0
 SPAN_MARGIN: float = 0.1
+#: A side's fitted colour at the pixel is kept within the range of its pixels in the neighbourhood, or
+#: OVERSHOOT x that range beyond it where the plane explains more than PLANE_EXPLAINS of the side's variance
+#: about its mean (a ramp).
+PLANE_EXPLAINS: float = 0.95
+OVERSHOOT: float = 0.5
 #: A side (or a part) with an alpha below this is nothing: transparent film.
 CLEAR_ALPHA: float = 1e-3
 #: Coverage within this of 0 or 1 gives one sample.
@@ -354,6 +359,18 @@ def _side(mask, wcol, pw, lo46, hi46):
     # The fit's depth kept within the neighbourhood's 1/z and defocus (an extrapolated plane must not
     # leave them, or reach a depth behind the camera).
     v0[:, 4:6] = np.clip(v0[:, 4:6], lo46, hi46)
+    # Its colour within what the side shows: a plane fitted to a texture (a checker, stripes) extrapolates
+    # past anything the surface has, and a part of that colour is no surface's. Where the plane explains
+    # the side (a ramp: R^2 over PLANE_EXPLAINS) it may go on past the side's pixels by OVERSHOOT of their
+    # range, as a ramp does up to the edge.
+    seen = (wt > 0)[:, None, :]
+    c_lo = np.where(seen, wcol[:, :4], np.inf).min(axis=2)
+    c_hi = np.where(seen, wcol[:, :4], -np.inf).max(axis=2)
+    mean = (wt[:, None, :] * wcol[:, :4]).sum(axis=2).astype(np.float64) / s64[:, None]
+    spread = np.maximum(sq / s64 - (mean * mean).sum(axis=1), 1e-30)  # about the side's mean
+    ramp = (1.0 - var / spread) > PLANE_EXPLAINS
+    margin = np.where(ramp[:, None], OVERSHOOT * (c_hi - c_lo), 0.0)
+    v0[:, :4] = np.where(ok[:, None], np.clip(v0[:, :4], c_lo - margin, c_hi + margin), v0[:, :4])
     return ok, v0[:, :4], v0[:, 4], v0[:, 5], var
 
 
