@@ -1,6 +1,6 @@
 """A sharp occluder over a slightly blurred background: the background's edge pixels take its depth.
 
-A disc in focus over a uniform wall blurred by less than a pixel's CoC radius: through a thin lens the
+A disc in focus over a uniform wall blurred by a pixel or a few: through a thin lens the
 image equals the pin-hole image (the occluder is sharp, the wall uniform), so the output must equal the
 input. Without the guard the wall pixels that hold some of the disc (a single Z sample hit the wall) blur
 its light over the wall, and the wall's light spreads over the disc's edge.
@@ -14,7 +14,7 @@ from scipy.ndimage import gaussian_filter
 
 from cinelens.camera import Camera, Filmback, Lens
 from cinelens.focus import FocusOptions, FocusProcessor
-from cinelens.focus.edge_guard import sharp_side_depths
+from cinelens.focus.edge_guard import GUARD_MAX_PX, sharp_side_depths
 from cinelens.focus.image_input import defocus_px, samples_from_image
 
 N, SS = 40, 8  # the frame, px; supersampling of the closed-form scene
@@ -81,6 +81,28 @@ def test_the_guard_halves_the_error_of_wider_mixed_bands(radius_px, pixel_filter
     assert guarded <= 0.06 * STEP
 
 
+@pytest.mark.parametrize("radius_px", [1.2, 1.6, 2.4, 3.2, 6.0])
+@pytest.mark.parametrize(
+    "pixel_filter, z_convention",
+    [
+        ("box", "centre"),
+        ("box", "nearest"),
+        ("box", "coverage"),
+        ("blackman-harris", "centre"),
+        ("blackman-harris", "coverage"),
+    ],
+)
+def test_over_a_more_blurred_wall_the_guard_is_never_worse(radius_px, pixel_filter, z_convention):
+    """Within the guard's reach and beyond it, where the split works too: the output (still the input,
+    in truth) is never further from it than without the guard."""
+    rgb, z = disc_over_wall(pixel_filter, z_convention)
+    cam = camera_for_wall_blur(radius_px)
+    guarded, plain = _worst_error(rgb, z, cam, True), _worst_error(rgb, z, cam, False)
+    assert guarded <= plain + 2e-3 * STEP
+    if radius_px == 1.6 and z_convention == "coverage":  # the mixed band's case the split alone gets wrong
+        assert guarded <= 0.25 * plain
+
+
 def _guard(z, d, alpha=None):
     alpha = np.ones(np.shape(z)) if alpha is None else alpha
     return sharp_side_depths(np.asarray(z, float), np.asarray(d, float), alpha)
@@ -105,8 +127,12 @@ def test_a_diagonal_neighbour_is_guarded():
 def test_what_the_guard_leaves_alone():
     z = np.full((5, 6), 1200.0)
     z[:, :3] = 400.0
-    # a step over the split's threshold is the split's
-    assert _guard(z, np.where(z < 1000, 0.0, 1.5))[1] == 0
+    # a step beyond the guard's reach is the split's alone
+    assert _guard(z, np.where(z < 1000, 0.0, 1.01 * GUARD_MAX_PX))[1] == 0
+    # and so is one cut in two by a mixed pixel at an in-between depth (a coverage-weighted Z)
+    mixed = np.where(z < 1000, 0.0, 0.7 * GUARD_MAX_PX)
+    mixed[:, 4:] = 1.4 * GUARD_MAX_PX
+    assert _guard(z, mixed)[1] == 0
     # a blurred occluder over a sharper wall blurs over it, as the paper's eq. (20) does
     assert _guard(z, np.where(z < 1000, -0.7, 0.1))[1] == 0
     # a receding plane: equal steps of defocus are no step

@@ -1,21 +1,21 @@
 """A sharp occluder's silhouette over a slightly blurred background: the background's edge pixels kept sharp.
 
-Where a surface near focus stands in front of one blurred by less than the mixed-pixel split's threshold
-(:data:`~cinelens.focus.edge_pixels.EDGE_COC_PX`, where nothing is split), a flat image's pixels on the
-farther side of the step are the ones that go wrong. An antialiased pixel whose single Z sample hit the
+Where a surface near focus stands in front of one blurred by a few pixels at most, a flat image's pixels on
+the farther side of the step are the ones that go wrong. An antialiased pixel whose single Z sample hit the
 background holds some of the occluder's light: blurred with the background's CoC it spreads that light
 over the background (a bead of the occluder's colour around it, a darker ring where the occluder is
 dark). And the background's own light spreads over the occluder's edge, which a lens focused on the
 occluder does not do (every ray to a point of its sharp image comes from the occluder): at small blur the
 two depths hold neighbouring PSF tables, so they are one layer of the layered composite, with no
-occlusion between them. In both cases the pixel's true change is under a pixel's blur of the background,
+occlusion between them. In both cases the pixel's true change is a few pixels' blur of the background,
 while the error is the occluder's contrast.
 
 So on such a step the farther side's pixels take the nearer side's depth (the depth a renderer's
 nearest-surface Z gives a mixed pixel: the least blur either side allows), over the pixel's eight
-neighbours. The farther surface's blur then starts one pixel away from the silhouette, and with a CoC
-radius under one pixel (a pixel's light spreads less than a pixel beyond it) it never reaches the
-occluder. What is given up is the background's own blur in that one ring of pixels, under a pixel wide.
+neighbours. The farther surface's blur then starts one pixel away from the silhouette. What is given up is
+the background's own blur in that one ring of pixels; it grows with the blur, which bounds the steps taken
+(:data:`GUARD_MAX_PX`). Steps of the split's size (:data:`~cinelens.focus.edge_pixels.EDGE_COC_PX` and up)
+are also the split's (:mod:`cinelens.focus.edge_pixels`), which runs after this on the depths it leaves.
 
 Arrays are numpy, ``(H, W)``.
 """
@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from cinelens.focus.edge_pixels import EDGE_COC_PX
-
 #: Steps of CoC radius below this (px) change nothing a pixel can show; they are left alone.
 GUARD_MIN_PX: float = 0.1
+#: The largest step of CoC radius (px) guarded, the whole step across a mixed band. Chosen against the
+#: independent renderer (docs/validation.md): 1.5-2.5 px gain at every setting that moves, 4 px and more
+#: cost the largest blurs (f/2.8) up to 0.9 dB, the lost ring's blur; every closed-form case of
+#: tests/test_edge_guard.py is at least as good as without the guard up to 6 px.
+GUARD_MAX_PX: float = 2.5
 #: Pixels whose A is below this are partly transparent: they show what lies behind the occluder's
 #: silhouette (the sky, which :func:`cinelens.focus.image_input.samples_from_image` gives its own rule), and
 #: keep their depth.
@@ -60,7 +63,7 @@ def sharp_side_depths(
     depth_mm: np.ndarray,
     defocus_px: np.ndarray,
     alpha: np.ndarray,
-    max_step_px: float = EDGE_COC_PX,
+    max_step_px: float = GUARD_MAX_PX,
     min_step_px: float = GUARD_MIN_PX,
 ) -> tuple[np.ndarray, int]:
     """The depths with the farther side of every small step behind a sharper occluder taken to the
@@ -76,8 +79,9 @@ def sharp_side_depths(
         Pixels under :data:`OPAQUE` keep their depth.
     max_step_px, min_step_px : float
         The steps of defocus between two neighbours that are guarded: over ``min_step_px``, at most
-        ``max_step_px``, and over twice the slope on either side in the same direction (a receding plane's
-        equal steps are no step, as for the split's discontinuities).
+        ``max_step_px`` with the steps in the same direction just before and after it (a mixed pixel at
+        an in-between depth cuts a larger step in two), and over twice the slope on either side in the
+        same direction (a receding plane's equal steps are no step, as for the split's discontinuities).
 
     Returns
     -------
@@ -111,7 +115,10 @@ def sharp_side_depths(
         # step, left alone
         slope = np.minimum(np.where(has_before, s_before, s_after), np.where(has_after, s_after, s_before))
         mag = np.abs(jump)
-        step = (mag > min_step_px) & (mag <= max_step_px) & (mag > 2 * slope)
+        # the whole step, with the same direction's steps on either side (a mixed pixel at an in-between
+        # depth halves a larger one, which is the split's)
+        whole = mag + s_before + s_after
+        step = (mag > min_step_px) & (whole <= max_step_px) & (mag > 2 * slope)
         step &= q_ok & (has_before | has_after)
         p_near = z_p < z_q
         # the farther of the two takes the nearer's depth where the nearer is the sharper

@@ -9,7 +9,7 @@ every side), with three corrections that a flat image needs to blur like a rende
   its edges. The extra samples lie
   outside the frame; the focus processor clips them.
 * **Mixed pixels** on depth discontinuities are split into their two surfaces or given the other
-  surface's depth (:mod:`cinelens.focus.edge_pixels`); on the small steps the split leaves alone, the
+  surface's depth (:mod:`cinelens.focus.edge_pixels`); before that, on steps of a few pixels' blur the
   farther side's pixels behind a sharper occluder take its depth (:mod:`cinelens.focus.edge_guard`).
 * **Far background.** Depths at or beyond :func:`far_depth_mm` (``inf``, Blender's no-hit 1e10, any very
   large value) are put at that depth: a finite depth whose CoC equals infinity's within
@@ -118,9 +118,9 @@ def samples_from_image(
     extend, split_edges : bool
         The border extension and the mixed-pixel split (module notes); both need ``camera``.
     guard_edges : bool
-        A sharp occluder's silhouette over a background blurred less than ``edge_threshold_px``: the
-        background's pixels on the step take the occluder's depth (:mod:`cinelens.focus.edge_guard`);
-        needs ``camera``.
+        A sharp occluder's silhouette over a background blurred by a few pixels at most
+        (:data:`~cinelens.focus.edge_guard.GUARD_MAX_PX`): the background's pixels on the step take the
+        occluder's depth (:mod:`cinelens.focus.edge_guard`), before the split; needs ``camera``.
     edge_threshold_px : float
         CoC-radius difference that makes a depth step a discontinuity, px.
     source, depth_channel, alpha_channel : str
@@ -165,7 +165,7 @@ def samples_from_image(
     meta["guarded_pixels"] = 0
     if camera is not None and guard_edges and not camera.lens.is_pinhole:
         # (on the frame: the extension replicates the guarded depths)
-        z, meta["guarded_pixels"] = sharp_side_depths(z, defocus_px(z, camera, film), a, edge_threshold_px)
+        z, meta["guarded_pixels"] = sharp_side_depths(z, defocus_px(z, camera, film), a)
     es = None
     if camera is not None and split_edges and not camera.lens.is_pinhole:
         # On the frame, then replicated with it (the extension's flat copy of a slope is no edge).
