@@ -223,6 +223,10 @@ def test_local_cluster_matches_serial(tmp_path, rendered):
 # be renamed into place (a Ctrl-C in the middle of writing).
 _CTRL_C_CHILD = """
 import os, signal, sys, threading, time
+# Ctrl-C as a terminal delivers it, whatever the test runner left to its children: a process inherits an
+# ignored SIGINT or a blocked one (its parent's signal mask), and would then never see the interrupt.
+signal.signal(signal.SIGINT, signal.default_int_handler)
+signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 import cinelens.image.atomic as atomic
 import cinelens.render as render
 from cinelens.cli import app
@@ -237,6 +241,11 @@ def render_frame(*args, **kwargs):
 
 def replace(src, dst):
     if len(done) == 2:
+        # (said, so that a run where the interrupt goes unseen shows why)
+        handler = signal.getsignal(signal.SIGINT)
+        blocked = sorted(signal.pthread_sigmask(signal.SIG_BLOCK, []))
+        where = threading.current_thread().name
+        print(f"interrupting in {where}: SIGINT {handler}, blocked {blocked}", file=sys.stderr, flush=True)
         signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
         time.sleep(60)  # the interrupt arrives here, before the rename
     return real_replace(src, dst)
