@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from cinelens.focus.edge_pixels import grow_mask
+
 #: Steps of CoC radius below this (px) change nothing a pixel can show; they are left alone.
 GUARD_MIN_PX: float = 0.1
 #: The largest step of CoC radius (px) guarded, the whole step across a mixed band. Chosen against the
@@ -50,13 +52,7 @@ def _near_jumps(d: np.ndarray, m: float) -> np.ndarray:
         j = np.abs(np.diff(d, axis=0)) > m
         at[:-1] |= j
         at[1:] |= j
-    grown = at.copy()
-    grown[1:] |= at[:-1]
-    grown[:-1] |= at[1:]
-    out = grown.copy()
-    out[:, 1:] |= grown[:, :-1]
-    out[:, :-1] |= grown[:, 1:]
-    return out
+    return grow_mask(at, 1)
 
 
 def sharp_side_depths(

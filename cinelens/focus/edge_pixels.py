@@ -156,7 +156,7 @@ def edge_candidates(defocus_px: np.ndarray, threshold_px: float = EDGE_COC_PX) -
     return cand
 
 
-def _grow(mask: np.ndarray, r: int) -> np.ndarray:
+def grow_mask(mask: np.ndarray, r: int) -> np.ndarray:
     """``mask`` (H, W) bool dilated by a (2r + 1) square."""
     out = mask.copy()
     for _ in range(r):
@@ -210,7 +210,7 @@ def split_edge_pixels(
     H, W = depth_mm.shape
     d = np.asarray(defocus_px, dtype=np.float32)
     edge = edge_candidates(d, threshold_px)
-    cand = _grow(edge, GROW)
+    cand = grow_mask(edge, GROW)
     idx = np.flatnonzero(cand)
     z = np.asarray(depth_mm, dtype=np.float64).ravel()
     # One table of what the neighbourhoods are read from: premultiplied RGBA, 1/z (1/mm), defocus (px).
